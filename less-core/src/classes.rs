@@ -1,0 +1,184 @@
+//! Label spaces: the 19 SemanticKITTI training classes and the 16 nuScenes lidarseg classes, their palettes,
+//! and the maps from the raw ids stored in `.label` files to training ids (0 = ignored).
+//!
+//! SemanticKITTI facts come from the official `semantic-kitti.yaml` (as transcribed in
+//! `shared/paper/semantickitti-facts.toml`); the nuScenes map is the official lidarseg 32 -> 16 class map.
+
+use serde::{Deserialize, Serialize};
+
+/// Which label vocabulary a dataset's `.label` files speak and which training classes they map to.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LabelSpace {
+    /// Raw SemanticKITTI ids (10 car, 40 road, 252 moving-car, ...) mapped to 19 classes.
+    SemanticKitti,
+    /// Raw nuScenes lidarseg ids (17 vehicle.car, 24 flat.driveable_surface, ...) mapped to 16 classes.
+    Nuscenes,
+}
+
+/// Training id 0 is "ignore" in both label spaces; real classes are 1..=num_classes.
+pub const IGNORE: u8 = 0;
+
+pub const KITTI_CLASSES: [&str; 19] = [
+    "car", "bicycle", "motorcycle", "truck", "other-vehicle", "person", "bicyclist", "motorcyclist", "road",
+    "parking", "sidewalk", "other-ground", "building", "fence", "vegetation", "trunk", "terrain", "pole",
+    "traffic-sign",
+];
+
+pub const NUSC_CLASSES: [&str; 16] = [
+    "barrier", "bicycle", "bus", "car", "construction-vehicle", "motorcycle", "pedestrian", "traffic-cone",
+    "trailer", "truck", "drivable-surface", "other-flat", "sidewalk", "terrain", "manmade", "vegetation",
+];
+
+// Official palette (semantic-kitti.yaml color_map, BGR converted to RGB), per training class.
+const KITTI_RGB: [[u8; 3]; 19] = [
+    [100, 150, 245], [100, 230, 245], [30, 60, 150], [80, 30, 180], [0, 0, 255], [255, 30, 30], [255, 40, 200],
+    [150, 30, 90], [255, 0, 255], [255, 150, 255], [75, 0, 75], [175, 0, 75], [255, 200, 0], [255, 120, 50],
+    [0, 175, 0], [135, 60, 0], [150, 240, 80], [255, 240, 150], [255, 0, 0],
+];
+
+// The nuScenes devkit's lidarseg colours for the 16 classes.
+const NUSC_RGB: [[u8; 3]; 16] = [
+    [112, 128, 144], [220, 20, 60], [255, 127, 80], [255, 158, 0], [233, 150, 70], [255, 61, 99], [0, 0, 230],
+    [47, 79, 79], [255, 140, 0], [255, 99, 71], [0, 207, 191], [175, 0, 75], [75, 0, 75], [112, 180, 60],
+    [222, 184, 135], [0, 175, 0],
+];
+
+/// SemanticKITTI learning_map: raw id -> training id; every id not listed maps to 0.
+const KITTI_LEARNING_MAP: [(u16, u8); 34] = [
+    (0, 0), (1, 0), (10, 1), (11, 2), (13, 5), (15, 3), (16, 5), (18, 4), (20, 5), (30, 6), (31, 7), (32, 8),
+    (40, 9), (44, 10), (48, 11), (49, 12), (50, 13), (51, 14), (52, 0), (60, 9), (70, 15), (71, 16), (72, 17),
+    (80, 18), (81, 19), (99, 0), (252, 1), (253, 7), (254, 6), (255, 8), (256, 5), (257, 5), (258, 4), (259, 5),
+];
+
+/// SemanticKITTI learning_map_inv: training id -> the raw id written in submissions.
+const KITTI_LEARNING_MAP_INV: [u16; 20] =
+    [0, 10, 11, 15, 18, 20, 30, 31, 32, 40, 44, 48, 49, 50, 51, 70, 71, 72, 80, 81];
+
+/// nuScenes lidarseg raw ids 0..=31 -> 16 training classes (0 = ignore).
+const NUSC_LEARNING_MAP: [u8; 32] = [
+    0, 0, 7, 7, 7, 0, 7, 0, 0, 1, 0, 0, 8, 0, 2, 3, 3, 4, 5, 0, 0, 6, 9, 10, 11, 12, 13, 14, 15, 0, 16, 0,
+];
+
+/// A representative raw id per nuScenes training class (for writing predictions).
+const NUSC_LEARNING_MAP_INV: [u16; 17] = [0, 9, 14, 16, 17, 18, 21, 2, 12, 22, 23, 24, 25, 26, 27, 28, 30];
+
+impl LabelSpace {
+    /// Number of real classes (ignore excluded).
+    pub fn num_classes(self) -> usize {
+        self.class_names().len()
+    }
+
+    pub fn class_names(self) -> &'static [&'static str] {
+        match self {
+            LabelSpace::SemanticKitti => &KITTI_CLASSES,
+            LabelSpace::Nuscenes => &NUSC_CLASSES,
+        }
+    }
+
+    /// Name of training id `id` (1-based), "ignore" for 0.
+    pub fn class_name(self, id: u8) -> &'static str {
+        if id == IGNORE {
+            "ignore"
+        } else {
+            self.class_names()[id as usize - 1]
+        }
+    }
+
+    /// Training id of a class name, if the space has it.
+    pub fn class_id(self, name: &str) -> Option<u8> {
+        self.class_names().iter().position(|n| *n == name).map(|i| i as u8 + 1)
+    }
+
+    /// RGB colour of training id `id`; black for ignore.
+    pub fn rgb(self, id: u8) -> [u8; 3] {
+        if id == IGNORE {
+            return [0, 0, 0];
+        }
+        match self {
+            LabelSpace::SemanticKitti => KITTI_RGB[id as usize - 1],
+            LabelSpace::Nuscenes => NUSC_RGB[id as usize - 1],
+        }
+    }
+
+    /// Training id of a raw semantic id (the low 16 bits of a label word).
+    pub fn learning_map(self, raw: u16) -> u8 {
+        match self {
+            LabelSpace::SemanticKitti => KITTI_LEARNING_MAP
+                .iter()
+                .find(|(r, _)| *r == raw)
+                .map_or(IGNORE, |(_, t)| *t),
+            LabelSpace::Nuscenes => NUSC_LEARNING_MAP.get(raw as usize).copied().unwrap_or(IGNORE),
+        }
+    }
+
+    /// Raw id to write for training id `id` (SemanticKITTI's learning_map_inv).
+    pub fn learning_map_inv(self, id: u8) -> u16 {
+        match self {
+            LabelSpace::SemanticKitti => KITTI_LEARNING_MAP_INV[id as usize],
+            LabelSpace::Nuscenes => NUSC_LEARNING_MAP_INV[id as usize],
+        }
+    }
+
+    /// A 65,536-entry lookup table raw -> training id, for mapping whole scans quickly.
+    pub fn lut(self) -> Vec<u8> {
+        (0..=u16::MAX).map(|r| self.learning_map(r)).collect()
+    }
+}
+
+/// Semantic (low 16 bits) of a SemanticKITTI label word.
+#[inline]
+pub fn semantic(word: u32) -> u16 {
+    (word & 0xFFFF) as u16
+}
+
+/// Instance id (high 16 bits) of a SemanticKITTI label word.
+#[inline]
+pub fn instance(word: u32) -> u16 {
+    (word >> 16) as u16
+}
+
+/// Pack a raw semantic id and an instance id into a label word.
+#[inline]
+pub fn label_word(raw: u16, instance: u16) -> u32 {
+    (raw as u32) | ((instance as u32) << 16)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn kitti_map_matches_official_yaml() {
+        let s = LabelSpace::SemanticKitti;
+        assert_eq!(s.learning_map(10), s.class_id("car").unwrap());
+        assert_eq!(s.learning_map(252), s.class_id("car").unwrap());
+        assert_eq!(s.learning_map(60), s.class_id("road").unwrap()); // lane-marking is road
+        assert_eq!(s.learning_map(253), s.class_id("bicyclist").unwrap());
+        assert_eq!(s.learning_map(52), IGNORE); // other-structure
+        assert_eq!(s.learning_map(99), IGNORE); // other-object
+        assert_eq!(s.learning_map(12345), IGNORE);
+        // The inverse map goes back to a raw id that maps forward to the same class.
+        for id in 1..=19u8 {
+            assert_eq!(s.learning_map(s.learning_map_inv(id)), id);
+        }
+    }
+
+    #[test]
+    fn nuscenes_map_is_consistent() {
+        let s = LabelSpace::Nuscenes;
+        assert_eq!(s.num_classes(), 16);
+        assert_eq!(s.learning_map(17), s.class_id("car").unwrap());
+        assert_eq!(s.learning_map(2), s.class_id("pedestrian").unwrap());
+        assert_eq!(s.learning_map(31), IGNORE); // ego vehicle
+        for id in 1..=16u8 {
+            assert_eq!(s.learning_map(s.learning_map_inv(id)), id);
+        }
+    }
+
+    #[test]
+    fn label_word_round_trip() {
+        let w = label_word(252, 17);
+        assert_eq!((semantic(w), instance(w)), (252, 17));
+    }
+}

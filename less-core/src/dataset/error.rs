@@ -1,0 +1,79 @@
+//! Errors of dataset IO. Every variant names the file (or folder) at fault, so a bad dataset on disk can be
+//! fixed from the message alone.
+
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, thiserror::Error)]
+pub enum DatasetError {
+    #[error("{}: {source}", .path.display())]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+
+    #[error("{}: is {bytes} bytes, not a multiple of 16 (x, y, z, remission as f32)", .path.display())]
+    BinSize { path: PathBuf, bytes: u64 },
+
+    #[error("{}: point {point} has a non-finite {component} ({value})", .path.display())]
+    NonFinite {
+        path: PathBuf,
+        /// 0-based index of the point in the scan.
+        point: usize,
+        /// "x", "y", "z" or "remission".
+        component: &'static str,
+        value: f32,
+    },
+
+    #[error("{}: is {bytes} bytes, not a multiple of 4 (one u32 label per point)", .path.display())]
+    LabelSize { path: PathBuf, bytes: u64 },
+
+    #[error("{}: has {labels} labels but its scan has {points} points", .path.display())]
+    LabelLength { path: PathBuf, labels: usize, points: usize },
+
+    #[error("{}: line {line}: {message}", .path.display())]
+    Parse {
+        path: PathBuf,
+        /// 1-based; 0 when the parser could not say.
+        line: usize,
+        message: String,
+    },
+
+    #[error("{}: no sequence {id:?} under sequences/ (available: {})", .root.display(), list(.available))]
+    MissingSequence { root: PathBuf, id: String, available: Vec<String> },
+
+    #[error("{}: {message}", .path.display())]
+    Mismatch { path: PathBuf, message: String },
+
+    /// A value handed to a writer that would not read back (non-finite, not affine, ...): refused at write
+    /// time so that a bad simulator run fails where the bug is, not later in training.
+    #[error("{}: cannot write: {message}", .path.display())]
+    Invalid { path: PathBuf, message: String },
+}
+
+fn list(ids: &[String]) -> String {
+    if ids.is_empty() {
+        "none".into()
+    } else {
+        ids.join(", ")
+    }
+}
+
+impl DatasetError {
+    /// Adapter for `map_err`: an IO error on `path`.
+    pub(crate) fn io(path: &Path) -> impl FnOnce(std::io::Error) -> DatasetError + '_ {
+        move |source| DatasetError::Io { path: path.to_path_buf(), source }
+    }
+
+    pub(crate) fn parse(path: &Path, line: usize, message: impl Into<String>) -> DatasetError {
+        DatasetError::Parse { path: path.to_path_buf(), line, message: message.into() }
+    }
+
+    pub(crate) fn mismatch(path: &Path, message: impl Into<String>) -> DatasetError {
+        DatasetError::Mismatch { path: path.to_path_buf(), message: message.into() }
+    }
+
+    pub(crate) fn invalid(path: &Path, message: impl Into<String>) -> DatasetError {
+        DatasetError::Invalid { path: path.to_path_buf(), message: message.into() }
+    }
+}

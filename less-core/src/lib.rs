@@ -1,0 +1,13 @@
+//! less: the LESS pipeline (Liu et al., "LESS: Label-Efficient Semantic Segmentation for LiDAR Point Clouds",
+//! ECCV 2022) as plain-data stages. See ARCHITECTURE.md for the map.
+
+pub mod classes;
+pub mod dataset;
+pub mod experiment;
+pub mod runs;
+pub mod scan;
+pub mod sim;
+pub mod stats;
+
+pub use classes::LabelSpace;
+pub use scan::Scan;

@@ -1,0 +1,87 @@
+//! Class statistics of a dataset (the paper's Table 1 and the simulator's calibration): points per training
+//! class, points per scan, and how the points of each class split over object instances.
+
+use std::collections::HashMap;
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::classes::{instance, semantic, LabelSpace};
+use crate::dataset::{Dataset, DatasetError};
+
+/// Counts over the labelled scans of some sequences.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct ClassStats {
+    pub label_space: Option<LabelSpace>,
+    pub scans: usize,
+    pub points: u64,
+    /// Points per training id (index 0 = ignore).
+    pub per_class: Vec<u64>,
+    /// Distinct instances per training id (things only; stuff has instance 0).
+    pub instances: Vec<usize>,
+    /// Points of the largest instance of each class.
+    pub largest_instance: Vec<u64>,
+}
+
+impl ClassStats {
+    pub fn count(&self, space: LabelSpace, class: &str) -> Option<u64> {
+        space.class_id(class).map(|id| self.per_class[id as usize])
+    }
+}
+
+/// Count classes and instances over every labelled scan of `sequences`, in parallel over scans.
+pub fn class_stats(
+    ds: &Dataset,
+    sequences: &[String],
+    progress: &indicatif::ProgressBar,
+) -> Result<ClassStats, DatasetError> {
+    let space = ds.info.label_space;
+    let lut = space.lut();
+    let n = space.num_classes() + 1;
+    let mut per_class = vec![0u64; n];
+    let mut scans = 0;
+    let mut points = 0u64;
+    // (class, sequence, instance) -> points
+    let mut inst_points: HashMap<(u8, usize, u16), u64> = HashMap::new();
+    for (si, id) in sequences.iter().enumerate() {
+        let seq = ds.sequence(id)?;
+        if seq.label_files.is_none() {
+            continue;
+        }
+        progress.inc_length(seq.len() as u64);
+        let parts: Vec<(Vec<u64>, HashMap<(u8, u16), u64>, usize)> = (0..seq.len())
+            .into_par_iter()
+            .map(|i| {
+                let scan = seq.read_scan(i)?;
+                let mut counts = vec![0u64; n];
+                let mut inst = HashMap::new();
+                for &w in scan.labels.as_deref().unwrap_or(&[]) {
+                    let c = lut[semantic(w) as usize];
+                    counts[c as usize] += 1;
+                    if instance(w) != 0 && c != 0 {
+                        *inst.entry((c, instance(w))).or_insert(0) += 1;
+                    }
+                }
+                progress.inc(1);
+                Ok((counts, inst, scan.len()))
+            })
+            .collect::<Result<_, DatasetError>>()?;
+        for (counts, inst, len) in parts {
+            scans += 1;
+            points += len as u64;
+            for (a, b) in per_class.iter_mut().zip(counts) {
+                *a += b;
+            }
+            for ((c, i), p) in inst {
+                *inst_points.entry((c, si, i)).or_insert(0) += p;
+            }
+        }
+    }
+    let mut instances = vec![0usize; n];
+    let mut largest_instance = vec![0u64; n];
+    for ((c, _, _), p) in inst_points {
+        instances[c as usize] += 1;
+        largest_instance[c as usize] = largest_instance[c as usize].max(p);
+    }
+    Ok(ClassStats { label_space: Some(space), scans, points, per_class, instances, largest_instance })
+}

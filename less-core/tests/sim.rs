@@ -1,0 +1,112 @@
+//! Whole-pipeline checks of the synthetic benchmark on tiny configurations.
+
+use std::path::Path;
+
+use indicatif::ProgressBar;
+use less_core::dataset::Dataset;
+use less_core::sim::{self, Flavour, Profile, SequenceSpec, SimConfig};
+use less_core::stats::class_stats;
+
+fn tiny(flavour: Flavour) -> SimConfig {
+    let mut cfg = SimConfig::preset(flavour, Profile::Quick);
+    cfg.train = vec![SequenceSpec { id: "00".into(), scans: 3 }];
+    cfg.val = vec![SequenceSpec { id: "08".into(), scans: 2 }];
+    cfg
+}
+
+fn files(root: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut out = Vec::new();
+    let mut stack = vec![root.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                out.push((p.strip_prefix(root).unwrap().display().to_string(), std::fs::read(&p).unwrap()));
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+#[test]
+fn same_config_and_seed_give_the_same_bytes() {
+    let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let cfg = tiny(Flavour::Kitti);
+    sim::simulate(&cfg, a.path(), &ProgressBar::hidden()).unwrap();
+    sim::simulate(&cfg, b.path(), &ProgressBar::hidden()).unwrap();
+    let (fa, fb) = (files(a.path()), files(b.path()));
+    assert_eq!(fa.len(), 5 * 2 + 2 * 3 + 2, "5 scans x (bin + label), 3 text files per sequence, 2 root files");
+    for ((na, ba), (nb, bb)) in fa.iter().zip(&fb) {
+        assert_eq!(na, nb);
+        assert!(ba == bb, "{na} differs between two runs");
+    }
+    // A different seed gives a different world.
+    let c = tempfile::tempdir().unwrap();
+    let mut other = cfg.clone();
+    other.seed += 1;
+    sim::simulate(&other, c.path(), &ProgressBar::hidden()).unwrap();
+    let fc = files(c.path());
+    let bin = |f: &[(String, Vec<u8>)]| f.iter().find(|(n, _)| n.ends_with("00/velodyne/000000.bin")).unwrap().1.clone();
+    assert_ne!(bin(&fa), bin(&fc));
+}
+
+#[test]
+fn written_data_reads_back_through_the_dataset_reader() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = tiny(Flavour::Nuscenes);
+    sim::simulate(&cfg, dir.path(), &ProgressBar::hidden()).unwrap();
+    let ds = Dataset::open(dir.path()).unwrap();
+    assert_eq!(ds.info.label_space, less_core::LabelSpace::Nuscenes);
+    assert_eq!(ds.info.val, vec!["08".to_string()]);
+    assert_eq!(ds.info.label_hz, 2.0);
+    let seq = ds.sequence("00").unwrap();
+    assert_eq!(seq.len(), 3);
+    // Key frames at 2 Hz: half a second apart, and the ego moved between them.
+    assert!((seq.times[1] - seq.times[0] - 0.5).abs() < 1e-9);
+    assert!((seq.origin(2) - seq.origin(0)).norm() > 1.0);
+    // nuScenes-like scans hold about 26k to 34k points (HDL-32E).
+    let scan = seq.read_scan(0).unwrap();
+    assert!((15_000..40_000).contains(&scan.len()), "{} points", scan.len());
+}
+
+#[test]
+fn a_kitti64_scan_has_about_120k_points_in_the_sensor_frame() {
+    let cfg = SimConfig::preset(Flavour::Kitti, Profile::Default);
+    let sensor = cfg.sensor.sensor();
+    let mut world = sim::World::generate(3, &cfg.style, 2.0);
+    let statics = sim::scene::Scene::new(std::mem::take(&mut world.statics));
+    let pose = sim::sensor_pose(&world, &sensor, 0.0);
+    let scan = sim::cast_scan(&world, &statics, &sensor, cfg.flavour, &pose, 0.0, 1);
+    assert!((60_000..135_000).contains(&scan.len()), "{} points", scan.len());
+    // Points are in the sensor frame: the ground lies about 1.73 m below it, ranges within the sensor's.
+    let mut below: Vec<f32> = scan.points.iter().filter(|p| p[0].hypot(p[1]) < 8.0).map(|p| p[2]).collect();
+    below.sort_by(|a, b| a.total_cmp(b));
+    let median = below[below.len() / 2];
+    assert!((-1.9..-1.4).contains(&median), "median height near the car {median}");
+    assert!(scan.points.iter().all(|p| (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt() <= 121.0));
+    assert!(scan.points.iter().all(|p| (0.0..=1.0).contains(&p[3])));
+}
+
+#[test]
+fn every_class_occurs_in_the_quick_profile() {
+    let cache = tempfile::tempdir().unwrap();
+    for flavour in [Flavour::Kitti, Flavour::Nuscenes] {
+        let cfg = SimConfig::preset(flavour, Profile::Quick);
+        let root = sim::ensure_dataset(&cfg, cache.path(), &ProgressBar::hidden()).unwrap();
+        // A second call finds the finished dataset instead of generating it again.
+        assert_eq!(sim::ensure_dataset(&cfg, cache.path(), &ProgressBar::hidden()).unwrap(), root);
+        let ds = Dataset::open(&root).unwrap();
+        let seqs: Vec<String> = ds.info.train.iter().chain(&ds.info.val).cloned().collect();
+        let stats = class_stats(&ds, &seqs, &ProgressBar::hidden()).unwrap();
+        let space = ds.info.label_space;
+        for id in 1..=space.num_classes() as u8 {
+            assert!(stats.per_class[id as usize] > 0, "{flavour:?}: no {} points", space.class_name(id));
+        }
+        // Ground dominates and bicycles are rare, as in Table 1.
+        let road = stats.count(space, if flavour == Flavour::Kitti { "road" } else { "drivable-surface" }).unwrap();
+        assert!(road > 20 * stats.count(space, "bicycle").unwrap());
+    }
+}

@@ -1,0 +1,15 @@
+//! Results into files: typed result tables and reports (markdown, CSV, JSON) and charts (PNG, SVG).
+//!
+//! Plain data in, files out: nothing here knows about point clouds or models, so every other crate
+//! can hand over numbers without pulling in its own formatting code.
+
+mod chart;
+mod error;
+mod font;
+mod fsutil;
+mod table;
+
+pub use chart::{bar_chart, bev_image, legend_image, BarChart, BAR_CHART_SIZE};
+pub use error::ReportError;
+pub use font::{register_fonts, FONT_FAMILY};
+pub use table::{Claim, Column, Figure, Report, Table, Values};

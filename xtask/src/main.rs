@@ -1,0 +1,292 @@
+//! The less runner: `cargo xtask <command>`. IO and errors with context live here; the pipeline is in
+//! less-core, the files in less-report.
+
+mod table1;
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use clap::{Parser, Subcommand, ValueEnum};
+use indicatif::{ProgressBar, ProgressStyle};
+use less_core::dataset::Dataset;
+use less_core::sim::{self, Flavour, Profile, SimConfig};
+
+#[derive(Parser)]
+#[command(name = "cargo xtask", about = "less: reproduce the LESS paper (ECCV 2022) on synthetic or real LiDAR data")]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+enum ProfileArg {
+    Quick,
+    Default,
+    Full,
+}
+
+impl From<ProfileArg> for Profile {
+    fn from(p: ProfileArg) -> Profile {
+        match p {
+            ProfileArg::Quick => Profile::Quick,
+            ProfileArg::Default => Profile::Default,
+            ProfileArg::Full => Profile::Full,
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+enum FlavourArg {
+    Kitti,
+    Nuscenes,
+}
+
+impl From<FlavourArg> for Flavour {
+    fn from(f: FlavourArg) -> Flavour {
+        match f {
+            FlavourArg::Kitti => Flavour::Kitti,
+            FlavourArg::Nuscenes => Flavour::Nuscenes,
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+enum SensorArg {
+    Kitti64,
+    Nusc32,
+    Lite32,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Run paper targets (table1, fig2, table2..table7, tableS1..tableS4, noise, all) and write their reports.
+    Reproduce {
+        #[arg(required = true)]
+        targets: Vec<String>,
+        #[arg(long, value_enum, default_value = "default")]
+        profile: ProfileArg,
+        /// Repetitions with different seeds (targets that train use them).
+        #[arg(long, default_value_t = 1)]
+        seeds: u32,
+        /// Where tables, figures and run folders go.
+        #[arg(long, default_value = "reports")]
+        out: PathBuf,
+        /// Use a real SemanticKITTI root (the folder holding `sequences/`) instead of the SemanticKITTI-like data.
+        #[arg(long)]
+        kitti_root: Option<PathBuf>,
+        /// Use a nuScenes dataset converted to the SemanticKITTI layout instead of the nuScenes-like data.
+        #[arg(long)]
+        nuscenes_root: Option<PathBuf>,
+        /// Where generated datasets are cached (default: .cache/datasets in the workspace).
+        #[arg(long)]
+        cache: Option<PathBuf>,
+    },
+    /// Write a synthetic dataset in the SemanticKITTI layout to a folder of your choosing.
+    Simulate {
+        #[arg(long, value_enum, default_value = "default")]
+        profile: ProfileArg,
+        #[arg(long, value_enum, default_value = "kitti")]
+        flavour: FlavourArg,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long)]
+        seed: Option<u64>,
+    },
+    /// Draw a bird's-eye view of one scan in the dataset's palette (PNG).
+    Render {
+        /// A SemanticKITTI-layout root; default: the quick SemanticKITTI-like dataset.
+        #[arg(long)]
+        dataset: Option<PathBuf>,
+        #[arg(long, default_value = "08")]
+        sequence: String,
+        #[arg(long, default_value_t = 0)]
+        scan: usize,
+        /// Metres from the sensor to the image edge.
+        #[arg(long, default_value_t = 50.0)]
+        extent: f32,
+        #[arg(long, default_value_t = 1200)]
+        size: u32,
+        #[arg(long, default_value = "reports/figures/bev.png")]
+        out: PathBuf,
+        #[arg(long)]
+        cache: Option<PathBuf>,
+    },
+    /// Benchmarks: `sim` (rays and points per second of the ray caster).
+    Bench {
+        what: String,
+        #[arg(long, value_enum, default_value = "kitti64")]
+        sensor: SensorArg,
+        #[arg(long, default_value_t = 20)]
+        scans: usize,
+    },
+}
+
+/// The workspace root (xtask lives one level below it).
+pub fn workspace_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("xtask has a parent").to_path_buf()
+}
+
+pub fn default_cache() -> PathBuf {
+    workspace_root().join(".cache").join("datasets")
+}
+
+pub fn progress(len: u64, what: &str) -> ProgressBar {
+    let pb = ProgressBar::new(len);
+    pb.set_style(
+        ProgressStyle::with_template("{spinner} {prefix} [{bar:30}] {pos}/{len} {msg} ({elapsed}, eta {eta})")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    pb.set_prefix(what.to_string());
+    pb
+}
+
+/// The synthetic dataset for a flavour and profile, generated into the cache on first use.
+pub fn synthetic(flavour: Flavour, profile: Profile, cache: &Path) -> Result<PathBuf> {
+    let cfg = SimConfig::preset(flavour, profile);
+    let pb = progress(0, &format!("simulating {flavour:?} ({profile:?})"));
+    sim::ensure_dataset(&cfg, cache, &pb).with_context(|| format!("generating the {flavour:?} dataset into {}", cache.display()))
+}
+
+const TARGETS: [(&str, &str); 14] = [
+    ("table1", "issue 2"),
+    ("fig2", "issue 4"),
+    ("table2", "issue 6"),
+    ("table3", "issue 6"),
+    ("table4", "issue 4"),
+    ("table5", "issue 3"),
+    ("table6", "issue 5"),
+    ("table7", "issue 5"),
+    ("tableS1", "issue 6"),
+    ("tableS2", "issue 3"),
+    ("tableS3", "issue 3"),
+    ("tableS4", "issue 5"),
+    ("noise", "issue 5"),
+    ("all", ""),
+];
+
+fn main() -> Result<()> {
+    let cli = Cli::parse();
+    match cli.cmd {
+        Cmd::Reproduce { targets, profile, seeds, out, kitti_root, nuscenes_root, cache } => {
+            let cache = cache.unwrap_or_else(default_cache);
+            let mut list = Vec::new();
+            for t in &targets {
+                if !TARGETS.iter().any(|(n, _)| n == t) {
+                    let names: Vec<&str> = TARGETS.iter().map(|(n, _)| *n).collect();
+                    bail!("unknown target `{t}`; targets are: {}", names.join(", "));
+                }
+                if t == "all" {
+                    list.extend(TARGETS.iter().filter(|(n, _)| *n != "all").map(|(n, _)| n.to_string()));
+                } else {
+                    list.push(t.clone());
+                }
+            }
+            let ctx = Ctx { profile: profile.into(), seeds, out, cache, kitti_root, nuscenes_root };
+            std::fs::create_dir_all(&ctx.out).with_context(|| format!("creating {}", ctx.out.display()))?;
+            for t in list {
+                let start = Instant::now();
+                match t.as_str() {
+                    "table1" => table1::run(&ctx)?,
+                    other => {
+                        let issue = TARGETS.iter().find(|(n, _)| *n == other).map_or("", |(_, i)| *i);
+                        eprintln!("{other}: not yet implemented (arrives with {issue})");
+                        continue;
+                    }
+                }
+                eprintln!("{t}: done in {:.1} s, written to {}", start.elapsed().as_secs_f64(), ctx.out.display());
+            }
+        }
+        Cmd::Simulate { profile, flavour, out, seed } => {
+            let mut cfg = SimConfig::preset(flavour.into(), profile.into());
+            if let Some(s) = seed {
+                cfg.seed = s;
+            }
+            if out.join("sequences").exists() {
+                bail!("{} already holds a dataset (sequences/); choose an empty folder", out.display());
+            }
+            let pb = progress(0, "simulating");
+            let start = Instant::now();
+            sim::simulate(&cfg, &out, &pb).with_context(|| format!("writing the dataset to {}", out.display()))?;
+            pb.finish_and_clear();
+            eprintln!("wrote {} in {:.1} s", out.display(), start.elapsed().as_secs_f64());
+        }
+        Cmd::Render { dataset, sequence, scan, extent, size, out, cache } => {
+            let root = match dataset {
+                Some(d) => d,
+                None => synthetic(Flavour::Kitti, Profile::Quick, &cache.unwrap_or_else(default_cache))?,
+            };
+            render(&root, &sequence, scan, extent, size, &out)?;
+        }
+        Cmd::Bench { what, sensor, scans } => match what.as_str() {
+            "sim" => bench_sim(sensor, scans)?,
+            other => bail!("unknown benchmark `{other}`; available: sim"),
+        },
+    }
+    Ok(())
+}
+
+/// Everything a reproduce target needs to know.
+pub struct Ctx {
+    pub profile: Profile,
+    #[allow(dead_code)] // used by the training targets of later issues
+    pub seeds: u32,
+    pub out: PathBuf,
+    pub cache: PathBuf,
+    pub kitti_root: Option<PathBuf>,
+    pub nuscenes_root: Option<PathBuf>,
+}
+
+fn render(root: &Path, sequence: &str, index: usize, extent: f32, size: u32, out: &Path) -> Result<()> {
+    let ds = Dataset::open(root)?;
+    let seq = ds.sequence(sequence)?;
+    let scan = seq.read_scan(index)?;
+    let space = ds.info.label_space;
+    let lut = space.lut();
+    let xy: Vec<[f32; 2]> = scan.points.iter().map(|p| [p[0], p[1]]).collect();
+    let colors: Vec<[u8; 3]> = match &scan.labels {
+        Some(l) => l.iter().map(|&w| space.rgb(lut[(w & 0xFFFF) as usize])).collect(),
+        // Unlabelled scans are shaded by remission.
+        None => scan.points.iter().map(|p| [(p[3] * 255.0) as u8; 3]).collect(),
+    };
+    if let Some(dir) = out.parent() {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    let title = format!("sequence {sequence}, scan {index}: {} points", scan.len());
+    less_report::bev_image(&xy, &colors, extent, size, &title, out)?;
+    eprintln!("wrote {}", out.display());
+    Ok(())
+}
+
+fn bench_sim(sensor: SensorArg, scans: usize) -> Result<()> {
+    let profile = match sensor {
+        SensorArg::Kitti64 => sim::SensorProfile::Kitti64,
+        SensorArg::Nusc32 => sim::SensorProfile::Nusc32,
+        SensorArg::Lite32 => sim::SensorProfile::Lite32,
+    };
+    let mut cfg = SimConfig::preset(Flavour::Kitti, Profile::Default);
+    cfg.sensor = profile;
+    let s = profile.sensor();
+    let t0 = Instant::now();
+    let mut world = sim::World::generate(1, &cfg.style, scans as f64 + 2.0);
+    let statics = sim::scene::Scene::new(std::mem::take(&mut world.statics));
+    let build = t0.elapsed().as_secs_f64();
+    let pb = progress(scans as u64, "ray casting");
+    let t1 = Instant::now();
+    let mut points = 0usize;
+    for k in 0..scans {
+        // One scan per second of the drive, so the scene changes from scan to scan.
+        let t = k as f64;
+        let pose = sim::sensor_pose(&world, &s, t);
+        points += sim::cast_scan(&world, &statics, &s, cfg.flavour, &pose, t, k as u64).len();
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    let el = t1.elapsed().as_secs_f64();
+    let rays = (scans * s.rays_per_turn()) as f64;
+    println!("sensor {:?}: {} beams x {} columns, {} threads", profile, s.elevations.len(), s.columns, rayon::current_num_threads());
+    println!("world: {} static primitives, {} agents, built in {:.2} s", statics.len(), world.agents.len(), build);
+    println!("{scans} scans in {el:.2} s: {:.2} M rays/s, {:.2} M points/s, {:.0} points per scan", rays / el / 1e6, points as f64 / el / 1e6, points as f64 / scans as f64);
+    Ok(())
+}
