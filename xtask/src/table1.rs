@@ -1,7 +1,7 @@
 //! Table 1: points per class normalised by bicycle, measured on our data beside the paper's figures.
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
 use less_core::experiment::{Check, DataSource, Experiment};
@@ -272,5 +272,3 @@ pub fn commit() -> String {
         .unwrap_or_else(|| "unknown".into())
 }
 
-#[allow(dead_code)]
-fn _unused(_: &Path) {}
