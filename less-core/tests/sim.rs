@@ -76,7 +76,7 @@ fn written_data_reads_back_through_the_dataset_reader() {
 fn a_kitti64_scan_has_about_120k_points_in_the_sensor_frame() {
     let cfg = SimConfig::preset(Flavour::Kitti, Profile::Default);
     let sensor = cfg.sensor.sensor();
-    let mut world = sim::World::generate(3, &cfg.style, 2.0);
+    let mut world = sim::World::generate(3, &cfg.style, 2.0, true);
     let statics = sim::scene::Scene::new(std::mem::take(&mut world.statics));
     let pose = sim::sensor_pose(&world, &sensor, 0.0);
     let scan = sim::cast_scan(&world, &statics, &sensor, cfg.flavour, &pose, 0.0, 1);

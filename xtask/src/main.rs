@@ -112,6 +112,27 @@ enum Cmd {
         #[arg(long)]
         cache: Option<PathBuf>,
     },
+    /// Class mix of a city style over many independent drives, beside the real datasets' shares (for
+    /// calibrating the simulator against the data, never against a method's results).
+    Calibrate {
+        #[arg(long, value_enum, default_value = "kitti")]
+        flavour: FlavourArg,
+        #[arg(long, default_value_t = 12)]
+        worlds: usize,
+        /// Seconds of each drive.
+        #[arg(long, default_value_t = 60.0)]
+        drive: f64,
+        /// Seconds between sampled scans.
+        #[arg(long, default_value_t = 4.0)]
+        every: f64,
+        /// Also draw bird's-eye views of a few sampled scans into this folder.
+        #[arg(long)]
+        render: Option<PathBuf>,
+        /// Override the style's block weights (urban, residential, green, parking lot, plaza), e.g. `0,0,1,0,0`
+        /// to measure one block kind alone.
+        #[arg(long, value_delimiter = ',')]
+        blocks: Option<Vec<f64>>,
+    },
     /// Benchmarks: `sim` (rays and points per second of the ray caster).
     Bench {
         what: String,
@@ -219,6 +240,7 @@ fn main() -> Result<()> {
             };
             render(&root, &sequence, scan, extent, size, &out)?;
         }
+        Cmd::Calibrate { flavour, worlds, drive, every, render, blocks } => calibrate(flavour.into(), worlds, drive, every, render, blocks)?,
         Cmd::Bench { what, sensor, scans } => match what.as_str() {
             "sim" => bench_sim(sensor, scans)?,
             other => bail!("unknown benchmark `{other}`; available: sim"),
@@ -269,7 +291,7 @@ fn bench_sim(sensor: SensorArg, scans: usize) -> Result<()> {
     cfg.sensor = profile;
     let s = profile.sensor();
     let t0 = Instant::now();
-    let mut world = sim::World::generate(1, &cfg.style, scans as f64 + 2.0);
+    let mut world = sim::World::generate(1, &cfg.style, scans as f64 + 2.0, false);
     let statics = sim::scene::Scene::new(std::mem::take(&mut world.statics));
     let build = t0.elapsed().as_secs_f64();
     let pb = progress(scans as u64, "ray casting");
@@ -288,5 +310,59 @@ fn bench_sim(sensor: SensorArg, scans: usize) -> Result<()> {
     println!("sensor {:?}: {} beams x {} columns, {} threads", profile, s.elevations.len(), s.columns, rayon::current_num_threads());
     println!("world: {} static primitives, {} agents, built in {:.2} s", statics.len(), world.agents.len(), build);
     println!("{scans} scans in {el:.2} s: {:.2} M rays/s, {:.2} M points/s, {:.0} points per scan", rays / el / 1e6, points as f64 / el / 1e6, points as f64 / scans as f64);
+    Ok(())
+}
+
+fn calibrate(flavour: Flavour, worlds: usize, drive: f64, every: f64, render: Option<PathBuf>, blocks: Option<Vec<f64>>) -> Result<()> {
+    let mut cfg = SimConfig::preset(flavour, Profile::Default);
+    if let Some(b) = blocks {
+        if b.len() != 5 || b.iter().any(|w| !w.is_finite() || *w < 0.0) || b.iter().sum::<f64>() <= 0.0 {
+            bail!("--blocks needs five non-negative weights with a positive sum, got {b:?}");
+        }
+        cfg.style.block_weights.copy_from_slice(&b);
+    }
+    let space = cfg.label_space();
+    if let Some(dir) = &render {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        let lut = space.lut();
+        for w in 0..worlds.min(4) {
+            let d = sim::calibrate::drive(&cfg, w, drive);
+            for t in [0.0, drive / 2.0] {
+                let scan = sim::calibrate::sample_scan(&cfg, &d, t);
+                let xy: Vec<[f32; 2]> = scan.points.iter().map(|p| [p[0], p[1]]).collect();
+                let colors: Vec<[u8; 3]> = scan.labels.as_deref().unwrap_or(&[]).iter().map(|&w| space.rgb(lut[(w & 0xFFFF) as usize])).collect();
+                let out = dir.join(format!("drive{w}-t{t:.0}.png"));
+                less_report::bev_image(&xy, &colors, 50.0, 900, &format!("drive {w}, t = {t} s: {} points", scan.len()), &out)?;
+            }
+        }
+        eprintln!("wrote bird's-eye views to {}", dir.display());
+    }
+    let path = workspace_root().join("experiments/table1.toml");
+    let exp = less_core::experiment::Experiment::load(&path)?;
+    let (paper, official): (&str, Option<std::collections::BTreeMap<String, f64>>) = match flavour {
+        Flavour::Kitti => ("semantickitti", Some(exp.paper_list(&path, "semantickitti_point_share")?)),
+        Flavour::Nuscenes => ("nuscenes", None),
+    };
+    let pb = progress(0, "sampling drives");
+    let t0 = Instant::now();
+    let stats = sim::calibrate::class_mix(&cfg, worlds, drive, every, &pb);
+    pb.finish_and_clear();
+    let total = stats.points as f64;
+    println!("{worlds} drives of {drive} s, a scan every {every} s: {} scans, {:.0} points/scan, {:.1} s", stats.scans, total / stats.scans as f64, t0.elapsed().as_secs_f64());
+    println!("{:<22} {:>9} {:>9} {:>8} {:>9}", "class", "ours %", "real %", "inst", "largest%");
+    for (id, name) in std::iter::once("unlabeled").chain(space.class_names().iter().copied()).enumerate() {
+        let c = stats.per_class[id];
+        let real = official.as_ref().and_then(|o| o.get(name)).map_or("-".to_string(), |v| format!("{:.3}", 100.0 * v));
+        let largest = if stats.instances[id] > 0 { format!("{:.0}", 100.0 * stats.largest_instance[id] as f64 / c.max(1) as f64) } else { "-".into() };
+        println!("{:<22} {:>9.3} {:>9} {:>8} {:>9}", name, 100.0 * c as f64 / total, real, stats.instances[id], largest);
+    }
+    let names: Vec<String> = exp.paper_list(&path, &format!("classes_{paper}"))?;
+    let refs: Vec<f64> = exp.paper_list(&path, paper)?;
+    let bike = stats.count(space, names.last().map_or("bicycle", |s| s.as_str())).unwrap_or(0).max(1) as f64;
+    println!("\nTable 1 ratios (points / bicycle points): ours vs {paper}");
+    for (name, r) in names.iter().zip(refs) {
+        let ours = stats.count(space, name).unwrap_or(0) as f64 / bike;
+        println!("{name:<22} {ours:>9.1} {r:>9.0}");
+    }
     Ok(())
 }

@@ -229,9 +229,10 @@ pub fn rider<R: Rng>(rng: &mut R, sf: &mut Surfaces, sem: Sem, inst: u32, motor:
 
 /// A tree: trunk (its own class) under a porous crown of 3 to 8 m.
 pub fn tree<R: Rng>(rng: &mut R, sf: &mut Surfaces, big: bool) -> Vec<Part> {
-    let trunk_r = rng.random_range(0.1..0.3f32) * if big { 1.0 } else { 0.6 };
-    let crown_r = if big { rng.random_range(2.0..4.0f32) } else { rng.random_range(1.3..2.2f32) };
-    let trunk_h = rng.random_range(1.5..3.0f32) + if big { 0.8 } else { 0.0 };
+    // sensors-and-scenes.md: trunk 0.2 to 0.6 m across under a crown of 3 to 8 m.
+    let trunk_r = rng.random_range(0.1..0.25f32) * if big { 1.0 } else { 0.6 };
+    let crown_r = if big { rng.random_range(2.5..4.0f32) } else { rng.random_range(1.5..2.5f32) };
+    let trunk_h = rng.random_range(1.0..2.2f32) + if big { 0.6 } else { 0.0 };
     let bark = sf.add(Sem::Trunk, 0, rng.random_range(0.15..0.35), 0.0);
     let leaves = sf.add(Sem::Vegetation, 0, rng.random_range(0.3..0.55), rng.random_range(1.2..3.0));
     let cz = trunk_h + crown_r * 0.8;

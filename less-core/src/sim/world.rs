@@ -44,52 +44,61 @@ pub struct Style {
     pub construction_per_100m: f64,
     /// Amplitude (m) of the rolling terrain.
     pub hill_amplitude_m: f64,
+    /// Riders (bicyclist, motorcyclist) every drive meets at least, whatever the rates: SemanticKITTI has
+    /// separate rider classes, so without this its rarest classes are missing from short sequences.
+    pub min_riders_per_drive: usize,
 }
 
 impl Style {
     /// A German mid-size town as in KITTI: residential streets, much vegetation, fences, some city blocks.
     pub fn karlsruhe() -> Style {
+        // Calibrated with `cargo xtask calibrate` against the official SemanticKITTI point shares
+        // (semantickitti-facts.toml): vegetation 27%, road 20%, sidewalk 14%, building 13%, terrain 8%,
+        // fence 7%, car 4%; bicycle 0.017%, person 0.034%, traffic-sign 0.06%.
         Style {
-            block_weights: [0.3, 0.4, 0.2, 0.05, 0.05],
-            wide_street_share: 0.2,
-            parking_strip_share: 0.3,
-            parked_occupancy: 0.35,
-            street_tree_share: 0.4,
-            parked_bicycles_per_100m: 0.12,
-            parked_motorcycles_per_100m: 0.2,
-            standing_people_per_100m: 0.5,
-            clutter_per_100m: 2.0,
-            oncoming_vehicles_per_100m: 1.0,
-            walkers_per_100m: 0.4,
-            cyclists_per_100m: 0.15,
-            motorcyclists_per_100m: 0.05,
-            truck_share: 0.02,
-            other_vehicle_share: 0.015,
+            block_weights: [0.15, 0.4, 0.37, 0.05, 0.03],
+            wide_street_share: 0.15,
+            parking_strip_share: 0.35,
+            parked_occupancy: 0.45,
+            street_tree_share: 0.7,
+            parked_bicycles_per_100m: 0.02,
+            parked_motorcycles_per_100m: 0.08,
+            standing_people_per_100m: 0.07,
+            clutter_per_100m: 4.0,
+            oncoming_vehicles_per_100m: 1.2,
+            walkers_per_100m: 0.1,
+            cyclists_per_100m: 0.04,
+            motorcyclists_per_100m: 0.03,
+            truck_share: 0.03,
+            other_vehicle_share: 0.02,
             construction_per_100m: 0.0,
             hill_amplitude_m: 3.0,
+            min_riders_per_drive: 1,
         }
     }
 
     /// Boston / Singapore as in nuScenes: denser city, more buildings and people, construction zones.
     pub fn boston() -> Style {
         Style {
-            block_weights: [0.5, 0.15, 0.15, 0.1, 0.1],
+            block_weights: [0.45, 0.15, 0.22, 0.08, 0.1],
             wide_street_share: 0.4,
             parking_strip_share: 0.6,
             parked_occupancy: 0.7,
-            street_tree_share: 0.4,
-            parked_bicycles_per_100m: 0.3,
-            parked_motorcycles_per_100m: 0.2,
-            standing_people_per_100m: 2.0,
+            street_tree_share: 0.6,
+            parked_bicycles_per_100m: 0.15,
+            parked_motorcycles_per_100m: 0.5,
+            standing_people_per_100m: 3.0,
             clutter_per_100m: 2.0,
             oncoming_vehicles_per_100m: 1.5,
-            walkers_per_100m: 2.0,
+            walkers_per_100m: 3.0,
             cyclists_per_100m: 0.1,
             motorcyclists_per_100m: 0.05,
             truck_share: 0.08,
             other_vehicle_share: 0.06,
             construction_per_100m: 0.15,
             hill_amplitude_m: 2.0,
+            // nuScenes counts riders with their bicycle or motorcycle: no separate class to keep alive.
+            min_riders_per_drive: 0,
         }
     }
 }
@@ -175,7 +184,7 @@ impl StreetGrid {
             let wide = rng.random_bool(style.wide_street_share);
             let hw = if wide { rng.random_range(6.5..7.5) } else { rng.random_range(2.8..3.5) };
             let median = if wide && rng.random_bool(0.6) { rng.random_range(0.6..1.5) } else { 0.0 };
-            let median_sem = if rng.random_bool(0.5) { Sem::OtherGround } else { Sem::Terrain };
+            let median_sem = if rng.random_bool(0.3) { Sem::OtherGround } else { Sem::Terrain };
             let park = if rng.random_bool(style.parking_strip_share) { 2.2 } else { 0.0 };
             let sidewalk = rng.random_range(2.0..4.5);
             Profile { hw: hw + median, median, median_sem, park, edge: hw + median + park + sidewalk }
@@ -348,6 +357,11 @@ impl Side {
     fn yaw(&self) -> f32 {
         self.along[1].atan2(self.along[0]) as f32
     }
+    /// Heading whose local +y points into the block (local x runs against `along`): buildings and shelters
+    /// are modelled with their street face at local y = 0 and their body towards +y.
+    fn yaw_into_block(&self) -> f32 {
+        self.yaw() + std::f32::consts::PI
+    }
     /// Heading that faces the street (local +x towards the road).
     fn yaw_to_street(&self) -> f32 {
         (-self.inward[1]).atan2(-self.inward[0]) as f32
@@ -356,14 +370,16 @@ impl Side {
 
 impl World {
     /// Generate the world of one sequence: a drive of `duration_s` seconds starting from a random node.
-    pub fn generate(seed: u64, style: &Style, duration_s: f64) -> World {
+    pub fn generate(seed: u64, style: &Style, duration_s: f64, showcase: bool) -> World {
         let mut grid = StreetGrid::new(seed, style);
         let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x0e90_0002);
         let mid = (GRID_LINES / 2) as i32;
         let cruise = rng.random_range(7.0..11.0);
         let start = [mid + rng.random_range(-2..=2), mid + rng.random_range(-2..=2)];
         let dir0 = rng.random_range(0..4usize);
-        grid.showcase_start(start, dir0);
+        if showcase {
+            grid.showcase_start(start, dir0);
+        }
         let nodes = route::random_walk(&mut rng, &grid, start, dir0, duration_s * cruise + 300.0);
         let route = route::build(&mut rng, &grid, nodes, cruise);
         let mut world = World {
@@ -380,7 +396,9 @@ impl World {
             world.build_cell(ci, cj);
         }
         world.spawn_traffic(&mut rng, duration_s);
-        world.showcase_things(&mut rng);
+        if showcase {
+            world.showcase_things(&mut rng);
+        }
         world
     }
 
@@ -570,22 +588,28 @@ impl World {
         let curb_d = p.hw + p.park;
         let wide_walk = p.edge - curb_d >= 2.2;
         // Lamps along the curb; some hold a parked bicycle.
-        let spacing = rng.random_range(25.0..40.0);
+        let spacing = rng.random_range(50.0..80.0);
         let mut a = a0 + rng.random_range(2.0..spacing);
         while a < a1 - 2.0 {
             let parts = ob::lamp(rng, &mut self.surfaces);
             self.place(&parts, side.at(a, curb_d + 0.4), self.grid.curb, side.yaw_to_street());
-            if rng.random_bool(0.04) {
+            if rng.random_bool(0.015) {
                 self.parked_two_wheeler(rng, side, a + 0.5, curb_d + 0.75, false);
             }
             a += spacing;
         }
         // Signs near the crossings and now and then along the street.
-        for a in [a0 + rng.random_range(1.0..4.0), a1 - rng.random_range(1.0..4.0)] {
-            if rng.random_bool(0.6) {
+        let mut sign_at = vec![a0 + rng.random_range(1.0..4.0), a1 - rng.random_range(1.0..4.0)];
+        let mut a = a0 + rng.random_range(10.0..40.0);
+        while a < a1 - 10.0 {
+            sign_at.push(a);
+            a += rng.random_range(20.0..50.0);
+        }
+        for a in sign_at {
+            if rng.random_bool(0.8) {
                 let parts = ob::sign(rng, &mut self.surfaces);
                 self.place(&parts, side.at(a, curb_d + 0.3), self.grid.curb, side.yaw_to_street());
-                if rng.random_bool(0.04) {
+                if rng.random_bool(0.015) {
                     self.parked_two_wheeler(rng, side, a + 0.45, curb_d + 0.6, false);
                 }
             }
@@ -622,7 +646,7 @@ impl World {
         }
         if wide_walk && rng.random_bool(0.08) {
             let parts = ob::shelter(rng, &mut self.surfaces);
-            self.place(&parts, side.at(rng.random_range(a0..a1), curb_d + 1.2), self.grid.curb, side.yaw());
+            self.place(&parts, side.at(rng.random_range(a0..a1), curb_d + 1.2), self.grid.curb, side.yaw_into_block());
         }
     }
 
@@ -651,7 +675,7 @@ impl World {
                     let h = rng.random_range(8.0..22.0);
                     let setback = if rng.random_bool(0.7) { 0.2 } else { rng.random_range(0.5..3.0) };
                     let parts = ob::building(rng, &mut self.surfaces, w as f32, d, h);
-                    self.place(&parts, side.at(a + w / 2.0, e + setback), c, fwd);
+                    self.place(&parts, side.at(a + w / 2.0, e + setback), c, side.yaw_into_block());
                     if rng.random_bool(0.2) {
                         let parts = ob::bush(rng, &mut self.surfaces);
                         self.place(&parts, side.at(a + rng.random_range(1.0..w), e + setback - 0.3), c, fwd);
@@ -673,35 +697,36 @@ impl World {
                     let drive = 3.0;
                     if fenced {
                         let l = lot - drive;
-                        let parts = if rng.random_bool(0.55) {
+                        let parts = if rng.random_bool(0.45) {
                             ob::fence(rng, &mut self.surfaces, l as f32)
                         } else {
                             ob::hedge(rng, &mut self.surfaces, l as f32)
                         };
                         self.place(&parts, side.at(a + l / 2.0, e + 0.3), c, fwd);
                         // Vegetation against the fence, bicycles leaning on it.
-                        if rng.random_bool(0.6) {
+                        if rng.random_bool(0.8) {
                             let hl = (l * rng.random_range(0.3..0.9)) as f32;
                             let parts = ob::hedge(rng, &mut self.surfaces, hl);
                             self.place(&parts, side.at(a + l / 2.0, e + 1.1), c, fwd);
                         }
-                        if rng.random_bool(0.05) {
+                        if rng.random_bool(0.015) {
                             let at = a + rng.random_range(1.0..l);
                             self.parked_two_wheeler(rng, side, at, e - 0.3, false);
                         }
                     }
                     let (w, d) = (rng.random_range(8.0..(lot - 3.0).max(8.5)), rng.random_range(8.0..12.0));
-                    let setback = rng.random_range(4.0..9.0);
+                    let setback = rng.random_range(5.0..11.0);
                     let h = rng.random_range(5.0..9.0);
                     let parts = ob::building(rng, &mut self.surfaces, w as f32, d, h);
-                    self.place(&parts, side.at(a + lot / 2.0, e + setback), c, fwd);
+                    self.place(&parts, side.at(a + lot / 2.0, e + setback), c, side.yaw_into_block());
                     // Bushes against the house, a tree in the yard, sometimes a car in the drive.
-                    for _ in 0..rng.random_range(1..6) {
+                    for _ in 0..rng.random_range(2..8) {
                         let parts = ob::bush(rng, &mut self.surfaces);
                         self.place(&parts, side.at(a + lot / 2.0 + rng.random_range(-w / 2.0..w / 2.0), e + setback - 0.5), c, fwd);
                     }
-                    for _ in 0..rng.random_range(1..3) {
-                        let big = rng.random_bool(0.5);
+                    // Front-yard trees stand between the fence and the house and hide much of it.
+                    for _ in 0..rng.random_range(2..6) {
+                        let big = rng.random_bool(0.6);
                         let parts = ob::tree(rng, &mut self.surfaces, big);
                         self.place(&parts, side.at(a + rng.random_range(1.0..lot), e + rng.random_range(1.5..setback)), c, 0.0);
                     }
@@ -715,20 +740,28 @@ impl World {
             }
             BlockKind::Green => {
                 // A forest edge: a continuous row of shrubs along the sidewalk, sometimes fenced.
-                if rng.random_bool(0.85) {
+                if rng.random_bool(0.9) {
                     let l = a1 - a0;
                     let parts = ob::hedge(rng, &mut self.surfaces, l as f32);
                     self.place(&parts, side.at(a0 + l / 2.0, e + 1.2), c, fwd);
                 }
-                if rng.random_bool(0.4) {
+                if rng.random_bool(0.45) {
                     let l = a1 - a0;
                     let parts = ob::fence(rng, &mut self.surfaces, l as f32);
                     self.place(&parts, side.at(a0 + l / 2.0, e + 0.4), c, fwd);
                 }
+                // A tree line right behind the shrubs, then the wood.
+                let mut a = a0 + rng.random_range(1.0..6.0);
+                while a < a1 - 1.0 {
+                    let big = rng.random_bool(0.6);
+                    let parts = ob::tree(rng, &mut self.surfaces, big);
+                    self.place(&parts, side.at(a, e + rng.random_range(2.5..5.0)), c, 0.0);
+                    a += rng.random_range(4.0..9.0);
+                }
                 let n = ((a1 - a0) * 30.0 / 40.0) as usize;
                 for _ in 0..n {
-                    let (a, d) = (rng.random_range(a0..a1), e + rng.random_range(1.0..30.0));
-                    let parts = if rng.random_bool(0.35) {
+                    let (a, d) = (rng.random_range(a0..a1), e + rng.random_range(5.0..30.0));
+                    let parts = if rng.random_bool(0.5) {
                         ob::tree(rng, &mut self.surfaces, true)
                     } else {
                         ob::bush(rng, &mut self.surfaces)
@@ -776,7 +809,7 @@ impl World {
                     self.place(&parts, side.at(rng.random_range(a0..a1), e + rng.random_range(1.0..15.0)), c, rng.random_range(0.0..6.28));
                 }
                 // A bicycle rack: a row of bicycles, each its own instance.
-                if rng.random_bool(0.5) {
+                if rng.random_bool(0.25) {
                     let a = rng.random_range(a0..(a1 - 8.0).max(a0 + 0.1));
                     for k in 0..rng.random_range(2..7) {
                         let inst = self.instance();
@@ -786,7 +819,7 @@ impl World {
                 }
                 if rng.random_bool(0.3) {
                     let parts = ob::shelter(rng, &mut self.surfaces);
-                    self.place(&parts, side.at(rng.random_range(a0..a1), e + 5.0), c, fwd);
+                    self.place(&parts, side.at(rng.random_range(a0..a1), e + 5.0), c, side.yaw_into_block());
                 }
             }
         }
@@ -800,11 +833,14 @@ impl World {
         // The drive actually used by the sequence (plus a margin for agents met just after it).
         let s_end = self.route.s[self.route.t.partition_point(|&t| t < t_end).min(self.route.s.len() - 1)].min(route_len);
         let n = |rate: f64, rng: &mut ChaCha8Rng| poisson(rng, rate * (s_end + 40.0) / 100.0);
+        // A floor on riders, so that the rarest classes occur in every sequence (and so in every validation
+        // split) instead of only in long drives.
+        let riders = style.min_riders_per_drive;
         let kinds = [
             (n(style.oncoming_vehicles_per_100m, rng), 0u8),
             (n(style.walkers_per_100m, rng), 1),
-            (n(style.cyclists_per_100m, rng), 2),
-            (n(style.motorcyclists_per_100m, rng), 3),
+            (n(style.cyclists_per_100m, rng).max(riders), 2),
+            (n(style.motorcyclists_per_100m, rng).max(riders), 3),
         ];
         for (count, kind) in kinds {
             for _ in 0..count {
