@@ -110,3 +110,55 @@ fn every_class_occurs_in_the_quick_profile() {
         assert!(road > 20 * stats.count(space, "bicycle").unwrap());
     }
 }
+
+/// Fusing scans with the ego poses keeps static things in place and smears moving ones. Two scans two seconds
+/// apart, in the world frame: most points of a parked vehicle seen in both lie within 0.5 m of a point of the
+/// same vehicle in the other scan (its surface stayed where it was); almost none of a moving vehicle's do (it
+/// drove 7 m or more).
+#[test]
+fn fusion_blurs_movers_and_keeps_statics_fixed() {
+    use std::collections::BTreeMap;
+    use less_core::classes::{instance, semantic};
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = SimConfig::preset(Flavour::Kitti, Profile::Quick);
+    cfg.train = vec![SequenceSpec { id: "00".into(), scans: 21 }];
+    cfg.val = vec![];
+    sim::simulate(&cfg, dir.path(), &ProgressBar::hidden()).unwrap();
+    let ds = Dataset::open(dir.path()).unwrap();
+    let seq = ds.sequence("00").unwrap();
+    // (raw id, instance) -> world points in scan 0 and in scan 20
+    let mut pts: BTreeMap<(u16, u16), [Vec<[f64; 3]>; 2]> = BTreeMap::new();
+    for (slot, i) in [0usize, 20].into_iter().enumerate() {
+        let scan = seq.read_scan(i).unwrap();
+        for (p, &w) in scan.points.iter().zip(scan.labels.as_ref().unwrap()) {
+            if instance(w) == 0 {
+                continue;
+            }
+            let q = seq.poses[i] * nalgebra::Vector4::new(p[0] as f64, p[1] as f64, p[2] as f64, 1.0);
+            pts.entry((semantic(w), instance(w))).or_default()[slot].push([q[0], q[1], q[2]]);
+        }
+    }
+    let matched = |a: &[[f64; 3]], b: &[[f64; 3]]| {
+        let near = |p: &[f64; 3]| b.iter().any(|q| (0..3).map(|k| (p[k] - q[k]).powi(2)).sum::<f64>() < 0.25);
+        a.iter().filter(|p| near(p)).count() as f64 / a.len() as f64
+    };
+    let (mut statics, mut movers) = (0, 0);
+    for ((raw, inst), [a, b]) in &pts {
+        if a.len() < 20 || b.len() < 20 {
+            continue; // not seen well in both scans
+        }
+        let m = matched(a, b).max(matched(b, a));
+        match raw {
+            10 | 18 | 20 => {
+                statics += 1;
+                assert!(m > 0.5, "parked vehicle {raw}/{inst}: only {:.0}% of its points stay put", 100.0 * m);
+            }
+            252 | 253 | 255 | 257 | 258 | 259 => {
+                movers += 1;
+                assert!(m < 0.1, "moving agent {raw}/{inst}: {:.0}% of its points stay put", 100.0 * m);
+            }
+            _ => {}
+        }
+    }
+    assert!(statics >= 1 && movers >= 1, "the showcase street has parked and moving vehicles ({statics}, {movers})");
+}
