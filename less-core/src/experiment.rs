@@ -37,6 +37,10 @@ pub struct DatasetRef {
     pub paper: String,
     /// `{ source = "synthetic", flavour = "kitti" }` or `{ source = "disk", root = "/data/kitti" }`.
     pub data: DataSource,
+    /// How this dataset is pre-segmented and annotated, for targets that annotate; omitted keys take the
+    /// paper's SemanticKITTI values.
+    #[serde(default)]
+    pub campaign: Option<crate::campaign::CampaignConfig>,
 }
 
 /// A claim of the paper, checked against our numbers by a typed rule.
@@ -57,6 +61,8 @@ pub enum Check {
     /// The class has at least `min_instances` instances on every dataset and no instance holds more than
     /// `max_share` of the class's points.
     ManySmallInstances { class: String, min_instances: usize, max_share: f64 },
+    /// A named statistic of the target's table lies in [min, max] on every dataset.
+    StatRange { stat: String, min: f64, max: f64 },
 }
 
 /// One experiment file.

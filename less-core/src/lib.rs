@@ -1,9 +1,15 @@
 //! less: the LESS pipeline (Liu et al., "LESS: Label-Efficient Semantic Segmentation for LiDAR Point Clouds",
 //! ECCV 2022) as plain-data stages. See ARCHITECTURE.md for the map.
 
+pub mod annotate;
+pub mod campaign;
 pub mod classes;
 pub mod dataset;
 pub mod experiment;
+pub mod fuse;
+pub mod geometric;
+pub mod labels;
+pub mod presegment;
 pub mod runs;
 pub mod scan;
 pub mod sim;

@@ -29,6 +29,9 @@ impl ClassStats {
     }
 }
 
+/// Per scan: points per class, points per (class, instance), points.
+type ScanCounts = (Vec<u64>, HashMap<(u8, u16), u64>, usize);
+
 /// Count classes and instances over every labelled scan of `sequences`, in parallel over scans.
 pub fn class_stats(
     ds: &Dataset,
@@ -49,7 +52,7 @@ pub fn class_stats(
             continue;
         }
         progress.inc_length(seq.len() as u64);
-        let parts: Vec<(Vec<u64>, HashMap<(u8, u16), u64>, usize)> = (0..seq.len())
+        let parts: Vec<ScanCounts> = (0..seq.len())
             .into_par_iter()
             .map(|i| {
                 let scan = seq.read_scan(i)?;

@@ -1,6 +1,9 @@
 //! The less runner: `cargo xtask <command>`. IO and errors with context live here; the pipeline is in
 //! less-core, the files in less-report.
 
+mod annotation;
+mod data;
+mod preseg;
 mod table1;
 
 use std::path::{Path, PathBuf};
@@ -58,6 +61,13 @@ enum SensorArg {
     Lite32,
 }
 
+#[derive(Clone, Copy, Debug, ValueEnum)]
+enum ColorArg {
+    Semantic,
+    Component,
+    LabelType,
+}
+
 #[derive(Subcommand)]
 enum Cmd {
     /// Run paper targets (table1, fig2, table2..table7, tableS1..tableS4, noise, all) and write their reports.
@@ -111,6 +121,26 @@ enum Cmd {
         out: PathBuf,
         #[arg(long)]
         cache: Option<PathBuf>,
+        /// `semantic` (one scan, the dataset's palette), `component` or `label-type` (the fused sub-sequence
+        /// holding the scan, pre-segmented; label types as in the paper's Fig. S1).
+        #[arg(long, value_enum, default_value = "semantic")]
+        color: ColorArg,
+        /// Scans fused for `component` and `label-type` (default: the paper's, 5 or 40).
+        #[arg(long)]
+        fused: Option<usize>,
+    },
+    /// Pre-segment one sequence of any SemanticKITTI-layout folder and write its components as instance ids in
+    /// `.label` files (OUT/sequences/NN/labels), plus a JSON summary.
+    Presegment {
+        #[arg(long)]
+        dataset: PathBuf,
+        #[arg(long)]
+        sequence: String,
+        #[arg(long)]
+        out: PathBuf,
+        /// Scans per fused sub-sequence (default: 5 for SemanticKITTI, 40 for nuScenes).
+        #[arg(long)]
+        fused: Option<usize>,
     },
     /// Class mix of a city style over many independent drives, beside the real datasets' shares (for
     /// calibrating the simulator against the data, never against a method's results).
@@ -133,13 +163,22 @@ enum Cmd {
         #[arg(long, value_delimiter = ',')]
         blocks: Option<Vec<f64>>,
     },
-    /// Benchmarks: `sim` (rays and points per second of the ray caster).
+    /// Benchmarks: `sim` (rays and points per second of the ray caster), `preseg` (pre-segmentation of one
+    /// fused sub-sequence of the default SemanticKITTI-like data, stage by stage).
     Bench {
         what: String,
         #[arg(long, value_enum, default_value = "kitti64")]
         sensor: SensorArg,
-        #[arg(long, default_value_t = 20)]
-        scans: usize,
+        /// `sim`: scans to cast; `preseg`: scans to fuse.
+        #[arg(long)]
+        scans: Option<usize>,
+        /// `preseg`: a SemanticKITTI-layout folder instead of the default synthetic data.
+        #[arg(long)]
+        dataset: Option<PathBuf>,
+        #[arg(long, default_value = "00")]
+        sequence: String,
+        #[arg(long, default_value_t = 3)]
+        repeats: usize,
     },
 }
 
@@ -210,6 +249,8 @@ fn main() -> Result<()> {
                 let start = Instant::now();
                 match t.as_str() {
                     "table1" => table1::run(&ctx)?,
+                    "table5" => annotation::table5(&ctx)?,
+                    "tableS2" | "tableS3" => annotation::per_class(&ctx, &t)?,
                     other => {
                         let issue = TARGETS.iter().find(|(n, _)| *n == other).map_or("", |(_, i)| *i);
                         eprintln!("{other}: not yet implemented (arrives with {issue})");
@@ -233,17 +274,30 @@ fn main() -> Result<()> {
             pb.finish_and_clear();
             eprintln!("wrote {} in {:.1} s", out.display(), start.elapsed().as_secs_f64());
         }
-        Cmd::Render { dataset, sequence, scan, extent, size, out, cache } => {
+        Cmd::Render { dataset, sequence, scan, extent, size, out, cache, color, fused } => {
             let root = match dataset {
                 Some(d) => d,
                 None => synthetic(Flavour::Kitti, Profile::Quick, &cache.unwrap_or_else(default_cache))?,
             };
-            render(&root, &sequence, scan, extent, size, &out)?;
+            let view = preseg::View { dataset: &root, sequence: &sequence, scan, fused, extent, size, out: &out };
+            match color {
+                ColorArg::Semantic => render(&root, &sequence, scan, extent, size, &out)?,
+                ColorArg::Component => preseg::render(&view, false)?,
+                ColorArg::LabelType => preseg::render(&view, true)?,
+            }
         }
+        Cmd::Presegment { dataset, sequence, out, fused } => preseg::run(&dataset, &sequence, fused, &out)?,
         Cmd::Calibrate { flavour, worlds, drive, every, render, blocks } => calibrate(flavour.into(), worlds, drive, every, render, blocks)?,
-        Cmd::Bench { what, sensor, scans } => match what.as_str() {
-            "sim" => bench_sim(sensor, scans)?,
-            other => bail!("unknown benchmark `{other}`; available: sim"),
+        Cmd::Bench { what, sensor, scans, dataset, sequence, repeats } => match what.as_str() {
+            "sim" => bench_sim(sensor, scans.unwrap_or(20))?,
+            "preseg" => {
+                let root = match dataset {
+                    Some(d) => d,
+                    None => synthetic(Flavour::Kitti, Profile::Default, &default_cache())?,
+                };
+                preseg::bench(&root, &sequence, scans.unwrap_or(5), repeats)?
+            }
+            other => bail!("unknown benchmark `{other}`; available: sim, preseg"),
         },
     }
     Ok(())

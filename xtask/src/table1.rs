@@ -1,57 +1,23 @@
 //! Table 1: points per class normalised by bicycle, measured on our data beside the paper's figures.
 
 use std::collections::BTreeMap;
-use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
-use less_core::experiment::{Check, DataSource, Experiment};
+use less_core::experiment::{Check, Experiment};
 use less_core::runs::RunStore;
 use less_core::stats::{class_stats, ClassStats};
-use less_core::{dataset::Dataset, sim::Flavour, LabelSpace};
+use less_core::{dataset::Dataset, LabelSpace};
 use less_report::{bar_chart, BarChart, Claim, Column, Figure, Report, Table};
 use serde::Serialize;
 
-use crate::{progress, synthetic, workspace_root, Ctx};
-
-/// A dataset as resolved for this run: its name, what the paper calls it, and where it lies.
-struct Resolved {
-    name: String,
-    paper: String,
-    root: PathBuf,
-    /// What identifies the data in the run key: the simulator config hash or the folder.
-    identity: String,
-}
+use crate::data::{commit, resolve, Resolved};
+use crate::{progress, workspace_root, Ctx};
 
 #[derive(Serialize)]
 struct RunConfig<'a> {
     dataset: &'a str,
     identity: &'a str,
     sequences: &'a [String],
-}
-
-fn resolve(exp: &Experiment, ctx: &Ctx) -> Result<Vec<Resolved>> {
-    let mut out = Vec::new();
-    for d in &exp.datasets {
-        let (root, identity) = match &d.data {
-            DataSource::Synthetic { flavour } => {
-                let real = match flavour {
-                    Flavour::Kitti => ctx.kitti_root.clone(),
-                    Flavour::Nuscenes => ctx.nuscenes_root.clone(),
-                };
-                match real {
-                    Some(r) => (r.clone(), format!("disk:{}", r.display())),
-                    None => {
-                        let root = synthetic(*flavour, ctx.profile, &ctx.cache)?;
-                        let cfg = less_core::sim::SimConfig::preset(*flavour, ctx.profile);
-                        (root, format!("synthetic:{}", cfg.hash()))
-                    }
-                }
-            }
-            DataSource::Disk { root } => (root.clone(), format!("disk:{}", root.display())),
-        };
-        out.push(Resolved { name: d.name.clone(), paper: d.paper.clone(), root, identity });
-    }
-    Ok(out)
 }
 
 fn measure(ctx: &Ctx, r: &Resolved) -> Result<(ClassStats, LabelSpace, usize)> {
@@ -244,6 +210,10 @@ fn check_claims(exp: &Experiment, resolved: &[Resolved], measured: &[(ClassStats
                         held &= n >= *min_instances && share <= *max_share;
                         evidence.push(format!("{}: {n} instances, the largest holds {:.0}% of the points", r.name, 100.0 * share));
                     }
+                    Check::StatRange { stat, .. } => {
+                        held = false;
+                        evidence.push(format!("table1 has no statistic `{stat}`"));
+                    }
                 }
             }
             Claim { text: c.text.clone(), held: Some(held), evidence: evidence.join("; ") }
@@ -259,16 +229,5 @@ fn translate(name: &str, space: LabelSpace) -> String {
         (LabelSpace::Nuscenes, "person") => "pedestrian".into(),
         _ => name.into(),
     }
-}
-
-pub fn commit() -> String {
-    std::process::Command::new("git")
-        .args(["rev-parse", "--short", "HEAD"])
-        .current_dir(workspace_root())
-        .output()
-        .ok()
-        .filter(|o| o.status.success())
-        .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
-        .unwrap_or_else(|| "unknown".into())
 }
 

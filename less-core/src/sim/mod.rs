@@ -30,7 +30,7 @@ pub use sensor::{Sensor, SensorProfile};
 pub use world::{Style, World};
 
 /// Bump when the simulator's output changes, so cached datasets are regenerated.
-pub const SIM_VERSION: u32 = 3;
+pub const SIM_VERSION: u32 = 4;
 
 /// Which real dataset the synthetic one imitates: its city style and its label vocabulary.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]

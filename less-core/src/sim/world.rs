@@ -193,9 +193,9 @@ impl StreetGrid {
         let py = (0..GRID_LINES).map(|_| profile(&mut rng)).collect();
         let a = style.hill_amplitude_m;
         let hills = [
-            (a * rng.random_range(0.5..1.0), rng.random_range(90.0..200.0), rng.random_range(0.0..6.28), 0.0),
-            (a * rng.random_range(0.5..1.0), rng.random_range(90.0..200.0), rng.random_range(0.0..6.28), 1.0),
-            (a * rng.random_range(0.3..0.6), rng.random_range(150.0..300.0), rng.random_range(0.0..6.28), 2.0),
+            (a * rng.random_range(0.5..1.0), rng.random_range(90.0..200.0), rng.random_range(0.0..std::f64::consts::TAU), 0.0),
+            (a * rng.random_range(0.5..1.0), rng.random_range(90.0..200.0), rng.random_range(0.0..std::f64::consts::TAU), 1.0),
+            (a * rng.random_range(0.3..0.6), rng.random_range(150.0..300.0), rng.random_range(0.0..std::f64::consts::TAU), 2.0),
         ];
         StreetGrid { xs, ys, px, py, curb: rng.random_range(0.1..0.18), seed, forced: Default::default(), hills }
     }
@@ -273,7 +273,7 @@ impl StreetGrid {
     /// residential blocks around the start node, so even a few-scan sequence contains each class.
     fn showcase_start(&mut self, start: [i32; 2], dir0: usize) {
         let p = Profile { hw: 4.0, median: 0.8, median_sem: Sem::OtherGround, park: 2.2, edge: 9.2 };
-        if dir0 % 2 == 0 {
+        if dir0.is_multiple_of(2) {
             self.py[start[1] as usize] = p;
         } else {
             self.px[start[0] as usize] = p;
@@ -303,7 +303,7 @@ impl route::Grid for StreetGrid {
     }
     fn lane_offset(&self, ij: [i32; 2], dir: usize) -> f64 {
         // Driving along x uses street line y = ys[j] and vice versa.
-        let p = if dir % 2 == 0 { self.py[ij[1] as usize] } else { self.px[ij[0] as usize] };
+        let p = if dir.is_multiple_of(2) { self.py[ij[1] as usize] } else { self.px[ij[0] as usize] };
         if p.hw > 5.0 {
             p.median + 1.8
         } else {
@@ -579,7 +579,7 @@ impl World {
                         let inst = self.instance();
                         let parts = ob::person(rng, &mut self.surfaces, Sem::Person, inst);
                         let xy = side.at(a + rng.random_range(1.0..4.0), p.hw + p.park + 0.45);
-                        self.place(&parts, xy, self.grid.curb, rng.random_range(0.0..6.28));
+                        self.place(&parts, xy, self.grid.curb, rng.random_range(0.0..std::f32::consts::TAU));
                     }
                 }
                 a += len;
@@ -637,7 +637,7 @@ impl World {
             let inst = self.instance();
             let parts = ob::person(rng, &mut self.surfaces, Sem::Person, inst);
             let xy = side.at(rng.random_range(a0..a1), rng.random_range(curb_d + 0.5..p.edge - 0.3));
-            self.place(&parts, xy, self.grid.curb, rng.random_range(0.0..6.28));
+            self.place(&parts, xy, self.grid.curb, rng.random_range(0.0..std::f32::consts::TAU));
         }
         for _ in 0..poisson(rng, style.clutter_per_100m * len / 100.0) {
             let parts = ob::clutter(rng, &mut self.surfaces);
@@ -806,7 +806,7 @@ impl World {
                 for _ in 0..poisson(rng, l / 25.0) {
                     let inst = self.instance();
                     let parts = ob::person(rng, &mut self.surfaces, Sem::Person, inst);
-                    self.place(&parts, side.at(rng.random_range(a0..a1), e + rng.random_range(1.0..15.0)), c, rng.random_range(0.0..6.28));
+                    self.place(&parts, side.at(rng.random_range(a0..a1), e + rng.random_range(1.0..15.0)), c, rng.random_range(0.0..std::f32::consts::TAU));
                 }
                 // A bicycle rack: a row of bicycles, each its own instance.
                 if rng.random_bool(0.25) {

@@ -1,0 +1,280 @@
+//! A labeling campaign (paper Sec. 3.3-3.4, supplement S.1): the training sequences of a dataset cut into
+//! sub-sequences of t scans, each fused, pre-segmented and annotated by a policy, with the clicks optionally
+//! corrupted by label noise (supplement S.6). Every sub-sequence is handed to a callback with everything
+//! derived from it, so statistics (Tables 5, S2, S3) and training labels come from one code path.
+
+use std::ops::Range;
+
+use serde::{Deserialize, Serialize};
+
+use crate::annotate::{self, Clicks, LessRule};
+use crate::dataset::{DatasetError, Sequence};
+use crate::fuse::{fuse_sequence, subsequences, FusedCloud};
+use crate::presegment::{ground_classes, presegment, Components, PresegConfig, IGNORED};
+use crate::LabelSpace;
+
+/// How one dataset is pre-segmented and annotated. Every field has the paper's SemanticKITTI value as its
+/// default; experiment files state the nuScenes ones.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CampaignConfig {
+    /// Scans fused per sub-sequence (SemanticKITTI 0.1%: 5, 0.01%: 100; nuScenes: 40).
+    pub fused_scans: usize,
+    pub preseg: PresegConfig,
+    pub rule: LessRule,
+    /// Share of the clicks changed to a random other class before weak and propagated labels are derived.
+    pub noise: f64,
+    pub seed: u64,
+}
+
+impl Default for CampaignConfig {
+    fn default() -> Self {
+        CampaignConfig { fused_scans: 5, preseg: PresegConfig::default(), rule: LessRule::default(), noise: 0.0, seed: 0 }
+    }
+}
+
+/// Everything derived from one sub-sequence.
+pub struct Annotated {
+    pub sequence: String,
+    pub scans: Range<usize>,
+    pub cloud: FusedCloud,
+    /// The LESS components, or the policy's partition (grid cells, superpoints; `timings` zero and no ground
+    /// components), or `None` for policies without components (random points, random scans).
+    pub components: Option<Components>,
+    pub clicks: Clicks,
+    /// Clicks changed by label noise.
+    pub flipped: usize,
+    /// Ground components against the ground truth: (true positives, predicted, truly ground), over points of a
+    /// known class.
+    pub ground_counts: (u64, u64, u64),
+}
+
+/// Ground-truth class of every point; a cloud without labels cannot be annotated by the simulated annotator.
+pub fn truth<'a>(cloud: &'a FusedCloud, seq: &Sequence) -> Result<&'a [u8], DatasetError> {
+    cloud.labels.as_deref().ok_or_else(|| {
+        DatasetError::mismatch(&seq.dir, "the simulated annotator needs ground-truth labels, and this sequence has none".to_string())
+    })
+}
+
+/// Ground components vs the ground-truth ground classes: (tp, predicted, truth) over labelled points.
+pub fn ground_counts(labels: &[u8], comp: &Components, space: LabelSpace) -> (u64, u64, u64) {
+    let mut is_class = [false; 256];
+    for &c in ground_classes(space) {
+        is_class[c as usize] = true;
+    }
+    let (mut tp, mut pred, mut tru) = (0, 0, 0);
+    for (&l, &c) in labels.iter().zip(&comp.id) {
+        if l == 0 {
+            continue;
+        }
+        let g = c != IGNORED && comp.is_ground_component[c as usize];
+        let t = is_class[l as usize];
+        tp += (g && t) as u64;
+        pred += g as u64;
+        tru += t as u64;
+    }
+    (tp, pred, tru)
+}
+
+/// Run the LESS policy over `seq`, sub-sequence by sub-sequence, calling `f` for each.
+pub fn run_less<E: From<DatasetError>>(
+    seq: &Sequence,
+    space: LabelSpace,
+    cfg: &CampaignConfig,
+    progress: &indicatif::ProgressBar,
+    mut f: impl FnMut(Annotated) -> Result<(), E>,
+) -> Result<(), E> {
+    let parts = subsequences(seq.len(), cfg.fused_scans.max(1));
+    progress.inc_length(parts.len() as u64);
+    for (j, scans) in parts.into_iter().enumerate() {
+        let cloud = fuse_sequence(seq, scans.clone(), space)?;
+        let labels = truth(&cloud, seq)?;
+        // One seed per (campaign seed, sequence, sub-sequence): stable when other sequences are added.
+        let key = subsequence_seed(cfg.seed, &seq.id, j);
+        let pcfg = PresegConfig { seed: key, ..cfg.preseg.clone() };
+        let components = presegment(&cloud, &pcfg);
+        let mut clicks =
+            annotate::label_components(labels, &components.id, components.len(), space.num_classes(), &cfg.rule, key);
+        let flipped = annotate::flip_noise(&mut clicks, cfg.noise, space.num_classes(), key);
+        let ground_counts = ground_counts(labels, &components, space);
+        f(Annotated { sequence: seq.id.clone(), scans, cloud, components: Some(components), clicks, flipped, ground_counts })?;
+        progress.inc(1);
+    }
+    Ok(())
+}
+
+/// Seed of sub-sequence `j` of sequence `id` under a campaign seed.
+pub fn subsequence_seed(seed: u64, id: &str, j: usize) -> u64 {
+    use sha2::{Digest, Sha256};
+    let d = Sha256::digest(format!("{seed}:{id}:{j}").as_bytes());
+    u64::from_le_bytes(d[..8].try_into().expect("8 bytes"))
+}
+
+/// An annotation policy (paper Table 6). Baselines spend the clicks LESS spends on the same sub-sequence
+/// (random scans: on the same training set), so that policies are compared at equal budgets.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "policy", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum Policy {
+    /// LESS: pre-segmentation and the LESS rule.
+    Less,
+    /// Random points, spread over the scans of a sub-sequence in proportion to their points.
+    RandomPoints,
+    /// Every point of randomly drawn scans of the training set.
+    RandomScans,
+    /// Square xy cells of the fused cloud as components, labeled with the LESS rule; the cell side is chosen
+    /// by bisection in [min_cell_m, max_cell_m] to spend the budget.
+    UniformGrid {
+        #[serde(default = "default_min_cell")]
+        min_cell_m: f32,
+        #[serde(default = "default_max_cell")]
+        max_cell_m: f32,
+    },
+    /// Superpoints from local geometric features ([`crate::geometric`]), labeled with the LESS rule; the
+    /// merge threshold is chosen by bisection to spend the budget.
+    Geometric {
+        #[serde(default)]
+        config: crate::geometric::GeometricConfig,
+    },
+}
+
+fn default_min_cell() -> f32 {
+    0.25
+}
+fn default_max_cell() -> f32 {
+    30.0
+}
+
+impl Policy {
+    pub fn name(&self) -> &'static str {
+        match self {
+            Policy::Less => "LESS",
+            Policy::RandomPoints => "random points",
+            Policy::RandomScans => "random scans",
+            Policy::UniformGrid { .. } => "uniform grid partition",
+            Policy::Geometric { .. } => "geometric partition",
+        }
+    }
+}
+
+/// Bisection steps for partition granularity (a factor 2^-16 of the search interval).
+const BISECTION_STEPS: usize = 16;
+
+/// Clicks LESS spends on each sub-sequence of `seq` (the budgets the baselines must match).
+pub fn less_budgets(seq: &Sequence, space: LabelSpace, cfg: &CampaignConfig) -> Result<Vec<usize>, DatasetError> {
+    let mut out = Vec::new();
+    let bar = indicatif::ProgressBar::hidden();
+    run_less::<DatasetError>(seq, space, cfg, &bar, |a| {
+        out.push(a.clicks.len());
+        Ok(())
+    })?;
+    Ok(out)
+}
+
+/// Scans of the whole training set drawn by the random-scans policy: (sequence, scan, points to label).
+pub fn random_scan_plan(seqs: &[Sequence], budget: usize, seed: u64) -> Result<Vec<(String, usize, usize)>, DatasetError> {
+    let mut index = Vec::new();
+    let mut sizes = Vec::new();
+    for s in seqs {
+        for (i, f) in s.scan_files.iter().enumerate() {
+            let len = std::fs::metadata(f).map_err(DatasetError::io(f))?.len();
+            index.push((s.id.clone(), i));
+            sizes.push((len / 16) as usize);
+        }
+    }
+    Ok(annotate::random_scans(&sizes, budget, seed).into_iter().map(|(k, take)| (index[k].0.clone(), index[k].1, take)).collect())
+}
+
+/// The clicks a baseline may spend on one sequence.
+#[derive(Clone, Copy, Debug)]
+pub struct Budget<'a> {
+    /// LESS's clicks per sub-sequence ([`less_budgets`]).
+    pub per_subsequence: &'a [usize],
+    /// For random scans: the drawn scans of the training set ([`random_scan_plan`]).
+    pub scan_plan: &'a [(String, usize, usize)],
+}
+
+/// Run `policy` over `seq` within `budget`, calling `f` for every sub-sequence.
+pub fn run_policy<E: From<DatasetError>>(
+    seq: &Sequence,
+    space: LabelSpace,
+    cfg: &CampaignConfig,
+    policy: &Policy,
+    budget: Budget<'_>,
+    progress: &indicatif::ProgressBar,
+    mut f: impl FnMut(Annotated) -> Result<(), E>,
+) -> Result<(), E> {
+    let (budgets, scan_plan) = (budget.per_subsequence, budget.scan_plan);
+    if *policy == Policy::Less {
+        return run_less(seq, space, cfg, progress, f);
+    }
+    let parts = subsequences(seq.len(), cfg.fused_scans.max(1));
+    if budgets.len() != parts.len() && *policy != Policy::RandomScans {
+        return Err(DatasetError::mismatch(&seq.dir, format!("{} budgets for {} sub-sequences", budgets.len(), parts.len())).into());
+    }
+    progress.inc_length(parts.len() as u64);
+    let nc = space.num_classes();
+    for (j, scans) in parts.into_iter().enumerate() {
+        let cloud = fuse_sequence(seq, scans.clone(), space)?;
+        let labels = truth(&cloud, seq)?;
+        let key = subsequence_seed(cfg.seed, &seq.id, j);
+        let (mut clicks, components) = match policy {
+            Policy::Less => unreachable!("handled above"),
+            Policy::RandomPoints => (annotate::random_points(labels, &cloud.scan_offsets, budgets[j], key), None),
+            Policy::RandomScans => {
+                let mut pairs = Clicks::default();
+                for (k, &sid) in cloud.scan_ids.iter().enumerate() {
+                    for (s, i, take) in scan_plan {
+                        if *s == seq.id && *i == sid {
+                            let c = annotate::scan_clicks(labels, cloud.scan_slice(k), *take, key, k as u64);
+                            pairs.point.extend(c.point);
+                            pairs.class.extend(c.class);
+                        }
+                    }
+                }
+                (pairs, None)
+            }
+            Policy::UniformGrid { min_cell_m, max_cell_m } => {
+                let (c, _, ids, n) = annotate::matched_partition_clicks(
+                    labels,
+                    nc,
+                    &cfg.rule,
+                    budgets[j],
+                    (*min_cell_m, *max_cell_m),
+                    BISECTION_STEPS,
+                    key,
+                    |x| annotate::grid_partition(&cloud.xyz, x),
+                );
+                (c, Some(partition_components(ids, n)))
+            }
+            Policy::Geometric { config } => {
+                let (_, graph) = crate::geometric::features_and_graph(&cloud.xyz, config);
+                let (c, _, ids, n) = annotate::matched_partition_clicks(
+                    labels,
+                    nc,
+                    &cfg.rule,
+                    budgets[j],
+                    graph.lambda_range(),
+                    BISECTION_STEPS,
+                    key,
+                    |x| graph.partition(x),
+                );
+                (c, Some(partition_components(ids, n)))
+            }
+        };
+        let flipped = annotate::flip_noise(&mut clicks, cfg.noise, nc, key);
+        f(Annotated { sequence: seq.id.clone(), scans, cloud, components, clicks, flipped, ground_counts: (0, 0, 0) })?;
+        progress.inc(1);
+    }
+    Ok(())
+}
+
+/// A policy's partition as [`Components`] (no ground cells, no timings).
+fn partition_components(id: Vec<u32>, n: usize) -> Components {
+    let mut sizes = vec![0u32; n];
+    for &c in &id {
+        if c != IGNORED {
+            sizes[c as usize] += 1;
+        }
+    }
+    Components { id, is_ground_component: vec![false; n], sizes, timings: Default::default() }
+}

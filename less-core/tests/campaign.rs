@@ -1,0 +1,94 @@
+//! Whole labeling campaigns on a tiny synthetic dataset: every policy spends the clicks LESS spends, LESS
+//! labels look like the paper's (tiny sparse share, weak labels nearly everywhere), and a seed fixes it all.
+
+use indicatif::ProgressBar;
+use less_core::annotate::Clicks;
+use less_core::campaign::{less_budgets, random_scan_plan, run_policy, Budget, CampaignConfig, Policy};
+use less_core::dataset::{Dataset, Sequence};
+use less_core::labels::LabelCounts;
+use less_core::sim::{self, Flavour, Profile, SequenceSpec, SimConfig};
+
+fn dataset() -> (tempfile::TempDir, Vec<Sequence>) {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = SimConfig::preset(Flavour::Kitti, Profile::Quick);
+    cfg.train = vec![SequenceSpec { id: "00".into(), scans: 10 }, SequenceSpec { id: "01".into(), scans: 7 }];
+    cfg.val = vec![];
+    sim::simulate(&cfg, dir.path(), &ProgressBar::hidden()).unwrap();
+    let ds = Dataset::open(dir.path()).unwrap();
+    let seqs = ["00", "01"].iter().map(|id| ds.sequence(id).unwrap()).collect();
+    (dir, seqs)
+}
+
+fn run(seqs: &[Sequence], cfg: &CampaignConfig, policy: &Policy) -> (Vec<Clicks>, LabelCounts) {
+    let space = less_core::LabelSpace::SemanticKitti;
+    let budgets: Vec<Vec<usize>> = seqs.iter().map(|s| less_budgets(s, space, cfg).unwrap()).collect();
+    let total: usize = budgets.iter().flatten().sum();
+    let plan = random_scan_plan(seqs, total, cfg.seed).unwrap();
+    let mut clicks = Vec::new();
+    let mut counts = LabelCounts::new(19);
+    for (s, b) in seqs.iter().zip(&budgets) {
+        let budget = Budget { per_subsequence: b, scan_plan: &plan };
+        run_policy::<less_core::dataset::DatasetError>(s, space, cfg, policy, budget, &ProgressBar::hidden(), |a| {
+            let truth = a.cloud.labels.as_deref().unwrap();
+            counts.add(truth, a.components.as_ref().map(|c| (c.id.as_slice(), c.len())), &a.clicks);
+            clicks.push(a.clicks);
+            Ok(())
+        })
+        .unwrap();
+    }
+    (clicks, counts)
+}
+
+#[test]
+fn every_policy_spends_the_less_budget_and_less_looks_like_the_paper() {
+    let (_dir, seqs) = dataset();
+    let cfg = CampaignConfig::default();
+    let (less, counts) = run(&seqs, &cfg, &Policy::Less);
+    let budget: usize = less.iter().map(Clicks::len).sum();
+    // 17 scans in sub-sequences of 5: 00 gives 2, 01 gives 2 (5 + 2).
+    assert_eq!(less.len(), 4);
+    assert!(budget > 50, "LESS clicked only {budget} points");
+    let sparse = counts.sparse as f64 / counts.points as f64;
+    let weak = counts.weak as f64 / counts.points as f64;
+    assert!(sparse < 0.01, "sparse labels cover {:.3}% of the points", 100.0 * sparse);
+    assert!(weak > 0.8, "weak labels cover only {:.1}% of the points", 100.0 * weak);
+    assert!(counts.propagated > 0 && counts.propagated < counts.weak);
+    for policy in [
+        Policy::RandomPoints,
+        Policy::RandomScans,
+        Policy::UniformGrid { min_cell_m: 0.25, max_cell_m: 30.0 },
+        Policy::Geometric { config: Default::default() },
+    ] {
+        let (c, counts) = run(&seqs, &cfg, &policy);
+        let spent: usize = c.iter().map(Clicks::len).sum();
+        assert_eq!(spent, budget, "{} spent {spent} clicks, LESS {budget}", policy.name());
+        // Where the policy has sub-sequence budgets they match sub-sequence by sub-sequence.
+        if policy != Policy::RandomScans {
+            let per: Vec<usize> = c.iter().map(Clicks::len).collect();
+            assert_eq!(per, less.iter().map(Clicks::len).collect::<Vec<_>>(), "{}", policy.name());
+        }
+        // Random policies have sparse labels only.
+        if matches!(policy, Policy::RandomPoints | Policy::RandomScans) {
+            assert_eq!((counts.weak, counts.propagated), (0, 0));
+        }
+    }
+}
+
+#[test]
+fn a_seed_fixes_the_clicks_and_noise_flips_the_asked_share() {
+    let (_dir, seqs) = dataset();
+    let cfg = CampaignConfig::default();
+    let (a, _) = run(&seqs, &cfg, &Policy::Less);
+    let (b, _) = run(&seqs, &cfg, &Policy::Less);
+    assert_eq!(a, b);
+    let (c, _) = run(&seqs, &CampaignConfig { seed: 1, ..cfg.clone() }, &Policy::Less);
+    assert_ne!(a, c);
+    let (n, _) = run(&seqs, &CampaignConfig { noise: 0.1, ..cfg.clone() }, &Policy::Less);
+    let total: usize = a.iter().map(Clicks::len).sum();
+    let flipped: usize = a.iter().zip(&n).map(|(x, y)| {
+        assert_eq!(x.point, y.point, "noise changes classes, not points");
+        x.class.iter().zip(&y.class).filter(|(p, q)| p != q).count()
+    }).sum();
+    let expected: usize = a.iter().map(|x| (0.1 * x.len() as f64).round() as usize).sum();
+    assert_eq!(flipped, expected, "of {total} clicks");
+}

@@ -1,0 +1,60 @@
+//! Datasets named by experiment files, resolved to folders: the synthetic benchmark of the chosen profile
+//! (generated into the cache on first use), or a real dataset when `--kitti-root` / `--nuscenes-root` is given.
+
+use std::path::PathBuf;
+
+use anyhow::Result;
+use less_core::campaign::CampaignConfig;
+use less_core::experiment::{DataSource, Experiment};
+use less_core::sim::Flavour;
+
+use crate::{synthetic, workspace_root, Ctx};
+
+/// A dataset as resolved for this run: its name, what the paper calls it, and where it lies.
+pub struct Resolved {
+    pub name: String,
+    pub paper: String,
+    pub root: PathBuf,
+    /// What identifies the data in the run key: the simulator config hash or the folder.
+    pub identity: String,
+    /// How the experiment pre-segments and annotates this dataset (targets that annotate).
+    pub campaign: Option<CampaignConfig>,
+}
+
+pub fn resolve(exp: &Experiment, ctx: &Ctx) -> Result<Vec<Resolved>> {
+    let mut out = Vec::new();
+    for d in &exp.datasets {
+        let (root, identity) = match &d.data {
+            DataSource::Synthetic { flavour } => {
+                let real = match flavour {
+                    Flavour::Kitti => ctx.kitti_root.clone(),
+                    Flavour::Nuscenes => ctx.nuscenes_root.clone(),
+                };
+                match real {
+                    Some(r) => (r.clone(), format!("disk:{}", r.display())),
+                    None => {
+                        let root = synthetic(*flavour, ctx.profile, &ctx.cache)?;
+                        let cfg = less_core::sim::SimConfig::preset(*flavour, ctx.profile);
+                        (root, format!("synthetic:{}", cfg.hash()))
+                    }
+                }
+            }
+            DataSource::Disk { root } => (root.clone(), format!("disk:{}", root.display())),
+        };
+        out.push(Resolved { name: d.name.clone(), paper: d.paper.clone(), root, identity, campaign: d.campaign.clone() });
+    }
+    Ok(out)
+}
+
+/// The current commit, for report metadata.
+pub fn commit() -> String {
+    std::process::Command::new("git")
+        .args(["rev-parse", "--short", "HEAD"])
+        .current_dir(workspace_root())
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+        .unwrap_or_else(|| "unknown".into())
+}
+
