@@ -268,8 +268,28 @@ pub fn cast_scan(
     seed: u64,
 ) -> Scan {
     let origin = Vec3::new(pose[(0, 3)] as f32, pose[(1, 3)] as f32, pose[(2, 3)] as f32);
-    let movers = Scene::new(world.agents_at(t, [pose[(0, 3)], pose[(1, 3)]], 3.0));
+    let mover_prims = world.agents_at(t, [pose[(0, 3)], pose[(1, 3)]], 3.0);
     let rot = pose.fixed_view::<3, 3>(0, 0).map(|v| v as f32);
+    // Azimuth sectors (sensor frame) that can see a mover: the bounding sphere of each mover primitive
+    // projected to the sensor's xy plane. Columns outside every sector skip the mover scene; a skipped ray
+    // could not have reached a mover's bounding box, so the output (and the RNG draws) are unchanged.
+    let rt = rot.transpose();
+    let sectors: Vec<(f32, f32)> = mover_prims
+        .iter()
+        .map(|p| {
+            let (lo, hi) = p.shape.aabb();
+            let c = (lo + hi) * 0.5 - origin;
+            let r = ((hi - lo) * 0.5).length() + 0.01;
+            let q = rt * nalgebra::Vector3::new(c.x, c.y, c.z);
+            let dxy = q.x.hypot(q.y);
+            if dxy <= r {
+                (0.0, std::f32::consts::PI + 1.0)
+            } else {
+                (q.y.atan2(q.x), (r / dxy).asin() + 1e-3)
+            }
+        })
+        .collect();
+    let movers = Scene::new(mover_prims);
     let surfaces = &world.surfaces.list;
     let noise = rand_distr::Normal::new(0.0f32, sensor.range_sigma_m).expect("finite sigma");
     let remission_noise = rand_distr::Normal::new(0.0f32, 0.03).expect("finite sigma");
@@ -282,6 +302,10 @@ pub fn cast_scan(
             rng.set_stream(col as u64);
             let az = std::f32::consts::TAU * col as f32 / sensor.columns as f32;
             let (sa, ca) = az.sin_cos();
+            let sees_movers = sectors.iter().any(|&(c, half)| {
+                let d = (az - c).rem_euclid(std::f32::consts::TAU);
+                d.min(std::f32::consts::TAU - d) <= half
+            });
             let mut out = Vec::with_capacity(beams.len());
             for &(se, ce) in &beams {
                 let ds = Vec3::new(ce * ca, ce * sa, se);
@@ -289,10 +313,8 @@ pub fn cast_scan(
                 let d = Vec3::new(dv.x, dv.y, dv.z);
                 let hs = statics.cast(origin, d, sensor.max_range_m, surfaces, &mut rng);
                 let tmax = hs.map_or(sensor.max_range_m, |h| h.t);
-                let hit = match movers.cast(origin, d, tmax, surfaces, &mut rng) {
-                    Some(h) => Some(h),
-                    None => hs,
-                };
+                let mover = if sees_movers { movers.cast(origin, d, tmax, surfaces, &mut rng) } else { None };
+                let hit = mover.or(hs);
                 let Some(hit) = hit else { continue };
                 let surf = &surfaces[hit.surf as usize];
                 let r = hit.t + rng.sample(noise);
