@@ -19,29 +19,31 @@ pub struct Resolved {
     pub identity: String,
     /// How the experiment pre-segments and annotates this dataset (targets that annotate).
     pub campaign: Option<CampaignConfig>,
+    /// The simulator config, when the data is the synthetic benchmark.
+    pub sim: Option<less_core::sim::SimConfig>,
 }
 
 pub fn resolve(exp: &Experiment, ctx: &Ctx) -> Result<Vec<Resolved>> {
     let mut out = Vec::new();
     for d in &exp.datasets {
-        let (root, identity) = match &d.data {
+        let (root, identity, sim) = match &d.data {
             DataSource::Synthetic { flavour } => {
                 let real = match flavour {
                     Flavour::Kitti => ctx.kitti_root.clone(),
                     Flavour::Nuscenes => ctx.nuscenes_root.clone(),
                 };
                 match real {
-                    Some(r) => (r.clone(), format!("disk:{}", r.display())),
+                    Some(r) => (r.clone(), format!("disk:{}", r.display()), None),
                     None => {
                         let root = synthetic(*flavour, ctx.profile, &ctx.cache)?;
                         let cfg = less_core::sim::SimConfig::preset(*flavour, ctx.profile);
-                        (root, format!("synthetic:{}", cfg.hash()))
+                        (root, format!("synthetic:{}", cfg.hash()), Some(cfg))
                     }
                 }
             }
-            DataSource::Disk { root } => (root.clone(), format!("disk:{}", root.display())),
+            DataSource::Disk { root } => (root.clone(), format!("disk:{}", root.display()), None),
         };
-        out.push(Resolved { name: d.name.clone(), paper: d.paper.clone(), root, identity, campaign: d.campaign.clone() });
+        out.push(Resolved { name: d.name.clone(), paper: d.paper.clone(), root, identity, campaign: d.campaign.clone(), sim });
     }
     Ok(out)
 }

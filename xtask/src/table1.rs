@@ -41,6 +41,26 @@ fn measure(ctx: &Ctx, r: &Resolved) -> Result<(ClassStats, LabelSpace, usize)> {
     Ok((outcome.metrics, ds.info.label_space, seqs.len()))
 }
 
+/// Drives the style's expected mix is measured on (`cargo xtask calibrate` defaults).
+const STYLE_DRIVES: usize = 16;
+const STYLE_DRIVE_S: f64 = 60.0;
+const STYLE_EVERY_S: f64 = 4.0;
+
+/// The class mix the synthetic data's city style produces over many independent drives: what the generated
+/// dataset would show if it were large. `None` for real data.
+fn style_mix(ctx: &Ctx, r: &Resolved) -> Result<Option<ClassStats>> {
+    let Some(cfg) = &r.sim else { return Ok(None) };
+    let store = RunStore::new(ctx.out.join("runs"));
+    let key = (cfg.hash(), STYLE_DRIVES, STYLE_DRIVE_S, STYLE_EVERY_S);
+    let outcome = store.get_or_run("table1-style", &key, cfg.seed, |_| -> Result<ClassStats> {
+        let pb = progress(0, &format!("sampling the {} style", r.name));
+        let s = less_core::sim::calibrate::class_mix(cfg, STYLE_DRIVES, STYLE_DRIVE_S, STYLE_EVERY_S, &pb);
+        pb.finish_and_clear();
+        Ok(s)
+    })?;
+    Ok(Some(outcome.metrics))
+}
+
 fn ratio(stats: &ClassStats, space: LabelSpace, num: &str, den: &str) -> Option<f64> {
     let n = stats.count(space, num)? as f64;
     let d = stats.count(space, den)? as f64;
@@ -69,6 +89,10 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         let bike = names.last().expect("bicycle is the last row");
         let ours: Vec<Option<f64>> = names.iter().map(|c| ratio(stats, *space, c, bike)).collect();
         columns.push(Column::f64(format!("{} (ours)", r.name), ours.clone(), 1));
+        if let Some(mix) = style_mix(ctx, r)? {
+            let expected: Vec<Option<f64>> = names.iter().map(|c| ratio(&mix, *space, c, bike)).collect();
+            columns.push(Column::f64(format!("{} (style, {STYLE_DRIVES} drives)", r.name), expected, 1));
+        }
         columns.push(Column::f64(format!("{} (paper)", r.paper), paper.iter().map(|v| Some(*v)), 0));
         series.push((format!("{} (ours)", r.name), ours));
         series.push((format!("{} (paper)", r.paper), paper.into_iter().map(Some).collect()));
@@ -144,7 +168,11 @@ pub fn run(ctx: &Ctx) -> Result<()> {
             "{}. Measured over every labelled scan of the train and validation sequences; the paper's figures are \
              from the real SemanticKITTI and nuScenes. The synthetic data is calibrated against these class shares \
              (never against a method's results), so agreement here says the benchmark is realistic in this one \
-             respect, not that anything was reproduced.",
+             respect, not that anything was reproduced. The \"style\" columns measure the same generator over {STYLE_DRIVES} \
+             independent {STYLE_DRIVE_S} s drives (a scan every {STYLE_EVERY_S} s): the mix a large dataset would have. \
+             The quick and default profiles hold a few drives of seconds each (under 1 km in all, see Meta), so \
+             classes met a few times per kilometre (parked motorcycles and bicycles) deviate from the style by \
+             sampling alone.",
             exp.paper_ref
         ),
         tables,
