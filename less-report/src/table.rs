@@ -5,7 +5,7 @@ use std::fmt::Write as _;
 use std::fs;
 use std::path::{Path, PathBuf};
 
-use polars::prelude::{CsvWriter, DataFrame, SerWriter};
+use polars::prelude::{CsvWriter, DataFrame, ParquetWriter, SerWriter};
 use serde::{Deserialize, Serialize};
 
 use crate::fsutil::{write_atomic, write_bytes_atomic};
@@ -190,6 +190,19 @@ impl Table {
         out
     }
 
+    /// The same rows as the CSV, typed (nullable Float64 stays Float64), for analysis in polars or pandas.
+    fn write_parquet(&self, path: &Path) -> Result<(), ReportError> {
+        let mut df = self.to_dataframe()?;
+        write_atomic(
+            path,
+            |w| ParquetWriter::new(w).finish(&mut df).map(|_| ()),
+            |source| ReportError::Polars {
+                path: path.to_path_buf(),
+                source,
+            },
+        )
+    }
+
     fn write_csv(&self, path: &Path) -> Result<(), ReportError> {
         let mut df = self.to_dataframe()?;
         write_atomic(
@@ -236,7 +249,8 @@ pub struct Report {
 
 impl Report {
     /// Writes `<target>.md`, `<target>.csv` (first table; absent without tables),
-    /// `<target>-<table name>.csv` for further tables and `<target>.json` into `dir` (created if
+    /// `<target>-<table name>.csv` for further tables, a `.parquet` beside every CSV, and
+    /// `<target>.json` into `dir` (created if
     /// missing), each atomically. Everything is validated before the first file is written, so an
     /// invalid report leaves `dir` untouched. Returns the written paths.
     pub fn write(&self, dir: &Path) -> Result<Vec<PathBuf>, ReportError> {
@@ -258,7 +272,10 @@ impl Report {
         written.push(md);
         for (table, path) in self.tables.iter().zip(csvs) {
             table.write_csv(&path)?;
+            let pq = path.with_extension("parquet");
+            table.write_parquet(&pq)?;
             written.push(path);
+            written.push(pq);
         }
         let json_path = dir.join(format!("{}.json", self.target));
         write_bytes_atomic(&json_path, &json)?;

@@ -9,7 +9,7 @@ use less_report::{
     bar_chart, bev_image, legend_image, BarChart, Claim, Column, Figure, Report, ReportError,
     Table, Values, BAR_CHART_SIZE,
 };
-use polars::prelude::{CsvReadOptions, SerReader};
+use polars::prelude::{CsvReadOptions, ParquetReader, SerReader};
 
 fn per_class() -> Table {
     Table::new(
@@ -82,7 +82,9 @@ fn markdown_has_header_fixed_decimals_and_dash_for_missing() {
         [
             "table1.md",
             "table1.csv",
+            "table1.parquet",
             "table1-summary.csv",
+            "table1-summary.parquet",
             "table1.json"
         ]
     );
@@ -112,7 +114,7 @@ fn markdown_has_header_fixed_decimals_and_dash_for_missing() {
         }
     }
     // No temporary files left behind.
-    assert_eq!(fs::read_dir(dir.path()).unwrap().count(), 4);
+    assert_eq!(fs::read_dir(dir.path()).unwrap().count(), 6);
 }
 
 #[test]
@@ -142,6 +144,10 @@ fn csv_round_trips_through_polars() {
 
     // The DataFrame the CSV was written from equals the one read back.
     assert!(per_class().to_dataframe().unwrap().equals_missing(&df));
+    // And so does the Parquet copy.
+    let file = fs::File::open(dir.path().join("table1.parquet")).unwrap();
+    let pq = ParquetReader::new(file).finish().unwrap();
+    assert!(per_class().to_dataframe().unwrap().equals_missing(&pq));
 }
 
 #[test]

@@ -27,6 +27,8 @@ pub struct CampaignMetrics {
     pub scans: usize,
     pub components: u64,
     pub ground_components: u64,
+    /// Fused points that belong to some component.
+    pub covered: u64,
     pub counts: LabelCounts,
     /// Ground components against the ground truth: true positives, predicted, truly ground points.
     pub ground: (u64, u64, u64),
@@ -66,8 +68,12 @@ impl CampaignMetrics {
     }
 }
 
+/// Bumped whenever `CampaignMetrics` or how it is computed changes, so older run folders are not reused.
+const METRICS_VERSION: u32 = 2;
+
 #[derive(Serialize)]
 struct RunConfig<'a> {
+    metrics_version: u32,
     dataset: &'a str,
     identity: &'a str,
     sequences: &'a [String],
@@ -87,7 +93,7 @@ pub fn campaign(ctx: &Ctx, r: &Resolved) -> Result<CampaignMetrics> {
         bail!("{}: none of the training sequences ({:?}) is under {}/sequences", r.name, ds.info.train, r.root.display());
     }
     let store = RunStore::new(ctx.out.join("runs"));
-    let key = RunConfig { dataset: &r.name, identity: &r.identity, sequences: &seqs, campaign: &cfg };
+    let key = RunConfig { metrics_version: METRICS_VERSION, dataset: &r.name, identity: &r.identity, sequences: &seqs, campaign: &cfg };
     let outcome = store.get_or_run("less-campaign", &key, cfg.seed, |_| -> Result<CampaignMetrics> {
         let space = ds.info.label_space;
         let pb = progress(0, &format!("annotating {}", r.name));
@@ -98,6 +104,7 @@ pub fn campaign(ctx: &Ctx, r: &Resolved) -> Result<CampaignMetrics> {
             scans: 0,
             components: 0,
             ground_components: 0,
+            covered: 0,
             counts: LabelCounts::new(space.num_classes()),
             ground: (0, 0, 0),
             flipped: 0,
@@ -115,6 +122,7 @@ pub fn campaign(ctx: &Ctx, r: &Resolved) -> Result<CampaignMetrics> {
                 m.scans += a.cloud.n_scans();
                 m.components += comp.len() as u64;
                 m.ground_components += comp.n_ground() as u64;
+                m.covered += comp.covered() as u64;
                 m.counts.add(truth, Some((&comp.id, comp.len())), &a.clicks);
                 m.ground.0 += a.ground_counts.0;
                 m.ground.1 += a.ground_counts.1;
@@ -226,6 +234,39 @@ pub fn table5(ctx: &Ctx) -> Result<()> {
         stats.push(ours);
     }
     let table = Table::new("table5", "Pre-segmentation and label statistics (paper: Table 5), in % except the average.", columns)?;
+    // Not in the paper: how the pre-segmentation itself did, per dataset.
+    let stat_names = [
+        "sub-sequences",
+        "fused points per sub-sequence",
+        "components per sub-sequence",
+        "ground cells per sub-sequence",
+        "points in a component (%)",
+        "ground precision (ground components vs ground classes)",
+        "ground recall",
+        "pre-segmentation speed (M points/s)",
+    ];
+    let mut pre_cols = vec![Column::str("pre-segmentation", stat_names.iter().map(|s| s.to_string()))];
+    for (r, m) in resolved.iter().zip(&metrics) {
+        let n = m.subsequences.max(1) as f64;
+        let (p, rc) = m.ground_precision_recall();
+        pre_cols.push(Column::f64(
+            r.name.clone(),
+            [
+                m.subsequences as f64,
+                m.counts.points as f64 / n,
+                m.components as f64 / n,
+                m.ground_components as f64 / n,
+                100.0 * m.covered as f64 / m.counts.points.max(1) as f64,
+                p,
+                rc,
+                m.counts.points as f64 / m.preseg_s.max(1e-9) / 1e6,
+            ]
+            .into_iter()
+            .map(Some),
+            3,
+        ));
+    }
+    let pre = Table::new("table5-presegmentation", "The pre-segmentation itself (not in the paper): sizes, coverage, ground quality, speed on this machine.", pre_cols)?;
     let figures = chart(ctx, "table5", "Table 5: components and label coverage (%)", rows.iter().filter(|n| !n.starts_with("average")).cloned().collect(), series, false)?;
     let claims = stat_claims(&exp, &resolved, &stats);
     let report = Report {
@@ -238,7 +279,7 @@ pub fn table5(ctx: &Ctx) -> Result<()> {
              of all fused points.",
             exp.paper_ref
         ),
-        tables: vec![table],
+        tables: vec![table, pre],
         claims,
         figures,
         notes: vec![],
