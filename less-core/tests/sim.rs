@@ -162,3 +162,30 @@ fn fusion_blurs_movers_and_keeps_statics_fixed() {
     }
     assert!(statics >= 1 && movers >= 1, "the showcase street has parked and moving vehicles ({statics}, {movers})");
 }
+
+/// nuScenes-like sweeps: 20 Hz captures, every tenth one the labelled key frame, written as an unlabelled
+/// SemanticKITTI-layout dataset under `sweeps/` whose poses share the key frames' frame.
+#[test]
+fn sweeps_are_written_between_key_frames() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = tiny(Flavour::Nuscenes);
+    cfg.sweeps = true;
+    cfg.val = vec![];
+    sim::simulate(&cfg, dir.path(), &ProgressBar::hidden()).unwrap();
+    let keys = Dataset::open(dir.path()).unwrap().sequence("00").unwrap();
+    let sweeps_ds = Dataset::open(dir.path().join("sweeps")).unwrap();
+    let sweeps = sweeps_ds.sequence("00").unwrap();
+    assert_eq!(keys.len(), 3);
+    assert_eq!(sweeps.len(), 30, "ten 20 Hz sweeps per 2 Hz key frame");
+    assert!(sweeps.label_files.is_none());
+    for k in 0..3 {
+        let (a, b) = (keys.read_scan(k).unwrap(), sweeps.read_scan(10 * k).unwrap());
+        assert_eq!(a.points, b.points, "sweep {} is key frame {k}", 10 * k);
+        assert!((keys.times[k] - sweeps.times[10 * k]).abs() < 1e-9);
+        assert!((keys.poses[k] - sweeps.poses[10 * k]).abs().max() < 1e-6);
+    }
+    assert!((sweeps.times[1] - 0.05).abs() < 1e-9);
+    // Between key frames the ego moves on: sweep 5 lies between key frames 0 and 1.
+    let x = |s: &less_core::dataset::Sequence, i: usize| s.origin(i).x;
+    assert!(x(&sweeps, 5) != x(&keys, 0) && x(&sweeps, 5) != x(&keys, 1));
+}

@@ -102,6 +102,9 @@ enum Cmd {
         out: PathBuf,
         #[arg(long)]
         seed: Option<u64>,
+        /// nuScenes-like: also write the unlabelled 20 Hz sweeps between key frames under OUT/sweeps/.
+        #[arg(long)]
+        sweeps: bool,
     },
     /// Draw a bird's-eye view of one scan in the dataset's palette (PNG).
     Render {
@@ -260,8 +263,9 @@ fn main() -> Result<()> {
                 eprintln!("{t}: done in {:.1} s, written to {}", start.elapsed().as_secs_f64(), ctx.out.display());
             }
         }
-        Cmd::Simulate { profile, flavour, out, seed } => {
+        Cmd::Simulate { profile, flavour, out, seed, sweeps } => {
             let mut cfg = SimConfig::preset(flavour.into(), profile.into());
+            cfg.sweeps = sweeps;
             if let Some(s) = seed {
                 cfg.seed = s;
             }

@@ -75,6 +75,12 @@ pub struct SimConfig {
     /// class; off for longer profiles, whose class mix must not be dominated by one staged street.
     #[serde(default)]
     pub showcase: bool,
+    /// Also write the unlabelled sweeps between labelled scans (nuScenes-like: 20 Hz capture, labels at
+    /// 2 Hz) as a second SemanticKITTI-layout dataset under `sweeps/` (no `labels/`; poses in the same frame
+    /// as the labelled scans). Off by default: no stage of the paper uses them and they are ten times the data.
+    /// Not serialised when off, so configs (and cache keys) from before this option stay valid.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub sweeps: bool,
 }
 
 /// KITTI odometry scan counts of the labelled sequences (00-10).
@@ -116,7 +122,7 @@ impl SimConfig {
             Flavour::Kitti => Style::karlsruhe(),
             Flavour::Nuscenes => Style::boston(),
         };
-        SimConfig { flavour, sensor, seed: 2022, train, val, style, showcase: profile == Profile::Quick }
+        SimConfig { flavour, sensor, seed: 2022, train, val, style, showcase: profile == Profile::Quick, sweeps: false }
     }
 
     /// Hex SHA-256 of the canonical config and `SIM_VERSION`: the cache key.
@@ -371,21 +377,56 @@ pub fn simulate(cfg: &SimConfig, root: &Path, progress: &indicatif::ProgressBar)
         let mut writer = SequenceWriter::create(root, &spec.id, kitti_calib())?;
         let mut poses = Vec::with_capacity(spec.scans);
         let mut times = Vec::with_capacity(spec.scans);
-        let mut first_inv = Matrix4::identity();
+        let first_inv = sensor_pose(&world, &sensor, 0.0).try_inverse().expect("rigid pose");
+        // Sweeps per labelled scan (1 when every capture is labelled).
+        let ratio = ((period * sensor.rate_hz).round() as usize).max(1);
+        let mut sweeps = if cfg.sweeps && ratio > 1 {
+            Some((SequenceWriter::create(&root.join("sweeps"), &spec.id, kitti_calib())?, Vec::new(), Vec::new()))
+        } else {
+            None
+        };
         progress.set_message(format!("sequence {}", spec.id));
         for k in 0..spec.scans {
             let t = k as f64 * period;
             let pose = sensor_pose(&world, &sensor, t);
-            if k == 0 {
-                first_inv = pose.try_inverse().expect("rigid pose");
-            }
             let scan = cast_scan(&world, &statics, &sensor, cfg.flavour, &pose, t, seed.wrapping_add(k as u64));
             writer.write_scan(k, &scan)?;
             poses.push(first_inv * pose);
             times.push(t);
+            if let Some((w, sp, st)) = sweeps.as_mut() {
+                // The sweep at a labelled time is the labelled scan (without its labels), as in nuScenes.
+                for j in 0..ratio {
+                    let ts = t + j as f64 / sensor.rate_hz;
+                    let (pose_s, mut sweep) = if j == 0 {
+                        (pose, scan.clone())
+                    } else {
+                        let p = sensor_pose(&world, &sensor, ts);
+                        let sweep_seed = seed ^ 0x5eeb_0000_0000 ^ ((k * ratio + j) as u64);
+                        (p, cast_scan(&world, &statics, &sensor, cfg.flavour, &p, ts, sweep_seed))
+                    };
+                    sweep.labels = None;
+                    w.write_scan(k * ratio + j, &sweep)?;
+                    sp.push(first_inv * pose_s);
+                    st.push(ts);
+                }
+            }
             progress.inc(1);
         }
         writer.finish(&poses, &times)?;
+        if let Some((w, sp, st)) = sweeps {
+            w.finish(&sp, &st)?;
+        }
+    }
+    if cfg.sweeps && ((period * sensor.rate_hz).round() as usize) > 1 {
+        let info = DatasetInfo {
+            label_space: cfg.label_space(),
+            train: cfg.train.iter().map(|s| s.id.clone()).collect(),
+            val: cfg.val.iter().map(|s| s.id.clone()).collect(),
+            capture_hz: sensor.rate_hz,
+            label_hz: 0.0,
+            source: format!("less synthetic benchmark v{SIM_VERSION}, unlabelled sweeps, config {}", &cfg.hash()[..16]),
+        };
+        crate::dataset::Dataset::write_info(&root.join("sweeps"), &info)?;
     }
     let info = DatasetInfo {
         label_space: cfg.label_space(),
