@@ -145,6 +145,20 @@ enum Cmd {
         #[arg(long)]
         fused: Option<usize>,
     },
+    /// Score predictions in the SemanticKITTI submission layout (PRED/sequences/NN/predictions/*.label, raw
+    /// ids) against a dataset's labels, as the benchmark's evaluate_semantics.py does.
+    Eval {
+        #[arg(long)]
+        dataset: PathBuf,
+        #[arg(long)]
+        predictions: PathBuf,
+        /// Which split's sequences: `valid` (default) or `train`.
+        #[arg(long, default_value = "valid")]
+        split: String,
+        /// Also write the scores as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
     /// Class mix of a city style over many independent drives, beside the real datasets' shares (for
     /// calibrating the simulator against the data, never against a method's results).
     Calibrate {
@@ -290,6 +304,7 @@ fn main() -> Result<()> {
                 ColorArg::LabelType => preseg::render(&view, true)?,
             }
         }
+        Cmd::Eval { dataset, predictions, split, json } => eval(&dataset, &predictions, &split, json.as_deref())?,
         Cmd::Presegment { dataset, sequence, out, fused } => preseg::run(&dataset, &sequence, fused, &out)?,
         Cmd::Calibrate { flavour, worlds, drive, every, render, blocks } => calibrate(flavour.into(), worlds, drive, every, render, blocks)?,
         Cmd::Bench { what, sensor, scans, dataset, sequence, repeats } => match what.as_str() {
@@ -421,6 +436,27 @@ fn calibrate(flavour: Flavour, worlds: usize, drive: f64, every: f64, render: Op
     for (name, r) in names.iter().zip(refs) {
         let ours = stats.count(space, name).unwrap_or(0) as f64 / bike;
         println!("{name:<22} {ours:>9.1} {r:>9.0}");
+    }
+    Ok(())
+}
+
+fn eval(dataset: &Path, predictions: &Path, split: &str, json: Option<&Path>) -> Result<()> {
+    let ds = Dataset::open(dataset).with_context(|| format!("opening {}", dataset.display()))?;
+    let seqs = match split {
+        "valid" => ds.info.val.clone(),
+        "train" => ds.info.train.clone(),
+        other => bail!("--split must be `valid` or `train`, got `{other}`"),
+    };
+    let conf = less_core::eval::evaluate_predictions(&ds, predictions, &seqs)?;
+    let s = conf.scores();
+    let space = ds.info.label_space;
+    println!("{split} sequences {}: accuracy {:.3}, mIoU {:.3} (over classes present: {:.3})", seqs.join(" "), s.accuracy, s.miou, s.miou_present);
+    for c in 1..=space.num_classes() {
+        println!("IoU class {c:>2} [{}] = {:.3} ({} points)", space.class_name(c as u8), s.iou[c], s.support[c]);
+    }
+    if let Some(path) = json {
+        let text = serde_json::to_string_pretty(&serde_json::json!({ "split": split, "sequences": seqs, "scores": s, "confusion": conf }))?;
+        std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
     }
     Ok(())
 }

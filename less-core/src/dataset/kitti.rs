@@ -32,6 +32,15 @@ pub fn read_bin(path: &Path) -> Result<Vec<[f32; 4]>> {
     Ok(points)
 }
 
+/// Points in a `.bin` scan, from its size alone (for checking a label file's length without reading points).
+pub fn read_bin_len(path: &Path) -> Result<usize> {
+    let bytes = fs::metadata(path).map_err(DatasetError::io(path))?.len();
+    if bytes % 16 != 0 {
+        return Err(DatasetError::BinSize { path: path.to_path_buf(), bytes });
+    }
+    Ok((bytes / 16) as usize)
+}
+
 /// Writes a `.bin` scan; non-finite values are refused because [`read_bin`] would reject the file.
 pub fn write_bin(path: &Path, points: &[[f32; 4]]) -> Result<()> {
     let mut bytes = Vec::with_capacity(points.len() * 16);

@@ -1,0 +1,182 @@
+//! Segmentation metrics as the SemanticKITTI benchmark computes them (paper Sec. 4, every IoU table): one
+//! confusion matrix accumulated over all points of all validation scans, the ignore class (0) removed from the
+//! ground truth, per-class IoU = TP / (TP + FP + FN), and mIoU the mean over every class of the label space
+//! (a class absent from both ground truth and predictions counts as IoU 0, as in the official evaluator).
+//! Predictions of the ignore class on a labelled point count as false negatives of the true class.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::classes::{semantic, LabelSpace};
+use crate::dataset::{kitti, Dataset, DatasetError};
+
+/// Confusion counts: `counts[pred * n + truth]` over classes `0..n` (0 = ignore).
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Confusion {
+    pub n: usize,
+    pub counts: Vec<u64>,
+}
+
+/// Per-class IoU (index 0 unused) and the means.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Scores {
+    /// IoU of classes `1..n` (index 0 is the ignore class and holds NaN).
+    pub iou: Vec<f64>,
+    /// The benchmark's mIoU: mean over all classes `1..n`.
+    pub miou: f64,
+    /// Mean over the classes that occur in the ground truth (differs from `miou` only when the validation
+    /// data lacks a class, which real SemanticKITTI never does but short synthetic sequences may).
+    pub miou_present: f64,
+    /// The benchmark's accuracy: correct labelled points over labelled points not predicted as ignore.
+    pub accuracy: f64,
+    /// Labelled (non-ignore) points per class in the ground truth.
+    pub support: Vec<u64>,
+}
+
+impl Confusion {
+    /// An empty matrix for `num_classes` training classes plus ignore.
+    pub fn new(num_classes: usize) -> Confusion {
+        let n = num_classes + 1;
+        Confusion { n, counts: vec![0; n * n] }
+    }
+
+    /// Add one scan's predictions and ground truth (training ids). Ids beyond the label space are a caller bug.
+    pub fn add(&mut self, pred: &[u8], truth: &[u8]) {
+        assert_eq!(pred.len(), truth.len(), "predictions and labels of one scan differ in length");
+        for (&p, &t) in pred.iter().zip(truth) {
+            self.counts[p as usize * self.n + t as usize] += 1;
+        }
+    }
+
+    pub fn merge(&mut self, o: &Confusion) {
+        assert_eq!(self.n, o.n);
+        for (a, b) in self.counts.iter_mut().zip(&o.counts) {
+            *a += b;
+        }
+    }
+
+    fn at(&self, pred: usize, truth: usize) -> u64 {
+        // Ground-truth ignore points are dropped entirely.
+        if truth == 0 {
+            0
+        } else {
+            self.counts[pred * self.n + truth]
+        }
+    }
+
+    pub fn scores(&self) -> Scores {
+        let n = self.n;
+        let mut iou = vec![f64::NAN; n];
+        let mut support = vec![0u64; n];
+        let (mut sum, mut sum_present, mut present) = (0.0, 0.0, 0usize);
+        let (mut tp_all, mut denom) = (0u64, 0u64);
+        for c in 1..n {
+            let tp = self.at(c, c);
+            let fp: u64 = (0..n).map(|t| self.at(c, t)).sum::<u64>() - tp;
+            let fn_: u64 = (0..n).map(|p| self.at(p, c)).sum::<u64>() - tp;
+            support[c] = tp + fn_;
+            let union = tp + fp + fn_;
+            let v = if union == 0 { 0.0 } else { tp as f64 / union as f64 };
+            iou[c] = v;
+            sum += v;
+            if support[c] > 0 {
+                sum_present += v;
+                present += 1;
+            }
+            tp_all += tp;
+            denom += tp + fp;
+        }
+        Scores {
+            iou,
+            miou: sum / (n - 1).max(1) as f64,
+            miou_present: if present > 0 { sum_present / present as f64 } else { f64::NAN },
+            accuracy: if denom > 0 { tp_all as f64 / denom as f64 } else { f64::NAN },
+            support,
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum EvalError {
+    #[error(transparent)]
+    Dataset(#[from] DatasetError),
+    #[error("{path}: {message}")]
+    Predictions { path: PathBuf, message: String },
+}
+
+/// Score predictions in the benchmark's submission layout, `PRED/sequences/NN/predictions/NNNNNN.label`
+/// (raw label ids; the lower 16 bits are used, mapped through the learning map), against the labels of
+/// `sequences` of `ds`. Every labelled scan needs a prediction of the same length.
+pub fn evaluate_predictions(ds: &Dataset, predictions: &Path, sequences: &[String]) -> Result<Confusion, EvalError> {
+    let space: LabelSpace = ds.info.label_space;
+    let lut = space.lut();
+    let mut conf = Confusion::new(space.num_classes());
+    for id in sequences {
+        let seq = ds.sequence(id)?;
+        let Some(label_files) = &seq.label_files else {
+            return Err(DatasetError::mismatch(&seq.dir, "sequence has no labels to evaluate against".to_string()).into());
+        };
+        let dir = predictions.join("sequences").join(id).join("predictions");
+        if !dir.is_dir() {
+            return Err(EvalError::Predictions { path: dir, message: "missing predictions folder".into() });
+        }
+        for (i, lf) in label_files.iter().enumerate() {
+            let name = lf.file_name().expect("label files have names");
+            let pf = dir.join(name);
+            if !pf.is_file() {
+                return Err(EvalError::Predictions { path: pf, message: format!("no prediction for scan {i}") });
+            }
+            let n = kitti::read_bin_len(&seq.scan_files[i])?;
+            let truth = kitti::read_labels(lf, n)?;
+            let pred = kitti::read_labels(&pf, n)?;
+            let t: Vec<u8> = truth.iter().map(|&w| lut[semantic(w) as usize]).collect();
+            let p: Vec<u8> = pred.iter().map(|&w| lut[semantic(w) as usize]).collect();
+            conf.add(&p, &t);
+        }
+    }
+    Ok(conf)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn iou_from_a_hand_made_confusion_matrix() {
+        // Two classes plus ignore. Truth / prediction pairs:
+        //   class 1: 6 points, 4 predicted 1, 1 predicted 2, 1 predicted ignore (a false negative)
+        //   class 2: 4 points, 3 predicted 2, 1 predicted 1
+        //   ignore:  5 points predicted anything: dropped
+        let truth = [1, 1, 1, 1, 1, 1, 2, 2, 2, 2, 0, 0, 0, 0, 0];
+        let pred = [1, 1, 1, 1, 2, 0, 2, 2, 2, 1, 1, 2, 0, 1, 2];
+        let mut c = Confusion::new(2);
+        c.add(&pred, &truth);
+        let s = c.scores();
+        // class 1: tp 4, fp 1 (the class-2 point), fn 2 -> 4/7; class 2: tp 3, fp 1, fn 1 -> 3/5.
+        assert!((s.iou[1] - 4.0 / 7.0).abs() < 1e-12);
+        assert!((s.iou[2] - 3.0 / 5.0).abs() < 1e-12);
+        assert!((s.miou - (4.0 / 7.0 + 0.6) / 2.0).abs() < 1e-12);
+        assert_eq!(s.support, vec![0, 6, 4]);
+        // accuracy: 7 correct of the 9 labelled points not predicted ignore... the benchmark's denominator is
+        // tp + fp over classes: (4 + 1) + (3 + 1) = 9.
+        assert!((s.accuracy - 7.0 / 9.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn absent_classes_count_as_zero_in_the_benchmark_mean_only() {
+        let mut c = Confusion::new(3);
+        c.add(&[1, 1, 2], &[1, 1, 2]);
+        let s = c.scores();
+        assert_eq!(s.iou[3], 0.0);
+        assert!((s.miou - 2.0 / 3.0).abs() < 1e-12);
+        assert!((s.miou_present - 1.0).abs() < 1e-12);
+        // Merging two halves equals adding everything at once.
+        let mut a = Confusion::new(3);
+        a.add(&[1], &[1]);
+        let mut b = Confusion::new(3);
+        b.add(&[1, 2], &[1, 2]);
+        a.merge(&b);
+        assert_eq!(a, c);
+    }
+}
