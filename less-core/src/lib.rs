@@ -10,6 +10,7 @@ pub mod experiment;
 pub mod fuse;
 pub mod geometric;
 pub mod labels;
+pub mod nn;
 pub mod presegment;
 pub mod runs;
 pub mod scan;

@@ -2,6 +2,7 @@
 //! less-core, the files in less-report.
 
 mod annotation;
+mod bench_nn;
 mod data;
 mod preseg;
 mod table1;
@@ -243,6 +244,11 @@ const TARGETS: [(&str, &str); 14] = [
     ("all", ""),
 ];
 
+// Training allocates and frees tensors of tens of megabytes every step; glibc returns such blocks to the
+// kernel, so each new one costs a page fault per 4 KiB. mimalloc keeps and reuses them.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn main() -> Result<()> {
     let cli = Cli::parse();
     match cli.cmd {
@@ -316,7 +322,8 @@ fn main() -> Result<()> {
                 };
                 preseg::bench(&root, &sequence, scans.unwrap_or(5), repeats)?
             }
-            other => bail!("unknown benchmark `{other}`; available: sim, preseg"),
+            "conv" => bench_nn::conv(repeats.max(3))?,
+            other => bail!("unknown benchmark `{other}`; available: sim, preseg, conv"),
         },
     }
     Ok(())
