@@ -8,7 +8,7 @@
 
 use candle_core::backend::BackendStorage;
 use candle_core::{bail, CpuStorage, CustomOp1, Layout, Module, Result, Shape, Tensor, WithDType};
-use candle_nn::VarBuilder;
+use super::Params;
 use rayon::prelude::*;
 
 /// Geometry of one convolution: `k x k` kernel, stride, zero padding, over an `h x w` input of `c` channels.
@@ -184,12 +184,11 @@ pub struct Conv {
 }
 
 impl Conv {
-    /// He-uniform initialised weights under `vb` ("weight", "bias").
-    pub fn new(vb: VarBuilder, cin: usize, cout: usize, k: usize, stride: usize, bias: bool) -> Result<Conv> {
-        let fan_in = (k * k * cin) as f64;
-        let bound = (6.0 / fan_in).sqrt();
-        let weight = vb.get_with_hints((k * k * cin, cout), "weight", candle_nn::Init::Uniform { lo: -bound, up: bound })?;
-        let bias = if bias { Some(vb.get_with_hints(cout, "bias", candle_nn::Init::Const(0.0))?) } else { None };
+    /// He-uniform initialised weights named `NAME.weight` (and `NAME.bias`).
+    pub fn new(p: &mut Params, name: &str, cin: usize, cout: usize, k: usize, stride: usize, bias: bool) -> Result<Conv> {
+        let bound = (6.0 / (k * k * cin) as f64).sqrt();
+        let weight = p.uniform(&format!("{name}.weight"), (k * k * cin, cout), bound)?;
+        let bias = if bias { Some(p.constant(&format!("{name}.bias"), cout, 0.0)?) } else { None };
         Ok(Conv { weight, bias, op: Im2Col { k, stride, pad: k / 2 } })
     }
 

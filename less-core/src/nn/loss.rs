@@ -1,0 +1,260 @@
+//! The LESS training objective (paper Sec. 3.5, supplement S.1): L = L_sparse + L_propagated + L_weak +
+//! L_proto, equal weights, each term switchable.
+//!
+//! Shapes: the network gives `log_probs` `[N, C]` (log-softmax over the C training classes, class id k stored
+//! at column k - 1; the ignore class has no column). A label set is a list of point indices `idx` `[M]` (u32)
+//! with targets `y` `[M]` (u32 columns, i.e. training id - 1).
+//!
+//! * [`weighted_ce`]: L_sparse and L_propagated, cross-entropy weighted by the inverse square root of each
+//!   class's label frequency ([`class_weights`]), normalised by the summed weights (PyTorch's weighted mean).
+//! * [`weak_loss`]: L_weak = -(1/n) sum_i log(1 - sum_{j not in W_i} p_ij), computed as the log of the
+//!   probability mass on the allowed classes (a masked log-sum-exp of the log-probabilities), which is the same
+//!   number without cancellation.
+//! * [`Prototypes`]: L_proto, a weighted softmax cross-entropy over cosine similarities (temperature 0.1)
+//!   between projected embeddings and momentum prototypes P_c <- m P_c + (1 - m) mean(stopgrad(h(f(x)))).
+
+use candle_core::{DType, Device, Result, Tensor, D};
+use serde::{Deserialize, Serialize};
+
+/// Which terms are on (experiment files switch them; Table 4's rows).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LossTerms {
+    pub sparse: bool,
+    pub propagated: bool,
+    pub weak: bool,
+    pub proto: bool,
+}
+
+impl Default for LossTerms {
+    fn default() -> Self {
+        LossTerms { sparse: true, propagated: true, weak: true, proto: true }
+    }
+}
+
+/// Inverse-square-root class weights from label counts per class column: w_c = 1 / sqrt(n_c), rescaled so
+/// the weights of classes with labels average 1; classes without labels get 0 (they never appear as targets).
+pub fn class_weights(counts: &[u64]) -> Vec<f32> {
+    let raw: Vec<f64> = counts.iter().map(|&n| if n > 0 { 1.0 / (n as f64).sqrt() } else { 0.0 }).collect();
+    let present = raw.iter().filter(|w| **w > 0.0).count().max(1);
+    let mean = raw.iter().sum::<f64>() / present as f64;
+    raw.iter().map(|w| if mean > 0.0 { (w / mean) as f32 } else { 0.0 }).collect()
+}
+
+/// Weighted cross-entropy: sum_i w[y_i] * (-log p[idx_i, y_i]) / sum_i w[y_i]. Zero (with a gradient of zero)
+/// when `idx` is empty.
+pub fn weighted_ce(log_probs: &Tensor, idx: &Tensor, y: &Tensor, weights: &Tensor) -> Result<Tensor> {
+    if idx.dim(0)? == 0 {
+        return log_probs.sum_all()?.affine(0.0, 0.0);
+    }
+    let lp = log_probs.index_select(idx, 0)?;
+    let picked = lp.gather(&y.unsqueeze(1)?, 1)?.squeeze(1)?;
+    let w = weights.index_select(y, 0)?.to_dtype(lp.dtype())?;
+    let num = (picked * &w)?.sum_all()?.neg()?;
+    num.broadcast_div(&w.sum_all()?)
+}
+
+/// L_weak over the points `idx` whose allowed-class masks are `allowed` `[M, C]` (1 = clicked in the point's
+/// component): -(1/M) sum_i log(sum_{j in W_i} p_ij). Zero when all probability sits on allowed classes.
+pub fn weak_loss(log_probs: &Tensor, idx: &Tensor, allowed: &Tensor) -> Result<Tensor> {
+    let m = idx.dim(0)?;
+    if m == 0 {
+        return log_probs.sum_all()?.affine(0.0, 0.0);
+    }
+    let lp = log_probs.index_select(idx, 0)?;
+    let allowed = allowed.to_dtype(lp.dtype())?;
+    // Disallowed classes are pushed to a log-probability of about -1e4 (exp underflows to exactly 0), so
+    // the log-sum-exp is the log of the allowed mass; the offset is a constant and carries no gradient.
+    let masked = (lp + ((allowed - 1.0)? * 1e4)?)?;
+    let log_mass = masked.log_sum_exp(D::Minus1)?;
+    (log_mass.sum_all()?.neg()? / m as f64)?.contiguous()
+}
+
+/// Momentum prototypes for L_proto.
+#[derive(Clone, Debug)]
+pub struct Prototypes {
+    /// `[C, D]`, one row per class column; not trained by gradients.
+    pub p: Tensor,
+    pub momentum: f64,
+    pub temperature: f64,
+}
+
+fn l2_normalize(x: &Tensor) -> Result<Tensor> {
+    let n = x.sqr()?.sum_keepdim(D::Minus1)?.sqrt()?.clamp(1e-12, f64::INFINITY)?;
+    x.broadcast_div(&n)
+}
+
+impl Prototypes {
+    /// Randomly initialised prototypes (the paper's), momentum 0.99 and temperature 0.1 by default.
+    pub fn new(init: Tensor, momentum: f64, temperature: f64) -> Prototypes {
+        Prototypes { p: init, momentum, temperature }
+    }
+
+    /// Weighted cross-entropy of softmax(cos(z_i, P_c) / T) against y, over the points `idx` of the embedding
+    /// `z` `[N, D]` (the projection head's output; normalised here).
+    pub fn loss(&self, z: &Tensor, idx: &Tensor, y: &Tensor, weights: &Tensor) -> Result<Tensor> {
+        if idx.dim(0)? == 0 {
+            return z.sum_all()?.affine(0.0, 0.0);
+        }
+        let zs = l2_normalize(&z.index_select(idx, 0)?)?;
+        let p = l2_normalize(&self.p.to_dtype(zs.dtype())?)?;
+        let logits = (zs.matmul(&p.t()?)? / self.temperature)?;
+        let lp = candle_nn::ops::log_softmax(&logits, D::Minus1)?;
+        let all = Tensor::arange(0u32, idx.dim(0)? as u32, z.device())?;
+        weighted_ce(&lp, &all, y, weights)
+    }
+
+    /// P_c <- m P_c + (1 - m) mean_{i: y_i = c} stopgrad(z_i) for every class c present in `y` (the
+    /// embeddings as they come from the head, before normalisation, as in the paper's formula).
+    pub fn update(&mut self, z: &Tensor, idx: &Tensor, y: &Tensor) -> Result<()> {
+        if idx.dim(0)? == 0 {
+            return Ok(());
+        }
+        let zs = z.detach().index_select(idx, 0)?.to_dtype(DType::F64)?.to_vec2::<f64>()?;
+        let ys = y.to_vec1::<u32>()?;
+        let (c, d) = self.p.dims2()?;
+        let mut sum = vec![0.0f64; c * d];
+        let mut count = vec![0usize; c];
+        for (row, &k) in zs.iter().zip(&ys) {
+            let k = k as usize;
+            count[k] += 1;
+            for (s, v) in sum[k * d..(k + 1) * d].iter_mut().zip(row) {
+                *s += v;
+            }
+        }
+        let mut p = self.p.to_dtype(DType::F64)?.flatten_all()?.to_vec1::<f64>()?;
+        for k in 0..c {
+            if count[k] == 0 {
+                continue;
+            }
+            for j in 0..d {
+                let mean = sum[k * d + j] / count[k] as f64;
+                p[k * d + j] = self.momentum * p[k * d + j] + (1.0 - self.momentum) * mean;
+            }
+        }
+        self.p = Tensor::from_vec(p, (c, d), &Device::Cpu)?.to_device(self.p.device())?.to_dtype(self.p.dtype())?;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::Var;
+
+    fn t2(v: &[&[f64]]) -> Tensor {
+        let (r, c) = (v.len(), v[0].len());
+        Tensor::from_vec(v.iter().flat_map(|x| x.iter().copied()).collect::<Vec<_>>(), (r, c), &Device::Cpu).unwrap()
+    }
+
+    fn u32s(v: &[u32]) -> Tensor {
+        Tensor::new(v, &Device::Cpu).unwrap()
+    }
+
+    #[test]
+    fn class_weights_are_inverse_square_roots_averaging_one() {
+        let w = class_weights(&[100, 25, 0, 4]);
+        // raw 0.1, 0.2, 0, 0.5: mean 0.8 / 3.
+        let mean = 0.8 / 3.0;
+        assert!((w[0] as f64 - 0.1 / mean).abs() < 1e-6);
+        assert!((w[1] as f64 - 0.2 / mean).abs() < 1e-6);
+        assert_eq!(w[2], 0.0);
+        assert!((w[3] as f64 - 0.5 / mean).abs() < 1e-6);
+    }
+
+    #[test]
+    fn weighted_ce_matches_a_hand_computation() -> Result<()> {
+        // Two classes; point 0 -> class 0 with p = 0.8, point 2 -> class 1 with p = 0.4; point 1 unlabelled.
+        let lp = t2(&[&[0.8f64.ln(), 0.2f64.ln()], &[0.5f64.ln(), 0.5f64.ln()], &[0.6f64.ln(), 0.4f64.ln()]]);
+        let w = Tensor::new(&[1.0f64, 3.0], &Device::Cpu)?;
+        let l = weighted_ce(&lp, &u32s(&[0, 2]), &u32s(&[0, 1]), &w)?.to_scalar::<f64>()?;
+        let expected = (1.0 * -(0.8f64.ln()) + 3.0 * -(0.4f64.ln())) / 4.0;
+        assert!((l - expected).abs() < 1e-12, "{l} vs {expected}");
+        Ok(())
+    }
+
+    #[test]
+    fn weak_loss_matches_a_hand_computation_and_vanishes_on_allowed_mass() -> Result<()> {
+        let probs = [[0.5, 0.3, 0.2], [0.1, 0.1, 0.8]];
+        let lp = t2(&[&probs[0].map(f64::ln), &probs[1].map(f64::ln)]);
+        // Point 0 may be class 0 or 2; point 1 only class 1.
+        let allowed = t2(&[&[1.0, 0.0, 1.0], &[0.0, 1.0, 0.0]]);
+        let l = weak_loss(&lp, &u32s(&[0, 1]), &allowed)?.to_scalar::<f64>()?;
+        let expected = -((1.0f64 - 0.3).ln() + (1.0f64 - 0.9).ln()) / 2.0;
+        assert!((l - expected).abs() < 1e-9, "{l} vs {expected}");
+        // All mass on allowed classes: zero.
+        let lp = t2(&[&[0.0, f64::NEG_INFINITY.max(-1e30), -1e30]]);
+        let l = weak_loss(&lp, &u32s(&[0]), &t2(&[&[1.0, 0.0, 0.0]]))?.to_scalar::<f64>()?;
+        assert!(l.abs() < 1e-12, "{l}");
+        Ok(())
+    }
+
+    #[test]
+    fn gradients_flow_through_every_loss() -> Result<()> {
+        let dev = Device::Cpu;
+        let logits = Var::from_tensor(&t2(&[&[0.3, -0.2, 0.5], &[1.0, 0.0, -1.0], &[0.2, 0.2, 0.1]]))?;
+        let lp = candle_nn::ops::log_softmax(logits.as_tensor(), D::Minus1)?;
+        let w = Tensor::new(&[1.0f64, 2.0, 0.5], &dev)?;
+        let z = Var::from_tensor(&t2(&[&[1.0, 0.0], &[0.0, 1.0], &[0.5, 0.5]]))?;
+        let protos = Prototypes::new(t2(&[&[1.0, 0.1], &[0.1, 1.0], &[-1.0, 0.0]]), 0.99, 0.1);
+        let terms = [
+            weighted_ce(&lp, &u32s(&[0, 1]), &u32s(&[2, 0]), &w)?,
+            weak_loss(&lp, &u32s(&[1, 2]), &t2(&[&[0.0, 1.0, 1.0], &[1.0, 0.0, 0.0]]))?,
+            protos.loss(z.as_tensor(), &u32s(&[0, 2]), &u32s(&[1, 0]), &w)?,
+        ];
+        for (k, t) in terms.iter().enumerate() {
+            let g = t.backward()?;
+            let var = if k == 2 { &z } else { &logits };
+            let gv = g.get(var.as_tensor()).expect("a gradient").abs()?.sum_all()?.to_scalar::<f64>()?;
+            assert!(gv > 1e-6, "term {k}: no gradient");
+        }
+        // The cross-entropy and weak gradients against finite differences on the logits.
+        let lossfn = |k: usize, lg: &Tensor| -> f64 {
+            let lp = candle_nn::ops::log_softmax(lg, D::Minus1).unwrap();
+            let t = if k == 0 {
+                weighted_ce(&lp, &u32s(&[0, 1]), &u32s(&[2, 0]), &w)
+            } else {
+                weak_loss(&lp, &u32s(&[1, 2]), &t2(&[&[0.0, 1.0, 1.0], &[1.0, 0.0, 0.0]]))
+            };
+            t.unwrap().to_scalar::<f64>().unwrap()
+        };
+        let base = logits.as_tensor().flatten_all()?.to_vec1::<f64>()?;
+        for (k, term) in terms.iter().enumerate().take(2) {
+            let g = term.backward()?.get(logits.as_tensor()).unwrap().flatten_all()?.to_vec1::<f64>()?;
+            for i in 0..base.len() {
+                let mut a = base.clone();
+                a[i] += 1e-6;
+                let mut b = base.clone();
+                b[i] -= 1e-6;
+                let num = (lossfn(k, &Tensor::from_vec(a, (3, 3), &dev)?) - lossfn(k, &Tensor::from_vec(b, (3, 3), &dev)?)) / 2e-6;
+                assert!((num - g[i]).abs() < 1e-5, "term {k} logit[{i}]: {num} vs {}", g[i]);
+            }
+        }
+        // Check the prototype loss gradient against finite differences on z.
+        let f = |zv: &Tensor| protos.loss(zv, &u32s(&[0, 2]), &u32s(&[1, 0]), &w).unwrap().to_scalar::<f64>().unwrap();
+        let g = terms[2].backward()?.get(z.as_tensor()).unwrap().flatten_all()?.to_vec1::<f64>()?;
+        let base = z.as_tensor().flatten_all()?.to_vec1::<f64>()?;
+        for i in 0..base.len() {
+            let mut a = base.clone();
+            a[i] += 1e-6;
+            let mut b = base.clone();
+            b[i] -= 1e-6;
+            let num = (f(&Tensor::from_vec(a, (3, 2), &dev)?) - f(&Tensor::from_vec(b, (3, 2), &dev)?)) / 2e-6;
+            assert!((num - g[i]).abs() < 1e-5, "z[{i}]: {num} vs {}", g[i]);
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn prototypes_follow_the_momentum_rule() -> Result<()> {
+        let mut p = Prototypes::new(t2(&[&[1.0, 0.0], &[0.0, 1.0]]), 0.9, 0.1);
+        let z = t2(&[&[2.0, 2.0], &[4.0, 0.0], &[9.0, 9.0]]);
+        // Points 0 and 1 are class 1 (mean (3, 1)); point 2 is not in the label set; class 0 is absent.
+        p.update(&z, &u32s(&[0, 1]), &u32s(&[1, 1]))?;
+        let v = p.p.to_vec2::<f64>()?;
+        assert_eq!(v[0], vec![1.0, 0.0]);
+        assert!((v[1][0] - (0.9 * 0.0 + 0.1 * 3.0)).abs() < 1e-12);
+        assert!((v[1][1] - (0.9 * 1.0 + 0.1 * 1.0)).abs() < 1e-12);
+        Ok(())
+    }
+}
