@@ -7,7 +7,7 @@
 //! (gathers and sums, no approximation) and parallel over output rows with rayon.
 
 use candle_core::backend::BackendStorage;
-use candle_core::{bail, CpuStorage, CustomOp1, Layout, Module, Result, Shape, Tensor, WithDType};
+use candle_core::{bail, CpuStorage, CustomOp1, CustomOp2, Layout, Module, Result, Shape, Storage, Tensor, WithDType};
 use super::Params;
 use rayon::prelude::*;
 
@@ -174,6 +174,59 @@ impl CustomOp1 for Col2Im {
     }
 }
 
+/// `cols [K, A] x w [A, B]` whose weight gradient `cols^T dy` is computed in row blocks in parallel.
+///
+/// candle's matmul backward forms `cols^T dy` as one gemm with a long inner dimension (K = B * H * W, often
+/// 10^4 to 10^5) and a tiny output (A x B), which its gemm parallelises poorly (11 GFLOP/s measured, against
+/// 90 for square products). The forward product is computed by candle beforehand and handed to this op, which
+/// only attaches the backward.
+struct MatMulBlocks {
+    y: Tensor,
+}
+
+/// Rows per block of the weight-gradient product.
+const GRAD_BLOCK_ROWS: usize = 4096;
+
+impl CustomOp2 for MatMulBlocks {
+    fn name(&self) -> &'static str {
+        "matmul-row-blocks"
+    }
+
+    fn cpu_fwd(&self, _: &CpuStorage, _: &Layout, _: &CpuStorage, _: &Layout) -> Result<(CpuStorage, Shape)> {
+        let y = self.y.contiguous()?;
+        let (storage, layout) = y.storage_and_layout();
+        let Storage::Cpu(cs) = &*storage else { bail!("matmul-row-blocks runs on the CPU") };
+        let (a, b) = layout.contiguous_offsets().expect("contiguous");
+        let out = match cs {
+            CpuStorage::F32(v) => CpuStorage::F32(v[a..b].to_vec()),
+            CpuStorage::F64(v) => CpuStorage::F64(v[a..b].to_vec()),
+            _ => bail!("matmul-row-blocks supports f32 and f64"),
+        };
+        Ok((out, y.shape().clone()))
+    }
+
+    fn bwd(&self, cols: &Tensor, w: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let dcols = grad.matmul(&w.t()?)?;
+        let k = cols.dim(0)?;
+        let blocks: Vec<(usize, usize)> = (0..k).step_by(GRAD_BLOCK_ROWS).map(|s| (s, GRAD_BLOCK_ROWS.min(k - s))).collect();
+        let parts: Vec<Tensor> = blocks
+            .into_par_iter()
+            .map(|(s, n)| cols.narrow(0, s, n)?.t()?.matmul(&grad.narrow(0, s, n)?))
+            .collect::<Result<_>>()?;
+        let dw = Tensor::stack(&parts, 0)?.sum(0)?;
+        Ok((Some(dcols), Some(dw)))
+    }
+}
+
+/// `cols x w` with the blocked weight gradient of [`MatMulBlocks`] (plain candle matmul off the CPU).
+pub fn matmul_blocks(cols: &Tensor, w: &Tensor) -> Result<Tensor> {
+    if !cols.device().is_cpu() {
+        return cols.matmul(w);
+    }
+    let y = cols.detach().matmul(&w.detach())?;
+    cols.apply_op2(w, MatMulBlocks { y })
+}
+
 /// A `k x k` convolution over `[B, H, W, Cin]` giving `[B, Ho, Wo, Cout]`, as im2col + matmul. The weight is
 /// `[k * k * Cin, Cout]` (rows ordered as the im2col columns), the bias `[Cout]`.
 #[derive(Clone, Debug)]
@@ -197,7 +250,7 @@ impl Conv {
     pub fn forward_flat(&self, x: &Tensor) -> Result<(Tensor, (usize, usize, usize))> {
         let (b, h, w, _) = x.dims4()?;
         let cols = x.contiguous()?.apply_op1(self.op)?;
-        let mut y = cols.matmul(&self.weight)?;
+        let mut y = matmul_blocks(&cols, &self.weight)?;
         if let Some(bias) = &self.bias {
             y = y.broadcast_add(bias)?;
         }

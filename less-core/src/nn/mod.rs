@@ -3,6 +3,7 @@
 
 pub mod conv;
 pub mod loss;
+pub mod model;
 
 use candle_core::{DType, Device, Result, Shape, Tensor, Var};
 use candle_nn::VarMap;

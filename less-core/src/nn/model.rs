@@ -1,0 +1,370 @@
+//! The segmentation network (paper Sec. 3.5: LESS is "applicable to nearly any backbone"; the paper uses
+//! Cylinder3D). [`Backbone`] is the interface: points in, per-point embeddings f(x) out. The default,
+//! [`PolarNet`], follows Cylinder3D's idea on a 2D polar grid: a per-point MLP, features mean-pooled into
+//! polar (range, azimuth) cells, a convolutional encoder-decoder over the cells, cell features brought back
+//! to the points and fused with their own. [`Segmenter`] adds the classifier and the projection head h whose
+//! normalised output feeds the prototype loss.
+//!
+//! Input features per point: x, y, z, remission, range in the xy plane, and a time channel (0 for a single
+//! scan; the scan's time offset for a fused multi-scan cloud, paper Sec. 3.6).
+
+use candle_core::{DType, Device, Result, Tensor, D};
+use serde::{Deserialize, Serialize};
+
+use super::conv::{avg_pool2, upsample2, Conv};
+use super::Params;
+
+/// Input feature channels per point.
+pub const POINT_FEATURES: usize = 6;
+
+/// A batch of point clouds (scans or fused clouds), concatenated.
+#[derive(Clone, Debug)]
+pub struct Batch {
+    /// `[N, POINT_FEATURES]`.
+    pub features: Tensor,
+    /// `[N]` u32: the polar cell of each point, offset by `sample * cells` so samples never share a cell.
+    pub cell: Tensor,
+    /// Points per cell over the batch, `[B * cells, 1]` (at least 1, so empty cells divide by 1).
+    pub cell_count: Tensor,
+    pub samples: usize,
+}
+
+/// Polar grid and network widths.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PolarNetConfig {
+    /// Range bins over [0, max_range_m) (Cylinder3D: 480) and azimuth bins over 360 deg (Cylinder3D: 360).
+    pub range_bins: usize,
+    pub azimuth_bins: usize,
+    pub max_range_m: f32,
+    /// Width of the point MLP and of the first grid stage; the grid doubles it at each of `depth` stages.
+    pub width: usize,
+    pub depth: usize,
+    /// Embedding f(x) and projection head output sizes.
+    pub embedding: usize,
+    pub projection: usize,
+}
+
+impl Default for PolarNetConfig {
+    /// Sized to train in minutes on 2 CPU cores.
+    fn default() -> Self {
+        PolarNetConfig { range_bins: 64, azimuth_bins: 256, max_range_m: 60.0, width: 16, depth: 3, embedding: 32, projection: 32 }
+    }
+}
+
+impl PolarNetConfig {
+    /// Closer to the paper's Cylinder3D scale (for a GPU).
+    pub fn full() -> Self {
+        PolarNetConfig { range_bins: 480, azimuth_bins: 360, max_range_m: 50.0, width: 32, depth: 4, embedding: 64, projection: 64 }
+    }
+
+    pub fn cells(&self) -> usize {
+        self.range_bins * self.azimuth_bins
+    }
+
+    /// Polar cell of a point (x, y in the sensor frame); beyond `max_range_m` goes to the last range bin.
+    pub fn cell_of(&self, x: f32, y: f32) -> u32 {
+        let r = (x * x + y * y).sqrt();
+        let ri = ((r / self.max_range_m * self.range_bins as f32) as usize).min(self.range_bins - 1);
+        let a = (y.atan2(x) + std::f32::consts::PI) / std::f32::consts::TAU;
+        let ai = ((a * self.azimuth_bins as f32) as usize).min(self.azimuth_bins - 1);
+        (ri * self.azimuth_bins + ai) as u32
+    }
+
+    /// Build a batch from clouds of (x, y, z, remission, time) points.
+    pub fn batch(&self, clouds: &[&[[f32; 5]]], device: &Device) -> Result<Batch> {
+        let cells = self.cells();
+        let n: usize = clouds.iter().map(|c| c.len()).sum();
+        let mut feats = Vec::with_capacity(n * POINT_FEATURES);
+        let mut cell = Vec::with_capacity(n);
+        let mut count = vec![0f32; clouds.len() * cells];
+        for (s, c) in clouds.iter().enumerate() {
+            for p in c.iter() {
+                let r = (p[0] * p[0] + p[1] * p[1]).sqrt();
+                // Coordinates scaled to about unit range for the first layer.
+                feats.extend_from_slice(&[p[0] / 20.0, p[1] / 20.0, p[2] / 2.0, p[3], r / 20.0, p[4]]);
+                let k = s * cells + self.cell_of(p[0], p[1]) as usize;
+                cell.push(k as u32);
+                count[k] += 1.0;
+            }
+        }
+        for c in count.iter_mut() {
+            *c = c.max(1.0);
+        }
+        Ok(Batch {
+            features: Tensor::from_vec(feats, (n, POINT_FEATURES), device)?,
+            cell: Tensor::from_vec(cell, n, device)?,
+            cell_count: Tensor::from_vec(count, (clouds.len() * cells, 1), device)?,
+            samples: clouds.len(),
+        })
+    }
+}
+
+/// Points in, per-point embeddings out.
+pub trait Backbone {
+    /// `[N, embedding]` for the batch; `train` switches normalisation statistics.
+    fn forward(&self, batch: &Batch, train: bool) -> Result<Tensor>;
+    fn embedding_dim(&self) -> usize;
+}
+
+/// y = x W + b over rows.
+#[derive(Clone, Debug)]
+pub struct Linear {
+    pub w: Tensor,
+    pub b: Tensor,
+}
+
+impl Linear {
+    pub fn new(p: &mut Params, name: &str, i: usize, o: usize) -> Result<Linear> {
+        let bound = (6.0 / i as f64).sqrt();
+        Ok(Linear { w: p.uniform(&format!("{name}.weight"), (i, o), bound)?, b: p.constant(&format!("{name}.bias"), o, 0.0)? })
+    }
+
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        x.matmul(&self.w)?.broadcast_add(&self.b)
+    }
+}
+
+/// Batch normalisation over the rows of `[N, C]` from plain ops (candle's fused norms lack gradients; see the
+/// notes), with running statistics for evaluation.
+#[derive(Debug)]
+pub struct RowNorm {
+    pub gamma: Tensor,
+    pub beta: Tensor,
+    running: std::sync::Mutex<(Tensor, Tensor)>,
+}
+
+impl RowNorm {
+    const MOMENTUM: f64 = 0.1;
+
+    pub fn new(p: &mut Params, name: &str, c: usize) -> Result<RowNorm> {
+        let dev = p.device.clone();
+        let dt = p.dtype;
+        Ok(RowNorm {
+            gamma: p.constant(&format!("{name}.gamma"), c, 1.0)?,
+            beta: p.constant(&format!("{name}.beta"), c, 0.0)?,
+            running: std::sync::Mutex::new((Tensor::zeros(c, dt, &dev)?, Tensor::ones(c, dt, &dev)?)),
+        })
+    }
+
+    pub fn forward(&self, x: &Tensor, train: bool) -> Result<Tensor> {
+        let (mean, var) = if train {
+            let mean = x.mean(0)?;
+            let centered = x.broadcast_sub(&mean)?;
+            let var = centered.sqr()?.mean(0)?;
+            let mut r = self.running.lock().expect("norm lock");
+            let m = Self::MOMENTUM;
+            r.0 = ((&r.0 * (1.0 - m))? + (mean.detach() * m)?)?;
+            r.1 = ((&r.1 * (1.0 - m))? + (var.detach() * m)?)?;
+            (mean, var)
+        } else {
+            let r = self.running.lock().expect("norm lock");
+            (r.0.clone(), r.1.clone())
+        };
+        let inv = (var + 1e-5)?.sqrt()?.recip()?;
+        x.broadcast_sub(&mean)?.broadcast_mul(&inv)?.broadcast_mul(&self.gamma)?.broadcast_add(&self.beta)
+    }
+}
+
+/// conv - norm - ReLU on `[B, H, W, C]`.
+#[derive(Debug)]
+struct ConvBlock {
+    conv: Conv,
+    norm: RowNorm,
+}
+
+impl ConvBlock {
+    fn new(p: &mut Params, name: &str, i: usize, o: usize) -> Result<ConvBlock> {
+        Ok(ConvBlock { conv: Conv::new(p, &format!("{name}.conv"), i, o, 3, 1, false)?, norm: RowNorm::new(p, &format!("{name}.norm"), o)? })
+    }
+
+    fn forward(&self, x: &Tensor, train: bool) -> Result<Tensor> {
+        let (y, (b, h, w)) = self.conv.forward_flat(x)?;
+        let c = y.dim(1)?;
+        self.norm.forward(&y, train)?.relu()?.reshape((b, h, w, c))
+    }
+}
+
+/// The default backbone (see the module doc).
+#[derive(Debug)]
+pub struct PolarNet {
+    pub cfg: PolarNetConfig,
+    point_in: Linear,
+    point_norm: RowNorm,
+    point_out: Linear,
+    down: Vec<(ConvBlock, ConvBlock)>,
+    up: Vec<(ConvBlock, ConvBlock)>,
+    fuse: Linear,
+    fuse_norm: RowNorm,
+}
+
+impl PolarNet {
+    pub fn new(p: &mut Params, cfg: PolarNetConfig) -> Result<PolarNet> {
+        let w = cfg.width;
+        let point_in = Linear::new(p, "point.0", POINT_FEATURES, w)?;
+        let point_norm = RowNorm::new(p, "point.norm", w)?;
+        let point_out = Linear::new(p, "point.1", w, w)?;
+        let mut down = Vec::new();
+        let mut c = w;
+        for d in 0..cfg.depth {
+            let o = w << d;
+            down.push((ConvBlock::new(p, &format!("down{d}.a"), c, o)?, ConvBlock::new(p, &format!("down{d}.b"), o, o)?));
+            c = o;
+        }
+        let mut up = Vec::new();
+        for d in (0..cfg.depth - 1).rev() {
+            let o = w << d;
+            // Input: the upsampled deeper stage concatenated with the skip of this stage.
+            up.push((ConvBlock::new(p, &format!("up{d}.a"), c + o, o)?, ConvBlock::new(p, &format!("up{d}.b"), o, o)?));
+            c = o;
+        }
+        let fuse = Linear::new(p, "fuse", w + c, cfg.embedding)?;
+        let fuse_norm = RowNorm::new(p, "fuse.norm", cfg.embedding)?;
+        Ok(PolarNet { cfg, point_in, point_norm, point_out, down, up, fuse, fuse_norm })
+    }
+}
+
+impl Backbone for PolarNet {
+    fn forward(&self, batch: &Batch, train: bool) -> Result<Tensor> {
+        let cfg = &self.cfg;
+        let h = self.point_norm.forward(&self.point_in.forward(&batch.features)?, train)?.relu()?;
+        let pf = self.point_out.forward(&h)?.relu()?;
+        // Mean-pool point features into cells: index_add (its gradient is checked) and a division by counts.
+        let w = cfg.width;
+        let zeros = Tensor::zeros((batch.samples * cfg.cells(), w), pf.dtype(), pf.device())?;
+        let grid = zeros.index_add(&batch.cell, &pf, 0)?.broadcast_div(&batch.cell_count.to_dtype(pf.dtype())?)?;
+        let mut x = grid.reshape((batch.samples, cfg.range_bins, cfg.azimuth_bins, w))?;
+        let mut skips = Vec::new();
+        for (d, (a, b)) in self.down.iter().enumerate() {
+            if d > 0 {
+                x = avg_pool2(&x)?;
+            }
+            x = b.forward(&a.forward(&x, train)?, train)?;
+            skips.push(x.clone());
+        }
+        skips.pop();
+        for (a, b) in &self.up {
+            let skip = skips.pop().expect("one skip per up stage");
+            x = Tensor::cat(&[upsample2(&x)?, skip], 3)?;
+            x = b.forward(&a.forward(&x, train)?, train)?;
+        }
+        let c = x.dim(3)?;
+        let cells = x.reshape((batch.samples * cfg.cells(), c))?;
+        let back = cells.index_select(&batch.cell, 0)?;
+        let fused = Tensor::cat(&[pf, back], 1)?;
+        self.fuse_norm.forward(&self.fuse.forward(&fused)?, train)?.relu()
+    }
+
+    fn embedding_dim(&self) -> usize {
+        self.cfg.embedding
+    }
+}
+
+/// A backbone with its classifier and projection head.
+pub struct Segmenter<B: Backbone> {
+    pub backbone: B,
+    pub classifier: Linear,
+    pub head: (Linear, Linear),
+}
+
+/// What the segmenter gives for a batch.
+pub struct Output {
+    /// `[N, C]` log-probabilities over the training classes (column k - 1 = class k).
+    pub log_probs: Tensor,
+    /// `[N, projection]` the projection head's output (normalised by the prototype loss).
+    pub projection: Tensor,
+}
+
+impl<B: Backbone> Segmenter<B> {
+    pub fn new(p: &mut Params, backbone: B, num_classes: usize, projection: usize) -> Result<Self> {
+        let e = backbone.embedding_dim();
+        Ok(Segmenter {
+            classifier: Linear::new(p, "classifier", e, num_classes)?,
+            head: (Linear::new(p, "head.0", e, e)?, Linear::new(p, "head.1", e, projection)?),
+            backbone,
+        })
+    }
+
+    pub fn forward(&self, batch: &Batch, train: bool) -> Result<Output> {
+        let f = self.backbone.forward(batch, train)?;
+        let log_probs = candle_nn::ops::log_softmax(&self.classifier.forward(&f)?, D::Minus1)?;
+        let projection = self.head.1.forward(&self.head.0.forward(&f)?.relu()?)?;
+        Ok(Output { log_probs, projection })
+    }
+
+    /// Predicted training class (1-based) per point.
+    pub fn predict(&self, batch: &Batch) -> Result<Vec<u8>> {
+        let lp = self.forward(batch, false)?.log_probs;
+        Ok(lp.argmax(D::Minus1)?.to_dtype(DType::U32)?.to_vec1::<u32>()?.into_iter().map(|k| k as u8 + 1).collect())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nn::loss::weighted_ce;
+    use candle_nn::Optimizer;
+
+    /// A toy scan: ground points (class 1) on a ring and a pole-like column (class 2) and a box (class 3).
+    fn toy_scan() -> (Vec<[f32; 5]>, Vec<u32>) {
+        let mut pts = Vec::new();
+        let mut y = Vec::new();
+        for i in 0..600 {
+            let a = i as f32 * 0.0105;
+            let r = 4.0 + (i % 30) as f32 * 0.5;
+            pts.push([r * a.cos(), r * a.sin(), -1.7, 0.2, 0.0]);
+            y.push(0);
+        }
+        for i in 0..120 {
+            pts.push([6.0, 2.0, -1.7 + i as f32 * 0.03, 0.4, 0.0]);
+            y.push(1);
+        }
+        for i in 0..180 {
+            let (u, v) = ((i % 12) as f32 * 0.15, (i / 12) as f32 * 0.1);
+            pts.push([-5.0 + u, 3.0, -1.5 + v, 0.7, 0.0]);
+            y.push(2);
+        }
+        (pts, y)
+    }
+
+    #[test]
+    fn a_tiny_model_overfits_a_tiny_scan() -> Result<()> {
+        let dev = Device::Cpu;
+        let mut p = Params::new(7, dev.clone(), DType::F32);
+        let cfg = PolarNetConfig { range_bins: 16, azimuth_bins: 32, max_range_m: 20.0, width: 8, depth: 2, embedding: 16, projection: 8 };
+        let backbone = PolarNet::new(&mut p, cfg.clone())?;
+        let net = Segmenter::new(&mut p, backbone, 3, 8)?;
+        let (pts, y) = toy_scan();
+        let batch = cfg.batch(&[&pts], &dev)?;
+        let idx = Tensor::arange(0u32, pts.len() as u32, &dev)?;
+        let yt = Tensor::new(y.as_slice(), &dev)?;
+        let w = Tensor::new(&[1f32, 1.0, 1.0], &dev)?;
+        let mut opt = candle_nn::AdamW::new(p.varmap.all_vars(), candle_nn::ParamsAdamW { lr: 1e-2, weight_decay: 0.0, ..Default::default() })?;
+        let mut first = None;
+        let mut last = 0.0;
+        for _ in 0..60 {
+            let out = net.forward(&batch, true)?;
+            let loss = weighted_ce(&out.log_probs, &idx, &yt, &w)?;
+            last = loss.to_scalar::<f32>()?;
+            first.get_or_insert(last);
+            opt.backward_step(&loss)?;
+        }
+        let first = first.unwrap();
+        assert!(last < 0.2 * first, "loss fell only from {first} to {last}");
+        let pred = net.predict(&batch)?;
+        let acc = pred.iter().zip(&y).filter(|(p, t)| **p as u32 == **t + 1).count() as f64 / y.len() as f64;
+        assert!(acc > 0.95, "training accuracy {acc}");
+        Ok(())
+    }
+
+    #[test]
+    fn cells_cover_the_polar_grid() {
+        let cfg = PolarNetConfig::default();
+        assert_eq!(cfg.cell_of(0.1, 0.0) as usize / cfg.azimuth_bins, 0);
+        assert_eq!(cfg.cell_of(1000.0, 0.0) as usize / cfg.azimuth_bins, cfg.range_bins - 1);
+        let a = cfg.cell_of(10.0, 0.001) as usize % cfg.azimuth_bins;
+        let b = cfg.cell_of(10.0, -0.001) as usize % cfg.azimuth_bins;
+        assert!(a.abs_diff(b) <= 1, "the azimuth bins are contiguous across 0 deg");
+        assert!((cfg.cell_of(-10.0, 0.001) as usize) < cfg.cells());
+    }
+}
