@@ -16,6 +16,7 @@ pub mod runs;
 pub mod scan;
 pub mod sim;
 pub mod stats;
+pub mod train;
 
 pub use classes::LabelSpace;
 pub use scan::Scan;

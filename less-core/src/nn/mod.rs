@@ -19,22 +19,43 @@ pub struct Params {
     pub device: Device,
     pub dtype: DType,
     rng: ChaCha8Rng,
+    /// Names of non-trained state kept in the checkpoint (normalisation running statistics).
+    state: std::collections::BTreeSet<String>,
 }
 
 impl Params {
     pub fn new(seed: u64, device: Device, dtype: DType) -> Params {
-        Params { varmap: VarMap::new(), device, dtype, rng: ChaCha8Rng::seed_from_u64(seed) }
+        Params { varmap: VarMap::new(), device, dtype, rng: ChaCha8Rng::seed_from_u64(seed), state: Default::default() }
     }
 
-    fn insert(&mut self, name: &str, t: Tensor) -> Result<Tensor> {
+    fn insert_var(&mut self, name: &str, t: Tensor) -> Result<Var> {
         let var = Var::from_tensor(&t.to_dtype(self.dtype)?)?;
         let mut data = self.varmap.data().lock().expect("var map lock");
         if data.contains_key(name) {
             candle_core::bail!("parameter `{name}` registered twice");
         }
-        let out = var.as_tensor().clone();
-        data.insert(name.to_string(), var);
-        Ok(out)
+        data.insert(name.to_string(), var.clone());
+        Ok(var)
+    }
+
+    fn insert(&mut self, name: &str, t: Tensor) -> Result<Tensor> {
+        Ok(self.insert_var(name, t)?.as_tensor().clone())
+    }
+
+    /// Non-trained state saved with the checkpoint (updated with `Var::set`), filled with `value`.
+    pub fn state(&mut self, name: &str, shape: impl Into<Shape>, value: f64) -> Result<Var> {
+        let t = Tensor::full(value, shape, &self.device)?;
+        self.state.insert(name.to_string());
+        self.insert_var(name, t)
+    }
+
+    /// The variables the optimiser trains (everything but [`Params::state`]).
+    pub fn trainable(&self) -> Vec<Var> {
+        let data = self.varmap.data().lock().expect("var map lock");
+        let mut named: Vec<(&String, &Var)> = data.iter().filter(|(n, _)| !self.state.contains(*n)).collect();
+        // A fixed order, so that the optimiser's bookkeeping does not depend on hash order.
+        named.sort_by(|a, b| a.0.cmp(b.0));
+        named.into_iter().map(|(_, v)| v.clone()).collect()
     }
 
     /// Uniform in [-bound, bound].

@@ -131,19 +131,18 @@ impl Linear {
 pub struct RowNorm {
     pub gamma: Tensor,
     pub beta: Tensor,
-    running: std::sync::Mutex<(Tensor, Tensor)>,
+    /// Running mean and variance (checkpointed state, not trained).
+    running: (candle_core::Var, candle_core::Var),
 }
 
 impl RowNorm {
     const MOMENTUM: f64 = 0.1;
 
     pub fn new(p: &mut Params, name: &str, c: usize) -> Result<RowNorm> {
-        let dev = p.device.clone();
-        let dt = p.dtype;
         Ok(RowNorm {
             gamma: p.constant(&format!("{name}.gamma"), c, 1.0)?,
             beta: p.constant(&format!("{name}.beta"), c, 0.0)?,
-            running: std::sync::Mutex::new((Tensor::zeros(c, dt, &dev)?, Tensor::ones(c, dt, &dev)?)),
+            running: (p.state(&format!("{name}.running_mean"), c, 0.0)?, p.state(&format!("{name}.running_var"), c, 1.0)?),
         })
     }
 
@@ -152,14 +151,13 @@ impl RowNorm {
             let mean = x.mean(0)?;
             let centered = x.broadcast_sub(&mean)?;
             let var = centered.sqr()?.mean(0)?;
-            let mut r = self.running.lock().expect("norm lock");
             let m = Self::MOMENTUM;
-            r.0 = ((&r.0 * (1.0 - m))? + (mean.detach() * m)?)?;
-            r.1 = ((&r.1 * (1.0 - m))? + (var.detach() * m)?)?;
+            let (rm, rv) = &self.running;
+            rm.set(&((rm.as_tensor().detach() * (1.0 - m))? + (mean.detach() * m)?)?)?;
+            rv.set(&((rv.as_tensor().detach() * (1.0 - m))? + (var.detach() * m)?)?)?;
             (mean, var)
         } else {
-            let r = self.running.lock().expect("norm lock");
-            (r.0.clone(), r.1.clone())
+            (self.running.0.as_tensor().detach(), self.running.1.as_tensor().detach())
         };
         let inv = (var + 1e-5)?.sqrt()?.recip()?;
         x.broadcast_sub(&mean)?.broadcast_mul(&inv)?.broadcast_mul(&self.gamma)?.broadcast_add(&self.beta)
@@ -339,7 +337,7 @@ mod tests {
         let idx = Tensor::arange(0u32, pts.len() as u32, &dev)?;
         let yt = Tensor::new(y.as_slice(), &dev)?;
         let w = Tensor::new(&[1f32, 1.0, 1.0], &dev)?;
-        let mut opt = candle_nn::AdamW::new(p.varmap.all_vars(), candle_nn::ParamsAdamW { lr: 1e-2, weight_decay: 0.0, ..Default::default() })?;
+        let mut opt = candle_nn::AdamW::new(p.trainable(), candle_nn::ParamsAdamW { lr: 1e-2, weight_decay: 0.0, ..Default::default() })?;
         let mut first = None;
         let mut last = 0.0;
         for _ in 0..60 {

@@ -1,0 +1,352 @@
+//! Training with the LESS labels (paper Sec. 3.5, supplement S.1): batches of scans drawn by a seeded RNG,
+//! augmentation (rotation about z, flip, scaling), the joint loss with switchable terms, Adam with a learning
+//! rate that drops from 1e-3 to 1e-4 at a stated share of the steps, momentum prototypes updated after every
+//! step, safetensors checkpoints, and resumption from the last checkpoint. Labels come in fixed
+//! ([`crate::labels::TrainingLabels`], derived once per experiment) and are never re-sampled.
+
+use std::path::{Path, PathBuf};
+
+use candle_core::{DType, Device, Tensor};
+use candle_nn::Optimizer;
+use rand::seq::index::sample;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::eval::Confusion;
+use crate::labels::TrainingLabels;
+use crate::nn::loss::{class_weights, weak_loss, weighted_ce, LossTerms, Prototypes};
+use crate::nn::model::{Batch, PolarNet, PolarNetConfig, Segmenter};
+use crate::nn::Params;
+
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    #[error("candle: {0}")]
+    Candle(#[from] candle_core::Error),
+    #[error("{path}: {source}")]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error("{0}")]
+    Invalid(String),
+}
+
+/// Data augmentation a LiDAR segmentation user expects.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Augment {
+    /// Uniform rotation about z.
+    pub rotate: bool,
+    /// Mirror y with probability 1/2.
+    pub flip: bool,
+    /// Uniform scaling factor range.
+    pub scale: [f32; 2],
+}
+
+impl Default for Augment {
+    fn default() -> Self {
+        Augment { rotate: true, flip: true, scale: [0.95, 1.05] }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    pub steps: usize,
+    /// Scans per batch.
+    pub batch: usize,
+    pub lr: f64,
+    pub lr_final: f64,
+    /// Share of the steps after which the learning rate drops to `lr_final`.
+    pub decay_at: f64,
+    /// Points kept per scan and step (random subset; 0 = all), to bound the cost of a step.
+    pub max_points: usize,
+    pub augment: Augment,
+    pub terms: LossTerms,
+    pub net: PolarNetConfig,
+    pub proto_momentum: f64,
+    pub proto_temperature: f64,
+    /// Steps between checkpoints.
+    pub checkpoint_every: usize,
+    pub seed: u64,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig {
+            steps: 2000,
+            batch: 2,
+            lr: 1e-3,
+            lr_final: 1e-4,
+            decay_at: 0.7,
+            max_points: 40_000,
+            augment: Augment::default(),
+            terms: LossTerms::default(),
+            net: PolarNetConfig::default(),
+            proto_momentum: 0.99,
+            proto_temperature: 0.1,
+            checkpoint_every: 200,
+            seed: 0,
+        }
+    }
+}
+
+/// One training scan: its points (sensor frame) and its fixed labels.
+pub struct TrainScan {
+    pub points: Vec<[f32; 4]>,
+    pub labels: TrainingLabels,
+}
+
+/// Per step: the total loss and each enabled term.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct StepLog {
+    pub step: usize,
+    pub loss: f64,
+    pub sparse: f64,
+    pub propagated: f64,
+    pub weak: f64,
+    pub proto: f64,
+    pub points: usize,
+}
+
+#[derive(Serialize, Deserialize)]
+struct CheckpointState {
+    step: usize,
+    prototypes: Vec<f32>,
+    log: Vec<StepLog>,
+}
+
+/// The trained model and its training log.
+pub struct Trained {
+    pub model: Segmenter<PolarNet>,
+    pub log: Vec<StepLog>,
+    pub params: Params,
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> TrainError + '_ {
+    move |source| TrainError::Io { path: path.to_path_buf(), source }
+}
+
+/// Build the network for `num_classes` under `cfg` (weights from `cfg.seed`).
+pub fn build(cfg: &TrainConfig, num_classes: usize, device: &Device) -> Result<(Params, Segmenter<PolarNet>, Prototypes), TrainError> {
+    let mut p = Params::new(cfg.seed, device.clone(), DType::F32);
+    let backbone = PolarNet::new(&mut p, cfg.net.clone())?;
+    let model = Segmenter::new(&mut p, backbone, num_classes, cfg.net.projection)?;
+    let protos = Prototypes::new(p.normal_state((num_classes, cfg.net.projection))?, cfg.proto_momentum, cfg.proto_temperature);
+    Ok((p, model, protos))
+}
+
+/// Per-class counts of a label type over all scans (class columns 0..C).
+fn counts(scans: &[TrainScan], num_classes: usize, pick: impl Fn(&TrainingLabels, usize) -> u8) -> Vec<u64> {
+    let mut c = vec![0u64; num_classes];
+    for s in scans {
+        for i in 0..s.points.len() {
+            let k = pick(&s.labels, i);
+            if k > 0 {
+                c[k as usize - 1] += 1;
+            }
+        }
+    }
+    c
+}
+
+/// Points of one sample after subsampling and augmentation, with their labels.
+struct Sample {
+    points: Vec<[f32; 5]>,
+    sparse: Vec<u8>,
+    propagated: Vec<u8>,
+    weak: Vec<u32>,
+}
+
+fn make_sample(scan: &TrainScan, cfg: &TrainConfig, rng: &mut ChaCha8Rng) -> Sample {
+    let n = scan.points.len();
+    let keep: Vec<usize> = if cfg.max_points > 0 && n > cfg.max_points {
+        // Labelled points are always kept: sparse labels are a 0.1% share and must not be dropped.
+        let mut k: Vec<usize> = (0..n).filter(|&i| scan.labels.sparse[i] != 0).collect();
+        let rest = cfg.max_points.saturating_sub(k.len());
+        k.extend(sample(rng, n, rest.min(n)).into_iter().filter(|&i| scan.labels.sparse[i] == 0));
+        k.sort_unstable();
+        k.dedup();
+        k
+    } else {
+        (0..n).collect()
+    };
+    let a = &cfg.augment;
+    let theta: f32 = if a.rotate { rng.random_range(0.0..std::f32::consts::TAU) } else { 0.0 };
+    let flip = a.flip && rng.random_bool(0.5);
+    let s: f32 = if a.scale[1] > a.scale[0] { rng.random_range(a.scale[0]..a.scale[1]) } else { a.scale[0] };
+    let (sn, cs) = theta.sin_cos();
+    let points = keep
+        .iter()
+        .map(|&i| {
+            let p = scan.points[i];
+            let y = if flip { -p[1] } else { p[1] };
+            [s * (cs * p[0] - sn * y), s * (sn * p[0] + cs * y), s * p[2], p[3], 0.0]
+        })
+        .collect();
+    Sample {
+        points,
+        sparse: keep.iter().map(|&i| scan.labels.sparse[i]).collect(),
+        propagated: keep.iter().map(|&i| scan.labels.propagated[i]).collect(),
+        weak: keep.iter().map(|&i| scan.labels.weak[i]).collect(),
+    }
+}
+
+/// Train on `scans` (labels fixed), checkpointing into `dir` and resuming from it when a checkpoint exists.
+pub fn train(
+    scans: &[TrainScan],
+    num_classes: usize,
+    cfg: &TrainConfig,
+    dir: &Path,
+    progress: &indicatif::ProgressBar,
+) -> Result<Trained, TrainError> {
+    train_until(scans, num_classes, cfg, dir, cfg.steps, progress)
+}
+
+/// [`train`], stopping after step `until` (at most `cfg.steps`) with a checkpoint, as an interrupted run
+/// would; a later call resumes there. Resumption restores the weights, normalisation statistics, prototypes
+/// and the step (so the batches and the learning-rate schedule continue as planned); Adam's moment estimates
+/// restart from zero, so a resumed run is close to, not bit-identical with, an uninterrupted one.
+pub fn train_until(
+    scans: &[TrainScan],
+    num_classes: usize,
+    cfg: &TrainConfig,
+    dir: &Path,
+    until: usize,
+    progress: &indicatif::ProgressBar,
+) -> Result<Trained, TrainError> {
+    if scans.is_empty() || cfg.batch == 0 || cfg.steps == 0 {
+        return Err(TrainError::Invalid("training needs scans, a batch of at least 1 and at least one step".into()));
+    }
+    let dev = Device::Cpu;
+    let (mut params, model, mut protos) = build(cfg, num_classes, &dev)?;
+    std::fs::create_dir_all(dir).map_err(io(dir))?;
+    let ckpt = dir.join("checkpoint.safetensors");
+    let state_path = dir.join("checkpoint.json");
+    let mut start = 0;
+    let mut log = Vec::new();
+    if ckpt.is_file() && state_path.is_file() {
+        params.varmap.load(&ckpt)?;
+        let text = std::fs::read_to_string(&state_path).map_err(io(&state_path))?;
+        let st: CheckpointState = serde_json::from_str(&text).map_err(|e| TrainError::Invalid(format!("{}: {e}", state_path.display())))?;
+        protos.p = Tensor::from_vec(st.prototypes, protos.p.shape(), &dev)?;
+        start = st.step;
+        log = st.log;
+    }
+    let w_sparse = Tensor::new(class_weights(&counts(scans, num_classes, |l, i| l.sparse[i])).as_slice(), &dev)?;
+    let w_prop = Tensor::new(class_weights(&counts(scans, num_classes, |l, i| l.propagated[i])).as_slice(), &dev)?;
+    let w_proto = Tensor::new(
+        class_weights(&counts(scans, num_classes, |l, i| if l.sparse[i] != 0 { l.sparse[i] } else { l.propagated[i] })).as_slice(),
+        &dev,
+    )?;
+    let adam = candle_nn::ParamsAdamW { lr: cfg.lr, weight_decay: 0.0, ..Default::default() };
+    let mut opt = candle_nn::AdamW::new(params.trainable(), adam)?;
+    progress.set_length(cfg.steps as u64);
+    progress.set_position(start as u64);
+    let t0 = std::time::Instant::now();
+    let mut points_done = 0usize;
+    let until = until.min(cfg.steps);
+    for step in start..until {
+        let lr = if (step as f64) < cfg.decay_at * cfg.steps as f64 { cfg.lr } else { cfg.lr_final };
+        opt.set_learning_rate(lr);
+        // The step's RNG depends only on (seed, step): a resumed run draws the same batches.
+        let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x7EA1_5EED_0000);
+        rng.set_stream(step as u64);
+        let picks: Vec<usize> = (0..cfg.batch).map(|_| rng.random_range(0..scans.len())).collect();
+        let samples: Vec<Sample> = picks.iter().map(|&k| make_sample(&scans[k], cfg, &mut rng)).collect();
+        let clouds: Vec<&[[f32; 5]]> = samples.iter().map(|s| s.points.as_slice()).collect();
+        let batch: Batch = cfg.net.batch(&clouds, &dev)?;
+        let (mut sp_i, mut sp_y, mut pr_i, mut pr_y, mut wk_i, mut wk_m, mut pt_i, mut pt_y) =
+            (vec![], vec![], vec![], vec![], vec![], vec![], vec![], vec![]);
+        let mut off = 0u32;
+        for s in &samples {
+            for i in 0..s.points.len() {
+                let g = off + i as u32;
+                if s.sparse[i] > 0 {
+                    sp_i.push(g);
+                    sp_y.push(s.sparse[i] as u32 - 1);
+                }
+                if s.propagated[i] > 0 {
+                    pr_i.push(g);
+                    pr_y.push(s.propagated[i] as u32 - 1);
+                }
+                let lbl = if s.sparse[i] > 0 { s.sparse[i] } else { s.propagated[i] };
+                if lbl > 0 {
+                    pt_i.push(g);
+                    pt_y.push(lbl as u32 - 1);
+                }
+                if s.weak[i] != 0 {
+                    wk_i.push(g);
+                    wk_m.extend((1..=num_classes).map(|k| ((s.weak[i] >> k) & 1) as f32));
+                }
+            }
+            off += s.points.len() as u32;
+        }
+        let t = |v: &Vec<u32>| Tensor::from_vec(v.clone(), v.len(), &dev);
+        let out = model.forward(&batch, true)?;
+        let mut total = out.log_probs.sum_all()?.affine(0.0, 0.0)?;
+        let mut entry = StepLog { step, points: off as usize, ..Default::default() };
+        if cfg.terms.sparse {
+            let l = weighted_ce(&out.log_probs, &t(&sp_i)?, &t(&sp_y)?, &w_sparse)?;
+            entry.sparse = l.to_scalar::<f32>()? as f64;
+            total = (total + l)?;
+        }
+        if cfg.terms.propagated {
+            let l = weighted_ce(&out.log_probs, &t(&pr_i)?, &t(&pr_y)?, &w_prop)?;
+            entry.propagated = l.to_scalar::<f32>()? as f64;
+            total = (total + l)?;
+        }
+        if cfg.terms.weak && !wk_i.is_empty() {
+            let mask = Tensor::from_vec(wk_m, (wk_i.len(), num_classes), &dev)?;
+            let l = weak_loss(&out.log_probs, &t(&wk_i)?, &mask)?;
+            entry.weak = l.to_scalar::<f32>()? as f64;
+            total = (total + l)?;
+        }
+        if cfg.terms.proto {
+            let (idx, y) = (t(&pt_i)?, t(&pt_y)?);
+            let l = protos.loss(&out.projection, &idx, &y, &w_proto)?;
+            entry.proto = l.to_scalar::<f32>()? as f64;
+            total = (total + l)?;
+            protos.update(&out.projection, &idx, &y)?;
+        }
+        entry.loss = total.to_scalar::<f32>()? as f64;
+        if !entry.loss.is_finite() {
+            return Err(TrainError::Invalid(format!("loss became {} at step {step}", entry.loss)));
+        }
+        opt.backward_step(&total)?;
+        points_done += off as usize;
+        progress.set_message(format!(
+            "loss {:.3}, {:.0} points/s",
+            entry.loss,
+            points_done as f64 / t0.elapsed().as_secs_f64().max(1e-9)
+        ));
+        progress.inc(1);
+        log.push(entry);
+        if (step + 1) % cfg.checkpoint_every.max(1) == 0 || step + 1 == until {
+            save_checkpoint(&params, &protos, step + 1, &log, &ckpt, &state_path)?;
+        }
+    }
+    Ok(Trained { model, log, params })
+}
+
+fn save_checkpoint(params: &Params, protos: &Prototypes, step: usize, log: &[StepLog], ckpt: &Path, state: &Path) -> Result<(), TrainError> {
+    // Both files go to temporary names first, the state last: a checkpoint is complete when its state is.
+    let tmp = ckpt.with_extension("safetensors.tmp");
+    params.varmap.save(&tmp)?;
+    std::fs::rename(&tmp, ckpt).map_err(io(ckpt))?;
+    let st = CheckpointState { step, prototypes: protos.p.flatten_all()?.to_vec1::<f32>()?, log: log.to_vec() };
+    let tmp = state.with_extension("json.tmp");
+    std::fs::write(&tmp, serde_json::to_string(&st).expect("state serialises")).map_err(io(&tmp))?;
+    std::fs::rename(&tmp, state).map_err(io(state))
+}
+
+/// Predictions for scans (all points, no augmentation), accumulated into a confusion matrix against `truth`.
+pub fn evaluate(model: &Segmenter<PolarNet>, cfg: &PolarNetConfig, scans: &[(Vec<[f32; 4]>, Vec<u8>)], num_classes: usize) -> Result<Confusion, TrainError> {
+    let dev = Device::Cpu;
+    let mut conf = Confusion::new(num_classes);
+    for (pts, truth) in scans {
+        let p5: Vec<[f32; 5]> = pts.iter().map(|p| [p[0], p[1], p[2], p[3], 0.0]).collect();
+        let batch = cfg.batch(&[&p5], &dev)?;
+        let pred = model.predict(&batch)?;
+        conf.add(&pred, truth);
+    }
+    Ok(conf)
+}

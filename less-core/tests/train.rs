@@ -1,0 +1,87 @@
+//! Training on LESS labels of a tiny synthetic dataset: the loss falls, a seed fixes the run, an interrupted
+//! run resumes from its checkpoint, and the model beats chance on a validation scan.
+
+use indicatif::ProgressBar;
+use less_core::campaign::{run_less, CampaignConfig};
+use less_core::dataset::{Dataset, DatasetError};
+use less_core::labels::derive;
+use less_core::nn::model::PolarNetConfig;
+use less_core::sim::{self, Flavour, Profile, SequenceSpec, SimConfig};
+use less_core::train::{evaluate, train, train_until, TrainConfig, TrainScan};
+use less_core::LabelSpace;
+
+fn data() -> (tempfile::TempDir, Vec<TrainScan>, Vec<(Vec<[f32; 4]>, Vec<u8>)>) {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = SimConfig::preset(Flavour::Kitti, Profile::Quick);
+    cfg.train = vec![SequenceSpec { id: "00".into(), scans: 10 }];
+    cfg.val = vec![SequenceSpec { id: "08".into(), scans: 2 }];
+    sim::simulate(&cfg, dir.path(), &ProgressBar::hidden()).unwrap();
+    let ds = Dataset::open(dir.path()).unwrap();
+    let seq = ds.sequence("00").unwrap();
+    let space = LabelSpace::SemanticKitti;
+    let mut scans = Vec::new();
+    run_less::<DatasetError>(&seq, space, &CampaignConfig::default(), &ProgressBar::hidden(), |a| {
+        let comp = a.components.as_ref().unwrap();
+        for l in derive(&a.cloud, Some((&comp.id, comp.len())), &a.clicks) {
+            let points = seq.read_scan(l.scan)?.points;
+            scans.push(TrainScan { points, labels: l });
+        }
+        Ok(())
+    })
+    .unwrap();
+    let lut = space.lut();
+    let val = ds.sequence("08").unwrap();
+    let val_scans = (0..val.len())
+        .map(|i| {
+            let s = val.read_scan(i).unwrap();
+            let t = s.labels.unwrap().iter().map(|&w| lut[(w & 0xFFFF) as usize]).collect();
+            (s.points, t)
+        })
+        .collect();
+    (dir, scans, val_scans)
+}
+
+fn cfg(steps: usize) -> TrainConfig {
+    TrainConfig {
+        steps,
+        batch: 1,
+        max_points: 0,
+        checkpoint_every: 10,
+        lr: 3e-3,
+        decay_at: 0.8,
+        net: PolarNetConfig { range_bins: 32, azimuth_bins: 64, max_range_m: 40.0, width: 8, depth: 2, embedding: 16, projection: 8 },
+        ..Default::default()
+    }
+}
+
+#[test]
+fn training_learns_is_seeded_and_resumes() {
+    let (_d, scans, val) = data();
+    assert_eq!(scans.len(), 10);
+    let runs = tempfile::tempdir().unwrap();
+    let a = train(&scans, 19, &cfg(40), &runs.path().join("a"), &ProgressBar::hidden()).unwrap();
+    let first: f64 = a.log[..5].iter().map(|l| l.loss).sum::<f64>() / 5.0;
+    let last: f64 = a.log[35..].iter().map(|l| l.loss).sum::<f64>() / 5.0;
+    assert!(last < 0.7 * first, "loss fell only from {first:.3} to {last:.3}");
+    assert!(a.log.iter().all(|l| l.sparse > 0.0 && l.weak >= 0.0 && l.proto > 0.0));
+    // Same seed, same losses, bit for bit.
+    let b = train(&scans, 19, &cfg(40), &runs.path().join("b"), &ProgressBar::hidden()).unwrap();
+    assert_eq!(a.log, b.log);
+    // Interrupted after 20 steps, then resumed to 40: the first 20 steps are kept, not redone.
+    let c20 = train_until(&scans, 19, &cfg(40), &runs.path().join("c"), 20, &ProgressBar::hidden()).unwrap();
+    assert_eq!(c20.log, a.log[..20].to_vec());
+    let c = train(&scans, 19, &cfg(40), &runs.path().join("c"), &ProgressBar::hidden()).unwrap();
+    assert_eq!(c.log.len(), 40);
+    assert_eq!(c.log[..20], a.log[..20]);
+    // After 40 steps on 0.1% clicks the model is far from good, but it must beat predicting the most common
+    // class everywhere (whose mIoU over present classes is that class's share over their count).
+    let s = evaluate(&a.model, &cfg(40).net, &val, 19).unwrap().scores();
+    let mut baseline = less_core::eval::Confusion::new(19);
+    let major = (1..=19).max_by_key(|&c| s.support[c]).unwrap() as u8;
+    for (_, t) in &val {
+        baseline.add(&vec![major; t.len()], t);
+    }
+    let b = baseline.scores();
+    assert!(s.miou_present > 1.5 * b.miou_present, "mIoU {:.3} vs majority-class baseline {:.3}", s.miou_present, b.miou_present);
+}
+
