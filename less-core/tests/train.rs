@@ -10,7 +10,10 @@ use less_core::sim::{self, Flavour, Profile, SequenceSpec, SimConfig};
 use less_core::train::{evaluate, train, train_until, TrainConfig, TrainScan};
 use less_core::LabelSpace;
 
-fn data() -> (tempfile::TempDir, Vec<TrainScan>, Vec<(Vec<[f32; 4]>, Vec<u8>)>) {
+/// Validation scans: points and their training ids.
+type ValScans = Vec<(Vec<[f32; 4]>, Vec<u8>)>;
+
+fn data() -> (tempfile::TempDir, Vec<TrainScan>, ValScans) {
     let dir = tempfile::tempdir().unwrap();
     let mut cfg = SimConfig::preset(Flavour::Kitti, Profile::Quick);
     cfg.train = vec![SequenceSpec { id: "00".into(), scans: 10 }];
