@@ -266,7 +266,7 @@ pub fn table5(ctx: &Ctx) -> Result<()> {
             3,
         ));
     }
-    let pre = Table::new("table5-presegmentation", "The pre-segmentation itself (not in the paper): sizes, coverage, ground quality, speed on this machine.", pre_cols)?;
+    let pre = Table::new("presegmentation", "The pre-segmentation itself (not in the paper): sizes, coverage, ground quality, speed on this machine.", pre_cols)?;
     let figures = chart(ctx, "table5", "Table 5: components and label coverage (%)", rows.iter().filter(|n| !n.starts_with("average")).cloned().collect(), series, false)?;
     let claims = stat_claims(&exp, &resolved, &stats);
     let report = Report {
