@@ -80,6 +80,9 @@ pub struct Experiment {
     pub paper: BTreeMap<String, toml::Value>,
     #[serde(default)]
     pub claims: Vec<ClaimSpec>,
+    /// Training settings, for targets that train.
+    #[serde(default)]
+    pub learning: Option<crate::train::Learning>,
 }
 
 impl Experiment {

@@ -89,6 +89,27 @@ impl Default for TrainConfig {
     }
 }
 
+/// Training steps per dataset profile (the same experiment trains for seconds in CI and for hours at
+/// paper scale).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProfileSteps {
+    pub quick: usize,
+    pub default: usize,
+    pub full: usize,
+}
+
+/// The learning part of an experiment file.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Learning {
+    /// Labelled share of the training points for the budgeted arms (0.001 = the paper's 0.1%).
+    pub budget_share: f64,
+    pub steps: ProfileSteps,
+    #[serde(default)]
+    pub train: TrainConfig,
+}
+
 /// One training scan: its points (sensor frame) and its fixed labels.
 pub struct TrainScan {
     pub points: Vec<[f32; 4]>,

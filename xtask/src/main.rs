@@ -4,6 +4,7 @@
 mod annotation;
 mod bench_nn;
 mod data;
+mod fig2;
 mod preseg;
 mod table1;
 
@@ -272,6 +273,7 @@ fn main() -> Result<()> {
                 let start = Instant::now();
                 match t.as_str() {
                     "table1" => table1::run(&ctx)?,
+                    "fig2" => fig2::run(&ctx)?,
                     "table5" => annotation::table5(&ctx)?,
                     "tableS2" | "tableS3" => annotation::per_class(&ctx, &t)?,
                     other => {
