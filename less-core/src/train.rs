@@ -180,10 +180,17 @@ struct Sample {
 fn make_sample(scan: &TrainScan, cfg: &TrainConfig, rng: &mut ChaCha8Rng) -> Sample {
     let n = scan.points.len();
     let keep: Vec<usize> = if cfg.max_points > 0 && n > cfg.max_points {
-        // Labelled points are always kept: sparse labels are a 0.1% share and must not be dropped.
-        let mut k: Vec<usize> = (0..n).filter(|&i| scan.labels.sparse[i] != 0).collect();
-        let rest = cfg.max_points.saturating_sub(k.len());
-        k.extend(sample(rng, n, rest.min(n)).into_iter().filter(|&i| scan.labels.sparse[i] == 0));
+        let sparse: Vec<usize> = (0..n).filter(|&i| scan.labels.sparse[i] != 0).collect();
+        let mut k = if sparse.len() <= cfg.max_points / 2 {
+            // Sparse labels are a tiny share (0.1%): keep them all, fill up with random points.
+            let rest = cfg.max_points - sparse.len();
+            let mut k = sparse;
+            k.extend(sample(rng, n, rest).into_iter().filter(|&i| scan.labels.sparse[i] == 0));
+            k
+        } else {
+            // Dense labels (the 100% arm): a uniform subset.
+            sample(rng, n, cfg.max_points).into_vec()
+        };
         k.sort_unstable();
         k.dedup();
         k

@@ -49,6 +49,7 @@ fn truth_of(seq: &Sequence, i: usize, lut: &[u8]) -> Result<(Vec<[f32; 4]>, Vec<
 /// The training scans of one arm, labels fixed here once.
 fn training_scans(ds: &Dataset, seqs: &[Sequence], arm: &str, share: f64, seed: u64) -> Result<Vec<TrainScan>> {
     let space = ds.info.label_space;
+    let pb = progress(seqs.iter().map(|s| s.len() as u64).sum(), &format!("labelling ({arm})"));
     let lut = space.lut();
     let mut out = Vec::new();
     if arm == ARMS[0] {
@@ -57,8 +58,10 @@ fn training_scans(ds: &Dataset, seqs: &[Sequence], arm: &str, share: f64, seed: 
                 let (points, t) = truth_of(seq, i, &lut)?;
                 let n = t.len();
                 out.push(TrainScan { points, labels: TrainingLabels { scan: i, sparse: t, weak: vec![0; n], propagated: vec![0; n] } });
+                pb.inc(1);
             }
         }
+        pb.finish_and_clear();
         return Ok(out);
     }
     let cfg = CampaignConfig { seed, ..Default::default() };
@@ -78,10 +81,12 @@ fn training_scans(ds: &Dataset, seqs: &[Sequence], arm: &str, share: f64, seed: 
             for l in derive(&a.cloud, None, &a.clicks) {
                 let points = seq.read_scan(l.scan)?.points;
                 out.push(TrainScan { points, labels: l });
+                pb.inc(1);
             }
             Ok(())
         })?;
     }
+    pb.finish_and_clear();
     Ok(out)
 }
 
