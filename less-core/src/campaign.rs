@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 use crate::annotate::{self, Clicks, LessRule};
 use crate::dataset::{DatasetError, Sequence};
 use crate::fuse::{fuse_sequence, subsequences, FusedCloud};
-use crate::presegment::{ground_classes, presegment, Components, PresegConfig, IGNORED};
+use crate::presegment::{self, ground_classes, presegment, Components, PresegConfig, IGNORED};
 use crate::LabelSpace;
 
 /// How one dataset is pre-segmented and annotated. Every field has the paper's SemanticKITTI value as its
@@ -58,22 +58,11 @@ pub fn truth<'a>(cloud: &'a FusedCloud, seq: &Sequence) -> Result<&'a [u8], Data
 
 /// Ground components vs the ground-truth ground classes: (tp, predicted, truth) over labelled points.
 pub fn ground_counts(labels: &[u8], comp: &Components, space: LabelSpace) -> (u64, u64, u64) {
-    let mut is_class = [false; 256];
-    for &c in ground_classes(space) {
-        is_class[c as usize] = true;
-    }
-    let (mut tp, mut pred, mut tru) = (0, 0, 0);
-    for (&l, &c) in labels.iter().zip(&comp.id) {
-        if l == 0 {
-            continue;
-        }
-        let g = c != IGNORED && comp.is_ground_component[c as usize];
-        let t = is_class[l as usize];
-        tp += (g && t) as u64;
-        pred += g as u64;
-        tru += t as u64;
-    }
-    (tp, pred, tru)
+    let is_ground = |i: usize| {
+        let c = comp.id[i];
+        c != IGNORED && comp.is_ground_component[c as usize]
+    };
+    presegment::ground_counts(labels, is_ground, ground_classes(space))
 }
 
 /// Run the LESS policy over `seq`, sub-sequence by sub-sequence, calling `f` for each.
@@ -170,15 +159,19 @@ pub fn less_budgets(seq: &Sequence, space: LabelSpace, cfg: &CampaignConfig) -> 
     Ok(out)
 }
 
+/// Points of every scan of `seq`, from the file sizes (no scan is read).
+pub fn scan_sizes(seq: &Sequence) -> Result<Vec<usize>, DatasetError> {
+    seq.scan_files.iter().map(|f| crate::dataset::kitti::read_bin_len(f)).collect()
+}
+
 /// Scans of the whole training set drawn by the random-scans policy: (sequence, scan, points to label).
 pub fn random_scan_plan(seqs: &[Sequence], budget: usize, seed: u64) -> Result<Vec<(String, usize, usize)>, DatasetError> {
     let mut index = Vec::new();
     let mut sizes = Vec::new();
     for s in seqs {
-        for (i, f) in s.scan_files.iter().enumerate() {
-            let len = std::fs::metadata(f).map_err(DatasetError::io(f))?.len();
+        for (i, n) in scan_sizes(s)?.into_iter().enumerate() {
             index.push((s.id.clone(), i));
-            sizes.push((len / 16) as usize);
+            sizes.push(n);
         }
     }
     Ok(annotate::random_scans(&sizes, budget, seed).into_iter().map(|(k, take)| (index[k].0.clone(), index[k].1, take)).collect())

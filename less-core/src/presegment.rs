@@ -159,27 +159,38 @@ pub fn ground_classes(space: LabelSpace) -> &'static [u8] {
     }
 }
 
-/// Precision and recall of `ground.is_ground` against the cloud's labels, over the points whose class is not
-/// ignore (0): a point is truly ground when its class is in `ground_classes`. `None` when the cloud has no
-/// labels; an empty denominator gives 0.
-pub fn ground_quality(cloud: &FusedCloud, ground: &Ground, ground_classes: &[u8]) -> Option<(f64, f64)> {
-    let labels = cloud.labels.as_ref()?;
+/// Ground detection against the ground truth: (true positives, predicted ground, truly ground) over the
+/// points whose class is not ignore (0); `predicted(i)` says whether point i was called ground, and a point is
+/// truly ground when its class is in `ground_classes`. Counts, so they add up over sub-sequences.
+pub fn ground_counts(labels: &[u8], predicted: impl Fn(usize) -> bool, ground_classes: &[u8]) -> (u64, u64, u64) {
     let mut is_class = [false; 256];
     for &c in ground_classes {
         is_class[c as usize] = true;
     }
     let (mut tp, mut pred, mut truth) = (0u64, 0u64, 0u64);
-    for (&l, &g) in labels.iter().zip(&ground.is_ground) {
+    for (i, &l) in labels.iter().enumerate() {
         if l == 0 {
             continue;
         }
-        let t = is_class[l as usize];
+        let (t, g) = (is_class[l as usize], predicted(i));
         tp += (t && g) as u64;
         pred += g as u64;
         truth += t as u64;
     }
+    (tp, pred, truth)
+}
+
+/// Precision and recall from [`ground_counts`]; an empty denominator gives 0.
+pub fn precision_recall((tp, pred, truth): (u64, u64, u64)) -> (f64, f64) {
     let ratio = |a: u64, b: u64| if b == 0 { 0.0 } else { a as f64 / b as f64 };
-    Some((ratio(tp, pred), ratio(tp, truth)))
+    (ratio(tp, pred), ratio(tp, truth))
+}
+
+/// Precision and recall of `ground.is_ground` against the cloud's labels (see [`ground_counts`]). `None`
+/// when the cloud has no labels.
+pub fn ground_quality(cloud: &FusedCloud, ground: &Ground, ground_classes: &[u8]) -> Option<(f64, f64)> {
+    let labels = cloud.labels.as_ref()?;
+    Some(precision_recall(ground_counts(labels, |i| ground.is_ground[i], ground_classes)))
 }
 
 // ---------------------------------------------------------------------------------------------------------
@@ -815,6 +826,22 @@ fn first_hit(g: &Grid, range: std::ops::Range<usize>, p: [f32; 4]) -> Option<usi
     None
 }
 
+/// Every point of `xs` (grid `gx`) not yet in the set of `ys` (grid `gy`, known to lie in one set) gets one
+/// edge into it, if any point of `ys` is in reach.
+#[inline]
+fn join_into_one(gx: &Grid, xs: std::ops::Range<usize>, gy: &Grid, ys: std::ops::Range<usize>, uf: &UnionFind) {
+    let y0 = gy.base + ys.start as u32;
+    for xi in xs {
+        let xid = gx.base + xi as u32;
+        if uf.find(xid) == uf.find(y0) {
+            continue;
+        }
+        if let Some(q) = first_hit(gy, ys.clone(), gx.point(xi)) {
+            uf.union(xid, gy.base + q as u32);
+        }
+    }
+}
+
 /// Joins the points `a` of grid `ga` with the points of cell `b` of grid `gb` wherever they are in reach.
 /// `a_one` / `b_one` say that a side is known to lie in one set: then only one edge into it is needed, so a
 /// side already in the other's set is skipped and the search stops at the first hit. Every pair that is
@@ -835,28 +862,8 @@ fn join_sets(ga: &Grid, a: std::ops::Range<usize>, a_one: bool, gb: &Grid, b: us
                 }
             }
         }
-        (false, true) => {
-            for pi in a {
-                let pid = ga.base + pi as u32;
-                if uf.find(pid) == uf.find(b0) {
-                    continue;
-                }
-                if let Some(q) = first_hit(gb, bp.clone(), ga.point(pi)) {
-                    uf.union(pid, gb.base + q as u32);
-                }
-            }
-        }
-        (true, false) => {
-            for qi in bp {
-                let qid = gb.base + qi as u32;
-                if uf.find(qid) == uf.find(a0) {
-                    continue;
-                }
-                if let Some(p) = first_hit(ga, a.clone(), gb.point(qi)) {
-                    uf.union(qid, ga.base + p as u32);
-                }
-            }
-        }
+        (false, true) => join_into_one(ga, a, gb, bp, uf),
+        (true, false) => join_into_one(gb, bp, ga, a, uf),
         (false, false) => {
             for pi in a {
                 let mut root = u32::MAX;

@@ -32,6 +32,18 @@ impl ClassStats {
 /// Per scan: points per class, points per (class, instance), points.
 type ScanCounts = (Vec<u64>, HashMap<(u8, u16), u64>, usize);
 
+/// From points per (class, sequence, instance) to instances per class and the points of each class's
+/// largest instance, for `n` classes.
+pub(crate) fn instance_summary(points: HashMap<(u8, usize, u16), u64>, n: usize) -> (Vec<usize>, Vec<u64>) {
+    let mut instances = vec![0usize; n];
+    let mut largest = vec![0u64; n];
+    for ((c, _, _), p) in points {
+        instances[c as usize] += 1;
+        largest[c as usize] = largest[c as usize].max(p);
+    }
+    (instances, largest)
+}
+
 /// Count classes and instances over every labelled scan of `sequences`, in parallel over scans.
 pub fn class_stats(
     ds: &Dataset,
@@ -80,11 +92,6 @@ pub fn class_stats(
             }
         }
     }
-    let mut instances = vec![0usize; n];
-    let mut largest_instance = vec![0u64; n];
-    for ((c, _, _), p) in inst_points {
-        instances[c as usize] += 1;
-        largest_instance[c as usize] = largest_instance[c as usize].max(p);
-    }
+    let (instances, largest_instance) = instance_summary(inst_points, n);
     Ok(ClassStats { label_space: Some(space), scans, points, per_class, instances, largest_instance })
 }

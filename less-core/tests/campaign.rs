@@ -4,17 +4,13 @@
 use indicatif::ProgressBar;
 use less_core::annotate::Clicks;
 use less_core::campaign::{less_budgets, random_scan_plan, run_policy, Budget, CampaignConfig, Policy};
-use less_core::dataset::{Dataset, Sequence};
+use less_core::dataset::Sequence;
 use less_core::labels::LabelCounts;
-use less_core::sim::{self, Flavour, Profile, SequenceSpec, SimConfig};
+
+mod common;
 
 fn dataset() -> (tempfile::TempDir, Vec<Sequence>) {
-    let dir = tempfile::tempdir().unwrap();
-    let mut cfg = SimConfig::preset(Flavour::Kitti, Profile::Quick);
-    cfg.train = vec![SequenceSpec { id: "00".into(), scans: 10 }, SequenceSpec { id: "01".into(), scans: 7 }];
-    cfg.val = vec![];
-    sim::simulate(&cfg, dir.path(), &ProgressBar::hidden()).unwrap();
-    let ds = Dataset::open(dir.path()).unwrap();
+    let (dir, ds) = common::quick_kitti(&[("00", 10), ("01", 7)], &[]);
     let seqs = ["00", "01"].iter().map(|id| ds.sequence(id).unwrap()).collect();
     (dir, seqs)
 }

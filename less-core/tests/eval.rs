@@ -1,19 +1,14 @@
 //! Scoring predictions in the benchmark's submission layout on a tiny synthetic dataset.
 
-use indicatif::ProgressBar;
 use less_core::classes::{label_word, semantic};
-use less_core::dataset::{kitti, Dataset};
+use less_core::dataset::kitti;
 use less_core::eval::{evaluate_predictions, EvalError};
-use less_core::sim::{self, Flavour, Profile, SequenceSpec, SimConfig};
+
+mod common;
 
 #[test]
 fn perfect_predictions_score_one_and_bad_files_are_named() {
-    let dir = tempfile::tempdir().unwrap();
-    let mut cfg = SimConfig::preset(Flavour::Kitti, Profile::Quick);
-    cfg.train = vec![SequenceSpec { id: "00".into(), scans: 2 }];
-    cfg.val = vec![SequenceSpec { id: "08".into(), scans: 3 }];
-    sim::simulate(&cfg, dir.path(), &ProgressBar::hidden()).unwrap();
-    let ds = Dataset::open(dir.path()).unwrap();
+    let (_dir, ds) = common::quick_kitti(&[("00", 2)], &[("08", 3)]);
     let seq = ds.sequence("08").unwrap();
     let space = ds.info.label_space;
     let lut = space.lut();

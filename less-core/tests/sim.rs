@@ -7,6 +7,8 @@ use less_core::dataset::Dataset;
 use less_core::sim::{self, Flavour, Profile, SequenceSpec, SimConfig};
 use less_core::stats::class_stats;
 
+mod common;
+
 fn tiny(flavour: Flavour) -> SimConfig {
     let mut cfg = SimConfig::preset(flavour, Profile::Quick);
     cfg.train = vec![SequenceSpec { id: "00".into(), scans: 3 }];
@@ -119,12 +121,7 @@ fn every_class_occurs_in_the_quick_profile() {
 fn fusion_blurs_movers_and_keeps_statics_fixed() {
     use std::collections::BTreeMap;
     use less_core::classes::{instance, semantic};
-    let dir = tempfile::tempdir().unwrap();
-    let mut cfg = SimConfig::preset(Flavour::Kitti, Profile::Quick);
-    cfg.train = vec![SequenceSpec { id: "00".into(), scans: 21 }];
-    cfg.val = vec![];
-    sim::simulate(&cfg, dir.path(), &ProgressBar::hidden()).unwrap();
-    let ds = Dataset::open(dir.path()).unwrap();
+    let (_dir, ds) = common::quick_kitti(&[("00", 21)], &[]);
     let seq = ds.sequence("00").unwrap();
     // (raw id, instance) -> world points in scan 0 and in scan 20
     let mut pts: BTreeMap<(u16, u16), [Vec<[f64; 3]>; 2]> = BTreeMap::new();

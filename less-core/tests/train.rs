@@ -3,23 +3,19 @@
 
 use indicatif::ProgressBar;
 use less_core::campaign::{run_less, CampaignConfig};
-use less_core::dataset::{Dataset, DatasetError};
+use less_core::dataset::DatasetError;
 use less_core::labels::derive;
 use less_core::nn::model::PolarNetConfig;
-use less_core::sim::{self, Flavour, Profile, SequenceSpec, SimConfig};
 use less_core::train::{evaluate, train, train_until, TrainConfig, TrainScan};
 use less_core::LabelSpace;
+
+mod common;
 
 /// Validation scans: points and their training ids.
 type ValScans = Vec<(Vec<[f32; 4]>, Vec<u8>)>;
 
 fn data() -> (tempfile::TempDir, Vec<TrainScan>, ValScans) {
-    let dir = tempfile::tempdir().unwrap();
-    let mut cfg = SimConfig::preset(Flavour::Kitti, Profile::Quick);
-    cfg.train = vec![SequenceSpec { id: "00".into(), scans: 10 }];
-    cfg.val = vec![SequenceSpec { id: "08".into(), scans: 2 }];
-    sim::simulate(&cfg, dir.path(), &ProgressBar::hidden()).unwrap();
-    let ds = Dataset::open(dir.path()).unwrap();
+    let (dir, ds) = common::quick_kitti(&[("00", 10)], &[("08", 2)]);
     let seq = ds.sequence("00").unwrap();
     let space = LabelSpace::SemanticKitti;
     let mut scans = Vec::new();

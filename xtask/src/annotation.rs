@@ -33,8 +33,8 @@ pub struct CampaignMetrics {
     /// Ground components against the ground truth: true positives, predicted, truly ground points.
     pub ground: (u64, u64, u64),
     pub flipped: u64,
-    /// Seconds spent reading and fusing, and in the pre-segmentation.
-    pub fuse_s: f64,
+    /// Seconds in the pre-segmentation, and in everything else per sub-sequence (reading, fusing, annotating).
+    pub other_s: f64,
     pub preseg_s: f64,
 }
 
@@ -63,13 +63,12 @@ impl CampaignMetrics {
     }
 
     pub fn ground_precision_recall(&self) -> (f64, f64) {
-        let (tp, pred, tru) = self.ground;
-        (tp as f64 / pred.max(1) as f64, tp as f64 / tru.max(1) as f64)
+        less_core::presegment::precision_recall(self.ground)
     }
 }
 
 /// Bumped whenever `CampaignMetrics` or how it is computed changes, so older run folders are not reused.
-const METRICS_VERSION: u32 = 2;
+const METRICS_VERSION: u32 = 3;
 
 #[derive(Serialize)]
 struct RunConfig<'a> {
@@ -108,7 +107,7 @@ pub fn campaign(ctx: &Ctx, r: &Resolved) -> Result<CampaignMetrics> {
             counts: LabelCounts::new(space.num_classes()),
             ground: (0, 0, 0),
             flipped: 0,
-            fuse_s: 0.0,
+            other_s: 0.0,
             preseg_s: 0.0,
         };
         for id in &seqs {
@@ -130,7 +129,7 @@ pub fn campaign(ctx: &Ctx, r: &Resolved) -> Result<CampaignMetrics> {
                 m.flipped += a.flipped as u64;
                 let el = t_last.elapsed().as_secs_f64();
                 m.preseg_s += comp.timings.total_s;
-                m.fuse_s += (el - comp.timings.total_s).max(0.0);
+                m.other_s += (el - comp.timings.total_s).max(0.0);
                 t_last = Instant::now();
                 Ok(())
             })?;
@@ -165,7 +164,7 @@ fn meta(ctx: &Ctx, resolved: &[Resolved], metrics: &[CampaignMetrics]) -> BTreeM
             format!(
                 "{} training sequences ({}), {} sub-sequences of {} scans, {:.0} fused points each, {} components \
                  ({} ground cells); ground components vs ground classes: precision {:.3}, recall {:.3}; \
-                 pre-segmentation {:.1} s, reading and fusing {:.1} s",
+                 pre-segmentation {:.1} s, reading, fusing and annotating {:.1} s",
                 m.sequences.len(),
                 m.sequences.join(" "),
                 m.subsequences,
@@ -176,7 +175,7 @@ fn meta(ctx: &Ctx, resolved: &[Resolved], metrics: &[CampaignMetrics]) -> BTreeM
                 p,
                 rc,
                 m.preseg_s,
-                m.fuse_s
+                m.other_s
             ),
         );
     }

@@ -5,7 +5,7 @@
 use std::time::Instant;
 
 use anyhow::Result;
-use candle_core::{DType, Device, Module, Tensor, Var};
+use candle_core::{Device, Module, Tensor, Var};
 use less_core::nn::conv::{Conv, Im2Col};
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -51,7 +51,6 @@ pub fn conv(reps: usize) -> Result<()> {
         y.sqr()?.sum_all()?.backward()?;
         Ok(())
     })?;
-    let _ = DType::F32;
     let cols = x_nhwc.as_tensor().apply_op1_no_bwd(&Im2Col { k: 3, stride: 1, pad: 1 })?;
     let t_im2col = time(reps, || {
         x_nhwc.as_tensor().apply_op1_no_bwd(&Im2Col { k: 3, stride: 1, pad: 1 })?;

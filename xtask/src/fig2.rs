@@ -5,7 +5,7 @@
 use std::collections::BTreeMap;
 
 use anyhow::{bail, Context, Result};
-use less_core::campaign::{random_scan_plan, run_policy, Budget, CampaignConfig, Policy};
+use less_core::campaign::{random_scan_plan, run_policy, scan_sizes, Budget, CampaignConfig, Policy};
 use less_core::classes::semantic;
 use less_core::dataset::{Dataset, DatasetError, Sequence};
 use less_core::eval::Scores;
@@ -66,16 +66,14 @@ fn training_scans(ds: &Dataset, seqs: &[Sequence], arm: &str, share: f64, seed: 
     }
     let cfg = CampaignConfig { seed, ..Default::default() };
     let policy = if arm == ARMS[1] { Policy::RandomPoints } else { Policy::RandomScans };
-    let total: usize = seqs.iter().map(|s| s.scan_files.iter().map(|f| std::fs::metadata(f).map(|m| m.len() as usize / 16).unwrap_or(0)).sum::<usize>()).sum();
+    let sizes: Vec<Vec<usize>> = seqs.iter().map(scan_sizes).collect::<Result<_, _>>()?;
+    let total: usize = sizes.iter().flatten().sum();
     let plan = random_scan_plan(seqs, (share * total as f64).round() as usize, seed)?;
-    for seq in seqs {
+    for (seq, sizes) in seqs.iter().zip(&sizes) {
         // Random points: the budget share of every sub-sequence's points.
         let parts = less_core::fuse::subsequences(seq.len(), cfg.fused_scans);
-        let budgets: Vec<usize> = parts
-            .iter()
-            .map(|r| r.clone().map(|i| std::fs::metadata(&seq.scan_files[i]).map(|m| m.len() as usize / 16).unwrap_or(0)).sum::<usize>())
-            .map(|n| (share * n as f64).round() as usize)
-            .collect();
+        let budgets: Vec<usize> =
+            parts.iter().map(|r| (share * sizes[r.clone()].iter().sum::<usize>() as f64).round() as usize).collect();
         let budget = Budget { per_subsequence: &budgets, scan_plan: &plan };
         run_policy::<anyhow::Error>(seq, space, &cfg, &policy, budget, &indicatif::ProgressBar::hidden(), |a| {
             for l in derive(&a.cloud, None, &a.clicks) {
@@ -150,8 +148,6 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         let v = (1..=names.len()).map(|c| Some(100.0 * m.scores.iou[c])).chain([Some(100.0 * m.scores.miou)]);
         cols.push(Column::f64(format!("{a} (ours)"), v, 1));
     }
-    let mut paper_col: Vec<Option<f64>> = vec![None; names.len()];
-    paper_col.push(None);
     for (k, v) in paper_miou.iter().enumerate() {
         cols.push(Column::f64(format!("{} (paper mIoU)", ARMS[k]), (0..=names.len()).map(|i| if i == names.len() { Some(*v) } else { None }), 1));
     }

@@ -342,18 +342,22 @@ pub struct Ctx {
     pub nuscenes_root: Option<PathBuf>,
 }
 
+/// A scan's xy and its colours in the label space's palette (unlabelled scans are shaded by remission).
+fn semantic_view(scan: &less_core::Scan, space: less_core::LabelSpace) -> (Vec<[f32; 2]>, Vec<[u8; 3]>) {
+    let lut = space.lut();
+    let xy = scan.points.iter().map(|p| [p[0], p[1]]).collect();
+    let colors = match &scan.labels {
+        Some(l) => l.iter().map(|&w| space.rgb(lut[(w & 0xFFFF) as usize])).collect(),
+        None => scan.points.iter().map(|p| [(p[3] * 255.0) as u8; 3]).collect(),
+    };
+    (xy, colors)
+}
+
 fn render(root: &Path, sequence: &str, index: usize, extent: f32, size: u32, out: &Path) -> Result<()> {
     let ds = Dataset::open(root)?;
     let seq = ds.sequence(sequence)?;
     let scan = seq.read_scan(index)?;
-    let space = ds.info.label_space;
-    let lut = space.lut();
-    let xy: Vec<[f32; 2]> = scan.points.iter().map(|p| [p[0], p[1]]).collect();
-    let colors: Vec<[u8; 3]> = match &scan.labels {
-        Some(l) => l.iter().map(|&w| space.rgb(lut[(w & 0xFFFF) as usize])).collect(),
-        // Unlabelled scans are shaded by remission.
-        None => scan.points.iter().map(|p| [(p[3] * 255.0) as u8; 3]).collect(),
-    };
+    let (xy, colors) = semantic_view(&scan, ds.info.label_space);
     if let Some(dir) = out.parent() {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
@@ -406,13 +410,11 @@ fn calibrate(flavour: Flavour, worlds: usize, drive: f64, every: f64, render: Op
     let space = cfg.label_space();
     if let Some(dir) = &render {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-        let lut = space.lut();
         for w in 0..worlds.min(4) {
             let d = sim::calibrate::drive(&cfg, w, drive);
             for t in [0.0, drive / 2.0] {
                 let scan = sim::calibrate::sample_scan(&cfg, &d, t);
-                let xy: Vec<[f32; 2]> = scan.points.iter().map(|p| [p[0], p[1]]).collect();
-                let colors: Vec<[u8; 3]> = scan.labels.as_deref().unwrap_or(&[]).iter().map(|&w| space.rgb(lut[(w & 0xFFFF) as usize])).collect();
+                let (xy, colors) = semantic_view(&scan, space);
                 let out = dir.join(format!("drive{w}-t{t:.0}.png"));
                 less_report::bev_image(&xy, &colors, 50.0, 900, &format!("drive {w}, t = {t} s: {} points", scan.len()), &out)?;
             }

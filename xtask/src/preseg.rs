@@ -12,7 +12,7 @@ use less_core::classes::{label_word, semantic};
 use less_core::dataset::{kitti, Dataset};
 use less_core::fuse::{fuse_sequence, subsequences, FusedCloud};
 use less_core::labels::derive;
-use less_core::presegment::{presegment, Components, PresegConfig, IGNORED};
+use less_core::presegment::{precision_recall, presegment, Components, PresegConfig, IGNORED};
 use less_core::LabelSpace;
 use serde::Serialize;
 
@@ -22,8 +22,8 @@ use crate::progress;
 /// and labeling rule (supplement S.1).
 pub fn defaults(space: LabelSpace) -> (usize, PresegConfig, LessRule) {
     match space {
-        LabelSpace::SemanticKitti => (5, PresegConfig::semantic_kitti(), LessRule::default()),
-        LabelSpace::Nuscenes => (40, PresegConfig::nuscenes(), LessRule::nuscenes()),
+        LabelSpace::SemanticKitti => (5, PresegConfig::for_space(space), LessRule::default()),
+        LabelSpace::Nuscenes => (40, PresegConfig::for_space(space), LessRule::nuscenes()),
     }
 }
 
@@ -81,8 +81,8 @@ pub fn run(dataset: &Path, sequence: &str, fused: Option<usize>, out: &Path) -> 
         }
         let (p, rc) = match cloud.labels.as_deref() {
             Some(l) => {
-                let (tp, pred, tru) = ground_counts(l, &comp, space);
-                (Some(tp as f64 / pred.max(1) as f64), Some(tp as f64 / tru.max(1) as f64))
+                let (p, r) = precision_recall(ground_counts(l, &comp, space));
+                (Some(p), Some(r))
             }
             None => (None, None),
         };
@@ -170,8 +170,9 @@ pub struct View<'a> {
 pub fn render(v: &View<'_>, by_type: bool) -> Result<()> {
     let View { dataset, sequence, scan, fused, extent, size, out } = *v;
     let (cloud, comp, space, rule) = fused_around(dataset, sequence, scan, fused)?;
-    let xy: Vec<[f32; 2]> = cloud.xyz.iter().map(|p| [p[0], p[1]]).collect();
-    let (mut colors, title): (Vec<[u8; 3]>, String) = if by_type {
+    let mut xy: Vec<[f32; 2]> = cloud.xyz.iter().map(|p| [p[0], p[1]]).collect();
+    let span = format!("sequence {sequence}, scans {}..{}", cloud.scan_ids[0], cloud.scan_ids[cloud.n_scans() - 1] + 1);
+    let (colors, title): (Vec<[u8; 3]>, String) = if by_type {
         let Some(truth) = cloud.labels.as_deref() else { bail!("colouring by label type needs ground-truth labels to simulate the annotator") };
         let clicks = label_components(truth, &comp.id, comp.len(), space.num_classes(), &rule, 0);
         let labels = derive(&cloud, Some((&comp.id, comp.len())), &clicks);
@@ -187,29 +188,24 @@ pub fn render(v: &View<'_>, by_type: bool) -> Result<()> {
                 });
             }
         }
-        (col, format!("sequence {sequence}, scans {}..{}: {} clicks; propagated green, weak blue, sparse red", cloud.scan_ids[0], cloud.scan_ids[cloud.n_scans() - 1] + 1, clicks.len()))
-    } else {
-        (
-            comp.id.iter().map(|&c| component_color(c)).collect(),
-            format!("sequence {sequence}, scans {}..{}: {} components ({} ground cells)", cloud.scan_ids[0], cloud.scan_ids[cloud.n_scans() - 1] + 1, comp.len(), comp.n_ground()),
-        )
-    };
-    let mut xy = xy;
-    if by_type {
         // Clicks drawn last and as 3x3 marks so that a 0.1% share is visible at all.
-        let truth = cloud.labels.as_deref().expect("checked above");
-        let clicks = label_components(truth, &comp.id, comp.len(), space.num_classes(), &rule, 0);
         let px = 2.0 * extent / size as f32;
         for &p in &clicks.point {
             let q = cloud.xyz[p as usize];
             for dx in -1..=1 {
                 for dy in -1..=1 {
                     xy.push([q[0] + dx as f32 * px, q[1] + dy as f32 * px]);
-                    colors.push([230, 40, 40]);
+                    col.push([230, 40, 40]);
                 }
             }
         }
-    }
+        (col, format!("{span}: {} clicks; propagated green, weak blue, sparse red", clicks.len()))
+    } else {
+        (
+            comp.id.iter().map(|&c| component_color(c)).collect(),
+            format!("{span}: {} components ({} ground cells)", comp.len(), comp.n_ground()),
+        )
+    };
     if let Some(dir) = out.parent() {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }

@@ -248,16 +248,14 @@ impl Conv {
     /// The convolution as a matrix product, returning `[B * Ho * Wo, Cout]` (for a norm over the rows) and
     /// the output spatial size.
     pub fn forward_flat(&self, x: &Tensor) -> Result<(Tensor, (usize, usize, usize))> {
-        let (b, h, w, _) = x.dims4()?;
+        let g = self.op.geometry(x.dims())?;
         let cols = x.contiguous()?.apply_op1(self.op)?;
         let mut y = matmul_blocks(&cols, &self.weight)?;
         if let Some(bias) = &self.bias {
             y = y.broadcast_add(bias)?;
         }
-        let g = self.op.geometry(x.dims())?;
         let (ho, wo) = g.out_hw();
-        debug_assert_eq!((b, h, w), (g.b, g.h, g.w));
-        Ok((y, (b, ho, wo)))
+        Ok((y, (g.b, ho, wo)))
     }
 }
 

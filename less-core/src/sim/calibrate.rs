@@ -55,11 +55,6 @@ pub fn class_mix(cfg: &SimConfig, worlds: usize, drive_s: f64, every_s: f64, pro
             progress.inc(1);
         }
     }
-    stats.instances = vec![0; n];
-    stats.largest_instance = vec![0; n];
-    for ((c, _, _), p) in inst_points {
-        stats.instances[c as usize] += 1;
-        stats.largest_instance[c as usize] = stats.largest_instance[c as usize].max(p);
-    }
+    (stats.instances, stats.largest_instance) = crate::stats::instance_summary(inst_points, n);
     stats
 }

@@ -367,6 +367,8 @@ pub fn simulate(cfg: &SimConfig, root: &Path, progress: &indicatif::ProgressBar)
     std::fs::create_dir_all(root).map_err(io_err(root))?;
     let sensor = cfg.sensor.sensor();
     let period = cfg.label_period_s();
+    // Sweeps per labelled scan (1 when every capture is labelled).
+    let sweeps_per_label = ((period * sensor.rate_hz).round() as usize).max(1);
     let total: usize = cfg.train.iter().chain(&cfg.val).map(|s| s.scans).sum();
     progress.set_length(total as u64);
     for spec in cfg.train.iter().chain(&cfg.val) {
@@ -378,9 +380,7 @@ pub fn simulate(cfg: &SimConfig, root: &Path, progress: &indicatif::ProgressBar)
         let mut poses = Vec::with_capacity(spec.scans);
         let mut times = Vec::with_capacity(spec.scans);
         let first_inv = sensor_pose(&world, &sensor, 0.0).try_inverse().expect("rigid pose");
-        // Sweeps per labelled scan (1 when every capture is labelled).
-        let ratio = ((period * sensor.rate_hz).round() as usize).max(1);
-        let mut sweeps = if cfg.sweeps && ratio > 1 {
+        let mut sweeps = if cfg.sweeps && sweeps_per_label > 1 {
             Some((SequenceWriter::create(&root.join("sweeps"), &spec.id, kitti_calib())?, Vec::new(), Vec::new()))
         } else {
             None
@@ -395,17 +395,17 @@ pub fn simulate(cfg: &SimConfig, root: &Path, progress: &indicatif::ProgressBar)
             times.push(t);
             if let Some((w, sp, st)) = sweeps.as_mut() {
                 // The sweep at a labelled time is the labelled scan (without its labels), as in nuScenes.
-                for j in 0..ratio {
+                for j in 0..sweeps_per_label {
                     let ts = t + j as f64 / sensor.rate_hz;
                     let (pose_s, mut sweep) = if j == 0 {
                         (pose, scan.clone())
                     } else {
                         let p = sensor_pose(&world, &sensor, ts);
-                        let sweep_seed = seed ^ 0x5eeb_0000_0000 ^ ((k * ratio + j) as u64);
+                        let sweep_seed = seed ^ 0x5eeb_0000_0000 ^ ((k * sweeps_per_label + j) as u64);
                         (p, cast_scan(&world, &statics, &sensor, cfg.flavour, &p, ts, sweep_seed))
                     };
                     sweep.labels = None;
-                    w.write_scan(k * ratio + j, &sweep)?;
+                    w.write_scan(k * sweeps_per_label + j, &sweep)?;
                     sp.push(first_inv * pose_s);
                     st.push(ts);
                 }
@@ -417,17 +417,6 @@ pub fn simulate(cfg: &SimConfig, root: &Path, progress: &indicatif::ProgressBar)
             w.finish(&sp, &st)?;
         }
     }
-    if cfg.sweeps && ((period * sensor.rate_hz).round() as usize) > 1 {
-        let info = DatasetInfo {
-            label_space: cfg.label_space(),
-            train: cfg.train.iter().map(|s| s.id.clone()).collect(),
-            val: cfg.val.iter().map(|s| s.id.clone()).collect(),
-            capture_hz: sensor.rate_hz,
-            label_hz: 0.0,
-            source: format!("less synthetic benchmark v{SIM_VERSION}, unlabelled sweeps, config {}", &cfg.hash()[..16]),
-        };
-        crate::dataset::Dataset::write_info(&root.join("sweeps"), &info)?;
-    }
     let info = DatasetInfo {
         label_space: cfg.label_space(),
         train: cfg.train.iter().map(|s| s.id.clone()).collect(),
@@ -436,6 +425,14 @@ pub fn simulate(cfg: &SimConfig, root: &Path, progress: &indicatif::ProgressBar)
         label_hz: 1.0 / period,
         source: format!("less synthetic benchmark v{SIM_VERSION}, {:?} / {:?}, config {}", cfg.flavour, cfg.sensor, &cfg.hash()[..16]),
     };
+    if cfg.sweeps && sweeps_per_label > 1 {
+        let sweeps = DatasetInfo {
+            label_hz: 0.0,
+            source: format!("less synthetic benchmark v{SIM_VERSION}, unlabelled sweeps, config {}", &cfg.hash()[..16]),
+            ..info.clone()
+        };
+        crate::dataset::Dataset::write_info(&root.join("sweeps"), &sweeps)?;
+    }
     crate::dataset::Dataset::write_info(root, &info)?;
     let toml = toml::to_string_pretty(cfg).expect("config serialises");
     let path = root.join("sim-config.toml");
