@@ -218,6 +218,117 @@ fn make_sample(scan: &TrainScan, cfg: &TrainConfig, rng: &mut ChaCha8Rng) -> Sam
     }
 }
 
+/// The network, its optimiser, the prototypes and the loss weights: one training step at a time
+/// ([`Trainer::step`]), so that the trainer loop and `bench train` run exactly the same step.
+pub struct Trainer {
+    pub cfg: TrainConfig,
+    pub num_classes: usize,
+    pub params: Params,
+    pub model: Segmenter<PolarNet>,
+    pub protos: Prototypes,
+    opt: candle_nn::AdamW,
+    w_sparse: Tensor,
+    w_prop: Tensor,
+    w_proto: Tensor,
+    device: Device,
+}
+
+impl Trainer {
+    /// A fresh network (weights from `cfg.seed`); the loss weights come from the label counts of `scans`.
+    pub fn new(scans: &[TrainScan], num_classes: usize, cfg: &TrainConfig, device: &Device) -> Result<Trainer, TrainError> {
+        let (params, model, protos) = build(cfg, num_classes, device)?;
+        let w = |v: Vec<u64>| Tensor::new(class_weights(&v).as_slice(), device);
+        let w_sparse = w(counts(scans, num_classes, |l, i| l.sparse[i]))?;
+        let w_prop = w(counts(scans, num_classes, |l, i| l.propagated[i]))?;
+        let w_proto = w(counts(scans, num_classes, |l, i| if l.sparse[i] != 0 { l.sparse[i] } else { l.propagated[i] }))?;
+        let adam = candle_nn::ParamsAdamW { lr: cfg.lr, weight_decay: 0.0, ..Default::default() };
+        let opt = candle_nn::AdamW::new(params.trainable(), adam)?;
+        Ok(Trainer { cfg: cfg.clone(), num_classes, params, model, protos, opt, w_sparse, w_prop, w_proto, device: device.clone() })
+    }
+
+    /// The learning rate of step `step` (1e-3, then 1e-4 after `decay_at` of the steps: supplement S.1).
+    pub fn lr_at(&self, step: usize) -> f64 {
+        if (step as f64) < self.cfg.decay_at * self.cfg.steps as f64 { self.cfg.lr } else { self.cfg.lr_final }
+    }
+
+    /// The samples of step `step`: scans drawn and subsampled by an RNG that depends only on (seed, step), so
+    /// a resumed run draws the same batches.
+    fn samples(&self, step: usize, scans: &[TrainScan]) -> Vec<Sample> {
+        let mut rng = ChaCha8Rng::seed_from_u64(self.cfg.seed ^ 0x7EA1_5EED_0000);
+        rng.set_stream(step as u64);
+        let picks: Vec<usize> = (0..self.cfg.batch).map(|_| rng.random_range(0..scans.len())).collect();
+        picks.iter().map(|&k| make_sample(&scans[k], &self.cfg, &mut rng)).collect()
+    }
+
+    /// One optimisation step: batch, forward, the enabled loss terms, backward, Adam, prototype update.
+    pub fn step(&mut self, step: usize, scans: &[TrainScan]) -> Result<StepLog, TrainError> {
+        let (cfg, dev, num_classes) = (&self.cfg, &self.device, self.num_classes);
+        self.opt.set_learning_rate(self.lr_at(step));
+        let samples = self.samples(step, scans);
+        let clouds: Vec<&[[f32; 5]]> = samples.iter().map(|s| s.points.as_slice()).collect();
+        let batch: Batch = cfg.net.batch(&clouds, dev)?;
+        let (mut sp_i, mut sp_y, mut pr_i, mut pr_y, mut wk_i, mut wk_m, mut pt_i, mut pt_y) =
+            (vec![], vec![], vec![], vec![], vec![], vec![], vec![], vec![]);
+        let mut off = 0u32;
+        for s in &samples {
+            for i in 0..s.points.len() {
+                let g = off + i as u32;
+                if s.sparse[i] > 0 {
+                    sp_i.push(g);
+                    sp_y.push(s.sparse[i] as u32 - 1);
+                }
+                if s.propagated[i] > 0 {
+                    pr_i.push(g);
+                    pr_y.push(s.propagated[i] as u32 - 1);
+                }
+                let lbl = if s.sparse[i] > 0 { s.sparse[i] } else { s.propagated[i] };
+                if lbl > 0 {
+                    pt_i.push(g);
+                    pt_y.push(lbl as u32 - 1);
+                }
+                if s.weak[i] != 0 {
+                    wk_i.push(g);
+                    wk_m.extend((1..=num_classes).map(|k| ((s.weak[i] >> k) & 1) as f32));
+                }
+            }
+            off += s.points.len() as u32;
+        }
+        let t = |v: &Vec<u32>| Tensor::from_vec(v.clone(), v.len(), dev);
+        let out = self.model.forward(&batch, true)?;
+        let mut total = out.log_probs.sum_all()?.affine(0.0, 0.0)?;
+        let mut entry = StepLog { step, points: off as usize, ..Default::default() };
+        if cfg.terms.sparse {
+            let l = weighted_ce(&out.log_probs, &t(&sp_i)?, &t(&sp_y)?, &self.w_sparse)?;
+            entry.sparse = l.to_scalar::<f32>()? as f64;
+            total = (total + l)?;
+        }
+        if cfg.terms.propagated {
+            let l = weighted_ce(&out.log_probs, &t(&pr_i)?, &t(&pr_y)?, &self.w_prop)?;
+            entry.propagated = l.to_scalar::<f32>()? as f64;
+            total = (total + l)?;
+        }
+        if cfg.terms.weak && !wk_i.is_empty() {
+            let mask = Tensor::from_vec(wk_m, (wk_i.len(), num_classes), dev)?;
+            let l = weak_loss(&out.log_probs, &t(&wk_i)?, &mask)?;
+            entry.weak = l.to_scalar::<f32>()? as f64;
+            total = (total + l)?;
+        }
+        if cfg.terms.proto {
+            let (idx, y) = (t(&pt_i)?, t(&pt_y)?);
+            let l = self.protos.loss(&out.projection, &idx, &y, &self.w_proto)?;
+            entry.proto = l.to_scalar::<f32>()? as f64;
+            total = (total + l)?;
+            self.protos.update(&out.projection, &idx, &y)?;
+        }
+        entry.loss = total.to_scalar::<f32>()? as f64;
+        if !entry.loss.is_finite() {
+            return Err(TrainError::Invalid(format!("loss became {} at step {step}", entry.loss)));
+        }
+        self.opt.backward_step(&total)?;
+        Ok(entry)
+    }
+}
+
 /// Train on `scans` (labels fixed), checkpointing into `dir` and resuming from it when a checkpoint exists.
 pub fn train(
     scans: &[TrainScan],
@@ -245,102 +356,28 @@ pub fn train_until(
         return Err(TrainError::Invalid("training needs scans, a batch of at least 1 and at least one step".into()));
     }
     let dev = Device::Cpu;
-    let (mut params, model, mut protos) = build(cfg, num_classes, &dev)?;
+    let mut tr = Trainer::new(scans, num_classes, cfg, &dev)?;
     std::fs::create_dir_all(dir).map_err(io(dir))?;
     let ckpt = dir.join("checkpoint.safetensors");
     let state_path = dir.join("checkpoint.json");
     let mut start = 0;
     let mut log = Vec::new();
     if ckpt.is_file() && state_path.is_file() {
-        params.varmap.load(&ckpt)?;
+        tr.params.varmap.load(&ckpt)?;
         let text = std::fs::read_to_string(&state_path).map_err(io(&state_path))?;
         let st: CheckpointState = serde_json::from_str(&text).map_err(|e| TrainError::Invalid(format!("{}: {e}", state_path.display())))?;
-        protos.p = Tensor::from_vec(st.prototypes, protos.p.shape(), &dev)?;
+        tr.protos.p = Tensor::from_vec(st.prototypes, tr.protos.p.shape(), &dev)?;
         start = st.step;
         log = st.log;
     }
-    let w_sparse = Tensor::new(class_weights(&counts(scans, num_classes, |l, i| l.sparse[i])).as_slice(), &dev)?;
-    let w_prop = Tensor::new(class_weights(&counts(scans, num_classes, |l, i| l.propagated[i])).as_slice(), &dev)?;
-    let w_proto = Tensor::new(
-        class_weights(&counts(scans, num_classes, |l, i| if l.sparse[i] != 0 { l.sparse[i] } else { l.propagated[i] })).as_slice(),
-        &dev,
-    )?;
-    let adam = candle_nn::ParamsAdamW { lr: cfg.lr, weight_decay: 0.0, ..Default::default() };
-    let mut opt = candle_nn::AdamW::new(params.trainable(), adam)?;
     progress.set_length(cfg.steps as u64);
     progress.set_position(start as u64);
     let t0 = std::time::Instant::now();
     let mut points_done = 0usize;
     let until = until.min(cfg.steps);
     for step in start..until {
-        let lr = if (step as f64) < cfg.decay_at * cfg.steps as f64 { cfg.lr } else { cfg.lr_final };
-        opt.set_learning_rate(lr);
-        // The step's RNG depends only on (seed, step): a resumed run draws the same batches.
-        let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x7EA1_5EED_0000);
-        rng.set_stream(step as u64);
-        let picks: Vec<usize> = (0..cfg.batch).map(|_| rng.random_range(0..scans.len())).collect();
-        let samples: Vec<Sample> = picks.iter().map(|&k| make_sample(&scans[k], cfg, &mut rng)).collect();
-        let clouds: Vec<&[[f32; 5]]> = samples.iter().map(|s| s.points.as_slice()).collect();
-        let batch: Batch = cfg.net.batch(&clouds, &dev)?;
-        let (mut sp_i, mut sp_y, mut pr_i, mut pr_y, mut wk_i, mut wk_m, mut pt_i, mut pt_y) =
-            (vec![], vec![], vec![], vec![], vec![], vec![], vec![], vec![]);
-        let mut off = 0u32;
-        for s in &samples {
-            for i in 0..s.points.len() {
-                let g = off + i as u32;
-                if s.sparse[i] > 0 {
-                    sp_i.push(g);
-                    sp_y.push(s.sparse[i] as u32 - 1);
-                }
-                if s.propagated[i] > 0 {
-                    pr_i.push(g);
-                    pr_y.push(s.propagated[i] as u32 - 1);
-                }
-                let lbl = if s.sparse[i] > 0 { s.sparse[i] } else { s.propagated[i] };
-                if lbl > 0 {
-                    pt_i.push(g);
-                    pt_y.push(lbl as u32 - 1);
-                }
-                if s.weak[i] != 0 {
-                    wk_i.push(g);
-                    wk_m.extend((1..=num_classes).map(|k| ((s.weak[i] >> k) & 1) as f32));
-                }
-            }
-            off += s.points.len() as u32;
-        }
-        let t = |v: &Vec<u32>| Tensor::from_vec(v.clone(), v.len(), &dev);
-        let out = model.forward(&batch, true)?;
-        let mut total = out.log_probs.sum_all()?.affine(0.0, 0.0)?;
-        let mut entry = StepLog { step, points: off as usize, ..Default::default() };
-        if cfg.terms.sparse {
-            let l = weighted_ce(&out.log_probs, &t(&sp_i)?, &t(&sp_y)?, &w_sparse)?;
-            entry.sparse = l.to_scalar::<f32>()? as f64;
-            total = (total + l)?;
-        }
-        if cfg.terms.propagated {
-            let l = weighted_ce(&out.log_probs, &t(&pr_i)?, &t(&pr_y)?, &w_prop)?;
-            entry.propagated = l.to_scalar::<f32>()? as f64;
-            total = (total + l)?;
-        }
-        if cfg.terms.weak && !wk_i.is_empty() {
-            let mask = Tensor::from_vec(wk_m, (wk_i.len(), num_classes), &dev)?;
-            let l = weak_loss(&out.log_probs, &t(&wk_i)?, &mask)?;
-            entry.weak = l.to_scalar::<f32>()? as f64;
-            total = (total + l)?;
-        }
-        if cfg.terms.proto {
-            let (idx, y) = (t(&pt_i)?, t(&pt_y)?);
-            let l = protos.loss(&out.projection, &idx, &y, &w_proto)?;
-            entry.proto = l.to_scalar::<f32>()? as f64;
-            total = (total + l)?;
-            protos.update(&out.projection, &idx, &y)?;
-        }
-        entry.loss = total.to_scalar::<f32>()? as f64;
-        if !entry.loss.is_finite() {
-            return Err(TrainError::Invalid(format!("loss became {} at step {step}", entry.loss)));
-        }
-        opt.backward_step(&total)?;
-        points_done += off as usize;
+        let entry = tr.step(step, scans)?;
+        points_done += entry.points;
         progress.set_message(format!(
             "loss {:.3}, {:.0} points/s",
             entry.loss,
@@ -349,10 +386,10 @@ pub fn train_until(
         progress.inc(1);
         log.push(entry);
         if (step + 1) % cfg.checkpoint_every.max(1) == 0 || step + 1 == until {
-            save_checkpoint(&params, &protos, step + 1, &log, &ckpt, &state_path)?;
+            save_checkpoint(&tr.params, &tr.protos, step + 1, &log, &ckpt, &state_path)?;
         }
     }
-    Ok(Trained { model, log, params })
+    Ok(Trained { model: tr.model, log, params: tr.params })
 }
 
 fn save_checkpoint(params: &Params, protos: &Prototypes, step: usize, log: &[StepLog], ckpt: &Path, state: &Path) -> Result<(), TrainError> {

@@ -48,7 +48,7 @@ fn cfg(steps: usize) -> TrainConfig {
         checkpoint_every: 10,
         lr: 3e-3,
         decay_at: 0.8,
-        net: PolarNetConfig { range_bins: 32, azimuth_bins: 64, max_range_m: 40.0, width: 8, depth: 2, embedding: 16, projection: 8 },
+        net: PolarNetConfig { range_bins: 32, azimuth_bins: 64, max_range_m: 40.0, width: 8, depth: 2, embedding: 16, projection: 8, ..Default::default() },
         ..Default::default()
     }
 }

@@ -1,6 +1,7 @@
 //! `cargo xtask bench conv`: the im2col + matmul convolution against candle's own conv2d, forward and
 //! forward + backward, on the shape `shared/notes/measured-here.md` measured (PyTorch 2.15 on this machine:
-//! 4.9 ms forward, 10.2 ms forward + backward).
+//! 4.9 ms forward, 10.2 ms forward + backward). `cargo xtask bench train`: a whole training step of the
+//! default backbone, against the same network on candle's conv2d and in PyTorch.
 
 use std::time::Instant;
 
@@ -30,7 +31,7 @@ pub fn conv(reps: usize) -> Result<()> {
     let flops = 2.0 * (b * h * w * 9 * c * o) as f64;
     let x_nhwc = Var::from_tensor(&Tensor::randn(0f32, 1.0, (b, h, w, c), &dev)?)?;
     let wt = Var::from_tensor(&(Tensor::randn(0f32, 1.0, (9 * c, o), &dev)? * 0.05)?)?;
-    let ours = Conv { weight: wt.as_tensor().clone(), bias: None, op: Im2Col { k: 3, stride: 1, pad: 1 } };
+    let ours = Conv { weight: wt.as_tensor().clone(), bias: None, op: Im2Col { k: 3, stride: 1, pad: 1, wrap_w: false } };
     let x_nchw = Var::from_tensor(&Tensor::randn(0f32, 1.0, (b, c, h, w), &dev)?)?;
     let wc = Var::from_tensor(&(Tensor::randn(0f32, 1.0, (o, c, 3, 3), &dev)? * 0.05)?)?;
     let f_ours = time(reps, || {
@@ -51,9 +52,9 @@ pub fn conv(reps: usize) -> Result<()> {
         y.sqr()?.sum_all()?.backward()?;
         Ok(())
     })?;
-    let cols = x_nhwc.as_tensor().apply_op1_no_bwd(&Im2Col { k: 3, stride: 1, pad: 1 })?;
+    let cols = x_nhwc.as_tensor().apply_op1_no_bwd(&Im2Col { k: 3, stride: 1, pad: 1, wrap_w: false })?;
     let t_im2col = time(reps, || {
-        x_nhwc.as_tensor().apply_op1_no_bwd(&Im2Col { k: 3, stride: 1, pad: 1 })?;
+        x_nhwc.as_tensor().apply_op1_no_bwd(&Im2Col { k: 3, stride: 1, pad: 1, wrap_w: false })?;
         Ok(())
     })?;
     let t_mm = time(reps, || {
@@ -73,5 +74,131 @@ pub fn conv(reps: usize) -> Result<()> {
     row("candle conv2d", f_candle, fb_candle);
     println!("speed-up over candle conv2d: forward {:.1}x, forward+backward {:.1}x", f_candle / f_ours, fb_candle / fb_ours);
     println!("vs PyTorch 2.15 CPU as measured in shared/notes (4.9 ms / 10.2 ms): {:.1}x / {:.1}x slower", f_ours / 4.9e-3, fb_ours / 10.2e-3);
+    Ok(())
+}
+
+/// Peak resident memory of this process since the last reset, in bytes (Linux; None elsewhere).
+fn peak_rss() -> Option<u64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
+    line.split_whitespace().nth(1)?.parse::<u64>().ok().map(|kb| kb * 1024)
+}
+
+/// Reset the peak-memory mark (Linux: writing 5 to clear_refs), so each variant's peak is its own.
+fn reset_peak() {
+    let _ = std::fs::write("/proc/self/clear_refs", "5");
+}
+
+struct StepTiming {
+    step: f64,
+    forward: f64,
+    points: usize,
+    peak: Option<u64>,
+    first_loss: f64,
+}
+
+fn time_trainer(scans: &[less_core::train::TrainScan], cfg: &less_core::train::TrainConfig, classes: usize, reps: usize) -> Result<StepTiming> {
+    use less_core::train::Trainer;
+    let dev = Device::Cpu;
+    reset_peak();
+    let mut tr = Trainer::new(scans, classes, cfg, &dev)?;
+    let first = tr.step(0, scans)?;
+    let mut t = Vec::new();
+    for i in 0..reps {
+        let s = Instant::now();
+        tr.step(1 + i, scans)?;
+        t.push(s.elapsed().as_secs_f64());
+    }
+    // Inference over the same number of points (running statistics, no graph).
+    let clouds: Vec<Vec<[f32; 5]>> = scans
+        .iter()
+        .take(cfg.batch)
+        .map(|s| s.points.iter().take(cfg.max_points).map(|p| [p[0], p[1], p[2], p[3], 0.0]).collect())
+        .collect();
+    let refs: Vec<&[[f32; 5]]> = clouds.iter().map(|c| c.as_slice()).collect();
+    let batch = cfg.net.batch(&refs, &dev)?;
+    let forward = time(reps, || {
+        tr.model.forward(&batch, false)?;
+        Ok(())
+    })?;
+    Ok(StepTiming { step: median(t), forward, points: first.points, peak: peak_rss(), first_loss: first.loss })
+}
+
+/// `cargo xtask bench train`: one training step (batch, forward, loss, backward, Adam) of the default
+/// backbone on real scans of `sequence`, with the im2col convolution and with candle's conv2d, and the same
+/// network in PyTorch (`xtask/bench/polarnet_torch.py`) when `python` can import torch.
+pub fn train(root: &std::path::Path, sequence: &str, reps: usize, python: &str) -> Result<()> {
+    use anyhow::Context;
+    use less_core::classes::semantic;
+    use less_core::dataset::Dataset;
+    use less_core::labels::TrainingLabels;
+    use less_core::nn::model::ConvImpl;
+    use less_core::train::{TrainConfig, TrainScan};
+    let ds = Dataset::open(root).with_context(|| format!("opening {}", root.display()))?;
+    let seq = ds.sequence(sequence)?;
+    let space = ds.info.label_space;
+    let lut = space.lut();
+    let mut cfg = TrainConfig::default();
+    let mut scans = Vec::new();
+    for i in 0..cfg.batch.min(seq.len()) {
+        let s = seq.read_scan(i)?;
+        let t: Vec<u8> = s.labels.as_deref().unwrap_or(&[]).iter().map(|&w| lut[semantic(w) as usize]).collect();
+        let n = s.points.len();
+        let (sparse, weak, propagated) = if t.len() == n { (t, vec![0; n], vec![0; n]) } else { (vec![1; n], vec![0; n], vec![0; n]) };
+        scans.push(TrainScan { points: s.points, labels: TrainingLabels { scan: i, sparse, weak, propagated } });
+    }
+    cfg.steps = reps + 1;
+    let classes = space.num_classes();
+    let ours = time_trainer(&scans, &cfg, classes, reps)?;
+    cfg.net.conv = ConvImpl::CandleConv2d;
+    let candle = time_trainer(&scans, &cfg, classes, reps)?;
+    let net = &cfg.net;
+    println!(
+        "default backbone: {}x{} polar grid, width {}, depth {}, batch {} x {} points, {} threads, median of {reps}",
+        net.range_bins, net.azimuth_bins, net.width, net.depth, cfg.batch, cfg.max_points, rayon::current_num_threads()
+    );
+    println!("same weights, first-step loss: im2col {:.6}, candle conv2d {:.6}", ours.first_loss, candle.first_loss);
+    let mib = |b: Option<u64>| b.map_or("n/a".to_string(), |b| format!("{:.0} MiB", b as f64 / 1048576.0));
+    let row = |name: &str, t: &StepTiming| {
+        println!(
+            "{name:<24} step {:>7.1} ms  {:>9.0} points/s  {:>5.2} scans/s   inference {:>6.1} ms   peak memory {}",
+            t.step * 1e3,
+            t.points as f64 / t.step,
+            cfg.batch as f64 / t.step,
+            t.forward * 1e3,
+            mib(t.peak)
+        )
+    };
+    row("im2col + matmul (less)", &ours);
+    row("candle conv2d", &candle);
+    println!("training step: {:.2}x faster than the same network on candle conv2d (target: at least 3x)", candle.step / ours.step);
+    let script = crate::workspace_root().join("xtask/bench/polarnet_torch.py");
+    let out = std::process::Command::new(python)
+        .arg(&script)
+        .args(["--points", &ours.points.to_string(), "--samples", &cfg.batch.to_string(), "--steps", &reps.to_string()])
+        .args(["--threads", &rayon::current_num_threads().to_string()])
+        .output();
+    let parsed = out.ok().filter(|o| o.status.success()).and_then(|o| {
+        let text = String::from_utf8_lossy(&o.stdout).to_string();
+        text.lines().rev().find_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+    });
+    match parsed {
+        Some(v) => {
+            let step = v["step_s"].as_f64().unwrap_or(f64::NAN);
+            let fwd = v["forward_s"].as_f64().unwrap_or(f64::NAN);
+            println!(
+                "PyTorch {} (same network, {} threads): step {:.1} ms, inference {:.1} ms",
+                v["torch"].as_str().unwrap_or("?"),
+                v["threads"],
+                step * 1e3,
+                fwd * 1e3
+            );
+            println!("training step vs PyTorch: {:.2}x its time (target: within 4x); inference {:.2}x", ours.step / step, ours.forward / fwd);
+        }
+        None => println!(
+            "PyTorch: `{python}` could not run {} (torch not installed?); pass --python with an interpreter that has torch to compare",
+            script.display()
+        ),
+    }
     Ok(())
 }

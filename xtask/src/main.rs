@@ -198,6 +198,9 @@ enum Cmd {
         sequence: String,
         #[arg(long, default_value_t = 3)]
         repeats: usize,
+        /// `train`: the Python interpreter whose torch runs the PyTorch twin of the network.
+        #[arg(long, default_value = "python3")]
+        python: String,
     },
 }
 
@@ -250,7 +253,22 @@ const TARGETS: [(&str, &str); 14] = [
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
+/// Tell mimalloc never to hand freed memory back to the kernel: a training step frees and re-allocates the
+/// same large tensors, and each purged page comes back zeroed by a page fault (`bench train`: 800 -> 713 ms
+/// per step). `mi_option_purge_delay` is entry 15 of mimalloc 2's option enum; the documented default (10 ms)
+/// is checked first, so a different numbering leaves the allocator as it was.
+fn keep_freed_memory() {
+    const MI_OPTION_PURGE_DELAY: libmimalloc_sys::mi_option_t = 15;
+    // SAFETY: plain option getters and setters of the allocator, called before any thread starts.
+    unsafe {
+        if libmimalloc_sys::mi_option_get(MI_OPTION_PURGE_DELAY) == 10 {
+            libmimalloc_sys::mi_option_set(MI_OPTION_PURGE_DELAY, -1);
+        }
+    }
+}
+
 fn main() -> Result<()> {
+    keep_freed_memory();
     let cli = Cli::parse();
     match cli.cmd {
         Cmd::Reproduce { targets, profile, seeds, out, kitti_root, nuscenes_root, cache } => {
@@ -315,7 +333,7 @@ fn main() -> Result<()> {
         Cmd::Eval { dataset, predictions, split, json } => eval(&dataset, &predictions, &split, json.as_deref())?,
         Cmd::Presegment { dataset, sequence, out, fused } => preseg::run(&dataset, &sequence, fused, &out)?,
         Cmd::Calibrate { flavour, worlds, drive, every, render, blocks } => calibrate(flavour.into(), worlds, drive, every, render, blocks)?,
-        Cmd::Bench { what, sensor, scans, dataset, sequence, repeats } => match what.as_str() {
+        Cmd::Bench { what, sensor, scans, dataset, sequence, repeats, python } => match what.as_str() {
             "sim" => bench_sim(sensor, scans.unwrap_or(20))?,
             "preseg" => {
                 let root = match dataset {
@@ -325,7 +343,14 @@ fn main() -> Result<()> {
                 preseg::bench(&root, &sequence, scans.unwrap_or(5), repeats)?
             }
             "conv" => bench_nn::conv(repeats.max(3))?,
-            other => bail!("unknown benchmark `{other}`; available: sim, preseg, conv"),
+            "train" => {
+                let root = match dataset {
+                    Some(d) => d,
+                    None => synthetic(Flavour::Kitti, Profile::Default, &default_cache())?,
+                };
+                bench_nn::train(&root, &sequence, repeats.max(3), &python)?
+            }
+            other => bail!("unknown benchmark `{other}`; available: sim, preseg, conv, train"),
         },
     }
     Ok(())

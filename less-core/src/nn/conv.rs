@@ -5,6 +5,9 @@
 //! tenth of its own matmul speed (and its input-gradient as a direct conv_transpose loop at 7.7 GFLOP/s);
 //! routing the same FLOPs through matmul is what makes CPU training affordable. Both custom ops are exact
 //! (gathers and sums, no approximation) and parallel over output rows with rayon.
+//!
+//! The width axis can wrap around (`wrap_w`): a polar grid's azimuth is a circle, so the cells at 359 deg
+//! neighbour those at 0 deg; zero padding there would cut every object that straddles the seam.
 
 use candle_core::backend::BackendStorage;
 use candle_core::{bail, CpuStorage, CustomOp1, CustomOp2, Layout, Module, Result, Shape, Storage, Tensor, WithDType};
@@ -21,6 +24,8 @@ pub struct Geometry {
     pub k: usize,
     pub stride: usize,
     pub pad: usize,
+    /// Circular padding along W (zero padding along H either way).
+    pub wrap_w: bool,
 }
 
 impl Geometry {
@@ -52,9 +57,12 @@ fn im2col<T: WithDType>(x: &[T], g: Geometry) -> Vec<T> {
                     continue;
                 }
                 for dx in 0..g.k {
-                    let xx = (ox * g.stride + dx) as isize - g.pad as isize;
+                    let mut xx = (ox * g.stride + dx) as isize - g.pad as isize;
                     if xx < 0 || xx >= g.w as isize {
-                        continue;
+                        if !g.wrap_w {
+                            continue;
+                        }
+                        xx = xx.rem_euclid(g.w as isize);
                     }
                     let src = ((b * g.h + y as usize) * g.w + xx as usize) * g.c;
                     let d = ox * row + (dy * g.k + dx) * g.c;
@@ -84,20 +92,24 @@ fn col2im<T: WithDType>(cols: &[T], g: Geometry) -> Vec<T> {
             if oy >= ho {
                 continue;
             }
+            // With wrapping, x also feeds the taps that read it as x - w or x + w (pad < w).
+            let wraps: &[isize] = if g.wrap_w { &[-1, 0, 1] } else { &[0] };
             for x in 0..g.w {
                 for dx in 0..g.k {
-                    let u = x as isize + g.pad as isize - dx as isize;
-                    if u < 0 || u % g.stride as isize != 0 {
-                        continue;
-                    }
-                    let ox = (u / g.stride as isize) as usize;
-                    if ox >= wo {
-                        continue;
-                    }
-                    let src = ((b * ho + oy) * wo + ox) * row + (dy * g.k + dx) * g.c;
-                    let d = x * g.c;
-                    for c in 0..g.c {
-                        dst[d + c] += cols[src + c];
+                    for &m in wraps {
+                        let u = x as isize + m * g.w as isize + g.pad as isize - dx as isize;
+                        if u < 0 || u % g.stride as isize != 0 {
+                            continue;
+                        }
+                        let ox = (u / g.stride as isize) as usize;
+                        if ox >= wo {
+                            continue;
+                        }
+                        let src = ((b * ho + oy) * wo + ox) * row + (dy * g.k + dx) * g.c;
+                        let d = x * g.c;
+                        for c in 0..g.c {
+                            dst[d + c] += cols[src + c];
+                        }
                     }
                 }
             }
@@ -112,15 +124,17 @@ pub struct Im2Col {
     pub k: usize,
     pub stride: usize,
     pub pad: usize,
+    /// Circular padding along W.
+    pub wrap_w: bool,
 }
 
 impl Im2Col {
     fn geometry(&self, dims: &[usize]) -> Result<Geometry> {
         let &[b, h, w, c] = dims else { bail!("im2col expects [B, H, W, C], got {dims:?}") };
-        if h + 2 * self.pad < self.k || w + 2 * self.pad < self.k || self.stride == 0 {
+        if h + 2 * self.pad < self.k || w + 2 * self.pad < self.k || self.stride == 0 || (self.wrap_w && self.pad >= w) {
             bail!("im2col: kernel {} stride {} pad {} does not fit {h} x {w}", self.k, self.stride, self.pad);
         }
-        Ok(Geometry { b, h, w, c, k: self.k, stride: self.stride, pad: self.pad })
+        Ok(Geometry { b, h, w, c, k: self.k, stride: self.stride, pad: self.pad, wrap_w: self.wrap_w })
     }
 }
 
@@ -237,12 +251,12 @@ pub struct Conv {
 }
 
 impl Conv {
-    /// He-uniform initialised weights named `NAME.weight` (and `NAME.bias`).
-    pub fn new(p: &mut Params, name: &str, cin: usize, cout: usize, k: usize, stride: usize, bias: bool) -> Result<Conv> {
+    /// He-uniform initialised weights named `NAME.weight` (and `NAME.bias`); `wrap_w` pads W circularly.
+    pub fn new(p: &mut Params, name: &str, cin: usize, cout: usize, k: usize, stride: usize, bias: bool, wrap_w: bool) -> Result<Conv> {
         let bound = (6.0 / (k * k * cin) as f64).sqrt();
         let weight = p.uniform(&format!("{name}.weight"), (k * k * cin, cout), bound)?;
         let bias = if bias { Some(p.constant(&format!("{name}.bias"), cout, 0.0)?) } else { None };
-        Ok(Conv { weight, bias, op: Im2Col { k, stride, pad: k / 2 } })
+        Ok(Conv { weight, bias, op: Im2Col { k, stride, pad: k / 2, wrap_w } })
     }
 
     /// The convolution as a matrix product, returning `[B * Ho * Wo, Cout]` (for a norm over the rows) and
@@ -256,6 +270,30 @@ impl Conv {
         }
         let (ho, wo) = g.out_hw();
         Ok((y, (g.b, ho, wo)))
+    }
+}
+
+impl Conv {
+    /// The same convolution through candle's own `conv2d` (NCHW, weight viewed as `[O, C, kh, kw]`), circular
+    /// padding along W done by concatenation: the reference the fast path is tested and benchmarked against.
+    pub fn forward_candle(&self, x: &Tensor) -> Result<Tensor> {
+        let (b, _, w, c) = x.dims4()?;
+        let Im2Col { k, stride, pad, wrap_w } = self.op;
+        let o = self.weight.dim(1)?;
+        let wc = self.weight.reshape((k, k, c, o))?.permute((3, 2, 0, 1))?.contiguous()?;
+        let y = if wrap_w && pad > 0 {
+            let xw = Tensor::cat(&[x.narrow(2, w - pad, pad)?, x.clone(), x.narrow(2, 0, pad)?], 2)?;
+            let zeros = Tensor::zeros((b, pad, w + 2 * pad, c), x.dtype(), x.device())?;
+            let xp = Tensor::cat(&[zeros.clone(), xw, zeros], 1)?;
+            xp.permute((0, 3, 1, 2))?.contiguous()?.conv2d(&wc, 0, stride, 1, 1)?
+        } else {
+            x.permute((0, 3, 1, 2))?.contiguous()?.conv2d(&wc, pad, stride, 1, 1)?
+        };
+        let y = y.permute((0, 2, 3, 1))?.contiguous()?;
+        match &self.bias {
+            Some(bias) => y.broadcast_add(bias),
+            None => Ok(y),
+        }
     }
 }
 
@@ -297,18 +335,16 @@ mod tests {
     #[test]
     fn matches_candle_conv2d() -> Result<()> {
         let dev = Device::Cpu;
-        for (k, stride) in [(3, 1), (3, 2), (1, 1), (5, 1)] {
+        for (k, stride, wrap_w) in [(3, 1, false), (3, 2, false), (1, 1, false), (5, 1, false), (3, 1, true), (5, 2, true)] {
             let (b, h, w, c, o) = (2, 7, 6, 3, 4);
             let x = Tensor::from_vec(rand(&[b, h, w, c], 1), (b, h, w, c), &dev)?;
             let wt = Tensor::from_vec(rand(&[k * k * c, o], 2), (k * k * c, o), &dev)?;
-            let conv = Conv { weight: wt.clone(), bias: None, op: Im2Col { k, stride, pad: k / 2 } };
+            let conv = Conv { weight: wt.clone(), bias: None, op: Im2Col { k, stride, pad: k / 2, wrap_w } };
             let ours = conv.forward(&x)?;
-            // candle: NCHW input, weight [O, C, kh, kw].
-            let wc = wt.reshape((k, k, c, o))?.permute((3, 2, 0, 1))?.contiguous()?;
-            let theirs = x.permute((0, 3, 1, 2))?.contiguous()?.conv2d(&wc, k / 2, stride, 1, 1)?.permute((0, 2, 3, 1))?;
-            assert_eq!(ours.dims(), theirs.dims(), "k {k} stride {stride}");
+            let theirs = conv.forward_candle(&x)?;
+            assert_eq!(ours.dims(), theirs.dims(), "k {k} stride {stride} wrap {wrap_w}");
             let diff = (ours - theirs)?.abs()?.flatten_all()?.max(0)?.to_scalar::<f64>()?;
-            assert!(diff < 1e-10, "k {k} stride {stride}: max difference {diff}");
+            assert!(diff < 1e-10, "k {k} stride {stride} wrap {wrap_w}: max difference {diff}");
         }
         Ok(())
     }
@@ -316,12 +352,12 @@ mod tests {
     #[test]
     fn gradients_match_finite_differences() -> Result<()> {
         let dev = Device::Cpu;
-        for (k, stride) in [(3, 1), (3, 2)] {
+        for (k, stride, wrap_w) in [(3, 1, false), (3, 2, false), (3, 1, true), (3, 2, true)] {
             let (b, h, w, c, o) = (1, 5, 4, 2, 3);
             let x = Var::from_tensor(&Tensor::from_vec(rand(&[b, h, w, c], 3), (b, h, w, c), &dev)?)?;
             let wt = Var::from_tensor(&Tensor::from_vec(rand(&[k * k * c, o], 4), (k * k * c, o), &dev)?)?;
             let conv = |x: &Tensor, wt: &Tensor| -> Result<Tensor> {
-                let c = Conv { weight: wt.clone(), bias: None, op: Im2Col { k, stride, pad: 1 } };
+                let c = Conv { weight: wt.clone(), bias: None, op: Im2Col { k, stride, pad: 1, wrap_w } };
                 // A loss that weighs every output differently, so every gradient entry is tested.
                 let y = c.forward(x)?;
                 let m = Tensor::from_vec(rand(y.dims(), 5), y.shape(), &dev)?;

@@ -4,6 +4,7 @@
 pub mod conv;
 pub mod loss;
 pub mod model;
+pub mod norm;
 
 use candle_core::{DType, Device, Result, Shape, Tensor, Var};
 use candle_nn::VarMap;

@@ -12,6 +12,7 @@ use candle_core::{DType, Device, Result, Tensor, D};
 use serde::{Deserialize, Serialize};
 
 use super::conv::{avg_pool2, upsample2, Conv};
+pub use super::norm::RowNorm;
 use super::Params;
 
 /// Input feature channels per point.
@@ -43,19 +44,33 @@ pub struct PolarNetConfig {
     /// Embedding f(x) and projection head output sizes.
     pub embedding: usize,
     pub projection: usize,
+    /// How the 3x3 convolutions run: im2col + matmul (default), or candle's own conv2d (the comparison
+    /// `bench train` makes; same weights, same numbers).
+    pub conv: ConvImpl,
+    /// Pad the azimuth axis circularly (it is a circle: 359 deg neighbours 0 deg), as Cylinder3D does.
+    pub circular_azimuth: bool,
+}
+
+/// The convolution implementation of the grid stages.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ConvImpl {
+    #[default]
+    Im2col,
+    CandleConv2d,
 }
 
 impl Default for PolarNetConfig {
     /// Sized to train in minutes on 2 CPU cores.
     fn default() -> Self {
-        PolarNetConfig { range_bins: 64, azimuth_bins: 256, max_range_m: 60.0, width: 16, depth: 3, embedding: 32, projection: 32 }
+        PolarNetConfig { range_bins: 64, azimuth_bins: 256, max_range_m: 60.0, width: 16, depth: 3, embedding: 32, projection: 32, conv: ConvImpl::Im2col, circular_azimuth: true }
     }
 }
 
 impl PolarNetConfig {
     /// Closer to the paper's Cylinder3D scale (for a GPU).
     pub fn full() -> Self {
-        PolarNetConfig { range_bins: 480, azimuth_bins: 360, max_range_m: 50.0, width: 32, depth: 4, embedding: 64, projection: 64 }
+        PolarNetConfig { range_bins: 480, azimuth_bins: 360, max_range_m: 50.0, width: 32, depth: 4, embedding: 64, projection: 64, conv: ConvImpl::Im2col, circular_azimuth: true }
     }
 
     pub fn cells(&self) -> usize {
@@ -125,59 +140,29 @@ impl Linear {
     }
 }
 
-/// Batch normalisation over the rows of `[N, C]` from plain ops (candle's fused norms lack gradients; see the
-/// notes), with running statistics for evaluation.
-#[derive(Debug)]
-pub struct RowNorm {
-    pub gamma: Tensor,
-    pub beta: Tensor,
-    /// Running mean and variance (checkpointed state, not trained).
-    running: (candle_core::Var, candle_core::Var),
-}
-
-impl RowNorm {
-    const MOMENTUM: f64 = 0.1;
-
-    pub fn new(p: &mut Params, name: &str, c: usize) -> Result<RowNorm> {
-        Ok(RowNorm {
-            gamma: p.constant(&format!("{name}.gamma"), c, 1.0)?,
-            beta: p.constant(&format!("{name}.beta"), c, 0.0)?,
-            running: (p.state(&format!("{name}.running_mean"), c, 0.0)?, p.state(&format!("{name}.running_var"), c, 1.0)?),
-        })
-    }
-
-    pub fn forward(&self, x: &Tensor, train: bool) -> Result<Tensor> {
-        let (mean, var) = if train {
-            let mean = x.mean(0)?;
-            let centered = x.broadcast_sub(&mean)?;
-            let var = centered.sqr()?.mean(0)?;
-            let m = Self::MOMENTUM;
-            let (rm, rv) = &self.running;
-            rm.set(&((rm.as_tensor().detach() * (1.0 - m))? + (mean.detach() * m)?)?)?;
-            rv.set(&((rv.as_tensor().detach() * (1.0 - m))? + (var.detach() * m)?)?)?;
-            (mean, var)
-        } else {
-            (self.running.0.as_tensor().detach(), self.running.1.as_tensor().detach())
-        };
-        let inv = (var + 1e-5)?.sqrt()?.recip()?;
-        x.broadcast_sub(&mean)?.broadcast_mul(&inv)?.broadcast_mul(&self.gamma)?.broadcast_add(&self.beta)
-    }
-}
-
 /// conv - norm - ReLU on `[B, H, W, C]`.
 #[derive(Debug)]
 struct ConvBlock {
     conv: Conv,
     norm: RowNorm,
+    imp: ConvImpl,
 }
 
 impl ConvBlock {
-    fn new(p: &mut Params, name: &str, i: usize, o: usize) -> Result<ConvBlock> {
-        Ok(ConvBlock { conv: Conv::new(p, &format!("{name}.conv"), i, o, 3, 1, false)?, norm: RowNorm::new(p, &format!("{name}.norm"), o)? })
+    fn new(p: &mut Params, name: &str, i: usize, o: usize, cfg: &PolarNetConfig) -> Result<ConvBlock> {
+        let imp = cfg.conv;
+        Ok(ConvBlock { conv: Conv::new(p, &format!("{name}.conv"), i, o, 3, 1, false, cfg.circular_azimuth)?, norm: RowNorm::new(p, &format!("{name}.norm"), o)?, imp })
     }
 
     fn forward(&self, x: &Tensor, train: bool) -> Result<Tensor> {
-        let (y, (b, h, w)) = self.conv.forward_flat(x)?;
+        let (y, (b, h, w)) = match self.imp {
+            ConvImpl::Im2col => self.conv.forward_flat(x)?,
+            ConvImpl::CandleConv2d => {
+                let y = self.conv.forward_candle(x)?;
+                let (b, h, w, o) = y.dims4()?;
+                (y.reshape((b * h * w, o))?, (b, h, w))
+            }
+        };
         let c = y.dim(1)?;
         self.norm.forward(&y, train)?.relu()?.reshape((b, h, w, c))
     }
@@ -206,14 +191,14 @@ impl PolarNet {
         let mut c = w;
         for d in 0..cfg.depth {
             let o = w << d;
-            down.push((ConvBlock::new(p, &format!("down{d}.a"), c, o)?, ConvBlock::new(p, &format!("down{d}.b"), o, o)?));
+            down.push((ConvBlock::new(p, &format!("down{d}.a"), c, o, &cfg)?, ConvBlock::new(p, &format!("down{d}.b"), o, o, &cfg)?));
             c = o;
         }
         let mut up = Vec::new();
         for d in (0..cfg.depth - 1).rev() {
             let o = w << d;
             // Input: the upsampled deeper stage concatenated with the skip of this stage.
-            up.push((ConvBlock::new(p, &format!("up{d}.a"), c + o, o)?, ConvBlock::new(p, &format!("up{d}.b"), o, o)?));
+            up.push((ConvBlock::new(p, &format!("up{d}.a"), c + o, o, &cfg)?, ConvBlock::new(p, &format!("up{d}.b"), o, o, &cfg)?));
             c = o;
         }
         let fuse = Linear::new(p, "fuse", w + c, cfg.embedding)?;
@@ -329,7 +314,7 @@ mod tests {
     fn a_tiny_model_overfits_a_tiny_scan() -> Result<()> {
         let dev = Device::Cpu;
         let mut p = Params::new(7, dev.clone(), DType::F32);
-        let cfg = PolarNetConfig { range_bins: 16, azimuth_bins: 32, max_range_m: 20.0, width: 8, depth: 2, embedding: 16, projection: 8 };
+        let cfg = PolarNetConfig { range_bins: 16, azimuth_bins: 32, max_range_m: 20.0, width: 8, depth: 2, embedding: 16, projection: 8, ..Default::default() };
         let backbone = PolarNet::new(&mut p, cfg.clone())?;
         let net = Segmenter::new(&mut p, backbone, 3, 8)?;
         let (pts, y) = toy_scan();
