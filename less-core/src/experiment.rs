@@ -80,14 +80,94 @@ pub struct Experiment {
     pub paper: BTreeMap<String, toml::Value>,
     #[serde(default)]
     pub claims: Vec<ClaimSpec>,
-    /// Training settings, for targets that train.
+    /// Training settings, for targets that train: the base every row overrides.
     #[serde(default)]
     pub learning: Option<crate::train::Learning>,
+    /// The arms of a training target (Fig. 2's three, Table 4's ablation rows): each names its labels and
+    /// overrides keys of `[learning]`.
+    #[serde(default)]
+    pub rows: Vec<RowSpec>,
+}
+
+/// Where a row's training labels come from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LabelSource {
+    /// Every point's ground truth (the 100% arm).
+    Dense,
+    /// Random points under the learning budget.
+    RandomPoints,
+    /// Every point of randomly drawn scans under the learning budget.
+    RandomScans,
+    /// Pre-segmentation and the LESS rule: sparse clicks and the weak and propagated labels derived from them.
+    Less,
+}
+
+impl LabelSource {
+    /// The annotation policy behind the labels (none for dense labels).
+    pub fn policy(self) -> Option<crate::campaign::Policy> {
+        use crate::campaign::Policy;
+        match self {
+            LabelSource::Dense => None,
+            LabelSource::RandomPoints => Some(Policy::RandomPoints),
+            LabelSource::RandomScans => Some(Policy::RandomScans),
+            LabelSource::Less => Some(Policy::Less),
+        }
+    }
+}
+
+/// One row (arm) of a training target: a name, its labels, and overrides of the base `[learning]` as dotted
+/// keys, e.g. `set = { "train.terms.weak" = false }`. The overridden learning section is checked like the
+/// base, so a typo in a key fails when the file is read.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RowSpec {
+    pub name: String,
+    pub labels: LabelSource,
+    #[serde(default)]
+    pub set: BTreeMap<String, toml::Value>,
+    /// The paper's number for this row (mIoU %), when it states one.
+    #[serde(default)]
+    pub paper_miou: Option<f64>,
+}
+
+/// Set a dotted key (`a.b.c`) in a TOML table, creating the tables on the way.
+fn set_dotted(table: &mut toml::Table, key: &str, value: toml::Value) -> Result<(), String> {
+    let parts: Vec<&str> = key.split('.').collect();
+    if parts.iter().any(|p| p.is_empty()) {
+        return Err(format!("`{key}` is not a dotted key"));
+    }
+    let mut t = table;
+    for (i, p) in parts[..parts.len() - 1].iter().enumerate() {
+        let entry = t.entry(p.to_string()).or_insert_with(|| toml::Value::Table(Default::default()));
+        t = entry.as_table_mut().ok_or_else(|| format!("`{}` is a value, not a table", parts[..=i].join(".")))?;
+    }
+    t.insert(parts[parts.len() - 1].to_string(), value);
+    Ok(())
 }
 
 impl Experiment {
     pub fn parse(path: &Path, text: &str) -> Result<Experiment, ExperimentError> {
-        toml::from_str(text).map_err(|e| ExperimentError::Parse { path: path.to_path_buf(), message: e.to_string() })
+        let exp: Experiment =
+            toml::from_str(text).map_err(|e| ExperimentError::Parse { path: path.to_path_buf(), message: e.to_string() })?;
+        // Every row's resolved learning section is checked now, not when the row comes to run.
+        for row in &exp.rows {
+            exp.row_learning(path, row)?;
+        }
+        Ok(exp)
+    }
+
+    /// The base `[learning]` with a row's overrides applied.
+    pub fn row_learning(&self, path: &Path, row: &RowSpec) -> Result<crate::train::Learning, ExperimentError> {
+        let invalid = |message: String| ExperimentError::Invalid { path: path.to_path_buf(), message };
+        let base = self.learning.as_ref().ok_or_else(|| invalid(format!("row `{}` needs a [learning] section to override", row.name)))?;
+        let mut table = toml::Table::try_from(base).map_err(|e| invalid(format!("[learning]: {e}")))?;
+        for (key, value) in &row.set {
+            set_dotted(&mut table, key, value.clone()).map_err(|e| invalid(format!("row `{}`: set: {e}", row.name)))?;
+        }
+        toml::Value::Table(table)
+            .try_into()
+            .map_err(|e: toml::de::Error| invalid(format!("row `{}`: [learning] after its overrides: {}", row.name, e.message())))
     }
 
     pub fn load(path: &Path) -> Result<Experiment, ExperimentError> {
@@ -127,6 +207,59 @@ classes = ["road"]
 text = "road dominates"
 check = { kind = "ratio-range", numerator = "road", denominator = "bicycle", min = 100.0, max = 5000.0 }
 "#;
+
+    const ROWS: &str = r#"
+target = "table4"
+title = "t"
+paper_ref = "Table 4"
+[[datasets]]
+name = "SemanticKITTI-like"
+paper = "semantickitti"
+data = { source = "synthetic", flavour = "kitti" }
+[learning]
+budget = "less-clicks"
+steps = { quick = 2, default = 10, full = 20 }
+train = { batch = 1, terms = { sparse = true, propagated = false, weak = false, proto = false } }
+[[rows]]
+name = "sparse only"
+labels = "less"
+[[rows]]
+name = "+ weak"
+labels = "less"
+set = { "train.terms.weak" = true, "train.lr" = 0.01 }
+paper_miou = 61.6
+"#;
+
+    #[test]
+    fn rows_override_the_base_learning_section() {
+        let p = Path::new("ablations/t.toml");
+        let e = Experiment::parse(p, ROWS).unwrap();
+        let base = e.row_learning(p, &e.rows[0]).unwrap();
+        assert!(!base.train.terms.weak && base.train.terms.sparse);
+        assert_eq!(base.train.batch, 1);
+        let weak = e.row_learning(p, &e.rows[1]).unwrap();
+        assert!(weak.train.terms.weak && weak.train.terms.sparse && !weak.train.terms.proto);
+        assert_eq!(weak.train.lr, 0.01);
+        // Everything not overridden stays the base's.
+        assert_eq!(weak.train.batch, 1);
+        assert_eq!(weak.steps, base.steps);
+        assert_eq!(e.rows[1].paper_miou, Some(61.6));
+    }
+
+    #[test]
+    fn a_typo_in_an_override_fails_when_the_file_is_read() {
+        let p = Path::new("ablations/t.toml");
+        let bad = ROWS.replace("train.terms.weak\" = true", "train.terms.waek\" = true");
+        let err = Experiment::parse(p, &bad).unwrap_err().to_string();
+        assert!(err.contains("ablations/t.toml") && err.contains("+ weak") && err.contains("waek"), "{err}");
+        assert!(err.contains("weak") && err.contains("proto"), "lists the allowed keys: {err}");
+        let bad = ROWS.replace("labels = \"less\"\nset", "labels = \"lesss\"\nset");
+        let err = Experiment::parse(p, &bad).unwrap_err().to_string();
+        assert!(err.contains("lesss") && err.contains("random-points") && err.contains("line"), "{err}");
+        let bad = ROWS.replace("\"train.lr\" = 0.01", "\"train.lr.x\" = 0.01");
+        let err = Experiment::parse(p, &bad).unwrap_err().to_string();
+        assert!(err.contains("train.lr") && err.contains("not a table"), "{err}");
+    }
 
     #[test]
     fn parses_a_good_file() {

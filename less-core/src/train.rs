@@ -99,15 +99,37 @@ pub struct ProfileSteps {
     pub full: usize,
 }
 
+/// How many clicks the budgeted label sources (random points, random scans) may spend.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub enum LabelBudget {
+    /// A share of the training points (0.001 = the paper's 0.1%), per sub-sequence for random points and
+    /// over the training set for random scans.
+    Share(f64),
+    /// Exactly the clicks LESS spends on each sub-sequence (Table 4 and 6: the same budget for every row).
+    LessClicks,
+}
+
 /// The learning part of an experiment file.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Learning {
-    /// Labelled share of the training points for the budgeted arms (0.001 = the paper's 0.1%).
-    pub budget_share: f64,
+    /// The budget of the random-points and random-scans labels (LESS's own rule sets its clicks).
+    pub budget: LabelBudget,
     pub steps: ProfileSteps,
     #[serde(default)]
     pub train: TrainConfig,
+}
+
+impl Learning {
+    /// Training steps for a dataset profile.
+    pub fn steps_for(&self, profile: crate::sim::Profile) -> usize {
+        match profile {
+            crate::sim::Profile::Quick => self.steps.quick,
+            crate::sim::Profile::Default => self.steps.default,
+            crate::sim::Profile::Full => self.steps.full,
+        }
+    }
 }
 
 /// One training scan: its points (sensor frame) and its fixed labels.

@@ -5,8 +5,10 @@ mod annotation;
 mod bench_nn;
 mod data;
 mod fig2;
+mod learn;
 mod preseg;
 mod table1;
+mod table4;
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -292,6 +294,7 @@ fn main() -> Result<()> {
                 match t.as_str() {
                     "table1" => table1::run(&ctx)?,
                     "fig2" => fig2::run(&ctx)?,
+                    "table4" => table4::run(&ctx)?,
                     "table5" => annotation::table5(&ctx)?,
                     "tableS2" | "tableS3" => annotation::per_class(&ctx, &t)?,
                     other => {

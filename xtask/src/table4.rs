@@ -1,0 +1,149 @@
+//! Table 4, the ablation (paper Sec. 4.3): the rows of `ablations/table4.toml`, each an override of one base
+//! experiment, trained at the same label budget by [`crate::learn`] and scored on the validation sequence,
+//! with the paper's mIoU beside each row and the claims its text makes.
+
+use std::collections::BTreeMap;
+
+use anyhow::{bail, Result};
+use less_core::experiment::{Experiment, LabelSource};
+use less_core::sim::Profile;
+use less_report::{bar_chart, BarChart, Claim, Column, Figure, Report, Table};
+
+use crate::data::{commit, resolve};
+use crate::learn;
+use crate::{workspace_root, Ctx};
+
+fn mark(on: bool) -> &'static str {
+    if on {
+        "yes"
+    } else {
+        "-"
+    }
+}
+
+pub fn run(ctx: &Ctx) -> Result<()> {
+    let path = workspace_root().join("ablations").join("table4.toml");
+    let exp = Experiment::load(&path)?;
+    let resolved = resolve(&exp, ctx)?;
+    let [r] = resolved.as_slice() else { bail!("{}: table4 is measured on one dataset", path.display()) };
+    let rows = learn::run_rows(ctx, r, &exp, &path)?;
+    let learnings: Vec<_> = exp.rows.iter().map(|row| exp.row_learning(&path, row)).collect::<Result<_, _>>()?;
+    let distill: f64 = exp.paper_list(&path, "distillation_miou")?;
+    let pct = |v: f64| Some(100.0 * v);
+    let n = rows.len();
+    // Our rows, then the paper's distillation row (not run here yet).
+    let names = exp.rows.iter().map(|r| r.name.clone()).chain(["+ multi-scan distillation".to_string()]);
+    let flag = |f: &dyn Fn(usize) -> bool, last: bool| (0..n).map(|k| mark(f(k)).to_string()).chain([mark(last).to_string()]).collect::<Vec<_>>();
+    let terms = |k: usize| &learnings[k].train.terms;
+    let preseg = |k: usize| exp.rows[k].labels == LabelSource::Less;
+    let cols = vec![
+        Column::str("row", names),
+        Column::str("pre-seg", flag(&preseg, true)),
+        Column::str("weak", flag(&|k| preseg(k) && terms(k).weak, true)),
+        Column::str("propagated", flag(&|k| preseg(k) && terms(k).propagated, true)),
+        Column::str("proto", flag(&|k| terms(k).proto, true)),
+        Column::str("distill", flag(&|_| false, true)),
+        Column::f64("sparse labels %", rows.iter().map(|m| pct(m.sparse_share())).chain([None]), 3),
+        Column::f64("mIoU % (ours)", rows.iter().map(|m| pct(m.scores.miou)).chain([None]), 1),
+        Column::f64("mIoU % (paper)", exp.rows.iter().map(|r| r.paper_miou).chain([Some(distill)]), 1),
+    ];
+    let table = Table::new(
+        "table4",
+        "Ablation on the validation sequence; every row spends the clicks LESS spends. The distillation row needs the \
+         multi-scan teacher (issue 5) and is the paper's number only.",
+        cols,
+    )?;
+    let space = less_core::LabelSpace::SemanticKitti;
+    let classes: Vec<String> = space.class_names().iter().map(|s| s.to_string()).collect();
+    let mut per_class = vec![Column::str("class", classes.iter().cloned())];
+    for (row, m) in exp.rows.iter().zip(&rows) {
+        per_class.push(Column::f64(row.name.clone(), (1..=classes.len()).map(|c| pct(m.scores.iou[c])), 1));
+    }
+    let per_class = Table::new("table4-per-class", "Per-class IoU (%) of each row on the validation sequence.", per_class)?;
+    std::fs::create_dir_all(ctx.out.join("figures"))?;
+    bar_chart(
+        &BarChart {
+            title: "Table 4: mIoU per ablation row (%)".into(),
+            categories: exp.rows.iter().map(|r| r.name.clone()).collect(),
+            series: vec![
+                ("ours".into(), rows.iter().map(|m| pct(m.scores.miou)).collect()),
+                ("paper".into(), exp.rows.iter().map(|r| r.paper_miou).collect()),
+            ],
+            y_label: "mIoU %".into(),
+            log_y: false,
+        },
+        &ctx.out.join("figures/table4.png"),
+        &ctx.out.join("figures/table4.svg"),
+    )?;
+    // The claims of Sec. 4.3, by row name so that reordering the file cannot mismatch them.
+    let row = |name: &str| -> Result<f64> {
+        let k = exp.rows.iter().position(|r| r.name == name).ok_or_else(|| anyhow::anyhow!("{}: no row `{name}`", path.display()))?;
+        Ok(100.0 * rows[k].scores.miou)
+    };
+    let gain = |text: &str, better: &str, worse: &[&str]| -> Result<Claim> {
+        let b = row(better)?;
+        let w: Vec<f64> = worse.iter().map(|n| row(n)).collect::<Result<_>>()?;
+        let top = w.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+        Ok(Claim {
+            text: text.into(),
+            held: Some(b > top),
+            evidence: format!("{better}: {b:.1} vs {}", worse.iter().zip(&w).map(|(n, v)| format!("{n}: {v:.1}")).collect::<Vec<_>>().join(", ")),
+        })
+    };
+    let claims = vec![
+        gain("pre-segmentation spends the same budget better than random points (paper: 48.1 -> 59.3)", "pre-seg, sparse only", &["random points"])?,
+        gain("weak labels add to sparse labels (paper: 59.3 -> 61.6)", "+ weak", &["pre-seg, sparse only"])?,
+        gain("propagated labels add to sparse labels (paper: 59.3 -> 62.2)", "+ propagated", &["pre-seg, sparse only"])?,
+        gain("propagated labels help more than weak labels (paper: 62.2 vs 61.6)", "+ propagated", &["+ weak"])?,
+        gain("weak and propagated labels together beat either alone (paper: 63.5)", "+ weak + propagated", &["+ weak", "+ propagated"])?,
+        gain("prototype learning adds on top (paper: 63.5 -> 64.9)", "+ prototypes", &["+ weak + propagated"])?,
+    ];
+    let mut meta = BTreeMap::new();
+    meta.insert("profile".into(), format!("{:?}", ctx.profile).to_lowercase());
+    meta.insert("commit".into(), commit());
+    meta.insert("dataset".into(), format!("{} ({})", r.name, r.identity));
+    for (row, m) in exp.rows.iter().zip(&rows) {
+        meta.insert(
+            format!("row: {}", row.name),
+            format!(
+                "{} sparse, {} propagated, {} weak of {} training points; {} steps; final loss {:.3}; mIoU over present classes {:.1}",
+                m.sparse_points,
+                m.propagated_points,
+                m.weak_points,
+                m.training_points,
+                m.steps,
+                m.final_loss,
+                100.0 * m.scores.miou_present
+            ),
+        );
+    }
+    let mut notes = vec![
+        "Our backbone is the default polar-grid network trained for the profile's steps on 2 CPU cores, not Cylinder3D \
+         trained to convergence on a GPU; compare the order of the rows and the size of the gaps, not the digits."
+            .to_string(),
+    ];
+    if ctx.profile == Profile::Quick {
+        notes.push(
+            "The quick profile trains a few steps on seconds of data: a smoke test of the pipeline whose numbers say \
+             nothing about the method. Use the default profile for results."
+                .into(),
+        );
+    }
+    Report {
+        target: "table4".into(),
+        title: exp.title.clone(),
+        summary: format!(
+            "{}. Six networks trained on the same training sequences with the same steps and seed; they differ only in \
+             their labels (random points, or LESS's pre-segmentation and clicks at the same budget) and in the loss \
+             terms switched on. mIoU is the benchmark's (all classes, absent ones count 0).",
+            exp.paper_ref
+        ),
+        tables: vec![table, per_class],
+        claims,
+        figures: vec![Figure { caption: "mIoU per ablation row, ours beside the paper's.".into(), png: "figures/table4.png".into(), svg: Some("figures/table4.svg".into()) }],
+        notes,
+        meta,
+    }
+    .write(&ctx.out)?;
+    Ok(())
+}
