@@ -25,6 +25,8 @@ pub enum TrainError {
     Candle(#[from] candle_core::Error),
     #[error("{path}: {source}")]
     Io { path: PathBuf, source: std::io::Error },
+    #[error(transparent)]
+    Dataset(#[from] crate::dataset::DatasetError),
     #[error("{0}")]
     Invalid(String),
 }
@@ -425,15 +427,74 @@ fn save_checkpoint(params: &Params, protos: &Prototypes, step: usize, log: &[Ste
     std::fs::rename(&tmp, state).map_err(io(state))
 }
 
-/// Predictions for scans (all points, no augmentation), accumulated into a confusion matrix against `truth`.
+/// Predicted training class (1-based) of every point of one scan (all points, no augmentation).
+pub fn predict_points(model: &Segmenter<PolarNet>, cfg: &PolarNetConfig, points: &[[f32; 4]]) -> Result<Vec<u8>, TrainError> {
+    let p5: Vec<[f32; 5]> = points.iter().map(|p| [p[0], p[1], p[2], p[3], 0.0]).collect();
+    let batch = cfg.batch(&[&p5], &Device::Cpu)?;
+    Ok(model.predict(&batch)?)
+}
+
+/// Predictions for scans, accumulated into a confusion matrix against `truth`.
 pub fn evaluate(model: &Segmenter<PolarNet>, cfg: &PolarNetConfig, scans: &[(Vec<[f32; 4]>, Vec<u8>)], num_classes: usize) -> Result<Confusion, TrainError> {
-    let dev = Device::Cpu;
     let mut conf = Confusion::new(num_classes);
     for (pts, truth) in scans {
-        let p5: Vec<[f32; 5]> = pts.iter().map(|p| [p[0], p[1], p[2], p[3], 0.0]).collect();
-        let batch = cfg.batch(&[&p5], &dev)?;
-        let pred = model.predict(&batch)?;
-        conf.add(&pred, truth);
+        conf.add(&predict_points(model, cfg, pts)?, truth);
     }
     Ok(conf)
+}
+
+/// The trained model of a finished run folder: the training config from its resolved `config.json`
+/// (`config.train`) and the weights of its final checkpoint. A run without `metrics.json` is unfinished and
+/// refused, since its checkpoint is an intermediate one.
+pub fn load_run(dir: &Path, num_classes: usize) -> Result<(TrainConfig, Segmenter<PolarNet>), TrainError> {
+    let cfg_path = dir.join("config.json");
+    let text = std::fs::read_to_string(&cfg_path).map_err(io(&cfg_path))?;
+    let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| TrainError::Invalid(format!("{}: {e}", cfg_path.display())))?;
+    let train = v.pointer("/config/train").ok_or_else(|| {
+        TrainError::Invalid(format!("{}: no `config.train`; is this the run folder of a trained row?", cfg_path.display()))
+    })?;
+    let cfg: TrainConfig =
+        serde_json::from_value(train.clone()).map_err(|e| TrainError::Invalid(format!("{}: config.train: {e}", cfg_path.display())))?;
+    if !dir.join("metrics.json").is_file() {
+        return Err(TrainError::Invalid(format!("{}: the run has not finished (no metrics.json); resume it first", dir.display())));
+    }
+    let ckpt = dir.join("checkpoint.safetensors");
+    if !ckpt.is_file() {
+        return Err(TrainError::Invalid(format!("{}: no checkpoint", ckpt.display())));
+    }
+    let (mut params, model, _) = build(&cfg, num_classes, &Device::Cpu)?;
+    params.varmap.load(&ckpt).map_err(|e| TrainError::Invalid(format!("{}: {e}", ckpt.display())))?;
+    Ok((cfg, model))
+}
+
+/// Write the model's predictions for every scan of `sequences` in the benchmark's submission layout:
+/// `out/sequences/NN/predictions/XXXXXX.label`, one u32 per point holding the raw label id (the inverse
+/// learning map of the predicted class). Returns the number of scans written.
+pub fn write_predictions(
+    ds: &crate::dataset::Dataset,
+    model: &Segmenter<PolarNet>,
+    cfg: &PolarNetConfig,
+    sequences: &[String],
+    out: &Path,
+    progress: &indicatif::ProgressBar,
+) -> Result<usize, TrainError> {
+    let space = ds.info.label_space;
+    let mut written = 0;
+    for id in sequences {
+        let seq = ds.sequence(id)?;
+        let dir = out.join("sequences").join(id).join("predictions");
+        std::fs::create_dir_all(&dir).map_err(io(&dir))?;
+        progress.inc_length(seq.len() as u64);
+        for i in 0..seq.len() {
+            let scan = seq.read_scan(i)?;
+            let pred = predict_points(model, cfg, &scan.points)?;
+            let raw: Vec<u32> = pred.iter().map(|&k| space.learning_map_inv(k) as u32).collect();
+            let name = seq.scan_files[i].file_stem().and_then(|s| s.to_str()).unwrap_or("scan").to_string();
+            let path = dir.join(format!("{name}.label"));
+            crate::dataset::kitti::write_labels(&path, &raw)?;
+            written += 1;
+            progress.inc(1);
+        }
+    }
+    Ok(written)
 }

@@ -15,6 +15,11 @@ mod common;
 type ValScans = Vec<(Vec<[f32; 4]>, Vec<u8>)>;
 
 fn data() -> (tempfile::TempDir, Vec<TrainScan>, ValScans) {
+    let (dir, _, scans, val) = data_and_dataset();
+    (dir, scans, val)
+}
+
+fn data_and_dataset() -> (tempfile::TempDir, less_core::dataset::Dataset, Vec<TrainScan>, ValScans) {
     let (dir, ds) = common::quick_kitti(&[("00", 10)], &[("08", 2)]);
     let seq = ds.sequence("00").unwrap();
     let space = LabelSpace::SemanticKitti;
@@ -37,7 +42,7 @@ fn data() -> (tempfile::TempDir, Vec<TrainScan>, ValScans) {
             (s.points, t)
         })
         .collect();
-    (dir, scans, val_scans)
+    (dir, ds, scans, val_scans)
 }
 
 fn cfg(steps: usize) -> TrainConfig {
@@ -84,3 +89,41 @@ fn training_learns_is_seeded_and_resumes() {
     assert!(s.miou_present > 1.5 * b.miou_present, "mIoU {:.3} vs majority-class baseline {:.3}", s.miou_present, b.miou_present);
 }
 
+
+/// A run folder's model writes predictions in the submission layout; scoring them from disk gives the same
+/// confusion matrix as scoring the model in memory, and an unfinished run is refused.
+#[test]
+fn predictions_round_trip_through_the_submission_layout() {
+    use less_core::runs::RunStore;
+    use less_core::train::{load_run, write_predictions};
+    let (_d, ds, scans, val) = data_and_dataset();
+    let runs = tempfile::tempdir().unwrap();
+    let store = RunStore::new(runs.path());
+    #[derive(serde::Serialize)]
+    struct Key {
+        train: TrainConfig,
+    }
+    let key = Key { train: cfg(5) };
+    let done = store
+        .get_or_run("train", &key, 0, |dir| -> Result<f64, Box<dyn std::error::Error>> {
+            let t = train(&scans, 19, &key.train, dir, &ProgressBar::hidden())?;
+            Ok(evaluate(&t.model, &key.train.net, &val, 19)?.scores().miou)
+        })
+        .unwrap();
+    let (loaded_cfg, model) = load_run(&done.dir, 19).unwrap();
+    assert_eq!(loaded_cfg, key.train);
+    let in_memory = evaluate(&model, &loaded_cfg.net, &val, 19).unwrap();
+    assert_eq!(in_memory.scores().miou, done.metrics, "the loaded weights are the trained ones");
+    let out = tempfile::tempdir().unwrap();
+    let n = write_predictions(&ds, &model, &loaded_cfg.net, &["08".to_string()], out.path(), &ProgressBar::hidden()).unwrap();
+    assert_eq!(n, val.len());
+    let first = out.path().join("sequences/08/predictions/000000.label");
+    let raw = std::fs::read(&first).unwrap();
+    assert_eq!(raw.len(), 4 * val[0].0.len(), "one u32 per point");
+    let from_disk = less_core::eval::evaluate_predictions(&ds, out.path(), &["08".to_string()]).unwrap();
+    assert_eq!(from_disk, in_memory);
+    // Without metrics.json the run is unfinished: refused, naming the folder.
+    std::fs::remove_file(done.dir.join("metrics.json")).unwrap();
+    let err = load_run(&done.dir, 19).err().unwrap().to_string();
+    assert!(err.contains(&done.dir.display().to_string()) && err.contains("not finished"), "{err}");
+}

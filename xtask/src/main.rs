@@ -163,6 +163,23 @@ enum Cmd {
         #[arg(long)]
         json: Option<PathBuf>,
     },
+    /// Write a trained run's predictions in the SemanticKITTI submission layout
+    /// (OUT/sequences/NN/predictions/*.label, raw ids), for `eval` or the benchmark's own tools.
+    Predict {
+        /// A finished run folder of a training target (e.g. reports/runs/<hash>).
+        #[arg(long)]
+        run: PathBuf,
+        /// The dataset to predict; default: the synthetic benchmark of --profile.
+        #[arg(long)]
+        dataset: Option<PathBuf>,
+        #[arg(long, value_enum, default_value = "default")]
+        profile: ProfileArg,
+        /// Which split's sequences: `valid` (default), `train`, or `test` (sequences in neither).
+        #[arg(long, default_value = "valid")]
+        split: String,
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Class mix of a city style over many independent drives, beside the real datasets' shares (for
     /// calibrating the simulator against the data, never against a method's results).
     Calibrate {
@@ -333,6 +350,13 @@ fn main() -> Result<()> {
                 ColorArg::LabelType => preseg::render(&view, true)?,
             }
         }
+        Cmd::Predict { run, dataset, profile, split, out } => {
+            let root = match dataset {
+                Some(d) => d,
+                None => synthetic(Flavour::Kitti, profile.into(), &default_cache())?,
+            };
+            predict(&run, &root, &split, &out)?
+        }
         Cmd::Eval { dataset, predictions, split, json } => eval(&dataset, &predictions, &split, json.as_deref())?,
         Cmd::Presegment { dataset, sequence, out, fused } => preseg::run(&dataset, &sequence, fused, &out)?,
         Cmd::Calibrate { flavour, worlds, drive, every, render, blocks } => calibrate(flavour.into(), worlds, drive, every, render, blocks)?,
@@ -476,6 +500,30 @@ fn calibrate(flavour: Flavour, worlds: usize, drive: f64, every: f64, render: Op
         let ours = stats.count(space, name).unwrap_or(0) as f64 / bike;
         println!("{name:<22} {ours:>9.1} {r:>9.0}");
     }
+    Ok(())
+}
+
+fn predict(run: &Path, dataset: &Path, split: &str, out: &Path) -> Result<()> {
+    let ds = Dataset::open(dataset).with_context(|| format!("opening {}", dataset.display()))?;
+    let present = ds.sequence_ids();
+    let seqs: Vec<String> = match split {
+        "valid" => ds.info.val.clone(),
+        "train" => ds.info.train.clone(),
+        // The test split: every sequence on disk that is neither training nor validation (SemanticKITTI: 11-21).
+        "test" => present.iter().filter(|s| !ds.info.train.contains(s) && !ds.info.val.contains(s)).cloned().collect(),
+        other => bail!("--split must be `valid`, `train` or `test`, got `{other}`"),
+    }
+    .into_iter()
+    .filter(|s| present.contains(s))
+    .collect();
+    if seqs.is_empty() {
+        bail!("{}: no {split} sequences on disk", dataset.display());
+    }
+    let (cfg, model) = less_core::train::load_run(run, ds.info.label_space.num_classes())?;
+    let pb = progress(0, "predicting");
+    let n = less_core::train::write_predictions(&ds, &model, &cfg.net, &seqs, out, &pb)?;
+    pb.finish_and_clear();
+    eprintln!("wrote predictions for {n} scans of sequences {} to {}", seqs.join(" "), out.display());
     Ok(())
 }
 
