@@ -5,6 +5,7 @@ pub mod annotate;
 pub mod campaign;
 pub mod classes;
 pub mod dataset;
+pub mod distill;
 pub mod eval;
 pub mod experiment;
 pub mod fuse;
