@@ -134,10 +134,31 @@ impl Learning {
     }
 }
 
-/// One training scan: its points (sensor frame) and its fixed labels.
+/// One training sample: a scan's points (sensor frame) and its fixed labels, or a fused multi-scan cloud
+/// (the teacher's input) whose points also carry a time offset.
 pub struct TrainScan {
     pub points: Vec<[f32; 4]>,
+    /// Time offset of every point in seconds (the input's time channel); empty for a single scan (all 0).
+    pub time: Vec<f32>,
     pub labels: TrainingLabels,
+}
+
+impl TrainScan {
+    /// A single scan.
+    pub fn new(points: Vec<[f32; 4]>, labels: TrainingLabels) -> TrainScan {
+        TrainScan { points, time: Vec::new(), labels }
+    }
+
+    /// A fused cloud of `(x, y, z, remission, time)` points (see [`crate::distill::multi_scan`]).
+    pub fn fused(m: crate::distill::MultiScan, scan: usize) -> TrainScan {
+        let points = m.points.iter().map(|p| [p[0], p[1], p[2], p[3]]).collect();
+        let time = m.points.iter().map(|p| p[4]).collect();
+        TrainScan { points, time, labels: TrainingLabels { scan, sparse: m.sparse, weak: m.weak, propagated: m.propagated } }
+    }
+
+    fn time_of(&self, i: usize) -> f32 {
+        self.time.get(i).copied().unwrap_or(0.0)
+    }
 }
 
 /// Per step: the total loss and each enabled term.
@@ -149,7 +170,43 @@ pub struct StepLog {
     pub propagated: f64,
     pub weak: f64,
     pub proto: f64,
+    #[serde(default)]
+    pub distill: f64,
     pub points: usize,
+}
+
+/// The teacher of the distillation fine-tune (paper Sec. 3.6): a trained multi-scan model and, for every
+/// student training scan (same order), the other scans' points around it in its frame, with their time
+/// offsets (see [`crate::distill::multi_scan`]).
+pub struct Teacher {
+    pub model: Segmenter<PolarNet>,
+    pub net: PolarNetConfig,
+    pub others: Vec<Vec<[f32; 5]>>,
+    /// Softening temperature T (supp. S.1: 4).
+    pub temperature: f64,
+}
+
+impl Teacher {
+    /// The teacher's log-probabilities at the kept points of every sample, in the student's row order.
+    fn logits_at(&self, samples: &[Sample], scans: &[TrainScan]) -> Result<Tensor, TrainError> {
+        let dev = Device::Cpu;
+        let mut clouds = Vec::with_capacity(samples.len());
+        let mut rows = Vec::new();
+        let mut off = 0u32;
+        for s in samples {
+            let scan = &scans[s.scan];
+            let mut c: Vec<[f32; 5]> = s.keep.iter().map(|&i| { let p = scan.points[i]; [p[0], p[1], p[2], p[3], 0.0] }).collect();
+            rows.extend(off..off + c.len() as u32);
+            c.extend_from_slice(self.others.get(s.scan).map_or(&[][..], |v| v.as_slice()));
+            off += c.len() as u32;
+            clouds.push(c);
+        }
+        let refs: Vec<&[[f32; 5]]> = clouds.iter().map(|c| c.as_slice()).collect();
+        let batch = self.net.batch(&refs, &dev)?;
+        let lp = self.model.forward(&batch, false)?.log_probs.detach();
+        let n = rows.len();
+        Ok(lp.index_select(&Tensor::from_vec(rows, n, &dev)?, 0)?)
+    }
 }
 
 #[derive(Serialize, Deserialize)]
@@ -195,13 +252,16 @@ fn counts(scans: &[TrainScan], num_classes: usize, pick: impl Fn(&TrainingLabels
 
 /// Points of one sample after subsampling and augmentation, with their labels.
 struct Sample {
+    /// Which training scan, and which of its points (sorted).
+    scan: usize,
+    keep: Vec<usize>,
     points: Vec<[f32; 5]>,
     sparse: Vec<u8>,
     propagated: Vec<u8>,
     weak: Vec<u32>,
 }
 
-fn make_sample(scan: &TrainScan, cfg: &TrainConfig, rng: &mut ChaCha8Rng) -> Sample {
+fn make_sample(index: usize, scan: &TrainScan, cfg: &TrainConfig, rng: &mut ChaCha8Rng) -> Sample {
     let n = scan.points.len();
     let keep: Vec<usize> = if cfg.max_points > 0 && n > cfg.max_points {
         let sparse: Vec<usize> = (0..n).filter(|&i| scan.labels.sparse[i] != 0).collect();
@@ -231,14 +291,16 @@ fn make_sample(scan: &TrainScan, cfg: &TrainConfig, rng: &mut ChaCha8Rng) -> Sam
         .map(|&i| {
             let p = scan.points[i];
             let y = if flip { -p[1] } else { p[1] };
-            [s * (cs * p[0] - sn * y), s * (sn * p[0] + cs * y), s * p[2], p[3], 0.0]
+            [s * (cs * p[0] - sn * y), s * (sn * p[0] + cs * y), s * p[2], p[3], scan.time_of(i)]
         })
         .collect();
     Sample {
+        scan: index,
         points,
         sparse: keep.iter().map(|&i| scan.labels.sparse[i]).collect(),
         propagated: keep.iter().map(|&i| scan.labels.propagated[i]).collect(),
         weak: keep.iter().map(|&i| scan.labels.weak[i]).collect(),
+        keep,
     }
 }
 
@@ -281,11 +343,18 @@ impl Trainer {
         let mut rng = ChaCha8Rng::seed_from_u64(self.cfg.seed ^ 0x7EA1_5EED_0000);
         rng.set_stream(step as u64);
         let picks: Vec<usize> = (0..self.cfg.batch).map(|_| rng.random_range(0..scans.len())).collect();
-        picks.iter().map(|&k| make_sample(&scans[k], &self.cfg, &mut rng)).collect()
+        picks.iter().map(|&k| make_sample(k, &scans[k], &self.cfg, &mut rng)).collect()
     }
 
     /// One optimisation step: batch, forward, the enabled loss terms, backward, Adam, prototype update.
     pub fn step(&mut self, step: usize, scans: &[TrainScan]) -> Result<StepLog, TrainError> {
+        self.step_with(step, scans, None)
+    }
+
+    /// [`Trainer::step`] with the distillation term L_dis against `teacher` (paper Sec. 3.6): the teacher sees
+    /// each sample's kept points, unaugmented, followed by the other scans around it, and its logits at the
+    /// kept points are the targets of the student's.
+    pub fn step_with(&mut self, step: usize, scans: &[TrainScan], teacher: Option<&Teacher>) -> Result<StepLog, TrainError> {
         let (cfg, dev, num_classes) = (&self.cfg, &self.device, self.num_classes);
         self.opt.set_learning_rate(self.lr_at(step));
         let samples = self.samples(step, scans);
@@ -344,6 +413,12 @@ impl Trainer {
             total = (total + l)?;
             self.protos.update(&out.projection, &idx, &y)?;
         }
+        if let Some(t) = teacher {
+            let u = t.logits_at(&samples, scans)?;
+            let l = crate::distill::distill_loss(&out.log_probs, &u, t.temperature)?;
+            entry.distill = l.to_scalar::<f32>()? as f64;
+            total = (total + l)?;
+        }
         entry.loss = total.to_scalar::<f32>()? as f64;
         if !entry.loss.is_finite() {
             return Err(TrainError::Invalid(format!("loss became {} at step {step}", entry.loss)));
@@ -376,6 +451,42 @@ pub fn train_until(
     until: usize,
     progress: &indicatif::ProgressBar,
 ) -> Result<Trained, TrainError> {
+    train_with(scans, num_classes, cfg, dir, until, &Start::default(), progress)
+}
+
+/// Where a training run starts and what it distils from.
+#[derive(Default)]
+pub struct Start<'a> {
+    /// A finished run folder whose weights and prototypes a fresh run starts from (the distillation
+    /// fine-tune starts from the student trained before it). Ignored when `dir` already holds a checkpoint.
+    pub init: Option<&'a Path>,
+    /// Adds L_dis against this teacher to every step.
+    pub teacher: Option<&'a Teacher>,
+}
+
+fn load_checkpoint(tr: &mut Trainer, dir: &Path) -> Result<Option<CheckpointState>, TrainError> {
+    let ckpt = dir.join("checkpoint.safetensors");
+    let state_path = dir.join("checkpoint.json");
+    if !(ckpt.is_file() && state_path.is_file()) {
+        return Ok(None);
+    }
+    tr.params.varmap.load(&ckpt).map_err(|e| TrainError::Invalid(format!("{}: {e}", ckpt.display())))?;
+    let text = std::fs::read_to_string(&state_path).map_err(io(&state_path))?;
+    let st: CheckpointState = serde_json::from_str(&text).map_err(|e| TrainError::Invalid(format!("{}: {e}", state_path.display())))?;
+    tr.protos.p = Tensor::from_vec(st.prototypes.clone(), tr.protos.p.shape(), &Device::Cpu)?;
+    Ok(Some(st))
+}
+
+/// [`train_until`] from a [`Start`].
+pub fn train_with(
+    scans: &[TrainScan],
+    num_classes: usize,
+    cfg: &TrainConfig,
+    dir: &Path,
+    until: usize,
+    from: &Start<'_>,
+    progress: &indicatif::ProgressBar,
+) -> Result<Trained, TrainError> {
     if scans.is_empty() || cfg.batch == 0 || cfg.steps == 0 {
         return Err(TrainError::Invalid("training needs scans, a batch of at least 1 and at least one step".into()));
     }
@@ -386,13 +497,16 @@ pub fn train_until(
     let state_path = dir.join("checkpoint.json");
     let mut start = 0;
     let mut log = Vec::new();
-    if ckpt.is_file() && state_path.is_file() {
-        tr.params.varmap.load(&ckpt)?;
-        let text = std::fs::read_to_string(&state_path).map_err(io(&state_path))?;
-        let st: CheckpointState = serde_json::from_str(&text).map_err(|e| TrainError::Invalid(format!("{}: {e}", state_path.display())))?;
-        tr.protos.p = Tensor::from_vec(st.prototypes, tr.protos.p.shape(), &dev)?;
+    if let Some(st) = load_checkpoint(&mut tr, dir)? {
         start = st.step;
         log = st.log;
+    } else if let Some(init) = from.init {
+        if !init.join("metrics.json").is_file() {
+            return Err(TrainError::Invalid(format!("{}: the run to start from has not finished", init.display())));
+        }
+        if load_checkpoint(&mut tr, init)?.is_none() {
+            return Err(TrainError::Invalid(format!("{}: no checkpoint to start from", init.display())));
+        }
     }
     progress.set_length(cfg.steps as u64);
     progress.set_position(start as u64);
@@ -400,7 +514,7 @@ pub fn train_until(
     let mut points_done = 0usize;
     let until = until.min(cfg.steps);
     for step in start..until {
-        let entry = tr.step(step, scans)?;
+        let entry = tr.step_with(step, scans, from.teacher)?;
         points_done += entry.points;
         progress.set_message(format!(
             "loss {:.3}, {:.0} points/s",

@@ -28,7 +28,7 @@ fn data_and_dataset() -> (tempfile::TempDir, less_core::dataset::Dataset, Vec<Tr
         let comp = a.components.as_ref().unwrap();
         for l in derive(&a.cloud, Some((&comp.id, comp.len())), &a.clicks) {
             let points = seq.read_scan(l.scan)?.points;
-            scans.push(TrainScan { points, labels: l });
+            scans.push(TrainScan::new(points, l));
         }
         Ok(())
     })

@@ -145,7 +145,7 @@ pub fn train(root: &std::path::Path, sequence: &str, reps: usize, python: &str) 
         let t: Vec<u8> = s.labels.as_deref().unwrap_or(&[]).iter().map(|&w| lut[semantic(w) as usize]).collect();
         let n = s.points.len();
         let (sparse, weak, propagated) = if t.len() == n { (t, vec![0; n], vec![0; n]) } else { (vec![1; n], vec![0; n], vec![0; n]) };
-        scans.push(TrainScan { points: s.points, labels: TrainingLabels { scan: i, sparse, weak, propagated } });
+        scans.push(TrainScan::new(s.points, TrainingLabels { scan: i, sparse, weak, propagated }));
     }
     cfg.steps = reps + 1;
     let classes = space.num_classes();

@@ -106,7 +106,7 @@ impl LabelCache {
                 let comp = a.components.as_ref().map(|c| (c.id.as_slice(), c.len()));
                 for l in derive(&a.cloud, comp, &a.clicks) {
                     let points = seq.read_scan(l.scan)?.points;
-                    out.push(TrainScan { points, labels: l });
+                    out.push(TrainScan::new(points, l));
                 }
                 pb.inc(1);
                 Ok(())
@@ -140,7 +140,7 @@ impl LabelCache {
                     for i in 0..seq.len() {
                         let (points, t) = truth_of(seq, i, &lut)?;
                         let n = t.len();
-                        out.push(TrainScan { points, labels: TrainingLabels { scan: i, sparse: t, weak: vec![0; n], propagated: vec![0; n] } });
+                        out.push(TrainScan::new(points, TrainingLabels { scan: i, sparse: t, weak: vec![0; n], propagated: vec![0; n] }));
                         pb.inc(1);
                     }
                 }
@@ -173,7 +173,7 @@ impl LabelCache {
                     run_policy::<anyhow::Error>(seq, space, cfg, &policy, budget, &indicatif::ProgressBar::hidden(), |a| {
                         for l in derive(&a.cloud, None, &a.clicks) {
                             let points = seq.read_scan(l.scan)?.points;
-                            out.push(TrainScan { points, labels: l });
+                            out.push(TrainScan::new(points, l));
                             pb.inc(1);
                         }
                         Ok(())
