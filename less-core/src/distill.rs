@@ -105,9 +105,11 @@ fn subsample(pts: &[[f32; 3]], target: usize, seed: u64) -> Vec<usize> {
         return (0..pts.len()).collect();
     }
     // Voxel count falls as the voxel grows; keep the largest size that still has >= target voxels.
-    let (mut lo, mut hi) = (0.001f32, 20.0f32);
+    // 10 halvings of the log-interval [2 cm, 5 m] pin the size to about 0.5%; the random trim after makes
+    // the count exact.
+    let (mut lo, mut hi) = (0.02f32, 5.0f32);
     let mut best = (0..pts.len()).collect::<Vec<_>>();
-    for _ in 0..14 {
+    for _ in 0..10 {
         let mid = (lo * hi).sqrt();
         let pick = voxel_pick(pts, mid);
         if pick.len() >= target {

@@ -21,7 +21,8 @@ pub struct Confusion {
 /// Per-class IoU (index 0 unused) and the means.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Scores {
-    /// IoU of classes `1..n` (index 0 is the ignore class and holds NaN).
+    /// IoU of classes `1..n` (index 0 is the ignore class and holds NaN, which JSON writes as null).
+    #[serde(deserialize_with = "null_as_nan")]
     pub iou: Vec<f64>,
     /// The benchmark's mIoU: mean over all classes `1..n`.
     pub miou: f64,
@@ -32,6 +33,12 @@ pub struct Scores {
     pub accuracy: f64,
     /// Labelled (non-ignore) points per class in the ground truth.
     pub support: Vec<u64>,
+}
+
+/// Reads back what serde_json wrote for NaN (null).
+fn null_as_nan<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Vec<f64>, D::Error> {
+    let v: Vec<Option<f64>> = Vec::deserialize(d)?;
+    Ok(v.into_iter().map(|x| x.unwrap_or(f64::NAN)).collect())
 }
 
 impl Confusion {
@@ -161,6 +168,18 @@ mod tests {
         // accuracy: 7 correct of the 9 labelled points not predicted ignore... the benchmark's denominator is
         // tp + fp over classes: (4 + 1) + (3 + 1) = 9.
         assert!((s.accuracy - 7.0 / 9.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn scores_survive_a_json_round_trip() {
+        // The ignore slot is NaN, which JSON writes as null; a run folder's metrics must read back.
+        let mut c = Confusion::new(2);
+        c.add(&[1, 2, 2], &[1, 2, 1]);
+        let s = c.scores();
+        let back: Scores = serde_json::from_str(&serde_json::to_string(&s).unwrap()).unwrap();
+        assert!(back.iou[0].is_nan());
+        assert_eq!(back.iou[1..], s.iou[1..]);
+        assert_eq!((back.miou, back.support), (s.miou, s.support));
     }
 
     #[test]

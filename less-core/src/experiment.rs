@@ -129,6 +129,30 @@ pub struct RowSpec {
     /// The paper's number for this row (mIoU %), when it states one.
     #[serde(default)]
     pub paper_miou: Option<f64>,
+    /// Fine-tune an earlier row (the student) against another earlier row (a multi-scan teacher) with the
+    /// distillation term (paper Sec. 3.6); this row's `[learning]` gives the fine-tune's steps and rates.
+    #[serde(default)]
+    pub distill: Option<DistillSpec>,
+    /// Trained because another row needs it (a teacher), but not itself a row of the target's table.
+    #[serde(default)]
+    pub auxiliary: bool,
+}
+
+/// Which rows a distillation row starts from and learns from.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DistillSpec {
+    /// Name of the row whose trained weights the fine-tune starts from.
+    pub student: String,
+    /// Name of the row trained on multi-scan clouds (its `[learning]` has a `teacher` section).
+    pub teacher: String,
+    /// Softening temperature (supp. S.1: T = 4).
+    #[serde(default = "default_temperature")]
+    pub temperature: f64,
+}
+
+fn default_temperature() -> f64 {
+    4.0
 }
 
 /// Set a dotted key (`a.b.c`) in a TOML table, creating the tables on the way.
@@ -150,9 +174,26 @@ impl Experiment {
     pub fn parse(path: &Path, text: &str) -> Result<Experiment, ExperimentError> {
         let exp: Experiment =
             toml::from_str(text).map_err(|e| ExperimentError::Parse { path: path.to_path_buf(), message: e.to_string() })?;
-        // Every row's resolved learning section is checked now, not when the row comes to run.
-        for row in &exp.rows {
+        // Every row's resolved learning section, and the rows a distillation row names, are checked now, not
+        // when the row comes to run.
+        for (k, row) in exp.rows.iter().enumerate() {
             exp.row_learning(path, row)?;
+            if let Some(d) = &row.distill {
+                let invalid = |message: String| ExperimentError::Invalid { path: path.to_path_buf(), message };
+                for (role, name) in [("student", &d.student), ("teacher", &d.teacher)] {
+                    let j = exp.rows.iter().position(|r| &r.name == name).filter(|&j| j < k).ok_or_else(|| {
+                        invalid(format!("row `{}`: distill.{role} `{name}` is not a row above it", row.name))
+                    })?;
+                    let is_teacher = exp.row_learning(path, &exp.rows[j])?.teacher.is_some();
+                    if is_teacher != (role == "teacher") {
+                        return Err(invalid(format!(
+                            "row `{}`: distill.{role} `{name}` {} a multi-scan row",
+                            row.name,
+                            if is_teacher { "is" } else { "is not" }
+                        )));
+                    }
+                }
+            }
         }
         Ok(exp)
     }

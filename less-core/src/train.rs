@@ -121,6 +121,9 @@ pub struct Learning {
     pub steps: ProfileSteps,
     #[serde(default)]
     pub train: TrainConfig,
+    /// Train on multi-scan clouds (the teacher of Sec. 3.6) assembled this way instead of single scans.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub teacher: Option<crate::distill::TeacherConfig>,
 }
 
 impl Learning {

@@ -13,7 +13,9 @@ use less_core::eval::Scores;
 use less_core::experiment::{Experiment, LabelSource, RowSpec};
 use less_core::labels::{derive, TrainingLabels};
 use less_core::runs::RunStore;
-use less_core::train::{evaluate, train, LabelBudget, Learning, TrainConfig, TrainScan};
+use less_core::distill::{multi_scan, ScanRef, TeacherConfig};
+use less_core::train::{evaluate, load_run, train, train_with, LabelBudget, Learning, Start, Teacher, TrainConfig, TrainScan};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::data::Resolved;
@@ -39,7 +41,8 @@ impl RowMetrics {
     }
 }
 
-/// A row's identity in the run store: everything its numbers depend on.
+/// A row's identity in the run store: everything its numbers depend on. (Fields that are absent for
+/// single-scan rows are left out of the key, so adding them did not change the keys of earlier runs.)
 #[derive(Serialize)]
 pub struct RowKey<'a> {
     pub dataset: &'a str,
@@ -48,6 +51,25 @@ pub struct RowKey<'a> {
     pub budget: LabelBudget,
     pub campaign: &'a CampaignConfig,
     pub train: &'a TrainConfig,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub teacher: Option<&'a TeacherConfig>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub distill: Option<DistillKey>,
+}
+
+/// A distillation row's inputs: the run keys of its student and teacher.
+#[derive(Serialize)]
+pub struct DistillKey {
+    pub student: String,
+    pub teacher: String,
+    pub temperature: f64,
+}
+
+/// A finished row: its metrics and its run folder.
+pub struct RowOutcome {
+    pub metrics: RowMetrics,
+    pub key: String,
+    pub dir: std::path::PathBuf,
 }
 
 /// The run store's target name for trained rows (shared by every training target, so the same row declared
@@ -58,6 +80,8 @@ pub const RUN_TARGET: &str = "train";
 #[derive(Default)]
 pub struct LabelCache {
     scans: HashMap<(LabelSource, String), std::rc::Rc<Vec<TrainScan>>>,
+    /// Multi-scan clouds (teacher inputs) built from the LESS labels, per teacher config.
+    multi: HashMap<String, std::rc::Rc<Vec<TrainScan>>>,
     /// Clicks LESS spent per training sequence and sub-sequence (the `less-clicks` budget).
     less_clicks: Option<Vec<Vec<usize>>>,
 }
@@ -188,6 +212,73 @@ impl LabelCache {
     }
 }
 
+impl LabelCache {
+    /// The teacher's training clouds: every LESS-labelled training scan fused with its neighbours in time,
+    /// labels travelling with their points, in the order of [`LabelCache::get`]'s LESS scans.
+    pub fn multi_scan(&mut self, sp: &Splits, tcfg: &TeacherConfig, cfg: &CampaignConfig) -> Result<std::rc::Rc<Vec<TrainScan>>> {
+        let key = serde_json::to_string(tcfg)?;
+        if let Some(m) = self.multi.get(&key) {
+            return Ok(m.clone());
+        }
+        let less = self.less(sp, cfg)?;
+        let pb = progress(less.len() as u64, "fusing teacher inputs");
+        let mut out = Vec::with_capacity(less.len());
+        let mut start = 0;
+        for seq in &sp.train {
+            // The LESS scans of a sequence are contiguous and in scan order.
+            let own = &less[start..start + seq.len()];
+            if own.iter().enumerate().any(|(i, s)| s.labels.scan != i) {
+                bail!("sequence {}: LESS labels are not in scan order", seq.id);
+            }
+            let fused: Vec<TrainScan> = (0..seq.len())
+                .into_par_iter()
+                .map(|t| {
+                    let m = multi_scan(&seq.poses, &seq.times, t, |k| ScanRef { points: &own[k].points, labels: Some(&own[k].labels) }, tcfg);
+                    pb.inc(1);
+                    TrainScan::fused(m, t)
+                })
+                .collect();
+            out.extend(fused);
+            start += seq.len();
+        }
+        pb.finish_and_clear();
+        let rc = std::rc::Rc::new(out);
+        self.multi.insert(key, rc.clone());
+        Ok(rc)
+    }
+}
+
+/// The points each student scan's teacher input adds to it: the fused cloud beyond the scan's own points.
+pub fn teacher_others(student: &[TrainScan], fused: &[TrainScan]) -> Vec<Vec<[f32; 5]>> {
+    student
+        .iter()
+        .zip(fused)
+        .map(|(s, f)| (s.points.len()..f.points.len()).map(|i| {
+            let p = f.points[i];
+            [p[0], p[1], p[2], p[3], f.time[i]]
+        }).collect())
+        .collect()
+}
+
+/// The validation scans as the teacher sees them: each fused with its neighbours (no labels), the ground truth
+/// of the centre scan for its first points.
+fn validation_multi(sp: &Splits, tcfg: &TeacherConfig) -> Result<Vec<(Vec<[f32; 5]>, usize, Vec<u8>)>> {
+    let lut = sp.ds.info.label_space.lut();
+    let mut out = Vec::new();
+    for seq in &sp.val {
+        let scans: Vec<(Vec<[f32; 4]>, Vec<u8>)> = (0..seq.len()).map(|i| truth_of(seq, i, &lut)).collect::<Result<_, _>>()?;
+        let fused: Vec<_> = (0..seq.len())
+            .into_par_iter()
+            .map(|t| {
+                let m = multi_scan(&seq.poses, &seq.times, t, |k| ScanRef { points: &scans[k].0, labels: None }, tcfg);
+                (m.points, m.center, scans[t].1.clone())
+            })
+            .collect();
+        out.extend(fused);
+    }
+    Ok(out)
+}
+
 /// The validation scans with their ground truth (training ids).
 fn validation(sp: &Splits) -> Result<Vec<(Vec<[f32; 4]>, Vec<u8>)>> {
     let lut = sp.ds.info.label_space.lut();
@@ -200,16 +291,45 @@ fn validation(sp: &Splits) -> Result<Vec<(Vec<[f32; 4]>, Vec<u8>)>> {
     Ok(val)
 }
 
-/// Train and score one row (reusing its finished run when there is one).
-pub fn run_row(ctx: &Ctx, r: &Resolved, sp: &Splits, exp: &Experiment, path: &Path, row: &RowSpec, cache: &mut LabelCache) -> Result<RowMetrics> {
+/// Train and score one row (reusing its finished run when there is one); `done` holds the rows above it.
+pub fn run_row(
+    ctx: &Ctx,
+    r: &Resolved,
+    sp: &Splits,
+    exp: &Experiment,
+    path: &Path,
+    row: &RowSpec,
+    cache: &mut LabelCache,
+    done: &HashMap<String, RowOutcome>,
+) -> Result<RowOutcome> {
     let learning: Learning = exp.row_learning(path, row)?;
     let mut tcfg = learning.train.clone();
     tcfg.steps = learning.steps_for(ctx.profile);
     let campaign = r.campaign.clone().unwrap_or_default();
-    let key = RowKey { dataset: &r.name, identity: &r.identity, labels: row.labels, budget: learning.budget, campaign: &campaign, train: &tcfg };
+    let above = |name: &str| done.get(name).with_context(|| format!("row `{}` needs row `{name}` above it", row.name));
+    let distill = match &row.distill {
+        Some(d) => Some((d, above(&d.student)?, above(&d.teacher)?)),
+        None => None,
+    };
+    let key = RowKey {
+        dataset: &r.name,
+        identity: &r.identity,
+        labels: row.labels,
+        budget: learning.budget,
+        campaign: &campaign,
+        train: &tcfg,
+        teacher: learning.teacher.as_ref(),
+        distill: distill.map(|(d, s, t)| DistillKey { student: s.key.clone(), teacher: t.key.clone(), temperature: d.temperature }),
+    };
     let store = RunStore::new(ctx.out.join("runs"));
+    let space = sp.ds.info.label_space;
+    let classes = space.num_classes();
     let outcome = store.get_or_run(RUN_TARGET, &key, tcfg.seed, |dir| -> Result<RowMetrics> {
-        let scans = cache.get(sp, row.labels, learning.budget, &campaign)?;
+        let scans = match &learning.teacher {
+            Some(t) if row.labels == LabelSource::Less => cache.multi_scan(sp, t, &campaign)?,
+            Some(_) => bail!("row `{}`: multi-scan (teacher) rows need labels = \"less\"", row.name),
+            None => cache.get(sp, row.labels, learning.budget, &campaign)?,
+        };
         let count = |f: &dyn Fn(&TrainingLabels, usize) -> bool| -> u64 {
             scans.iter().map(|s| (0..s.points.len()).filter(|&i| f(&s.labels, i)).count() as u64).sum()
         };
@@ -217,18 +337,46 @@ pub fn run_row(ctx: &Ctx, r: &Resolved, sp: &Splits, exp: &Experiment, path: &Pa
         let propagated_points = count(&|l, i| l.propagated[i] > 0);
         let weak_points = count(&|l, i| l.weak[i] != 0);
         let training_points: u64 = scans.iter().map(|s| s.points.len() as u64).sum();
-        let space = sp.ds.info.label_space;
         let pb = progress(0, &format!("training `{}`", row.name));
-        let trained = train(&scans, space.num_classes(), &tcfg, dir, &pb)?;
+        let trained = match distill {
+            None => train(&scans, classes, &tcfg, dir, &pb)?,
+            Some((d, student, teacher)) => {
+                let tl = exp.row_learning(path, exp.rows.iter().find(|r| r.name == d.teacher).expect("checked at parse"))?;
+                let tc = tl.teacher.as_ref().expect("checked at parse");
+                let fused = cache.multi_scan(sp, tc, &campaign)?;
+                // The teacher's extra points are matched to the student's scans by position in the list.
+                if row.labels != LabelSource::Less
+                    || fused.len() != scans.len()
+                    || fused.iter().zip(scans.iter()).any(|(f, s)| f.labels.scan != s.labels.scan || f.points.len() < s.points.len())
+                {
+                    bail!("row `{}`: a distillation row needs labels = \"less\", the teacher's labels", row.name);
+                }
+                let (teacher_cfg, model) = load_run(&teacher.dir, classes)?;
+                let teacher = Teacher { model, net: teacher_cfg.net, others: teacher_others(&scans, &fused), temperature: d.temperature };
+                let start = Start { init: Some(&student.dir), teacher: Some(&teacher) };
+                train_with(&scans, classes, &tcfg, dir, tcfg.steps, &start, &pb)?
+            }
+        };
         pb.finish_and_clear();
-        let scores = evaluate(&trained.model, &tcfg.net, &validation(sp)?, space.num_classes())?.scores();
+        let conf = match &learning.teacher {
+            None => evaluate(&trained.model, &tcfg.net, &validation(sp)?, classes)?,
+            Some(t) => {
+                let mut conf = less_core::eval::Confusion::new(classes);
+                for (pts, center, truth) in validation_multi(sp, t)? {
+                    let batch = tcfg.net.batch(&[&pts], &candle_core::Device::Cpu)?;
+                    let pred = trained.model.predict(&batch)?;
+                    conf.add(&pred[..center], &truth);
+                }
+                conf
+            }
+        };
         let tail = trained.log.iter().rev().take(20).map(|l| l.loss).sum::<f64>() / trained.log.len().clamp(1, 20) as f64;
-        Ok(RowMetrics { scores, sparse_points, propagated_points, weak_points, training_points, final_loss: tail, steps: tcfg.steps })
+        Ok(RowMetrics { scores: conf.scores(), sparse_points, propagated_points, weak_points, training_points, final_loss: tail, steps: tcfg.steps })
     })?;
     if outcome.reused {
         eprintln!("{}: row `{}`: reusing run {}", exp.target, row.name, outcome.key);
     }
-    Ok(outcome.metrics)
+    Ok(RowOutcome { metrics: outcome.metrics, key: outcome.key, dir: outcome.dir })
 }
 
 /// Every row of a training experiment, in file order.
@@ -238,5 +386,12 @@ pub fn run_rows(ctx: &Ctx, r: &Resolved, exp: &Experiment, path: &Path) -> Resul
     }
     let sp = splits(r)?;
     let mut cache = LabelCache::default();
-    exp.rows.iter().map(|row| run_row(ctx, r, &sp, exp, path, row, &mut cache)).collect()
+    let mut done: HashMap<String, RowOutcome> = HashMap::new();
+    let mut out = Vec::new();
+    for row in &exp.rows {
+        let o = run_row(ctx, r, &sp, exp, path, row, &mut cache, &done)?;
+        out.push(o.metrics.clone());
+        done.insert(row.name.clone(), o);
+    }
+    Ok(out)
 }

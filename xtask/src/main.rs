@@ -9,6 +9,7 @@ mod learn;
 mod preseg;
 mod table1;
 mod table4;
+mod table7;
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -312,6 +313,7 @@ fn main() -> Result<()> {
                     "table1" => table1::run(&ctx)?,
                     "fig2" => fig2::run(&ctx)?,
                     "table4" => table4::run(&ctx)?,
+                    "table7" | "tableS4" => table7::run(&ctx, &t)?,
                     "table5" => annotation::table5(&ctx)?,
                     "tableS2" | "tableS3" => annotation::per_class(&ctx, &t)?,
                     other => {

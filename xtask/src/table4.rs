@@ -26,37 +26,38 @@ pub fn run(ctx: &Ctx) -> Result<()> {
     let exp = Experiment::load(&path)?;
     let resolved = resolve(&exp, ctx)?;
     let [r] = resolved.as_slice() else { bail!("{}: table4 is measured on one dataset", path.display()) };
-    let rows = learn::run_rows(ctx, r, &exp, &path)?;
-    let learnings: Vec<_> = exp.rows.iter().map(|row| exp.row_learning(&path, row)).collect::<Result<_, _>>()?;
-    let distill: f64 = exp.paper_list(&path, "distillation_miou")?;
+    let all = learn::run_rows(ctx, r, &exp, &path)?;
+    // The table's rows: every row but the auxiliary ones (the teacher the distillation row learns from).
+    let shown: Vec<usize> = (0..exp.rows.len()).filter(|&k| !exp.rows[k].auxiliary).collect();
+    let specs: Vec<&less_core::experiment::RowSpec> = shown.iter().map(|&k| &exp.rows[k]).collect();
+    let rows: Vec<&learn::RowMetrics> = shown.iter().map(|&k| &all[k]).collect();
+    let learnings: Vec<_> = specs.iter().map(|row| exp.row_learning(&path, row)).collect::<Result<_, _>>()?;
     let pct = |v: f64| Some(100.0 * v);
     let n = rows.len();
-    // Our rows, then the paper's distillation row (not run here yet).
-    let names = exp.rows.iter().map(|r| r.name.clone()).chain(["+ multi-scan distillation".to_string()]);
-    let flag = |f: &dyn Fn(usize) -> bool, last: bool| (0..n).map(|k| mark(f(k)).to_string()).chain([mark(last).to_string()]).collect::<Vec<_>>();
+    let flag = |f: &dyn Fn(usize) -> bool| (0..n).map(|k| mark(f(k)).to_string()).collect::<Vec<_>>();
     let terms = |k: usize| &learnings[k].train.terms;
-    let preseg = |k: usize| exp.rows[k].labels == LabelSource::Less;
+    let preseg = |k: usize| specs[k].labels == LabelSource::Less;
     let cols = vec![
-        Column::str("row", names),
-        Column::str("pre-seg", flag(&preseg, true)),
-        Column::str("weak", flag(&|k| preseg(k) && terms(k).weak, true)),
-        Column::str("propagated", flag(&|k| preseg(k) && terms(k).propagated, true)),
-        Column::str("proto", flag(&|k| terms(k).proto, true)),
-        Column::str("distill", flag(&|_| false, true)),
-        Column::f64("sparse labels %", rows.iter().map(|m| pct(m.sparse_share())).chain([None]), 3),
-        Column::f64("mIoU % (ours)", rows.iter().map(|m| pct(m.scores.miou)).chain([None]), 1),
-        Column::f64("mIoU % (paper)", exp.rows.iter().map(|r| r.paper_miou).chain([Some(distill)]), 1),
+        Column::str("row", specs.iter().map(|r| r.name.clone())),
+        Column::str("pre-seg", flag(&preseg)),
+        Column::str("weak", flag(&|k| preseg(k) && terms(k).weak)),
+        Column::str("propagated", flag(&|k| preseg(k) && terms(k).propagated)),
+        Column::str("proto", flag(&|k| terms(k).proto)),
+        Column::str("distill", flag(&|k| specs[k].distill.is_some())),
+        Column::f64("sparse labels %", rows.iter().map(|m| pct(m.sparse_share())), 3),
+        Column::f64("mIoU % (ours)", rows.iter().map(|m| pct(m.scores.miou)), 1),
+        Column::f64("mIoU % (paper)", specs.iter().map(|r| r.paper_miou), 1),
     ];
     let table = Table::new(
         "table4",
-        "Ablation on the validation sequence; every row spends the clicks LESS spends. The distillation row needs the \
-         multi-scan teacher (issue 5) and is the paper's number only.",
+        "Ablation on the validation sequence; every row spends the clicks LESS spends. The distillation row fine-tunes \
+         the \"+ prototypes\" row against a multi-scan teacher (experiments/table7.toml has the same runs).",
         cols,
     )?;
     let space = less_core::LabelSpace::SemanticKitti;
     let classes: Vec<String> = space.class_names().iter().map(|s| s.to_string()).collect();
     let mut per_class = vec![Column::str("class", classes.iter().cloned())];
-    for (row, m) in exp.rows.iter().zip(&rows) {
+    for (row, m) in specs.iter().zip(&rows) {
         per_class.push(Column::f64(row.name.clone(), (1..=classes.len()).map(|c| pct(m.scores.iou[c])), 1));
     }
     let per_class = Table::new("table4-per-class", "Per-class IoU (%) of each row on the validation sequence.", per_class)?;
@@ -64,10 +65,10 @@ pub fn run(ctx: &Ctx) -> Result<()> {
     bar_chart(
         &BarChart {
             title: "Table 4: mIoU per ablation row (%)".into(),
-            categories: exp.rows.iter().map(|r| r.name.clone()).collect(),
+            categories: specs.iter().map(|r| r.name.clone()).collect(),
             series: vec![
                 ("ours".into(), rows.iter().map(|m| pct(m.scores.miou)).collect()),
-                ("paper".into(), exp.rows.iter().map(|r| r.paper_miou).collect()),
+                ("paper".into(), specs.iter().map(|r| r.paper_miou).collect()),
             ],
             y_label: "mIoU %".into(),
             log_y: false,
@@ -78,7 +79,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
     // The claims of Sec. 4.3, by row name so that reordering the file cannot mismatch them.
     let row = |name: &str| -> Result<f64> {
         let k = exp.rows.iter().position(|r| r.name == name).ok_or_else(|| anyhow::anyhow!("{}: no row `{name}`", path.display()))?;
-        Ok(100.0 * rows[k].scores.miou)
+        Ok(100.0 * all[k].scores.miou)
     };
     let gain = |text: &str, better: &str, worse: &[&str]| -> Result<Claim> {
         let b = row(better)?;
@@ -97,12 +98,13 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         gain("propagated labels help more than weak labels (paper: 62.2 vs 61.6)", "+ propagated", &["+ weak"])?,
         gain("weak and propagated labels together beat either alone (paper: 63.5)", "+ weak + propagated", &["+ weak", "+ propagated"])?,
         gain("prototype learning adds on top (paper: 63.5 -> 64.9)", "+ prototypes", &["+ weak + propagated"])?,
+        gain("multi-scan distillation adds on top (paper: 64.9 -> 66.0)", "+ multi-scan distillation", &["+ prototypes"])?,
     ];
     let mut meta = BTreeMap::new();
     meta.insert("profile".into(), format!("{:?}", ctx.profile).to_lowercase());
     meta.insert("commit".into(), commit());
     meta.insert("dataset".into(), format!("{} ({})", r.name, r.identity));
-    for (row, m) in exp.rows.iter().zip(&rows) {
+    for (row, m) in exp.rows.iter().zip(&all) {
         meta.insert(
             format!("row: {}", row.name),
             format!(
@@ -133,9 +135,10 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         target: "table4".into(),
         title: exp.title.clone(),
         summary: format!(
-            "{}. Six networks trained on the same training sequences with the same steps and seed; they differ only in \
-             their labels (random points, or LESS's pre-segmentation and clicks at the same budget) and in the loss \
-             terms switched on. mIoU is the benchmark's (all classes, absent ones count 0).",
+            "{}. Networks trained on the same training sequences with the same steps and seed; they differ only in \
+             their labels (random points, or LESS's pre-segmentation and clicks at the same budget), in the loss \
+             terms switched on, and, for the last row, in a fine-tune against a multi-scan teacher. mIoU is the \
+             benchmark's (all classes, absent ones count 0).",
             exp.paper_ref
         ),
         tables: vec![table, per_class],
