@@ -60,7 +60,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
     for (row, m) in specs.iter().zip(&rows) {
         per_class.push(Column::f64(row.name.clone(), (1..=classes.len()).map(|c| pct(m.scores.iou[c])), 1));
     }
-    let per_class = Table::new("table4-per-class", "Per-class IoU (%) of each row on the validation sequence.", per_class)?;
+    let per_class = Table::new("per-class", "Per-class IoU (%) of each row on the validation sequence.", per_class)?;
     std::fs::create_dir_all(ctx.out.join("figures"))?;
     bar_chart(
         &BarChart {
