@@ -126,10 +126,11 @@ pub enum Policy {
     },
 }
 
-fn default_min_cell() -> f32 {
+/// The uniform grid's default cell-side range for the budget bisection, metres.
+pub fn default_min_cell() -> f32 {
     0.25
 }
-fn default_max_cell() -> f32 {
+pub fn default_max_cell() -> f32 {
     30.0
 }
 

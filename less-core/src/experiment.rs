@@ -101,6 +101,10 @@ pub enum LabelSource {
     RandomScans,
     /// Pre-segmentation and the LESS rule: sparse clicks and the weak and propagated labels derived from them.
     Less,
+    /// Square cells of the fused cloud as components, labelled with the LESS rule at LESS's budget.
+    UniformGrid,
+    /// Geometric superpoints as components, labelled with the LESS rule at LESS's budget.
+    Geometric,
 }
 
 impl LabelSource {
@@ -112,6 +116,8 @@ impl LabelSource {
             LabelSource::RandomPoints => Some(Policy::RandomPoints),
             LabelSource::RandomScans => Some(Policy::RandomScans),
             LabelSource::Less => Some(Policy::Less),
+            LabelSource::UniformGrid => Some(Policy::UniformGrid { min_cell_m: crate::campaign::default_min_cell(), max_cell_m: crate::campaign::default_max_cell() }),
+            LabelSource::Geometric => Some(Policy::Geometric { config: Default::default() }),
         }
     }
 }
@@ -136,6 +142,10 @@ pub struct RowSpec {
     /// Trained because another row needs it (a teacher), but not itself a row of the target's table.
     #[serde(default)]
     pub auxiliary: bool,
+    /// Share of the sparse clicks changed to another class before weak and propagated labels are derived
+    /// (supplement S.6; overrides the dataset campaign's `noise`).
+    #[serde(default)]
+    pub noise: Option<f64>,
 }
 
 /// Which rows a distillation row starts from and learns from.

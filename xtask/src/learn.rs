@@ -33,6 +33,11 @@ pub struct RowMetrics {
     /// Mean loss of the last 20 steps.
     pub final_loss: f64,
     pub steps: usize,
+    /// Sparse and propagated labels per class (index = training id; 0 unused).
+    #[serde(default)]
+    pub sparse_per_class: Vec<u64>,
+    #[serde(default)]
+    pub propagated_per_class: Vec<u64>,
 }
 
 impl RowMetrics {
@@ -79,11 +84,12 @@ pub const RUN_TARGET: &str = "train";
 /// Training scans per label source, labelled once per invocation.
 #[derive(Default)]
 pub struct LabelCache {
-    scans: HashMap<(LabelSource, String), std::rc::Rc<Vec<TrainScan>>>,
-    /// Multi-scan clouds (teacher inputs) built from the LESS labels, per teacher config.
-    multi: HashMap<String, std::rc::Rc<Vec<TrainScan>>>,
-    /// Clicks LESS spent per training sequence and sub-sequence (the `less-clicks` budget).
-    less_clicks: Option<Vec<Vec<usize>>>,
+    /// By (source, budget, campaign).
+    scans: HashMap<(LabelSource, String, String), std::rc::Rc<Vec<TrainScan>>>,
+    /// Multi-scan clouds (teacher inputs) built from the LESS labels, per (teacher config, campaign).
+    multi: HashMap<(String, String), std::rc::Rc<Vec<TrainScan>>>,
+    /// Clicks LESS spent per training sequence and sub-sequence (the `less-clicks` budget), per campaign.
+    less_clicks: HashMap<String, Vec<Vec<usize>>>,
 }
 
 fn truth_of(seq: &Sequence, i: usize, lut: &[u8]) -> Result<(Vec<[f32; 4]>, Vec<u8>), DatasetError> {
@@ -115,7 +121,7 @@ pub fn splits(r: &Resolved) -> Result<Splits> {
 impl LabelCache {
     /// LESS labels of every training scan, and the clicks LESS spent per sub-sequence.
     fn less(&mut self, sp: &Splits, cfg: &CampaignConfig) -> Result<std::rc::Rc<Vec<TrainScan>>> {
-        let key = (LabelSource::Less, String::new());
+        let key = (LabelSource::Less, String::new(), serde_json::to_string(cfg)?);
         if let Some(s) = self.scans.get(&key) {
             return Ok(s.clone());
         }
@@ -138,7 +144,7 @@ impl LabelCache {
             clicks.push(per_seq);
         }
         pb.finish_and_clear();
-        self.less_clicks = Some(clicks);
+        self.less_clicks.insert(key.2.clone(), clicks);
         let rc = std::rc::Rc::new(out);
         self.scans.insert(key, rc.clone());
         Ok(rc)
@@ -146,7 +152,7 @@ impl LabelCache {
 
     /// The training scans with the labels of `source` under `budget`.
     pub fn get(&mut self, sp: &Splits, source: LabelSource, budget: LabelBudget, cfg: &CampaignConfig) -> Result<std::rc::Rc<Vec<TrainScan>>> {
-        let key = (source, format!("{budget:?}"));
+        let key = (source, format!("{budget:?}"), serde_json::to_string(cfg)?);
         if source == LabelSource::Less {
             return self.less(sp, cfg);
         }
@@ -184,10 +190,10 @@ impl LabelCache {
                         })
                         .collect(),
                     LabelBudget::LessClicks => {
-                        if self.less_clicks.is_none() {
+                        if !self.less_clicks.contains_key(&key.2) {
                             self.less(sp, cfg)?;
                         }
-                        self.less_clicks.clone().expect("set by less()")
+                        self.less_clicks[&key.2].clone()
                     }
                 };
                 let total: usize = budgets.iter().flatten().sum();
@@ -195,7 +201,10 @@ impl LabelCache {
                 for ((seq, _), budgets) in sp.train.iter().zip(&sizes).zip(&budgets) {
                     let budget = Budget { per_subsequence: budgets, scan_plan: &plan };
                     run_policy::<anyhow::Error>(seq, space, cfg, &policy, budget, &indicatif::ProgressBar::hidden(), |a| {
-                        for l in derive(&a.cloud, None, &a.clicks) {
+                        // Partition policies (grid cells, superpoints) derive weak and propagated labels from
+                        // their components as LESS does; point and scan policies have none.
+                        let comp = a.components.as_ref().map(|c| (c.id.as_slice(), c.len()));
+                        for l in derive(&a.cloud, comp, &a.clicks) {
                             let points = seq.read_scan(l.scan)?.points;
                             out.push(TrainScan::new(points, l));
                             pb.inc(1);
@@ -216,7 +225,7 @@ impl LabelCache {
     /// The teacher's training clouds: every LESS-labelled training scan fused with its neighbours in time,
     /// labels travelling with their points, in the order of [`LabelCache::get`]'s LESS scans.
     pub fn multi_scan(&mut self, sp: &Splits, tcfg: &TeacherConfig, cfg: &CampaignConfig) -> Result<std::rc::Rc<Vec<TrainScan>>> {
-        let key = serde_json::to_string(tcfg)?;
+        let key = (serde_json::to_string(tcfg)?, serde_json::to_string(cfg)?);
         if let Some(m) = self.multi.get(&key) {
             return Ok(m.clone());
         }
@@ -291,6 +300,20 @@ fn validation(sp: &Splits) -> Result<Vec<(Vec<[f32; 4]>, Vec<u8>)>> {
     Ok(val)
 }
 
+/// Sparse and propagated labels per training id (index 0, the ignore class, left 0).
+fn per_class_counts(scans: &[TrainScan], classes: usize) -> (Vec<u64>, Vec<u64>) {
+    let (mut sparse, mut prop) = (vec![0u64; classes + 1], vec![0u64; classes + 1]);
+    for s in scans {
+        for i in 0..s.points.len() {
+            sparse[s.labels.sparse[i] as usize] += 1;
+            prop[s.labels.propagated[i] as usize] += 1;
+        }
+    }
+    sparse[0] = 0;
+    prop[0] = 0;
+    (sparse, prop)
+}
+
 /// Train and score one row (reusing its finished run when there is one); `done` holds the rows above it.
 pub fn run_row(
     ctx: &Ctx,
@@ -305,7 +328,10 @@ pub fn run_row(
     let learning: Learning = exp.row_learning(path, row)?;
     let mut tcfg = learning.train.clone();
     tcfg.steps = learning.steps_for(ctx.profile);
-    let campaign = r.campaign.clone().unwrap_or_default();
+    let mut campaign = r.campaign.clone().unwrap_or_default();
+    if let Some(noise) = row.noise {
+        campaign.noise = noise;
+    }
     let above = |name: &str| done.get(name).with_context(|| format!("row `{}` needs row `{name}` above it", row.name));
     let distill = match &row.distill {
         Some(d) => Some((d, above(&d.student)?, above(&d.teacher)?)),
@@ -337,6 +363,7 @@ pub fn run_row(
         let propagated_points = count(&|l, i| l.propagated[i] > 0);
         let weak_points = count(&|l, i| l.weak[i] != 0);
         let training_points: u64 = scans.iter().map(|s| s.points.len() as u64).sum();
+        let (sparse_per_class, propagated_per_class) = per_class_counts(&scans, classes);
         let pb = progress(0, &format!("training `{}`", row.name));
         let trained = match distill {
             None => train(&scans, classes, &tcfg, dir, &pb)?,
@@ -371,12 +398,32 @@ pub fn run_row(
             }
         };
         let tail = trained.log.iter().rev().take(20).map(|l| l.loss).sum::<f64>() / trained.log.len().clamp(1, 20) as f64;
-        Ok(RowMetrics { scores: conf.scores(), sparse_points, propagated_points, weak_points, training_points, final_loss: tail, steps: tcfg.steps })
+        Ok(RowMetrics {
+            scores: conf.scores(),
+            sparse_points,
+            propagated_points,
+            weak_points,
+            training_points,
+            final_loss: tail,
+            steps: tcfg.steps,
+            sparse_per_class,
+            propagated_per_class,
+        })
     })?;
     if outcome.reused {
         eprintln!("{}: row `{}`: reusing run {}", exp.target, row.name, outcome.key);
     }
-    Ok(RowOutcome { metrics: outcome.metrics, key: outcome.key, dir: outcome.dir })
+    let mut metrics = outcome.metrics;
+    if metrics.sparse_per_class.is_empty() {
+        // Runs finished before the per-class counts were recorded: count them from the same (deterministic)
+        // labels, in memory; the run folder stays as it was written.
+        let scans = match &learning.teacher {
+            Some(t) => cache.multi_scan(sp, t, &campaign)?,
+            None => cache.get(sp, row.labels, learning.budget, &campaign)?,
+        };
+        (metrics.sparse_per_class, metrics.propagated_per_class) = per_class_counts(&scans, classes);
+    }
+    Ok(RowOutcome { metrics, key: outcome.key, dir: outcome.dir })
 }
 
 /// Every row of a training experiment, in file order.

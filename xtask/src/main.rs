@@ -6,6 +6,7 @@ mod bench_nn;
 mod data;
 mod fig2;
 mod learn;
+mod policies;
 mod preseg;
 mod table1;
 mod table4;
@@ -313,7 +314,9 @@ fn main() -> Result<()> {
                     "table1" => table1::run(&ctx)?,
                     "fig2" => fig2::run(&ctx)?,
                     "table4" => table4::run(&ctx)?,
+                    "table6" => policies::table6(&ctx)?,
                     "table7" | "tableS4" => table7::run(&ctx, &t)?,
+                    "noise" => policies::noise(&ctx)?,
                     "table5" => annotation::table5(&ctx)?,
                     "tableS2" | "tableS3" => annotation::per_class(&ctx, &t)?,
                     other => {

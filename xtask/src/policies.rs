@@ -1,0 +1,153 @@
+//! Table 6 (annotation policies at one budget, paper Sec. 4.4) and the label-noise study (supplement S.6):
+//! rows of `experiments/table6.toml` and `experiments/noise.toml` trained by [`crate::learn`].
+
+use std::collections::BTreeMap;
+
+use anyhow::{bail, Result};
+use less_core::experiment::Experiment;
+use less_core::sim::Profile;
+use less_core::LabelSpace;
+use less_report::{bar_chart, BarChart, Claim, Column, Figure, Report, Table};
+
+use crate::data::{commit, resolve};
+use crate::learn::{self, RowMetrics};
+use crate::{workspace_root, Ctx};
+
+fn quick_note(ctx: &Ctx) -> Vec<String> {
+    if ctx.profile == Profile::Quick {
+        vec!["The quick profile is a smoke test: its numbers say nothing about the method.".into()]
+    } else {
+        vec![]
+    }
+}
+
+fn meta(ctx: &Ctx, exp: &Experiment, rows: &[RowMetrics], dataset: String) -> BTreeMap<String, String> {
+    let mut meta = BTreeMap::new();
+    meta.insert("profile".into(), format!("{:?}", ctx.profile).to_lowercase());
+    meta.insert("commit".into(), commit());
+    meta.insert("dataset".into(), dataset);
+    for (row, m) in exp.rows.iter().zip(rows) {
+        meta.insert(
+            format!("row: {}", row.name),
+            format!(
+                "{} sparse, {} propagated, {} weak of {} training points; {} steps; final loss {:.3}",
+                m.sparse_points, m.propagated_points, m.weak_points, m.training_points, m.steps, m.final_loss
+            ),
+        );
+    }
+    meta
+}
+
+fn chart(ctx: &Ctx, name: &str, title: &str, exp: &Experiment, rows: &[RowMetrics]) -> Result<Figure> {
+    std::fs::create_dir_all(ctx.out.join("figures"))?;
+    bar_chart(
+        &BarChart {
+            title: title.into(),
+            categories: exp.rows.iter().map(|r| r.name.clone()).collect(),
+            series: vec![
+                ("ours".into(), rows.iter().map(|m| Some(100.0 * m.scores.miou)).collect()),
+                ("paper".into(), exp.rows.iter().map(|r| r.paper_miou).collect()),
+            ],
+            y_label: "mIoU %".into(),
+            log_y: false,
+        },
+        &ctx.out.join(format!("figures/{name}.png")),
+        &ctx.out.join(format!("figures/{name}.svg")),
+    )?;
+    Ok(Figure { caption: "mIoU per row, ours beside the paper's.".into(), png: format!("figures/{name}.png"), svg: Some(format!("figures/{name}.svg")) })
+}
+
+pub fn table6(ctx: &Ctx) -> Result<()> {
+    let path = workspace_root().join("experiments").join("table6.toml");
+    let exp = Experiment::load(&path)?;
+    let resolved = resolve(&exp, ctx)?;
+    let [r] = resolved.as_slice() else { bail!("{}: table6 is measured on one dataset", path.display()) };
+    let rows = learn::run_rows(ctx, r, &exp, &path)?;
+    let space = LabelSpace::SemanticKitti;
+    let moto = space.class_id("motorcycle").expect("a SemanticKITTI class") as usize;
+    let p_sparse: Vec<f64> = exp.paper_list(&path, "motorcycle_sparse")?;
+    let p_prop: Vec<f64> = exp.paper_list(&path, "motorcycle_propagated")?;
+    let p_iou: Vec<f64> = exp.paper_list(&path, "motorcycle_iou")?;
+    let count = |v: &Vec<u64>| v.get(moto).map(|&c| c as f64);
+    let table = Table::new(
+        "table6",
+        "Policies at LESS's click budget on the validation sequence; label counts are over our training sequences \
+         (the paper's over SemanticKITTI's, about 20 times more scans). The active-labeling row (ContrastiveSceneContext) \
+         is not run here yet: paper 54.2 mIoU, 456 motorcycle labels, 36.7 motorcycle IoU.",
+        vec![
+            Column::str("policy", exp.rows.iter().map(|r| r.name.clone())),
+            Column::f64("mIoU % (ours)", rows.iter().map(|m| Some(100.0 * m.scores.miou)), 1),
+            Column::f64("mIoU % (paper)", exp.rows.iter().map(|r| r.paper_miou), 1),
+            Column::f64("motorcycle sparse (ours)", rows.iter().map(|m| count(&m.sparse_per_class)), 0),
+            Column::f64("motorcycle sparse (paper)", p_sparse.iter().map(|&v| Some(v)), 0),
+            Column::f64("motorcycle propagated (ours)", rows.iter().map(|m| count(&m.propagated_per_class)), 0),
+            Column::f64("motorcycle propagated (paper)", p_prop.iter().map(|&v| Some(v)), 0),
+            Column::f64("motorcycle IoU % (ours)", rows.iter().map(|m| Some(100.0 * m.scores.iou[moto])), 1),
+            Column::f64("motorcycle IoU % (paper)", p_iou.iter().map(|&v| Some(v)), 1),
+        ],
+    )?;
+    let miou: Vec<f64> = rows.iter().map(|m| 100.0 * m.scores.miou).collect();
+    let names: Vec<&str> = exp.rows.iter().map(|r| r.name.as_str()).collect();
+    let at = |n: &str| names.iter().position(|x| *x == n).map(|k| miou[k]);
+    let (Some(less), Some(scans)) = (at("LESS"), at("random scans")) else { bail!("{}: table6 needs rows `LESS` and `random scans`", path.display()) };
+    let best_other = names.iter().zip(&miou).filter(|(n, _)| **n != "LESS").map(|(_, v)| *v).fold(f64::NEG_INFINITY, f64::max);
+    let worst_other = names.iter().zip(&miou).filter(|(n, _)| **n != "random scans").map(|(_, v)| *v).fold(f64::INFINITY, f64::min);
+    let claims = vec![
+        Claim { text: "LESS is first among the policies (paper: 64.9)".into(), held: Some(less > best_other), evidence: format!("LESS {less:.1}, best other {best_other:.1}") },
+        Claim { text: "random scans are last (paper: 35.6)".into(), held: Some(scans < worst_other), evidence: format!("random scans {scans:.1}, worst other {worst_other:.1}") },
+    ];
+    let figure = chart(ctx, "table6", "Table 6: mIoU per annotation policy (%)", &exp, &rows)?;
+    Report {
+        target: "table6".into(),
+        title: exp.title.clone(),
+        summary: format!("{}. The same backbone, steps and seed for every policy; only the labels differ.", exp.paper_ref),
+        tables: vec![table],
+        claims,
+        figures: vec![figure],
+        notes: quick_note(ctx),
+        meta: meta(ctx, &exp, &rows, format!("{} ({})", r.name, r.identity)),
+    }
+    .write(&ctx.out)?;
+    Ok(())
+}
+
+pub fn noise(ctx: &Ctx) -> Result<()> {
+    let path = workspace_root().join("experiments").join("noise.toml");
+    let exp = Experiment::load(&path)?;
+    let resolved = resolve(&exp, ctx)?;
+    let [r] = resolved.as_slice() else { bail!("{}: noise is measured on one dataset", path.display()) };
+    let rows = learn::run_rows(ctx, r, &exp, &path)?;
+    let drops: Vec<f64> = exp.paper_list(&path, "miou_drop")?;
+    if rows.len() != drops.len() + 1 {
+        bail!("{}: a noise-free row and one row per paper drop ({}) are needed", path.display(), drops.len());
+    }
+    let miou: Vec<f64> = rows.iter().map(|m| 100.0 * m.scores.miou).collect();
+    let table = Table::new(
+        "noise",
+        "mIoU with a share of the sparse clicks flipped to another class; the drop is against the noise-free row.",
+        vec![
+            Column::str("labels", exp.rows.iter().map(|r| r.name.clone())),
+            Column::f64("mIoU % (ours)", miou.iter().map(|&v| Some(v)), 1),
+            Column::f64("drop (ours)", miou.iter().map(|&v| Some(miou[0] - v)), 1),
+            Column::f64("drop (paper)", std::iter::once(Some(0.0)).chain(drops.iter().map(|&v| Some(v))), 1),
+        ],
+    )?;
+    let claims = vec![Claim {
+        text: "LESS degrades gracefully: a small drop at 3% and 10% noise, larger at 10% (paper: 2.1 and 3.7)".into(),
+        held: Some((1..miou.len()).all(|k| miou[0] - miou[k] < 10.0) && miou[0] - miou[miou.len() - 1] >= miou[0] - miou[1]),
+        evidence: (1..miou.len()).map(|k| format!("{}: -{:.1}", exp.rows[k].name, miou[0] - miou[k])).collect::<Vec<_>>().join(", "),
+    }];
+    let figure = chart(ctx, "noise", "Label noise: mIoU (%)", &exp, &rows)?;
+    Report {
+        target: "noise".into(),
+        title: exp.title.clone(),
+        summary: format!("{}. The full LESS model trained on clicks of which a share was flipped before the weak and propagated labels were derived.", exp.paper_ref),
+        tables: vec![table],
+        claims,
+        figures: vec![figure],
+        notes: quick_note(ctx),
+        meta: meta(ctx, &exp, &rows, format!("{} ({})", r.name, r.identity)),
+    }
+    .write(&ctx.out)?;
+    Ok(())
+}
