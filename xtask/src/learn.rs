@@ -118,6 +118,19 @@ pub fn splits(r: &Resolved) -> Result<Splits> {
     Ok(Splits { ds, train, val })
 }
 
+/// The training scans of one annotated sub-sequence, labels derived from its clicks (and, for LESS and the
+/// partition policies, from its components: weak and propagated labels; point and scan policies have none).
+/// Returns how many scans it added.
+fn push_labelled(out: &mut Vec<TrainScan>, seq: &Sequence, a: &less_core::campaign::Annotated) -> Result<usize> {
+    let comp = a.components.as_ref().map(|c| (c.id.as_slice(), c.len()));
+    let labels = derive(&a.cloud, comp, &a.clicks);
+    let n = labels.len();
+    for l in labels {
+        out.push(TrainScan::new(seq.read_scan(l.scan)?.points, l));
+    }
+    Ok(n)
+}
+
 impl LabelCache {
     /// LESS labels of every training scan, and the clicks LESS spent per sub-sequence.
     fn less(&mut self, sp: &Splits, cfg: &CampaignConfig) -> Result<std::rc::Rc<Vec<TrainScan>>> {
@@ -133,11 +146,7 @@ impl LabelCache {
             let mut per_seq = Vec::new();
             run_less::<anyhow::Error>(seq, space, cfg, &pb, |a| {
                 per_seq.push(a.clicks.len());
-                let comp = a.components.as_ref().map(|c| (c.id.as_slice(), c.len()));
-                for l in derive(&a.cloud, comp, &a.clicks) {
-                    let points = seq.read_scan(l.scan)?.points;
-                    out.push(TrainScan::new(points, l));
-                }
+                push_labelled(&mut out, seq, &a)?;
                 pb.inc(1);
                 Ok(())
             })?;
@@ -201,14 +210,8 @@ impl LabelCache {
                 for ((seq, _), budgets) in sp.train.iter().zip(&sizes).zip(&budgets) {
                     let budget = Budget { per_subsequence: budgets, scan_plan: &plan };
                     run_policy::<anyhow::Error>(seq, space, cfg, &policy, budget, &indicatif::ProgressBar::hidden(), |a| {
-                        // Partition policies (grid cells, superpoints) derive weak and propagated labels from
-                        // their components as LESS does; point and scan policies have none.
-                        let comp = a.components.as_ref().map(|c| (c.id.as_slice(), c.len()));
-                        for l in derive(&a.cloud, comp, &a.clicks) {
-                            let points = seq.read_scan(l.scan)?.points;
-                            out.push(TrainScan::new(points, l));
-                            pb.inc(1);
-                        }
+                        let n = push_labelled(&mut out, seq, &a)?;
+                        pb.inc(n as u64);
                         Ok(())
                     })?;
                 }

@@ -9,7 +9,7 @@ use less_core::sim::Profile;
 use less_core::LabelSpace;
 use less_report::{bar_chart, BarChart, Claim, Column, Figure, Report, Table};
 
-use crate::data::{commit, resolve};
+use crate::data::{commit, resolve, Resolved};
 use crate::learn::{self, RowMetrics};
 use crate::{workspace_root, Ctx};
 
@@ -96,16 +96,23 @@ pub fn table6(ctx: &Ctx) -> Result<()> {
         Claim { text: "LESS is first among the policies (paper: 64.9)".into(), held: Some(less > best_other), evidence: format!("LESS {less:.1}, best other {best_other:.1}") },
         Claim { text: "random scans are last (paper: 35.6)".into(), held: Some(scans < worst_other), evidence: format!("random scans {scans:.1}, worst other {worst_other:.1}") },
     ];
-    let figure = chart(ctx, "table6", "Table 6: mIoU per annotation policy (%)", &exp, &rows)?;
+    let summary = "The same backbone, steps and seed for every policy; only the labels differ.";
+    write(ctx, &exp, r, &rows, table, claims, summary, "Table 6: mIoU per annotation policy (%)")
+}
+
+/// The report of a target with one table and one mIoU chart.
+#[allow(clippy::too_many_arguments)]
+fn write(ctx: &Ctx, exp: &Experiment, r: &Resolved, rows: &[RowMetrics], table: Table, claims: Vec<Claim>, summary: &str, chart_title: &str) -> Result<()> {
+    let figure = chart(ctx, &exp.target, chart_title, exp, rows)?;
     Report {
-        target: "table6".into(),
+        target: exp.target.clone(),
         title: exp.title.clone(),
-        summary: format!("{}. The same backbone, steps and seed for every policy; only the labels differ.", exp.paper_ref),
+        summary: format!("{}. {summary}", exp.paper_ref),
         tables: vec![table],
         claims,
         figures: vec![figure],
         notes: quick_note(ctx),
-        meta: meta(ctx, &exp, &rows, format!("{} ({})", r.name, r.identity)),
+        meta: meta(ctx, exp, rows, format!("{} ({})", r.name, r.identity)),
     }
     .write(&ctx.out)?;
     Ok(())
@@ -137,17 +144,6 @@ pub fn noise(ctx: &Ctx) -> Result<()> {
         held: Some((1..miou.len()).all(|k| miou[0] - miou[k] < 10.0) && miou[0] - miou[miou.len() - 1] >= miou[0] - miou[1]),
         evidence: (1..miou.len()).map(|k| format!("{}: -{:.1}", exp.rows[k].name, miou[0] - miou[k])).collect::<Vec<_>>().join(", "),
     }];
-    let figure = chart(ctx, "noise", "Label noise: mIoU (%)", &exp, &rows)?;
-    Report {
-        target: "noise".into(),
-        title: exp.title.clone(),
-        summary: format!("{}. The full LESS model trained on clicks of which a share was flipped before the weak and propagated labels were derived.", exp.paper_ref),
-        tables: vec![table],
-        claims,
-        figures: vec![figure],
-        notes: quick_note(ctx),
-        meta: meta(ctx, &exp, &rows, format!("{} ({})", r.name, r.identity)),
-    }
-    .write(&ctx.out)?;
-    Ok(())
+    let summary = "The full LESS model trained on clicks of which a share was flipped before the weak and propagated labels were derived.";
+    write(ctx, &exp, r, &rows, table, claims, summary, "Label noise: mIoU (%)")
 }
