@@ -80,12 +80,13 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         meta.insert(
             format!("arm: {a}"),
             format!(
-                "{} labelled of {} training points ({:.3}%), {} steps, final loss {:.3}, mIoU over present classes {:.1}",
+                "{} labelled of {} training points ({:.3}%), {} steps, final loss {:.3}; run {}, mIoU over present classes {:.1}",
                 m.sparse_points,
                 m.training_points,
                 100.0 * m.sparse_share(),
                 m.steps,
                 m.final_loss,
+                m.run,
                 100.0 * m.scores.miou_present
             ),
         );

@@ -38,6 +38,9 @@ pub struct RowMetrics {
     pub sparse_per_class: Vec<u64>,
     #[serde(default)]
     pub propagated_per_class: Vec<u64>,
+    /// The run folder's name (its key), filled when the run is loaded; for `predict --run`.
+    #[serde(skip)]
+    pub run: String,
 }
 
 impl RowMetrics {
@@ -411,12 +414,14 @@ pub fn run_row(
             steps: tcfg.steps,
             sparse_per_class,
             propagated_per_class,
+            run: String::new(),
         })
     })?;
     if outcome.reused {
         eprintln!("{}: row `{}`: reusing run {}", exp.target, row.name, outcome.key);
     }
     let mut metrics = outcome.metrics;
+    metrics.run = outcome.key.clone();
     if metrics.sparse_per_class.is_empty() {
         // Runs finished before the per-class counts were recorded: count them from the same (deterministic)
         // labels, in memory; the run folder stays as it was written.

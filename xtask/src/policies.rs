@@ -30,8 +30,8 @@ fn meta(ctx: &Ctx, exp: &Experiment, rows: &[RowMetrics], dataset: String) -> BT
         meta.insert(
             format!("row: {}", row.name),
             format!(
-                "{} sparse, {} propagated, {} weak of {} training points; {} steps; final loss {:.3}",
-                m.sparse_points, m.propagated_points, m.weak_points, m.training_points, m.steps, m.final_loss
+                "{} sparse, {} propagated, {} weak of {} training points; {} steps; final loss {:.3}; run {}",
+                m.sparse_points, m.propagated_points, m.weak_points, m.training_points, m.steps, m.final_loss, m.run
             ),
         );
     }

@@ -108,13 +108,14 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         meta.insert(
             format!("row: {}", row.name),
             format!(
-                "{} sparse, {} propagated, {} weak of {} training points; {} steps; final loss {:.3}; mIoU over present classes {:.1}",
+                "{} sparse, {} propagated, {} weak of {} training points; {} steps; final loss {:.3}; run {}; mIoU over present classes {:.1}",
                 m.sparse_points,
                 m.propagated_points,
                 m.weak_points,
                 m.training_points,
                 m.steps,
                 m.final_loss,
+                m.run,
                 100.0 * m.scores.miou_present
             ),
         );

@@ -101,7 +101,8 @@ pub fn run(ctx: &Ctx, target: &str) -> Result<()> {
     for (name, m) in names.iter().zip(&rows) {
         meta.insert(
             format!("row: {name}"),
-            format!("{} training points, {} steps, final loss {:.3}, mIoU over present classes {:.1}", m.training_points, m.steps, m.final_loss, 100.0 * m.scores.miou_present),
+            format!("{} training points, {} steps, final loss {:.3}; run {}, mIoU over present classes {:.1}", m.training_points, m.steps, m.final_loss,
+                m.run, 100.0 * m.scores.miou_present),
         );
     }
     let mut notes = vec![
