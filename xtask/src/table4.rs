@@ -88,7 +88,11 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         Ok(Claim {
             text: text.into(),
             held: Some(b > top),
-            evidence: format!("{better}: {b:.1} vs {}", worse.iter().zip(&w).map(|(n, v)| format!("{n}: {v:.1}")).collect::<Vec<_>>().join(", ")),
+            evidence: format!(
+                "{better}: {b:.1} vs {} ({:+.2} points, one seed; the spread over seeds is not measured yet)",
+                worse.iter().zip(&w).map(|(n, v)| format!("{n}: {v:.1}")).collect::<Vec<_>>().join(", "),
+                b - top
+            ),
         })
     };
     let claims = vec![

@@ -90,7 +90,7 @@ pub fn run(ctx: &Ctx, target: &str) -> Result<()> {
         },
         Claim {
             text: "the gain is largest on rare classes (paper: bicycle 45.6 -> 49.9)".into(),
-            held: Some(rare_mean(2) - rare_mean(0) > miou(2) - miou(0)),
+            held: Some(rare_mean(2) > rare_mean(0) && rare_mean(2) - rare_mean(0) > miou(2) - miou(0)),
             evidence: format!("rare classes {:.1} -> {:.1}, all classes {:.1} -> {:.1}", rare_mean(0), rare_mean(2), miou(0), miou(2)),
         },
     ];
