@@ -73,6 +73,17 @@ pub fn run(ctx: &Ctx) -> Result<()> {
             ),
         },
     ];
+    // How many whole scans the random-scans budget buys here (SemanticKITTI's 19,130 training scans give 19).
+    let n_scans: usize = learn::splits(r)?.train.iter().map(|s| s.len()).sum();
+    let rs = arms[2];
+    let per_scan = rs.training_points as f64 / n_scans.max(1) as f64;
+    let scans_note = format!(
+        "0.1% of our {n_scans} training scans is {:.1} scans' worth of points ({} points): the random-scans arm trains on \
+         that, where the paper's arm had about 19 whole scans of SemanticKITTI. Its result says as much about the size \
+         of our training set as about the policy.",
+        rs.sparse_points as f64 / per_scan.max(1.0),
+        rs.sparse_points
+    );
     let mut meta = BTreeMap::new();
     meta.insert("profile".into(), format!("{:?}", ctx.profile).to_lowercase());
     meta.insert("commit".into(), commit());
@@ -104,12 +115,16 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         tables: vec![table],
         claims,
         figures: vec![Figure { caption: "IoU of common and rare classes per arm.".into(), png: "figures/fig2.png".into(), svg: Some("figures/fig2.svg".into()) }],
-        notes: if ctx.profile == Profile::Quick {
-            vec!["The quick profile trains a few steps on seconds of data: a smoke test of the pipeline whose numbers \
-                  say nothing about the method. Use the default profile for results."
-                .into()]
-        } else {
-            vec![]
+        notes: {
+            let mut notes = vec![scans_note];
+            if ctx.profile == Profile::Quick {
+                notes.push(
+                    "The quick profile trains a few steps on seconds of data: a smoke test of the pipeline whose numbers \
+                     say nothing about the method. Use the default profile for results."
+                        .into(),
+                );
+            }
+            notes
         },
         meta,
     }
