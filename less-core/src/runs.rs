@@ -86,6 +86,16 @@ impl RunStore {
     }
 }
 
+/// Rewrite a finished run's metrics with fields added since it ran (derived from the same inputs, never a
+/// re-measurement of what it already holds), atomically like the first write.
+pub fn upgrade_metrics<M: Serialize>(dir: &Path, metrics: &M) -> Result<(), RunError> {
+    let path = dir.join("metrics.json");
+    if !path.is_file() {
+        return Err(RunError::Io { path, source: std::io::Error::new(std::io::ErrorKind::NotFound, "not a finished run") });
+    }
+    write_atomic(&path, serde_json::to_string_pretty(metrics).expect("metrics serialise").as_bytes())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

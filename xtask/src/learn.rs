@@ -423,13 +423,14 @@ pub fn run_row(
     let mut metrics = outcome.metrics;
     metrics.run = outcome.key.clone();
     if metrics.sparse_per_class.is_empty() {
-        // Runs finished before the per-class counts were recorded: count them from the same (deterministic)
-        // labels, in memory; the run folder stays as it was written.
+        // Runs finished before the per-class counts were recorded: count them once from the same
+        // (deterministic) labels and add them to the run's metrics.
         let scans = match &learning.teacher {
             Some(t) => cache.multi_scan(sp, t, &campaign)?,
             None => cache.get(sp, row.labels, learning.budget, &campaign)?,
         };
         (metrics.sparse_per_class, metrics.propagated_per_class) = per_class_counts(&scans, classes);
+        less_core::runs::upgrade_metrics(&outcome.dir, &metrics)?;
     }
     Ok(RowOutcome { metrics, key: outcome.key, dir: outcome.dir })
 }
