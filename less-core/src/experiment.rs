@@ -313,6 +313,25 @@ paper_miou = 61.6
     }
 
     #[test]
+    fn a_distillation_row_must_name_a_student_and_a_teacher_above_it() {
+        let p = Path::new("t.toml");
+        let teacher = "\n[[rows]]\nname = \"teacher\"\nlabels = \"less\"\nset = { \"teacher\" = { other_points = 10 } }\n";
+        let distill = |student: &str, t: &str| {
+            format!("\n[[rows]]\nname = \"after\"\nlabels = \"less\"\ndistill = {{ student = \"{student}\", teacher = \"{t}\" }}\n")
+        };
+        let good = format!("{ROWS}{teacher}{}", distill("sparse only", "teacher"));
+        let e = Experiment::parse(p, &good).unwrap();
+        assert_eq!(e.rows[3].distill.as_ref().unwrap().temperature, 4.0);
+        assert!(e.row_learning(p, &e.rows[2]).unwrap().teacher.is_some());
+        let missing = format!("{ROWS}{teacher}{}", distill("sparse onyl", "teacher"));
+        let err = Experiment::parse(p, &missing).unwrap_err().to_string();
+        assert!(err.contains("sparse onyl") && err.contains("not a row above"), "{err}");
+        let swapped = format!("{ROWS}{teacher}{}", distill("teacher", "sparse only"));
+        let err = Experiment::parse(p, &swapped).unwrap_err().to_string();
+        assert!(err.contains("is a multi-scan row") || err.contains("is not a multi-scan row"), "{err}");
+    }
+
+    #[test]
     fn parses_a_good_file() {
         let e = Experiment::parse(Path::new("x.toml"), GOOD).unwrap();
         assert_eq!(e.datasets[0].data, DataSource::Synthetic { flavour: Flavour::Kitti });
