@@ -4,21 +4,19 @@
 
 use std::collections::BTreeMap;
 
-use anyhow::{bail, Context, Result};
-use less_core::experiment::{Experiment, LabelSource};
+use anyhow::{Context, Result};
+use less_core::experiment::LabelSource;
 use less_core::sim::Profile;
 use less_core::LabelSpace;
 use less_report::{bar_chart, BarChart, Claim, Column, Figure, Report, Table};
 
-use crate::data::{commit, resolve};
+use crate::data::commit;
 use crate::learn::{self, RowMetrics};
-use crate::{workspace_root, Ctx};
+use crate::Ctx;
 
 pub fn run(ctx: &Ctx) -> Result<()> {
-    let path = workspace_root().join("experiments").join("fig2.toml");
-    let exp = Experiment::load(&path)?;
-    let resolved = resolve(&exp, ctx)?;
-    let [r] = resolved.as_slice() else { bail!("{}: fig2 is measured on one dataset", path.display()) };
+    let (path, exp, r) = learn::load_single(ctx, "experiments", "fig2")?;
+    let r = &r;
     let arm = |src: LabelSource| {
         exp.rows.iter().position(|row| row.labels == src).with_context(|| format!("{}: fig2 needs a row with labels {src:?}", path.display()))
     };
@@ -53,10 +51,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         &ctx.out.join("figures/fig2.svg"),
     )?;
     let miou = |k: usize| 100.0 * arms[k].scores.miou;
-    let mean_iou = |k: usize, set: &[String]| {
-        let v: Vec<f64> = set.iter().filter_map(|n| space.class_id(n)).map(|c| 100.0 * arms[k].scores.iou[c as usize]).collect();
-        v.iter().sum::<f64>() / v.len().max(1) as f64
-    };
+    let mean_iou = |k: usize, set: &[String]| learn::mean_iou(arms[k], space, set);
     let claims = vec![
         Claim {
             text: "random points beat random scans at the same 0.1% budget (paper: 48.0 vs 35.6 mIoU)".into(),

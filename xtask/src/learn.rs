@@ -435,6 +435,24 @@ pub fn run_row(
     Ok(RowOutcome { metrics, key: outcome.key, dir: outcome.dir })
 }
 
+/// A training target's experiment file (`FOLDER/TARGET.toml`) and the one dataset it is measured on.
+pub fn load_single(ctx: &Ctx, folder: &str, target: &str) -> Result<(std::path::PathBuf, Experiment, Resolved)> {
+    let path = crate::workspace_root().join(folder).join(format!("{target}.toml"));
+    let exp = Experiment::load(&path)?;
+    let mut resolved = crate::data::resolve(&exp, ctx)?;
+    if resolved.len() != 1 {
+        bail!("{}: {target} is measured on one dataset", path.display());
+    }
+    let r = resolved.pop().expect("one dataset");
+    Ok((path, exp, r))
+}
+
+/// Mean IoU (%) over the named classes of the label space (unknown names skipped).
+pub fn mean_iou(m: &RowMetrics, space: less_core::LabelSpace, names: &[String]) -> f64 {
+    let v: Vec<f64> = names.iter().filter_map(|n| space.class_id(n)).map(|c| 100.0 * m.scores.iou[c as usize]).collect();
+    v.iter().sum::<f64>() / v.len().max(1) as f64
+}
+
 /// Every row of a training experiment, in file order.
 pub fn run_rows(ctx: &Ctx, r: &Resolved, exp: &Experiment, path: &Path) -> Result<Vec<RowMetrics>> {
     if exp.rows.is_empty() {

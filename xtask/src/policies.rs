@@ -9,9 +9,9 @@ use less_core::sim::Profile;
 use less_core::LabelSpace;
 use less_report::{bar_chart, BarChart, Claim, Column, Figure, Report, Table};
 
-use crate::data::{commit, resolve, Resolved};
+use crate::data::{commit, Resolved};
 use crate::learn::{self, RowMetrics};
-use crate::{workspace_root, Ctx};
+use crate::Ctx;
 
 fn quick_note(ctx: &Ctx) -> Vec<String> {
     if ctx.profile == Profile::Quick {
@@ -58,10 +58,8 @@ fn chart(ctx: &Ctx, name: &str, title: &str, exp: &Experiment, rows: &[RowMetric
 }
 
 pub fn table6(ctx: &Ctx) -> Result<()> {
-    let path = workspace_root().join("experiments").join("table6.toml");
-    let exp = Experiment::load(&path)?;
-    let resolved = resolve(&exp, ctx)?;
-    let [r] = resolved.as_slice() else { bail!("{}: table6 is measured on one dataset", path.display()) };
+    let (path, exp, r) = learn::load_single(ctx, "experiments", "table6")?;
+    let r = &r;
     let rows = learn::run_rows(ctx, r, &exp, &path)?;
     let space = LabelSpace::SemanticKitti;
     let moto = space.class_id("motorcycle").expect("a SemanticKITTI class") as usize;
@@ -119,10 +117,8 @@ fn write(ctx: &Ctx, exp: &Experiment, r: &Resolved, rows: &[RowMetrics], table: 
 }
 
 pub fn noise(ctx: &Ctx) -> Result<()> {
-    let path = workspace_root().join("experiments").join("noise.toml");
-    let exp = Experiment::load(&path)?;
-    let resolved = resolve(&exp, ctx)?;
-    let [r] = resolved.as_slice() else { bail!("{}: noise is measured on one dataset", path.display()) };
+    let (path, exp, r) = learn::load_single(ctx, "experiments", "noise")?;
+    let r = &r;
     let rows = learn::run_rows(ctx, r, &exp, &path)?;
     let drops: Vec<f64> = exp.paper_list(&path, "miou_drop")?;
     if rows.len() != drops.len() + 1 {

@@ -4,14 +4,14 @@
 
 use std::collections::BTreeMap;
 
-use anyhow::{bail, Result};
-use less_core::experiment::{Experiment, LabelSource};
+use anyhow::Result;
+use less_core::experiment::LabelSource;
 use less_core::sim::Profile;
 use less_report::{bar_chart, BarChart, Claim, Column, Figure, Report, Table};
 
-use crate::data::{commit, resolve};
+use crate::data::commit;
 use crate::learn;
-use crate::{workspace_root, Ctx};
+use crate::Ctx;
 
 fn mark(on: bool) -> &'static str {
     if on {
@@ -22,10 +22,8 @@ fn mark(on: bool) -> &'static str {
 }
 
 pub fn run(ctx: &Ctx) -> Result<()> {
-    let path = workspace_root().join("ablations").join("table4.toml");
-    let exp = Experiment::load(&path)?;
-    let resolved = resolve(&exp, ctx)?;
-    let [r] = resolved.as_slice() else { bail!("{}: table4 is measured on one dataset", path.display()) };
+    let (path, exp, r) = learn::load_single(ctx, "ablations", "table4")?;
+    let r = &r;
     let all = learn::run_rows(ctx, r, &exp, &path)?;
     // The table's rows: every row but the auxiliary ones (the teacher the distillation row learns from).
     let shown: Vec<usize> = (0..exp.rows.len()).filter(|&k| !exp.rows[k].auxiliary).collect();

@@ -6,20 +6,17 @@
 use std::collections::BTreeMap;
 
 use anyhow::{bail, Result};
-use less_core::experiment::Experiment;
 use less_core::sim::Profile;
 use less_core::LabelSpace;
 use less_report::{bar_chart, BarChart, Claim, Column, Figure, Report, Table};
 
-use crate::data::{commit, resolve};
+use crate::data::commit;
 use crate::learn::{self, RowMetrics};
-use crate::{workspace_root, Ctx};
+use crate::Ctx;
 
 pub fn run(ctx: &Ctx, target: &str) -> Result<()> {
-    let path = workspace_root().join("experiments").join("table7.toml");
-    let exp = Experiment::load(&path)?;
-    let resolved = resolve(&exp, ctx)?;
-    let [r] = resolved.as_slice() else { bail!("{}: table7 is measured on one dataset", path.display()) };
+    let (path, exp, r) = learn::load_single(ctx, "experiments", "table7")?;
+    let r = &r;
     let rows = learn::run_rows(ctx, r, &exp, &path)?;
     if rows.len() != 3 {
         bail!("{}: table7 needs three rows (before, teacher, after), found {}", path.display(), rows.len());
@@ -73,10 +70,7 @@ pub fn run(ctx: &Ctx, target: &str) -> Result<()> {
         &ctx.out.join(format!("figures/{figure}.svg")),
     )?;
     let miou = |k: usize| 100.0 * rows[k].scores.miou;
-    let rare_mean = |k: usize| {
-        let v: Vec<f64> = rare.iter().filter_map(|n| space.class_id(n)).map(|c| 100.0 * rows[k].scores.iou[c as usize]).collect();
-        v.iter().sum::<f64>() / v.len().max(1) as f64
-    };
+    let rare_mean = |k: usize| learn::mean_iou(&rows[k], space, &rare);
     let claims = vec![
         Claim {
             text: "the multi-scan teacher beats the single-scan student (paper: 66.8 vs 64.9)".into(),
