@@ -40,7 +40,8 @@ impl Clicks {
         self.point.is_empty()
     }
 
-    fn sorted(mut pairs: Vec<(u32, u8)>) -> Clicks {
+    /// Clicks from (point, class) pairs, sorted by point, one per point.
+    pub fn sorted(mut pairs: Vec<(u32, u8)>) -> Clicks {
         pairs.sort_unstable();
         pairs.dedup_by_key(|p| p.0);
         Clicks { point: pairs.iter().map(|p| p.0).collect(), class: pairs.iter().map(|p| p.1).collect() }
@@ -224,14 +225,39 @@ pub fn grid_partition(xyz: &[[f32; 3]], cell_m: f32) -> (Vec<u32>, usize) {
     (ids, n)
 }
 
-/// Drop clicks at random until exactly `budget` remain (a coarse partition whose LESS clicks overshoot a
-/// matched budget spends only the budget); stream `key` of `seed`.
-pub fn trim(clicks: Clicks, budget: usize, seed: u64, key: u64) -> Clicks {
+/// Keep the clicks of whole components, taken in a seeded random order, while they fit in `budget`; the
+/// first component that did not fit then gives a random subset of its clicks for what is left, so exactly
+/// `min(budget, clicks)` remain. Dropping single clicks instead would leave components with some of their
+/// classes clicked and others not, whose weak and propagated labels are then wrong for whole classes (a
+/// superpoint of road and car that keeps only its road click propagates road onto the car); here at most
+/// one component per call is clicked partly. Stream `key` of `seed`.
+pub fn trim_components(clicks: Clicks, ids: &[u32], budget: usize, seed: u64, key: u64) -> Clicks {
     if clicks.len() <= budget {
         return clicks;
     }
+    let mut groups: std::collections::BTreeMap<u32, Vec<usize>> = Default::default();
+    for (j, &p) in clicks.point.iter().enumerate() {
+        groups.entry(ids[p as usize]).or_default().push(j);
+    }
+    let mut order: Vec<Vec<usize>> = groups.into_values().collect();
     let mut rng = stream(seed, key);
-    let mut keep = sample(&mut rng, clicks.len(), budget).into_vec();
+    for i in (1..order.len()).rev() {
+        let j = rng.random_range(0..=i);
+        order.swap(i, j);
+    }
+    let mut keep = Vec::with_capacity(budget);
+    let mut partial = None;
+    for g in &order {
+        if g.len() <= budget - keep.len() {
+            keep.extend_from_slice(g);
+        } else if partial.is_none() {
+            partial = Some(g);
+        }
+    }
+    if let Some(g) = partial {
+        let left = budget - keep.len();
+        keep.extend(sample(&mut rng, g.len(), left).into_iter().map(|j| g[j]));
+    }
     keep.sort_unstable();
     Clicks {
         point: keep.iter().map(|&j| clicks.point[j]).collect(),
@@ -241,7 +267,8 @@ pub fn trim(clicks: Clicks, budget: usize, seed: u64, key: u64) -> Clicks {
 
 /// Components from a partition whose granularity is one parameter (the grid cell side, the geometric
 /// partition's regularisation), chosen by bisection so that the LESS rule spends at least `budget` clicks
-/// with the coarsest such partition; the overshoot is trimmed at random, so the clicks equal the budget.
+/// with the coarsest such partition; the overshoot is trimmed by whole components ([`trim_components`]), so
+/// the clicks equal the budget.
 /// `partition(x)` returns (ids, n) and must give more components for smaller x. When even `lo` gives fewer
 /// clicks than the budget, those clicks are returned (the caller reports the shortfall).
 #[allow(clippy::too_many_arguments)]
@@ -276,7 +303,7 @@ pub fn matched_partition_clicks(
             b = mid;
         }
     }
-    (trim(best, budget, seed, 1 << 40), best_x, best_ids, best_n)
+    (trim_components(best, &best_ids, budget, seed, 1 << 40), best_x, best_ids, best_n)
 }
 
 /// Change `share` of the clicks (rounded to the nearest count) to a uniformly drawn other class in
@@ -302,6 +329,35 @@ pub fn flip_noise(clicks: &mut Clicks, share: f64, num_classes: usize, seed: u64
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn trimming_keeps_whole_components_but_one() {
+        // Components 0..6 with 1, 2, 3, 1, 2, 3 clicks (12 in all), point p in component p / 10.
+        let ids: Vec<u32> = (0..60).map(|p| p / 10).collect();
+        let mut pairs = Vec::new();
+        for (c, k) in [1usize, 2, 3, 1, 2, 3].iter().enumerate() {
+            for j in 0..*k {
+                pairs.push(((c * 10 + j) as u32, (j + 1) as u8));
+            }
+        }
+        let clicks = Clicks::sorted(pairs);
+        for budget in 0..=13 {
+            let t = trim_components(clicks.clone(), &ids, budget, 3, 9);
+            assert_eq!(t.len(), budget.min(12), "budget {budget}");
+            let mut per = [0usize; 6];
+            for &p in &t.point {
+                per[ids[p as usize] as usize] += 1;
+            }
+            let full = [1, 2, 3, 1, 2, 3];
+            let partial = (0..6).filter(|&c| per[c] != 0 && per[c] != full[c]).count();
+            assert!(partial <= 1, "budget {budget}: {per:?}");
+            // Kept clicks are clicks of the input (same point, same class).
+            for (&p, &k) in t.point.iter().zip(&t.class) {
+                let j = clicks.point.iter().position(|&q| q == p).unwrap();
+                assert_eq!(clicks.class[j], k);
+            }
+        }
+    }
 
     #[test]
     fn less_clicks_exactly_the_classes_above_the_share() {

@@ -262,6 +262,36 @@ pub fn run_policy<E: From<DatasetError>>(
     Ok(())
 }
 
+/// Run a policy that chooses its clicks itself (active labeling: a trained model picks the points) over
+/// `seq`, `budgets[j]` clicks on sub-sequence `j`: `select(cloud, truth, budget, key)` returns the clicks of
+/// one fused sub-sequence, then label noise is applied as for every policy. No components, so no weak or
+/// propagated labels follow.
+pub fn run_selected<E: From<DatasetError>>(
+    seq: &Sequence,
+    space: LabelSpace,
+    cfg: &CampaignConfig,
+    budgets: &[usize],
+    progress: &indicatif::ProgressBar,
+    mut select: impl FnMut(&FusedCloud, &[u8], usize, u64) -> Result<Clicks, E>,
+    mut f: impl FnMut(Annotated) -> Result<(), E>,
+) -> Result<(), E> {
+    let parts = subsequences(seq.len(), cfg.fused_scans.max(1));
+    if budgets.len() != parts.len() {
+        return Err(DatasetError::mismatch(&seq.dir, format!("{} budgets for {} sub-sequences", budgets.len(), parts.len())).into());
+    }
+    progress.inc_length(parts.len() as u64);
+    for (j, scans) in parts.into_iter().enumerate() {
+        let cloud = fuse_sequence(seq, scans.clone(), space)?;
+        let labels = truth(&cloud, seq)?;
+        let key = subsequence_seed(cfg.seed, &seq.id, j);
+        let mut clicks = select(&cloud, labels, budgets[j], key)?;
+        let flipped = annotate::flip_noise(&mut clicks, cfg.noise, space.num_classes(), key);
+        f(Annotated { sequence: seq.id.clone(), scans, cloud, components: None, clicks, flipped, ground_counts: (0, 0, 0) })?;
+        progress.inc(1);
+    }
+    Ok(())
+}
+
 /// A policy's partition as [`Components`] (no ground cells, no timings).
 fn partition_components(id: Vec<u32>, n: usize) -> Components {
     let mut sizes = vec![0u32; n];

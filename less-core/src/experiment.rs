@@ -105,14 +105,18 @@ pub enum LabelSource {
     UniformGrid,
     /// Geometric superpoints as components, labelled with the LESS rule at LESS's budget.
     Geometric,
+    /// Active labeling (ContrastiveSceneContext): points chosen from contrastively pre-trained features at the
+    /// budget ([`crate::active`]); needs an `active` section in the row's `[learning]`.
+    Active,
 }
 
 impl LabelSource {
-    /// The annotation policy behind the labels (none for dense labels).
+    /// The annotation policy behind the labels: none for dense labels, and none for active labeling, whose
+    /// clicks come from a pre-trained model ([`crate::campaign::run_selected`]).
     pub fn policy(self) -> Option<crate::campaign::Policy> {
         use crate::campaign::Policy;
         match self {
-            LabelSource::Dense => None,
+            LabelSource::Dense | LabelSource::Active => None,
             LabelSource::RandomPoints => Some(Policy::RandomPoints),
             LabelSource::RandomScans => Some(Policy::RandomScans),
             LabelSource::Less => Some(Policy::Less),
@@ -187,7 +191,17 @@ impl Experiment {
         // Every row's resolved learning section, and the rows a distillation row names, are checked now, not
         // when the row comes to run.
         for (k, row) in exp.rows.iter().enumerate() {
-            exp.row_learning(path, row)?;
+            let learning = exp.row_learning(path, row)?;
+            if (row.labels == LabelSource::Active) != learning.active.is_some() {
+                return Err(ExperimentError::Invalid {
+                    path: path.to_path_buf(),
+                    message: if learning.active.is_some() {
+                        format!("row `{}`: an `active` section is only for labels = \"active\"", row.name)
+                    } else {
+                        format!("row `{}`: labels = \"active\" needs an `active` section, e.g. set = {{ active = {{ steps = {{ quick = 5, default = 300, full = 100000 }} }} }}", row.name)
+                    },
+                });
+            }
             if let Some(d) = &row.distill {
                 let invalid = |message: String| ExperimentError::Invalid { path: path.to_path_buf(), message };
                 for (role, name) in [("student", &d.student), ("teacher", &d.teacher)] {
@@ -329,6 +343,25 @@ paper_miou = 61.6
         let swapped = format!("{ROWS}{teacher}{}", distill("teacher", "sparse only"));
         let err = Experiment::parse(p, &swapped).unwrap_err().to_string();
         assert!(err.contains("is a multi-scan row") || err.contains("is not a multi-scan row"), "{err}");
+    }
+
+    #[test]
+    fn an_active_row_needs_its_section_and_only_it_may_have_one() {
+        let p = Path::new("t.toml");
+        let active = "\n[[rows]]\nname = \"active\"\nlabels = \"active\"\nset = { active = { steps = { quick = 1, default = 2, full = 3 }, selection = { iterations = 4 } } }\n";
+        let e = Experiment::parse(p, &format!("{ROWS}{active}")).unwrap();
+        let a = e.row_learning(p, &e.rows[2]).unwrap().active.unwrap();
+        assert_eq!((a.steps.default, a.selection.iterations, a.fine_tune), (2, 4, true));
+        assert_eq!(a.contrastive, crate::active::ContrastiveConfig::default());
+        let bare = "\n[[rows]]\nname = \"active\"\nlabels = \"active\"\n";
+        let err = Experiment::parse(p, &format!("{ROWS}{bare}")).unwrap_err().to_string();
+        assert!(err.contains("row `active`") && err.contains("needs an `active` section"), "{err}");
+        let misplaced = active.replace("labels = \"active\"", "labels = \"less\"");
+        let err = Experiment::parse(p, &format!("{ROWS}{misplaced}")).unwrap_err().to_string();
+        assert!(err.contains("only for labels = \"active\""), "{err}");
+        let typo = active.replace("iterations", "iteratoins");
+        let err = Experiment::parse(p, &format!("{ROWS}{typo}")).unwrap_err().to_string();
+        assert!(err.contains("iteratoins") && err.contains("sample_points"), "{err}");
     }
 
     #[test]

@@ -64,6 +64,50 @@ pub fn derive(cloud: &FusedCloud, components: Option<(&[u32], usize)>, clicks: &
         .collect()
 }
 
+/// How far a scan's training labels agree with its ground truth, over points of a known class (the
+/// diagnostic beside Table 6: a policy's propagated labels are only as good as its components).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct LabelQuality {
+    pub sparse: u64,
+    pub sparse_correct: u64,
+    pub weak: u64,
+    /// Weak labels whose allowed classes include the true one.
+    pub weak_holding_truth: u64,
+    /// Sum of allowed classes over weak labels.
+    pub weak_classes: u64,
+    pub propagated: u64,
+    pub propagated_correct: u64,
+}
+
+impl LabelQuality {
+    /// Count one scan's labels against its ground truth (same order, 0 = unknown, not counted).
+    pub fn add(&mut self, l: &TrainingLabels, truth: &[u8]) {
+        for (i, &t) in truth.iter().enumerate() {
+            if t == 0 {
+                continue;
+            }
+            if l.sparse[i] != 0 {
+                self.sparse += 1;
+                self.sparse_correct += (l.sparse[i] == t) as u64;
+            }
+            if l.weak[i] != 0 {
+                self.weak += 1;
+                self.weak_holding_truth += ((l.weak[i] >> t) & 1) as u64;
+                self.weak_classes += l.weak[i].count_ones() as u64;
+            }
+            if l.propagated[i] != 0 {
+                self.propagated += 1;
+                self.propagated_correct += (l.propagated[i] == t) as u64;
+            }
+        }
+    }
+
+    /// Share of correct labels, `None` when there are none.
+    pub fn share(correct: u64, of: u64) -> Option<f64> {
+        (of > 0).then(|| correct as f64 / of as f64)
+    }
+}
+
 /// Coverage and component statistics of one annotated cloud (Table 5, S2, S3), as counts so that they add up
 /// over sub-sequences and sequences.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -203,6 +247,14 @@ mod tests {
         let mut counts = LabelCounts::new(19);
         counts.add(&truth, Some((&ids, 2)), &clicks);
         assert_eq!((counts.points, counts.sparse, counts.weak, counts.propagated, counts.propagated_correct), (10, 3, 8, 4, 3));
+        // The same numbers from the per-scan training labels, plus the weak labels that hold the truth.
+        let mut q = LabelQuality::default();
+        for s in &l {
+            q.add(s, &truth[c.scan_slice(s.scan - c.scan_ids[0])]);
+        }
+        assert_eq!((q.sparse, q.sparse_correct, q.weak, q.propagated, q.propagated_correct), (3, 3, 8, 4, 3));
+        // Point 3 (truth 3) carries the weak label {1}: 7 of the 8 weak labels hold the truth.
+        assert_eq!((q.weak_holding_truth, q.weak_classes), (7, 12));
         assert_eq!(counts.components_by_classes, [0, 1, 1, 0]);
         assert_eq!(counts.clicked_classes_sum, 3);
         assert_eq!(counts.class_propagated[1], 3);

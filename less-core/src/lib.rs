@@ -1,6 +1,7 @@
 //! less: the LESS pipeline (Liu et al., "LESS: Label-Efficient Semantic Segmentation for LiDAR Point Clouds",
 //! ECCV 2022) as plain-data stages. See ARCHITECTURE.md for the map.
 
+pub mod active;
 pub mod annotate;
 pub mod campaign;
 pub mod classes;

@@ -124,16 +124,26 @@ pub struct Learning {
     /// Train on multi-scan clouds (the teacher of Sec. 3.6) assembled this way instead of single scans.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub teacher: Option<crate::distill::TeacherConfig>,
+    /// Pre-training and selection of the active-labeling policy (rows with labels = "active" only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub active: Option<crate::active::ActiveConfig>,
+}
+
+impl ProfileSteps {
+    /// The steps of a dataset profile.
+    pub fn get(&self, profile: crate::sim::Profile) -> usize {
+        match profile {
+            crate::sim::Profile::Quick => self.quick,
+            crate::sim::Profile::Default => self.default,
+            crate::sim::Profile::Full => self.full,
+        }
+    }
 }
 
 impl Learning {
     /// Training steps for a dataset profile.
     pub fn steps_for(&self, profile: crate::sim::Profile) -> usize {
-        match profile {
-            crate::sim::Profile::Quick => self.steps.quick,
-            crate::sim::Profile::Default => self.steps.default,
-            crate::sim::Profile::Full => self.steps.full,
-        }
+        self.steps.get(profile)
     }
 }
 
@@ -213,10 +223,10 @@ impl Teacher {
 }
 
 #[derive(Serialize, Deserialize)]
-struct CheckpointState {
-    step: usize,
-    prototypes: Vec<f32>,
-    log: Vec<StepLog>,
+pub(crate) struct CheckpointState {
+    pub(crate) step: usize,
+    pub(crate) prototypes: Vec<f32>,
+    pub(crate) log: Vec<StepLog>,
 }
 
 /// The trained model and its training log.
@@ -226,7 +236,7 @@ pub struct Trained {
     pub params: Params,
 }
 
-fn io(path: &Path) -> impl FnOnce(std::io::Error) -> TrainError + '_ {
+pub(crate) fn io(path: &Path) -> impl FnOnce(std::io::Error) -> TrainError + '_ {
     move |source| TrainError::Io { path: path.to_path_buf(), source }
 }
 
@@ -251,6 +261,31 @@ fn counts(scans: &[TrainScan], num_classes: usize, pick: impl Fn(&TrainingLabels
         }
     }
     c
+}
+
+/// One draw of the augmentation: rotation about z, mirror of y, scaling.
+pub(crate) struct Transform {
+    sin: f32,
+    cos: f32,
+    flip: bool,
+    scale: f32,
+}
+
+impl Transform {
+    pub(crate) fn draw(a: &Augment, rng: &mut ChaCha8Rng) -> Transform {
+        let theta: f32 = if a.rotate { rng.random_range(0.0..std::f32::consts::TAU) } else { 0.0 };
+        let flip = a.flip && rng.random_bool(0.5);
+        let scale: f32 = if a.scale[1] > a.scale[0] { rng.random_range(a.scale[0]..a.scale[1]) } else { a.scale[0] };
+        let (sin, cos) = theta.sin_cos();
+        Transform { sin, cos, flip, scale }
+    }
+
+    /// The point moved, with its time channel appended.
+    pub(crate) fn apply(&self, p: [f32; 4], time: f32) -> [f32; 5] {
+        let (s, sn, cs) = (self.scale, self.sin, self.cos);
+        let y = if self.flip { -p[1] } else { p[1] };
+        [s * (cs * p[0] - sn * y), s * (sn * p[0] + cs * y), s * p[2], p[3], time]
+    }
 }
 
 /// Points of one sample after subsampling and augmentation, with their labels.
@@ -284,19 +319,8 @@ fn make_sample(index: usize, scan: &TrainScan, cfg: &TrainConfig, rng: &mut ChaC
     } else {
         (0..n).collect()
     };
-    let a = &cfg.augment;
-    let theta: f32 = if a.rotate { rng.random_range(0.0..std::f32::consts::TAU) } else { 0.0 };
-    let flip = a.flip && rng.random_bool(0.5);
-    let s: f32 = if a.scale[1] > a.scale[0] { rng.random_range(a.scale[0]..a.scale[1]) } else { a.scale[0] };
-    let (sn, cs) = theta.sin_cos();
-    let points = keep
-        .iter()
-        .map(|&i| {
-            let p = scan.points[i];
-            let y = if flip { -p[1] } else { p[1] };
-            [s * (cs * p[0] - sn * y), s * (sn * p[0] + cs * y), s * p[2], p[3], scan.time_of(i)]
-        })
-        .collect();
+    let tf = Transform::draw(&cfg.augment, rng);
+    let points = keep.iter().map(|&i| tf.apply(scan.points[i], scan.time_of(i))).collect();
     Sample {
         scan: index,
         points,
@@ -533,7 +557,7 @@ pub fn train_with(
     Ok(Trained { model: tr.model, log, params: tr.params })
 }
 
-fn save_checkpoint(params: &Params, protos: &Prototypes, step: usize, log: &[StepLog], ckpt: &Path, state: &Path) -> Result<(), TrainError> {
+pub(crate) fn save_checkpoint(params: &Params, protos: &Prototypes, step: usize, log: &[StepLog], ckpt: &Path, state: &Path) -> Result<(), TrainError> {
     // Both files go to temporary names first, the state last: a checkpoint is complete when its state is.
     let tmp = ckpt.with_extension("safetensors.tmp");
     params.varmap.save(&tmp)?;

@@ -6,15 +6,18 @@ use std::collections::HashMap;
 use std::path::Path;
 
 use anyhow::{bail, Context, Result};
-use less_core::campaign::{random_scan_plan, run_less, run_policy, scan_sizes, Budget, CampaignConfig};
+use less_core::active::{ActiveConfig, ContrastiveConfig, PairSource, SelectionConfig};
+use less_core::annotate::Clicks;
+use less_core::campaign::{random_scan_plan, run_less, run_policy, run_selected, scan_sizes, Budget, CampaignConfig};
 use less_core::classes::semantic;
 use less_core::dataset::{Dataset, DatasetError, Sequence};
 use less_core::eval::Scores;
 use less_core::experiment::{Experiment, LabelSource, RowSpec};
-use less_core::labels::{derive, TrainingLabels};
+use less_core::labels::{derive, LabelQuality, TrainingLabels};
 use less_core::runs::RunStore;
 use less_core::distill::{multi_scan, ScanRef, TeacherConfig};
-use less_core::train::{evaluate, load_run, train, train_with, LabelBudget, Learning, Start, Teacher, TrainConfig, TrainScan};
+use less_core::nn::model::{PolarNet, PolarNetConfig, Segmenter};
+use less_core::train::{evaluate, load_run, train_with, LabelBudget, Learning, Start, Teacher, TrainConfig, TrainScan};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -38,6 +41,9 @@ pub struct RowMetrics {
     pub sparse_per_class: Vec<u64>,
     #[serde(default)]
     pub propagated_per_class: Vec<u64>,
+    /// The training labels against the ground truth (single-scan rows; none for multi-scan rows).
+    #[serde(default)]
+    pub quality: Option<less_core::labels::LabelQuality>,
     /// The run folder's name (its key), filled when the run is loaded; for `predict --run`.
     #[serde(skip)]
     pub run: String,
@@ -63,7 +69,45 @@ pub struct RowKey<'a> {
     pub teacher: Option<&'a TeacherConfig>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub distill: Option<DistillKey>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub active: Option<ActiveKey<'a>>,
+    /// How the partition policies trim an overshoot of the budget: by whole components since session 4
+    /// (single clicks before; those runs are not reused).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub partition_trim: Option<&'static str>,
 }
+
+/// An active-labeling row's inputs beyond a plain row: its pre-training run and how it selects.
+#[derive(Serialize)]
+pub struct ActiveKey<'a> {
+    pub pretrain: String,
+    pub selection: &'a SelectionConfig,
+    pub fine_tune: bool,
+}
+
+/// The run-store identity of a contrastive pre-training: the network (from `train`, whose `steps` are the
+/// pre-training's) and the pre-training settings.
+#[derive(Serialize)]
+struct PretrainKey<'a> {
+    dataset: &'a str,
+    identity: &'a str,
+    classes: usize,
+    train: &'a TrainConfig,
+    contrastive: &'a ContrastiveConfig,
+}
+
+/// What a pre-training measured.
+#[derive(Serialize, Deserialize)]
+struct PretrainMetrics {
+    steps: usize,
+    /// Mean InfoNCE of the first and the last 20 steps.
+    first_loss: f64,
+    final_loss: f64,
+    mean_pairs: f64,
+}
+
+/// The run store's target name for contrastive pre-trainings.
+pub const PRETRAIN_TARGET: &str = "pretrain";
 
 /// A distillation row's inputs: the run keys of its student and teacher.
 #[derive(Serialize)]
@@ -162,11 +206,82 @@ impl LabelCache {
         Ok(rc)
     }
 
+    /// The clicks a budgeted policy may spend per training sequence and sub-sequence.
+    fn budgets(&mut self, sp: &Splits, budget: LabelBudget, cfg: &CampaignConfig) -> Result<Vec<Vec<usize>>> {
+        Ok(match budget {
+            LabelBudget::Share(share) => sp
+                .train
+                .iter()
+                .map(|seq| {
+                    let sizes = scan_sizes(seq)?;
+                    Ok(less_core::fuse::subsequences(seq.len(), cfg.fused_scans)
+                        .into_iter()
+                        .map(|r| (share * sizes[r].iter().sum::<usize>() as f64).round() as usize)
+                        .collect())
+                })
+                .collect::<Result<_>>()?,
+            LabelBudget::LessClicks => {
+                let key = serde_json::to_string(cfg)?;
+                if !self.less_clicks.contains_key(&key) {
+                    self.less(sp, cfg)?;
+                }
+                self.less_clicks[&key].clone()
+            }
+        })
+    }
+
+    /// The training scans labelled by active selection: on every sub-sequence, the points that
+    /// [`less_core::active::select`] picks from the features of the pre-trained `model`, at `budget`.
+    pub fn active(
+        &mut self,
+        sp: &Splits,
+        budget: LabelBudget,
+        cfg: &CampaignConfig,
+        (pretrain, model, net): (&str, &Segmenter<PolarNet>, &PolarNetConfig),
+        selection: &SelectionConfig,
+    ) -> Result<std::rc::Rc<Vec<TrainScan>>> {
+        let key = (LabelSource::Active, format!("{budget:?} {pretrain} {}", serde_json::to_string(selection)?), serde_json::to_string(cfg)?);
+        if let Some(s) = self.scans.get(&key) {
+            return Ok(s.clone());
+        }
+        let budgets = self.budgets(sp, budget, cfg)?;
+        let space = sp.ds.info.label_space;
+        let pb = progress(0, "active selection (features, k-means)");
+        let d = net.projection;
+        let mut out = Vec::new();
+        for (seq, budgets) in sp.train.iter().zip(&budgets) {
+            let select = |cloud: &less_core::fuse::FusedCloud, truth: &[u8], budget: usize, key: u64| -> Result<Clicks> {
+                let mut x = vec![0f32; cloud.len() * d];
+                for k in 0..cloud.n_scans() {
+                    let f = less_core::active::features(model, net, &seq.read_scan(cloud.scan_ids[k])?.points)?;
+                    for i in cloud.scan_slice(k) {
+                        let j = cloud.index[i] as usize;
+                        x[i * d..(i + 1) * d].copy_from_slice(&f[j * d..(j + 1) * d]);
+                    }
+                }
+                let eligible: Vec<u32> = (0..cloud.len() as u32).filter(|&i| truth[i as usize] != 0).collect();
+                let picked = less_core::active::select(&x, d, &eligible, budget, selection, key)?;
+                Ok(Clicks::sorted(picked.iter().map(|&i| (i, truth[i as usize])).collect()))
+            };
+            run_selected::<anyhow::Error>(seq, space, cfg, budgets, &pb, select, |a| {
+                push_labelled(&mut out, seq, &a)?;
+                Ok(())
+            })?;
+        }
+        pb.finish_and_clear();
+        let rc = std::rc::Rc::new(out);
+        self.scans.insert(key, rc.clone());
+        Ok(rc)
+    }
+
     /// The training scans with the labels of `source` under `budget`.
     pub fn get(&mut self, sp: &Splits, source: LabelSource, budget: LabelBudget, cfg: &CampaignConfig) -> Result<std::rc::Rc<Vec<TrainScan>>> {
         let key = (source, format!("{budget:?}"), serde_json::to_string(cfg)?);
         if source == LabelSource::Less {
             return self.less(sp, cfg);
+        }
+        if source == LabelSource::Active {
+            bail!("active labels need a pre-trained model: LabelCache::active");
         }
         if let Some(s) = self.scans.get(&key) {
             return Ok(s.clone());
@@ -188,29 +303,10 @@ impl LabelCache {
                 }
             }
             Some(policy) => {
-                let sizes: Vec<Vec<usize>> = sp.train.iter().map(scan_sizes).collect::<Result<_, _>>()?;
-                let budgets: Vec<Vec<usize>> = match budget {
-                    LabelBudget::Share(share) => sp
-                        .train
-                        .iter()
-                        .zip(&sizes)
-                        .map(|(seq, sizes)| {
-                            less_core::fuse::subsequences(seq.len(), cfg.fused_scans)
-                                .into_iter()
-                                .map(|r| (share * sizes[r].iter().sum::<usize>() as f64).round() as usize)
-                                .collect()
-                        })
-                        .collect(),
-                    LabelBudget::LessClicks => {
-                        if !self.less_clicks.contains_key(&key.2) {
-                            self.less(sp, cfg)?;
-                        }
-                        self.less_clicks[&key.2].clone()
-                    }
-                };
+                let budgets = self.budgets(sp, budget, cfg)?;
                 let total: usize = budgets.iter().flatten().sum();
                 let plan = random_scan_plan(&sp.train, total, cfg.seed)?;
-                for ((seq, _), budgets) in sp.train.iter().zip(&sizes).zip(&budgets) {
+                for (seq, budgets) in sp.train.iter().zip(&budgets) {
                     let budget = Budget { per_subsequence: budgets, scan_plan: &plan };
                     run_policy::<anyhow::Error>(seq, space, cfg, &policy, budget, &indicatif::ProgressBar::hidden(), |a| {
                         let n = push_labelled(&mut out, seq, &a)?;
@@ -320,6 +416,27 @@ fn per_class_counts(scans: &[TrainScan], classes: usize) -> (Vec<u64>, Vec<u64>)
     (sparse, prop)
 }
 
+/// The training scans' labels against their ground truth. Single-scan label sets hold every scan of every
+/// training sequence, sequence by sequence in scan order, so the scan numbers restart where a sequence does.
+fn label_quality(sp: &Splits, scans: &[TrainScan]) -> Result<LabelQuality> {
+    let lut = sp.ds.info.label_space.lut();
+    let mut q = LabelQuality::default();
+    let (mut s, mut prev): (usize, Option<usize>) = (0, None);
+    for t in scans {
+        if prev.is_some_and(|p| t.labels.scan <= p) {
+            s += 1;
+        }
+        prev = Some(t.labels.scan);
+        let seq = sp.train.get(s).with_context(|| "label quality: more label sequences than training sequences")?;
+        let (_, truth) = truth_of(seq, t.labels.scan, &lut)?;
+        if truth.len() != t.labels.sparse.len() {
+            bail!("sequence {} scan {}: {} labels for {} ground-truth points", seq.id, t.labels.scan, t.labels.sparse.len(), truth.len());
+        }
+        q.add(&t.labels, &truth);
+    }
+    Ok(q)
+}
+
 /// Train and score one row (reusing its finished run when there is one); `done` holds the rows above it.
 pub fn run_row(
     ctx: &Ctx,
@@ -343,7 +460,19 @@ pub fn run_row(
         Some(d) => Some((d, above(&d.student)?, above(&d.teacher)?)),
         None => None,
     };
+    let space = sp.ds.info.label_space;
+    let classes = space.num_classes();
+    let pretrained = match &learning.active {
+        Some(a) => Some(pretrain_run(ctx, r, sp, a, &tcfg, classes)?),
+        None => None,
+    };
     let key = RowKey {
+        partition_trim: matches!(row.labels, LabelSource::UniformGrid | LabelSource::Geometric).then_some("whole-components"),
+        active: learning.active.as_ref().zip(pretrained.as_ref()).map(|(a, (k, _))| ActiveKey {
+            pretrain: k.clone(),
+            selection: &a.selection,
+            fine_tune: a.fine_tune,
+        }),
         dataset: &r.name,
         identity: &r.identity,
         labels: row.labels,
@@ -354,13 +483,17 @@ pub fn run_row(
         distill: distill.map(|(d, s, t)| DistillKey { student: s.key.clone(), teacher: t.key.clone(), temperature: d.temperature }),
     };
     let store = RunStore::new(ctx.out.join("runs"));
-    let space = sp.ds.info.label_space;
-    let classes = space.num_classes();
     let outcome = store.get_or_run(RUN_TARGET, &key, tcfg.seed, |dir| -> Result<RowMetrics> {
         let scans = match &learning.teacher {
             Some(t) if row.labels == LabelSource::Less => cache.multi_scan(sp, t, &campaign)?,
             Some(_) => bail!("row `{}`: multi-scan (teacher) rows need labels = \"less\"", row.name),
-            None => cache.get(sp, row.labels, learning.budget, &campaign)?,
+            None => match (&learning.active, &pretrained) {
+                (Some(a), Some((pkey, pdir))) => {
+                    let (pcfg, model) = load_run(pdir, classes)?;
+                    cache.active(sp, learning.budget, &campaign, (pkey, &model, &pcfg.net), &a.selection)?
+                }
+                _ => cache.get(sp, row.labels, learning.budget, &campaign)?,
+            },
         };
         let count = |f: &dyn Fn(&TrainingLabels, usize) -> bool| -> u64 {
             scans.iter().map(|s| (0..s.points.len()).filter(|&i| f(&s.labels, i)).count() as u64).sum()
@@ -370,9 +503,20 @@ pub fn run_row(
         let weak_points = count(&|l, i| l.weak[i] != 0);
         let training_points: u64 = scans.iter().map(|s| s.points.len() as u64).sum();
         let (sparse_per_class, propagated_per_class) = per_class_counts(&scans, classes);
+        let quality = match learning.teacher {
+            None => Some(label_quality(sp, &scans)?),
+            Some(_) => None,
+        };
         let pb = progress(0, &format!("training `{}`", row.name));
         let trained = match distill {
-            None => train(&scans, classes, &tcfg, dir, &pb)?,
+            None => {
+                // Active labeling fine-tunes the pre-trained network (CSC's protocol), unless told otherwise.
+                let init = match (&learning.active, &pretrained) {
+                    (Some(a), Some((_, pdir))) if a.fine_tune => Some(pdir.as_path()),
+                    _ => None,
+                };
+                train_with(&scans, classes, &tcfg, dir, tcfg.steps, &Start { init, teacher: None }, &pb)?
+            }
             Some((d, student, teacher)) => {
                 let tl = exp.row_learning(path, exp.rows.iter().find(|r| r.name == d.teacher).expect("checked at parse"))?;
                 let tc = tl.teacher.as_ref().expect("checked at parse");
@@ -414,6 +558,7 @@ pub fn run_row(
             steps: tcfg.steps,
             sparse_per_class,
             propagated_per_class,
+            quality,
             run: String::new(),
         })
     })?;
@@ -422,17 +567,52 @@ pub fn run_row(
     }
     let mut metrics = outcome.metrics;
     metrics.run = outcome.key.clone();
-    if metrics.sparse_per_class.is_empty() {
-        // Runs finished before the per-class counts were recorded: count them once from the same
-        // (deterministic) labels and add them to the run's metrics.
+    let needs_counts = metrics.sparse_per_class.is_empty();
+    let needs_quality = metrics.quality.is_none() && learning.teacher.is_none();
+    if needs_counts || needs_quality {
+        // Runs finished before these were recorded: count them once from the same (deterministic) labels
+        // and add them to the run's metrics.
         let scans = match &learning.teacher {
             Some(t) => cache.multi_scan(sp, t, &campaign)?,
             None => cache.get(sp, row.labels, learning.budget, &campaign)?,
         };
-        (metrics.sparse_per_class, metrics.propagated_per_class) = per_class_counts(&scans, classes);
+        if needs_counts {
+            (metrics.sparse_per_class, metrics.propagated_per_class) = per_class_counts(&scans, classes);
+        }
+        if needs_quality {
+            metrics.quality = Some(label_quality(sp, &scans)?);
+        }
         less_core::runs::upgrade_metrics(&outcome.dir, &metrics)?;
     }
     Ok(RowOutcome { metrics, key: outcome.key, dir: outcome.dir })
+}
+
+/// The contrastive pre-training of an active-labeling row (run once per network, dataset and settings; the
+/// supervised run starts from its weights): its run key and folder.
+fn pretrain_run(ctx: &Ctx, r: &Resolved, sp: &Splits, a: &ActiveConfig, tcfg: &TrainConfig, classes: usize) -> Result<(String, std::path::PathBuf)> {
+    let steps = a.steps.get(ctx.profile);
+    let ptrain = TrainConfig { steps, ..tcfg.clone() };
+    let key = PretrainKey { dataset: &r.name, identity: &r.identity, classes, train: &ptrain, contrastive: &a.contrastive };
+    let store = RunStore::new(ctx.out.join("runs"));
+    let o = store.get_or_run(PRETRAIN_TARGET, &key, ptrain.seed, |dir| -> Result<PretrainMetrics> {
+        let read = |s: usize, i: usize| -> Result<Vec<[f32; 4]>, less_core::train::TrainError> { Ok(sp.train[s].read_scan(i)?.points) };
+        let src = PairSource { poses: sp.train.iter().map(|s| s.poses.as_slice()).collect(), read: &read };
+        let pb = progress(0, "contrastive pre-training");
+        let p = less_core::active::pretrain(&src, classes, &ptrain, &a.contrastive, steps, dir, &pb)?;
+        pb.finish_and_clear();
+        let mean = |l: &[less_core::train::StepLog], f: fn(&less_core::train::StepLog) -> f64| l.iter().map(f).sum::<f64>() / l.len().max(1) as f64;
+        let n = p.log.len();
+        Ok(PretrainMetrics {
+            steps,
+            first_loss: mean(&p.log[..n.min(20)], |e| e.loss),
+            final_loss: mean(&p.log[n.saturating_sub(20)..], |e| e.loss),
+            mean_pairs: mean(&p.log, |e| e.points as f64),
+        })
+    })?;
+    if o.reused {
+        eprintln!("pre-training: reusing run {}", o.key);
+    }
+    Ok((o.key, o.dir))
 }
 
 /// A training target's experiment file (`FOLDER/TARGET.toml`) and the one dataset it is measured on.

@@ -5,6 +5,7 @@ use std::collections::BTreeMap;
 
 use anyhow::{bail, Result};
 use less_core::experiment::Experiment;
+use less_core::labels::LabelQuality;
 use less_core::sim::Profile;
 use less_core::LabelSpace;
 use less_report::{bar_chart, BarChart, Claim, Column, Figure, Report, Table};
@@ -57,6 +58,11 @@ fn chart(ctx: &Ctx, name: &str, title: &str, exp: &Experiment, rows: &[RowMetric
     Ok(Figure { caption: "mIoU per row, ours beside the paper's.".into(), png: format!("figures/{name}.png"), svg: Some(format!("figures/{name}.svg")) })
 }
 
+/// A label-quality share of a row in percent.
+fn quality(m: &RowMetrics, f: impl Fn(&LabelQuality) -> Option<f64>) -> Option<f64> {
+    m.quality.as_ref().and_then(f).map(|v| 100.0 * v)
+}
+
 pub fn table6(ctx: &Ctx) -> Result<()> {
     let (path, exp, r) = learn::load_single(ctx, "experiments", "table6")?;
     let r = &r;
@@ -70,8 +76,9 @@ pub fn table6(ctx: &Ctx) -> Result<()> {
     let table = Table::new(
         "table6",
         "Policies at LESS's click budget on the validation sequence; label counts are over our training sequences \
-         (the paper's over SemanticKITTI's, about 20 times more scans). The active-labeling row (ContrastiveSceneContext) \
-         is not run here yet: paper 54.2 mIoU, 456 motorcycle labels, 36.7 motorcycle IoU.",
+         (the paper's over SemanticKITTI's, about 20 times more scans). The last three columns are our diagnostic, \
+         not the paper's: the share of the training labels that agree with the ground truth (a weak label agrees \
+         when its allowed classes hold the true one) and the mean number of classes a weak label allows.",
         vec![
             Column::str("policy", exp.rows.iter().map(|r| r.name.clone())),
             Column::f64("mIoU % (ours)", rows.iter().map(|m| Some(100.0 * m.scores.miou)), 1),
@@ -82,6 +89,9 @@ pub fn table6(ctx: &Ctx) -> Result<()> {
             Column::f64("motorcycle propagated (paper)", p_prop.iter().map(|&v| Some(v)), 0),
             Column::f64("motorcycle IoU % (ours)", rows.iter().map(|m| Some(100.0 * m.scores.iou[moto])), 1),
             Column::f64("motorcycle IoU % (paper)", p_iou.iter().map(|&v| Some(v)), 1),
+            Column::f64("propagated correct % (ours)", rows.iter().map(|m| quality(m, |q| LabelQuality::share(q.propagated_correct, q.propagated))), 1),
+            Column::f64("weak holding the truth % (ours)", rows.iter().map(|m| quality(m, |q| LabelQuality::share(q.weak_holding_truth, q.weak))), 1),
+            Column::f64("classes per weak label (ours)", rows.iter().map(|m| m.quality.as_ref().and_then(|q| (q.weak > 0).then(|| q.weak_classes as f64 / q.weak as f64))), 2),
         ],
     )?;
     let miou: Vec<f64> = rows.iter().map(|m| 100.0 * m.scores.miou).collect();
@@ -90,10 +100,17 @@ pub fn table6(ctx: &Ctx) -> Result<()> {
     let (Some(less), Some(scans)) = (at("LESS"), at("random scans")) else { bail!("{}: table6 needs rows `LESS` and `random scans`", path.display()) };
     let best_other = names.iter().zip(&miou).filter(|(n, _)| **n != "LESS").map(|(_, v)| *v).fold(f64::NEG_INFINITY, f64::max);
     let worst_other = names.iter().zip(&miou).filter(|(n, _)| **n != "random scans").map(|(_, v)| *v).fold(f64::INFINITY, f64::min);
-    let claims = vec![
+    let mut claims = vec![
         Claim { text: "LESS is first among the policies (paper: 64.9)".into(), held: Some(less > best_other), evidence: format!("LESS {less:.1}, best other {best_other:.1}") },
         Claim { text: "random scans are last (paper: 35.6)".into(), held: Some(scans < worst_other), evidence: format!("random scans {scans:.1}, worst other {worst_other:.1}") },
     ];
+    if let (Some(active), Some(points)) = (at("active labeling"), at("random points")) {
+        claims.push(Claim {
+            text: "active labeling beats random points at the same budget (paper: 54.2 vs 48.1)".into(),
+            held: Some(active > points),
+            evidence: format!("active labeling {active:.1}, random points {points:.1}"),
+        });
+    }
     let summary = "The same backbone, steps and seed for every policy; only the labels differ.";
     write(ctx, &exp, r, &rows, table, claims, summary, "Table 6: mIoU per annotation policy (%)")
 }

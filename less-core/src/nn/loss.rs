@@ -79,7 +79,7 @@ pub struct Prototypes {
     pub temperature: f64,
 }
 
-fn l2_normalize(x: &Tensor) -> Result<Tensor> {
+pub(crate) fn l2_normalize(x: &Tensor) -> Result<Tensor> {
     let n = x.sqr()?.sum_keepdim(D::Minus1)?.sqrt()?.clamp(1e-12, f64::INFINITY)?;
     x.broadcast_div(&n)
 }
