@@ -188,8 +188,27 @@ impl Experiment {
     pub fn parse(path: &Path, text: &str) -> Result<Experiment, ExperimentError> {
         let exp: Experiment =
             toml::from_str(text).map_err(|e| ExperimentError::Parse { path: path.to_path_buf(), message: e.to_string() })?;
-        // Every row's resolved learning section, and the rows a distillation row names, are checked now, not
-        // when the row comes to run.
+        exp.check(path)?;
+        Ok(exp)
+    }
+
+    /// This experiment with `overrides` (dotted keys of `[learning]`, as in a row's `set`) applied to every
+    /// row on top of the row's own overrides (a sweep point: the point wins), checked like a parsed file.
+    pub fn with_overrides(&self, path: &Path, overrides: &[(String, toml::Value)]) -> Result<Experiment, ExperimentError> {
+        let mut exp = self.clone();
+        for row in &mut exp.rows {
+            for (k, v) in overrides {
+                row.set.insert(k.clone(), v.clone());
+            }
+        }
+        exp.check(path)?;
+        Ok(exp)
+    }
+
+    /// Every row's resolved learning section, and the rows a distillation row names, are checked when the
+    /// file is read, not when the row comes to run.
+    fn check(&self, path: &Path) -> Result<(), ExperimentError> {
+        let exp = self;
         for (k, row) in exp.rows.iter().enumerate() {
             let learning = exp.row_learning(path, row)?;
             if (row.labels == LabelSource::Active) != learning.active.is_some() {
@@ -219,7 +238,7 @@ impl Experiment {
                 }
             }
         }
-        Ok(exp)
+        Ok(())
     }
 
     /// The base `[learning]` with a row's overrides applied.

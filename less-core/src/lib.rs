@@ -18,6 +18,7 @@ pub mod runs;
 pub mod scan;
 pub mod sim;
 pub mod stats;
+pub mod sweep;
 pub mod train;
 
 pub use classes::LabelSpace;

@@ -3,6 +3,7 @@
 //! Plain data in, files out: nothing here knows about point clouds or models, so every other crate
 //! can hand over numbers without pulling in its own formatting code.
 
+pub mod aggregate;
 mod chart;
 mod error;
 mod font;

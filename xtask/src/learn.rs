@@ -619,12 +619,17 @@ fn pretrain_run(ctx: &Ctx, r: &Resolved, sp: &Splits, a: &ActiveConfig, tcfg: &T
 pub fn load_single(ctx: &Ctx, folder: &str, target: &str) -> Result<(std::path::PathBuf, Experiment, Resolved)> {
     let path = crate::workspace_root().join(folder).join(format!("{target}.toml"));
     let exp = Experiment::load(&path)?;
-    let mut resolved = crate::data::resolve(&exp, ctx)?;
-    if resolved.len() != 1 {
-        bail!("{}: {target} is measured on one dataset", path.display());
-    }
-    let r = resolved.pop().expect("one dataset");
+    let r = load_single_resolved(ctx, &exp, &path)?;
     Ok((path, exp, r))
+}
+
+/// The one dataset a training experiment is measured on.
+pub fn load_single_resolved(ctx: &Ctx, exp: &Experiment, path: &Path) -> Result<Resolved> {
+    let mut resolved = crate::data::resolve(exp, ctx)?;
+    if resolved.len() != 1 {
+        bail!("{}: {} is measured on one dataset", path.display(), exp.target);
+    }
+    Ok(resolved.pop().expect("one dataset"))
 }
 
 /// Mean IoU (%) over the named classes of the label space (unknown names skipped).

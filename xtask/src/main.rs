@@ -8,6 +8,7 @@ mod fig2;
 mod learn;
 mod policies;
 mod preseg;
+mod sweep;
 mod table1;
 mod table4;
 mod table7;
@@ -43,6 +44,11 @@ impl From<ProfileArg> for Profile {
             ProfileArg::Full => Profile::Full,
         }
     }
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+enum EmitArg {
+    Slurm,
 }
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -95,6 +101,46 @@ enum Cmd {
         #[arg(long)]
         nuscenes_root: Option<PathBuf>,
         /// Where generated datasets are cached (default: .cache/datasets in the workspace).
+        #[arg(long)]
+        cache: Option<PathBuf>,
+    },
+    /// Train every row of a training experiment file over a grid of `[learning]` overrides and seeds, in
+    /// shards, parallel jobs or a Slurm job array; finished runs are reused, interrupted ones resume, and
+    /// OUT/sweep.{md,csv,parquet} merge every finished task (mean, sd, 95% interval over seeds).
+    Sweep {
+        /// An experiment file with [[rows]] (e.g. ablations/table4.toml).
+        file: PathBuf,
+        /// One grid axis: a dotted key of [learning] and comma-separated TOML values, e.g.
+        /// `--set train.lr=1e-3,1e-4`; repeat for more axes (their cartesian product).
+        #[arg(long = "set")]
+        set: Vec<String>,
+        /// Seeds per point (offsets 0..N added to every row's training seed).
+        #[arg(long, default_value_t = 1)]
+        seeds: u64,
+        /// Run only shard i of N (1-based), e.g. `--shard 2/8`.
+        #[arg(long)]
+        shard: Option<String>,
+        /// Parallel jobs on this machine (child processes sharing the cores).
+        #[arg(long, default_value_t = 1)]
+        jobs: usize,
+        /// Instead of running, write a job script: `slurm` writes OUT/sweep.slurm.sh (a job array of shards).
+        #[arg(long, value_enum)]
+        emit: Option<EmitArg>,
+        /// Slurm array size (default: one array task per sweep task).
+        #[arg(long)]
+        array: Option<usize>,
+        /// Only merge the tasks finished so far into the sweep report.
+        #[arg(long)]
+        aggregate: bool,
+        #[arg(long, value_enum, default_value = "default")]
+        profile: ProfileArg,
+        /// The sweep folder (default: reports/sweeps/<file stem>).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        #[arg(long)]
+        kitti_root: Option<PathBuf>,
+        #[arg(long)]
+        nuscenes_root: Option<PathBuf>,
         #[arg(long)]
         cache: Option<PathBuf>,
     },
@@ -292,6 +338,32 @@ fn main() -> Result<()> {
     keep_freed_memory();
     let cli = Cli::parse();
     match cli.cmd {
+        Cmd::Sweep { file, set, seeds, shard, jobs, emit, array, aggregate, profile, out, kitti_root, nuscenes_root, cache } => {
+            let stem = file.file_stem().and_then(|s| s.to_str()).unwrap_or("sweep").to_string();
+            let out = out.unwrap_or_else(|| PathBuf::from("reports").join("sweeps").join(stem));
+            // The words that repeat this sweep elsewhere (Slurm tasks, parallel jobs): everything but the
+            // shard and job split.
+            let mut command: Vec<String> = vec!["cargo".into(), "xtask".into(), "sweep".into(), file.display().to_string()];
+            for s in &set {
+                command.extend(["--set".to_string(), s.clone()]);
+            }
+            command.extend(["--seeds".into(), seeds.to_string(), "--profile".into(), format!("{profile:?}").to_lowercase(), "--out".into(), out.display().to_string()]);
+            for (flag, v) in [("--kitti-root", &kitti_root), ("--nuscenes-root", &nuscenes_root), ("--cache", &cache)] {
+                if let Some(v) = v {
+                    command.extend([flag.to_string(), v.display().to_string()]);
+                }
+            }
+            let shard = match shard {
+                Some(s) => less_core::sweep::Shard::parse(&s).map_err(anyhow::Error::msg)?,
+                None => less_core::sweep::Shard::ALL,
+            };
+            if jobs == 0 {
+                bail!("--jobs needs at least 1");
+            }
+            let ctx = Ctx { profile: profile.into(), seeds: 1, out, cache: cache.unwrap_or_else(default_cache), kitti_root, nuscenes_root };
+            let args = sweep::Args { file, set, seeds, shard, jobs, slurm: emit.is_some(), array, aggregate_only: aggregate, command };
+            sweep::run(&ctx, &args)?;
+        }
         Cmd::Reproduce { targets, profile, seeds, out, kitti_root, nuscenes_root, cache } => {
             let cache = cache.unwrap_or_else(default_cache);
             let mut list = Vec::new();

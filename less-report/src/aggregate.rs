@@ -1,0 +1,132 @@
+//! Aggregation over seeds with polars: for every group (a sweep point and a table row), the mean, the sample
+//! standard deviation, the count and the half-width of the two-sided 95% Student-t interval of the mean,
+//! t(0.975, n - 1) * sd / sqrt(n) (undefined, left null, for a single seed).
+
+use std::path::Path;
+
+use polars::prelude::*;
+use statrs::distribution::{ContinuousCDF, StudentsT};
+
+use crate::{Column, ReportError, Table};
+
+fn pe(path: &Path) -> impl FnOnce(PolarsError) -> ReportError + '_ {
+    move |source| ReportError::Polars { path: path.to_path_buf(), source }
+}
+
+/// The 0.975 quantile of Student's t with `df` degrees of freedom.
+pub fn t975(df: f64) -> Option<f64> {
+    StudentsT::new(0.0, 1.0, df).ok().map(|t| t.inverse_cdf(0.975))
+}
+
+/// Per group of the columns `by`, the columns `n`, `<value> mean`, `<value> sd` and `<value> ci95` over the
+/// rows of `df`, for every column in `values`; groups in order of first appearance. `path` names the file
+/// the result is for, in errors.
+pub fn summarize(df: &DataFrame, by: &[&str], values: &[&str], path: &Path) -> Result<DataFrame, ReportError> {
+    let mut aggs: Vec<Expr> = vec![len().alias("n")];
+    for v in values {
+        aggs.push(col(*v).mean().alias(format!("{v} mean")));
+        aggs.push(col(*v).std(1).alias(format!("{v} sd")));
+    }
+    let keys: Vec<Expr> = by.iter().map(|k| col(*k)).collect();
+    let mut out = df.clone().lazy().group_by_stable(keys).agg(aggs).collect().map_err(pe(path))?;
+    let n: Vec<Option<u32>> = out.column("n").map_err(pe(path))?.u32().map_err(pe(path))?.iter().collect();
+    for v in values {
+        let sd: Vec<Option<f64>> = out.column(&format!("{v} sd")).map_err(pe(path))?.f64().map_err(pe(path))?.iter().collect();
+        let ci: Vec<Option<f64>> = sd
+            .iter()
+            .zip(&n)
+            .map(|(s, n)| match (s, n) {
+                (Some(s), Some(n)) if *n >= 2 => t975(*n as f64 - 1.0).map(|t| t * s / (*n as f64).sqrt()),
+                _ => None,
+            })
+            .collect();
+        out.with_column(polars::prelude::Column::new(format!("{v} ci95").into(), ci)).map_err(pe(path))?;
+    }
+    // Keys, n, then mean, sd and interval of each value together.
+    let mut order: Vec<String> = by.iter().map(|s| s.to_string()).collect();
+    order.push("n".into());
+    for v in values {
+        order.extend([format!("{v} mean"), format!("{v} sd"), format!("{v} ci95")]);
+    }
+    out.select(order).map_err(pe(path))
+}
+
+/// A polars frame as a report [`Table`]: text columns as text, every other column cast to Float64 and shown
+/// with `decimals` digits (`n`, counts, with none).
+pub fn to_table(df: &DataFrame, name: &str, caption: &str, decimals: usize, path: &Path) -> Result<Table, ReportError> {
+    let mut cols = Vec::new();
+    for c in df.columns() {
+        let cname = c.name().to_string();
+        if c.dtype() == &DataType::String {
+            let v: Vec<String> = c.str().map_err(pe(path))?.iter().map(|s| s.unwrap_or("").to_string()).collect();
+            cols.push(Column::str(cname, v));
+        } else {
+            let f = c.cast(&DataType::Float64).map_err(pe(path))?;
+            let v: Vec<Option<f64>> = f.f64().map_err(pe(path))?.iter().collect();
+            let d = if c.dtype().is_integer() { 0 } else { decimals };
+            cols.push(Column::f64(cname, v, d));
+        }
+    }
+    Table::new(name, caption, cols)
+}
+
+/// Write `df` as CSV and Parquet (`stem.csv`, `stem.parquet`).
+pub fn write_csv_parquet(df: &mut DataFrame, stem: &Path) -> Result<(), ReportError> {
+    for (ext, parquet) in [("csv", false), ("parquet", true)] {
+        let path = stem.with_extension(ext);
+        let tmp = stem.with_extension(format!("{ext}.tmp"));
+        let mut f = std::fs::File::create(&tmp).map_err(|e| ReportError::io(&tmp, e))?;
+        if parquet {
+            ParquetWriter::new(&mut f).finish(df).map_err(pe(&path))?;
+        } else {
+            CsvWriter::new(&mut f).finish(df).map_err(pe(&path))?;
+        }
+        std::fs::rename(&tmp, &path).map_err(|e| ReportError::io(&path, e))?;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn t_quantiles_match_the_tables() {
+        // Standard t tables: 12.706 (1 df), 2.776 (4 df), 2.262 (9 df), 1.960 in the limit.
+        assert!((t975(1.0).unwrap() - 12.7062).abs() < 1e-3);
+        assert!((t975(4.0).unwrap() - 2.7764).abs() < 1e-3);
+        assert!((t975(9.0).unwrap() - 2.2622).abs() < 1e-3);
+        assert!((t975(1e6).unwrap() - 1.95996).abs() < 1e-3);
+    }
+
+    #[test]
+    fn summary_against_hand_numbers() {
+        // Point A: 20, 22, 24 (mean 22, sd 2, ci 4.303 * 2 / sqrt 3 = 4.9683); point B: one seed, 30.
+        let df = df!(
+            "point" => ["A", "A", "B", "A"],
+            "row" => ["LESS", "LESS", "LESS", "LESS"],
+            "miou" => [20.0, 22.0, 30.0, 24.0],
+        )
+        .unwrap();
+        let s = summarize(&df, &["point", "row"], &["miou"], Path::new("x.csv")).unwrap();
+        assert_eq!(s.height(), 2);
+        let point: Vec<&str> = s.column("point").unwrap().str().unwrap().no_null_iter().collect();
+        assert_eq!(point, vec!["A", "B"], "groups in order of first appearance");
+        let get = |c: &str| -> Vec<Option<f64>> { s.column(c).unwrap().f64().unwrap().iter().collect() };
+        assert_eq!(get("miou mean"), vec![Some(22.0), Some(30.0)]);
+        assert!((get("miou sd")[0].unwrap() - 2.0).abs() < 1e-12);
+        assert!((get("miou ci95")[0].unwrap() - 4.302_652_7 * 2.0 / 3f64.sqrt()).abs() < 1e-4);
+        assert_eq!(get("miou ci95")[1], None, "one seed has no interval");
+        let n: Vec<Option<u32>> = s.column("n").unwrap().u32().unwrap().iter().collect();
+        assert_eq!(n, vec![Some(3), Some(1)]);
+        let dir = tempfile::tempdir().unwrap();
+        let t = to_table(&s, "summary", "c", 2, Path::new("x")).unwrap();
+        assert_eq!(t.n_rows(), 2);
+        assert!(t.to_markdown().contains("| A | LESS | 3 | 22.00 | 2.00 | 4.97 |"), "{}", t.to_markdown());
+        let mut s = s;
+        write_csv_parquet(&mut s, &dir.path().join("summary")).unwrap();
+        let csv = std::fs::read_to_string(dir.path().join("summary.csv")).unwrap();
+        assert!(csv.starts_with("point,row,n,miou mean,miou sd,miou ci95"), "{csv}");
+        assert!(dir.path().join("summary.parquet").is_file());
+    }
+}

@@ -1,0 +1,242 @@
+//! `cargo xtask sweep FILE --set key=a,b --seeds N [--shard i/N] [--jobs J] [--emit slurm]`: every row of a
+//! training experiment file at every point of a grid of `[learning]` overrides and every seed
+//! ([`less_core::sweep`] plans the tasks). Each task's rows are trained by [`crate::learn`], so a finished run
+//! is never recomputed and an interrupted one resumes from its checkpoint; a task's record
+//! (`OUT/tasks/*.json`) is written atomically once all its rows are done. Whatever tasks are recorded, from
+//! any shard on any machine writing into the same folder, are merged into `OUT/sweep.{md,csv,parquet,json}`
+//! (mean, sd and 95% interval over seeds per point and row, by polars).
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use less_core::experiment::Experiment;
+use less_core::sweep::{self, Axis, Shard, Task};
+use less_report::aggregate;
+use less_report::{Column, Report, Table};
+use serde::{Deserialize, Serialize};
+
+use crate::{learn, Ctx};
+
+/// What the sweep command was asked.
+pub struct Args {
+    pub file: PathBuf,
+    pub set: Vec<String>,
+    pub seeds: u64,
+    pub shard: Shard,
+    pub jobs: usize,
+    pub slurm: bool,
+    /// Slurm array size (default: one array task per sweep task).
+    pub array: Option<usize>,
+    pub aggregate_only: bool,
+    /// The words that repeat this sweep (for Slurm and for parallel jobs), without `--shard`/`--jobs`.
+    pub command: Vec<String>,
+}
+
+/// One finished task: its point, seed and every row's result.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct TaskRecord {
+    pub point: usize,
+    /// The point's overrides as `key=value`.
+    pub overrides: Vec<(String, String)>,
+    pub seed: u64,
+    pub rows: Vec<RowRecord>,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct RowRecord {
+    pub name: String,
+    pub run: String,
+    pub miou: f64,
+    pub accuracy: f64,
+    /// Per training class (index = training id - 1), %.
+    pub iou: Vec<f64>,
+}
+
+fn task_path(out: &Path, t: Task) -> PathBuf {
+    out.join("tasks").join(format!("p{:04}-s{:03}.json", t.point, t.seed))
+}
+
+/// The experiment of one task: the point's overrides on every row, and every row's seed moved by the task's
+/// seed offset (the rows keep their own base seeds).
+fn task_experiment(exp: &Experiment, path: &Path, point: &[(String, toml::Value)], seed: u64) -> Result<Experiment> {
+    let at_point = exp.with_overrides(path, point)?;
+    if seed == 0 {
+        return Ok(at_point);
+    }
+    let mut e = at_point.clone();
+    for (row, orig) in e.rows.iter_mut().zip(&at_point.rows) {
+        let base = at_point.row_learning(path, orig)?.train.seed;
+        row.set.insert("train.seed".into(), toml::Value::Integer((base + seed) as i64));
+    }
+    Ok(e)
+}
+
+pub fn run(ctx: &Ctx, a: &Args) -> Result<()> {
+    let path = if a.file.is_file() { a.file.clone() } else { crate::workspace_root().join(&a.file) };
+    let exp = Experiment::load(&path)?;
+    if exp.rows.is_empty() {
+        bail!("{}: a sweep needs a training experiment file (with [[rows]])", path.display());
+    }
+    let axes: Vec<Axis> = a.set.iter().map(|s| sweep::parse_axis(s).map_err(anyhow::Error::msg)).collect::<Result<_>>()?;
+    let points = sweep::points(&axes);
+    // Every point is checked before anything runs: a typo in a key or a value fails now.
+    for p in &points {
+        exp.with_overrides(&path, p).with_context(|| format!("sweep point {}", show(p)))?;
+    }
+    let all = sweep::tasks(points.len(), a.seeds.max(1));
+    std::fs::create_dir_all(ctx.out.join("tasks")).with_context(|| format!("creating {}", ctx.out.display()))?;
+    if a.slurm {
+        let n = a.array.unwrap_or(all.len()).clamp(1, all.len());
+        let script = ctx.out.join("sweep.slurm.sh");
+        let logs = ctx.out.join("logs");
+        std::fs::create_dir_all(&logs)?;
+        let text = sweep::slurm_script(&a.command, &crate::workspace_root().display().to_string(), n, &logs.display().to_string());
+        std::fs::write(&script, text).with_context(|| format!("writing {}", script.display()))?;
+        eprintln!("sweep: {} tasks in {n} array tasks; submit with `sbatch {}`", all.len(), script.display());
+        return Ok(());
+    }
+    if !a.aggregate_only {
+        if a.jobs > 1 {
+            run_jobs(ctx, a)?;
+        } else {
+            let mine = a.shard.select(&all);
+            let resolved = learn::load_single_resolved(ctx, &exp, &path)?;
+            for (k, t) in mine.iter().enumerate() {
+                let record = task_path(&ctx.out, *t);
+                if record.is_file() {
+                    continue;
+                }
+                eprintln!("sweep: task {}/{} (point {}: {}, seed +{})", k + 1, mine.len(), t.point, show(&points[t.point]), t.seed);
+                let e = task_experiment(&exp, &path, &points[t.point], t.seed)?;
+                let rows = learn::run_rows(ctx, &resolved, &e, &path)?;
+                let space = learn::splits(&resolved)?.ds.info.label_space;
+                let rec = TaskRecord {
+                    point: t.point,
+                    overrides: points[t.point].iter().map(|(k, v)| (k.clone(), v.to_string())).collect(),
+                    seed: t.seed,
+                    rows: e
+                        .rows
+                        .iter()
+                        .zip(&rows)
+                        .map(|(r, m)| RowRecord {
+                            name: r.name.clone(),
+                            run: m.run.clone(),
+                            miou: 100.0 * m.scores.miou,
+                            accuracy: 100.0 * m.scores.accuracy,
+                            iou: (1..=space.num_classes()).map(|c| 100.0 * m.scores.iou[c]).collect(),
+                        })
+                        .collect(),
+                };
+                let tmp = record.with_extension("json.tmp");
+                std::fs::write(&tmp, serde_json::to_string_pretty(&rec)?)?;
+                std::fs::rename(&tmp, &record)?;
+            }
+        }
+    }
+    aggregate_folder(ctx, &exp, &path, &points, &all)
+}
+
+/// `key=value key=value`, or `base` for the point without overrides.
+fn show(p: &[(String, toml::Value)]) -> String {
+    if p.is_empty() {
+        "base".into()
+    } else {
+        p.iter().map(|(k, v)| format!("{k}={v}")).collect::<Vec<_>>().join(" ")
+    }
+}
+
+/// Run the shard as `jobs` child processes, each one sub-shard, the cores split between them.
+fn run_jobs(ctx: &Ctx, a: &Args) -> Result<()> {
+    let exe = std::env::current_exe()?;
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let threads = (cores / a.jobs).max(1);
+    let mut children = Vec::new();
+    for j in 1..=a.jobs {
+        let sub = a.shard.split(j, a.jobs);
+        // `command` starts with `cargo xtask`; the child is this executable.
+        let mut c = std::process::Command::new(&exe);
+        c.args(&a.command[2..]).arg("--shard").arg(format!("{}/{}", sub.index, sub.count)).env("RAYON_NUM_THREADS", threads.to_string());
+        let log = ctx.out.join(format!("job-{j}.log"));
+        let f = std::fs::File::create(&log)?;
+        c.stdout(f.try_clone()?).stderr(f);
+        children.push((j, log, c.spawn().with_context(|| format!("starting job {j}"))?));
+    }
+    let mut failed = Vec::new();
+    for (j, log, mut ch) in children {
+        if !ch.wait()?.success() {
+            failed.push(format!("job {j} (log: {})", log.display()));
+        }
+    }
+    if !failed.is_empty() {
+        bail!("sweep: {} failed; finished runs are kept, run the sweep again to resume", failed.join(", "));
+    }
+    Ok(())
+}
+
+/// Merge every recorded task into the sweep report.
+fn aggregate_folder(ctx: &Ctx, exp: &Experiment, path: &Path, points: &[Vec<(String, toml::Value)>], all: &[Task]) -> Result<()> {
+    let mut recs = Vec::new();
+    for t in all {
+        let p = task_path(&ctx.out, *t);
+        if p.is_file() {
+            let rec: TaskRecord = serde_json::from_str(&std::fs::read_to_string(&p)?).with_context(|| format!("reading {}", p.display()))?;
+            recs.push(rec);
+        }
+    }
+    if recs.is_empty() {
+        eprintln!("sweep: no task has finished yet");
+        return Ok(());
+    }
+    let (mut point, mut seed, mut row, mut miou, mut acc, mut run) = (vec![], vec![], vec![], vec![], vec![], vec![]);
+    for r in &recs {
+        for x in &r.rows {
+            point.push(show(&points[r.point]));
+            seed.push(Some(r.seed as f64));
+            row.push(x.name.clone());
+            miou.push(Some(x.miou));
+            acc.push(Some(x.accuracy));
+            run.push(x.run.clone());
+        }
+    }
+    let runs = Table::new(
+        "runs",
+        "Every finished run: its point, seed offset, row and scores.",
+        vec![
+            Column::str("point", point),
+            Column::f64("seed", seed, 0),
+            Column::str("row", row),
+            Column::f64("mIoU %", miou, 1),
+            Column::f64("accuracy %", acc, 1),
+            Column::str("run", run),
+        ],
+    )?;
+    let df = runs.to_dataframe()?;
+    let sum_path = ctx.out.join("sweep.csv");
+    let summary = aggregate::summarize(&df, &["point", "row"], &["mIoU %", "accuracy %"], &sum_path)?;
+    let table = aggregate::to_table(
+        &summary,
+        "summary",
+        "Per point and row over the finished seeds: mean, sample standard deviation and the half-width of the 95% Student-t interval of the mean (none for one seed).",
+        2,
+        &sum_path,
+    )?;
+    let done = recs.len();
+    let mut meta = std::collections::BTreeMap::new();
+    meta.insert("experiment".into(), path.display().to_string());
+    meta.insert("profile".into(), format!("{:?}", ctx.profile).to_lowercase());
+    meta.insert("tasks finished".into(), format!("{done} of {}", all.len()));
+    meta.insert("commit".into(), crate::data::commit());
+    Report {
+        target: "sweep".into(),
+        title: format!("Sweep over {}", exp.target),
+        summary: format!("{} points x {} seeds of `{}`; {done} of {} tasks finished.", points.len(), all.len() / points.len().max(1), path.display(), all.len()),
+        tables: vec![table, runs],
+        claims: vec![],
+        figures: vec![],
+        notes: vec!["Seeds move every row's training seed (weight initialisation, batches, augmentation); the labels are the same for every seed.".into()],
+        meta,
+    }
+    .write(&ctx.out)?;
+    eprintln!("sweep: {done} of {} tasks merged into {}", all.len(), ctx.out.join("sweep.md").display());
+    Ok(())
+}
