@@ -150,6 +150,10 @@ pub struct RowSpec {
     /// (supplement S.6; overrides the dataset campaign's `noise`).
     #[serde(default)]
     pub noise: Option<f64>,
+    /// Overrides of the dataset's `campaign` by dotted keys, e.g. `campaign = { fused_scans = 100 }` for the
+    /// 0.01% setting, or `{ "rule.points_per_class" = 4 }`; checked at parse time like `set`.
+    #[serde(default)]
+    pub campaign: BTreeMap<String, toml::Value>,
 }
 
 /// Which rows a distillation row starts from and learns from.
@@ -209,8 +213,10 @@ impl Experiment {
     /// file is read, not when the row comes to run.
     fn check(&self, path: &Path) -> Result<(), ExperimentError> {
         let exp = self;
+        let base_campaign = exp.datasets.first().and_then(|d| d.campaign.clone()).unwrap_or_default();
         for (k, row) in exp.rows.iter().enumerate() {
             let learning = exp.row_learning(path, row)?;
+            exp.row_campaign(path, row, &base_campaign)?;
             if (row.labels == LabelSource::Active) != learning.active.is_some() {
                 return Err(ExperimentError::Invalid {
                     path: path.to_path_buf(),
@@ -227,6 +233,12 @@ impl Experiment {
                     let j = exp.rows.iter().position(|r| &r.name == name).filter(|&j| j < k).ok_or_else(|| {
                         invalid(format!("row `{}`: distill.{role} `{name}` is not a row above it", row.name))
                     })?;
+                    if exp.rows[j].campaign != row.campaign || exp.rows[j].noise != row.noise {
+                        return Err(invalid(format!(
+                            "row `{}`: distill.{role} `{name}` annotates with other campaign overrides or noise; the three rows must share their labels",
+                            row.name
+                        )));
+                    }
                     let is_teacher = exp.row_learning(path, &exp.rows[j])?.teacher.is_some();
                     if is_teacher != (role == "teacher") {
                         return Err(invalid(format!(
@@ -239,6 +251,23 @@ impl Experiment {
             }
         }
         Ok(())
+    }
+
+    /// The campaign a row annotates with: `base` (its dataset's) with the row's `campaign` overrides and its
+    /// `noise`.
+    pub fn row_campaign(&self, path: &Path, row: &RowSpec, base: &crate::campaign::CampaignConfig) -> Result<crate::campaign::CampaignConfig, ExperimentError> {
+        let invalid = |message: String| ExperimentError::Invalid { path: path.to_path_buf(), message };
+        let mut table = toml::Table::try_from(base).map_err(|e| invalid(format!("campaign: {e}")))?;
+        for (key, value) in &row.campaign {
+            set_dotted(&mut table, key, value.clone()).map_err(|e| invalid(format!("row `{}`: campaign: {e}", row.name)))?;
+        }
+        let mut c: crate::campaign::CampaignConfig = toml::Value::Table(table)
+            .try_into()
+            .map_err(|e: toml::de::Error| invalid(format!("row `{}`: campaign after its overrides: {}", row.name, e.message())))?;
+        if let Some(noise) = row.noise {
+            c.noise = noise;
+        }
+        Ok(c)
     }
 
     /// The base `[learning]` with a row's overrides applied.
@@ -381,6 +410,20 @@ paper_miou = 61.6
         let typo = active.replace("iterations", "iteratoins");
         let err = Experiment::parse(p, &format!("{ROWS}{typo}")).unwrap_err().to_string();
         assert!(err.contains("iteratoins") && err.contains("sample_points"), "{err}");
+    }
+
+    #[test]
+    fn rows_override_the_campaign() {
+        let p = Path::new("t.toml");
+        let rows = format!("{ROWS}\n[[rows]]\nname = \"0.01%\"\nlabels = \"less\"\ncampaign = {{ fused_scans = 100, \"rule.points_per_class\" = 4 }}\nnoise = 0.1\n");
+        let e = Experiment::parse(p, &rows).unwrap();
+        let base = crate::campaign::CampaignConfig::default();
+        let c = e.row_campaign(p, &e.rows[2], &base).unwrap();
+        assert_eq!((c.fused_scans, c.rule.points_per_class, c.noise), (100, 4, 0.1));
+        assert_eq!(c.preseg, base.preseg, "everything else stays the dataset's");
+        assert_eq!(e.row_campaign(p, &e.rows[0], &base).unwrap(), base);
+        let err = Experiment::parse(p, &rows.replace("fused_scans = 100", "fused_scan = 100")).unwrap_err().to_string();
+        assert!(err.contains("0.01%") && err.contains("fused_scan") && err.contains("fused_scans"), "{err}");
     }
 
     #[test]

@@ -451,10 +451,7 @@ pub fn run_row(
     let learning: Learning = exp.row_learning(path, row)?;
     let mut tcfg = learning.train.clone();
     tcfg.steps = learning.steps_for(ctx.profile);
-    let mut campaign = r.campaign.clone().unwrap_or_default();
-    if let Some(noise) = row.noise {
-        campaign.noise = noise;
-    }
+    let campaign = exp.row_campaign(path, row, &r.campaign.clone().unwrap_or_default())?;
     let above = |name: &str| done.get(name).with_context(|| format!("row `{}` needs row `{name}` above it", row.name));
     let distill = match &row.distill {
         Some(d) => Some((d, above(&d.student)?, above(&d.teacher)?)),

@@ -3,8 +3,10 @@
 
 mod annotation;
 mod bench_nn;
+mod compare;
 mod data;
 mod fig2;
+mod index;
 mod learn;
 mod policies;
 mod preseg;
@@ -103,6 +105,12 @@ enum Cmd {
         /// Where generated datasets are cached (default: .cache/datasets in the workspace).
         #[arg(long)]
         cache: Option<PathBuf>,
+        /// Also write OUT/README.md and OUT/report.pdf over every report in OUT (on by default for `all`).
+        #[arg(long)]
+        pdf: bool,
+        /// With `all`: skip report.pdf (README.md is still written).
+        #[arg(long)]
+        no_pdf: bool,
     },
     /// Train every row of a training experiment file over a grid of `[learning]` overrides and seeds, in
     /// shards, parallel jobs or a Slurm job array; finished runs are reused, interrupted ones resume, and
@@ -301,13 +309,13 @@ pub fn synthetic(flavour: Flavour, profile: Profile, cache: &Path) -> Result<Pat
 const TARGETS: [(&str, &str); 14] = [
     ("table1", "issue 2"),
     ("fig2", "issue 4"),
-    ("table2", "issue 6"),
-    ("table3", "issue 6"),
+    ("table2", ""),
+    ("table3", ""),
     ("table4", "issue 4"),
     ("table5", "issue 3"),
     ("table6", "issue 5"),
     ("table7", "issue 5"),
-    ("tableS1", "issue 6"),
+    ("tableS1", ""),
     ("tableS2", "issue 3"),
     ("tableS3", "issue 3"),
     ("tableS4", "issue 5"),
@@ -364,7 +372,8 @@ fn main() -> Result<()> {
             let args = sweep::Args { file, set, seeds, shard, jobs, slurm: emit.is_some(), array, aggregate_only: aggregate, command };
             sweep::run(&ctx, &args)?;
         }
-        Cmd::Reproduce { targets, profile, seeds, out, kitti_root, nuscenes_root, cache } => {
+        Cmd::Reproduce { targets, profile, seeds, out, kitti_root, nuscenes_root, cache, pdf, no_pdf } => {
+            let front_page = targets.iter().any(|t| t == "all") || pdf;
             let cache = cache.unwrap_or_else(default_cache);
             let mut list = Vec::new();
             for t in &targets {
@@ -380,6 +389,7 @@ fn main() -> Result<()> {
             }
             let ctx = Ctx { profile: profile.into(), seeds, out, cache, kitti_root, nuscenes_root };
             std::fs::create_dir_all(&ctx.out).with_context(|| format!("creating {}", ctx.out.display()))?;
+            let mut wall: Vec<(String, f64)> = Vec::new();
             for t in list {
                 let start = Instant::now();
                 match t.as_str() {
@@ -389,6 +399,7 @@ fn main() -> Result<()> {
                     "table6" => policies::table6(&ctx)?,
                     "table7" | "tableS4" => table7::run(&ctx, &t)?,
                     "noise" => policies::noise(&ctx)?,
+                    "table2" | "table3" | "tableS1" => compare::run(&ctx, &t)?,
                     "table5" => annotation::table5(&ctx)?,
                     "tableS2" | "tableS3" => annotation::per_class(&ctx, &t)?,
                     other => {
@@ -398,6 +409,13 @@ fn main() -> Result<()> {
                     }
                 }
                 eprintln!("{t}: done in {:.1} s, written to {}", start.elapsed().as_secs_f64(), ctx.out.display());
+                wall.push((t.clone(), start.elapsed().as_secs_f64()));
+            }
+            if front_page {
+                eprintln!("index: {}", index::write_markdown(&ctx, &wall)?.display());
+                if pdf || !no_pdf {
+                    eprintln!("report: {}", index::write_pdf(&ctx, &wall)?.display());
+                }
             }
         }
         Cmd::Simulate { profile, flavour, out, seed, sweeps } => {

@@ -1,0 +1,97 @@
+//! The front page of a report folder: `OUT/README.md` (every target's report with its claims, whether each
+//! held, and the run's profile, seeds, commit and wall time) and `OUT/report.pdf`, rendered by the separate
+//! `less-pdf` workspace, which is built only here, when a PDF is asked for.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use less_report::Report;
+
+use crate::{workspace_root, Ctx};
+
+/// Report targets in the paper's order (the PDF uses the same).
+const ORDER: &[&str] = &["table1", "fig2", "table2", "table3", "tableS1", "table4", "table5", "tableS2", "tableS3", "table6", "table7", "tableS4", "noise"];
+
+/// The reports of `dir` in paper order.
+fn reports(dir: &Path) -> Vec<Report> {
+    ORDER.iter().filter_map(|t| Report::read_json(&dir.join(format!("{t}.json"))).ok()).collect()
+}
+
+/// The lines every front page starts with.
+pub fn preamble(ctx: &Ctx, wall: &[(String, f64)]) -> Vec<String> {
+    let total: f64 = wall.iter().map(|(_, s)| s).sum();
+    vec![
+        format!("Profile: {}; seeds per training row: 1 (sweeps over seeds: `cargo xtask sweep`).", format!("{:?}", ctx.profile).to_lowercase()),
+        format!("Commit: {}.", crate::data::commit()),
+        format!(
+            "Wall time of this invocation: {:.1} min ({}); finished runs found in {} were reused, not re-measured.",
+            total / 60.0,
+            wall.iter().map(|(t, s)| format!("{t} {s:.0} s")).collect::<Vec<_>>().join(", "),
+            ctx.out.join("runs").display()
+        ),
+        "Every table puts our numbers beside the paper's; our data is the synthetic SemanticKITTI-like and nuScenes-like benchmark unless a real root was given, so the two are compared in kind (which setting wins, by how much), not number for number.".into(),
+    ]
+}
+
+/// `OUT/README.md`: one entry per report with its claims.
+pub fn write_markdown(ctx: &Ctx, wall: &[(String, f64)]) -> Result<PathBuf> {
+    let mut s = String::from("# less: reproduction report\n\n");
+    for line in preamble(ctx, wall) {
+        s.push_str(&format!("{line}\n\n"));
+    }
+    s.push_str("The same content as one document: [report.pdf](report.pdf).\n\n");
+    let rs = reports(&ctx.out);
+    let (mut held, mut not, mut unchecked) = (0, 0, 0);
+    for r in &rs {
+        for c in &r.claims {
+            match c.held {
+                Some(true) => held += 1,
+                Some(false) => not += 1,
+                None => unchecked += 1,
+            }
+        }
+    }
+    s.push_str(&format!("**Claims of the paper checked here:** {held} held, {not} did not hold, {unchecked} could not be checked.\n\n"));
+    s.push_str("| target | report | claims held |\n|---|---|---|\n");
+    for r in &rs {
+        let h = r.claims.iter().filter(|c| c.held == Some(true)).count();
+        s.push_str(&format!("| `{}` | [{}]({}.md) | {h} of {} |\n", r.target, r.title.replace('|', "\\|"), r.target, r.claims.len()));
+    }
+    for r in &rs {
+        if r.claims.is_empty() {
+            continue;
+        }
+        s.push_str(&format!("\n## {}\n\n", r.title));
+        for c in &r.claims {
+            let verdict = match c.held {
+                Some(true) => "held",
+                Some(false) => "did not hold",
+                None => "not checked",
+            };
+            s.push_str(&format!("- **{verdict}**: {} ({})\n", c.text, c.evidence));
+        }
+    }
+    let path = ctx.out.join("README.md");
+    let tmp = path.with_extension("md.tmp");
+    std::fs::write(&tmp, s).with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, &path)?;
+    Ok(path)
+}
+
+/// `OUT/report.pdf`, by the `less-pdf` workspace (built on first use: typst takes minutes to compile).
+pub fn write_pdf(ctx: &Ctx, wall: &[(String, f64)]) -> Result<PathBuf> {
+    let manifest = workspace_root().join("less-pdf").join("Cargo.toml");
+    let out = ctx.out.join("report.pdf");
+    let mut cmd = std::process::Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()));
+    cmd.arg("run").arg("--quiet").arg("--manifest-path").arg(&manifest).arg("--");
+    cmd.arg("--reports").arg(&ctx.out).arg("--out").arg(&out).arg("--title").arg("less: reproduction of LESS (ECCV 2022)");
+    for line in preamble(ctx, wall) {
+        cmd.arg("--preamble").arg(line);
+    }
+    eprintln!("report.pdf: building and running less-pdf (the first build compiles typst, several minutes)");
+    let st = cmd.status().with_context(|| format!("running cargo for {}", manifest.display()))?;
+    if !st.success() {
+        bail!("less-pdf failed ({st}); the markdown reports in {} are complete", ctx.out.display());
+    }
+    Ok(out)
+}
