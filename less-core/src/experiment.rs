@@ -173,6 +173,24 @@ fn default_temperature() -> f64 {
     4.0
 }
 
+/// Add the line and column to a row's error (messages start with the row's name in backticks): the position
+/// of the word the error names, at or after the row's `name = "..."` line.
+fn locate(e: ExperimentError, text: &str) -> ExperimentError {
+    let ExperimentError::Invalid { path, message } = e else { return e };
+    let ticked: Vec<&str> = message.split('`').skip(1).step_by(2).collect();
+    let Some(row) = ticked.first() else { return ExperimentError::Invalid { path, message } };
+    let name_at = text.find(&format!("name = \"{row}\"")).unwrap_or(0);
+    // The offending word: the first backticked word after the row's name (toml names the bad key or variant
+    // first, then the allowed ones), searched from the row on; the row's own line when it is not found.
+    let at = ticked[1..]
+        .iter()
+        .find_map(|w| text[name_at..].find(*w).map(|k| name_at + k))
+        .unwrap_or(name_at);
+    let line = text[..at].matches('\n').count() + 1;
+    let column = at - text[..at].rfind('\n').map_or(0, |k| k + 1) + 1;
+    ExperimentError::Invalid { path, message: format!("line {line}, column {column}: {message}") }
+}
+
 /// Set a dotted key (`a.b.c`) in a TOML table, creating the tables on the way.
 fn set_dotted(table: &mut toml::Table, key: &str, value: toml::Value) -> Result<(), String> {
     let parts: Vec<&str> = key.split('.').collect();
@@ -192,7 +210,7 @@ impl Experiment {
     pub fn parse(path: &Path, text: &str) -> Result<Experiment, ExperimentError> {
         let exp: Experiment =
             toml::from_str(text).map_err(|e| ExperimentError::Parse { path: path.to_path_buf(), message: e.to_string() })?;
-        exp.check(path)?;
+        exp.check(path).map_err(|e| locate(e, text))?;
         Ok(exp)
     }
 
@@ -366,9 +384,19 @@ paper_miou = 61.6
         let err = Experiment::parse(p, &bad).unwrap_err().to_string();
         assert!(err.contains("ablations/t.toml") && err.contains("+ weak") && err.contains("waek"), "{err}");
         assert!(err.contains("weak") && err.contains("proto"), "lists the allowed keys: {err}");
+        // The error points into the file: the typo's line and column.
+        let line = bad.lines().position(|l| l.contains("waek")).unwrap() + 1;
+        let col = bad.lines().nth(line - 1).unwrap().find("waek").unwrap() + 1;
+        let err = Experiment::parse(p, &bad).unwrap_err().to_string();
+        assert!(err.contains(&format!("line {line}, column {col}")), "{err}");
         let bad = ROWS.replace("labels = \"less\"\nset", "labels = \"lesss\"\nset");
         let err = Experiment::parse(p, &bad).unwrap_err().to_string();
         assert!(err.contains("lesss") && err.contains("random-points") && err.contains("line"), "{err}");
+        // A wrong variant inside an override too.
+        let bad_variant = ROWS.replace("\"train.lr\" = 0.01", "\"budget\" = \"les-clicks\"");
+        let err = Experiment::parse(p, &bad_variant).unwrap_err().to_string();
+        let line = bad_variant.lines().position(|l| l.contains("les-clicks")).unwrap() + 1;
+        assert!(err.contains(&format!("line {line}, column")) && err.contains("less-clicks"), "{err}");
         let bad = ROWS.replace("\"train.lr\" = 0.01", "\"train.lr.x\" = 0.01");
         let err = Experiment::parse(p, &bad).unwrap_err().to_string();
         assert!(err.contains("train.lr") && err.contains("not a table"), "{err}");

@@ -16,6 +16,29 @@ pub enum RunError {
     Corrupt { path: PathBuf, message: String },
 }
 
+/// Run folders handed out by [`RunStore::get_or_run`] since the last [`take_used`]: the runner records them
+/// as the sources of the report it writes next, so a report can be checked against its runs later.
+static USED: std::sync::Mutex<Vec<PathBuf>> = std::sync::Mutex::new(Vec::new());
+
+/// The run folders used since the last call, in first-use order, each once.
+pub fn take_used() -> Vec<PathBuf> {
+    let mut v = std::mem::take(&mut *USED.lock().expect("run registry lock"));
+    let mut seen = std::collections::HashSet::new();
+    v.retain(|p| seen.insert(p.clone()));
+    v
+}
+
+fn note_used(dir: &Path) {
+    USED.lock().expect("run registry lock").push(dir.to_path_buf());
+}
+
+/// SHA-256 of a finished run's `metrics.json`, hex: what a report rendered from the run records.
+pub fn metrics_digest(dir: &Path) -> Result<String, RunError> {
+    let path = dir.join("metrics.json");
+    let bytes = std::fs::read(&path).map_err(|source| RunError::Io { path, source })?;
+    Ok(Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect())
+}
+
 /// A folder of runs, `DIR/<hash>/`.
 #[derive(Clone, Debug)]
 pub struct RunStore {
@@ -72,6 +95,7 @@ impl RunStore {
                 .map_err(|source| RunError::Io { path: metrics_path.clone(), source })?;
             let metrics = serde_json::from_str(&text)
                 .map_err(|e| RunError::Corrupt { path: metrics_path.clone(), message: e.to_string() })?;
+            note_used(&dir);
             return Ok(RunOutcome { key, dir, metrics, reused: true });
         }
         std::fs::create_dir_all(&dir).map_err(|source| RunError::Io { path: dir.clone(), source })?;
@@ -82,6 +106,7 @@ impl RunStore {
         let timings = serde_json::json!({ "wall_s": start.elapsed().as_secs_f64() });
         write_atomic(&dir.join("timings.json"), serde_json::to_string_pretty(&timings).expect("json").as_bytes())?;
         write_atomic(&metrics_path, serde_json::to_string_pretty(&metrics).expect("metrics serialise").as_bytes())?;
+        note_used(&dir);
         Ok(RunOutcome { key, dir, metrics, reused: false })
     }
 }

@@ -17,6 +17,25 @@ fn reports(dir: &Path) -> Vec<Report> {
     ORDER.iter().filter_map(|t| Report::read_json(&dir.join(format!("{t}.json"))).ok()).collect()
 }
 
+/// Record in `OUT/<target>.json` (and its markdown) the run folders the target was rendered from, each with
+/// the SHA-256 of its metrics (meta keys `source: runs/<key>`), so that a test can tell when a committed
+/// table no longer matches its runs. Targets that wrote no report of that name are left alone.
+pub fn stamp_sources(out: &Path, target: &str, used: &[PathBuf]) -> Result<()> {
+    let path = out.join(format!("{target}.json"));
+    if !path.is_file() {
+        return Ok(());
+    }
+    let mut report = Report::read_json(&path)?;
+    report.meta.retain(|k, _| !k.starts_with("source: "));
+    for dir in used {
+        let key = dir.file_name().and_then(|s| s.to_str()).unwrap_or_default();
+        let digest = less_core::runs::metrics_digest(dir)?;
+        report.meta.insert(format!("source: runs/{key}"), digest[..16].to_string());
+    }
+    report.write(out)?;
+    Ok(())
+}
+
 /// The lines every front page starts with.
 pub fn preamble(ctx: &Ctx, wall: &[(String, f64)]) -> Vec<String> {
     let total: f64 = wall.iter().map(|(_, s)| s).sum();

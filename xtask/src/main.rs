@@ -392,6 +392,7 @@ fn main() -> Result<()> {
             let mut wall: Vec<(String, f64)> = Vec::new();
             for t in list {
                 let start = Instant::now();
+                less_core::runs::take_used();
                 match t.as_str() {
                     "table1" => table1::run(&ctx)?,
                     "fig2" => fig2::run(&ctx)?,
@@ -408,6 +409,7 @@ fn main() -> Result<()> {
                         continue;
                     }
                 }
+                index::stamp_sources(&ctx.out, &t, &less_core::runs::take_used())?;
                 eprintln!("{t}: done in {:.1} s, written to {}", start.elapsed().as_secs_f64(), ctx.out.display());
                 wall.push((t.clone(), start.elapsed().as_secs_f64()));
             }

@@ -84,11 +84,11 @@ pub fn table6(ctx: &Ctx) -> Result<()> {
             Column::f64("mIoU % (ours)", rows.iter().map(|m| Some(100.0 * m.scores.miou)), 1),
             Column::f64("mIoU % (paper)", exp.rows.iter().map(|r| r.paper_miou), 1),
             Column::f64("motorcycle sparse (ours)", rows.iter().map(|m| count(&m.sparse_per_class)), 0),
-            Column::f64("motorcycle sparse (paper)", p_sparse.iter().map(|&v| Some(v)), 0),
+            Column::f64("motorcycle sparse (paper)", p_sparse.iter().map(|&v| v.is_finite().then_some(v)), 0),
             Column::f64("motorcycle propagated (ours)", rows.iter().map(|m| count(&m.propagated_per_class)), 0),
-            Column::f64("motorcycle propagated (paper)", p_prop.iter().map(|&v| Some(v)), 0),
+            Column::f64("motorcycle propagated (paper)", p_prop.iter().map(|&v| v.is_finite().then_some(v)), 0),
             Column::f64("motorcycle IoU % (ours)", rows.iter().map(|m| Some(100.0 * m.scores.iou[moto])), 1),
-            Column::f64("motorcycle IoU % (paper)", p_iou.iter().map(|&v| Some(v)), 1),
+            Column::f64("motorcycle IoU % (paper)", p_iou.iter().map(|&v| v.is_finite().then_some(v)), 1),
             Column::f64("propagated correct % (ours)", rows.iter().map(|m| quality(m, |q| LabelQuality::share(q.propagated_correct, q.propagated))), 1),
             Column::f64("weak holding the truth % (ours)", rows.iter().map(|m| quality(m, |q| LabelQuality::share(q.weak_holding_truth, q.weak))), 1),
             Column::f64("classes per weak label (ours)", rows.iter().map(|m| m.quality.as_ref().and_then(|q| (q.weak > 0).then(|| q.weak_classes as f64 / q.weak as f64))), 2),
@@ -98,8 +98,10 @@ pub fn table6(ctx: &Ctx) -> Result<()> {
     let names: Vec<&str> = exp.rows.iter().map(|r| r.name.as_str()).collect();
     let at = |n: &str| names.iter().position(|x| *x == n).map(|k| miou[k]);
     let (Some(less), Some(scans)) = (at("LESS"), at("random scans")) else { bail!("{}: table6 needs rows `LESS` and `random scans`", path.display()) };
-    let best_other = names.iter().zip(&miou).filter(|(n, _)| **n != "LESS").map(|(_, v)| *v).fold(f64::NEG_INFINITY, f64::max);
-    let worst_other = names.iter().zip(&miou).filter(|(n, _)| **n != "random scans").map(|(_, v)| *v).fold(f64::INFINITY, f64::min);
+    // The paper's ranking claims are over the paper's policies (rows with a paper number), not our extra rows.
+    let paper_rows: Vec<(&str, f64)> = names.iter().zip(&miou).zip(&exp.rows).filter(|(_, r)| r.paper_miou.is_some()).map(|((n, v), _)| (*n, *v)).collect();
+    let best_other = paper_rows.iter().filter(|(n, _)| *n != "LESS").map(|(_, v)| *v).fold(f64::NEG_INFINITY, f64::max);
+    let worst_other = paper_rows.iter().filter(|(n, _)| *n != "random scans").map(|(_, v)| *v).fold(f64::INFINITY, f64::min);
     let mut claims = vec![
         Claim { text: "LESS is first among the policies (paper: 64.9)".into(), held: Some(less > best_other), evidence: format!("LESS {less:.1}, best other {best_other:.1}") },
         Claim { text: "random scans are last (paper: 35.6)".into(), held: Some(scans < worst_other), evidence: format!("random scans {scans:.1}, worst other {worst_other:.1}") },
@@ -111,8 +113,17 @@ pub fn table6(ctx: &Ctx) -> Result<()> {
             evidence: format!("active labeling {active:.1}, random points {points:.1}"),
         });
     }
-    let summary = "The same backbone, steps and seed for every policy; only the labels differ.";
-    write(ctx, &exp, r, &rows, table, claims, summary, "Table 6: mIoU per annotation policy (%)")
+    let mut summary = "The same backbone, steps and seed for every policy; only the labels differ (active labeling \
+                       also starts from its contrastively pre-trained weights, as CSC does)."
+        .to_string();
+    if let (Some(a), Some(s)) = (at("active labeling"), at("active labeling, from scratch")) {
+        summary.push_str(&format!(
+            " Our extra row trains the same active clicks from scratch: {s:.1} mIoU, against {a:.1} from the pre-trained weights, \
+             so {:.1} points of the active row come from the pre-training rather than from the choice of points.",
+            a - s
+        ));
+    }
+    write(ctx, &exp, r, &rows, table, claims, &summary, "Table 6: mIoU per annotation policy (%)")
 }
 
 /// The report of a target with one table and one mIoU chart.
