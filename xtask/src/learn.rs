@@ -544,6 +544,9 @@ pub fn run_row(
                 conf
             }
         };
+        // The confusion matrix beside the metrics (`eval::Confusion`: counts[pred * n + truth], training ids).
+        let cpath = dir.join("confusion.json");
+        std::fs::write(&cpath, serde_json::to_string(&conf)?).with_context(|| format!("writing {}", cpath.display()))?;
         let tail = trained.log.iter().rev().take(20).map(|l| l.loss).sum::<f64>() / trained.log.len().clamp(1, 20) as f64;
         Ok(RowMetrics {
             scores: conf.scores(),

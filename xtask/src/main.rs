@@ -90,7 +90,8 @@ enum Cmd {
         targets: Vec<String>,
         #[arg(long, value_enum, default_value = "default")]
         profile: ProfileArg,
-        /// Repetitions with different seeds (targets that train use them).
+        /// Seeds per training row; tables of one seed only so far: for more, `cargo xtask sweep FILE --seeds N`
+        /// gives every row's mean, sd and 95% interval.
         #[arg(long, default_value_t = 1)]
         seeds: u32,
         /// Where tables, figures and run folders go.
@@ -373,6 +374,12 @@ fn main() -> Result<()> {
             sweep::run(&ctx, &args)?;
         }
         Cmd::Reproduce { targets, profile, seeds, out, kitti_root, nuscenes_root, cache, pdf, no_pdf } => {
+            if seeds != 1 {
+                bail!(
+                    "reproduce renders one seed per row; for {seeds} seeds run `cargo xtask sweep experiments/<target>.toml --seeds {seeds}` \
+                     (mean, sd and 95% interval per row), e.g. `cargo xtask sweep ablations/table4.toml --seeds {seeds}`"
+                );
+            }
             let front_page = targets.iter().any(|t| t == "all") || pdf;
             let cache = cache.unwrap_or_else(default_cache);
             let mut list = Vec::new();

@@ -39,6 +39,9 @@ pub struct TaskRecord {
     /// The point's overrides as `key=value`.
     pub overrides: Vec<(String, String)>,
     pub seed: u64,
+    /// Class names of the label space, in the order of every row's `iou`.
+    #[serde(default)]
+    pub classes: Vec<String>,
     pub rows: Vec<RowRecord>,
 }
 
@@ -114,6 +117,7 @@ pub fn run(ctx: &Ctx, a: &Args) -> Result<()> {
                     point: t.point,
                     overrides: points[t.point].iter().map(|(k, v)| (k.clone(), v.to_string())).collect(),
                     seed: t.seed,
+                    classes: space.class_names().iter().map(|c| c.to_string()).collect(),
                     rows: e
                         .rows
                         .iter()
@@ -220,6 +224,21 @@ fn aggregate_folder(ctx: &Ctx, exp: &Experiment, path: &Path, points: &[Vec<(Str
         2,
         &sum_path,
     )?;
+    // Per class, in long form (point, row, class), aggregated the same way.
+    let (mut cp, mut cr, mut cc, mut cv) = (vec![], vec![], vec![], vec![]);
+    for r in &recs {
+        for x in &r.rows {
+            for (name, v) in r.classes.iter().zip(&x.iou) {
+                cp.push(show(&points[r.point]));
+                cr.push(x.name.clone());
+                cc.push(name.clone());
+                cv.push(v.is_finite().then_some(*v));
+            }
+        }
+    }
+    let long = Table::new("per-class-runs", "", vec![Column::str("point", cp), Column::str("row", cr), Column::str("class", cc), Column::f64("IoU %", cv, 1)])?;
+    let per_class = aggregate::summarize(&long.to_dataframe()?, &["point", "row", "class"], &["IoU %"], &sum_path)?;
+    let per_class = aggregate::to_table(&per_class, "per-class", "Per point, row and class over the finished seeds: IoU mean, sd and 95% interval.", 2, &sum_path)?;
     let done = recs.len();
     let mut meta = std::collections::BTreeMap::new();
     meta.insert("experiment".into(), path.display().to_string());
@@ -230,7 +249,7 @@ fn aggregate_folder(ctx: &Ctx, exp: &Experiment, path: &Path, points: &[Vec<(Str
         target: "sweep".into(),
         title: format!("Sweep over {}", exp.target),
         summary: format!("{} points x {} seeds of `{}`; {done} of {} tasks finished.", points.len(), all.len() / points.len().max(1), path.display(), all.len()),
-        tables: vec![table, runs],
+        tables: vec![table, per_class, runs],
         claims: vec![],
         figures: vec![],
         notes: vec!["Seeds move every row's training seed (weight initialisation, batches, augmentation); the labels are the same for every seed.".into()],
