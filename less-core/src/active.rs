@@ -282,13 +282,16 @@ pub fn features(model: &Segmenter<PolarNet>, net: &PolarNetConfig, points: &[[f3
     Ok(z.to_dtype(DType::F32)?.flatten_all()?.to_vec1::<f32>()?)
 }
 
+/// Rows per matmul block of [`dots`].
+const DOT_BLOCK: usize = 8192;
+
 /// Dot products of every row of `x` (`[n, d]`) with every centre (`[k, d]`), `[n, k]` row-major, by blocks
-/// of rows (candle's matmul).
+/// of [`DOT_BLOCK`] rows (candle's matmul).
 fn dots(x: &[f32], d: usize, centres: &[f32]) -> candle_core::Result<Vec<f32>> {
     let (n, k) = (x.len() / d, centres.len() / d);
     let c = Tensor::from_slice(centres, (k, d), &Device::Cpu)?.t()?.contiguous()?;
     let mut out = Vec::with_capacity(n * k);
-    for rows in x.chunks(8192 * d) {
+    for rows in x.chunks(DOT_BLOCK * d) {
         let xb = Tensor::from_slice(rows, (rows.len() / d, d), &Device::Cpu)?;
         out.extend(xb.matmul(&c)?.flatten_all()?.to_vec1::<f32>()?);
     }
@@ -365,26 +368,41 @@ pub fn kmeans(x: &[f32], d: usize, k: usize, iterations: usize, seed: u64) -> ca
 pub fn nearest_distinct(x: &[f32], d: usize, candidates: &[u32], centres: &[f32]) -> candle_core::Result<Vec<u32>> {
     const TOP: usize = 8;
     let k = centres.len() / d;
-    let sub: Vec<f32> = candidates.iter().flat_map(|&i| x[i as usize * d..(i as usize + 1) * d].iter().copied()).collect();
-    let dp = dots(&sub, d, centres)?;
     let m = candidates.len();
-    // Per centre, its TOP best candidates (descending dot, ties to the lower candidate).
+    // Per centre, its TOP best candidates (descending dot, ties to the lower candidate), over blocks of
+    // candidate rows whose dot products come from one matmul each. Centres are split into groups scanned in
+    // parallel; each compares a row's values against its centres' current worst kept entry, which rarely
+    // changes, so the scan is a stream of comparisons.
     let better = |a: (f32, usize), b: (f32, usize)| a.0 > b.0 || (a.0 == b.0 && a.1 < b.1);
-    let tops: Vec<Vec<usize>> = (0..k)
-        .into_par_iter()
-        .map(|c| {
-            let mut best: Vec<(f32, usize)> = Vec::with_capacity(TOP + 1);
-            for r in 0..m {
-                let v = (dp[r * k + c], r);
-                if best.len() < TOP || better(v, best[best.len() - 1]) {
-                    let at = best.iter().position(|&b| better(v, b)).unwrap_or(best.len());
-                    best.insert(at, v);
-                    best.truncate(TOP);
+    const GROUP: usize = 32;
+    let mut tops: Vec<Vec<(f32, usize)>> = vec![Vec::with_capacity(TOP + 1); k];
+    for (b, rows) in candidates.chunks(DOT_BLOCK).enumerate() {
+        let sub: Vec<f32> = rows.iter().flat_map(|&i| x[i as usize * d..(i as usize + 1) * d].iter().copied()).collect();
+        let dp = dots(&sub, d, centres)?;
+        tops.par_chunks_mut(GROUP).enumerate().for_each(|(g, group)| {
+            let c0 = g * GROUP;
+            let mut worst: Vec<(f32, usize)> =
+                group.iter().map(|t| if t.len() < TOP { (f32::NEG_INFINITY, usize::MAX) } else { t[TOP - 1] }).collect();
+            for r in 0..rows.len() {
+                let vals = &dp[r * k + c0..r * k + c0 + group.len()];
+                for (j, &v) in vals.iter().enumerate() {
+                    let v = (v, b * DOT_BLOCK + r);
+                    if better(v, worst[j]) {
+                        let best = &mut group[j];
+                        let at = best.iter().position(|&q| better(v, q)).unwrap_or(best.len());
+                        best.insert(at, v);
+                        best.truncate(TOP);
+                        worst[j] = if best.len() < TOP { (f32::NEG_INFINITY, usize::MAX) } else { best[TOP - 1] };
+                    }
                 }
             }
-            best.into_iter().map(|b| b.1).collect()
-        })
-        .collect();
+        });
+    }
+    let row_dot = |r: usize, c: usize| -> f32 {
+        let i = candidates[r] as usize;
+        x[i * d..(i + 1) * d].iter().zip(&centres[c * d..(c + 1) * d]).map(|(a, b)| a * b).sum()
+    };
+    let tops: Vec<Vec<usize>> = tops.into_iter().map(|t| t.into_iter().map(|q| q.1).collect()).collect();
     let mut taken = vec![false; m];
     let mut out = Vec::with_capacity(k.min(m));
     for c in 0..k {
@@ -392,11 +410,14 @@ pub fn nearest_distinct(x: &[f32], d: usize, candidates: &[u32], centres: &[f32]
             break;
         }
         let pick = tops[c].iter().copied().find(|&r| !taken[r]).unwrap_or_else(|| {
-            // All of its best rows went to earlier centres: the best free row.
-            (0..m).filter(|&r| !taken[r]).fold(None, |acc: Option<usize>, r| match acc {
-                Some(a) if !better((dp[r * k + c], r), (dp[a * k + c], a)) => Some(a),
-                _ => Some(r),
-            }).expect("a free row remains")
+            // All of its best rows went to earlier centres (rare): the best free row, by a direct dot product.
+            (0..m).filter(|&r| !taken[r]).fold(None, |acc: Option<(f32, usize)>, r| {
+                let v = (row_dot(r, c), r);
+                match acc {
+                    Some(a) if !better(v, a) => Some(a),
+                    _ => Some(v),
+                }
+            }).expect("a free row remains").1
         });
         taken[pick] = true;
         out.push(candidates[pick]);
@@ -518,6 +539,33 @@ mod tests {
         let mut u = picked.clone();
         u.sort();
         assert_eq!(u, few);
+        Ok(())
+    }
+
+    #[test]
+    fn the_blocked_search_agrees_with_brute_force() -> candle_core::Result<()> {
+        // More candidates than one block, so the top lists are carried across blocks.
+        let mut rng = ChaCha8Rng::seed_from_u64(8);
+        let (n, d, k) = (DOT_BLOCK * 2 + 500, 6, 40);
+        let unit = |rng: &mut ChaCha8Rng| -> Vec<f32> {
+            let v: Vec<f32> = (0..d).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let s = v.iter().map(|a| a * a).sum::<f32>().sqrt();
+            v.iter().map(|a| a / s).collect()
+        };
+        let x: Vec<f32> = (0..n).flat_map(|_| unit(&mut rng)).collect();
+        let centres: Vec<f32> = (0..k).flat_map(|_| unit(&mut rng)).collect();
+        let candidates: Vec<u32> = (0..n as u32).filter(|i| i % 7 != 3).collect();
+        let got = nearest_distinct(&x, d, &candidates, &centres)?;
+        let mut taken = std::collections::HashSet::new();
+        let want: Vec<u32> = (0..k)
+            .map(|c| {
+                let dot = |i: u32| -> f64 { (0..d).map(|j| x[i as usize * d + j] as f64 * centres[c * d + j] as f64).sum() };
+                let best = candidates.iter().copied().filter(|i| !taken.contains(i)).max_by(|a, b| dot(*a).total_cmp(&dot(*b))).unwrap();
+                taken.insert(best);
+                best
+            })
+            .collect();
+        assert_eq!(got, want);
         Ok(())
     }
 

@@ -202,3 +202,36 @@ pub fn train(root: &std::path::Path, sequence: &str, reps: usize, python: &str) 
     }
     Ok(())
 }
+
+/// `bench select`: the active-labeling selection of one sub-sequence at the default profile's size (5 fused
+/// scans of about 120k points, 32-d unit features, LESS's mean of about 420 clicks), on seeded random
+/// features; the k-means and the nearest-point search timed apart.
+pub fn select(reps: usize) -> Result<()> {
+    use rand::{Rng, SeedableRng};
+    let (n, d, budget) = (600_000usize, 32usize, 420usize);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+    let mut x = Vec::with_capacity(n * d);
+    for _ in 0..n {
+        let v: Vec<f32> = (0..d).map(|_| rng.random_range(-1.0f32..1.0)).collect();
+        let norm = v.iter().map(|a| a * a).sum::<f32>().sqrt();
+        x.extend(v.iter().map(|a| a / norm));
+    }
+    let eligible: Vec<u32> = (0..n as u32).collect();
+    let cfg = less_core::active::SelectionConfig::default();
+    let sample: Vec<f32> = x[..cfg.sample_points * d].to_vec();
+    for r in 0..reps {
+        let t0 = std::time::Instant::now();
+        let centres = less_core::active::kmeans(&sample, d, budget, cfg.iterations, 7)?;
+        let t1 = std::time::Instant::now();
+        let picked = less_core::active::nearest_distinct(&x, d, &eligible, &centres)?;
+        let t2 = std::time::Instant::now();
+        println!(
+            "run {r}: k-means of {} points into {budget} centres {:.0} ms; nearest distinct among {n} points {:.0} ms ({} picked)",
+            cfg.sample_points,
+            (t1 - t0).as_secs_f64() * 1e3,
+            (t2 - t1).as_secs_f64() * 1e3,
+            picked.len()
+        );
+    }
+    Ok(())
+}

@@ -474,6 +474,7 @@ fn main() -> Result<()> {
                 preseg::bench(&root, &sequence, scans.unwrap_or(5), repeats)?
             }
             "conv" => bench_nn::conv(repeats.max(3))?,
+            "select" => bench_nn::select(repeats.max(1))?,
             "train" => {
                 let root = match dataset {
                     Some(d) => d,
@@ -481,7 +482,7 @@ fn main() -> Result<()> {
                 };
                 bench_nn::train(&root, &sequence, repeats.max(3), &python)?
             }
-            other => bail!("unknown benchmark `{other}`; available: sim, preseg, conv, train"),
+            other => bail!("unknown benchmark `{other}`; available: sim, preseg, conv, train, select"),
         },
     }
     Ok(())
