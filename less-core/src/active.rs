@@ -220,8 +220,10 @@ pub fn pretrain(
             k.sort_unstable();
             k
         };
-        // Draw pairs until one overlaps enough (or keep the best of `draws`).
-        let mut best: Option<(f64, usize, [Vec<[f32; 4]>; 2], [Vec<usize>; 2], Vec<(u32, u32)>)> = None;
+        // Draw pairs until one overlaps enough (or keep the best of `draws`): (overlap, sequence, the two
+        // scans' points, their kept indices, the matches).
+        type Draw = (f64, usize, [Vec<[f32; 4]>; 2], [Vec<usize>; 2], Vec<(u32, u32)>);
+        let mut best: Option<Draw> = None;
         for _ in 0..cfg.draws.max(1) {
             let (s, ia, ib) = draw_pair(&lens, cfg.max_gap_scans, &mut rng);
             let (pa, pb) = ((src.read)(s, ia)?, (src.read)(s, ib)?);

@@ -113,7 +113,7 @@ pub fn shell_quote(s: &str) -> String {
 pub fn slurm_script(command: &[String], workdir: &str, tasks: usize, log_dir: &str) -> String {
     let mut s = String::new();
     let _ = writeln!(s, "#!/usr/bin/env bash");
-    let _ = writeln!(s, "# A Slurm job array over the shards of a less sweep; submit with `sbatch {}`.", "sweep.slurm.sh");
+    let _ = writeln!(s, "# A Slurm job array over the shards of a less sweep; submit with `sbatch sweep.slurm.sh`.");
     let _ = writeln!(s, "# Every task runs one shard; finished runs are never recomputed, so a failed task can simply be resubmitted,");
     let _ = writeln!(s, "# and the sweep folder merges whatever shards have finished.");
     let _ = writeln!(s, "#SBATCH --job-name=less-sweep");
