@@ -3,14 +3,12 @@
 //! `experiments/table3.toml` (nuScenes-like, also Table S1), listed below the published methods. The
 //! published rows are literature, marked as not run here; only the rows marked "ours" were measured.
 
-use std::collections::BTreeMap;
 
 use anyhow::{bail, Result};
 use less_core::sim::Profile;
 use less_report::{bar_chart, BarChart, Claim, Column, Figure, Report, Table};
 use serde::Deserialize;
 
-use crate::data::commit;
 use crate::learn::{self, RowMetrics};
 use crate::Ctx;
 
@@ -138,19 +136,7 @@ pub fn run(ctx: &Ctx, target: &str) -> Result<()> {
         vec![Figure { caption: "mIoU of our rows beside the paper's number for the same setting.".into(), png: format!("figures/{name}"), svg: Some(format!("figures/{target}.svg")) }]
     };
 
-    let mut meta = BTreeMap::new();
-    meta.insert("profile".into(), format!("{:?}", ctx.profile).to_lowercase());
-    meta.insert("commit".into(), commit());
-    meta.insert("dataset".into(), format!("{} ({})", r.name, r.identity));
-    for (row, m) in exp.rows.iter().zip(&rows) {
-        meta.insert(
-            format!("row: {}", row.name),
-            format!(
-                "{} sparse, {} propagated, {} weak of {} training points; {} steps; final loss {:.3}; mIoU {:.1}; run {}",
-                m.sparse_points, m.propagated_points, m.weak_points, m.training_points, m.steps, m.final_loss, 100.0 * m.scores.miou, m.run
-            ),
-        );
-    }
+    let meta = learn::rows_meta(ctx, &exp, &rows, &r);
     let mut notes = vec![
         "Only the rows marked \"ours\" were run here; every other row is copied from the paper (shared/paper/tables.toml) for context.".to_string(),
         "The LESS rows are the full model: weak and propagated labels, prototypes, and the multi-scan distillation fine-tune (the auxiliary student and teacher rows are listed in the meta).".to_string(),

@@ -632,6 +632,25 @@ pub fn load_single_resolved(ctx: &Ctx, exp: &Experiment, path: &Path) -> Result<
     Ok(resolved.pop().expect("one dataset"))
 }
 
+/// The meta block of a report over trained rows: profile, commit, dataset, and per row its label counts,
+/// steps, final loss, mIoU and run (auxiliary rows, absent from the tables, included).
+pub fn rows_meta(ctx: &Ctx, exp: &Experiment, rows: &[RowMetrics], r: &Resolved) -> std::collections::BTreeMap<String, String> {
+    let mut meta = std::collections::BTreeMap::new();
+    meta.insert("profile".into(), format!("{:?}", ctx.profile).to_lowercase());
+    meta.insert("commit".into(), crate::data::commit());
+    meta.insert("dataset".into(), format!("{} ({})", r.name, r.identity));
+    for (row, m) in exp.rows.iter().zip(rows) {
+        meta.insert(
+            format!("row: {}", row.name),
+            format!(
+                "{} sparse, {} propagated, {} weak of {} training points; {} steps; final loss {:.3}; mIoU {:.1}; run {}",
+                m.sparse_points, m.propagated_points, m.weak_points, m.training_points, m.steps, m.final_loss, 100.0 * m.scores.miou, m.run
+            ),
+        );
+    }
+    meta
+}
+
 /// Mean IoU (%) over the named classes of the label space (unknown names skipped).
 pub fn mean_iou(m: &RowMetrics, space: less_core::LabelSpace, names: &[String]) -> f64 {
     let v: Vec<f64> = names.iter().filter_map(|n| space.class_id(n)).map(|c| 100.0 * m.scores.iou[c as usize]).collect();

@@ -82,6 +82,20 @@ enum ColorArg {
     LabelType,
 }
 
+/// Where the data of a run comes from (shared by `reproduce` and `sweep`).
+#[derive(clap::Args)]
+struct DataArgs {
+    /// Use a real SemanticKITTI root (the folder holding `sequences/`) instead of the SemanticKITTI-like data.
+    #[arg(long)]
+    kitti_root: Option<PathBuf>,
+    /// Use a nuScenes dataset converted to the SemanticKITTI layout instead of the nuScenes-like data.
+    #[arg(long)]
+    nuscenes_root: Option<PathBuf>,
+    /// Where generated datasets are cached (default: .cache/datasets in the workspace).
+    #[arg(long)]
+    cache: Option<PathBuf>,
+}
+
 #[derive(Subcommand)]
 enum Cmd {
     /// Run paper targets (table1, fig2, table2..table7, tableS1..tableS4, noise, all) and write their reports.
@@ -97,15 +111,8 @@ enum Cmd {
         /// Where tables, figures and run folders go.
         #[arg(long, default_value = "reports")]
         out: PathBuf,
-        /// Use a real SemanticKITTI root (the folder holding `sequences/`) instead of the SemanticKITTI-like data.
-        #[arg(long)]
-        kitti_root: Option<PathBuf>,
-        /// Use a nuScenes dataset converted to the SemanticKITTI layout instead of the nuScenes-like data.
-        #[arg(long)]
-        nuscenes_root: Option<PathBuf>,
-        /// Where generated datasets are cached (default: .cache/datasets in the workspace).
-        #[arg(long)]
-        cache: Option<PathBuf>,
+        #[command(flatten)]
+        data: DataArgs,
         /// Also write OUT/README.md and OUT/report.pdf over every report in OUT (on by default for `all`).
         #[arg(long)]
         pdf: bool,
@@ -146,12 +153,8 @@ enum Cmd {
         /// The sweep folder (default: reports/sweeps/<file stem>).
         #[arg(long)]
         out: Option<PathBuf>,
-        #[arg(long)]
-        kitti_root: Option<PathBuf>,
-        #[arg(long)]
-        nuscenes_root: Option<PathBuf>,
-        #[arg(long)]
-        cache: Option<PathBuf>,
+        #[command(flatten)]
+        data: DataArgs,
     },
     /// Write a synthetic dataset in the SemanticKITTI layout to a folder of your choosing.
     Simulate {
@@ -347,7 +350,7 @@ fn main() -> Result<()> {
     keep_freed_memory();
     let cli = Cli::parse();
     match cli.cmd {
-        Cmd::Sweep { file, set, seeds, shard, jobs, emit, array, aggregate, profile, out, kitti_root, nuscenes_root, cache } => {
+        Cmd::Sweep { file, set, seeds, shard, jobs, emit, array, aggregate, profile, out, data: DataArgs { kitti_root, nuscenes_root, cache } } => {
             let stem = file.file_stem().and_then(|s| s.to_str()).unwrap_or("sweep").to_string();
             let out = out.unwrap_or_else(|| PathBuf::from("reports").join("sweeps").join(stem));
             // The words that repeat this sweep elsewhere (Slurm tasks, parallel jobs): everything but the
@@ -373,7 +376,7 @@ fn main() -> Result<()> {
             let args = sweep::Args { file, set, seeds, shard, jobs, slurm: emit.is_some(), array, aggregate_only: aggregate, command };
             sweep::run(&ctx, &args)?;
         }
-        Cmd::Reproduce { targets, profile, seeds, out, kitti_root, nuscenes_root, cache, pdf, no_pdf } => {
+        Cmd::Reproduce { targets, profile, seeds, out, data: DataArgs { kitti_root, nuscenes_root, cache }, pdf, no_pdf } => {
             if seeds != 1 {
                 bail!(
                     "reproduce renders one seed per row; for {seeds} seeds run `cargo xtask sweep experiments/<target>.toml --seeds {seeds}` \

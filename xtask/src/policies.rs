@@ -1,7 +1,6 @@
 //! Table 6 (annotation policies at one budget, paper Sec. 4.4) and the label-noise study (supplement S.6):
 //! rows of `experiments/table6.toml` and `experiments/noise.toml` trained by [`crate::learn`].
 
-use std::collections::BTreeMap;
 
 use anyhow::{bail, Result};
 use less_core::experiment::Experiment;
@@ -10,7 +9,7 @@ use less_core::sim::Profile;
 use less_core::LabelSpace;
 use less_report::{bar_chart, BarChart, Claim, Column, Figure, Report, Table};
 
-use crate::data::{commit, Resolved};
+use crate::data::Resolved;
 use crate::learn::{self, RowMetrics};
 use crate::Ctx;
 
@@ -20,23 +19,6 @@ fn quick_note(ctx: &Ctx) -> Vec<String> {
     } else {
         vec![]
     }
-}
-
-fn meta(ctx: &Ctx, exp: &Experiment, rows: &[RowMetrics], dataset: String) -> BTreeMap<String, String> {
-    let mut meta = BTreeMap::new();
-    meta.insert("profile".into(), format!("{:?}", ctx.profile).to_lowercase());
-    meta.insert("commit".into(), commit());
-    meta.insert("dataset".into(), dataset);
-    for (row, m) in exp.rows.iter().zip(rows) {
-        meta.insert(
-            format!("row: {}", row.name),
-            format!(
-                "{} sparse, {} propagated, {} weak of {} training points; {} steps; final loss {:.3}; run {}",
-                m.sparse_points, m.propagated_points, m.weak_points, m.training_points, m.steps, m.final_loss, m.run
-            ),
-        );
-    }
-    meta
 }
 
 fn chart(ctx: &Ctx, name: &str, title: &str, exp: &Experiment, rows: &[RowMetrics]) -> Result<Figure> {
@@ -138,7 +120,7 @@ fn write(ctx: &Ctx, exp: &Experiment, r: &Resolved, rows: &[RowMetrics], table: 
         claims,
         figures: vec![figure],
         notes: quick_note(ctx),
-        meta: meta(ctx, exp, rows, format!("{} ({})", r.name, r.identity)),
+        meta: learn::rows_meta(ctx, exp, rows, r),
     }
     .write(&ctx.out)?;
     Ok(())
