@@ -154,6 +154,28 @@ pub struct RowSpec {
     /// 0.01% setting, or `{ "rule.points_per_class" = 4 }`; checked at parse time like `set`.
     #[serde(default)]
     pub campaign: BTreeMap<String, toml::Value>,
+    /// Model in the loop ([`crate::inloop`]): the trained model of an earlier row picks which LESS components
+    /// are labeled under this row's budget (`labels = "less"`, `budget = { less-share = f }`).
+    #[serde(default)]
+    pub inloop: Option<InLoopSpec>,
+}
+
+/// Which model chooses a model-in-the-loop row's components, and how.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InLoopSpec {
+    /// Name of a row above whose trained model scores the components.
+    pub model: String,
+    /// Keep the components that row labeled (they were paid in its round) and spend the rest of the budget on
+    /// new ones; the model row must then label LESS components under a `less-share` budget of its own.
+    #[serde(default = "yes")]
+    pub keep: bool,
+    #[serde(default)]
+    pub score: crate::inloop::ScoreConfig,
+}
+
+fn yes() -> bool {
+    true
 }
 
 /// Which rows a distillation row starts from and learns from.
@@ -244,6 +266,47 @@ impl Experiment {
                         format!("row `{}`: labels = \"active\" needs an `active` section, e.g. set = {{ active = {{ steps = {{ quick = 5, default = 300, full = 100000 }} }} }}", row.name)
                     },
                 });
+            }
+            if let crate::train::LabelBudget::LessShare(f) = learning.budget {
+                if !(f > 0.0 && f.is_finite()) || (row.labels == LabelSource::Less && f > 1.0) {
+                    return Err(ExperimentError::Invalid {
+                        path: path.to_path_buf(),
+                        message: format!("row `{}`: budget less-share = {f}: a share of LESS's clicks must be above 0 (and at most 1 for LESS's own components)", row.name),
+                    });
+                }
+            }
+            let share_of_less = row.labels == LabelSource::Less && matches!(learning.budget.normalized(), crate::train::LabelBudget::LessShare(_));
+            if share_of_less && (learning.teacher.is_some() || row.distill.is_some()) {
+                return Err(ExperimentError::Invalid {
+                    path: path.to_path_buf(),
+                    message: format!("row `{}`: a share of LESS's components (budget less-share < 1) is for single-scan rows without distill", row.name),
+                });
+            }
+            if let Some(m) = &row.inloop {
+                let invalid = |message: String| ExperimentError::Invalid { path: path.to_path_buf(), message };
+                if row.labels != LabelSource::Less || !matches!(learning.budget, crate::train::LabelBudget::LessShare(_)) || row.distill.is_some() {
+                    return Err(invalid(format!(
+                        "row `{}`: a model-in-the-loop row labels LESS components under a share of LESS's clicks: labels = \"less\", budget = {{ less-share = ... }}, no distill",
+                        row.name
+                    )));
+                }
+                let j = exp.rows.iter().position(|r| r.name == m.model).filter(|&j| j < k).ok_or_else(|| {
+                    invalid(format!("row `{}`: inloop.model `{}` is not a row above it", row.name, m.model))
+                })?;
+                let model = &exp.rows[j];
+                let ml = exp.row_learning(path, model)?;
+                if ml.teacher.is_some() {
+                    return Err(invalid(format!("row `{}`: inloop.model `{}` is a multi-scan row; it predicts single scans", row.name, m.model)));
+                }
+                if m.keep {
+                    let subset = model.labels == LabelSource::Less && matches!(ml.budget, crate::train::LabelBudget::LessShare(f) if f < 1.0);
+                    if !subset || model.campaign != row.campaign || model.noise != row.noise {
+                        return Err(invalid(format!(
+                            "row `{}`: inloop.keep needs `{}` to label a share of the same LESS components (labels = \"less\", budget = {{ less-share = f }} with f < 1, the same campaign and noise)",
+                            row.name, m.model
+                        )));
+                    }
+                }
             }
             if let Some(d) = &row.distill {
                 let invalid = |message: String| ExperimentError::Invalid { path: path.to_path_buf(), message };
@@ -478,5 +541,51 @@ paper_miou = 61.6
         let bad = GOOD.replace("ratio-range", "ratio-rnage");
         let err = Experiment::parse(Path::new("x.toml"), &bad).unwrap_err().to_string();
         assert!(err.contains("ratio-rnage") && err.contains("line"), "{err}");
+    }
+
+    #[test]
+    fn model_in_the_loop_rows_are_checked_when_the_file_is_read() {
+        let p = Path::new("clicks.toml");
+        let subset = "\n[[rows]]\nname = \"eighth\"\nlabels = \"less\"\nset = { budget = { less-share = 0.125 } }\n";
+        let looped = |model: &str, extra: &str| {
+            format!("\n[[rows]]\nname = \"round 1\"\nlabels = \"less\"\nset = {{ budget = {{ less-share = 0.25 }} }}\ninloop = {{ model = \"{model}\"{extra} }}\n")
+        };
+        let good = format!("{ROWS}{subset}{}", looped("eighth", ""));
+        let e = Experiment::parse(p, &good).unwrap();
+        let m = e.rows[3].inloop.as_ref().unwrap();
+        assert!(m.keep);
+        assert_eq!(m.score, crate::inloop::ScoreConfig { entropy: 1.0, rarity: 1.0 });
+        assert_eq!(e.row_learning(p, &e.rows[3]).unwrap().budget, crate::train::LabelBudget::LessShare(0.25));
+        // The model must be a row above.
+        let err = Experiment::parse(p, &format!("{ROWS}{}{subset}", looped("eighth", ""))).unwrap_err().to_string();
+        assert!(err.contains("round 1") && err.contains("not a row above"), "{err}");
+        // Keeping needs a model row that labeled a share of the same components...
+        let err = Experiment::parse(p, &format!("{ROWS}{}", looped("sparse only", ""))).unwrap_err().to_string();
+        assert!(err.contains("inloop.keep") && err.contains("sparse only"), "{err}");
+        // ...and without keeping, any single-scan row may choose.
+        Experiment::parse(p, &format!("{ROWS}{}", looped("sparse only", ", keep = false"))).unwrap();
+        // A typo in the score is a parse error with its line.
+        let err = Experiment::parse(p, &format!("{ROWS}{subset}{}", looped("eighth", ", score = { entropi = 1.0 }"))).unwrap_err().to_string();
+        assert!(err.contains("entropi") && err.contains("rarity") && err.contains("line"), "{err}");
+        // An in-loop row labels LESS components under a share of LESS's clicks.
+        let wrong = format!("{ROWS}{subset}{}", looped("eighth", "")).replace("less-share = 0.25", "share = 0.001");
+        let err = Experiment::parse(p, &wrong).unwrap_err().to_string();
+        assert!(err.contains("round 1") && err.contains("less-share"), "{err}");
+        // LESS cannot spend more than its own clicks, and a share must be positive.
+        for bad in ["1.5", "0.0", "-0.25"] {
+            let text = format!("{ROWS}{subset}").replace("less-share = 0.125", &format!("less-share = {bad}"));
+            let err = Experiment::parse(p, &text).unwrap_err().to_string();
+            assert!(err.contains("eighth") && err.contains("at most 1"), "{bad}: {err}");
+        }
+        // Random points may spend more than LESS does.
+        let text = format!("{ROWS}\n[[rows]]\nname = \"more\"\nlabels = \"random-points\"\nset = {{ budget = {{ less-share = 2.0 }} }}\n");
+        Experiment::parse(p, &text).unwrap();
+        // A share of LESS's components is for single-scan rows.
+        let teacher = format!("{ROWS}\n[[rows]]\nname = \"t\"\nlabels = \"less\"\nset = {{ budget = {{ less-share = 0.5 }}, \"teacher\" = {{ other_points = 10 }} }}\n");
+        let err = Experiment::parse(p, &teacher).unwrap_err().to_string();
+        assert!(err.contains("single-scan rows"), "{err}");
+        // `less-share = 1` is LESS's own budget.
+        assert_eq!(crate::train::LabelBudget::LessShare(1.0).normalized(), crate::train::LabelBudget::LessClicks);
+        assert_eq!(crate::train::LabelBudget::LessShare(0.5).normalized(), crate::train::LabelBudget::LessShare(0.5));
     }
 }

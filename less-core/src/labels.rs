@@ -35,7 +35,13 @@ pub fn component_masks(clicks: &Clicks, ids: &[u32], n: usize) -> Vec<u32> {
 /// Derive the three label types of every scan of `cloud`. `components` is `None` for policies without
 /// components (random points, random scans): they give sparse labels only.
 pub fn derive(cloud: &FusedCloud, components: Option<(&[u32], usize)>, clicks: &Clicks) -> Vec<TrainingLabels> {
-    let n = cloud.len();
+    derive_scans(&cloud.scan_ids, &cloud.scan_offsets, components, clicks)
+}
+
+/// [`derive`] from a fused cloud's scan layout only (`scan_ids`, and `scan_offsets` into the fused points):
+/// what a kept pre-segmentation needs without its points.
+pub fn derive_scans(scan_ids: &[usize], scan_offsets: &[usize], components: Option<(&[u32], usize)>, clicks: &Clicks) -> Vec<TrainingLabels> {
+    let n = scan_offsets.last().copied().unwrap_or(0);
     let mut sparse = vec![0u8; n];
     for (&p, &k) in clicks.point.iter().zip(&clicks.class) {
         sparse[p as usize] = k;
@@ -49,13 +55,13 @@ pub fn derive(cloud: &FusedCloud, components: Option<(&[u32], usize)>, clicks: &
         }
         None => (vec![0u32; n], vec![0u8; n]),
     };
-    (0..cloud.n_scans())
+    (0..scan_ids.len())
         .map(|k| {
-            let r = cloud.scan_slice(k);
+            let r = scan_offsets[k]..scan_offsets[k + 1];
             // Fused points of a scan are in the scan's point order; `index` maps them back when a reader
             // dropped nothing, which `fuse` guarantees (it keeps every point).
             TrainingLabels {
-                scan: cloud.scan_ids[k],
+                scan: scan_ids[k],
                 sparse: sparse[r.clone()].to_vec(),
                 weak: weak[r.clone()].to_vec(),
                 propagated: propagated[r].to_vec(),

@@ -11,6 +11,7 @@ pub mod eval;
 pub mod experiment;
 pub mod fuse;
 pub mod geometric;
+pub mod inloop;
 pub mod labels;
 pub mod nn;
 pub mod presegment;

@@ -110,6 +110,20 @@ pub enum LabelBudget {
     Share(f64),
     /// Exactly the clicks LESS spends on each sub-sequence (Table 4 and 6: the same budget for every row).
     LessClicks,
+    /// A share of the clicks LESS spends on each sub-sequence (the clicks curve). LESS rows then label
+    /// randomly chosen whole components, and model-in-the-loop rows the components their model picks, under
+    /// the share of LESS's total; `less-share = 1` is `less-clicks`.
+    LessShare(f64),
+}
+
+impl LabelBudget {
+    /// The budget with `less-share = 1` written as `less-clicks` (the same labels, so the same runs).
+    pub fn normalized(self) -> LabelBudget {
+        match self {
+            LabelBudget::LessShare(f) if f == 1.0 => LabelBudget::LessClicks,
+            b => b,
+        }
+    }
 }
 
 /// The learning part of an experiment file.
@@ -573,6 +587,13 @@ pub fn predict_points(model: &Segmenter<PolarNet>, cfg: &PolarNetConfig, points:
     let p5: Vec<[f32; 5]> = points.iter().map(|p| [p[0], p[1], p[2], p[3], 0.0]).collect();
     let batch = cfg.batch(&[&p5], &Device::Cpu)?;
     Ok(model.predict(&batch)?)
+}
+
+/// `[n, C]` log-probabilities (row-major; column k - 1 = class k) of every point of one scan.
+pub fn log_probs_points(model: &Segmenter<PolarNet>, cfg: &PolarNetConfig, points: &[[f32; 4]]) -> Result<Vec<f32>, TrainError> {
+    let p5: Vec<[f32; 5]> = points.iter().map(|p| [p[0], p[1], p[2], p[3], 0.0]).collect();
+    let batch = cfg.batch(&[&p5], &Device::Cpu)?;
+    Ok(model.forward(&batch, false)?.log_probs.flatten_all()?.to_vec1::<f32>()?)
 }
 
 /// Predictions for scans, accumulated into a confusion matrix against `truth`.

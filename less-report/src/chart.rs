@@ -192,7 +192,8 @@ fn draw_bar_chart<DB: DrawingBackend>(
         root.draw_text(&c.title, &style, (w as i32 / 2, top))?;
         top += 34;
     }
-    top += draw_legend_rows(root, &c.series, top)?;
+    let names: Vec<&str> = c.series.iter().map(|(n, _)| n.as_str()).collect();
+    top += draw_legend_rows(root, &names, top)?;
     let area = root.margin(top as u32, 10, 10, SIDE_MARGIN_PX);
     let labels = LabelLayout::new(&area, &c.categories)?;
 
@@ -302,7 +303,7 @@ where
 /// Drawn outside the plot so it can never hide a bar.
 fn draw_legend_rows<DB: DrawingBackend>(
     root: &DrawingArea<DB, Shift>,
-    series: &[(String, Vec<Option<f64>>)],
+    series: &[&str],
     top: i32,
 ) -> DrawResult<i32, DB> {
     const ROW_PX: i32 = 22;
@@ -316,7 +317,7 @@ fn draw_legend_rows<DB: DrawingBackend>(
     // Greedy rows of (series index, item width).
     let mut rows: Vec<Vec<(usize, i32)>> = vec![vec![]];
     let mut row_w = 0;
-    for (i, (name, _)) in series.iter().enumerate() {
+    for (i, name) in series.iter().enumerate() {
         let item = SWATCH_PX + 6 + root.estimate_text_size(name, &style)?.0 as i32 + 20;
         if row_w + item > max_row && !rows.last().unwrap().is_empty() {
             rows.push(vec![]);
@@ -336,7 +337,7 @@ fn draw_legend_rows<DB: DrawingBackend>(
                 series_color(i).filled(),
             ))?;
             root.draw_text(
-                &series[i].0,
+                series[i],
                 &label_style,
                 (x + SWATCH_PX + 6, y + 2 + SWATCH_PX / 2),
             )?;
@@ -344,6 +345,106 @@ fn draw_legend_rows<DB: DrawingBackend>(
         }
     }
     Ok(rows.len() as i32 * ROW_PX + 6)
+}
+
+/// A line chart: one polyline with markers per series over a shared numeric x axis.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LineChart {
+    pub title: String,
+    /// `(series name, points (x, y))`, drawn in the order given; non-finite points (and x <= 0 on a log
+    /// axis) are skipped.
+    pub series: Vec<(String, Vec<(f64, f64)>)>,
+    pub x_label: String,
+    pub y_label: String,
+    pub log_x: bool,
+}
+
+/// Writes the line chart as `png` and `svg` ([`BAR_CHART_SIZE`]).
+pub fn line_chart(chart: &LineChart, png: &Path, svg: &Path) -> Result<(), ReportError> {
+    let drawable = |&(x, y): &(f64, f64)| x.is_finite() && y.is_finite() && (!chart.log_x || x > 0.0);
+    if !chart.series.iter().any(|(_, p)| p.iter().any(drawable)) {
+        return Err(ReportError::input(png, "a line chart needs at least one finite point".to_string()));
+    }
+    register_fonts();
+    write_png(png, BAR_CHART_SIZE, |root| draw_line_chart(root, chart))?;
+    let mut text = String::new();
+    {
+        let root = SVGBackend::with_string(&mut text, BAR_CHART_SIZE).into_drawing_area();
+        draw_line_chart(&root, chart).map_err(|e| ReportError::draw(svg, e))?;
+        root.present().map_err(|e| ReportError::draw(svg, e))?;
+    }
+    write_bytes_atomic(svg, text.as_bytes())
+}
+
+fn draw_line_chart<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, c: &LineChart) -> DrawResult<(), DB> {
+    root.fill(&WHITE)?;
+    let (w, _) = root.dim_in_pixel();
+    let mut top = 10;
+    if !c.title.is_empty() {
+        let style = text_style(22.0).pos(Pos::new(HPos::Center, VPos::Top));
+        root.draw_text(&c.title, &style, (w as i32 / 2, top))?;
+        top += 34;
+    }
+    let names: Vec<&str> = c.series.iter().map(|(n, _)| n.as_str()).collect();
+    top += draw_legend_rows(root, &names, top)?;
+    let area = root.margin(top as u32, 10, 10, SIDE_MARGIN_PX);
+    let pts: Vec<(f64, f64)> = c
+        .series
+        .iter()
+        .flat_map(|(_, p)| p.iter().copied())
+        .filter(|&(x, y)| x.is_finite() && y.is_finite() && (!c.log_x || x > 0.0))
+        .collect();
+    let fold = |f: fn(&(f64, f64)) -> f64| pts.iter().map(f).fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)));
+    let ((x0, x1), (y0, y1)) = (fold(|p| p.0), fold(|p| p.1));
+    // mIoU-like values start at zero; 8% headroom keeps the top marker off the frame.
+    let (y0, y1) = (y0.min(0.0), if y1 > y0.min(0.0) { y1 * 1.08 } else { y0.min(0.0) + 1.0 });
+    if c.log_x {
+        let (lo, hi) = if x1 > x0 { (x0 / 1.25, x1 * 1.25) } else { (x0 / 2.0, x0 * 2.0) };
+        // plotters ticks a log axis at powers of ten only, often one or none over a curve's range: tick
+        // 1, 2 and 5 of every decade instead.
+        let mut ticks = Vec::new();
+        let mut decade = 10f64.powf(lo.log10().floor());
+        while decade <= hi {
+            ticks.extend([decade, 2.0 * decade, 5.0 * decade].into_iter().filter(|t| (lo..=hi).contains(t)));
+            decade *= 10.0;
+        }
+        draw_lines(&area, c, (lo..hi).log_scale().with_key_points(ticks), y0..y1)
+    } else {
+        let pad = if x1 > x0 { 0.05 * (x1 - x0) } else { 1.0 };
+        draw_lines(&area, c, (x0 - pad)..(x1 + pad), y0..y1)
+    }
+}
+
+fn draw_lines<DB, X>(area: &DrawingArea<DB, Shift>, c: &LineChart, x_spec: X, y: std::ops::Range<f64>) -> DrawResult<(), DB>
+where
+    DB: DrawingBackend,
+    X: AsRangedCoord<Value = f64>,
+    X::CoordDescType: ValueFormatter<f64>,
+{
+    let mut ctx = ChartBuilder::on(area).x_label_area_size(50).y_label_area_size(Y_LABEL_AREA_PX).build_cartesian_2d(x_spec, y)?;
+    ctx.configure_mesh()
+        .x_label_formatter(&|v| fmt_tick(*v))
+        .y_label_formatter(&|v| fmt_tick(*v))
+        .x_desc(c.x_label.as_str())
+        .label_style(text_style(13.0))
+        .axis_desc_style(text_style(15.0))
+        .light_line_style(BLACK.mix(0.04))
+        .bold_line_style(BLACK.mix(0.12))
+        .draw()?;
+    for (j, (_, points)) in c.series.iter().enumerate() {
+        let color = series_color(j);
+        let p: Vec<(f64, f64)> = points.iter().copied().filter(|&(x, y)| x.is_finite() && y.is_finite() && (!c.log_x || x > 0.0)).collect();
+        ctx.draw_series(LineSeries::new(p.clone(), color.stroke_width(2)))?;
+        ctx.draw_series(p.into_iter().map(|q| Circle::new(q, 4, color.filled())))?;
+    }
+    let (_, y_px) = ctx.plotting_area().get_pixel_range();
+    let (_, oy) = area.get_base_pixel();
+    if !c.y_label.is_empty() {
+        // As for the bar chart: plotters leaves `y_desc` unrotated in bitmaps.
+        let style = text_style(15.0).transform(FontTransform::Rotate270).pos(Pos::new(HPos::Center, VPos::Top));
+        area.draw_text(&c.y_label, &style, (2, (y_px.start + y_px.end) / 2 - oy))?;
+    }
+    Ok(())
 }
 
 /// Tick labels without float noise; scientific outside [1e-3, 1e5).

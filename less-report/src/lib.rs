@@ -10,7 +10,7 @@ mod font;
 mod fsutil;
 mod table;
 
-pub use chart::{bar_chart, bev_image, legend_image, BarChart, BAR_CHART_SIZE};
+pub use chart::{bar_chart, bev_image, legend_image, line_chart, BarChart, LineChart, BAR_CHART_SIZE};
 pub use error::ReportError;
 pub use font::{register_fonts, FONT_FAMILY};
 pub use table::{Claim, Column, Figure, Report, Table, Values};

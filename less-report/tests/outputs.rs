@@ -6,8 +6,8 @@ use std::path::Path;
 use std::time::Instant;
 
 use less_report::{
-    bar_chart, bev_image, legend_image, BarChart, Claim, Column, Figure, Report, ReportError,
-    Table, Values, BAR_CHART_SIZE,
+    bar_chart, bev_image, legend_image, line_chart, BarChart, Claim, Column, Figure, LineChart,
+    Report, ReportError, Table, Values, BAR_CHART_SIZE,
 };
 use polars::prelude::{CsvReadOptions, ParquetReader, SerReader};
 
@@ -302,6 +302,45 @@ fn bar_chart_writes_png_and_svg() {
         ..few
     };
     assert!(bar_chart(&bad, &png, &svg).is_err());
+}
+
+#[test]
+fn line_chart_draws_every_series_and_refuses_nothing_to_draw() {
+    let dir = tempfile::tempdir().unwrap();
+    for log_x in [false, true] {
+        let chart = LineChart {
+            title: "mIoU against clicks".into(),
+            series: vec![
+                ("LESS".into(), vec![(1e3, 10.0), (2e3, 14.0), (8e3, 20.0)]),
+                ("random points".into(), vec![(1e3, 8.0), (f64::NAN, 3.0), (8e3, 17.0)]),
+            ],
+            x_label: "clicks".into(),
+            y_label: "mIoU %".into(),
+            log_x,
+        };
+        let (png, svg) = (dir.path().join(format!("lines-{log_x}.png")), dir.path().join(format!("lines-{log_x}.svg")));
+        line_chart(&chart, &png, &svg).unwrap();
+        assert_eq!(png_size(&png), BAR_CHART_SIZE);
+        let text = fs::read_to_string(&svg).unwrap();
+        for name in ["LESS", "random points", "clicks", "mIoU against clicks"] {
+            assert!(text.contains(&format!("\n{name}\n</text>")), "{name} missing from SVG");
+        }
+        // Both series' colours (Tableau blue and orange) are drawn.
+        let img = image::open(&png).unwrap().to_rgb8();
+        for c in [[31u8, 119, 180], [255, 127, 14]] {
+            assert!(img.pixels().filter(|p| p.0 == c).count() > 100, "{c:?} barely drawn");
+        }
+    }
+    let empty = LineChart {
+        title: String::new(),
+        series: vec![("x".into(), vec![(f64::NAN, 1.0)])],
+        x_label: String::new(),
+        y_label: String::new(),
+        log_x: false,
+    };
+    let (png, svg) = (dir.path().join("empty.png"), dir.path().join("empty.svg"));
+    assert!(line_chart(&empty, &png, &svg).is_err());
+    assert!(!png.exists());
 }
 
 #[test]

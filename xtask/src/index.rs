@@ -10,7 +10,7 @@ use less_report::Report;
 use crate::{workspace_root, Ctx};
 
 /// Report targets in the paper's order (the PDF uses the same).
-const ORDER: &[&str] = &["table1", "fig2", "table2", "table3", "tableS1", "table4", "table5", "tableS2", "tableS3", "table6", "table7", "tableS4", "noise"];
+const ORDER: &[&str] = &["table1", "fig2", "table2", "table3", "tableS1", "table4", "table5", "tableS2", "tableS3", "table6", "table7", "tableS4", "noise", "clicks"];
 
 /// The reports of `dir` in paper order.
 fn reports(dir: &Path) -> Vec<Report> {

@@ -12,7 +12,8 @@ use less_core::campaign::{random_scan_plan, run_less, run_policy, run_selected, 
 use less_core::classes::semantic;
 use less_core::dataset::{Dataset, DatasetError, Sequence};
 use less_core::eval::Scores;
-use less_core::experiment::{Experiment, LabelSource, RowSpec};
+use less_core::experiment::{Experiment, InLoopSpec, LabelSource, RowSpec};
+use less_core::inloop::{self, Choice, Part, ScoreConfig, Uncertainty};
 use less_core::labels::{derive, LabelQuality, TrainingLabels};
 use less_core::runs::RunStore;
 use less_core::distill::{multi_scan, ScanRef, TeacherConfig};
@@ -75,6 +76,39 @@ pub struct RowKey<'a> {
     /// (single clicks before; those runs are not reused).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub partition_trim: Option<&'static str>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub inloop: Option<InLoopKey<'a>>,
+}
+
+/// A model-in-the-loop row's inputs beyond a plain row: the run of the model that chose its components.
+#[derive(Serialize)]
+pub struct InLoopKey<'a> {
+    pub model: String,
+    pub keep: bool,
+    pub score: &'a ScoreConfig,
+}
+
+/// Which components a LESS row under a `less-share` budget labels, as recorded in its run folder
+/// (`selection.json`; a later model-in-the-loop round keeps them).
+#[derive(Serialize, Deserialize)]
+pub struct Selection {
+    /// Clicks allowed: the share of LESS's clicks over the training set.
+    pub budget: usize,
+    pub clicks: usize,
+    /// Clicks of the components kept from the model row's round.
+    pub kept_clicks: usize,
+    /// "random" or the model row's run key.
+    pub chooser: String,
+    /// Per sub-sequence of the training set (sequence by sequence), the labeled component ids.
+    pub components: Vec<Vec<u32>>,
+}
+
+/// Who chooses the components of a `less-share` LESS row.
+pub enum Chooser<'a> {
+    /// Seeded uniform worths: LESS at a smaller budget.
+    Random,
+    /// A trained model's uncertainty and predicted rarity, keeping `kept` (an earlier round's components).
+    Model { run: &'a str, model: &'a Segmenter<PolarNet>, net: &'a PolarNetConfig, score: &'a ScoreConfig, kept: Option<Vec<Vec<bool>>> },
 }
 
 /// An active-labeling row's inputs beyond a plain row: its pre-training run and how it selects.
@@ -137,6 +171,8 @@ pub struct LabelCache {
     multi: HashMap<(String, String), std::rc::Rc<Vec<TrainScan>>>,
     /// Clicks LESS spent per training sequence and sub-sequence (the `less-clicks` budget), per campaign.
     less_clicks: HashMap<String, Vec<Vec<usize>>>,
+    /// LESS's pre-segmented sub-sequences of the training set (components and clicks), per campaign.
+    parts: HashMap<String, std::rc::Rc<Vec<Part>>>,
 }
 
 fn truth_of(seq: &Sequence, i: usize, lut: &[u8]) -> Result<(Vec<[f32; 4]>, Vec<u8>), DatasetError> {
@@ -189,11 +225,21 @@ impl LabelCache {
         let pb = progress(0, "labelling (LESS)");
         let mut out = Vec::new();
         let mut clicks = Vec::new();
-        for seq in &sp.train {
+        let mut parts = Vec::new();
+        for (si, seq) in sp.train.iter().enumerate() {
             let mut per_seq = Vec::new();
             run_less::<anyhow::Error>(seq, space, cfg, &pb, |a| {
                 per_seq.push(a.clicks.len());
                 push_labelled(&mut out, seq, &a)?;
+                let comp = a.components.as_ref().expect("LESS has components");
+                parts.push(Part {
+                    sequence: si,
+                    scan_ids: a.cloud.scan_ids.clone(),
+                    scan_offsets: a.cloud.scan_offsets.clone(),
+                    ids: comp.id.clone(),
+                    components: comp.len(),
+                    clicks: a.clicks.clone(),
+                });
                 pb.inc(1);
                 Ok(())
             })?;
@@ -201,6 +247,7 @@ impl LabelCache {
         }
         pb.finish_and_clear();
         self.less_clicks.insert(key.2.clone(), clicks);
+        self.parts.insert(key.2.clone(), std::rc::Rc::new(parts));
         let rc = std::rc::Rc::new(out);
         self.scans.insert(key, rc.clone());
         Ok(rc)
@@ -227,7 +274,70 @@ impl LabelCache {
                 }
                 self.less_clicks[&key].clone()
             }
+            LabelBudget::LessShare(f) => self
+                .budgets(sp, LabelBudget::LessClicks, cfg)?
+                .into_iter()
+                .map(|v| v.into_iter().map(|n| (f * n as f64).round() as usize).collect())
+                .collect(),
         })
+    }
+
+    /// LESS's pre-segmented training sub-sequences under `cfg` and their LESS-labelled scans (same order).
+    pub fn parts(&mut self, sp: &Splits, cfg: &CampaignConfig) -> Result<(std::rc::Rc<Vec<Part>>, std::rc::Rc<Vec<TrainScan>>)> {
+        let less = self.less(sp, cfg)?;
+        Ok((self.parts[&serde_json::to_string(cfg)?].clone(), less))
+    }
+
+    /// LESS labels on the whole components `chooser` picks under `share` of LESS's clicks over the training
+    /// set ([`inloop::choose`]), and what was picked. Not cached: each row chooses once, inside its run.
+    pub fn components(&mut self, sp: &Splits, cfg: &CampaignConfig, share: f64, chooser: Chooser<'_>) -> Result<(Vec<TrainScan>, Selection)> {
+        let (parts, less) = self.parts(sp, cfg)?;
+        let costs: Vec<Vec<u32>> = parts.iter().map(|p| p.costs()).collect();
+        let total: usize = parts.iter().map(|p| p.clicks.len()).sum();
+        let budget = (share * total as f64).round() as usize;
+        // The LESS scans follow the parts: part j's scans are the next `scan_ids.len()` of them.
+        let mut first = Vec::with_capacity(parts.len());
+        let mut at = 0;
+        for p in parts.iter() {
+            first.push(at);
+            at += p.scan_ids.len();
+        }
+        if at != less.len() {
+            bail!("{} LESS scans for {at} scans in the sub-sequences", less.len());
+        }
+        let (worths, kept, chooser_name) = match chooser {
+            Chooser::Random => (inloop::random_worths(&parts, less_core::campaign::subsequence_seed(cfg.seed, "random-components", 0)), None, "random".to_string()),
+            Chooser::Model { run, model, net, score, kept } => {
+                let classes = sp.ds.info.label_space.num_classes();
+                let pb = progress(parts.len() as u64, "model in the loop: predicting the training scans");
+                let mut unc = Vec::with_capacity(parts.len());
+                let mut counts = vec![0u64; classes + 1];
+                for (j, p) in parts.iter().enumerate() {
+                    let mut u = Uncertainty::default();
+                    for s in &less[first[j]..first[j] + p.scan_ids.len()] {
+                        u.extend_from_log_probs(&less_core::train::log_probs_points(model, net, &s.points)?, classes);
+                    }
+                    if u.entropy.len() != p.ids.len() {
+                        bail!("sub-sequence {j}: {} predictions for {} fused points", u.entropy.len(), p.ids.len());
+                    }
+                    inloop::predicted_counts(p, &u, classes, &mut counts);
+                    unc.push(u);
+                    pb.inc(1);
+                }
+                pb.finish_and_clear();
+                let rarity = inloop::rarity(&counts);
+                let worths = parts.iter().zip(&unc).map(|(p, u)| inloop::worths(p, u, &rarity, score)).collect();
+                (worths, kept, run.to_string())
+            }
+        };
+        let Choice { chosen, clicks, kept_clicks } = inloop::choose(&costs, &worths, kept.as_deref(), budget);
+        let mut out = Vec::with_capacity(less.len());
+        for (j, p) in parts.iter().enumerate() {
+            for (k, l) in p.labels(&chosen[j]).into_iter().enumerate() {
+                out.push(TrainScan::new(less[first[j] + k].points.clone(), l));
+            }
+        }
+        Ok((out, Selection { budget, clicks, kept_clicks, chooser: chooser_name, components: inloop::to_lists(&chosen) }))
     }
 
     /// The training scans labelled by active selection: on every sub-sequence, the points that
@@ -278,6 +388,9 @@ impl LabelCache {
     pub fn get(&mut self, sp: &Splits, source: LabelSource, budget: LabelBudget, cfg: &CampaignConfig) -> Result<std::rc::Rc<Vec<TrainScan>>> {
         let key = (source, format!("{budget:?}"), serde_json::to_string(cfg)?);
         if source == LabelSource::Less {
+            if let LabelBudget::LessShare(_) = budget.normalized() {
+                bail!("LESS under a share of its clicks labels chosen components: LabelCache::components");
+            }
             return self.less(sp, cfg);
         }
         if source == LabelSource::Active {
@@ -448,7 +561,8 @@ pub fn run_row(
     cache: &mut LabelCache,
     done: &HashMap<String, RowOutcome>,
 ) -> Result<RowOutcome> {
-    let learning: Learning = exp.row_learning(path, row)?;
+    let mut learning: Learning = exp.row_learning(path, row)?;
+    learning.budget = learning.budget.normalized();
     let mut tcfg = learning.train.clone();
     tcfg.steps = learning.steps_for(ctx.profile);
     let campaign = exp.row_campaign(path, row, &r.campaign.clone().unwrap_or_default())?;
@@ -463,7 +577,12 @@ pub fn run_row(
         Some(a) => Some(pretrain_run(ctx, r, sp, a, &tcfg, classes)?),
         None => None,
     };
+    let inloop_model = match &row.inloop {
+        Some(m) => Some((m, above(&m.model)?)),
+        None => None,
+    };
     let key = RowKey {
+        inloop: inloop_model.map(|(m, o)| InLoopKey { model: o.key.clone(), keep: m.keep, score: &m.score }),
         partition_trim: matches!(row.labels, LabelSource::UniformGrid | LabelSource::Geometric).then_some("whole-components"),
         active: learning.active.as_ref().zip(pretrained.as_ref()).map(|(a, (k, _))| ActiveKey {
             pretrain: k.clone(),
@@ -489,7 +608,19 @@ pub fn run_row(
                     let (pcfg, model) = load_run(pdir, classes)?;
                     cache.active(sp, learning.budget, &campaign, (pkey, &model, &pcfg.net), &a.selection)?
                 }
-                _ => cache.get(sp, row.labels, learning.budget, &campaign)?,
+                _ => match (row.labels, learning.budget) {
+                    (LabelSource::Less, LabelBudget::LessShare(share)) => {
+                        let (scans, selection) = choose_components(sp, cache, &campaign, share, inloop_model, classes)?;
+                        let spath = dir.join("selection.json");
+                        std::fs::write(&spath, serde_json::to_string(&selection)?).with_context(|| format!("writing {}", spath.display()))?;
+                        eprintln!(
+                            "{}: row `{}`: {} of {} clicks on chosen components ({} kept), chosen by {}",
+                            exp.target, row.name, selection.clicks, selection.budget, selection.kept_clicks, selection.chooser
+                        );
+                        std::rc::Rc::new(scans)
+                    }
+                    _ => cache.get(sp, row.labels, learning.budget, &campaign)?,
+                },
             },
         };
         let count = |f: &dyn Fn(&TrainingLabels, usize) -> bool| -> u64 {
@@ -571,7 +702,10 @@ pub fn run_row(
     let needs_quality = metrics.quality.is_none() && learning.teacher.is_none();
     if needs_counts || needs_quality {
         // Runs finished before these were recorded: count them once from the same (deterministic) labels
-        // and add them to the run's metrics.
+        // and add them to the run's metrics. (Rows on chosen components are newer than both records.)
+        if matches!((row.labels, learning.budget), (LabelSource::Less, LabelBudget::LessShare(_))) {
+            bail!("run {} of row `{}` has no label counts or quality; remove it to retrain", outcome.key, row.name);
+        }
         let scans = match &learning.teacher {
             Some(t) => cache.multi_scan(sp, t, &campaign)?,
             None => cache.get(sp, row.labels, learning.budget, &campaign)?,
@@ -585,6 +719,32 @@ pub fn run_row(
         less_core::runs::upgrade_metrics(&outcome.dir, &metrics)?;
     }
     Ok(RowOutcome { metrics, key: outcome.key, dir: outcome.dir })
+}
+
+/// The labels of a LESS row under a share of LESS's clicks: components chosen at random, or by the model of
+/// the row its `inloop` names (that row's own chosen components kept when `keep`, read from its run folder).
+fn choose_components(
+    sp: &Splits,
+    cache: &mut LabelCache,
+    campaign: &CampaignConfig,
+    share: f64,
+    inloop_model: Option<(&InLoopSpec, &RowOutcome)>,
+    classes: usize,
+) -> Result<(Vec<TrainScan>, Selection)> {
+    let Some((m, o)) = inloop_model else {
+        return cache.components(sp, campaign, share, Chooser::Random);
+    };
+    let (mcfg, model) = load_run(&o.dir, classes)?;
+    let kept = if m.keep {
+        let spath = o.dir.join("selection.json");
+        let text = std::fs::read_to_string(&spath).with_context(|| format!("reading {} (the components row `{}` labeled)", spath.display(), m.model))?;
+        let sel: Selection = serde_json::from_str(&text).with_context(|| format!("parsing {}", spath.display()))?;
+        let (parts, _) = cache.parts(sp, campaign)?;
+        Some(inloop::from_lists(&sel.components, &parts).map_err(|e| anyhow::anyhow!("{}: {e}", spath.display()))?)
+    } else {
+        None
+    };
+    cache.components(sp, campaign, share, Chooser::Model { run: &o.key, model: &model, net: &mcfg.net, score: &m.score, kept })
 }
 
 /// The contrastive pre-training of an active-labeling row (run once per network, dataset and settings; the

@@ -3,6 +3,7 @@
 
 mod annotation;
 mod bench_nn;
+mod clicks;
 mod compare;
 mod data;
 mod fig2;
@@ -98,7 +99,7 @@ struct DataArgs {
 
 #[derive(Subcommand)]
 enum Cmd {
-    /// Run paper targets (table1, fig2, table2..table7, tableS1..tableS4, noise, all) and write their reports.
+    /// Run paper targets (table1, fig2, table2..table7, tableS1..tableS4, noise, clicks, all) and write their reports.
     Reproduce {
         #[arg(required = true)]
         targets: Vec<String>,
@@ -310,7 +311,7 @@ pub fn synthetic(flavour: Flavour, profile: Profile, cache: &Path) -> Result<Pat
     sim::ensure_dataset(&cfg, cache, &pb).with_context(|| format!("generating the {flavour:?} dataset into {}", cache.display()))
 }
 
-const TARGETS: [(&str, &str); 14] = [
+const TARGETS: [(&str, &str); 15] = [
     ("table1", "issue 2"),
     ("fig2", "issue 4"),
     ("table2", ""),
@@ -324,6 +325,7 @@ const TARGETS: [(&str, &str); 14] = [
     ("tableS3", "issue 3"),
     ("tableS4", "issue 5"),
     ("noise", "issue 5"),
+    ("clicks", "issue 6"),
     ("all", ""),
 ];
 
@@ -410,6 +412,7 @@ fn main() -> Result<()> {
                     "table6" => policies::table6(&ctx)?,
                     "table7" | "tableS4" => table7::run(&ctx, &t)?,
                     "noise" => policies::noise(&ctx)?,
+                    "clicks" => clicks::run(&ctx)?,
                     "table2" | "table3" | "tableS1" => compare::run(&ctx, &t)?,
                     "table5" => annotation::table5(&ctx)?,
                     "tableS2" | "tableS3" => annotation::per_class(&ctx, &t)?,

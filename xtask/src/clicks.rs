@@ -1,0 +1,176 @@
+//! The clicks curve (beyond the paper, its future work of Sec. 5): mIoU against the clicks spent, for LESS
+//! (randomly chosen whole components below its full budget), random points and the model-in-the-loop
+//! policy ([`less_core::inloop`]), from the rows of `experiments/clicks.toml` trained by [`crate::learn`].
+
+use anyhow::{bail, Context, Result};
+use less_core::experiment::LabelSource;
+use less_core::labels::LabelQuality;
+use less_core::sim::Profile;
+use less_core::train::LabelBudget;
+use less_report::{line_chart, Claim, Column, Figure, LineChart, Report, Table};
+
+use crate::learn::{self, RowMetrics, Selection};
+use crate::Ctx;
+
+/// The three curves.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Policy {
+    Less,
+    RandomPoints,
+    InLoop,
+}
+
+impl Policy {
+    fn name(self) -> &'static str {
+        match self {
+            Policy::Less => "LESS (random components below all)",
+            Policy::RandomPoints => "random points",
+            Policy::InLoop => "model in the loop",
+        }
+    }
+}
+
+pub fn run(ctx: &Ctx) -> Result<()> {
+    let (path, exp, r) = learn::load_single(ctx, "experiments", "clicks")?;
+    let rows = learn::run_rows(ctx, &r, &exp, &path)?;
+    let mut policy = Vec::new();
+    let mut share = Vec::new();
+    for row in &exp.rows {
+        let budget = exp.row_learning(&path, row)?.budget.normalized();
+        policy.push(match (row.labels, &row.inloop) {
+            (LabelSource::Less, None) => Policy::Less,
+            (LabelSource::Less, Some(_)) => Policy::InLoop,
+            (LabelSource::RandomPoints, None) => Policy::RandomPoints,
+            _ => bail!("{}: row `{}`: the clicks curve has LESS, random-points and model-in-the-loop rows only", path.display(), row.name),
+        });
+        share.push(match budget {
+            LabelBudget::LessClicks => 1.0,
+            LabelBudget::LessShare(f) => f,
+            LabelBudget::Share(_) => bail!("{}: row `{}`: the clicks curve's budgets are shares of LESS's clicks", path.display(), row.name),
+        });
+    }
+    let miou: Vec<f64> = rows.iter().map(|m| 100.0 * m.scores.miou).collect();
+    let clicks: Vec<f64> = rows.iter().map(|m| m.sparse_points as f64).collect();
+    let table = Table::new(
+        "clicks",
+        "mIoU on the validation sequence against the clicks spent on the training sequences. Clicks are the points \
+         with a sparse label; below its full budget LESS labels randomly chosen whole components, and the model in \
+         the loop keeps the round before it and adds the components its model scores highest per click.",
+        vec![
+            Column::str("row", exp.rows.iter().map(|r| r.name.clone())),
+            Column::str("policy", policy.iter().map(|p| p.name().to_string())),
+            Column::f64("share of LESS's clicks", share.iter().map(|&s| Some(s)), 3),
+            Column::f64("clicks", clicks.iter().map(|&c| Some(c)), 0),
+            Column::f64("propagated labels", rows.iter().map(|m| Some(m.propagated_points as f64)), 0),
+            Column::f64("propagated correct %", rows.iter().map(|m| quality(m)), 1),
+            Column::f64("mIoU %", miou.iter().map(|&v| Some(v)), 1),
+        ],
+    )?;
+
+    // The curves: each policy's rows by share; the model in the loop starts from its first round's model row
+    // and ends at LESS's full budget, where it labels every component as LESS does.
+    let series_of = |p: Policy| -> Vec<usize> {
+        let mut v: Vec<usize> = (0..rows.len()).filter(|&k| policy[k] == p).collect();
+        v.sort_by(|&a, &b| share[a].total_cmp(&share[b]));
+        v
+    };
+    let less_rows = series_of(Policy::Less);
+    let mut loop_rows = series_of(Policy::InLoop);
+    if let Some(first) = loop_rows.first().copied() {
+        let seed = &exp.rows[first].inloop.as_ref().expect("an in-loop row").model;
+        let seed = exp.rows.iter().position(|r| &r.name == seed).expect("checked at parse");
+        loop_rows.insert(0, seed);
+    }
+    if let Some(&full) = less_rows.iter().find(|&&k| share[k] == 1.0) {
+        if loop_rows.last().is_some_and(|&k| share[k] < 1.0) {
+            loop_rows.push(full);
+        }
+    }
+    let curves = [(Policy::Less, less_rows.clone()), (Policy::RandomPoints, series_of(Policy::RandomPoints)), (Policy::InLoop, loop_rows)];
+    std::fs::create_dir_all(ctx.out.join("figures"))?;
+    line_chart(
+        &LineChart {
+            title: "mIoU against clicks".into(),
+            series: curves.iter().map(|(p, ks)| (p.name().to_string(), ks.iter().map(|&k| (clicks[k], miou[k])).collect())).collect(),
+            x_label: "clicks on the training sequences (log scale)".into(),
+            y_label: "mIoU %".into(),
+            log_x: true,
+        },
+        &ctx.out.join("figures/clicks.png"),
+        &ctx.out.join("figures/clicks.svg"),
+    )?;
+
+    // Claims compare rows at the same share of LESS's clicks.
+    let at = |p: Policy, s: f64| (0..rows.len()).find(|&k| policy[k] == p && share[k] == s);
+    let pairs = |a: Policy, b: Policy| -> Vec<(f64, f64, f64)> {
+        let mut shares: Vec<f64> = (0..rows.len()).filter(|&k| policy[k] == a).map(|k| share[k]).collect();
+        shares.sort_by(f64::total_cmp);
+        shares.into_iter().filter_map(|s| Some((s, miou[at(a, s)?], miou[at(b, s)?]))).collect()
+    };
+    let claim = |text: &str, v: Vec<(f64, f64, f64)>, na: &str, nb: &str| Claim {
+        text: text.into(),
+        held: (!v.is_empty()).then(|| v.iter().all(|(_, x, y)| x > y)),
+        evidence: v.iter().map(|(s, x, y)| format!("share {s}: {na} {x:.1}, {nb} {y:.1}")).collect::<Vec<_>>().join("; "),
+    };
+    let mut claims = vec![
+        claim(
+            "ours, not the paper's: the model in the loop beats LESS's randomly chosen components at the same clicks",
+            pairs(Policy::InLoop, Policy::Less).into_iter().filter(|(s, _, _)| *s < 1.0).collect(),
+            "in the loop",
+            "LESS",
+        ),
+        claim(
+            "LESS's components beat random points at every share of the budget (Table 6's ranking, at each budget)",
+            pairs(Policy::Less, Policy::RandomPoints),
+            "LESS",
+            "random points",
+        ),
+    ];
+    let less_curve: Vec<f64> = less_rows.iter().map(|&k| miou[k]).collect();
+    claims.push(Claim {
+        text: "LESS's mIoU grows with every increase of its clicks".into(),
+        held: (less_curve.len() > 1).then(|| less_curve.windows(2).all(|w| w[1] > w[0])),
+        evidence: less_rows.iter().map(|&k| format!("{}: {:.1}", share[k], miou[k])).collect::<Vec<_>>().join(", "),
+    });
+
+    let mut meta = learn::rows_meta(ctx, &exp, &rows, &r);
+    for (row, m) in exp.rows.iter().zip(&rows) {
+        let spath = ctx.out.join("runs").join(&m.run).join("selection.json");
+        if spath.is_file() {
+            let s: Selection = serde_json::from_str(&std::fs::read_to_string(&spath)?).with_context(|| format!("parsing {}", spath.display()))?;
+            meta.insert(
+                format!("selection: {}", row.name),
+                format!("{} of {} clicks ({} kept from the round before), chosen by {}", s.clicks, s.budget, s.kept_clicks, s.chooser),
+            );
+        }
+    }
+    Report {
+        target: exp.target.clone(),
+        title: exp.title.clone(),
+        summary: format!(
+            "{}. The paper names this as future work and reports no numbers, so every row is ours. The same backbone, \
+             steps and seed for every row; only the labels differ. Rows on LESS's components train the full LESS model \
+             (weak and propagated labels, prototypes), random points their sparse labels.",
+            exp.paper_ref
+        ),
+        tables: vec![table],
+        claims,
+        figures: vec![Figure {
+            caption: "mIoU against clicks, one curve per policy; the model-in-the-loop curve starts at the model of its first round and ends at LESS's full budget.".into(),
+            png: "figures/clicks.png".into(),
+            svg: Some("figures/clicks.svg".into()),
+        }],
+        notes: if ctx.profile == Profile::Quick {
+            vec!["The quick profile is a smoke test: its numbers say nothing about the method.".into()]
+        } else {
+            vec![]
+        },
+        meta,
+    }
+    .write(&ctx.out)?;
+    Ok(())
+}
+
+fn quality(m: &RowMetrics) -> Option<f64> {
+    m.quality.as_ref().and_then(|q| LabelQuality::share(q.propagated_correct, q.propagated)).map(|v| 100.0 * v)
+}
