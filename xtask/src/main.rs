@@ -134,6 +134,10 @@ enum Cmd {
         /// Seeds per point (offsets 0..N added to every row's training seed).
         #[arg(long, default_value_t = 1)]
         seeds: u64,
+        /// Add the seed offset to every row's campaign seed too: each seed draws its labels anew (the
+        /// annotator's clicks, the random policies), not only the training's randomness.
+        #[arg(long)]
+        vary_labels: bool,
         /// Run only shard i of N (1-based), e.g. `--shard 2/8`.
         #[arg(long)]
         shard: Option<String>,
@@ -352,7 +356,7 @@ fn main() -> Result<()> {
     keep_freed_memory();
     let cli = Cli::parse();
     match cli.cmd {
-        Cmd::Sweep { file, set, seeds, shard, jobs, emit, array, aggregate, profile, out, data: DataArgs { kitti_root, nuscenes_root, cache } } => {
+        Cmd::Sweep { file, set, seeds, vary_labels, shard, jobs, emit, array, aggregate, profile, out, data: DataArgs { kitti_root, nuscenes_root, cache } } => {
             let stem = file.file_stem().and_then(|s| s.to_str()).unwrap_or("sweep").to_string();
             let out = out.unwrap_or_else(|| PathBuf::from("reports").join("sweeps").join(stem));
             // The words that repeat this sweep elsewhere (Slurm tasks, parallel jobs): everything but the
@@ -362,6 +366,9 @@ fn main() -> Result<()> {
                 command.extend(["--set".to_string(), s.clone()]);
             }
             command.extend(["--seeds".into(), seeds.to_string(), "--profile".into(), format!("{profile:?}").to_lowercase(), "--out".into(), out.display().to_string()]);
+            if vary_labels {
+                command.push("--vary-labels".into());
+            }
             for (flag, v) in [("--kitti-root", &kitti_root), ("--nuscenes-root", &nuscenes_root), ("--cache", &cache)] {
                 if let Some(v) = v {
                     command.extend([flag.to_string(), v.display().to_string()]);
@@ -375,7 +382,7 @@ fn main() -> Result<()> {
                 bail!("--jobs needs at least 1");
             }
             let ctx = Ctx { profile: profile.into(), seeds: 1, out, cache: cache.unwrap_or_else(default_cache), kitti_root, nuscenes_root };
-            let args = sweep::Args { file, set, seeds, shard, jobs, slurm: emit.is_some(), array, aggregate_only: aggregate, command };
+            let args = sweep::Args { file, set, seeds, shard, jobs, slurm: emit.is_some(), array, aggregate_only: aggregate, vary_labels, command };
             sweep::run(&ctx, &args)?;
         }
         Cmd::Reproduce { targets, profile, seeds, out, data: DataArgs { kitti_root, nuscenes_root, cache }, pdf, no_pdf } => {

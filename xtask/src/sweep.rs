@@ -28,6 +28,8 @@ pub struct Args {
     /// Slurm array size (default: one array task per sweep task).
     pub array: Option<usize>,
     pub aggregate_only: bool,
+    /// Seeds also move every row's campaign seed, so the labels are drawn anew per seed.
+    pub vary_labels: bool,
     /// The words that repeat this sweep (for Slurm and for parallel jobs), without `--shard`/`--jobs`.
     pub command: Vec<String>,
 }
@@ -39,6 +41,9 @@ pub struct TaskRecord {
     /// The point's overrides as `key=value`.
     pub overrides: Vec<(String, String)>,
     pub seed: u64,
+    /// Whether the seed also moved the campaign seed (`--vary-labels`).
+    #[serde(default)]
+    pub vary_labels: bool,
     /// Class names of the label space, in the order of every row's `iou`.
     #[serde(default)]
     pub classes: Vec<String>,
@@ -60,16 +65,22 @@ fn task_path(out: &Path, t: Task) -> PathBuf {
 }
 
 /// The experiment of one task: the point's overrides on every row, and every row's seed moved by the task's
-/// seed offset (the rows keep their own base seeds).
-fn task_experiment(exp: &Experiment, path: &Path, point: &[(String, toml::Value)], seed: u64) -> Result<Experiment> {
+/// seed offset (the rows keep their own base seeds); with `vary_labels` every row's campaign seed too (the
+/// annotator's draws and the pre-segmentation's RANSAC), so each seed labels the data anew.
+fn task_experiment(exp: &Experiment, path: &Path, point: &[(String, toml::Value)], seed: u64, vary_labels: bool) -> Result<Experiment> {
     let at_point = exp.with_overrides(path, point)?;
     if seed == 0 {
         return Ok(at_point);
     }
+    let base_campaign = exp.datasets.first().and_then(|d| d.campaign.clone()).unwrap_or_default();
     let mut e = at_point.clone();
     for (row, orig) in e.rows.iter_mut().zip(&at_point.rows) {
         let base = at_point.row_learning(path, orig)?.train.seed;
         row.set.insert("train.seed".into(), toml::Value::Integer((base + seed) as i64));
+        if vary_labels {
+            let c = at_point.row_campaign(path, orig, &base_campaign)?.seed;
+            row.campaign.insert("seed".into(), toml::Value::Integer((c + seed) as i64));
+        }
     }
     Ok(e)
 }
@@ -110,13 +121,14 @@ pub fn run(ctx: &Ctx, a: &Args) -> Result<()> {
                     continue;
                 }
                 eprintln!("sweep: task {}/{} (point {}: {}, seed +{})", k + 1, mine.len(), t.point, show(&points[t.point]), t.seed);
-                let e = task_experiment(&exp, &path, &points[t.point], t.seed)?;
+                let e = task_experiment(&exp, &path, &points[t.point], t.seed, a.vary_labels)?;
                 let rows = learn::run_rows(ctx, &resolved, &e, &path)?;
                 let space = learn::splits(&resolved)?.ds.info.label_space;
                 let rec = TaskRecord {
                     point: t.point,
                     overrides: points[t.point].iter().map(|(k, v)| (k.clone(), v.to_string())).collect(),
                     seed: t.seed,
+                    vary_labels: a.vary_labels,
                     classes: space.class_names().iter().map(|c| c.to_string()).collect(),
                     rows: e
                         .rows
@@ -137,7 +149,7 @@ pub fn run(ctx: &Ctx, a: &Args) -> Result<()> {
             }
         }
     }
-    aggregate_folder(ctx, &exp, &path, &points, &all)
+    aggregate_folder(ctx, &exp, &path, &points, &all, a.vary_labels)
 }
 
 /// `key=value key=value`, or `base` for the point without overrides.
@@ -178,12 +190,24 @@ fn run_jobs(ctx: &Ctx, a: &Args) -> Result<()> {
 }
 
 /// Merge every recorded task into the sweep report.
-fn aggregate_folder(ctx: &Ctx, exp: &Experiment, path: &Path, points: &[Vec<(String, toml::Value)>], all: &[Task]) -> Result<()> {
+fn aggregate_folder(ctx: &Ctx, exp: &Experiment, path: &Path, points: &[Vec<(String, toml::Value)>], all: &[Task], vary_labels: bool) -> Result<()> {
     let mut recs = Vec::new();
     for t in all {
         let p = task_path(&ctx.out, *t);
         if p.is_file() {
             let rec: TaskRecord = serde_json::from_str(&std::fs::read_to_string(&p)?).with_context(|| format!("reading {}", p.display()))?;
+            // A folder holds one sweep: a record of another grid or seed policy would be merged as this one's.
+            let want: Vec<(String, String)> = points[t.point].iter().map(|(k, v)| (k.clone(), v.to_string())).collect();
+            if rec.overrides != want || rec.vary_labels != vary_labels {
+                bail!(
+                    "{}: recorded by another sweep (point {:?}, vary labels {}; this sweep: {:?}, {}); give this sweep its own --out",
+                    p.display(),
+                    rec.overrides,
+                    rec.vary_labels,
+                    want,
+                    vary_labels
+                );
+            }
             recs.push(rec);
         }
     }
@@ -252,7 +276,11 @@ fn aggregate_folder(ctx: &Ctx, exp: &Experiment, path: &Path, points: &[Vec<(Str
         tables: vec![table, per_class, runs],
         claims: vec![],
         figures: vec![],
-        notes: vec!["Seeds move every row's training seed (weight initialisation, batches, augmentation); the labels are the same for every seed.".into()],
+        notes: vec![if vary_labels {
+            "Seeds move every row's training seed (weight initialisation, batches, augmentation) and its campaign seed (which points the annotator clicks, the random policies' draws, RANSAC): each seed labels the data anew.".into()
+        } else {
+            "Seeds move every row's training seed (weight initialisation, batches, augmentation); the labels are the same for every seed (`--vary-labels` draws them anew per seed).".into()
+        }],
         meta,
     }
     .write(&ctx.out)?;

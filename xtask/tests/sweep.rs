@@ -84,3 +84,35 @@ fn a_killed_sweep_resumes_and_runs_everything_once() {
     let md = std::fs::read_to_string(out.join("sweep.md")).unwrap();
     assert!(md.contains("2 of 2 tasks finished") && md.contains("train.lr=0.001") && md.contains("train.lr=0.002"), "{md}");
 }
+
+#[test]
+fn vary_labels_moves_the_campaign_seed_and_a_folder_holds_one_sweep() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("exp.toml");
+    std::fs::write(&file, EXPERIMENT.replace("quick = 24", "quick = 2")).unwrap();
+    let out = dir.path().join("sweep");
+    let run = |extra: &[&str]| {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_xtask"));
+        c.args(["sweep", file.to_str().unwrap(), "--seeds", "2", "--profile", "quick", "--out", out.to_str().unwrap()]).args(extra);
+        c.output().unwrap()
+    };
+    let o = run(&["--vary-labels"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // Seed +1 trained with training seed 1 and campaign seed 1; seed +0 with both 0.
+    let mut seeds: Vec<(i64, i64)> = runs(&out)
+        .iter()
+        .map(|(p, _)| {
+            let c: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(p.join("config.json")).unwrap()).unwrap();
+            (c["config"]["train"]["seed"].as_i64().unwrap(), c["config"]["campaign"]["seed"].as_i64().unwrap())
+        })
+        .collect();
+    seeds.sort();
+    assert_eq!(seeds, vec![(0, 0), (1, 1)]);
+    let md = std::fs::read_to_string(out.join("sweep.md")).unwrap();
+    assert!(md.contains("each seed labels the data anew"), "{md}");
+    // The same folder, asked for a sweep that keeps the labels, refuses to merge the other sweep's records.
+    let o = run(&[]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("recorded by another sweep") && err.contains("p0000-s000.json"), "{err}");
+}
