@@ -73,17 +73,49 @@ pub fn bar_chart(chart: &BarChart, png: &Path, svg: &Path) -> Result<(), ReportE
             ));
         }
     }
+    write_png_and_svg(chart, png, svg)
+}
+
+/// A chart drawn by one routine onto any backend (the PNG's and the SVG's).
+trait Chart {
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> DrawResult<(), DB>;
+}
+
+impl Chart for BarChart {
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> DrawResult<(), DB> {
+        draw_bar_chart(root, self)
+    }
+}
+
+impl Chart for LineChart {
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> DrawResult<(), DB> {
+        draw_line_chart(root, self)
+    }
+}
+
+/// Writes `chart` as `png` (raster, [`BAR_CHART_SIZE`]) and `svg` (vector, same layout).
+fn write_png_and_svg(chart: &impl Chart, png: &Path, svg: &Path) -> Result<(), ReportError> {
     register_fonts();
-
-    write_png(png, BAR_CHART_SIZE, |root| draw_bar_chart(root, chart))?;
-
+    write_png(png, BAR_CHART_SIZE, |root| chart.draw(root))?;
     let mut text = String::new();
     {
         let root = SVGBackend::with_string(&mut text, BAR_CHART_SIZE).into_drawing_area();
-        draw_bar_chart(&root, chart).map_err(|e| ReportError::draw(svg, e))?;
+        chart.draw(&root).map_err(|e| ReportError::draw(svg, e))?;
         root.present().map_err(|e| ReportError::draw(svg, e))?;
     }
     write_bytes_atomic(svg, text.as_bytes())
+}
+
+/// The title and the legend rows at the top of a chart; returns the height they take.
+fn draw_header<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, title: &str, names: &[&str]) -> DrawResult<i32, DB> {
+    let (w, _) = root.dim_in_pixel();
+    let mut top = 10;
+    if !title.is_empty() {
+        let style = text_style(22.0).pos(Pos::new(HPos::Center, VPos::Top));
+        root.draw_text(title, &style, (w as i32 / 2, top))?;
+        top += 34;
+    }
+    Ok(top + draw_legend_rows(root, names, top)?)
 }
 
 /// Draws with `draw` onto a bitmap of `size` and saves it atomically as `path`.
@@ -185,15 +217,8 @@ fn draw_bar_chart<DB: DrawingBackend>(
     c: &BarChart,
 ) -> DrawResult<(), DB> {
     root.fill(&WHITE)?;
-    let (w, _) = root.dim_in_pixel();
-    let mut top = 10;
-    if !c.title.is_empty() {
-        let style = text_style(22.0).pos(Pos::new(HPos::Center, VPos::Top));
-        root.draw_text(&c.title, &style, (w as i32 / 2, top))?;
-        top += 34;
-    }
     let names: Vec<&str> = c.series.iter().map(|(n, _)| n.as_str()).collect();
-    top += draw_legend_rows(root, &names, top)?;
+    let top = draw_header(root, &c.title, &names)?;
     let area = root.margin(top as u32, 10, 10, SIDE_MARGIN_PX);
     let labels = LabelLayout::new(&area, &c.categories)?;
 
@@ -365,28 +390,13 @@ pub fn line_chart(chart: &LineChart, png: &Path, svg: &Path) -> Result<(), Repor
     if !chart.series.iter().any(|(_, p)| p.iter().any(drawable)) {
         return Err(ReportError::input(png, "a line chart needs at least one finite point".to_string()));
     }
-    register_fonts();
-    write_png(png, BAR_CHART_SIZE, |root| draw_line_chart(root, chart))?;
-    let mut text = String::new();
-    {
-        let root = SVGBackend::with_string(&mut text, BAR_CHART_SIZE).into_drawing_area();
-        draw_line_chart(&root, chart).map_err(|e| ReportError::draw(svg, e))?;
-        root.present().map_err(|e| ReportError::draw(svg, e))?;
-    }
-    write_bytes_atomic(svg, text.as_bytes())
+    write_png_and_svg(chart, png, svg)
 }
 
 fn draw_line_chart<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, c: &LineChart) -> DrawResult<(), DB> {
     root.fill(&WHITE)?;
-    let (w, _) = root.dim_in_pixel();
-    let mut top = 10;
-    if !c.title.is_empty() {
-        let style = text_style(22.0).pos(Pos::new(HPos::Center, VPos::Top));
-        root.draw_text(&c.title, &style, (w as i32 / 2, top))?;
-        top += 34;
-    }
     let names: Vec<&str> = c.series.iter().map(|(n, _)| n.as_str()).collect();
-    top += draw_legend_rows(root, &names, top)?;
+    let top = draw_header(root, &c.title, &names)?;
     let area = root.margin(top as u32, 10, 10, SIDE_MARGIN_PX);
     let pts: Vec<(f64, f64)> = c
         .series
