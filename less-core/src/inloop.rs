@@ -53,6 +53,20 @@ pub struct Part {
 }
 
 impl Part {
+    /// The part of an annotated sub-sequence of training sequence `sequence`; `None` when the policy gave
+    /// no components (random points, random scans).
+    pub fn from_annotated(sequence: usize, a: &crate::campaign::Annotated) -> Option<Part> {
+        let comp = a.components.as_ref()?;
+        Some(Part {
+            sequence,
+            scan_ids: a.cloud.scan_ids.clone(),
+            scan_offsets: a.cloud.scan_offsets.clone(),
+            ids: comp.id.clone(),
+            components: comp.len(),
+            clicks: a.clicks.clone(),
+        })
+    }
+
     /// Clicks the LESS rule spends on each component.
     pub fn costs(&self) -> Vec<u32> {
         let mut c = vec![0u32; self.components];

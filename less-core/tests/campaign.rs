@@ -88,3 +88,55 @@ fn a_seed_fixes_the_clicks_and_noise_flips_the_asked_share() {
     let expected: usize = a.iter().map(|x| (0.1 * x.len() as f64).round() as usize).sum();
     assert_eq!(flipped, expected, "of {total} clicks");
 }
+
+/// The model-in-the-loop machinery on a real campaign: whole components within the budget, LESS's own
+/// labels on them, and all of LESS when the budget is LESS's.
+#[test]
+fn chosen_components_keep_less_labels_within_the_budget() {
+    use less_core::inloop::{choose, random_worths, Part};
+    let (_dir, seqs) = dataset();
+    let cfg = CampaignConfig::default();
+    let space = less_core::LabelSpace::SemanticKitti;
+    let mut parts = Vec::new();
+    let mut less = Vec::new();
+    for (si, s) in seqs.iter().enumerate() {
+        less_core::campaign::run_less::<less_core::dataset::DatasetError>(s, space, &cfg, &ProgressBar::hidden(), |a| {
+            let comp = a.components.as_ref().unwrap();
+            less.push(less_core::labels::derive(&a.cloud, Some((&comp.id, comp.len())), &a.clicks));
+            parts.push(Part::from_annotated(si, &a).unwrap());
+            Ok(())
+        })
+        .unwrap();
+    }
+    let costs: Vec<Vec<u32>> = parts.iter().map(Part::costs).collect();
+    let total: usize = parts.iter().map(|p| p.clicks.len()).sum();
+    assert_eq!(costs.iter().flatten().map(|&c| c as usize).sum::<usize>(), total);
+    let worths = random_worths(&parts, 7);
+    // Everything: LESS's labels exactly.
+    let all = choose(&costs, &worths, None, total);
+    assert_eq!(all.clicks, total);
+    for (j, p) in parts.iter().enumerate() {
+        assert_eq!(p.labels(&all.chosen[j]), less[j]);
+    }
+    // A third: within the budget, every chosen component with all its clicks, and each label LESS's or none.
+    let third = choose(&costs, &worths, None, total / 3);
+    assert!(third.clicks <= total / 3 && third.clicks + 3 > total / 3, "{} of {}", third.clicks, total / 3);
+    let mut sparse = 0;
+    for (j, p) in parts.iter().enumerate() {
+        let chosen = p.chosen_clicks(&third.chosen[j]);
+        let per: usize = third.chosen[j].iter().zip(&costs[j]).filter(|(on, _)| **on).map(|(_, &c)| c as usize).sum();
+        assert_eq!(chosen.len(), per);
+        for (l, full) in p.labels(&third.chosen[j]).iter().zip(&less[j]) {
+            sparse += l.sparse.iter().filter(|&&k| k > 0).count();
+            for i in 0..l.sparse.len() {
+                assert!(l.sparse[i] == 0 || l.sparse[i] == full.sparse[i]);
+                assert!(l.weak[i] == 0 || l.weak[i] == full.weak[i]);
+                assert!(l.propagated[i] == 0 || l.propagated[i] == full.propagated[i]);
+            }
+        }
+    }
+    assert_eq!(sparse, third.clicks);
+    // Another seed, another choice.
+    let other = choose(&costs, &random_worths(&parts, 8), None, total / 3);
+    assert_ne!(other.chosen, third.chosen);
+}

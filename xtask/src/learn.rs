@@ -231,15 +231,7 @@ impl LabelCache {
             run_less::<anyhow::Error>(seq, space, cfg, &pb, |a| {
                 per_seq.push(a.clicks.len());
                 push_labelled(&mut out, seq, &a)?;
-                let comp = a.components.as_ref().expect("LESS has components");
-                parts.push(Part {
-                    sequence: si,
-                    scan_ids: a.cloud.scan_ids.clone(),
-                    scan_offsets: a.cloud.scan_offsets.clone(),
-                    ids: comp.id.clone(),
-                    components: comp.len(),
-                    clicks: a.clicks.clone(),
-                });
+                parts.push(Part::from_annotated(si, &a).expect("LESS has components"));
                 pb.inc(1);
                 Ok(())
             })?;
