@@ -9,8 +9,10 @@
 //! `r(c) = ln(1/f_c) / ln(1/f_min)` over the predicted class shares `f` of the whole pool (1 for the rarest
 //! predicted class, near 0 for the commonest). Its cost is the clicks the LESS rule spends on it. Components
 //! are taken greedily by worth per click while they fit in the budget; those labeled in earlier rounds are
-//! kept and paid first. The same fill with seeded random worths is the control: LESS at a smaller budget,
-//! by randomly chosen whole components.
+//! kept and paid first. The same fill with seeded uniform worths is the control: LESS at a smaller budget
+//! by random whole components, ranked by a random worth per click like the model's, so that cheap
+//! (single-class) components come first for both and only the scoring differs. (It is not a uniform draw of
+//! components: a component of k classes is taken as if its draw were divided by k.)
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

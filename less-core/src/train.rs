@@ -111,7 +111,7 @@ pub enum LabelBudget {
     /// Exactly the clicks LESS spends on each sub-sequence (Table 4 and 6: the same budget for every row).
     LessClicks,
     /// A share of the clicks LESS spends on each sub-sequence (the clicks curve). LESS rows then label
-    /// randomly chosen whole components, and model-in-the-loop rows the components their model picks, under
+    /// random whole components (by a random worth per click), and model-in-the-loop rows the components their model picks, under
     /// the share of LESS's total; `less-share = 1` is `less-clicks`.
     LessShare(f64),
 }

@@ -1,5 +1,5 @@
 //! The clicks curve (beyond the paper, its future work of Sec. 5): mIoU against the clicks spent, for LESS
-//! (randomly chosen whole components below its full budget), random points and the model-in-the-loop
+//! (random whole components below its full budget, by a random worth per click), random points and the model-in-the-loop
 //! policy ([`less_core::inloop`]), from the rows of `experiments/clicks.toml` trained by [`crate::learn`].
 
 use anyhow::{bail, Context, Result};
@@ -54,8 +54,10 @@ pub fn run(ctx: &Ctx) -> Result<()> {
     let table = Table::new(
         "clicks",
         "mIoU on the validation sequence against the clicks spent on the training sequences. Clicks are the points \
-         with a sparse label; below its full budget LESS labels randomly chosen whole components, and the model in \
-         the loop keeps the round before it and adds the components its model scores highest per click.",
+         with a sparse label. Below its full budget LESS labels random whole components, taken by a uniform random \
+         worth per click (so cheap single-class components come first, as for the model); the model in the loop \
+         keeps the round before it and adds the components its model scores highest per click. Weak labels equal \
+         to propagated ones mean that only single-class components were labeled.",
         vec![
             Column::str("row", exp.rows.iter().map(|r| r.name.clone())),
             Column::str("policy", policy.iter().map(|p| p.name().to_string())),
@@ -115,7 +117,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
     };
     let mut claims = vec![
         claim(
-            "ours, not the paper's: the model in the loop beats LESS's randomly chosen components at the same clicks",
+            "ours, not the paper's: the model in the loop beats LESS's random components at the same clicks",
             pairs(Policy::InLoop, Policy::Less).into_iter().filter(|(s, _, _)| *s < 1.0).collect(),
             "in the loop",
             "LESS",
