@@ -36,6 +36,21 @@ pub fn stamp_sources(out: &Path, target: &str, used: &[PathBuf]) -> Result<()> {
     Ok(())
 }
 
+/// Seconds the run folders a report was rendered from took (`timings.json`), when it names any.
+fn run_seconds(out: &Path, target: &str) -> Option<f64> {
+    let report = Report::read_json(&out.join(format!("{target}.json"))).ok()?;
+    let secs: Vec<f64> = report
+        .meta
+        .keys()
+        .filter_map(|k| k.strip_prefix("source: "))
+        .filter_map(|run| {
+            let text = std::fs::read_to_string(out.join(run).join("timings.json")).ok()?;
+            serde_json::from_str::<serde_json::Value>(&text).ok()?.get("wall_s")?.as_f64()
+        })
+        .collect();
+    (!secs.is_empty()).then(|| secs.iter().sum())
+}
+
 /// The lines every front page starts with.
 pub fn preamble(ctx: &Ctx, wall: &[(String, f64)]) -> Vec<String> {
     let total: f64 = wall.iter().map(|(_, s)| s).sum();
@@ -47,6 +62,14 @@ pub fn preamble(ctx: &Ctx, wall: &[(String, f64)]) -> Vec<String> {
             total / 60.0,
             wall.iter().map(|(t, s)| format!("{t} {s:.0} s")).collect::<Vec<_>>().join(", "),
             ctx.out.join("runs").display()
+        ),
+        format!(
+            "Wall time of the runs behind each target (the `timings.json` of its sources, summed; a run shared by targets counts for each): {}.",
+            ORDER
+                .iter()
+                .filter_map(|t| run_seconds(&ctx.out, t).map(|s| format!("{t} {:.0} min", s / 60.0)))
+                .collect::<Vec<_>>()
+                .join(", ")
         ),
         "Every table puts our numbers beside the paper's; our data is the synthetic SemanticKITTI-like and nuScenes-like benchmark unless a real root was given, so the two are compared in kind (which setting wins, by how much), not number for number.".into(),
     ]
