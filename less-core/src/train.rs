@@ -120,7 +120,7 @@ impl LabelBudget {
     /// The budget with `less-share = 1` written as `less-clicks` (the same labels, so the same runs).
     pub fn normalized(self) -> LabelBudget {
         match self {
-            LabelBudget::LessShare(f) if f == 1.0 => LabelBudget::LessClicks,
+            LabelBudget::LessShare(1.0) => LabelBudget::LessClicks,
             b => b,
         }
     }

@@ -65,7 +65,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
             Column::f64("clicks", clicks.iter().map(|&c| Some(c)), 0),
             Column::f64("weak labels", rows.iter().map(|m| Some(m.weak_points as f64)), 0),
             Column::f64("propagated labels", rows.iter().map(|m| Some(m.propagated_points as f64)), 0),
-            Column::f64("propagated correct %", rows.iter().map(|m| quality(m)), 1),
+            Column::f64("propagated correct %", rows.iter().map(quality), 1),
             Column::f64("mIoU %", miou.iter().map(|&v| Some(v)), 1),
         ],
     )?;
