@@ -5,11 +5,10 @@
 use anyhow::{bail, Context, Result};
 use less_core::experiment::LabelSource;
 use less_core::labels::LabelQuality;
-use less_core::sim::Profile;
 use less_core::train::LabelBudget;
 use less_report::{line_chart, Claim, Column, Figure, LineChart, Report, Table};
 
-use crate::learn::{self, RowMetrics, Selection};
+use crate::learn::{self, Selection};
 use crate::Ctx;
 
 /// The three curves.
@@ -65,7 +64,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
             Column::f64("clicks", clicks.iter().map(|&c| Some(c)), 0),
             Column::f64("weak labels", rows.iter().map(|m| Some(m.weak_points as f64)), 0),
             Column::f64("propagated labels", rows.iter().map(|m| Some(m.propagated_points as f64)), 0),
-            Column::f64("propagated correct %", rows.iter().map(quality), 1),
+            Column::f64("propagated correct %", rows.iter().map(|m| m.quality_percent(|q| LabelQuality::share(q.propagated_correct, q.propagated))), 1),
             Column::f64("mIoU %", miou.iter().map(|&v| Some(v)), 1),
         ],
     )?;
@@ -163,17 +162,9 @@ pub fn run(ctx: &Ctx) -> Result<()> {
             png: "figures/clicks.png".into(),
             svg: Some("figures/clicks.svg".into()),
         }],
-        notes: if ctx.profile == Profile::Quick {
-            vec!["The quick profile is a smoke test: its numbers say nothing about the method.".into()]
-        } else {
-            vec![]
-        },
+        notes: learn::quick_note(ctx),
         meta,
     }
     .write(&ctx.out)?;
     Ok(())
-}
-
-fn quality(m: &RowMetrics) -> Option<f64> {
-    m.quality.as_ref().and_then(|q| LabelQuality::share(q.propagated_correct, q.propagated)).map(|v| 100.0 * v)
 }

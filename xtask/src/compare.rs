@@ -3,9 +3,7 @@
 //! `experiments/table3.toml` (nuScenes-like, also Table S1), listed below the published methods. The
 //! published rows are literature, marked as not run here; only the rows marked "ours" were measured.
 
-
 use anyhow::{bail, Result};
-use less_core::sim::Profile;
 use less_report::{bar_chart, BarChart, Claim, Column, Figure, Report, Table};
 use serde::Deserialize;
 
@@ -141,9 +139,7 @@ pub fn run(ctx: &Ctx, target: &str) -> Result<()> {
         "Only the rows marked \"ours\" were run here; every other row is copied from the paper (shared/paper/tables.toml) for context.".to_string(),
         "The LESS rows are the full model: weak and propagated labels, prototypes, and the multi-scan distillation fine-tune (the auxiliary student and teacher rows are listed in the meta).".to_string(),
     ];
-    if ctx.profile == Profile::Quick {
-        notes.push("The quick profile is a smoke test: its numbers say nothing about the method.".into());
-    }
+    notes.extend(learn::quick_note(ctx));
     Report {
         target: target.to_string(),
         title: if target == "tableS1" { "Table S1: nuScenes validation per class".into() } else { exp.title.clone() },

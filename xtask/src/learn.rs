@@ -54,6 +54,21 @@ impl RowMetrics {
     pub fn sparse_share(&self) -> f64 {
         self.sparse_points as f64 / self.training_points.max(1) as f64
     }
+
+    /// A share of the row's label quality (`f`, e.g. correct propagated labels) in percent; none for rows
+    /// without a quality record or with nothing to share.
+    pub fn quality_percent(&self, f: impl Fn(&LabelQuality) -> Option<f64>) -> Option<f64> {
+        self.quality.as_ref().and_then(f).map(|v| 100.0 * v)
+    }
+}
+
+/// The note every report over trained rows carries on the quick profile.
+pub fn quick_note(ctx: &Ctx) -> Vec<String> {
+    if ctx.profile == less_core::sim::Profile::Quick {
+        vec!["The quick profile is a smoke test: its numbers say nothing about the method.".into()]
+    } else {
+        vec![]
+    }
 }
 
 /// A row's identity in the run store: everything its numbers depend on. (Fields that are absent for

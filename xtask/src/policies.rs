@@ -1,25 +1,15 @@
 //! Table 6 (annotation policies at one budget, paper Sec. 4.4) and the label-noise study (supplement S.6):
 //! rows of `experiments/table6.toml` and `experiments/noise.toml` trained by [`crate::learn`].
 
-
 use anyhow::{bail, Result};
 use less_core::experiment::Experiment;
 use less_core::labels::LabelQuality;
-use less_core::sim::Profile;
 use less_core::LabelSpace;
 use less_report::{bar_chart, BarChart, Claim, Column, Figure, Report, Table};
 
 use crate::data::Resolved;
 use crate::learn::{self, RowMetrics};
 use crate::Ctx;
-
-fn quick_note(ctx: &Ctx) -> Vec<String> {
-    if ctx.profile == Profile::Quick {
-        vec!["The quick profile is a smoke test: its numbers say nothing about the method.".into()]
-    } else {
-        vec![]
-    }
-}
 
 fn chart(ctx: &Ctx, name: &str, title: &str, exp: &Experiment, rows: &[RowMetrics]) -> Result<Figure> {
     std::fs::create_dir_all(ctx.out.join("figures"))?;
@@ -38,11 +28,6 @@ fn chart(ctx: &Ctx, name: &str, title: &str, exp: &Experiment, rows: &[RowMetric
         &ctx.out.join(format!("figures/{name}.svg")),
     )?;
     Ok(Figure { caption: "mIoU per row, ours beside the paper's.".into(), png: format!("figures/{name}.png"), svg: Some(format!("figures/{name}.svg")) })
-}
-
-/// A label-quality share of a row in percent.
-fn quality(m: &RowMetrics, f: impl Fn(&LabelQuality) -> Option<f64>) -> Option<f64> {
-    m.quality.as_ref().and_then(f).map(|v| 100.0 * v)
 }
 
 pub fn table6(ctx: &Ctx) -> Result<()> {
@@ -71,8 +56,8 @@ pub fn table6(ctx: &Ctx) -> Result<()> {
             Column::f64("motorcycle propagated (paper)", p_prop.iter().map(|&v| v.is_finite().then_some(v)), 0),
             Column::f64("motorcycle IoU % (ours)", rows.iter().map(|m| Some(100.0 * m.scores.iou[moto])), 1),
             Column::f64("motorcycle IoU % (paper)", p_iou.iter().map(|&v| v.is_finite().then_some(v)), 1),
-            Column::f64("propagated correct % (ours)", rows.iter().map(|m| quality(m, |q| LabelQuality::share(q.propagated_correct, q.propagated))), 1),
-            Column::f64("weak holding the truth % (ours)", rows.iter().map(|m| quality(m, |q| LabelQuality::share(q.weak_holding_truth, q.weak))), 1),
+            Column::f64("propagated correct % (ours)", rows.iter().map(|m| m.quality_percent(|q| LabelQuality::share(q.propagated_correct, q.propagated))), 1),
+            Column::f64("weak holding the truth % (ours)", rows.iter().map(|m| m.quality_percent(|q| LabelQuality::share(q.weak_holding_truth, q.weak))), 1),
             Column::f64("classes per weak label (ours)", rows.iter().map(|m| m.quality.as_ref().and_then(|q| (q.weak > 0).then(|| q.weak_classes as f64 / q.weak as f64))), 2),
         ],
     )?;
@@ -119,7 +104,7 @@ fn write(ctx: &Ctx, exp: &Experiment, r: &Resolved, rows: &[RowMetrics], table: 
         tables: vec![table],
         claims,
         figures: vec![figure],
-        notes: quick_note(ctx),
+        notes: learn::quick_note(ctx),
         meta: learn::rows_meta(ctx, exp, rows, r),
     }
     .write(&ctx.out)?;

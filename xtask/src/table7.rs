@@ -6,7 +6,6 @@
 use std::collections::BTreeMap;
 
 use anyhow::{bail, Result};
-use less_core::sim::Profile;
 use less_core::LabelSpace;
 use less_report::{bar_chart, BarChart, Claim, Column, Figure, Report, Table};
 
@@ -105,9 +104,7 @@ pub fn run(ctx: &Ctx, target: &str) -> Result<()> {
          before fine-tuned at lr 1e-4 with L_dis (T = 4) added to its losses."
             .to_string(),
     ];
-    if ctx.profile == Profile::Quick {
-        notes.push("The quick profile is a smoke test: its numbers say nothing about the method.".into());
-    }
+    notes.extend(crate::learn::quick_note(ctx));
     Report {
         target: target.into(),
         title: if target == "table7" { exp.title.clone() } else { "Table S4: multi-scan distillation per class".into() },
