@@ -149,9 +149,9 @@ pub fn rarity(predicted_counts: &[u64]) -> Vec<f64> {
     r
 }
 
-/// Predicted class counts of one part (index = class), over points that belong to a component.
-pub fn predicted_counts(part: &Part, u: &Uncertainty, classes: usize, into: &mut [u64]) {
-    debug_assert_eq!(into.len(), classes + 1);
+/// Adds the predicted class counts of one part (index = class, `classes + 1` entries) over points that
+/// belong to a component.
+pub fn predicted_counts(part: &Part, u: &Uncertainty, into: &mut [u64]) {
     for (i, &k) in part.ids.iter().enumerate() {
         if k != IGNORED {
             into[u.predicted[i] as usize] += 1;
@@ -342,7 +342,7 @@ mod tests {
         let only_entropy = worths(&p, &u, &r, &ScoreConfig { entropy: 1.0, rarity: 0.0 });
         assert!((only_entropy[1] - 0.5).abs() < 1e-6);
         let mut counts = vec![0u64; 3];
-        predicted_counts(&p, &u, 2, &mut counts);
+        predicted_counts(&p, &u, &mut counts);
         // Point 5 is in no component.
         assert_eq!(counts, vec![0, 3, 2]);
     }

@@ -582,18 +582,20 @@ pub(crate) fn save_checkpoint(params: &Params, protos: &Prototypes, step: usize,
     std::fs::rename(&tmp, state).map_err(io(state))
 }
 
+/// The network input of one single scan: every point, time channel 0, no augmentation.
+fn scan_batch(cfg: &PolarNetConfig, points: &[[f32; 4]]) -> Result<crate::nn::model::Batch, TrainError> {
+    let p5: Vec<[f32; 5]> = points.iter().map(|p| [p[0], p[1], p[2], p[3], 0.0]).collect();
+    Ok(cfg.batch(&[&p5], &Device::Cpu)?)
+}
+
 /// Predicted training class (1-based) of every point of one scan (all points, no augmentation).
 pub fn predict_points(model: &Segmenter<PolarNet>, cfg: &PolarNetConfig, points: &[[f32; 4]]) -> Result<Vec<u8>, TrainError> {
-    let p5: Vec<[f32; 5]> = points.iter().map(|p| [p[0], p[1], p[2], p[3], 0.0]).collect();
-    let batch = cfg.batch(&[&p5], &Device::Cpu)?;
-    Ok(model.predict(&batch)?)
+    Ok(model.predict(&scan_batch(cfg, points)?)?)
 }
 
 /// `[n, C]` log-probabilities (row-major; column k - 1 = class k) of every point of one scan.
 pub fn log_probs_points(model: &Segmenter<PolarNet>, cfg: &PolarNetConfig, points: &[[f32; 4]]) -> Result<Vec<f32>, TrainError> {
-    let p5: Vec<[f32; 5]> = points.iter().map(|p| [p[0], p[1], p[2], p[3], 0.0]).collect();
-    let batch = cfg.batch(&[&p5], &Device::Cpu)?;
-    Ok(model.forward(&batch, false)?.log_probs.flatten_all()?.to_vec1::<f32>()?)
+    Ok(model.forward(&scan_batch(cfg, points)?, false)?.log_probs.flatten_all()?.to_vec1::<f32>()?)
 }
 
 /// Predictions for scans, accumulated into a confusion matrix against `truth`.

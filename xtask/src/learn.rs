@@ -327,7 +327,7 @@ impl LabelCache {
                     if u.entropy.len() != p.ids.len() {
                         bail!("sub-sequence {j}: {} predictions for {} fused points", u.entropy.len(), p.ids.len());
                     }
-                    inloop::predicted_counts(p, &u, classes, &mut counts);
+                    inloop::predicted_counts(p, &u, &mut counts);
                     unc.push(u);
                     pb.inc(1);
                 }
