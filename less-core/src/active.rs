@@ -9,7 +9,6 @@
 use std::path::Path;
 
 use candle_core::{DType, Device, Tensor, D};
-use candle_nn::Optimizer;
 use nalgebra::{Matrix4, Point3};
 use rand::seq::index::sample;
 use rand::{Rng, SeedableRng};
@@ -19,7 +18,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::nn::loss::l2_normalize;
 use crate::nn::model::{PolarNet, PolarNetConfig, Segmenter};
-use crate::train::{build, io, save_checkpoint, Augment, CheckpointState, ProfileSteps, StepLog, TrainConfig, TrainError, Transform};
+use crate::nn::adam::{Adam, ParamsAdamW};
+use crate::train::{build, io, load_checkpoint, save_checkpoint, Augment, ProfileSteps, Resumable, StepLog, TrainConfig, TrainError, Transform};
 
 /// The unsupervised pre-training.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -61,6 +61,37 @@ impl Default for ContrastiveConfig {
             augment: Augment::default(),
             checkpoint_every: 100,
         }
+    }
+}
+
+impl crate::settings::Checked for ContrastiveConfig {
+    fn check_ranges(&self, r: &mut crate::settings::Ranges) {
+        use crate::settings::MAX_COUNT;
+        r.int("max_gap_scans", self.max_gap_scans, 1, 100_000, "scans between the two of a pair");
+        r.positive("match_radius_m", self.match_radius_m as f64, "a radius in metres");
+        r.share("min_overlap", self.min_overlap, false, false, "a share of matched points");
+        r.int("draws", self.draws, 1, 10_000, "draws per pair");
+        r.int("pairs", self.pairs, 1, MAX_COUNT, "matched pairs per step");
+        r.positive("temperature", self.temperature, "a temperature");
+        r.positive("lr", self.lr, "a learning rate");
+        r.int("max_points", self.max_points, 0, MAX_COUNT, "points per scan and step (0 = all)");
+        r.within("augment", |r| self.augment.check_ranges(r));
+        r.int("checkpoint_every", self.checkpoint_every, 1, MAX_COUNT, "steps between checkpoints");
+    }
+}
+
+impl crate::settings::Checked for SelectionConfig {
+    fn check_ranges(&self, r: &mut crate::settings::Ranges) {
+        r.int("sample_points", self.sample_points, 1, crate::settings::MAX_COUNT, "points");
+        r.int("iterations", self.iterations, 0, 100_000, "Lloyd iterations");
+    }
+}
+
+impl crate::settings::Checked for ActiveConfig {
+    fn check_ranges(&self, r: &mut crate::settings::Ranges) {
+        r.within("steps", |r| self.steps.check_ranges(r));
+        r.within("contrastive", |r| self.contrastive.check_ranges(r));
+        r.within("selection", |r| self.selection.check_ranges(r));
     }
 }
 
@@ -199,15 +230,11 @@ pub fn pretrain(
     // A sequence of one scan has no pair: it is never drawn.
     let lens: Vec<usize> = lens.iter().map(|&n| if n < 2 { 0 } else { n }).collect();
     let dev = Device::Cpu;
-    let (mut params, model, protos) = build(train, num_classes, &dev)?;
-    let mut opt = candle_nn::AdamW::new(params.trainable(), candle_nn::ParamsAdamW { lr: cfg.lr, weight_decay: 0.0, ..Default::default() })?;
+    let (params, model, mut protos) = build(train, num_classes, &dev)?;
+    let mut opt = Adam::new(params.trainable(), ParamsAdamW { lr: cfg.lr, weight_decay: 0.0, ..Default::default() })?;
     std::fs::create_dir_all(dir).map_err(io(dir))?;
-    let (ckpt, state_path) = (dir.join("checkpoint.safetensors"), dir.join("checkpoint.json"));
     let (mut start, mut log) = (0, Vec::new());
-    if ckpt.is_file() && state_path.is_file() {
-        params.varmap.load(&ckpt).map_err(|e| TrainError::Invalid(format!("{}: {e}", ckpt.display())))?;
-        let text = std::fs::read_to_string(&state_path).map_err(io(&state_path))?;
-        let st: CheckpointState = serde_json::from_str(&text).map_err(|e| TrainError::Invalid(format!("{}: {e}", state_path.display())))?;
+    if let Some(st) = load_checkpoint(Resumable { params: &params, protos: &mut protos, opt: Some(&mut opt) }, dir)? {
         (start, log) = (st.step, st.log);
     }
     progress.set_length(steps as u64);
@@ -269,7 +296,7 @@ pub fn pretrain(
         progress.inc(1);
         log.push(entry);
         if (step + 1) % cfg.checkpoint_every.max(1) == 0 || step + 1 == steps {
-            save_checkpoint(&params, &protos, step + 1, &log, &ckpt, &state_path)?;
+            save_checkpoint(&params, &protos, &opt, step + 1, &log, dir)?;
         }
     }
     Ok(Pretrained { model, log })

@@ -65,6 +65,13 @@ impl Default for LessRule {
     }
 }
 
+impl crate::settings::Checked for LessRule {
+    fn check_ranges(&self, r: &mut crate::settings::Ranges) {
+        r.share("class_share", self.class_share, false, true, "a share of a component's points");
+        r.int("points_per_class", self.points_per_class as usize, 1, 1_000_000, "clicks per class and component");
+    }
+}
+
 impl LessRule {
     pub fn nuscenes() -> Self {
         LessRule { class_share: 0.01, points_per_class: 1 }

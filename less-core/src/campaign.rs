@@ -11,6 +11,7 @@ use crate::annotate::{self, Clicks, LessRule};
 use crate::dataset::{DatasetError, Sequence};
 use crate::fuse::{fuse_sequence, subsequences, FusedCloud};
 use crate::presegment::{self, ground_classes, presegment, Components, PresegConfig, IGNORED};
+use crate::settings::Checked;
 use crate::LabelSpace;
 
 /// How one dataset is pre-segmented and annotated. Every field has the paper's SemanticKITTI value as its
@@ -30,6 +31,15 @@ pub struct CampaignConfig {
 impl Default for CampaignConfig {
     fn default() -> Self {
         CampaignConfig { fused_scans: 5, preseg: PresegConfig::default(), rule: LessRule::default(), noise: 0.0, seed: 0 }
+    }
+}
+
+impl Checked for CampaignConfig {
+    fn check_ranges(&self, r: &mut crate::settings::Ranges) {
+        r.int("fused_scans", self.fused_scans, 1, 100_000, "scans per sub-sequence");
+        r.within("preseg", |r| self.preseg.check_ranges(r));
+        r.within("rule", |r| self.rule.check_ranges(r));
+        r.share("noise", self.noise, false, true, "the share of clicks flipped");
     }
 }
 

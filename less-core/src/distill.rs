@@ -31,6 +31,15 @@ pub struct TeacherConfig {
     pub seed: u64,
 }
 
+impl crate::settings::Checked for TeacherConfig {
+    fn check_ranges(&self, r: &mut crate::settings::Ranges) {
+        // A teacher without neighbours is a single-scan model.
+        r.int("half_window", self.half_window, 1, 1000, "neighbouring scans on each side");
+        r.positive("step_s", self.step_s, "seconds between fused scans");
+        r.int("other_points", self.other_points, 0, crate::settings::MAX_COUNT, "points of the other scans (0 = all)");
+    }
+}
+
 impl Default for TeacherConfig {
     fn default() -> Self {
         TeacherConfig { half_window: 2, step_s: 0.5, other_points: 120_000, seed: 0 }

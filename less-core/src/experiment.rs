@@ -213,6 +213,74 @@ fn locate(e: ExperimentError, text: &str) -> ExperimentError {
     ExperimentError::Invalid { path, message: format!("line {line}, column {column}: {message}") }
 }
 
+/// Which part of the file a setting comes from: a row's `[learning]` (its `set` or the base), its campaign
+/// (its `campaign` overrides or the dataset's), or the row itself (`distill`, `inloop`, `noise`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Section {
+    Learning,
+    Campaign,
+    Row,
+}
+
+/// A setting out of its range, and where: the row (none for a dataset's campaign) and the section.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Violation {
+    pub row: Option<String>,
+    pub section: Section,
+    pub v: crate::settings::OutOfRange,
+}
+
+impl std::fmt::Display for Violation {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let section = match self.section {
+            Section::Learning => "[learning]",
+            Section::Campaign => "campaign",
+            Section::Row => "the row",
+        };
+        match &self.row {
+            Some(r) => write!(f, "row `{r}`: {section}: {}", self.v),
+            None => write!(f, "dataset campaign: {}", self.v),
+        }
+    }
+}
+
+/// `line L, column C: ` of the text that sets a violating key: the row's own override when it has one (the
+/// dotted key in its `set`/`campaign`, or the key's last word after the row's name), else the key's last word
+/// in the section it comes from (`[learning]`, or the datasets' campaign); empty when the value is no
+/// word of the file (a default can still be out of range after another key changed, e.g. bins vs depth).
+fn locate_key(text: &str, v: &Violation) -> String {
+    let key = &v.v.key;
+    let word = key.rsplit('.').next().unwrap_or(key).split('[').next().unwrap_or(key);
+    let find_word = |from: usize, to: usize| -> Option<usize> {
+        let hay = &text[from..to];
+        hay.match_indices(word).find_map(|(i, _)| {
+            let before = hay[..i].chars().next_back();
+            let after = hay[i + word.len()..].trim_start();
+            let boundary = before.is_none_or(|c| !(c.is_alphanumeric() || c == '_' || c == '-'));
+            (boundary && (after.starts_with('=') || after.starts_with('"') && after[1..].trim_start().starts_with('='))).then_some(from + i)
+        })
+    };
+    let row_at = v.row.as_ref().and_then(|r| text.find(&format!("name = \"{r}\"")));
+    let row_end = row_at.map(|a| text[a..].find("[[rows]]").map_or(text.len(), |k| a + k));
+    let quoted = row_at.zip(row_end).and_then(|(a, e)| text[a..e].find(&format!("\"{key}\"")).map(|k| a + k + 1));
+    let in_row = row_at.zip(row_end).and_then(|(a, e)| if v.section == Section::Row || quoted.is_none() { find_word(a, e) } else { None });
+    let section_start = match v.section {
+        Section::Learning => text.find("[learning]"),
+        Section::Campaign => text.find("[[datasets]]"),
+        Section::Row => None,
+    };
+    let section_end = section_start.map(|s| text[s..].find("[[rows]]").map_or(text.len(), |k| s + k));
+    let at = quoted.or(in_row).or_else(|| section_start.zip(section_end).and_then(|(s, e)| find_word(s, e))).or(row_at);
+    match at {
+        Some(at) => {
+            let line = text[..at].matches('\n').count() + 1;
+            let column = at - text[..at].rfind('\n').map_or(0, |k| k + 1) + 1;
+            format!("line {line}, column {column}: ")
+        }
+        None => String::new(),
+    }
+}
+
 /// Set a dotted key (`a.b.c`) in a TOML table, creating the tables on the way.
 fn set_dotted(table: &mut toml::Table, key: &str, value: toml::Value) -> Result<(), String> {
     let parts: Vec<&str> = key.split('.').collect();
@@ -232,8 +300,66 @@ impl Experiment {
     pub fn parse(path: &Path, text: &str) -> Result<Experiment, ExperimentError> {
         let exp: Experiment =
             toml::from_str(text).map_err(|e| ExperimentError::Parse { path: path.to_path_buf(), message: e.to_string() })?;
+        exp.check_names(path, text)?;
         exp.check(path).map_err(|e| locate(e, text))?;
+        if let Some(v) = exp.range_violations(path)?.into_iter().next() {
+            let at = locate_key(text, &v);
+            return Err(ExperimentError::Invalid { path: path.to_path_buf(), message: format!("{at}{v}") });
+        }
         Ok(exp)
+    }
+
+    /// Row names are what reports, distillation rows and sweep records refer to: two rows of one name would
+    /// be merged as if they were seeds of one row.
+    fn check_names(&self, path: &Path, text: &str) -> Result<(), ExperimentError> {
+        for (k, row) in self.rows.iter().enumerate() {
+            if self.rows[..k].iter().any(|r| r.name == row.name) {
+                let rows_at = text.find("[[rows]]").unwrap_or(0);
+                let lines: Vec<usize> = text[rows_at..]
+                    .match_indices(&format!("name = \"{}\"", row.name))
+                    .map(|(at, _)| text[..rows_at + at].matches('\n').count() + 1)
+                    .collect();
+                let lines = match lines.as_slice() {
+                    [a, b, ..] => format!("lines {a} and {b}"),
+                    _ => "two [[rows]]".into(),
+                };
+                return Err(ExperimentError::Invalid {
+                    path: path.to_path_buf(),
+                    message: format!("{lines}: two rows are named `{}`; row names must be unique within a file", row.name),
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// Every numeric setting outside its stated range ([`crate::settings`]), after each row's overrides: the
+    /// datasets' campaigns, then per row its learning section, campaign, distillation and in-loop scoring.
+    pub fn range_violations(&self, path: &Path) -> Result<Vec<Violation>, ExperimentError> {
+        use crate::settings::Checked;
+        let mut out = Vec::new();
+        for d in &self.datasets {
+            if let Some(c) = &d.campaign {
+                out.extend(c.violations().into_iter().map(|v| Violation { row: None, section: Section::Campaign, v }));
+            }
+        }
+        let base_campaign = self.datasets.first().and_then(|d| d.campaign.clone()).unwrap_or_default();
+        for row in &self.rows {
+            let at = |section: Section| move |v| Violation { row: Some(row.name.clone()), section, v };
+            out.extend(self.row_learning(path, row)?.violations().into_iter().map(at(Section::Learning)));
+            out.extend(self.row_campaign(path, row, &base_campaign)?.violations().into_iter().map(at(Section::Campaign)));
+            let mut r = crate::settings::Ranges::new();
+            if let Some(d) = &row.distill {
+                r.within("distill", |r| r.positive("temperature", d.temperature, "a softening temperature"));
+            }
+            if let Some(m) = &row.inloop {
+                r.within("inloop", |r| r.within("score", |r| m.score.check_ranges(r)));
+            }
+            if let Some(n) = row.noise {
+                r.share("noise", n, false, true, "the share of clicks flipped");
+            }
+            out.extend(r.violations.into_iter().map(at(Section::Row)));
+        }
+        Ok(out)
     }
 
     /// This experiment with `overrides` (dotted keys of `[learning]`, as in a row's `set`) applied to every
@@ -246,6 +372,9 @@ impl Experiment {
             }
         }
         exp.check(path)?;
+        if let Some(v) = exp.range_violations(path)?.into_iter().next() {
+            return Err(ExperimentError::Invalid { path: path.to_path_buf(), message: v.to_string() });
+        }
         Ok(exp)
     }
 
@@ -515,6 +644,61 @@ paper_miou = 61.6
         assert_eq!(e.row_campaign(p, &e.rows[0], &base).unwrap(), base);
         let err = Experiment::parse(p, &rows.replace("fused_scans = 100", "fused_scan = 100")).unwrap_err().to_string();
         assert!(err.contains("0.01%") && err.contains("fused_scan") && err.contains("fused_scans"), "{err}");
+    }
+
+    /// The line (1-based) of the first line of `text` holding `needle`.
+    fn line_of(text: &str, needle: &str) -> usize {
+        text.lines().position(|l| l.contains(needle)).unwrap_or_else(|| panic!("{needle} not in the text")) + 1
+    }
+
+    #[test]
+    fn settings_out_of_range_fail_when_the_file_is_read_with_key_line_and_range() {
+        let p = Path::new("ablations/t.toml");
+        // (what is replaced, by what, the key named, the text on the line named, words of the range)
+        let cases = [
+            ("\"train.lr\" = 0.01", "\"train.lr\" = -0.01", "train.lr", "\"train.lr\" = -0.01", "(0, inf)"),
+            ("\"train.lr\" = 0.01", "\"train.decay_at\" = 7", "train.decay_at", "decay_at", "[0, 1]"),
+            ("budget = \"less-clicks\"", "budget = { share = 0.0 }", "budget.share", "budget = {", "(0, 1]"),
+            ("budget = \"less-clicks\"", "budget = { share = 1.5 }", "budget.share", "budget = {", "(0, 1]"),
+            ("batch = 1,", "batch = 0,", "train.batch", "train = {", "1..=1024"),
+            ("quick = 2,", "quick = 0,", "steps.quick", "steps = {", "1..="),
+            ("paper_miou = 61.6", "paper_miou = 61.6\ncampaign = { fused_scans = 0 }", "fused_scans", "fused_scans = 0", "1..="),
+            ("paper_miou = 61.6", "paper_miou = 61.6\ncampaign = { \"rule.class_share\" = -0.1 }", "rule.class_share", "class_share", "[0, 1)"),
+            ("paper_miou = 61.6", "paper_miou = 61.6\nnoise = 1.5", "noise", "noise = 1.5", "[0, 1)"),
+            ("terms = {", "proto_temperature = -1.0, terms = {", "train.proto_temperature", "proto_temperature", "(0, inf)"),
+            ("\"train.lr\" = 0.01", "\"train.net.depth\" = 4, \"train.net.range_bins\" = 60", "train.net.range_bins", "range_bins", "multiple of"),
+        ];
+        for (from, to, key, line_text, range) in cases {
+            let bad = ROWS.replace(from, to);
+            assert_ne!(bad, ROWS, "{from}");
+            let err = Experiment::parse(p, &bad).unwrap_err().to_string();
+            let line = line_of(&bad, line_text);
+            assert!(err.contains(key) && err.contains(range) && err.contains("ablations/t.toml"), "{to}: {err}");
+            assert!(err.contains(&format!("line {line},")), "{to}: want line {line}: {err}");
+        }
+        // A dataset's own campaign is checked too.
+        let bad = ROWS.replace("flavour = \"kitti\" }", "flavour = \"kitti\" }\ncampaign = { noise = -0.5 }");
+        let err = Experiment::parse(p, &bad).unwrap_err().to_string();
+        assert!(err.contains("dataset campaign") && err.contains("noise") && err.contains(&format!("line {},", line_of(&bad, "noise = -0.5"))), "{err}");
+        // A sweep point out of range fails before anything runs.
+        let e = Experiment::parse(p, ROWS).unwrap();
+        let err = e.with_overrides(p, &[("train.batch".into(), toml::Value::Integer(0))]).unwrap_err().to_string();
+        assert!(err.contains("train.batch") && err.contains("1..=1024"), "{err}");
+        // The shipped defaults are all in range.
+        use crate::settings::Checked;
+        assert!(crate::train::TrainConfig::default().violations().is_empty());
+        assert!(crate::campaign::CampaignConfig::default().violations().is_empty());
+        assert!(crate::active::ContrastiveConfig::default().violations().is_empty());
+    }
+
+    #[test]
+    fn two_rows_of_one_name_are_an_error_naming_both_lines() {
+        let p = Path::new("ablations/t.toml");
+        let bad = ROWS.replace("name = \"+ weak\"", "name = \"sparse only\"");
+        let err = Experiment::parse(p, &bad).unwrap_err().to_string();
+        let first = line_of(&bad, "name = \"sparse only\"");
+        let second = bad.lines().enumerate().filter(|(_, l)| l.contains("name = \"sparse only\"")).nth(1).unwrap().0 + 1;
+        assert!(err.contains(&format!("lines {first} and {second}")) && err.contains("sparse only") && err.contains("unique"), "{err}");
     }
 
     #[test]

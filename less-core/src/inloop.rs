@@ -32,6 +32,14 @@ pub struct ScoreConfig {
     pub rarity: f64,
 }
 
+impl crate::settings::Checked for ScoreConfig {
+    fn check_ranges(&self, r: &mut crate::settings::Ranges) {
+        r.real("entropy", self.entropy, (0.0, false), (f64::INFINITY, true), "a weight");
+        r.real("rarity", self.rarity, (0.0, false), (f64::INFINITY, true), "a weight");
+        r.require("entropy", self.entropy + self.rarity > 0.0, self.entropy, "entropy and rarity weights must not both be 0 (every component would be worth the same)");
+    }
+}
+
 impl Default for ScoreConfig {
     fn default() -> Self {
         ScoreConfig { entropy: 1.0, rarity: 1.0 }

@@ -17,6 +17,7 @@ pub mod nn;
 pub mod presegment;
 pub mod runs;
 pub mod scan;
+pub mod settings;
 pub mod sim;
 pub mod stats;
 pub mod sweep;

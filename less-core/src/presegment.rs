@@ -59,6 +59,21 @@ pub struct PresegConfig {
     pub seed: u64,
 }
 
+impl crate::settings::Checked for PresegConfig {
+    fn check_ranges(&self, r: &mut crate::settings::Ranges) {
+        use crate::settings::MAX_COUNT;
+        r.positive("cell_m", self.cell_m as f64, "a cell side in metres");
+        r.positive("ransac_threshold_m", self.ransac_threshold_m as f64, "a distance in metres");
+        r.int("ransac_iterations", self.ransac_iterations as usize, 1, 1_000_000, "plane hypotheses per cell");
+        r.real("max_tilt_deg", self.max_tilt_deg as f64, (0.0, true), (90.0, false), "an angle from vertical in degrees");
+        // Three points always span a plane: fewer than three cannot support one.
+        r.int("min_ground_points", self.min_ground_points as usize, 3, MAX_COUNT, "points");
+        r.positive("d", self.d as f64, "the adaptive connectivity factor");
+        r.positive("max_component_m", self.max_component_m as f64, "a size in metres");
+        r.int("min_points", self.min_points as usize, 0, MAX_COUNT, "points");
+    }
+}
+
 impl Default for PresegConfig {
     fn default() -> Self {
         PresegConfig {

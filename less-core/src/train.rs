@@ -7,7 +7,6 @@
 use std::path::{Path, PathBuf};
 
 use candle_core::{DType, Device, Tensor};
-use candle_nn::Optimizer;
 use rand::seq::index::sample;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -17,7 +16,9 @@ use crate::eval::Confusion;
 use crate::labels::TrainingLabels;
 use crate::nn::loss::{class_weights, weak_loss, weighted_ce, LossTerms, Prototypes};
 use crate::nn::model::{Batch, PolarNet, PolarNetConfig, Segmenter};
+use crate::nn::adam::{Adam, ParamsAdamW};
 use crate::nn::Params;
+use crate::settings::{Checked, Ranges, MAX_COUNT};
 
 #[derive(Debug, thiserror::Error)]
 pub enum TrainError {
@@ -87,6 +88,64 @@ impl Default for TrainConfig {
             proto_temperature: 0.1,
             checkpoint_every: 200,
             seed: 0,
+        }
+    }
+}
+
+impl Checked for Augment {
+    fn check_ranges(&self, r: &mut Ranges) {
+        r.positive("scale[0]", self.scale[0] as f64, "a scaling factor");
+        r.positive("scale[1]", self.scale[1] as f64, "a scaling factor");
+        r.require("scale", self.scale[0] <= self.scale[1], format!("{:?}", self.scale), "must be [low, high] with low <= high");
+    }
+}
+
+impl Checked for TrainConfig {
+    fn check_ranges(&self, r: &mut Ranges) {
+        r.int("steps", self.steps, 1, MAX_COUNT, "training steps");
+        // supp. S.1 trains with batches of a few scans; a batch of thousands is a typo, not a setting.
+        r.int("batch", self.batch, 1, 1024, "scans per batch");
+        r.positive("lr", self.lr, "a learning rate");
+        r.positive("lr_final", self.lr_final, "a learning rate");
+        r.share("decay_at", self.decay_at, false, false, "the share of the steps after which the rate drops");
+        r.int("max_points", self.max_points, 0, MAX_COUNT, "points per scan and step (0 = all)");
+        r.within("augment", |r| self.augment.check_ranges(r));
+        r.within("net", |r| self.net.check_ranges(r));
+        r.share("proto_momentum", self.proto_momentum, false, true, "a momentum");
+        r.positive("proto_temperature", self.proto_temperature, "a temperature");
+        r.int("checkpoint_every", self.checkpoint_every, 1, MAX_COUNT, "steps between checkpoints");
+    }
+}
+
+impl Checked for ProfileSteps {
+    fn check_ranges(&self, r: &mut Ranges) {
+        for (k, v) in [("quick", self.quick), ("default", self.default), ("full", self.full)] {
+            r.int(k, v, 1, MAX_COUNT, "steps");
+        }
+    }
+}
+
+impl Checked for LabelBudget {
+    fn check_ranges(&self, r: &mut Ranges) {
+        match *self {
+            // A share of 0 labels nothing and one above 1 would label every point: neither is a budget.
+            LabelBudget::Share(f) => r.share("share", f, true, false, "a share of the training points"),
+            LabelBudget::LessShare(f) => r.positive("less-share", f, "a share of LESS's clicks"),
+            LabelBudget::LessClicks => {}
+        }
+    }
+}
+
+impl Checked for Learning {
+    fn check_ranges(&self, r: &mut Ranges) {
+        r.within("budget", |r| self.budget.check_ranges(r));
+        r.within("steps", |r| self.steps.check_ranges(r));
+        r.within("train", |r| self.train.check_ranges(r));
+        if let Some(t) = &self.teacher {
+            r.within("teacher", |r| t.check_ranges(r));
+        }
+        if let Some(a) = &self.active {
+            r.within("active", |r| a.check_ranges(r));
         }
     }
 }
@@ -236,12 +295,24 @@ impl Teacher {
     }
 }
 
+/// What a checkpoint holds beside the tensors: the steps done, Adam's update count and the training log.
+/// (Batches, subsamples and augmentations are drawn from RNG streams keyed by (seed, step), so the step is
+/// their whole position.)
 #[derive(Serialize, Deserialize)]
 pub(crate) struct CheckpointState {
     pub(crate) step: usize,
-    pub(crate) prototypes: Vec<f32>,
+    #[serde(default)]
+    pub(crate) adam_steps: usize,
     pub(crate) log: Vec<StepLog>,
 }
+
+/// The checkpoint's file in a run folder: weights and normalisation statistics under their own names (what
+/// [`load_run`] reads), and under `less.*`/`adam.*` the prototypes, Adam's moments and the state, so that one
+/// rename replaces all of it at once.
+pub const CHECKPOINT_FILE: &str = "checkpoint.safetensors";
+const STATE_TENSOR: &str = "less.state";
+const PROTOTYPES_TENSOR: &str = "less.prototypes";
+
 
 /// The trained model and its training log.
 pub struct Trained {
@@ -353,7 +424,7 @@ pub struct Trainer {
     pub params: Params,
     pub model: Segmenter<PolarNet>,
     pub protos: Prototypes,
-    opt: candle_nn::AdamW,
+    opt: Adam,
     w_sparse: Tensor,
     w_prop: Tensor,
     w_proto: Tensor,
@@ -368,8 +439,7 @@ impl Trainer {
         let w_sparse = w(counts(scans, num_classes, |l, i| l.sparse[i]))?;
         let w_prop = w(counts(scans, num_classes, |l, i| l.propagated[i]))?;
         let w_proto = w(counts(scans, num_classes, |l, i| if l.sparse[i] != 0 { l.sparse[i] } else { l.propagated[i] }))?;
-        let adam = candle_nn::ParamsAdamW { lr: cfg.lr, weight_decay: 0.0, ..Default::default() };
-        let opt = candle_nn::AdamW::new(params.trainable(), adam)?;
+        let opt = Adam::new(params.trainable(), ParamsAdamW { lr: cfg.lr, weight_decay: 0.0, ..Default::default() })?;
         Ok(Trainer { cfg: cfg.clone(), num_classes, params, model, protos, opt, w_sparse, w_prop, w_proto, device: device.clone() })
     }
 
@@ -481,9 +551,9 @@ pub fn train(
 }
 
 /// [`train`], stopping after step `until` (at most `cfg.steps`) with a checkpoint, as an interrupted run
-/// would; a later call resumes there. Resumption restores the weights, normalisation statistics, prototypes
-/// and the step (so the batches and the learning-rate schedule continue as planned); Adam's moment estimates
-/// restart from zero, so a resumed run is close to, not bit-identical with, an uninterrupted one.
+/// would; a later call resumes there. Resumption restores the weights, normalisation statistics, prototypes,
+/// Adam's moments and update count, and the step (the position of every RNG stream: batches are drawn from
+/// streams keyed by (seed, step)), so a resumed run is bit-identical with an uninterrupted one.
 pub fn train_until(
     scans: &[TrainScan],
     num_classes: usize,
@@ -505,17 +575,63 @@ pub struct Start<'a> {
     pub teacher: Option<&'a Teacher>,
 }
 
-fn load_checkpoint(tr: &mut Trainer, dir: &Path) -> Result<Option<CheckpointState>, TrainError> {
-    let ckpt = dir.join("checkpoint.safetensors");
-    let state_path = dir.join("checkpoint.json");
-    if !(ckpt.is_file() && state_path.is_file()) {
+/// Everything a step depends on that changes as training goes: the weights and normalisation statistics,
+/// the prototypes, and (when resuming rather than starting from another run's weights) Adam's state.
+pub(crate) struct Resumable<'a> {
+    pub(crate) params: &'a Params,
+    pub(crate) protos: &'a mut Prototypes,
+    pub(crate) opt: Option<&'a mut Adam>,
+}
+
+/// Restore a checkpoint of `dir` into `r`; `None` when the folder has none. With an optimiser to restore, the
+/// checkpoint must hold its state (one written before optimiser state was saved cannot resume exactly, and
+/// is refused with the way out).
+pub(crate) fn load_checkpoint(r: Resumable<'_>, dir: &Path) -> Result<Option<CheckpointState>, TrainError> {
+    let ckpt = dir.join(CHECKPOINT_FILE);
+    if !ckpt.is_file() {
         return Ok(None);
     }
-    tr.params.varmap.load(&ckpt).map_err(|e| TrainError::Invalid(format!("{}: {e}", ckpt.display())))?;
-    let text = std::fs::read_to_string(&state_path).map_err(io(&state_path))?;
-    let st: CheckpointState = serde_json::from_str(&text).map_err(|e| TrainError::Invalid(format!("{}: {e}", state_path.display())))?;
-    tr.protos.p = Tensor::from_vec(st.prototypes.clone(), tr.protos.p.shape(), &Device::Cpu)?;
-    Ok(Some(st))
+    let bad = |m: String| TrainError::Invalid(format!("{}: {m}", ckpt.display()));
+    let tensors = candle_core::safetensors::load(&ckpt, &Device::Cpu).map_err(|e| bad(e.to_string()))?;
+    for (name, var) in r.params.varmap.data().lock().expect("var map lock").iter() {
+        let t = tensors.get(name).ok_or_else(|| bad(format!("no tensor `{name}`; is this a checkpoint of this network?")))?;
+        if t.shape() != var.shape() {
+            return Err(bad(format!("tensor `{name}` has shape {:?}, the network's {:?}; was it trained with other settings?", t.shape(), var.shape())));
+        }
+        var.set(t)?;
+    }
+    let (state, prototypes) = match (tensors.get(STATE_TENSOR), tensors.get(PROTOTYPES_TENSOR)) {
+        (Some(s), Some(p)) => {
+            let st: CheckpointState = serde_json::from_slice(&s.to_vec1::<u8>()?).map_err(|e| bad(format!("state: {e}")))?;
+            (st, p.clone())
+        }
+        _ => {
+            // Checkpoints written before the optimiser state was kept: the state and prototypes sit in
+            // checkpoint.json beside the weights. They can start another run, not resume their own.
+            let state_path = dir.join("checkpoint.json");
+            if r.opt.is_some() {
+                return Err(bad("an unfinished run from before checkpoints kept Adam's state; it cannot resume exactly: delete its folder to train it again".into()));
+            }
+            #[derive(Deserialize)]
+            struct Legacy {
+                step: usize,
+                prototypes: Vec<f32>,
+                log: Vec<StepLog>,
+            }
+            let text = std::fs::read_to_string(&state_path).map_err(io(&state_path))?;
+            let l: Legacy = serde_json::from_str(&text).map_err(|e| TrainError::Invalid(format!("{}: {e}", state_path.display())))?;
+            let n = l.prototypes.len();
+            (CheckpointState { step: l.step, adam_steps: 0, log: l.log }, Tensor::from_vec(l.prototypes, n, &Device::Cpu)?)
+        }
+    };
+    if prototypes.elem_count() != r.protos.p.elem_count() {
+        return Err(bad(format!("{} prototype values for a network with {}", prototypes.elem_count(), r.protos.p.elem_count())));
+    }
+    r.protos.p = prototypes.reshape(r.protos.p.shape())?;
+    if let Some(opt) = r.opt {
+        opt.load_state(|n| tensors.get(n).cloned(), state.adam_steps).map_err(bad)?;
+    }
+    Ok(Some(state))
 }
 
 /// [`train_until`] from a [`Start`].
@@ -534,18 +650,17 @@ pub fn train_with(
     let dev = Device::Cpu;
     let mut tr = Trainer::new(scans, num_classes, cfg, &dev)?;
     std::fs::create_dir_all(dir).map_err(io(dir))?;
-    let ckpt = dir.join("checkpoint.safetensors");
-    let state_path = dir.join("checkpoint.json");
     let mut start = 0;
     let mut log = Vec::new();
-    if let Some(st) = load_checkpoint(&mut tr, dir)? {
+    if let Some(st) = load_checkpoint(Resumable { params: &tr.params, protos: &mut tr.protos, opt: Some(&mut tr.opt) }, dir)? {
         start = st.step;
         log = st.log;
     } else if let Some(init) = from.init {
         if !init.join("metrics.json").is_file() {
             return Err(TrainError::Invalid(format!("{}: the run to start from has not finished", init.display())));
         }
-        if load_checkpoint(&mut tr, init)?.is_none() {
+        // The fine-tune starts from the other run's weights and prototypes with a fresh optimiser.
+        if load_checkpoint(Resumable { params: &tr.params, protos: &mut tr.protos, opt: None }, init)?.is_none() {
             return Err(TrainError::Invalid(format!("{}: no checkpoint to start from", init.display())));
         }
     }
@@ -565,21 +680,40 @@ pub fn train_with(
         progress.inc(1);
         log.push(entry);
         if (step + 1) % cfg.checkpoint_every.max(1) == 0 || step + 1 == until {
-            save_checkpoint(&tr.params, &tr.protos, step + 1, &log, &ckpt, &state_path)?;
+            save_checkpoint(&tr.params, &tr.protos, &tr.opt, step + 1, &log, dir)?;
         }
     }
     Ok(Trained { model: tr.model, log, params: tr.params })
 }
 
-pub(crate) fn save_checkpoint(params: &Params, protos: &Prototypes, step: usize, log: &[StepLog], ckpt: &Path, state: &Path) -> Result<(), TrainError> {
-    // Both files go to temporary names first, the state last: a checkpoint is complete when its state is.
-    let tmp = ckpt.with_extension("safetensors.tmp");
-    params.varmap.save(&tmp)?;
-    std::fs::rename(&tmp, ckpt).map_err(io(ckpt))?;
-    let st = CheckpointState { step, prototypes: protos.p.flatten_all()?.to_vec1::<f32>()?, log: log.to_vec() };
-    let tmp = state.with_extension("json.tmp");
-    std::fs::write(&tmp, serde_json::to_string(&st).expect("state serialises")).map_err(io(&tmp))?;
-    std::fs::rename(&tmp, state).map_err(io(state))
+/// The steps done and the training log of the checkpoint in `dir`, without building the network (for
+/// progress reports and tests); `None` when there is none.
+pub fn checkpoint_log(dir: &Path) -> Result<Option<(usize, Vec<StepLog>)>, TrainError> {
+    let ckpt = dir.join(CHECKPOINT_FILE);
+    if !ckpt.is_file() {
+        return Ok(None);
+    }
+    let bad = |m: String| TrainError::Invalid(format!("{}: {m}", ckpt.display()));
+    let tensors = candle_core::safetensors::load(&ckpt, &Device::Cpu).map_err(|e| bad(e.to_string()))?;
+    let state = tensors.get(STATE_TENSOR).ok_or_else(|| bad("no training state".into()))?;
+    let s: CheckpointState = serde_json::from_slice(&state.to_vec1::<u8>()?).map_err(|e| bad(format!("state: {e}")))?;
+    Ok(Some((s.step, s.log)))
+}
+
+/// Write the checkpoint of `r` after `step` steps into `dir` as one file, renamed into place when complete.
+pub(crate) fn save_checkpoint(params: &Params, protos: &Prototypes, opt: &Adam, step: usize, log: &[StepLog], dir: &Path) -> Result<(), TrainError> {
+    let ckpt = dir.join(CHECKPOINT_FILE);
+    let mut tensors: std::collections::HashMap<String, Tensor> =
+        params.varmap.data().lock().expect("var map lock").iter().map(|(n, v)| (n.clone(), v.as_tensor().clone())).collect();
+    let (moments, adam_steps) = opt.state();
+    tensors.extend(moments);
+    let state = serde_json::to_vec(&CheckpointState { step, adam_steps, log: log.to_vec() }).expect("state serialises");
+    let n = state.len();
+    tensors.insert(STATE_TENSOR.into(), Tensor::from_vec(state, n, &Device::Cpu)?);
+    tensors.insert(PROTOTYPES_TENSOR.into(), protos.p.flatten_all()?);
+    let tmp = crate::runs::temp_path(&ckpt);
+    candle_core::safetensors::save(&tensors, &tmp).map_err(|e| TrainError::Invalid(format!("{}: {e}", tmp.display())))?;
+    std::fs::rename(&tmp, &ckpt).map_err(io(&ckpt))
 }
 
 /// The network input of one single scan: every point, time channel 0, no augmentation.

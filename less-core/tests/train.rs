@@ -1,5 +1,5 @@
 //! Training on LESS labels of a tiny synthetic dataset: the loss falls, a seed fixes the run, an interrupted
-//! run resumes from its checkpoint, and the model beats chance on a validation scan.
+//! run resumes from its checkpoint bit-identically, and the model beats chance on a validation scan.
 
 use indicatif::ProgressBar;
 use less_core::campaign::{run_less, CampaignConfig};
@@ -76,7 +76,23 @@ fn training_learns_is_seeded_and_resumes() {
     assert_eq!(c20.log, a.log[..20].to_vec());
     let c = train(&scans, 19, &cfg(40), &runs.path().join("c"), &ProgressBar::hidden()).unwrap();
     assert_eq!(c.log.len(), 40);
-    assert_eq!(c.log[..20], a.log[..20]);
+    // The resumed run is the uninterrupted one, bit for bit: every loss after the resume and every weight
+    // (Adam's moments and update count travel in the checkpoint).
+    assert_eq!(c.log, a.log);
+    let weights = |t: &less_core::train::Trained| -> Vec<(String, Vec<f32>)> {
+        let data = t.params.varmap.data().lock().unwrap();
+        let mut v: Vec<_> = data.iter().map(|(n, var)| (n.clone(), var.as_tensor().flatten_all().unwrap().to_vec1::<f32>().unwrap())).collect();
+        v.sort_by(|x, y| x.0.cmp(&y.0));
+        v
+    };
+    assert_eq!(weights(&c), weights(&a));
+    // Interrupted at a step that is no multiple of the checkpoint interval, twice, then finished.
+    for until in [7, 23] {
+        train_until(&scans, 19, &cfg(40), &runs.path().join("d"), until, &ProgressBar::hidden()).unwrap();
+    }
+    let d = train(&scans, 19, &cfg(40), &runs.path().join("d"), &ProgressBar::hidden()).unwrap();
+    assert_eq!(d.log, a.log);
+    assert_eq!(weights(&d), weights(&a));
     // After 40 steps on 0.1% clicks the model is far from good, but it must beat predicting the most common
     // class everywhere (whose mIoU over present classes is that class's share over their count).
     let s = evaluate(&a.model, &cfg(40).net, &val, 19).unwrap().scores();

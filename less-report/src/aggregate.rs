@@ -74,7 +74,7 @@ pub fn to_table(df: &DataFrame, name: &str, caption: &str, decimals: usize, path
 pub fn write_csv_parquet(df: &mut DataFrame, stem: &Path) -> Result<(), ReportError> {
     for (ext, parquet) in [("csv", false), ("parquet", true)] {
         let path = stem.with_extension(ext);
-        let tmp = stem.with_extension(format!("{ext}.tmp"));
+        let tmp = less_core::runs::temp_path(&path);
         let mut f = std::fs::File::create(&tmp).map_err(|e| ReportError::io(&tmp, e))?;
         if parquet {
             ParquetWriter::new(&mut f).finish(df).map_err(pe(&path))?;

@@ -6,19 +6,18 @@ use std::path::{Path, PathBuf};
 
 use crate::ReportError;
 
-/// `dir/name.ext` -> `dir/name.ext.tmp`.
+/// `dir/name.ext` -> `dir/.name.ext.PID.tmp`: unique to the process, so two processes writing one report
+/// never share a temporary file.
 pub(crate) fn tmp_path(path: &Path) -> PathBuf {
-    let mut name = path.file_name().unwrap_or_default().to_os_string();
-    name.push(".tmp");
-    path.with_file_name(name)
+    less_core::runs::temp_path(path)
 }
 
-/// `dir/name.png` -> `dir/name.tmp.png`: for writers that pick the encoder from the extension
+/// `dir/name.png` -> `dir/.name.PID.tmp.png`: for writers that pick the encoder from the extension
 /// (plotters' `BitMapBackend` does), the temporary file must keep it.
 pub(crate) fn tmp_path_keep_ext(path: &Path) -> PathBuf {
     let stem = path.file_stem().unwrap_or_default().to_string_lossy();
     match path.extension() {
-        Some(ext) => path.with_file_name(format!("{stem}.tmp.{}", ext.to_string_lossy())),
+        Some(ext) => path.with_file_name(format!(".{stem}.{}.tmp.{}", std::process::id(), ext.to_string_lossy())),
         None => tmp_path(path),
     }
 }

@@ -16,7 +16,7 @@ use less_report::{bar_chart, BarChart, Claim, Column, Figure, Report, Table};
 use serde::{Deserialize, Serialize};
 
 use crate::data::{commit, resolve, Resolved};
-use crate::{progress, workspace_root, Ctx};
+use crate::{progress, Ctx};
 
 /// What one campaign over a dataset's training sequences measured.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -143,8 +143,8 @@ pub fn campaign(ctx: &Ctx, r: &Resolved) -> Result<CampaignMetrics> {
     Ok(outcome.metrics)
 }
 
-fn load(target: &str) -> Result<(std::path::PathBuf, Experiment)> {
-    let path = workspace_root().join("experiments").join(format!("{target}.toml"));
+fn load(ctx: &Ctx, target: &str) -> Result<(std::path::PathBuf, Experiment)> {
+    let path = ctx.experiment_file("experiments", target);
     let exp = Experiment::load(&path)?;
     if exp.target != target {
         bail!("{}: target is `{}`, expected `{target}`", path.display(), exp.target);
@@ -209,7 +209,7 @@ fn stat_claims(exp: &Experiment, resolved: &[Resolved], stats: &[Vec<(String, f6
 }
 
 pub fn table5(ctx: &Ctx) -> Result<()> {
-    let (path, exp) = load("table5")?;
+    let (path, exp) = load(ctx, "table5")?;
     let rows: Vec<String> = exp.paper_list(&path, "statistics")?;
     let resolved = resolve(&exp, ctx)?;
     let metrics: Vec<CampaignMetrics> = resolved.iter().map(|r| campaign(ctx, r)).collect::<Result<_>>()?;
@@ -291,7 +291,7 @@ pub fn table5(ctx: &Ctx) -> Result<()> {
 /// Tables S2 (SemanticKITTI) and S3 (nuScenes): per class, sparse labels per point of the class (in units of
 /// 0.1%) and the share of the class covered by propagated labels.
 pub fn per_class(ctx: &Ctx, target: &str) -> Result<()> {
-    let (path, exp) = load(target)?;
+    let (path, exp) = load(ctx, target)?;
     let resolved = resolve(&exp, ctx)?;
     if resolved.len() != 1 {
         bail!("{}: {target} compares one dataset, found {}", path.display(), resolved.len());

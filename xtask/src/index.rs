@@ -114,7 +114,7 @@ pub fn write_markdown(ctx: &Ctx, wall: &[(String, f64)]) -> Result<PathBuf> {
         }
     }
     let path = ctx.out.join("README.md");
-    let tmp = path.with_extension("md.tmp");
+    let tmp = less_core::runs::temp_path(&path);
     std::fs::write(&tmp, s).with_context(|| format!("writing {}", tmp.display()))?;
     std::fs::rename(&tmp, &path)?;
     Ok(path)

@@ -784,7 +784,7 @@ fn pretrain_run(ctx: &Ctx, r: &Resolved, sp: &Splits, a: &ActiveConfig, tcfg: &T
 
 /// A training target's experiment file (`FOLDER/TARGET.toml`) and the one dataset it is measured on.
 pub fn load_single(ctx: &Ctx, folder: &str, target: &str) -> Result<(std::path::PathBuf, Experiment, Resolved)> {
-    let path = crate::workspace_root().join(folder).join(format!("{target}.toml"));
+    let path = ctx.experiment_file(folder, target);
     let exp = Experiment::load(&path)?;
     let r = load_single_resolved(ctx, &exp, &path)?;
     Ok((path, exp, r))

@@ -11,6 +11,7 @@ mod index;
 mod learn;
 mod policies;
 mod preseg;
+mod progress;
 mod sweep;
 mod table1;
 mod table4;
@@ -21,7 +22,7 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
-use indicatif::{ProgressBar, ProgressStyle};
+pub use progress::progress;
 use less_core::dataset::Dataset;
 use less_core::sim::{self, Flavour, Profile, SimConfig};
 
@@ -99,7 +100,9 @@ struct DataArgs {
 
 #[derive(Subcommand)]
 enum Cmd {
-    /// Run paper targets (table1, fig2, table2..table7, tableS1..tableS4, noise, clicks, all) and write their reports.
+    /// Run paper targets (table1, fig2, table2..table7, tableS1..tableS4, noise, clicks, all) and write their
+    /// reports. A target may also be given as an experiment file (`my/table4.toml`): the target its `target`
+    /// key names then runs from that file (with an explicit --out).
     Reproduce {
         #[arg(required = true)]
         targets: Vec<String>,
@@ -107,11 +110,12 @@ enum Cmd {
         profile: ProfileArg,
         /// Seeds per training row; tables of one seed only so far: for more, `cargo xtask sweep FILE --seeds N`
         /// gives every row's mean, sd and 95% interval.
-        #[arg(long, default_value_t = 1)]
+        #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
         seeds: u32,
-        /// Where tables, figures and run folders go.
-        #[arg(long, default_value = "reports")]
-        out: PathBuf,
+        /// Where tables, figures and run folders go (default: reports). One process at a time: a second one
+        /// into the same folder stops at once, naming the first.
+        #[arg(long)]
+        out: Option<PathBuf>,
         #[command(flatten)]
         data: DataArgs,
         /// Also write OUT/README.md and OUT/report.pdf over every report in OUT (on by default for `all`).
@@ -132,7 +136,7 @@ enum Cmd {
         #[arg(long = "set")]
         set: Vec<String>,
         /// Seeds per point (offsets 0..N added to every row's training seed).
-        #[arg(long, default_value_t = 1)]
+        #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
         seeds: u64,
         /// Add the seed offset to every row's campaign seed too: each seed draws its labels anew (the
         /// annotator's clicks, the random policies), not only the training's randomness.
@@ -297,17 +301,6 @@ pub fn default_cache() -> PathBuf {
     workspace_root().join(".cache").join("datasets")
 }
 
-pub fn progress(len: u64, what: &str) -> ProgressBar {
-    let pb = ProgressBar::new(len);
-    pb.set_style(
-        ProgressStyle::with_template("{spinner} {prefix} [{bar:30}] {pos}/{len} {msg} ({elapsed}, eta {eta})")
-            .expect("valid template")
-            .progress_chars("=> "),
-    );
-    pb.set_prefix(what.to_string());
-    pb
-}
-
 /// The synthetic dataset for a flavour and profile, generated into the cache on first use.
 pub fn synthetic(flavour: Flavour, profile: Profile, cache: &Path) -> Result<PathBuf> {
     let cfg = SimConfig::preset(flavour, profile);
@@ -381,7 +374,7 @@ fn main() -> Result<()> {
             if jobs == 0 {
                 bail!("--jobs needs at least 1");
             }
-            let ctx = Ctx { profile: profile.into(), seeds: 1, out, cache: cache.unwrap_or_else(default_cache), kitti_root, nuscenes_root };
+            let ctx = Ctx { profile: profile.into(), seeds: 1, out, cache: cache.unwrap_or_else(default_cache), kitti_root, nuscenes_root, files: Default::default() };
             let args = sweep::Args { file, set, seeds, shard, jobs, slurm: emit.is_some(), array, aggregate_only: aggregate, vary_labels, command };
             sweep::run(&ctx, &args)?;
         }
@@ -395,7 +388,23 @@ fn main() -> Result<()> {
             let front_page = targets.iter().any(|t| t == "all") || pdf;
             let cache = cache.unwrap_or_else(default_cache);
             let mut list = Vec::new();
+            let mut files = std::collections::BTreeMap::new();
             for t in &targets {
+                if t.ends_with(".toml") || Path::new(t).is_file() {
+                    // A user's experiment file: it runs the target it declares, from this file.
+                    let path = PathBuf::from(t);
+                    let exp = less_core::experiment::Experiment::load(&path)?;
+                    if !TARGETS.iter().any(|(n, _)| *n == exp.target && *n != "all") {
+                        let names: Vec<&str> = TARGETS.iter().map(|(n, _)| *n).filter(|n| *n != "all").collect();
+                        bail!("{}: target = \"{}\" is no reproduce target; targets are: {}", path.display(), exp.target, names.join(", "));
+                    }
+                    if out.is_none() {
+                        bail!("{}: give --out for your own experiment file (the default folder, reports/, holds the paper targets' reports)", path.display());
+                    }
+                    list.push(exp.target.clone());
+                    files.insert(exp.target.clone(), path);
+                    continue;
+                }
                 if !TARGETS.iter().any(|(n, _)| n == t) {
                     let names: Vec<&str> = TARGETS.iter().map(|(n, _)| *n).collect();
                     bail!("unknown target `{t}`; targets are: {}", names.join(", "));
@@ -406,8 +415,10 @@ fn main() -> Result<()> {
                     list.push(t.clone());
                 }
             }
-            let ctx = Ctx { profile: profile.into(), seeds, out, cache, kitti_root, nuscenes_root };
-            std::fs::create_dir_all(&ctx.out).with_context(|| format!("creating {}", ctx.out.display()))?;
+            let out = out.unwrap_or_else(|| PathBuf::from("reports"));
+            let ctx = Ctx { profile: profile.into(), seeds, out, cache, kitti_root, nuscenes_root, files };
+            // Two processes writing one report folder would overwrite each other's reports.
+            let _lock = less_core::runs::FolderLock::try_take(&ctx.out)?;
             let mut wall: Vec<(String, f64)> = Vec::new();
             for t in list {
                 let start = Instant::now();
@@ -510,6 +521,17 @@ pub struct Ctx {
     pub cache: PathBuf,
     pub kitti_root: Option<PathBuf>,
     pub nuscenes_root: Option<PathBuf>,
+    /// Experiment files given on the command line, by the target they declare (they replace the shipped
+    /// file of that target).
+    pub files: std::collections::BTreeMap<String, PathBuf>,
+}
+
+impl Ctx {
+    /// The experiment file of `stem` (a target's file name, e.g. `table7` for Tables 7 and S4): the one given
+    /// on the command line, else the shipped `FOLDER/STEM.toml`.
+    pub fn experiment_file(&self, folder: &str, stem: &str) -> PathBuf {
+        self.files.get(stem).cloned().unwrap_or_else(|| workspace_root().join(folder).join(format!("{stem}.toml")))
+    }
 }
 
 /// A scan's xy and its colours in the label space's palette (unlabelled scans are shaded by remission).

@@ -34,9 +34,13 @@ pub struct Args {
     pub command: Vec<String>,
 }
 
-/// One finished task: its point, seed and every row's result.
+/// One finished task: its identity, point, seed and every row's result.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct TaskRecord {
+    /// The hash of everything the task's numbers depend on ([`task_key`]): a record whose key differs from
+    /// the task's was made from another version of the file and is recomputed, never reported as this one.
+    #[serde(default)]
+    pub key: String,
     pub point: usize,
     /// The point's overrides as `key=value`.
     pub overrides: Vec<(String, String)>,
@@ -58,6 +62,13 @@ pub struct RowRecord {
     pub accuracy: f64,
     /// Per training class (index = training id - 1), %.
     pub iou: Vec<f64>,
+}
+
+/// A task's identity: the resolved experiment of the task (the whole file as parsed, the point's overrides
+/// and the seed offset applied to every row), the dataset it is measured on and the profile. Not the grid
+/// point's number or the row names: editing the file changes the key.
+fn task_key(ctx: &Ctx, e: &Experiment, r: &crate::data::Resolved) -> String {
+    less_core::runs::run_key("sweep-task", &(e, &r.name, &r.identity, format!("{:?}", ctx.profile)), 0)
 }
 
 fn task_path(out: &Path, t: Task) -> PathBuf {
@@ -97,7 +108,10 @@ pub fn run(ctx: &Ctx, a: &Args) -> Result<()> {
     for p in &points {
         exp.with_overrides(&path, p).with_context(|| format!("sweep point {}", show(p)))?;
     }
-    let all = sweep::tasks(points.len(), a.seeds.max(1));
+    if a.seeds == 0 {
+        bail!("--seeds needs at least 1");
+    }
+    let all = sweep::tasks(points.len(), a.seeds);
     std::fs::create_dir_all(ctx.out.join("tasks")).with_context(|| format!("creating {}", ctx.out.display()))?;
     if a.slurm {
         let n = a.array.unwrap_or(all.len()).clamp(1, all.len());
@@ -117,14 +131,25 @@ pub fn run(ctx: &Ctx, a: &Args) -> Result<()> {
             let resolved = learn::load_single_resolved(ctx, &exp, &path)?;
             for (k, t) in mine.iter().enumerate() {
                 let record = task_path(&ctx.out, *t);
-                if record.is_file() {
-                    continue;
+                let e = task_experiment(&exp, &path, &points[t.point], t.seed, a.vary_labels)?;
+                let key = task_key(ctx, &e, &resolved);
+                if let Some(old) = read_record(&record)? {
+                    same_sweep(&old, &record, &points[t.point], a.vary_labels)?;
+                    if old.key == key {
+                        continue;
+                    }
+                    eprintln!(
+                        "sweep: {} was recorded for another version of {} (key {:?}, now {key}); computing it again",
+                        record.display(),
+                        path.display(),
+                        old.key
+                    );
                 }
                 eprintln!("sweep: task {}/{} (point {}: {}, seed +{})", k + 1, mine.len(), t.point, show(&points[t.point]), t.seed);
-                let e = task_experiment(&exp, &path, &points[t.point], t.seed, a.vary_labels)?;
                 let rows = learn::run_rows(ctx, &resolved, &e, &path)?;
                 let space = learn::splits(&resolved)?.ds.info.label_space;
                 let rec = TaskRecord {
+                    key,
                     point: t.point,
                     overrides: points[t.point].iter().map(|(k, v)| (k.clone(), v.to_string())).collect(),
                     seed: t.seed,
@@ -143,13 +168,39 @@ pub fn run(ctx: &Ctx, a: &Args) -> Result<()> {
                         })
                         .collect(),
                 };
-                let tmp = record.with_extension("json.tmp");
-                std::fs::write(&tmp, serde_json::to_string_pretty(&rec)?)?;
-                std::fs::rename(&tmp, &record)?;
+                let tmp = less_core::runs::temp_path(&record);
+                std::fs::write(&tmp, serde_json::to_string_pretty(&rec)?).with_context(|| format!("writing {}", tmp.display()))?;
+                std::fs::rename(&tmp, &record).with_context(|| format!("writing {}", record.display()))?;
             }
         }
     }
     aggregate_folder(ctx, &exp, &path, &points, &all, a.vary_labels)
+}
+
+/// A folder holds one sweep: a record of another grid or seed policy is neither merged as this sweep's nor
+/// overwritten by it.
+fn same_sweep(rec: &TaskRecord, p: &Path, point: &[(String, toml::Value)], vary_labels: bool) -> Result<()> {
+    let want: Vec<(String, String)> = point.iter().map(|(k, v)| (k.clone(), v.to_string())).collect();
+    if rec.overrides != want || rec.vary_labels != vary_labels {
+        bail!(
+            "{}: recorded by another sweep (point {:?}, vary labels {}; this sweep: {:?}, {}); give this sweep its own --out",
+            p.display(),
+            rec.overrides,
+            rec.vary_labels,
+            want,
+            vary_labels
+        );
+    }
+    Ok(())
+}
+
+/// A task record, if one is there.
+fn read_record(p: &Path) -> Result<Option<TaskRecord>> {
+    if !p.is_file() {
+        return Ok(None);
+    }
+    let text = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+    Ok(Some(serde_json::from_str(&text).with_context(|| format!("{}: not a task record; delete it to recompute the task", p.display()))?))
 }
 
 /// `key=value key=value`, or `base` for the point without overrides.
@@ -191,25 +242,30 @@ fn run_jobs(ctx: &Ctx, a: &Args) -> Result<()> {
 
 /// Merge every recorded task into the sweep report.
 fn aggregate_folder(ctx: &Ctx, exp: &Experiment, path: &Path, points: &[Vec<(String, toml::Value)>], all: &[Task], vary_labels: bool) -> Result<()> {
+    let resolved = learn::load_single_resolved(ctx, exp, path)?;
+    // Shards in other processes may write records and merge at the same time: one merges at a time.
+    let _lock = less_core::runs::FolderLock::wait(&ctx.out, "the sweep folder")?;
     let mut recs = Vec::new();
+    let mut stale = Vec::new();
     for t in all {
         let p = task_path(&ctx.out, *t);
-        if p.is_file() {
-            let rec: TaskRecord = serde_json::from_str(&std::fs::read_to_string(&p)?).with_context(|| format!("reading {}", p.display()))?;
-            // A folder holds one sweep: a record of another grid or seed policy would be merged as this one's.
-            let want: Vec<(String, String)> = points[t.point].iter().map(|(k, v)| (k.clone(), v.to_string())).collect();
-            if rec.overrides != want || rec.vary_labels != vary_labels {
-                bail!(
-                    "{}: recorded by another sweep (point {:?}, vary labels {}; this sweep: {:?}, {}); give this sweep its own --out",
-                    p.display(),
-                    rec.overrides,
-                    rec.vary_labels,
-                    want,
-                    vary_labels
-                );
+        if let Some(rec) = read_record(&p)? {
+            same_sweep(&rec, &p, &points[t.point], vary_labels)?;
+            let e = task_experiment(exp, path, &points[t.point], t.seed, vary_labels)?;
+            if rec.key != task_key(ctx, &e, &resolved) {
+                stale.push(p.display().to_string());
+                continue;
             }
             recs.push(rec);
         }
+    }
+    if !stale.is_empty() {
+        eprintln!(
+            "sweep: {} task record(s) were made from another version of {} and are left out until recomputed (run the sweep without --aggregate): {}",
+            stale.len(),
+            path.display(),
+            stale.join(", ")
+        );
     }
     if recs.is_empty() {
         eprintln!("sweep: no task has finished yet");

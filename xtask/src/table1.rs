@@ -11,7 +11,7 @@ use less_report::{bar_chart, BarChart, Claim, Column, Figure, Report, Table};
 use serde::Serialize;
 
 use crate::data::{commit, resolve, Resolved};
-use crate::{progress, workspace_root, Ctx};
+use crate::{progress, Ctx};
 
 #[derive(Serialize)]
 struct RunConfig<'a> {
@@ -68,7 +68,7 @@ fn ratio(stats: &ClassStats, space: LabelSpace, num: &str, den: &str) -> Option<
 }
 
 pub fn run(ctx: &Ctx) -> Result<()> {
-    let path = workspace_root().join("experiments").join("table1.toml");
+    let path = ctx.experiment_file("experiments", "table1");
     let exp = Experiment::load(&path)?;
     let rows: Vec<String> = exp.paper_list(&path, "classes")?;
     let resolved = resolve(&exp, ctx)?;

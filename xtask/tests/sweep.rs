@@ -1,5 +1,7 @@
-//! A sweep killed mid-training and started again finishes with every run done once: finished runs are not
-//! recomputed, the interrupted one resumes from its checkpoint, and every task is recorded.
+//! A sweep killed mid-training (SIGKILL at a random step) and started again finishes with every run done
+//! once and with the very metrics of a sweep never killed, byte for byte: finished runs are not recomputed,
+//! the interrupted one resumes exactly from its checkpoint, every task is recorded, and the resume shows in
+//! the run's timings. A task record made from another version of the file is recomputed, not reported.
 
 use std::path::Path;
 use std::process::Command;
@@ -36,18 +38,34 @@ fn runs(out: &Path) -> Vec<(std::path::PathBuf, bool)> {
     v
 }
 
+/// The steps logged in a run folder's checkpoint.
+fn logged_steps(run: &Path) -> Option<Vec<usize>> {
+    less_core::train::checkpoint_log(run).ok().flatten().map(|(_, log)| log.iter().map(|e| e.step).collect())
+}
+
+/// `(run folder name, metrics.json bytes)` of every run, sorted.
+fn metrics(out: &Path) -> Vec<(String, Vec<u8>)> {
+    runs(out).iter().map(|(p, _)| (p.file_name().unwrap().to_string_lossy().into_owned(), std::fs::read(p.join("metrics.json")).unwrap())).collect()
+}
+
 #[test]
-fn a_killed_sweep_resumes_and_runs_everything_once() {
+fn a_killed_sweep_resumes_exactly_and_runs_everything_once() {
     let dir = tempfile::tempdir().unwrap();
     let file = dir.path().join("exp.toml");
     std::fs::write(&file, EXPERIMENT).unwrap();
+    // The reference: the same sweep, never interrupted.
+    let reference = dir.path().join("reference");
+    assert!(sweep(&file, &reference).stderr(std::process::Stdio::null()).status().unwrap().success());
     let out = dir.path().join("sweep");
     let mut child = sweep(&file, &out).stderr(std::process::Stdio::null()).spawn().unwrap();
-    // Kill it once the first run has finished and the second has checkpointed part of its steps.
+    // SIGKILL once the first run has finished and the second has checkpointed at least `at` of its 24 steps
+    // (`at` random, so the kill lands at a different step from run to run).
+    let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().subsec_nanos() as usize;
+    let at = 2 + nanos % 19;
     let start = Instant::now();
     let killed_at = loop {
         let r = runs(&out);
-        let partial = r.iter().find(|(p, done)| !done && p.join("checkpoint.json").is_file());
+        let partial = r.iter().find(|(p, done)| !done && logged_steps(p).is_some_and(|s| s.len() >= at));
         if r.iter().any(|(_, d)| *d) && partial.is_some() {
             break partial.unwrap().0.clone();
         }
@@ -55,7 +73,7 @@ fn a_killed_sweep_resumes_and_runs_everything_once() {
             panic!("the sweep ended ({st}) before it could be interrupted");
         }
         assert!(start.elapsed() < Duration::from_secs(900), "no progress");
-        std::thread::sleep(Duration::from_millis(50));
+        std::thread::sleep(Duration::from_millis(20));
     };
     child.kill().unwrap();
     child.wait().unwrap();
@@ -70,19 +88,75 @@ fn a_killed_sweep_resumes_and_runs_everything_once() {
     // The finished run was reused, byte for byte and untouched.
     assert_eq!(std::fs::read(finished[0].join("metrics.json")).unwrap(), before);
     assert_eq!(std::fs::metadata(finished[0].join("metrics.json")).unwrap().modified().unwrap(), mtime);
-    // Both runs are finished, and the interrupted one trained each step exactly once.
+    // Both runs are finished, the interrupted one trained each step exactly once, and every run's metrics
+    // equal the uninterrupted sweep's, byte for byte.
     let all = runs(&out);
     assert_eq!(all.len(), 2);
     assert!(all.iter().all(|(_, d)| *d));
-    let state: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(killed_at.join("checkpoint.json")).unwrap()).unwrap();
-    let steps: Vec<u64> = state["log"].as_array().unwrap().iter().map(|e| e["step"].as_u64().unwrap()).collect();
-    assert_eq!(steps, (0..24).collect::<Vec<u64>>());
+    assert_eq!(logged_steps(&killed_at).unwrap(), (0..24).collect::<Vec<usize>>());
+    assert_eq!(metrics(&out), metrics(&reference), "killed after {at}+ steps and resumed");
+    // The resumed run's timings hold both segments.
+    let t: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(killed_at.join("timings.json")).unwrap()).unwrap();
+    assert_eq!(t["resumes"], 1, "{t}");
+    assert_eq!(t["segments"].as_array().unwrap().len(), 2, "{t}");
+    let untouched: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(finished[0].join("timings.json")).unwrap()).unwrap();
+    assert_eq!(untouched["resumes"], 0);
     // Both tasks are recorded and merged.
     for t in ["p0000-s000", "p0001-s000"] {
         assert!(out.join(format!("tasks/{t}.json")).is_file(), "{t}");
     }
     let md = std::fs::read_to_string(out.join("sweep.md")).unwrap();
     assert!(md.contains("2 of 2 tasks finished") && md.contains("train.lr=0.001") && md.contains("train.lr=0.002"), "{md}");
+}
+
+/// Editing the file and sweeping into the same folder recomputes the tasks: a record is matched by the
+/// resolved task, not by its grid point, so the old numbers are never reported as the new file's.
+#[test]
+fn a_record_of_another_version_of_the_file_is_recomputed() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("exp.toml");
+    let short = EXPERIMENT.replace("quick = 24", "quick = 2");
+    std::fs::write(&file, &short).unwrap();
+    let out = dir.path().join("sweep");
+    let run = |extra: &[&str]| {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_xtask"));
+        c.args(["sweep", file.to_str().unwrap(), "--profile", "quick", "--out", out.to_str().unwrap()]).args(extra);
+        c.output().unwrap()
+    };
+    let record = || -> serde_json::Value { serde_json::from_str(&std::fs::read_to_string(out.join("tasks/p0000-s000.json")).unwrap()).unwrap() };
+    assert!(run(&[]).status.success());
+    let first = record();
+    // The learning rate of the base changes; the grid point (the base) does not.
+    std::fs::write(&file, short.replace("batch = 1,", "batch = 1, lr = 3e-3,")).unwrap();
+    let o = run(&["--aggregate"]);
+    assert!(o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("another version") && err.contains("p0000-s000.json"), "merging only leaves the stale record out: {err}");
+    let o = run(&[]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let second = record();
+    assert_ne!(first["key"], second["key"]);
+    assert_ne!(first["rows"][0]["run"], second["rows"][0]["run"], "a new run for the new file");
+    let config: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join("runs").join(second["rows"][0]["run"].as_str().unwrap()).join("config.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(config["config"]["train"]["lr"], 3e-3);
+    // Unchanged again: the record is reused.
+    let o = run(&[]);
+    assert!(o.status.success() && !String::from_utf8_lossy(&o.stderr).contains("task 1/1"), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(record()["key"], second["key"]);
+}
+
+/// `--seeds 0` is an error, not one seed.
+#[test]
+fn zero_seeds_is_an_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("exp.toml");
+    std::fs::write(&file, EXPERIMENT).unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_xtask")).args(["sweep", file.to_str().unwrap(), "--seeds", "0"]).output().unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--seeds"), "{}", String::from_utf8_lossy(&o.stderr));
 }
 
 #[test]

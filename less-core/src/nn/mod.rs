@@ -1,6 +1,7 @@
 //! Neural-network building blocks on candle (paper Sec. 3.5 trains a segmentation backbone; supplement S.1
 //! its settings). Only ops whose gradients were checked against finite differences are used.
 
+pub mod adam;
 pub mod conv;
 pub mod loss;
 pub mod model;

@@ -67,7 +67,28 @@ impl Default for PolarNetConfig {
     }
 }
 
+impl crate::settings::Checked for PolarNetConfig {
+    fn check_ranges(&self, r: &mut crate::settings::Ranges) {
+        r.int("depth", self.depth, 1, 8, "grid stages");
+        let div = self.pooling_divisor();
+        for (key, v) in [("range_bins", self.range_bins), ("azimuth_bins", self.azimuth_bins)] {
+            r.int(key, v, 1, 8192, "polar grid bins");
+            r.require(key, v % div == 0, v, &format!("must be a multiple of 2^(depth - 1) = {div}: the grid is pooled by 2 at each of depth {} stages but the first", self.depth));
+        }
+        r.positive("max_range_m", self.max_range_m as f64, "the grid's range in metres");
+        r.int("width", self.width, 1, 1024, "channels");
+        r.int("embedding", self.embedding, 1, 4096, "channels");
+        r.int("projection", self.projection, 1, 4096, "channels");
+    }
+}
+
 impl PolarNetConfig {
+    /// The grid pools by 2 at each of `depth - 1` stages and upsamples back to concatenate with the skips, so
+    /// both grid sides must divide by 2^(depth - 1).
+    fn pooling_divisor(&self) -> usize {
+        1usize << self.depth.saturating_sub(1).min(16)
+    }
+
     /// Closer to the paper's Cylinder3D scale (for a GPU).
     pub fn full() -> Self {
         PolarNetConfig { range_bins: 480, azimuth_bins: 360, max_range_m: 50.0, width: 32, depth: 4, embedding: 64, projection: 64, conv: ConvImpl::Im2col, circular_azimuth: true }

@@ -154,6 +154,8 @@ pub enum SimError {
     Dataset(#[from] DatasetError),
     #[error("{path}: {source}")]
     Io { path: PathBuf, source: std::io::Error },
+    #[error(transparent)]
+    Lock(#[from] crate::runs::RunError),
 }
 
 fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> SimError + '_ {
@@ -448,6 +450,15 @@ pub fn ensure_dataset(cfg: &SimConfig, cache_root: &Path, progress: &indicatif::
         Flavour::Nuscenes => "nuscenes",
     };
     let dir = cache_root.join(format!("{flavour}-{}", &cfg.hash()[..16]));
+    if dir.join("less-dataset.toml").is_file() {
+        progress.finish_and_clear();
+        return Ok(dir);
+    }
+    // One process generates a cache entry; another asking for it waits and then takes the finished copy.
+    let _lock = {
+        std::fs::create_dir_all(cache_root).map_err(io_err(cache_root))?;
+        crate::runs::FolderLock::wait_file(&cache_root.join(format!("{flavour}-{}.lock", &cfg.hash()[..16])), "the dataset cache entry")?
+    };
     if dir.join("less-dataset.toml").is_file() {
         progress.finish_and_clear();
         return Ok(dir);

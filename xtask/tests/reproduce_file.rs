@@ -1,0 +1,38 @@
+//! `reproduce` takes a user's own experiment file: the target it declares runs from that file (not from the
+//! shipped one), into the folder the user names.
+
+use std::process::Command;
+
+fn xtask() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_xtask"))
+}
+
+#[test]
+fn reproduce_runs_a_users_experiment_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let shipped = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../experiments/table1.toml")).unwrap();
+    let mine = shipped.replace("title = \"Table 1:", "title = \"My own Table 1:");
+    assert_ne!(mine, shipped);
+    let file = dir.path().join("mine.toml");
+    std::fs::write(&file, &mine).unwrap();
+    let out = dir.path().join("out");
+    let o = xtask().args(["reproduce", file.to_str().unwrap(), "--profile", "quick", "--out", out.to_str().unwrap()]).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let md = std::fs::read_to_string(out.join("table1.md")).unwrap();
+    assert!(md.contains("My own Table 1"), "the report comes from the user's file: {md}");
+
+    // Without --out it would overwrite the paper targets' reports: refused.
+    let o = xtask().args(["reproduce", file.to_str().unwrap(), "--profile", "quick"]).output().unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("give --out"), "{}", String::from_utf8_lossy(&o.stderr));
+    // A file that declares no reproduce target names it and the targets.
+    std::fs::write(&file, mine.replace("target = \"table1\"", "target = \"table9\"")).unwrap();
+    let o = xtask().args(["reproduce", file.to_str().unwrap(), "--out", out.to_str().unwrap()]).output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("table9") && err.contains("table4") && err.contains("mine.toml"), "{err}");
+    // And a broken file fails with its name before anything runs.
+    std::fs::write(&file, mine.replace("paper_ref", "paper_rfe")).unwrap();
+    let o = xtask().args(["reproduce", file.to_str().unwrap(), "--out", out.to_str().unwrap()]).output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("mine.toml") && err.contains("paper_rfe"), "{err}");
+}
