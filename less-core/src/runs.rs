@@ -249,6 +249,13 @@ impl RunStore {
         if let Some(last) = segments.last_mut() {
             last.last_write = last_write(&dir).map(|t| t.max(last.start));
         }
+        // Temporary files of a killed process are half-written and nobody else writes here: remove them.
+        for e in std::fs::read_dir(&dir).map_err(|source| RunError::Io { path: dir.clone(), source })?.flatten() {
+            let name = e.file_name().to_string_lossy().into_owned();
+            if name.starts_with('.') && name.ends_with(".tmp") {
+                let _ = std::fs::remove_file(e.path());
+            }
+        }
         let resolved = serde_json::json!({ "target": target, "seed": seed, "config": config });
         write_atomic(&dir.join("config.json"), serde_json::to_string_pretty(&resolved).expect("json").as_bytes())?;
         segments.push(Segment { start: now_s(), end: None, last_write: None });
@@ -350,6 +357,7 @@ mod tests {
         let err = store.get_or_run("t", &1, 0, |dir| {
             std::thread::sleep(std::time::Duration::from_millis(200));
             std::fs::write(dir.join("checkpoint.safetensors"), b"x").unwrap();
+            std::fs::write(dir.join(".metrics.json.999999.tmp"), b"half").unwrap();
             Err::<u32, _>(RunError::Corrupt { path: dir.to_path_buf(), message: "killed".into() })
         });
         assert!(err.is_err());
@@ -366,6 +374,7 @@ mod tests {
         // 0.2 s until the first segment's last write plus 0.1 s of the second; not the 0.3 s pause between.
         assert!(t.wall_s >= 0.29 && t.wall_s < 0.55, "{}", t.wall_s);
         assert!(!done.dir.join(SEGMENTS).exists());
+        assert!(!done.dir.join(".metrics.json.999999.tmp").exists(), "a killed writer's temporary file is removed");
     }
 
     #[test]

@@ -457,6 +457,8 @@ fn main() -> Result<()> {
             if let Some(s) = seed {
                 cfg.seed = s;
             }
+            // Two writers of one dataset folder would interleave their scans.
+            let _lock = less_core::runs::FolderLock::try_take(&out)?;
             if out.join("sequences").exists() {
                 bail!("{} already holds a dataset (sequences/); choose an empty folder", out.display());
             }
@@ -483,6 +485,7 @@ fn main() -> Result<()> {
                 Some(d) => d,
                 None => synthetic(Flavour::Kitti, profile.into(), &default_cache())?,
             };
+            let _lock = less_core::runs::FolderLock::try_take(&out)?;
             predict(&run, &root, &split, &out)?
         }
         Cmd::Eval { dataset, predictions, split, json } => eval(&dataset, &predictions, &split, json.as_deref())?,
