@@ -25,6 +25,14 @@ pub enum DatasetError {
         value: f32,
     },
 
+    /// A file larger than its format allows; refused from its size, before anything is read or allocated.
+    #[error("{}: is {bytes} bytes, more than {max} bytes ({why})", .path.display())]
+    TooLarge { path: PathBuf, bytes: u64, max: u64, why: &'static str },
+
+    /// A path that must be a regular file (after following links) but is a folder, a device, a FIFO, ...
+    #[error("{}: is {kind}, not a regular file", .path.display())]
+    NotAFile { path: PathBuf, kind: &'static str },
+
     #[error("{}: is {bytes} bytes, not a multiple of 4 (one u32 label per point)", .path.display())]
     LabelSize { path: PathBuf, bytes: u64 },
 

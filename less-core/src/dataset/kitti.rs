@@ -16,14 +16,97 @@ type Result<T> = std::result::Result<T, DatasetError>;
 
 const COMPONENTS: [&str; 4] = ["x", "y", "z", "remission"];
 
-/// Reads a `.bin` scan: little-endian f32 (x, y, z, remission) per point.
-pub fn read_bin(path: &Path) -> Result<Vec<[f32; 4]>> {
-    let bytes = fs::read(path).map_err(DatasetError::io(path))?;
-    if bytes.len() % 16 != 0 {
-        return Err(DatasetError::BinSize { path: path.to_path_buf(), bytes: bytes.len() as u64 });
+/// Most points one `.bin` scan may hold: 4 Mi points, 64 MiB. A 64-beam spinning LiDAR gives about 130 k
+/// points per turn and the densest public datasets stay below 1 M, so a larger file is corrupt (or sparse);
+/// refusing it from its size bounds what reading one scan allocates.
+pub const MAX_POINTS_PER_SCAN: u64 = 4 * 1024 * 1024;
+
+/// Bytes per point in a `.bin` scan: x, y, z, remission as little-endian f32.
+pub const BIN_POINT_BYTES: u64 = 16;
+
+/// Largest `poses.txt`, `calib.txt` or `times.txt` read: 512 MiB. A pose line is at most about 300 bytes in
+/// `{:e}` notation, and a sequence holds at most a million scans (six-digit file names), so a real file stays
+/// below this; the cap keeps a link to a device or a runaway file from being read into memory.
+pub const MAX_TEXT_BYTES: u64 = 512 * 1024 * 1024;
+
+/// Size in bytes of `path`, which must be a regular file once links are followed. A folder, a device, a FIFO
+/// or a link that cannot be followed is named as such here, instead of surfacing later as a wrong count.
+pub fn regular_file_len(path: &Path) -> Result<u64> {
+    match fs::metadata(path) {
+        Ok(m) if m.is_file() => Ok(m.len()),
+        Ok(m) => Err(DatasetError::NotAFile { path: path.to_path_buf(), kind: file_kind(&m.file_type()) }),
+        Err(e) => {
+            // A dangling link or a link loop: metadata fails although the name exists.
+            if fs::symlink_metadata(path).is_ok_and(|m| m.file_type().is_symlink()) {
+                Err(DatasetError::mismatch(path, format!("is a symbolic link that cannot be followed (a loop or a missing target): {e}")))
+            } else {
+                Err(DatasetError::Io { path: path.to_path_buf(), source: e })
+            }
+        }
     }
+}
+
+fn file_kind(t: &fs::FileType) -> &'static str {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::FileTypeExt;
+        if t.is_char_device() {
+            return "a character device";
+        }
+        if t.is_block_device() {
+            return "a block device";
+        }
+        if t.is_fifo() {
+            return "a FIFO";
+        }
+        if t.is_socket() {
+            return "a socket";
+        }
+    }
+    if t.is_dir() {
+        "a folder"
+    } else {
+        "not a regular file"
+    }
+}
+
+/// Reads exactly `len` bytes of `path` (its size checked just before), so that what is allocated is what the
+/// size check allowed even if the file grows meanwhile.
+fn read_len(path: &Path, len: u64) -> Result<Vec<u8>> {
+    use std::io::Read as _;
+    let file = fs::File::open(path).map_err(DatasetError::io(path))?;
+    let mut bytes = Vec::with_capacity(len as usize);
+    file.take(len).read_to_end(&mut bytes).map_err(DatasetError::io(path))?;
+    if bytes.len() as u64 != len {
+        return Err(DatasetError::mismatch(path, format!("shrank while being read: {len} bytes, then {}", bytes.len())));
+    }
+    Ok(bytes)
+}
+
+/// Points of a `.bin` scan of `bytes` bytes: a multiple of 16 and at most [`MAX_POINTS_PER_SCAN`].
+fn bin_points(path: &Path, bytes: u64) -> Result<usize> {
+    if bytes % BIN_POINT_BYTES != 0 {
+        return Err(DatasetError::BinSize { path: path.to_path_buf(), bytes });
+    }
+    let max = MAX_POINTS_PER_SCAN * BIN_POINT_BYTES;
+    if bytes > max {
+        return Err(DatasetError::TooLarge { path: path.to_path_buf(), bytes, max, why: "a scan holds at most 4 Mi points of 16 bytes" });
+    }
+    Ok((bytes / BIN_POINT_BYTES) as usize)
+}
+
+/// Reads a `.bin` scan: little-endian f32 (x, y, z, remission) per point. Its size is checked before reading.
+pub fn read_bin(path: &Path) -> Result<Vec<[f32; 4]>> {
+    let len = regular_file_len(path)?;
+    bin_points(path, len)?;
+    parse_bin(path, &read_len(path, len)?)
+}
+
+/// The points of `.bin` content `bytes`; `path` only names the file in errors.
+pub fn parse_bin(path: &Path, bytes: &[u8]) -> Result<Vec<[f32; 4]>> {
+    let n = bin_points(path, bytes.len() as u64)?;
     let f = |c: &[u8]| f32::from_le_bytes([c[0], c[1], c[2], c[3]]);
-    let mut points = Vec::with_capacity(bytes.len() / 16);
+    let mut points = Vec::with_capacity(n);
     for (i, c) in bytes.chunks_exact(16).enumerate() {
         let p = [f(&c[0..4]), f(&c[4..8]), f(&c[8..12]), f(&c[12..16])];
         check_point(path, i, &p)?;
@@ -34,11 +117,7 @@ pub fn read_bin(path: &Path) -> Result<Vec<[f32; 4]>> {
 
 /// Points in a `.bin` scan, from its size alone (for checking a label file's length without reading points).
 pub fn read_bin_len(path: &Path) -> Result<usize> {
-    let bytes = fs::metadata(path).map_err(DatasetError::io(path))?.len();
-    if bytes % 16 != 0 {
-        return Err(DatasetError::BinSize { path: path.to_path_buf(), bytes });
-    }
-    Ok((bytes / 16) as usize)
+    bin_points(path, regular_file_len(path)?)
 }
 
 /// Writes a `.bin` scan; non-finite values are refused because [`read_bin`] would reject the file.
@@ -62,21 +141,31 @@ fn check_point(path: &Path, point: usize, p: &[f32; 4]) -> Result<()> {
     }
 }
 
-/// Reads a `.label` file (little-endian u32 per point) and checks it covers exactly `expected_points` points.
+/// Labels in a `.label` file of `bytes` bytes that must cover `expected_points` points.
+fn label_count(path: &Path, bytes: u64, expected_points: usize) -> Result<usize> {
+    if bytes % 4 != 0 {
+        return Err(DatasetError::LabelSize { path: path.to_path_buf(), bytes });
+    }
+    let labels = bytes / 4;
+    if labels != expected_points as u64 {
+        let labels = usize::try_from(labels).unwrap_or(usize::MAX);
+        return Err(DatasetError::LabelLength { path: path.to_path_buf(), labels, points: expected_points });
+    }
+    Ok(expected_points)
+}
+
+/// Reads a `.label` file (little-endian u32 per point) and checks it covers exactly `expected_points` points;
+/// the length is checked from the file's size, before anything is read.
 pub fn read_labels(path: &Path, expected_points: usize) -> Result<Vec<u32>> {
-    let bytes = fs::read(path).map_err(DatasetError::io(path))?;
-    if bytes.len() % 4 != 0 {
-        return Err(DatasetError::LabelSize { path: path.to_path_buf(), bytes: bytes.len() as u64 });
-    }
-    let labels: Vec<u32> = bytes.chunks_exact(4).map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
-    if labels.len() != expected_points {
-        return Err(DatasetError::LabelLength {
-            path: path.to_path_buf(),
-            labels: labels.len(),
-            points: expected_points,
-        });
-    }
-    Ok(labels)
+    let len = regular_file_len(path)?;
+    label_count(path, len, expected_points)?;
+    parse_labels(path, &read_len(path, len)?, expected_points)
+}
+
+/// The label words of `.label` content `bytes`, which must cover `expected_points` points.
+pub fn parse_labels(path: &Path, bytes: &[u8], expected_points: usize) -> Result<Vec<u32>> {
+    label_count(path, bytes.len() as u64, expected_points)?;
+    Ok(bytes.chunks_exact(4).map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect())
 }
 
 pub fn write_labels(path: &Path, labels: &[u32]) -> Result<()> {
@@ -89,11 +178,20 @@ pub fn write_labels(path: &Path, labels: &[u32]) -> Result<()> {
 
 /// Reads `poses.txt`: one row-major 3x4 matrix (12 numbers) per line, the bottom row 0 0 0 1 implied.
 pub fn read_poses(path: &Path) -> Result<Vec<Matrix4<f64>>> {
-    let text = read_text(path)?;
-    indexed_lines(path, &text)?
-        .into_iter()
-        .map(|(line, s)| parse_fixed::<12>(path, line, s).map(|v| from_3x4(&v)))
-        .collect()
+    parse_poses(path, &read_text(path)?)
+}
+
+/// The poses of `poses.txt` content `bytes`; `path` only names the file in errors.
+pub fn parse_poses(path: &Path, bytes: &[u8]) -> Result<Vec<Matrix4<f64>>> {
+    let text = utf8(path, bytes)?;
+    let (count, lines) = indexed_lines(path, text)?;
+    // A pose line holds at least 23 bytes ("0 0 0 0 0 0 0 0 0 0 0 0"), so a file of short lines reserves no
+    // more than its length supports before its first line fails.
+    let mut poses = Vec::with_capacity(count.min(bytes.len().div_ceil(24)));
+    for (line, s) in lines {
+        poses.push(from_3x4(&parse_fixed::<12>(path, line, s)?));
+    }
+    Ok(poses)
 }
 
 /// Writes `poses.txt` in `{:e}` notation: Rust prints the shortest string that parses back to the same f64,
@@ -111,9 +209,15 @@ pub fn write_poses(path: &Path, poses: &[Matrix4<f64>]) -> Result<()> {
 /// Reads `calib.txt`: lines `KEY: 12 numbers`. `P0`..`P3` are kept in file order, `Tr` (or `Tr_velo_to_cam`)
 /// is the velodyne -> camera-0 transform; other 12-number keys are ignored, since KITTI variants add some.
 pub fn read_calib(path: &Path) -> Result<Calib> {
-    let text = read_text(path)?;
+    parse_calib(path, &read_text(path)?)
+}
+
+/// The calibration of `calib.txt` content `bytes`; `path` only names the file in errors.
+pub fn parse_calib(path: &Path, bytes: &[u8]) -> Result<Calib> {
+    let text = utf8(path, bytes)?;
     let mut tr = None;
     let mut projections = Vec::new();
+    let mut seen: Vec<&str> = Vec::new();
     for (i, raw) in text.lines().enumerate() {
         let line = i + 1;
         if raw.trim().is_empty() {
@@ -123,18 +227,25 @@ pub fn read_calib(path: &Path) -> Result<Calib> {
             return Err(DatasetError::parse(
                 path,
                 line,
-                format!("expected \"KEY: 12 numbers\", found {:?}", raw.trim()),
+                format!("expected \"KEY: 12 numbers\", found {}", short(raw.trim())),
             ));
         };
         let key = key.trim();
         let values = parse_fixed::<12>(path, line, rest).map_err(|e| match e {
             DatasetError::Parse { path, line, message } => {
-                DatasetError::Parse { path, line, message: format!("{key}: {message}") }
+                DatasetError::Parse { path, line, message: format!("{}: {message}", short(key)) }
             }
             other => other,
         })?;
         match key {
-            "P0" | "P1" | "P2" | "P3" => projections.push(values),
+            "P0" | "P1" | "P2" | "P3" => {
+                // Kept in file order and written back as P0, P1, ...: a repeated key would be renamed.
+                if seen.contains(&key) {
+                    return Err(DatasetError::parse(path, line, format!("a second {key}")));
+                }
+                seen.push(key);
+                projections.push(values);
+            }
             "Tr" | "Tr_velo_to_cam" => {
                 if tr.is_some() {
                     return Err(DatasetError::parse(path, line, "a second Tr (Tr / Tr_velo_to_cam given twice)"));
@@ -178,8 +289,19 @@ pub fn write_calib(path: &Path, calib: &Calib) -> Result<()> {
 
 /// Reads `times.txt`: one timestamp in seconds per line.
 pub fn read_times(path: &Path) -> Result<Vec<f64>> {
-    let text = read_text(path)?;
-    indexed_lines(path, &text)?.into_iter().map(|(line, s)| parse_fixed::<1>(path, line, s).map(|[t]| t)).collect()
+    parse_times(path, &read_text(path)?)
+}
+
+/// The timestamps of `times.txt` content `bytes`; `path` only names the file in errors.
+pub fn parse_times(path: &Path, bytes: &[u8]) -> Result<Vec<f64>> {
+    let text = utf8(path, bytes)?;
+    let (count, lines) = indexed_lines(path, text)?;
+    let mut times = Vec::with_capacity(count);
+    for (line, s) in lines {
+        let [t] = parse_fixed::<1>(path, line, s)?;
+        times.push(t);
+    }
+    Ok(times)
 }
 
 pub fn write_times(path: &Path, times: &[f64]) -> Result<()> {
@@ -210,30 +332,56 @@ pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     result
 }
 
-fn read_text(path: &Path) -> Result<String> {
-    fs::read_to_string(path).map_err(DatasetError::io(path))
+/// The bytes of a text file, refused from its size when larger than [`MAX_TEXT_BYTES`].
+fn read_text(path: &Path) -> Result<Vec<u8>> {
+    let len = regular_file_len(path)?;
+    if len > MAX_TEXT_BYTES {
+        return Err(DatasetError::TooLarge {
+            path: path.to_path_buf(),
+            bytes: len,
+            max: MAX_TEXT_BYTES,
+            why: "a sequence text file of a million scans stays below 512 MiB",
+        });
+    }
+    read_len(path, len)
 }
 
-/// Lines with their 1-based numbers. Trailing blank lines are dropped (editors and numpy leave them); a blank
-/// line inside is an error, because it would shift the index of every later scan.
-fn indexed_lines<'a>(path: &Path, text: &'a str) -> Result<Vec<(usize, &'a str)>> {
-    let mut lines: Vec<(usize, &str)> = text.lines().enumerate().map(|(i, s)| (i + 1, s)).collect();
-    while lines.last().is_some_and(|(_, s)| s.trim().is_empty()) {
-        lines.pop();
+/// `bytes` as UTF-8, or a parse error at the line of the first invalid byte.
+fn utf8<'a>(path: &Path, bytes: &'a [u8]) -> Result<&'a str> {
+    std::str::from_utf8(bytes).map_err(|e| {
+        let at = e.valid_up_to();
+        let line = bytes[..at].iter().filter(|&&b| b == b'\n').count() + 1;
+        DatasetError::parse(path, line, format!("not UTF-8 text (invalid byte at offset {at})"))
+    })
+}
+
+/// The number of entry lines and the lines with their 1-based numbers. Trailing blank lines are dropped
+/// (editors and numpy leave them); a blank line inside is an error, because it would shift the index of every
+/// later scan. Nothing is collected, so the caller can size its output exactly from the count.
+fn indexed_lines<'a>(path: &Path, text: &'a str) -> Result<(usize, impl Iterator<Item = (usize, &'a str)>)> {
+    let blank = |s: &str| s.trim().is_empty();
+    let count = text.lines().enumerate().filter(|(_, s)| !blank(s)).last().map_or(0, |(i, _)| i + 1);
+    if let Some((i, _)) = text.lines().take(count).enumerate().find(|(_, s)| blank(s)) {
+        return Err(DatasetError::parse(path, i + 1, "blank line before the last entry"));
     }
-    if let Some((line, _)) = lines.iter().find(|(_, s)| s.trim().is_empty()) {
-        return Err(DatasetError::parse(path, *line, "blank line before the last entry"));
+    Ok((count, text.lines().take(count).enumerate().map(|(i, s)| (i + 1, s))))
+}
+
+/// At most the first 40 characters of `s`, for messages: a corrupt file can hold one line of megabytes.
+fn short(s: &str) -> String {
+    match s.char_indices().nth(40) {
+        Some((at, _)) => format!("{:?}...", &s[..at]),
+        None => format!("{s:?}"),
     }
-    Ok(lines)
 }
 
 fn parse_fixed<const N: usize>(path: &Path, line: usize, s: &str) -> Result<[f64; N]> {
     let mut out = [0.0; N];
     let mut count = 0;
     for word in s.split_whitespace() {
-        let v: f64 = word.parse().map_err(|_| DatasetError::parse(path, line, format!("not a number: {word:?}")))?;
+        let v: f64 = word.parse().map_err(|_| DatasetError::parse(path, line, format!("not a number: {}", short(word))))?;
         if !v.is_finite() {
-            return Err(DatasetError::parse(path, line, format!("non-finite number {word:?}")));
+            return Err(DatasetError::parse(path, line, format!("non-finite number {}", short(word))));
         }
         if count < N {
             out[count] = v;
@@ -342,6 +490,73 @@ mod tests {
     }
 
     #[test]
+    fn a_sparse_huge_bin_is_refused_from_its_size() {
+        let d = tmp();
+        let p = d.path().join("huge.bin");
+        // 1 GiB without data blocks: reading it would allocate the whole size.
+        fs::File::create(&p).unwrap().set_len(1 << 30).unwrap();
+        let e = read_bin(&p).unwrap_err();
+        assert!(matches!(e, DatasetError::TooLarge { bytes, .. } if bytes == 1 << 30), "{e:?}");
+        name_in(&e, "huge.bin");
+        assert!(matches!(read_bin_len(&p), Err(DatasetError::TooLarge { .. })));
+        // The largest allowed size passes the size check.
+        let q = d.path().join("max.bin");
+        fs::File::create(&q).unwrap().set_len(MAX_POINTS_PER_SCAN * BIN_POINT_BYTES).unwrap();
+        assert_eq!(read_bin_len(&q).unwrap() as u64, MAX_POINTS_PER_SCAN);
+    }
+
+    #[test]
+    fn a_huge_label_file_is_refused_before_it_is_read() {
+        let d = tmp();
+        let p = d.path().join("huge.label");
+        fs::File::create(&p).unwrap().set_len(2 << 30).unwrap();
+        let start = std::time::Instant::now();
+        let e = read_labels(&p, 100).unwrap_err();
+        assert!(matches!(e, DatasetError::LabelLength { labels, points: 100, .. } if labels == 1 << 29), "{e:?}");
+        // Reading 2 GiB would take seconds; the size check takes microseconds.
+        assert!(start.elapsed() < std::time::Duration::from_millis(500), "{:?}", start.elapsed());
+        name_in(&e, "huge.label");
+    }
+
+    #[test]
+    fn scan_files_must_be_regular_files() {
+        let d = tmp();
+        let dir = d.path().join("dir.bin");
+        fs::create_dir(&dir).unwrap();
+        let e = read_bin(&dir).unwrap_err();
+        assert!(matches!(e, DatasetError::NotAFile { kind: "a folder", .. }), "{e:?}");
+        name_in(&e, "dir.bin");
+        #[cfg(unix)]
+        {
+            let zero = d.path().join("zero.bin");
+            std::os::unix::fs::symlink("/dev/zero", &zero).unwrap();
+            let e = read_bin(&zero).unwrap_err();
+            assert!(matches!(e, DatasetError::NotAFile { kind: "a character device", .. }), "{e:?}");
+            name_in(&e, "zero.bin");
+            let poses = d.path().join("poses.txt");
+            std::os::unix::fs::symlink("/dev/zero", &poses).unwrap();
+            assert!(matches!(read_poses(&poses), Err(DatasetError::NotAFile { .. })));
+            let a = d.path().join("a.bin");
+            let b = d.path().join("b.bin");
+            std::os::unix::fs::symlink(&b, &a).unwrap();
+            std::os::unix::fs::symlink(&a, &b).unwrap();
+            let e = read_bin(&a).unwrap_err();
+            assert!(matches!(e, DatasetError::Mismatch { .. }), "{e:?}");
+            name_in(&e, "a.bin");
+            name_in(&e, "symbolic link");
+            let e = read_labels(&a, 0).unwrap_err();
+            name_in(&e, "a loop");
+        }
+    }
+
+    #[test]
+    fn text_that_is_not_utf8_names_its_line() {
+        let e = parse_times(Path::new("times.txt"), b"0.0\n0.1\n\xff\n").unwrap_err();
+        assert!(matches!(e, DatasetError::Parse { line: 3, .. }), "{e:?}");
+        name_in(&e, "times.txt");
+    }
+
+    #[test]
     fn labels_one_too_few_is_rejected() {
         let d = tmp();
         let p = d.path().join("short.label");
@@ -434,6 +649,11 @@ mod tests {
         assert_eq!(back.projections.len(), 1);
         fs::write(&p, format!("{}{}", line("Tr"), line("Tr"))).unwrap();
         assert!(matches!(read_calib(&p).unwrap_err(), DatasetError::Parse { line: 2, .. }));
+        // A repeated projection would be written back under the next name.
+        fs::write(&p, format!("{}{}{}", line("P0"), line("P0"), line("Tr"))).unwrap();
+        let e = read_calib(&p).unwrap_err();
+        assert!(matches!(e, DatasetError::Parse { line: 2, .. }), "{e:?}");
+        name_in(&e, "a second P0");
     }
 
     #[test]

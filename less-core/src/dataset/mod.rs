@@ -168,18 +168,19 @@ impl Dataset {
         let scan_files = list_bins(&velodyne)?;
 
         let labels_dir = dir.join("labels");
-        let label_files = if labels_dir.is_dir() {
+        let label_files = if has_labels(&labels_dir)? {
             let mut files = Vec::with_capacity(scan_files.len());
             for scan in &scan_files {
                 let mut name: OsString = scan.file_stem().unwrap_or_default().to_owned();
                 name.push(".label");
                 let label = labels_dir.join(name);
-                if !label.is_file() {
+                if fs::symlink_metadata(&label).is_err() {
                     return Err(DatasetError::mismatch(
                         &label,
                         format!("missing: labels/ exists but has no label file for {}", scan.display()),
                     ));
                 }
+                kitti::regular_file_len(&label)?;
                 files.push(label);
             }
             Some(files)
@@ -230,12 +231,29 @@ fn parse_info(path: &Path, text: &str) -> Result<DatasetInfo, DatasetError> {
     })
 }
 
-/// `velodyne/*.bin`, sorted by file name (scan order).
+/// Whether a sequence has labels: a `labels` folder. No `labels` at all means unlabelled (test sequences);
+/// a `labels` that is a file or a link that cannot be followed is an error, not "unlabelled", since
+/// dropping ground truth silently would change every statistic computed from it.
+fn has_labels(labels_dir: &Path) -> Result<bool, DatasetError> {
+    match fs::metadata(labels_dir) {
+        Ok(m) if m.is_dir() => Ok(true),
+        Ok(_) => Err(DatasetError::mismatch(
+            labels_dir,
+            "is not a folder: labels must be labels/NNNNNN.label files (remove it for an unlabelled sequence)",
+        )),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound && fs::symlink_metadata(labels_dir).is_err() => Ok(false),
+        Err(e) => Err(DatasetError::mismatch(labels_dir, format!("cannot be opened as the labels folder: {e}"))),
+    }
+}
+
+/// `velodyne/*.bin`, sorted by file name (scan order). Each must be a regular file (after following links):
+/// skipping a bad one would shift every later scan against its pose.
 fn list_bins(dir: &Path) -> Result<Vec<PathBuf>, DatasetError> {
     let mut files = Vec::new();
     for entry in fs::read_dir(dir).map_err(DatasetError::io(dir))? {
         let path = entry.map_err(DatasetError::io(dir))?.path();
-        if path.extension().is_some_and(|e| e == "bin") && path.is_file() {
+        if path.extension().is_some_and(|e| e == "bin") {
+            kitti::regular_file_len(&path)?;
             files.push(path);
         }
     }
@@ -493,6 +511,38 @@ mod tests {
         let e = Dataset::open(d.path()).unwrap().sequence("00").unwrap_err();
         assert!(matches!(e, DatasetError::Mismatch { .. }), "{e:?}");
         name_in(&e, "000001.label");
+    }
+
+    #[test]
+    fn a_bad_scan_entry_is_named_not_counted_against_the_poses() {
+        let d = tempfile::tempdir().unwrap();
+        write_sequence(d.path());
+        let extra = d.path().join("sequences/00/velodyne/000002.bin");
+        fs::create_dir(&extra).unwrap();
+        let ds = Dataset::open(d.path()).unwrap();
+        let e = ds.sequence("00").unwrap_err();
+        assert!(matches!(e, DatasetError::NotAFile { kind: "a folder", .. }), "{e:?}");
+        name_in(&e, "000002.bin");
+        fs::remove_dir(&extra).unwrap();
+        #[cfg(unix)]
+        {
+            std::os::unix::fs::symlink(&extra, &extra).unwrap();
+            let e = ds.sequence("00").unwrap_err();
+            name_in(&e, "000002.bin");
+            name_in(&e, "symbolic link");
+            fs::remove_file(&extra).unwrap();
+            std::os::unix::fs::symlink("/dev/zero", &extra).unwrap();
+            let e = ds.sequence("00").unwrap_err();
+            assert!(matches!(e, DatasetError::NotAFile { kind: "a character device", .. }), "{e:?}");
+            fs::remove_file(&extra).unwrap();
+            // A label file that is a folder is named too.
+            let label = d.path().join("sequences/00/labels/000001.label");
+            fs::remove_file(&label).unwrap();
+            fs::create_dir(&label).unwrap();
+            let e = ds.sequence("00").unwrap_err();
+            assert!(matches!(e, DatasetError::NotAFile { .. }), "{e:?}");
+            name_in(&e, "000001.label");
+        }
     }
 
     #[test]
