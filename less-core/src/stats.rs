@@ -44,7 +44,7 @@ pub(crate) fn instance_summary(points: HashMap<(u8, usize, u16), u64>, n: usize)
     (instances, largest)
 }
 
-/// Count classes and instances over every labelled scan of `sequences`, in parallel over scans.
+/// Count classes and instances over every scan of `sequences` (each must have labels), in parallel over scans.
 pub fn class_stats(
     ds: &Dataset,
     sequences: &[String],
@@ -60,9 +60,8 @@ pub fn class_stats(
     let mut inst_points: HashMap<(u8, usize, u16), u64> = HashMap::new();
     for (si, id) in sequences.iter().enumerate() {
         let seq = ds.sequence(id)?;
-        if seq.label_files.is_none() {
-            continue;
-        }
+        // Skipping an unlabelled sequence would change every share without notice.
+        seq.labels()?;
         progress.inc_length(seq.len() as u64);
         let parts: Vec<ScanCounts> = (0..seq.len())
             .into_par_iter()

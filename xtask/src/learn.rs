@@ -205,11 +205,11 @@ pub struct Splits {
 
 pub fn splits(r: &Resolved) -> Result<Splits> {
     let ds = Dataset::open(&r.root).with_context(|| format!("opening {}", r.name))?;
-    let present = ds.sequence_ids();
-    let pick = |ids: &[String]| -> Result<Vec<Sequence>> {
-        ids.iter().filter(|s| present.contains(s)).map(|id| Ok(ds.sequence(id)?)).collect()
+    // Training and validation need ground truth: a split sequence that is missing or unlabelled is an error.
+    let pick = |ids: &[String], split: &str| -> Result<Vec<Sequence>> {
+        ds.labelled_sequences(ids).with_context(|| format!("{}: the {split} sequences", r.name))
     };
-    let (train, val) = (pick(&ds.info.train)?, pick(&ds.info.val)?);
+    let (train, val) = (pick(&ds.info.train, "training")?, pick(&ds.info.val, "validation")?);
     if train.is_empty() || val.is_empty() {
         bail!("{}: needs training and validation sequences", r.name);
     }

@@ -630,10 +630,9 @@ fn predict(run: &Path, dataset: &Path, split: &str, out: &Path) -> Result<()> {
         // The test split: every sequence on disk that is neither training nor validation (SemanticKITTI: 11-21).
         "test" => present.iter().filter(|s| !ds.info.train.contains(s) && !ds.info.val.contains(s)).cloned().collect(),
         other => bail!("--split must be `valid`, `train` or `test`, got `{other}`"),
-    }
-    .into_iter()
-    .filter(|s| present.contains(s))
-    .collect();
+    };
+    // A split sequence missing from disk is an error, not a smaller split.
+    ds.split_sequences(&seqs).with_context(|| format!("the {split} split"))?;
     if seqs.is_empty() {
         bail!("{}: no {split} sequences on disk", dataset.display());
     }
@@ -652,6 +651,8 @@ fn eval(dataset: &Path, predictions: &Path, split: &str, json: Option<&Path>) ->
         "train" => ds.info.train.clone(),
         other => bail!("--split must be `valid` or `train`, got `{other}`"),
     };
+    // Every sequence of the split must be on disk and labelled; the error names all that are not.
+    ds.labelled_sequences(&seqs).with_context(|| format!("the {split} split"))?;
     let conf = less_core::eval::evaluate_predictions(&ds, predictions, &seqs)?;
     let s = conf.scores();
     let space = ds.info.label_space;

@@ -22,10 +22,11 @@ struct RunConfig<'a> {
 
 fn measure(ctx: &Ctx, r: &Resolved) -> Result<(ClassStats, LabelSpace, usize)> {
     let ds = Dataset::open(&r.root).with_context(|| format!("opening dataset {}", r.name))?;
-    let present = ds.sequence_ids();
-    let seqs: Vec<String> = ds.info.train.iter().chain(&ds.info.val).filter(|s| present.contains(s)).cloned().collect();
+    let seqs: Vec<String> = ds.info.train.iter().chain(&ds.info.val).cloned().collect();
+    // Every split sequence is counted, so each must be on disk and labelled.
+    ds.labelled_sequences(&seqs).with_context(|| format!("{}: the sequences of Table 1", r.name))?;
     if seqs.is_empty() {
-        bail!("{}: none of the split's sequences ({:?}) is under {}/sequences", r.name, ds.info.train, r.root.display());
+        bail!("{}: the dataset's split names no sequences", r.name);
     }
     let store = RunStore::new(ctx.out.join("runs"));
     let cfg = RunConfig { dataset: &r.name, identity: &r.identity, sequences: &seqs };

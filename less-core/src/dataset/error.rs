@@ -50,6 +50,14 @@ pub enum DatasetError {
     #[error("{}: no sequence {id:?} under sequences/ (available: {})", .root.display(), list(.available))]
     MissingSequence { root: PathBuf, id: String, available: Vec<String> },
 
+    /// Split sequences (`train` or `val` of the dataset's info) that are not on disk.
+    #[error("{}: the split names sequences {} that are not under sequences/ (available: {})", .root.display(), list(.missing), list(.available))]
+    MissingSplitSequences { root: PathBuf, missing: Vec<String>, available: Vec<String> },
+
+    /// A sequence without `labels/` where ground truth is needed (statistics, training, evaluation).
+    #[error("{}: sequence {id} has no labels/ folder, but its ground-truth labels are needed here", .path.display())]
+    Unlabelled { path: PathBuf, id: String },
+
     #[error("{}: {message}", .path.display())]
     Mismatch { path: PathBuf, message: String },
 

@@ -97,6 +97,13 @@ impl Sequence {
     pub fn origin(&self, i: usize) -> Vector3<f64> {
         self.poses[i].fixed_view::<3, 1>(0, 3).into_owned()
     }
+
+    /// The label files, or an error naming the sequence when it has none (where ground truth is needed).
+    pub fn labels(&self) -> Result<&[PathBuf], DatasetError> {
+        self.label_files
+            .as_deref()
+            .ok_or_else(|| DatasetError::Unlabelled { path: self.dir.clone(), id: self.id.clone() })
+    }
 }
 
 impl Sequence {
@@ -150,6 +157,27 @@ impl Dataset {
             .collect();
         ids.sort();
         ids
+    }
+
+    /// Opens the sequences `ids` (a split: `info.train` or `info.val`); every one must be on disk, and the
+    /// error names all that are not.
+    pub fn split_sequences(&self, ids: &[String]) -> Result<Vec<Sequence>, DatasetError> {
+        let available = self.sequence_ids();
+        let missing: Vec<String> = ids.iter().filter(|id| !available.contains(id)).cloned().collect();
+        if !missing.is_empty() {
+            return Err(DatasetError::MissingSplitSequences { root: self.root.clone(), missing, available });
+        }
+        ids.iter().map(|id| self.sequence(id)).collect()
+    }
+
+    /// Like [`Dataset::split_sequences`], where every sequence must also have labels (statistics, training,
+    /// evaluation).
+    pub fn labelled_sequences(&self, ids: &[String]) -> Result<Vec<Sequence>, DatasetError> {
+        let seqs = self.split_sequences(ids)?;
+        for s in &seqs {
+            s.labels()?;
+        }
+        Ok(seqs)
     }
 
     /// Opens sequence `id`: reads its calib, poses (converted to LiDAR poses) and times and lists its scans.
@@ -514,6 +542,30 @@ mod tests {
     }
 
     #[test]
+    fn a_labels_file_is_an_error_not_an_unlabelled_sequence() {
+        let d = tempfile::tempdir().unwrap();
+        write_sequence(d.path());
+        let labels = d.path().join("sequences/00/labels");
+        fs::remove_dir_all(&labels).unwrap();
+        fs::write(&labels, "not a folder").unwrap();
+        let e = Dataset::open(d.path()).unwrap().sequence("00").unwrap_err();
+        assert!(matches!(e, DatasetError::Mismatch { .. }), "{e:?}");
+        name_in(&e, "labels");
+        name_in(&e, "not a folder");
+        // Without labels at all the sequence opens, unlabelled, and says so where labels are needed.
+        fs::remove_file(&labels).unwrap();
+        let ds = Dataset::open(d.path()).unwrap();
+        let seq = ds.sequence("00").unwrap();
+        assert!(seq.label_files.is_none());
+        let e = seq.labels().unwrap_err();
+        assert!(matches!(&e, DatasetError::Unlabelled { id, .. } if id == "00"), "{e:?}");
+        name_in(&e, "sequence 00");
+        let e = ds.labelled_sequences(&["00".to_string()]).unwrap_err();
+        assert!(matches!(e, DatasetError::Unlabelled { .. }), "{e:?}");
+        assert_eq!(ds.split_sequences(&["00".to_string()]).unwrap().len(), 1);
+    }
+
+    #[test]
     fn a_bad_scan_entry_is_named_not_counted_against_the_poses() {
         let d = tempfile::tempdir().unwrap();
         write_sequence(d.path());
@@ -543,6 +595,21 @@ mod tests {
             assert!(matches!(e, DatasetError::NotAFile { .. }), "{e:?}");
             name_in(&e, "000001.label");
         }
+    }
+
+    #[test]
+    fn a_missing_split_sequence_is_an_error_naming_every_missing_id() {
+        let d = tempfile::tempdir().unwrap();
+        write_sequence(d.path());
+        let ds = Dataset::open(d.path()).unwrap();
+        let ids: Vec<String> = ["00", "01", "08"].iter().map(|s| s.to_string()).collect();
+        let e = ds.split_sequences(&ids).unwrap_err();
+        assert!(matches!(&e, DatasetError::MissingSplitSequences { missing, .. } if missing == &["01", "08"]), "{e:?}");
+        name_in(&e, "01, 08");
+        name_in(&e, &d.path().display().to_string());
+        name_in(&e, "available: 00");
+        assert!(matches!(ds.labelled_sequences(&ids), Err(DatasetError::MissingSplitSequences { .. })));
+        assert_eq!(ds.labelled_sequences(&ids[..1]).unwrap()[0].id, "00");
     }
 
     #[test]
