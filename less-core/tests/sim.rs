@@ -186,3 +186,25 @@ fn sweeps_are_written_between_key_frames() {
     let x = |s: &less_core::dataset::Sequence, i: usize| s.origin(i).x;
     assert!(x(&sweeps, 5) != x(&keys, 0) && x(&sweeps, 5) != x(&keys, 1));
 }
+
+/// A simulation that stops after its first sequence leaves a root that does not open as real SemanticKITTI
+/// (it holds no `less-dataset.toml`, which would otherwise mean exactly that).
+#[test]
+fn a_simulation_stopped_half_way_does_not_open() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = tiny(Flavour::Kitti);
+    // An id the writer refuses: the run fails after sequence 00 is complete, as a killed one would stop.
+    cfg.val = vec![SequenceSpec { id: "not a folder name".into(), scans: 1 }];
+    assert!(sim::simulate(&cfg, dir.path(), &ProgressBar::hidden()).is_err());
+    assert!(dir.path().join("sequences/00/velodyne/000002.bin").is_file());
+    assert!(!dir.path().join(less_core::dataset::INFO_FILE).exists());
+    let e = Dataset::open(dir.path()).unwrap_err();
+    let msg = e.to_string();
+    assert!(msg.contains("incomplete synthetic dataset") && msg.contains("delete it and simulate again"), "{msg}");
+    assert!(msg.contains(&dir.path().display().to_string()), "{msg}");
+    // A finished run opens, with its own label space and split, and leaves no marker.
+    let done = tempfile::tempdir().unwrap();
+    sim::simulate(&tiny(Flavour::Kitti), done.path(), &ProgressBar::hidden()).unwrap();
+    assert!(!done.path().join(less_core::dataset::INCOMPLETE_FILE).exists());
+    assert_eq!(Dataset::open(done.path()).unwrap().info.val, vec!["08"]);
+}

@@ -58,6 +58,10 @@ pub enum DatasetError {
     #[error("{}: sequence {id} has no labels/ folder, but its ground-truth labels are needed here", .path.display())]
     Unlabelled { path: PathBuf, id: String },
 
+    /// A synthetic dataset whose writer stopped before the end: its marker file is still there.
+    #[error("{}: an incomplete synthetic dataset ({marker} is present: the simulator stopped before finishing); delete it and simulate again", .root.display())]
+    Incomplete { root: PathBuf, marker: &'static str },
+
     #[error("{}: {message}", .path.display())]
     Mismatch { path: PathBuf, message: String },
 

@@ -27,6 +27,11 @@ pub use error::DatasetError;
 /// Name of the self-description file in a dataset root.
 pub const INFO_FILE: &str = "less-dataset.toml";
 
+/// Marker that a synthetic writer leaves in a dataset root from its first file until after its last
+/// ([`INFO_FILE`]): a root holding it is half-written and refused by [`Dataset::open`], whereas a real
+/// SemanticKITTI root has neither file and opens with the defaults.
+pub const INCOMPLETE_FILE: &str = "less-dataset.incomplete";
+
 /// What a dataset root says about itself (`less-dataset.toml`); defaults describe real SemanticKITTI.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -136,6 +141,9 @@ impl Dataset {
         let meta = fs::metadata(&seqs).map_err(DatasetError::io(&seqs))?;
         if !meta.is_dir() {
             return Err(DatasetError::mismatch(&seqs, "is not a folder (expected ROOT/sequences/NN/...)"));
+        }
+        if fs::symlink_metadata(root.join(INCOMPLETE_FILE)).is_ok() {
+            return Err(DatasetError::Incomplete { root, marker: INCOMPLETE_FILE });
         }
         let info_path = root.join(INFO_FILE);
         let info = match fs::read_to_string(&info_path) {
@@ -610,6 +618,19 @@ mod tests {
         name_in(&e, "available: 00");
         assert!(matches!(ds.labelled_sequences(&ids), Err(DatasetError::MissingSplitSequences { .. })));
         assert_eq!(ds.labelled_sequences(&ids[..1]).unwrap()[0].id, "00");
+    }
+
+    #[test]
+    fn a_root_with_the_incomplete_marker_is_refused() {
+        let d = tempfile::tempdir().unwrap();
+        write_sequence(d.path());
+        fs::write(d.path().join(INCOMPLETE_FILE), "").unwrap();
+        let e = Dataset::open(d.path()).unwrap_err();
+        assert!(matches!(e, DatasetError::Incomplete { .. }), "{e:?}");
+        name_in(&e, "incomplete synthetic dataset");
+        name_in(&e, "delete it and simulate again");
+        fs::remove_file(d.path().join(INCOMPLETE_FILE)).unwrap();
+        assert_eq!(Dataset::open(d.path()).unwrap().info, DatasetInfo::default());
     }
 
     #[test]

@@ -23,7 +23,7 @@ use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
 use crate::classes::{label_word, LabelSpace};
-use crate::dataset::{Calib, DatasetError, DatasetInfo, SequenceWriter};
+use crate::dataset::{Calib, DatasetError, DatasetInfo, SequenceWriter, INCOMPLETE_FILE, INFO_FILE};
 use crate::scan::Scan;
 use scene::{Scene, Sem};
 pub use sensor::{Sensor, SensorProfile};
@@ -362,13 +362,32 @@ fn sequence_seed(cfg: &SimConfig, id: &str) -> u64 {
     u64::from_le_bytes(d[..8].try_into().expect("8 bytes"))
 }
 
-/// Write the whole dataset under `root` (which must not exist yet or be empty).
-pub fn simulate(cfg: &SimConfig, root: &Path, progress: &indicatif::ProgressBar) -> Result<(), SimError> {
+/// Writes the marker that keeps a half-written root from opening (see [`INCOMPLETE_FILE`]).
+fn mark_incomplete(root: &Path) -> Result<(), SimError> {
     std::fs::create_dir_all(root).map_err(io_err(root))?;
+    let path = root.join(INCOMPLETE_FILE);
+    let text = format!("The less simulator is writing this dataset, or stopped before finishing it; until this file is gone, {INFO_FILE} is not final.\n");
+    std::fs::write(&path, text).map_err(io_err(&path))
+}
+
+fn mark_complete(root: &Path) -> Result<(), SimError> {
+    let path = root.join(INCOMPLETE_FILE);
+    std::fs::remove_file(&path).map_err(io_err(&path))
+}
+
+/// Write the whole dataset under `root` (which must not exist yet or be empty). The incomplete marker is the
+/// first file written and removed after the last (`less-dataset.toml`), so a run killed at any point leaves a
+/// root that `Dataset::open` refuses rather than one that reads as real SemanticKITTI.
+pub fn simulate(cfg: &SimConfig, root: &Path, progress: &indicatif::ProgressBar) -> Result<(), SimError> {
+    mark_incomplete(root)?;
     let sensor = cfg.sensor.sensor();
     let period = cfg.label_period_s();
     // Sweeps per labelled scan (1 when every capture is labelled).
     let sweeps_per_label = ((period * sensor.rate_hz).round() as usize).max(1);
+    let with_sweeps = cfg.sweeps && sweeps_per_label > 1;
+    if with_sweeps {
+        mark_incomplete(&root.join("sweeps"))?;
+    }
     let total: usize = cfg.train.iter().chain(&cfg.val).map(|s| s.scans).sum();
     progress.set_length(total as u64);
     for spec in cfg.train.iter().chain(&cfg.val) {
@@ -380,7 +399,7 @@ pub fn simulate(cfg: &SimConfig, root: &Path, progress: &indicatif::ProgressBar)
         let mut poses = Vec::with_capacity(spec.scans);
         let mut times = Vec::with_capacity(spec.scans);
         let first_inv = sensor_pose(&world, &sensor, 0.0).try_inverse().expect("rigid pose");
-        let mut sweeps = if cfg.sweeps && sweeps_per_label > 1 {
+        let mut sweeps = if with_sweeps {
             Some((SequenceWriter::create(&root.join("sweeps"), &spec.id, kitti_calib())?, Vec::new(), Vec::new()))
         } else {
             None
@@ -425,19 +444,20 @@ pub fn simulate(cfg: &SimConfig, root: &Path, progress: &indicatif::ProgressBar)
         label_hz: 1.0 / period,
         source: format!("less synthetic benchmark v{SIM_VERSION}, {:?} / {:?}, config {}", cfg.flavour, cfg.sensor, &cfg.hash()[..16]),
     };
-    if cfg.sweeps && sweeps_per_label > 1 {
+    if with_sweeps {
         let sweeps = DatasetInfo {
             label_hz: 0.0,
             source: format!("less synthetic benchmark v{SIM_VERSION}, unlabelled sweeps, config {}", &cfg.hash()[..16]),
             ..info.clone()
         };
         crate::dataset::Dataset::write_info(&root.join("sweeps"), &sweeps)?;
+        mark_complete(&root.join("sweeps"))?;
     }
-    crate::dataset::Dataset::write_info(root, &info)?;
     let toml = toml::to_string_pretty(cfg).expect("config serialises");
     let path = root.join("sim-config.toml");
     std::fs::write(&path, toml).map_err(io_err(&path))?;
-    Ok(())
+    crate::dataset::Dataset::write_info(root, &info)?;
+    mark_complete(root)
 }
 
 /// The dataset for `cfg` under `cache_root`, generated on first use. Generation writes into a temporary folder
@@ -448,7 +468,7 @@ pub fn ensure_dataset(cfg: &SimConfig, cache_root: &Path, progress: &indicatif::
         Flavour::Nuscenes => "nuscenes",
     };
     let dir = cache_root.join(format!("{flavour}-{}", &cfg.hash()[..16]));
-    if dir.join("less-dataset.toml").is_file() {
+    if dir.join(INFO_FILE).is_file() && !dir.join(INCOMPLETE_FILE).exists() {
         progress.finish_and_clear();
         return Ok(dir);
     }
