@@ -570,6 +570,11 @@ fn bench_sim(sensor: SensorArg, scans: usize) -> Result<()> {
 }
 
 fn calibrate(flavour: Flavour, worlds: usize, drive: f64, every: f64, render: Option<PathBuf>, blocks: Option<Vec<f64>>) -> Result<()> {
+    // Checked before anything is drawn or sampled, so a bad flag fails at once.
+    sim::calibrate::scans_per_drive(drive, every)?;
+    if worlds == 0 {
+        bail!("--worlds must be at least 1");
+    }
     let mut cfg = SimConfig::preset(flavour, Profile::Default);
     if let Some(b) = blocks {
         if b.len() != 5 || b.iter().any(|w| !w.is_finite() || *w < 0.0) || b.iter().sum::<f64>() <= 0.0 {
@@ -581,7 +586,7 @@ fn calibrate(flavour: Flavour, worlds: usize, drive: f64, every: f64, render: Op
     if let Some(dir) = &render {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         for w in 0..worlds.min(4) {
-            let d = sim::calibrate::drive(&cfg, w, drive);
+            let d = sim::calibrate::drive(&cfg, w, drive)?;
             for t in [0.0, drive / 2.0] {
                 let scan = sim::calibrate::sample_scan(&cfg, &d, t);
                 let (xy, colors) = semantic_view(&scan, space);
@@ -599,7 +604,7 @@ fn calibrate(flavour: Flavour, worlds: usize, drive: f64, every: f64, render: Op
     };
     let pb = progress(0, "sampling drives");
     let t0 = Instant::now();
-    let stats = sim::calibrate::class_mix(&cfg, worlds, drive, every, &pb);
+    let stats = sim::calibrate::class_mix(&cfg, worlds, drive, every, &pb)?;
     pb.finish_and_clear();
     let total = stats.points as f64;
     println!("{worlds} drives of {drive} s, a scan every {every} s: {} scans, {:.0} points/scan, {:.1} s", stats.scans, total / stats.scans as f64, t0.elapsed().as_secs_f64());

@@ -55,7 +55,7 @@ fn style_mix(ctx: &Ctx, r: &Resolved) -> Result<Option<ClassStats>> {
     let key = (cfg.hash(), STYLE_DRIVES, STYLE_DRIVE_S, STYLE_EVERY_S);
     let outcome = store.get_or_run("table1-style", &key, cfg.seed, |_| -> Result<ClassStats> {
         let pb = progress(0, &format!("sampling the {} style", r.name));
-        let s = less_core::sim::calibrate::class_mix(cfg, STYLE_DRIVES, STYLE_DRIVE_S, STYLE_EVERY_S, &pb);
+        let s = less_core::sim::calibrate::class_mix(cfg, STYLE_DRIVES, STYLE_DRIVE_S, STYLE_EVERY_S, &pb)?;
         pb.finish_and_clear();
         Ok(s)
     })?;

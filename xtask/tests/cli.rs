@@ -44,6 +44,17 @@ fn s(p: &Path) -> &str {
 }
 
 #[test]
+fn calibrate_rejects_out_of_range_flags_without_panicking() {
+    for (flag, value) in [("--every", "0"), ("--every", "-4"), ("--drive", "inf"), ("--drive", "NaN"), ("--drive", "-1")] {
+        // `--flag=value`, so that clap takes a negative number as the value, not as a flag.
+        let arg = format!("{flag}={value}");
+        let o = xtask(&["calibrate", "--worlds", "1", &arg]);
+        fails_with(&o, &[flag, "["]);
+    }
+    fails_with(&xtask(&["calibrate", "--worlds", "0"]), &["--worlds"]);
+}
+
+#[test]
 fn table1_refuses_missing_and_unlabelled_split_sequences() {
     let d = tempfile::tempdir().unwrap();
     let root = d.path().join("data");
