@@ -112,6 +112,15 @@ impl LabelSpace {
         }
     }
 
+    /// Whether a raw semantic id is listed in the learning map (those that map to ignore included: the
+    /// documented unlabelled, outlier and "other" classes). An id outside it is not a label of this space.
+    pub fn in_learning_map(self, raw: u16) -> bool {
+        match self {
+            LabelSpace::SemanticKitti => KITTI_LEARNING_MAP.iter().any(|(r, _)| *r == raw),
+            LabelSpace::Nuscenes => (raw as usize) < NUSC_LEARNING_MAP.len(),
+        }
+    }
+
     /// Raw id to write for training id `id` (SemanticKITTI's learning_map_inv).
     pub fn learning_map_inv(self, id: u8) -> u16 {
         match self {
@@ -120,9 +129,25 @@ impl LabelSpace {
         }
     }
 
-    /// A 65,536-entry lookup table raw -> training id, for mapping whole scans quickly.
+    /// A 65,536-entry lookup table raw -> training id, for mapping whole scans quickly. Filled from the map's
+    /// entries rather than by a search per id, since evaluation builds one per call.
     pub fn lut(self) -> Vec<u8> {
-        (0..=u16::MAX).map(|r| self.learning_map(r)).collect()
+        let mut lut = vec![IGNORE; 1 << 16];
+        match self {
+            LabelSpace::SemanticKitti => KITTI_LEARNING_MAP.iter().for_each(|&(r, t)| lut[r as usize] = t),
+            LabelSpace::Nuscenes => lut[..NUSC_LEARNING_MAP.len()].copy_from_slice(&NUSC_LEARNING_MAP),
+        }
+        lut
+    }
+
+    /// A 65,536-entry table: whether each raw id is in the learning map ([`LabelSpace::in_learning_map`]).
+    pub fn known_raw_ids(self) -> Vec<bool> {
+        let mut known = vec![false; 1 << 16];
+        match self {
+            LabelSpace::SemanticKitti => KITTI_LEARNING_MAP.iter().for_each(|&(r, _)| known[r as usize] = true),
+            LabelSpace::Nuscenes => known[..NUSC_LEARNING_MAP.len()].iter_mut().for_each(|k| *k = true),
+        }
+        known
     }
 }
 
@@ -174,6 +199,22 @@ mod tests {
         for id in 1..=16u8 {
             assert_eq!(s.learning_map(s.learning_map_inv(id)), id);
         }
+    }
+
+    #[test]
+    fn tables_agree_with_the_maps() {
+        for space in [LabelSpace::SemanticKitti, LabelSpace::Nuscenes] {
+            let (lut, known) = (space.lut(), space.known_raw_ids());
+            for r in 0..=u16::MAX {
+                assert_eq!(lut[r as usize], space.learning_map(r), "{space:?} {r}");
+                assert_eq!(known[r as usize], space.in_learning_map(r), "{space:?} {r}");
+            }
+        }
+        // The documented ignore classes are in the map (mapped to ignore); 2 and 300 are not ids at all.
+        let k = LabelSpace::SemanticKitti;
+        assert!([0, 1, 52, 99].iter().all(|&r| k.in_learning_map(r) && k.learning_map(r) == IGNORE));
+        assert!(!k.in_learning_map(2) && !k.in_learning_map(300));
+        assert!(LabelSpace::Nuscenes.in_learning_map(31) && !LabelSpace::Nuscenes.in_learning_map(32));
     }
 
     #[test]

@@ -110,20 +110,43 @@ pub enum EvalError {
     Dataset(#[from] DatasetError),
     #[error("{path}: {message}")]
     Predictions { path: PathBuf, message: String },
+    /// Nothing to score: no scans, or no labelled (non-ignore) ground-truth point. Scores of nothing would be
+    /// NaN accuracy and 0 mIoU, which read like a result.
+    #[error("{path}: {message}")]
+    Empty { path: PathBuf, message: String },
+}
+
+/// The first word of `words` whose raw id is outside the learning map, with how many such words there are.
+fn unknown_ids(known: &[bool], words: &[u32]) -> Option<(usize, u16, usize)> {
+    let mut first = None;
+    let mut count = 0;
+    for (i, &w) in words.iter().enumerate() {
+        let raw = semantic(w);
+        if !known[raw as usize] {
+            count += 1;
+            first.get_or_insert((i, raw));
+        }
+    }
+    first.map(|(i, raw)| (i, raw, count))
 }
 
 /// Score predictions in the benchmark's submission layout, `PRED/sequences/NN/predictions/NNNNNN.label`
 /// (raw label ids; the lower 16 bits are used, mapped through the learning map), against the labels of
 /// `sequences` of `ds`. Every labelled scan needs a prediction of the same length.
+///
+/// A raw id outside the label space's learning map is an error, in a prediction (a malformed submission: a
+/// network only writes mapped-back class ids) and in the ground truth (a label file of another vocabulary);
+/// the ids the map sends to ignore (unlabelled, outlier, other-structure, other-object) are fine. Sequences
+/// without scans or without any labelled point are an error too, since their scores would mean nothing.
 pub fn evaluate_predictions(ds: &Dataset, predictions: &Path, sequences: &[String]) -> Result<Confusion, EvalError> {
     let space: LabelSpace = ds.info.label_space;
     let lut = space.lut();
+    let known = space.known_raw_ids();
     let mut conf = Confusion::new(space.num_classes());
+    let mut scans = 0usize;
     for id in sequences {
         let seq = ds.sequence(id)?;
-        let Some(label_files) = &seq.label_files else {
-            return Err(DatasetError::mismatch(&seq.dir, "sequence has no labels to evaluate against".to_string()).into());
-        };
+        let label_files = seq.labels()?;
         let dir = predictions.join("sequences").join(id).join("predictions");
         if !dir.is_dir() {
             return Err(EvalError::Predictions { path: dir, message: "missing predictions folder".into() });
@@ -137,10 +160,37 @@ pub fn evaluate_predictions(ds: &Dataset, predictions: &Path, sequences: &[Strin
             let n = kitti::read_bin_len(&seq.scan_files[i])?;
             let truth = kitti::read_labels(lf, n)?;
             let pred = kitti::read_labels(&pf, n)?;
+            if let Some((point, raw, count)) = unknown_ids(&known, &pred) {
+                return Err(EvalError::Predictions {
+                    path: pf,
+                    message: format!(
+                        "raw id {raw} (point {point}) is not in the {space:?} learning map; {count} of {n} points have such ids (a malformed submission)"
+                    ),
+                });
+            }
+            if let Some((point, raw, count)) = unknown_ids(&known, &truth) {
+                return Err(DatasetError::mismatch(
+                    lf,
+                    format!(
+                        "ground-truth raw id {raw} (point {point}) is not in the {space:?} learning map; {count} of {n} points have such ids"
+                    ),
+                )
+                .into());
+            }
             let t: Vec<u8> = truth.iter().map(|&w| lut[semantic(w) as usize]).collect();
             let p: Vec<u8> = pred.iter().map(|&w| lut[semantic(w) as usize]).collect();
             conf.add(&p, &t);
+            scans += 1;
         }
+    }
+    let names = sequences.join(", ");
+    if scans == 0 {
+        let message = format!("sequences [{names}] hold no scans to evaluate");
+        return Err(EvalError::Empty { path: ds.root.clone(), message });
+    }
+    if conf.scores().support.iter().sum::<u64>() == 0 {
+        let message = format!("the {scans} scans of sequences [{names}] have no labelled (non-ignore) point to evaluate");
+        return Err(EvalError::Empty { path: ds.root.clone(), message });
     }
     Ok(conf)
 }

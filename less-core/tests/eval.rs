@@ -45,3 +45,78 @@ fn perfect_predictions_score_one_and_bad_files_are_named() {
     let err = evaluate_predictions(&ds, pred_root.path(), &["08".to_string()]).unwrap_err();
     assert!(matches!(err, EvalError::Predictions { .. }) && err.to_string().contains("predictions"), "{err}");
 }
+
+/// A one-sequence dataset ("08") written by hand: one scan per entry of `labels`, one point per word.
+fn hand_made(labels: &[Vec<u32>]) -> (tempfile::TempDir, less_core::dataset::Dataset) {
+    use less_core::dataset::{Calib, Dataset, SequenceWriter};
+    use nalgebra::Matrix4;
+    let dir = tempfile::tempdir().unwrap();
+    let calib = Calib { tr: Matrix4::identity(), projections: vec![] };
+    let mut w = SequenceWriter::create(dir.path(), "08", calib).unwrap();
+    for (i, l) in labels.iter().enumerate() {
+        let scan = less_core::Scan { points: vec![[1.0, 0.0, 0.0, 0.5]; l.len()], labels: Some(l.clone()) };
+        w.write_scan(i, &scan).unwrap();
+    }
+    w.finish(&vec![Matrix4::identity(); labels.len()], &(0..labels.len()).map(|i| i as f64 * 0.1).collect::<Vec<_>>()).unwrap();
+    let ds = Dataset::open(dir.path()).unwrap();
+    (dir, ds)
+}
+
+fn predict(root: &std::path::Path, words: &[Vec<u32>]) {
+    let pdir = root.join("sequences/08/predictions");
+    std::fs::create_dir_all(&pdir).unwrap();
+    for (i, w) in words.iter().enumerate() {
+        kitti::write_labels(&pdir.join(format!("{i:06}.label")), w).unwrap();
+    }
+}
+
+#[test]
+fn prediction_ids_outside_the_learning_map_are_a_malformed_submission() {
+    // car, road, unlabelled, other-structure (52: in the map, mapped to ignore).
+    let (_d, ds) = hand_made(&[vec![10, 40, 0, 52]]);
+    let preds = tempfile::tempdir().unwrap();
+    let seqs = ["08".to_string()];
+    // 7 is no SemanticKITTI id: before, it became "ignore" without a word.
+    predict(preds.path(), &[vec![10, 7, 40, 7 | (5 << 16)]]);
+    let err = evaluate_predictions(&ds, preds.path(), &seqs).unwrap_err();
+    let msg = err.to_string();
+    assert!(matches!(err, EvalError::Predictions { .. }), "{err:?}");
+    assert!(msg.contains("000000.label") && msg.contains("raw id 7") && msg.contains("point 1"), "{msg}");
+    assert!(msg.contains("2 of 4"), "{msg}");
+    // Mapped ids, the ignore ones included, are fine; the instance half is not looked at.
+    predict(preds.path(), &[vec![10, 40 | (9 << 16), 0, 99]]);
+    let s = evaluate_predictions(&ds, preds.path(), &seqs).unwrap().scores();
+    assert_eq!(s.support.iter().sum::<u64>(), 2);
+    assert_eq!(s.accuracy, 1.0);
+}
+
+#[test]
+fn ground_truth_ids_outside_the_learning_map_are_an_error() {
+    let (_d, ds) = hand_made(&[vec![10, 40, 300, 300, 1]]);
+    let preds = tempfile::tempdir().unwrap();
+    predict(preds.path(), &[vec![10, 40, 40, 40, 40]]);
+    let err = evaluate_predictions(&ds, preds.path(), &["08".to_string()]).unwrap_err();
+    let msg = err.to_string();
+    assert!(msg.contains("labels/000000.label") && msg.contains("raw id 300") && msg.contains("2 of 5"), "{msg}");
+}
+
+#[test]
+fn nothing_to_score_is_an_error_not_nan() {
+    let preds = tempfile::tempdir().unwrap();
+    let seqs = ["08".to_string()];
+    // Every ground-truth point is unlabelled (0) or outlier (1): no labelled point.
+    let (_d, ds) = hand_made(&[vec![0, 1, 0]]);
+    predict(preds.path(), &[vec![10, 10, 10]]);
+    let err = evaluate_predictions(&ds, preds.path(), &seqs).unwrap_err();
+    assert!(matches!(err, EvalError::Empty { .. }) && err.to_string().contains("no labelled"), "{err}");
+    // A labelled sequence without scans.
+    let (d, ds) = hand_made(&[]);
+    std::fs::create_dir_all(d.path().join("sequences/08/labels")).unwrap();
+    let err = evaluate_predictions(&ds, preds.path(), &seqs).unwrap_err();
+    assert!(matches!(err, EvalError::Empty { .. }) && err.to_string().contains("no scans"), "{err}");
+    assert!(err.to_string().contains(&d.path().display().to_string()), "{err}");
+    // Without labels/ at all the sequence is named as unlabelled.
+    std::fs::remove_dir(d.path().join("sequences/08/labels")).unwrap();
+    let err = evaluate_predictions(&ds, preds.path(), &seqs).unwrap_err();
+    assert!(err.to_string().contains("sequence 08 has no labels/"), "{err}");
+}
