@@ -53,6 +53,15 @@ pub fn run(dataset: &Path, sequence: &str, fused: Option<usize>, out: &Path) -> 
         bail!("--fused must be at least 1");
     }
     let dir = out.join("sequences").join(sequence).join("labels");
+    let truth = seq.dir.join("labels");
+    if resolved(&dir)? == resolved(&truth)? {
+        bail!(
+            "--out {}: its labels folder {} is the dataset's own {} (the ground truth); choose another --out",
+            out.display(),
+            dir.display(),
+            truth.display()
+        );
+    }
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     let parts = subsequences(seq.len(), t);
     let pb = progress(parts.len() as u64, &format!("pre-segmenting sequence {sequence}"));
@@ -76,7 +85,12 @@ pub fn run(dataset: &Path, sequence: &str, fused: Option<usize>, out: &Path) -> 
                     label_word(sem, if c == IGNORED { 0 } else { (c + 1) as u16 })
                 })
                 .collect();
-            let path = dir.join(format!("{:06}.label", cloud.scan_ids[k]));
+            // Named after the scan's own file, not its index: real folders may skip numbers.
+            let scan_file = &seq.scan_files[cloud.scan_ids[k]];
+            let stem = scan_file.file_stem().with_context(|| format!("{}: no file name", scan_file.display()))?;
+            let mut name = stem.to_os_string();
+            name.push(".label");
+            let path = dir.join(name);
             kitti::write_labels(&path, &words)?;
         }
         let (p, rc) = match cloud.labels.as_deref() {
@@ -113,6 +127,37 @@ pub fn run(dataset: &Path, sequence: &str, fused: Option<usize>, out: &Path) -> 
         path.display()
     );
     Ok(())
+}
+
+/// `path` with links, `.` and `..` resolved, also where its tail does not exist yet: the longest existing
+/// prefix is canonicalised and the rest appended, so two names of one folder compare equal before it is made.
+fn resolved(path: &Path) -> Result<std::path::PathBuf> {
+    let abs = std::path::absolute(path).with_context(|| format!("resolving {}", path.display()))?;
+    let mut tail = Vec::new();
+    let mut head = abs.as_path();
+    loop {
+        match head.canonicalize() {
+            Ok(mut p) => {
+                for c in tail.iter().rev() {
+                    match c {
+                        std::path::Component::ParentDir => {
+                            p.pop();
+                        }
+                        std::path::Component::CurDir => {}
+                        other => p.push(other),
+                    }
+                }
+                return Ok(p);
+            }
+            Err(_) => match (head.parent(), head.components().next_back()) {
+                (Some(parent), Some(last)) => {
+                    tail.push(last);
+                    head = parent;
+                }
+                _ => return Ok(abs),
+            },
+        }
+    }
 }
 
 /// A colour per component id, spread over hues so that neighbours differ.

@@ -44,6 +44,52 @@ fn s(p: &Path) -> &str {
 }
 
 #[test]
+fn presegment_names_labels_after_the_scan_files() {
+    let d = tempfile::tempdir().unwrap();
+    tiny(d.path(), 3);
+    // A gap in the numbering, as in a folder where a scan was dropped: 000000, 000002, 000003.
+    let seq = d.path().join("sequences/00");
+    for (from, to) in [("000002", "000003"), ("000001", "000002")] {
+        std::fs::rename(seq.join(format!("velodyne/{from}.bin")), seq.join(format!("velodyne/{to}.bin"))).unwrap();
+        std::fs::rename(seq.join(format!("labels/{from}.label")), seq.join(format!("labels/{to}.label"))).unwrap();
+    }
+    let out = d.path().join("preseg");
+    let o = xtask(&["presegment", "--dataset", s(d.path()), "--sequence", "00", "--out", s(&out)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let labels = out.join("sequences/00/labels");
+    assert_eq!(names(&labels), ["000000.label", "000002.label", "000003.label"]);
+    // Each output file belongs to the scan of the same name: same point count and the same semantics.
+    for stem in ["000000", "000002", "000003"] {
+        let truth = std::fs::read(seq.join(format!("labels/{stem}.label"))).unwrap();
+        let ours = std::fs::read(labels.join(format!("{stem}.label"))).unwrap();
+        assert_eq!(truth.len(), ours.len(), "{stem}");
+        let sem = |b: &[u8]| b.chunks_exact(4).map(|c| u16::from_le_bytes([c[0], c[1]])).collect::<Vec<_>>();
+        assert_eq!(sem(&truth), sem(&ours), "{stem}: the semantic half is the ground truth of that scan");
+    }
+}
+
+#[test]
+fn presegment_refuses_to_write_over_the_ground_truth() {
+    let d = tempfile::tempdir().unwrap();
+    let root = d.path().join("data");
+    tiny(&root, 2);
+    let truth = root.join("sequences/08/labels");
+    let before: Vec<Vec<u8>> = names(&truth).iter().map(|n| std::fs::read(truth.join(n)).unwrap()).collect();
+    let link = d.path().join("link");
+    std::os::unix::fs::symlink(&root, &link).unwrap();
+    let dotdot = root.join("sequences/../");
+    for out in [root.clone(), dotdot, link] {
+        let o = xtask(&["presegment", "--dataset", s(&root), "--sequence", "08", "--out", s(&out)]);
+        fails_with(&o, &["--out", "ground truth"]);
+    }
+    let after: Vec<Vec<u8>> = names(&truth).iter().map(|n| std::fs::read(truth.join(n)).unwrap()).collect();
+    assert_eq!(before, after, "the labels are untouched");
+    // Another folder is fine.
+    let o = xtask(&["presegment", "--dataset", s(&root), "--sequence", "08", "--out", s(&d.path().join("elsewhere"))]);
+    assert!(o.status.success(), "{}", stderr(&o));
+}
+
+#[test]
 fn calibrate_rejects_out_of_range_flags_without_panicking() {
     for (flag, value) in [("--every", "0"), ("--every", "-4"), ("--drive", "inf"), ("--drive", "NaN"), ("--drive", "-1")] {
         // `--flag=value`, so that clap takes a negative number as the value, not as a flag.
