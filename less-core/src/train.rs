@@ -626,6 +626,41 @@ pub fn load_run(dir: &Path, num_classes: usize) -> Result<(TrainConfig, Segmente
     if !ckpt.is_file() {
         return Err(TrainError::Invalid(format!("{}: no checkpoint", ckpt.display())));
     }
+    /// Classes of the checkpoint's classifier: the length of `classifier.bias` in the safetensors header (an
+    /// 8-byte little-endian length, then JSON), read without loading any tensor.
+    fn trained_classes(ckpt: &Path) -> Result<Option<usize>, TrainError> {
+        use std::io::Read as _;
+        // A header is a few kilobytes of JSON; anything near this is not a checkpoint of ours.
+        const MAX_HEADER: u64 = 16 << 20;
+        let bad = |m: String| TrainError::Invalid(format!("{}: {m}", ckpt.display()));
+        let mut f = std::fs::File::open(ckpt).map_err(io(ckpt))?;
+        let mut len = [0u8; 8];
+        f.read_exact(&mut len).map_err(|e| bad(format!("no safetensors header: {e}")))?;
+        let len = u64::from_le_bytes(len);
+        if len > MAX_HEADER {
+            return Err(bad(format!("safetensors header of {len} bytes; not a checkpoint")));
+        }
+        let mut header = Vec::with_capacity(len as usize);
+        f.take(len).read_to_end(&mut header).map_err(io(ckpt))?;
+        let v: serde_json::Value = serde_json::from_slice(&header).map_err(|e| bad(format!("safetensors header: {e}")))?;
+        Ok(v.pointer("/classifier.bias/shape/0").and_then(|n| n.as_u64()).map(|n| n as usize))
+    }
+    let space_of = |n: usize| {
+        [crate::LabelSpace::SemanticKitti, crate::LabelSpace::Nuscenes]
+            .into_iter()
+            .find(|s| s.num_classes() == n)
+            .map_or_else(|| "no known label space".to_string(), |s| format!("{s:?}"))
+    };
+    if let Some(trained) = trained_classes(&ckpt)? {
+        if trained != num_classes {
+            return Err(TrainError::Invalid(format!(
+                "run {} was trained for {trained} classes (label space {}), the dataset has {num_classes} (label space {}); predict a dataset of the run's label space",
+                dir.display(),
+                space_of(trained),
+                space_of(num_classes)
+            )));
+        }
+    }
     let (mut params, model, _) = build(&cfg, num_classes, &Device::Cpu)?;
     params.varmap.load(&ckpt).map_err(|e| TrainError::Invalid(format!("{}: {e}", ckpt.display())))?;
     Ok((cfg, model))

@@ -122,6 +122,10 @@ fn predictions_round_trip_through_the_submission_layout() {
     assert_eq!(raw.len(), 4 * val[0].0.len(), "one u32 per point");
     let from_disk = less_core::eval::evaluate_predictions(&ds, out.path(), &["08".to_string()]).unwrap();
     assert_eq!(from_disk, in_memory);
+    // A dataset of another label space is refused with the class counts, not a tensor shape.
+    let err = load_run(&done.dir, 16).err().unwrap().to_string();
+    assert!(err.contains("trained for 19 classes") && err.contains("the dataset has 16"), "{err}");
+    assert!(err.contains("Nuscenes") && err.contains(&done.dir.display().to_string()), "{err}");
     // Without metrics.json the run is unfinished: refused, naming the folder.
     std::fs::remove_file(done.dir.join("metrics.json")).unwrap();
     let err = load_run(&done.dir, 19).err().unwrap().to_string();
