@@ -491,6 +491,15 @@ pub fn bev_image(
             format!("{} points but {} colours", points_xy.len(), colors.len()),
         ));
     }
+    // Checked first: the encoder is chosen from the extension, and without `.png` it fails only after
+    // drawing, naming the temporary file's extension instead of the one given.
+    if !png.extension().is_some_and(|e| e.eq_ignore_ascii_case("png")) {
+        let got = png.extension().map_or_else(|| "none".to_string(), |e| format!(".{}", e.to_string_lossy()));
+        return Err(ReportError::input(
+            png,
+            format!("a bird's-eye view is written as PNG: the file name needs the extension .png (got {got})"),
+        ));
+    }
     if !(extent_m.is_finite() && extent_m > 0.0) {
         return Err(ReportError::input(
             png,

@@ -370,6 +370,15 @@ fn bev_puts_forward_up_and_left_left() {
 
     let mismatched = bev_image(&points, &colors[..1], 20.0, 400, "", &png);
     assert!(mismatched.is_err());
+
+    // A name without .png is refused up front, saying what is expected, and nothing is written.
+    for name in ["bev", "bev.svg", "bev.jpg"] {
+        let out = dir.path().join(name);
+        let err = bev_image(&points, &colors, 20.0, 400, "", &out).unwrap_err().to_string();
+        assert!(err.contains("needs the extension .png") && err.contains(name), "{err}");
+        assert!(!out.exists());
+    }
+    bev_image(&points, &colors, 20.0, 400, "", &dir.path().join("upper.PNG")).unwrap();
 }
 
 #[test]

@@ -101,6 +101,18 @@ fn calibrate_rejects_out_of_range_flags_without_panicking() {
 }
 
 #[test]
+fn render_needs_a_png_name() {
+    let d = tempfile::tempdir().unwrap();
+    tiny(d.path(), 2);
+    let out = d.path().join("bev");
+    let o = xtask(&["render", "--dataset", s(d.path()), "--sequence", "08", "--scan", "0", "--out", s(&out)]);
+    fails_with(&o, &["needs the extension .png (got none)", s(&out)]);
+    let png = d.path().join("bev.png");
+    let o = xtask(&["render", "--dataset", s(d.path()), "--sequence", "08", "--scan", "0", "--out", s(&png)]);
+    assert!(o.status.success() && png.is_file(), "{}", stderr(&o));
+}
+
+#[test]
 fn table1_refuses_missing_and_unlabelled_split_sequences() {
     let d = tempfile::tempdir().unwrap();
     let root = d.path().join("data");
