@@ -595,6 +595,11 @@ fn bench_sim(sensor: SensorArg, scans: usize) -> Result<()> {
 }
 
 fn calibrate(flavour: Flavour, worlds: usize, drive: f64, every: f64, render: Option<PathBuf>, blocks: Option<Vec<f64>>) -> Result<()> {
+    // Checked before anything is drawn or sampled, so a bad flag fails at once.
+    sim::calibrate::scans_per_drive(drive, every)?;
+    if worlds == 0 {
+        bail!("--worlds must be at least 1");
+    }
     let mut cfg = SimConfig::preset(flavour, Profile::Default);
     if let Some(b) = blocks {
         if b.len() != 5 || b.iter().any(|w| !w.is_finite() || *w < 0.0) || b.iter().sum::<f64>() <= 0.0 {
@@ -606,7 +611,7 @@ fn calibrate(flavour: Flavour, worlds: usize, drive: f64, every: f64, render: Op
     if let Some(dir) = &render {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         for w in 0..worlds.min(4) {
-            let d = sim::calibrate::drive(&cfg, w, drive);
+            let d = sim::calibrate::drive(&cfg, w, drive)?;
             for t in [0.0, drive / 2.0] {
                 let scan = sim::calibrate::sample_scan(&cfg, &d, t);
                 let (xy, colors) = semantic_view(&scan, space);
@@ -624,7 +629,7 @@ fn calibrate(flavour: Flavour, worlds: usize, drive: f64, every: f64, render: Op
     };
     let pb = progress(0, "sampling drives");
     let t0 = Instant::now();
-    let stats = sim::calibrate::class_mix(&cfg, worlds, drive, every, &pb);
+    let stats = sim::calibrate::class_mix(&cfg, worlds, drive, every, &pb)?;
     pb.finish_and_clear();
     let total = stats.points as f64;
     println!("{worlds} drives of {drive} s, a scan every {every} s: {} scans, {:.0} points/scan, {:.1} s", stats.scans, total / stats.scans as f64, t0.elapsed().as_secs_f64());
@@ -655,10 +660,9 @@ fn predict(run: &Path, dataset: &Path, split: &str, out: &Path) -> Result<()> {
         // The test split: every sequence on disk that is neither training nor validation (SemanticKITTI: 11-21).
         "test" => present.iter().filter(|s| !ds.info.train.contains(s) && !ds.info.val.contains(s)).cloned().collect(),
         other => bail!("--split must be `valid`, `train` or `test`, got `{other}`"),
-    }
-    .into_iter()
-    .filter(|s| present.contains(s))
-    .collect();
+    };
+    // A split sequence missing from disk is an error, not a smaller split.
+    ds.split_sequences(&seqs).with_context(|| format!("the {split} split"))?;
     if seqs.is_empty() {
         bail!("{}: no {split} sequences on disk", dataset.display());
     }
@@ -677,6 +681,8 @@ fn eval(dataset: &Path, predictions: &Path, split: &str, json: Option<&Path>) ->
         "train" => ds.info.train.clone(),
         other => bail!("--split must be `valid` or `train`, got `{other}`"),
     };
+    // Every sequence of the split must be on disk and labelled; the error names all that are not.
+    ds.labelled_sequences(&seqs).with_context(|| format!("the {split} split"))?;
     let conf = less_core::eval::evaluate_predictions(&ds, predictions, &seqs)?;
     let s = conf.scores();
     let space = ds.info.label_space;

@@ -25,6 +25,14 @@ pub enum DatasetError {
         value: f32,
     },
 
+    /// A file larger than its format allows; refused from its size, before anything is read or allocated.
+    #[error("{}: is {bytes} bytes, more than {max} bytes ({why})", .path.display())]
+    TooLarge { path: PathBuf, bytes: u64, max: u64, why: &'static str },
+
+    /// A path that must be a regular file (after following links) but is a folder, a device, a FIFO, ...
+    #[error("{}: is {kind}, not a regular file", .path.display())]
+    NotAFile { path: PathBuf, kind: &'static str },
+
     #[error("{}: is {bytes} bytes, not a multiple of 4 (one u32 label per point)", .path.display())]
     LabelSize { path: PathBuf, bytes: u64 },
 
@@ -41,6 +49,18 @@ pub enum DatasetError {
 
     #[error("{}: no sequence {id:?} under sequences/ (available: {})", .root.display(), list(.available))]
     MissingSequence { root: PathBuf, id: String, available: Vec<String> },
+
+    /// Split sequences (`train` or `val` of the dataset's info) that are not on disk.
+    #[error("{}: the split names sequences {} that are not under sequences/ (available: {})", .root.display(), list(.missing), list(.available))]
+    MissingSplitSequences { root: PathBuf, missing: Vec<String>, available: Vec<String> },
+
+    /// A sequence without `labels/` where ground truth is needed (statistics, training, evaluation).
+    #[error("{}: sequence {id} has no labels/ folder, but its ground-truth labels are needed here", .path.display())]
+    Unlabelled { path: PathBuf, id: String },
+
+    /// A synthetic dataset whose writer stopped before the end: its marker file is still there.
+    #[error("{}: an incomplete synthetic dataset ({marker} is present: the simulator stopped before finishing); delete it and simulate again", .root.display())]
+    Incomplete { root: PathBuf, marker: &'static str },
 
     #[error("{}: {message}", .path.display())]
     Mismatch { path: PathBuf, message: String },

@@ -27,6 +27,11 @@ pub use error::DatasetError;
 /// Name of the self-description file in a dataset root.
 pub const INFO_FILE: &str = "less-dataset.toml";
 
+/// Marker that a synthetic writer leaves in a dataset root from its first file until after its last
+/// ([`INFO_FILE`]): a root holding it is half-written and refused by [`Dataset::open`], whereas a real
+/// SemanticKITTI root has neither file and opens with the defaults.
+pub const INCOMPLETE_FILE: &str = "less-dataset.incomplete";
+
 /// What a dataset root says about itself (`less-dataset.toml`); defaults describe real SemanticKITTI.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -97,6 +102,13 @@ impl Sequence {
     pub fn origin(&self, i: usize) -> Vector3<f64> {
         self.poses[i].fixed_view::<3, 1>(0, 3).into_owned()
     }
+
+    /// The label files, or an error naming the sequence when it has none (where ground truth is needed).
+    pub fn labels(&self) -> Result<&[PathBuf], DatasetError> {
+        self.label_files
+            .as_deref()
+            .ok_or_else(|| DatasetError::Unlabelled { path: self.dir.clone(), id: self.id.clone() })
+    }
 }
 
 impl Sequence {
@@ -130,6 +142,9 @@ impl Dataset {
         if !meta.is_dir() {
             return Err(DatasetError::mismatch(&seqs, "is not a folder (expected ROOT/sequences/NN/...)"));
         }
+        if fs::symlink_metadata(root.join(INCOMPLETE_FILE)).is_ok() {
+            return Err(DatasetError::Incomplete { root, marker: INCOMPLETE_FILE });
+        }
         let info_path = root.join(INFO_FILE);
         let info = match fs::read_to_string(&info_path) {
             Ok(text) => parse_info(&info_path, &text)?,
@@ -152,6 +167,27 @@ impl Dataset {
         ids
     }
 
+    /// Opens the sequences `ids` (a split: `info.train` or `info.val`); every one must be on disk, and the
+    /// error names all that are not.
+    pub fn split_sequences(&self, ids: &[String]) -> Result<Vec<Sequence>, DatasetError> {
+        let available = self.sequence_ids();
+        let missing: Vec<String> = ids.iter().filter(|id| !available.contains(id)).cloned().collect();
+        if !missing.is_empty() {
+            return Err(DatasetError::MissingSplitSequences { root: self.root.clone(), missing, available });
+        }
+        ids.iter().map(|id| self.sequence(id)).collect()
+    }
+
+    /// Like [`Dataset::split_sequences`], where every sequence must also have labels (statistics, training,
+    /// evaluation).
+    pub fn labelled_sequences(&self, ids: &[String]) -> Result<Vec<Sequence>, DatasetError> {
+        let seqs = self.split_sequences(ids)?;
+        for s in &seqs {
+            s.labels()?;
+        }
+        Ok(seqs)
+    }
+
     /// Opens sequence `id`: reads its calib, poses (converted to LiDAR poses) and times and lists its scans.
     pub fn sequence(&self, id: &str) -> Result<Sequence, DatasetError> {
         let available = self.sequence_ids();
@@ -168,18 +204,19 @@ impl Dataset {
         let scan_files = list_bins(&velodyne)?;
 
         let labels_dir = dir.join("labels");
-        let label_files = if labels_dir.is_dir() {
+        let label_files = if has_labels(&labels_dir)? {
             let mut files = Vec::with_capacity(scan_files.len());
             for scan in &scan_files {
                 let mut name: OsString = scan.file_stem().unwrap_or_default().to_owned();
                 name.push(".label");
                 let label = labels_dir.join(name);
-                if !label.is_file() {
+                if fs::symlink_metadata(&label).is_err() {
                     return Err(DatasetError::mismatch(
                         &label,
                         format!("missing: labels/ exists but has no label file for {}", scan.display()),
                     ));
                 }
+                kitti::regular_file_len(&label)?;
                 files.push(label);
             }
             Some(files)
@@ -230,12 +267,29 @@ fn parse_info(path: &Path, text: &str) -> Result<DatasetInfo, DatasetError> {
     })
 }
 
-/// `velodyne/*.bin`, sorted by file name (scan order).
+/// Whether a sequence has labels: a `labels` folder. No `labels` at all means unlabelled (test sequences);
+/// a `labels` that is a file or a link that cannot be followed is an error, not "unlabelled", since
+/// dropping ground truth silently would change every statistic computed from it.
+fn has_labels(labels_dir: &Path) -> Result<bool, DatasetError> {
+    match fs::metadata(labels_dir) {
+        Ok(m) if m.is_dir() => Ok(true),
+        Ok(_) => Err(DatasetError::mismatch(
+            labels_dir,
+            "is not a folder: labels must be labels/NNNNNN.label files (remove it for an unlabelled sequence)",
+        )),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound && fs::symlink_metadata(labels_dir).is_err() => Ok(false),
+        Err(e) => Err(DatasetError::mismatch(labels_dir, format!("cannot be opened as the labels folder: {e}"))),
+    }
+}
+
+/// `velodyne/*.bin`, sorted by file name (scan order). Each must be a regular file (after following links):
+/// skipping a bad one would shift every later scan against its pose.
 fn list_bins(dir: &Path) -> Result<Vec<PathBuf>, DatasetError> {
     let mut files = Vec::new();
     for entry in fs::read_dir(dir).map_err(DatasetError::io(dir))? {
         let path = entry.map_err(DatasetError::io(dir))?.path();
-        if path.extension().is_some_and(|e| e == "bin") && path.is_file() {
+        if path.extension().is_some_and(|e| e == "bin") {
+            kitti::regular_file_len(&path)?;
             files.push(path);
         }
     }
@@ -493,6 +547,90 @@ mod tests {
         let e = Dataset::open(d.path()).unwrap().sequence("00").unwrap_err();
         assert!(matches!(e, DatasetError::Mismatch { .. }), "{e:?}");
         name_in(&e, "000001.label");
+    }
+
+    #[test]
+    fn a_labels_file_is_an_error_not_an_unlabelled_sequence() {
+        let d = tempfile::tempdir().unwrap();
+        write_sequence(d.path());
+        let labels = d.path().join("sequences/00/labels");
+        fs::remove_dir_all(&labels).unwrap();
+        fs::write(&labels, "not a folder").unwrap();
+        let e = Dataset::open(d.path()).unwrap().sequence("00").unwrap_err();
+        assert!(matches!(e, DatasetError::Mismatch { .. }), "{e:?}");
+        name_in(&e, "labels");
+        name_in(&e, "not a folder");
+        // Without labels at all the sequence opens, unlabelled, and says so where labels are needed.
+        fs::remove_file(&labels).unwrap();
+        let ds = Dataset::open(d.path()).unwrap();
+        let seq = ds.sequence("00").unwrap();
+        assert!(seq.label_files.is_none());
+        let e = seq.labels().unwrap_err();
+        assert!(matches!(&e, DatasetError::Unlabelled { id, .. } if id == "00"), "{e:?}");
+        name_in(&e, "sequence 00");
+        let e = ds.labelled_sequences(&["00".to_string()]).unwrap_err();
+        assert!(matches!(e, DatasetError::Unlabelled { .. }), "{e:?}");
+        assert_eq!(ds.split_sequences(&["00".to_string()]).unwrap().len(), 1);
+    }
+
+    #[test]
+    fn a_bad_scan_entry_is_named_not_counted_against_the_poses() {
+        let d = tempfile::tempdir().unwrap();
+        write_sequence(d.path());
+        let extra = d.path().join("sequences/00/velodyne/000002.bin");
+        fs::create_dir(&extra).unwrap();
+        let ds = Dataset::open(d.path()).unwrap();
+        let e = ds.sequence("00").unwrap_err();
+        assert!(matches!(e, DatasetError::NotAFile { kind: "a folder", .. }), "{e:?}");
+        name_in(&e, "000002.bin");
+        fs::remove_dir(&extra).unwrap();
+        #[cfg(unix)]
+        {
+            std::os::unix::fs::symlink(&extra, &extra).unwrap();
+            let e = ds.sequence("00").unwrap_err();
+            name_in(&e, "000002.bin");
+            name_in(&e, "symbolic link");
+            fs::remove_file(&extra).unwrap();
+            std::os::unix::fs::symlink("/dev/zero", &extra).unwrap();
+            let e = ds.sequence("00").unwrap_err();
+            assert!(matches!(e, DatasetError::NotAFile { kind: "a character device", .. }), "{e:?}");
+            fs::remove_file(&extra).unwrap();
+            // A label file that is a folder is named too.
+            let label = d.path().join("sequences/00/labels/000001.label");
+            fs::remove_file(&label).unwrap();
+            fs::create_dir(&label).unwrap();
+            let e = ds.sequence("00").unwrap_err();
+            assert!(matches!(e, DatasetError::NotAFile { .. }), "{e:?}");
+            name_in(&e, "000001.label");
+        }
+    }
+
+    #[test]
+    fn a_missing_split_sequence_is_an_error_naming_every_missing_id() {
+        let d = tempfile::tempdir().unwrap();
+        write_sequence(d.path());
+        let ds = Dataset::open(d.path()).unwrap();
+        let ids: Vec<String> = ["00", "01", "08"].iter().map(|s| s.to_string()).collect();
+        let e = ds.split_sequences(&ids).unwrap_err();
+        assert!(matches!(&e, DatasetError::MissingSplitSequences { missing, .. } if missing == &["01", "08"]), "{e:?}");
+        name_in(&e, "01, 08");
+        name_in(&e, &d.path().display().to_string());
+        name_in(&e, "available: 00");
+        assert!(matches!(ds.labelled_sequences(&ids), Err(DatasetError::MissingSplitSequences { .. })));
+        assert_eq!(ds.labelled_sequences(&ids[..1]).unwrap()[0].id, "00");
+    }
+
+    #[test]
+    fn a_root_with_the_incomplete_marker_is_refused() {
+        let d = tempfile::tempdir().unwrap();
+        write_sequence(d.path());
+        fs::write(d.path().join(INCOMPLETE_FILE), "").unwrap();
+        let e = Dataset::open(d.path()).unwrap_err();
+        assert!(matches!(e, DatasetError::Incomplete { .. }), "{e:?}");
+        name_in(&e, "incomplete synthetic dataset");
+        name_in(&e, "delete it and simulate again");
+        fs::remove_file(d.path().join(INCOMPLETE_FILE)).unwrap();
+        assert_eq!(Dataset::open(d.path()).unwrap().info, DatasetInfo::default());
     }
 
     #[test]

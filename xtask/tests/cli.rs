@@ -1,0 +1,150 @@
+//! The labeler- and data-facing commands on tiny datasets: what they write, and the clear errors (never a
+//! panic, never a silent change) they give on bad arguments and bad folders.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+use indicatif::ProgressBar;
+use less_core::sim::{self, Flavour, Profile, SequenceSpec, SimConfig};
+
+fn xtask(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_xtask")).args(args).output().expect("xtask runs")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// A failed run with a message that contains every one of `words` and is not a panic.
+fn fails_with(o: &Output, words: &[&str]) {
+    let err = stderr(o);
+    assert!(!o.status.success(), "succeeded: {err}");
+    assert!(!err.contains("panicked"), "a panic, not an error: {err}");
+    for w in words {
+        assert!(err.contains(w), "message lacks {w:?}: {err}");
+    }
+}
+
+/// The quick SemanticKITTI-like benchmark with training sequence 00 (`train` scans) and validation 08 (2).
+fn tiny(root: &Path, train: usize) {
+    let mut cfg = SimConfig::preset(Flavour::Kitti, Profile::Quick);
+    cfg.train = vec![SequenceSpec { id: "00".into(), scans: train }];
+    cfg.val = vec![SequenceSpec { id: "08".into(), scans: 2 }];
+    sim::simulate(&cfg, root, &ProgressBar::hidden()).unwrap();
+}
+
+fn names(dir: &Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().file_name().into_string().unwrap()).collect();
+    v.sort();
+    v
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+#[test]
+fn presegment_names_labels_after_the_scan_files() {
+    let d = tempfile::tempdir().unwrap();
+    tiny(d.path(), 3);
+    // A gap in the numbering, as in a folder where a scan was dropped: 000000, 000002, 000003.
+    let seq = d.path().join("sequences/00");
+    for (from, to) in [("000002", "000003"), ("000001", "000002")] {
+        std::fs::rename(seq.join(format!("velodyne/{from}.bin")), seq.join(format!("velodyne/{to}.bin"))).unwrap();
+        std::fs::rename(seq.join(format!("labels/{from}.label")), seq.join(format!("labels/{to}.label"))).unwrap();
+    }
+    let out = d.path().join("preseg");
+    let o = xtask(&["presegment", "--dataset", s(d.path()), "--sequence", "00", "--out", s(&out)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let labels = out.join("sequences/00/labels");
+    assert_eq!(names(&labels), ["000000.label", "000002.label", "000003.label"]);
+    // Each output file belongs to the scan of the same name: same point count and the same semantics.
+    for stem in ["000000", "000002", "000003"] {
+        let truth = std::fs::read(seq.join(format!("labels/{stem}.label"))).unwrap();
+        let ours = std::fs::read(labels.join(format!("{stem}.label"))).unwrap();
+        assert_eq!(truth.len(), ours.len(), "{stem}");
+        let sem = |b: &[u8]| b.chunks_exact(4).map(|c| u16::from_le_bytes([c[0], c[1]])).collect::<Vec<_>>();
+        assert_eq!(sem(&truth), sem(&ours), "{stem}: the semantic half is the ground truth of that scan");
+    }
+}
+
+#[test]
+fn presegment_refuses_to_write_over_the_ground_truth() {
+    let d = tempfile::tempdir().unwrap();
+    let root = d.path().join("data");
+    tiny(&root, 2);
+    let truth = root.join("sequences/08/labels");
+    let before: Vec<Vec<u8>> = names(&truth).iter().map(|n| std::fs::read(truth.join(n)).unwrap()).collect();
+    let link = d.path().join("link");
+    std::os::unix::fs::symlink(&root, &link).unwrap();
+    let dotdot = root.join("sequences/../");
+    for out in [root.clone(), dotdot, link] {
+        let o = xtask(&["presegment", "--dataset", s(&root), "--sequence", "08", "--out", s(&out)]);
+        fails_with(&o, &["--out", "ground truth"]);
+    }
+    let after: Vec<Vec<u8>> = names(&truth).iter().map(|n| std::fs::read(truth.join(n)).unwrap()).collect();
+    assert_eq!(before, after, "the labels are untouched");
+    // Another folder is fine.
+    let o = xtask(&["presegment", "--dataset", s(&root), "--sequence", "08", "--out", s(&d.path().join("elsewhere"))]);
+    assert!(o.status.success(), "{}", stderr(&o));
+}
+
+#[test]
+fn calibrate_rejects_out_of_range_flags_without_panicking() {
+    for (flag, value) in [("--every", "0"), ("--every", "-4"), ("--drive", "inf"), ("--drive", "NaN"), ("--drive", "-1")] {
+        // `--flag=value`, so that clap takes a negative number as the value, not as a flag.
+        let arg = format!("{flag}={value}");
+        let o = xtask(&["calibrate", "--worlds", "1", &arg]);
+        fails_with(&o, &[flag, "["]);
+    }
+    fails_with(&xtask(&["calibrate", "--worlds", "0"]), &["--worlds"]);
+}
+
+#[test]
+fn render_needs_a_png_name() {
+    let d = tempfile::tempdir().unwrap();
+    tiny(d.path(), 2);
+    let out = d.path().join("bev");
+    let o = xtask(&["render", "--dataset", s(d.path()), "--sequence", "08", "--scan", "0", "--out", s(&out)]);
+    fails_with(&o, &["needs the extension .png (got none)", s(&out)]);
+    let png = d.path().join("bev.png");
+    let o = xtask(&["render", "--dataset", s(d.path()), "--sequence", "08", "--scan", "0", "--out", s(&png)]);
+    assert!(o.status.success() && png.is_file(), "{}", stderr(&o));
+}
+
+#[test]
+fn table1_refuses_missing_and_unlabelled_split_sequences() {
+    let d = tempfile::tempdir().unwrap();
+    let root = d.path().join("data");
+    tiny(&root, 2);
+    let out = d.path().join("reports");
+    let table1 = |root: &Path| {
+        xtask(&["reproduce", "table1", "--kitti-root", s(root), "--nuscenes-root", s(root), "--out", s(&out), "--no-pdf"])
+    };
+    // Validation sequence 08 without labels: an error naming it, not a table without it.
+    let labels = root.join("sequences/08/labels");
+    let aside = d.path().join("labels-08");
+    std::fs::rename(&labels, &aside).unwrap();
+    fails_with(&table1(&root), &["sequence 08", "labels"]);
+    // A labels file instead of the folder is an error too.
+    std::fs::write(&labels, "").unwrap();
+    fails_with(&table1(&root), &["labels", "not a folder"]);
+    std::fs::remove_file(&labels).unwrap();
+    std::fs::rename(&aside, &labels).unwrap();
+    // Without less-dataset.toml the root is real SemanticKITTI, whose split names 00-10: all but 00 and 08
+    // are missing, and the message names them and the root.
+    std::fs::remove_file(root.join("less-dataset.toml")).unwrap();
+    fails_with(&table1(&root), &["01, 02, 03, 04, 05, 06, 07, 09, 10", s(&root)]);
+}
+
+#[test]
+fn eval_and_predict_name_every_missing_split_sequence() {
+    let d = tempfile::tempdir().unwrap();
+    tiny(d.path(), 2);
+    std::fs::remove_file(d.path().join("less-dataset.toml")).unwrap();
+    let preds = d.path().join("preds");
+    let o = xtask(&["eval", "--dataset", s(d.path()), "--predictions", s(&preds), "--split", "train"]);
+    fails_with(&o, &["01, 02, 03, 04, 05, 06, 07, 09, 10", s(d.path())]);
+    let o = xtask(&["predict", "--run", s(&preds), "--dataset", s(d.path()), "--split", "train", "--out", s(&preds)]);
+    fails_with(&o, &["01, 02, 03, 04, 05, 06, 07, 09, 10"]);
+}
