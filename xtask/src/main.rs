@@ -353,7 +353,11 @@ fn main() -> Result<()> {
             let stem = file.file_stem().and_then(|s| s.to_str()).unwrap_or("sweep").to_string();
             let out = out.unwrap_or_else(|| PathBuf::from("reports").join("sweeps").join(stem));
             // The words that repeat this sweep elsewhere (Slurm tasks, parallel jobs): everything but the
-            // shard and job split.
+            // shard and job split. Paths are made absolute, since a Slurm task runs in the workspace root,
+            // not where the sweep was asked for.
+            let absolute = |p: &Path| std::path::absolute(p).with_context(|| format!("resolving {}", p.display()));
+            let out = absolute(&out)?;
+            let file = if file.is_file() { absolute(&file)? } else { file };
             let mut command: Vec<String> = vec!["cargo".into(), "xtask".into(), "sweep".into(), file.display().to_string()];
             for s in &set {
                 command.extend(["--set".to_string(), s.clone()]);
@@ -364,7 +368,7 @@ fn main() -> Result<()> {
             }
             for (flag, v) in [("--kitti-root", &kitti_root), ("--nuscenes-root", &nuscenes_root), ("--cache", &cache)] {
                 if let Some(v) = v {
-                    command.extend([flag.to_string(), v.display().to_string()]);
+                    command.extend([flag.to_string(), absolute(v)?.display().to_string()]);
                 }
             }
             let shard = match shard {
@@ -459,6 +463,9 @@ fn main() -> Result<()> {
             }
             // Two writers of one dataset folder would interleave their scans.
             let _lock = less_core::runs::FolderLock::try_take(&out)?;
+            if out.join(less_core::dataset::INCOMPLETE_FILE).exists() {
+                bail!("{} holds a simulation that stopped half-way; delete the folder and simulate again", out.display());
+            }
             if out.join("sequences").exists() {
                 bail!("{} already holds a dataset (sequences/); choose an empty folder", out.display());
             }

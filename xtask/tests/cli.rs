@@ -148,3 +148,12 @@ fn eval_and_predict_name_every_missing_split_sequence() {
     let o = xtask(&["predict", "--run", s(&preds), "--dataset", s(d.path()), "--split", "train", "--out", s(&preds)]);
     fails_with(&o, &["01, 02, 03, 04, 05, 06, 07, 09, 10"]);
 }
+
+#[test]
+fn simulate_into_a_half_written_folder_says_so() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("ds");
+    std::fs::create_dir_all(out.join("sequences/00")).unwrap();
+    std::fs::write(out.join(less_core::dataset::INCOMPLETE_FILE), b"").unwrap();
+    fails_with(&xtask(&["simulate", "--profile", "quick", "--out", s(&out)]), &["stopped half-way", "delete the folder"]);
+}
