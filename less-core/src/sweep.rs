@@ -109,7 +109,8 @@ pub fn shell_quote(s: &str) -> String {
 }
 
 /// A Slurm job-array script whose task `i` (of `tasks`) runs `command` (the sweep command, quoted words)
-/// with `--shard i/tasks` from `workdir`. Logs go to `logs/` beside the script.
+/// with `--shard i/tasks` from `workdir`. Each task's output goes to `log_dir/JOB_TASK.out`; a relative
+/// `log_dir` (like the command's relative paths) is taken from `workdir`.
 pub fn slurm_script(command: &[String], workdir: &str, tasks: usize, log_dir: &str) -> String {
     let mut s = String::new();
     let _ = writeln!(s, "#!/usr/bin/env bash");
@@ -118,10 +119,16 @@ pub fn slurm_script(command: &[String], workdir: &str, tasks: usize, log_dir: &s
     let _ = writeln!(s, "# and the sweep folder merges whatever shards have finished.");
     let _ = writeln!(s, "#SBATCH --job-name=less-sweep");
     let _ = writeln!(s, "#SBATCH --array=1-{tasks}");
-    let _ = writeln!(s, "#SBATCH --output={log_dir}/%A_%a.out");
+    // Slurm opens the output file before the script runs, relative to the job's working directory, which
+    // is otherwise wherever sbatch was called: without --chdir a relative log folder is missing there and
+    // the task fails before it starts. sbatch reads these values with shell quoting; `%` is its pattern
+    // character, `%%` a literal one.
+    let _ = writeln!(s, "#SBATCH --chdir={}", shell_quote(workdir));
+    let _ = writeln!(s, "#SBATCH --output={}", shell_quote(&format!("{}/%A_%a.out", log_dir.replace('%', "%%"))));
     let _ = writeln!(s, "set -euo pipefail");
-    let _ = writeln!(s, "mkdir -p {}", shell_quote(log_dir));
+    // Also when the script is run by plain bash, outside Slurm.
     let _ = writeln!(s, "cd {}", shell_quote(workdir));
+    let _ = writeln!(s, "mkdir -p {}", shell_quote(log_dir));
     let words: Vec<String> = command.iter().map(|w| shell_quote(w)).collect();
     let _ = writeln!(s, "{} --shard \"${{SLURM_ARRAY_TASK_ID}}/{tasks}\"", words.join(" "));
     s
@@ -191,6 +198,9 @@ mod tests {
         let cmd: Vec<String> = ["cargo", "xtask", "sweep", "ablations/table4.toml", "--set", "train.lr=1e-3,1e-4", "--out", "my sweeps/x"].iter().map(|s| s.to_string()).collect();
         let s = slurm_script(&cmd, "/work/less", 6, "my sweeps/x/logs");
         assert!(s.contains("#SBATCH --array=1-6"));
+        assert!(s.contains("#SBATCH --chdir=/work/less\n"), "{s}");
+        assert!(s.contains("#SBATCH --output='my sweeps/x/logs/%A_%a.out'\n"), "{s}");
+        assert!(slurm_script(&cmd, "/w", 2, "/a/50%/logs").contains("#SBATCH --output=/a/50%%/logs/%A_%a.out\n"));
         assert!(s.contains("cargo xtask sweep ablations/table4.toml --set train.lr=1e-3,1e-4 --out 'my sweeps/x' --shard \"${SLURM_ARRAY_TASK_ID}/6\""), "{s}");
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("sweep.slurm.sh");
