@@ -1,12 +1,12 @@
 //! The SemanticKITTI file formats, one reader and one writer per file kind.
 //!
 //! Readers reject anything that would silently corrupt training later (odd sizes, non-finite numbers, short
-//! lines); writers refuse values that would not read back, and write `NAME.tmp` then rename it, so a killed
+//! lines); writers refuse values that would not read back, and write a temporary file then rename it, so a killed
 //! process never leaves a truncated file under the final name.
 
 use std::fmt::Write as _;
 use std::fs;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use nalgebra::Matrix4;
 
@@ -315,14 +315,13 @@ pub fn write_times(path: &Path, times: &[f64]) -> Result<()> {
     write_atomic(path, text.as_bytes())
 }
 
-/// Writes `bytes` to `path.tmp`, then renames it to `path` (creating parent folders).
+/// Writes `bytes` to a temporary name unique to the process ([`crate::runs::temp_path`]), then renames it to
+/// `path` (creating parent folders).
 pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
         fs::create_dir_all(parent).map_err(DatasetError::io(parent))?;
     }
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".tmp");
-    let tmp = PathBuf::from(tmp);
+    let tmp = crate::runs::temp_path(path);
     let result = fs::write(&tmp, bytes)
         .map_err(DatasetError::io(&tmp))
         .and_then(|()| fs::rename(&tmp, path).map_err(DatasetError::io(path)));
@@ -459,7 +458,8 @@ mod tests {
                 assert_eq!(a[k].to_bits(), b[k].to_bits());
             }
         }
-        assert!(!d.path().join("a/b/000000.bin.tmp").exists());
+        let left: Vec<_> = std::fs::read_dir(d.path().join("a/b")).unwrap().map(|e| e.unwrap().file_name()).collect();
+        assert_eq!(left, vec![std::ffi::OsString::from("000000.bin")], "no temporary file is left");
         name_in(&read_bin(&d.path().join("none.bin")).unwrap_err(), "none.bin");
     }
 
