@@ -21,34 +21,52 @@ pub fn t975(df: f64) -> Option<f64> {
 /// Per group of the columns `by`, the columns `n`, `<value> mean`, `<value> sd` and `<value> ci95` over the
 /// rows of `df`, for every column in `values`; groups in order of first appearance. `path` names the file
 /// the result is for, in errors.
+///
+/// Eager polars (a stable partition, then each group's columns reduced): the tables are a few hundred rows,
+/// and polars' lazy engine would pull its streaming executor, an async runtime and an HTTP stack into the
+/// build for nothing.
 pub fn summarize(df: &DataFrame, by: &[&str], values: &[&str], path: &Path) -> Result<DataFrame, ReportError> {
-    let mut aggs: Vec<Expr> = vec![len().alias("n")];
-    for v in values {
-        aggs.push(col(*v).mean().alias(format!("{v} mean")));
-        aggs.push(col(*v).std(1).alias(format!("{v} sd")));
+    let groups = df.partition_by_stable(by.iter().copied(), true).map_err(pe(path))?;
+    let mut keys: Option<DataFrame> = None;
+    let mut n: Vec<u32> = Vec::with_capacity(groups.len());
+    // Per value: the means and the standard deviations of every group.
+    let mut stats: Vec<(Vec<Option<f64>>, Vec<Option<f64>>)> = vec![(Vec::new(), Vec::new()); values.len()];
+    for g in &groups {
+        let first = g.select(by.iter().copied()).map_err(pe(path))?.slice(0, 1);
+        match keys.as_mut() {
+            Some(k) => {
+                k.vstack_mut(&first).map_err(pe(path))?;
+            }
+            None => keys = Some(first),
+        }
+        n.push(u32::try_from(g.height()).unwrap_or(u32::MAX));
+        for (v, (mean, sd)) in values.iter().zip(stats.iter_mut()) {
+            let c = g.column(v).map_err(pe(path))?.cast(&DataType::Float64).map_err(pe(path))?;
+            let c = c.f64().map_err(pe(path))?;
+            mean.push(c.mean());
+            sd.push(c.std(1));
+        }
     }
-    let keys: Vec<Expr> = by.iter().map(|k| col(*k)).collect();
-    let mut out = df.clone().lazy().group_by_stable(keys).agg(aggs).collect().map_err(pe(path))?;
-    let n: Vec<Option<u32>> = out.column("n").map_err(pe(path))?.u32().map_err(pe(path))?.iter().collect();
-    for v in values {
-        let sd: Vec<Option<f64>> = out.column(&format!("{v} sd")).map_err(pe(path))?.f64().map_err(pe(path))?.iter().collect();
+    let mut out = match keys {
+        Some(k) => k,
+        // No rows: the key columns, empty, with their types.
+        None => df.select(by.iter().copied()).map_err(pe(path))?.clear(),
+    };
+    out.with_column(polars::prelude::Column::new("n".into(), n.clone())).map_err(pe(path))?;
+    for (v, (mean, sd)) in values.iter().zip(stats) {
         let ci: Vec<Option<f64>> = sd
             .iter()
             .zip(&n)
-            .map(|(s, n)| match (s, n) {
-                (Some(s), Some(n)) if *n >= 2 => t975(*n as f64 - 1.0).map(|t| t * s / (*n as f64).sqrt()),
+            .map(|(s, n)| match s {
+                Some(s) if *n >= 2 => t975(*n as f64 - 1.0).map(|t| t * s / (*n as f64).sqrt()),
                 _ => None,
             })
             .collect();
+        out.with_column(polars::prelude::Column::new(format!("{v} mean").into(), mean)).map_err(pe(path))?;
+        out.with_column(polars::prelude::Column::new(format!("{v} sd").into(), sd)).map_err(pe(path))?;
         out.with_column(polars::prelude::Column::new(format!("{v} ci95").into(), ci)).map_err(pe(path))?;
     }
-    // Keys, n, then mean, sd and interval of each value together.
-    let mut order: Vec<String> = by.iter().map(|s| s.to_string()).collect();
-    order.push("n".into());
-    for v in values {
-        order.extend([format!("{v} mean"), format!("{v} sd"), format!("{v} ci95")]);
-    }
-    out.select(order).map_err(pe(path))
+    Ok(out)
 }
 
 /// A polars frame as a report [`Table`]: text columns as text, every other column cast to Float64 and shown

@@ -28,6 +28,12 @@ pub enum ReportError {
     /// A table that cannot be written; raised before any file is touched.
     #[error("invalid table `{table}`: {reason}")]
     InvalidTable { table: String, reason: String },
+    /// typst could not lay out the report folder `path` (its diagnostic, with the generated markup quoted).
+    #[error("typst could not lay out the reports in {path}:\n{diagnostic}")]
+    Typst { path: PathBuf, diagnostic: String },
+    /// The typst environment could not be installed or run.
+    #[error("typst for report.pdf (the wheel from PyPI, in {path}): {reason}")]
+    TypstSetup { path: PathBuf, reason: String },
     /// Arguments that cannot produce the asked file.
     #[error("cannot write {path}: {reason}")]
     InvalidInput { path: PathBuf, reason: String },
@@ -45,6 +51,13 @@ impl ReportError {
         Self::Draw {
             path: path.into(),
             message: message.to_string(),
+        }
+    }
+
+    pub(crate) fn typst_setup(path: impl Into<PathBuf>, reason: impl Into<String>) -> Self {
+        Self::TypstSetup {
+            path: path.into(),
+            reason: reason.into(),
         }
     }
 

@@ -7,7 +7,7 @@ pub const FONT_FAMILY: &str = "sans-serif";
 
 /// DejaVu Sans (Bitstream Vera licence, see `assets/DejaVu-LICENSE.txt`), embedded so charts render
 /// the same on a machine with no system fonts (CI containers, the GPU boxes).
-static DEJAVU_SANS: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
+pub(crate) static DEJAVU_SANS: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
 
 static REGISTER: Once = Once::new();
 

@@ -8,9 +8,17 @@ mod chart;
 mod error;
 mod font;
 mod fsutil;
+pub mod pdf;
 mod table;
 
 pub use chart::{bar_chart, bev_image, legend_image, line_chart, BarChart, LineChart, BAR_CHART_SIZE};
 pub use error::ReportError;
 pub use font::{register_fonts, FONT_FAMILY};
 pub use table::{Claim, Column, Figure, Report, Table, Values};
+
+/// Report targets in the order of the paper (the front page and the PDF use it; other targets follow, by
+/// name).
+pub const ORDER: &[&str] = &[
+    "table1", "fig2", "table2", "table3", "tableS1", "table4", "table5", "tableS2", "tableS3", "table6", "table7", "tableS4", "noise",
+    "clicks",
+];

@@ -393,7 +393,11 @@ impl Report {
 
 /// Fixed-point with `decimals` digits; "-0.00" is shown as "0.00" because the sign of a value
 /// that rounds to zero carries no information in a results table.
-fn fmt_fixed(x: f64, decimals: usize) -> String {
+/// Fixed-point with `decimals` digits; "-0.00" is shown as "0.00" because the sign of a value that rounds
+/// to zero carries no information.
+pub(crate) fn fmt_fixed(x: f64, decimals: usize) -> String {
+    // f64 carries ~17 significant digits; the cap only guards against absurd inputs.
+    let decimals = decimals.min(40);
     let s = format!("{x:.decimals$}");
     if s.starts_with('-') && s[1..].chars().all(|c| c == '0' || c == '.') {
         s[1..].to_string()

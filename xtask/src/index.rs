@@ -1,16 +1,15 @@
 //! The front page of a report folder: `OUT/README.md` (every target's report with its claims, whether each
-//! held, and the run's profile, seeds, commit and wall time) and `OUT/report.pdf`, rendered by the separate
-//! `less-pdf` workspace, which is built only here, when a PDF is asked for.
+//! held, and the run's profile, seeds, commit and wall time) and `OUT/report.pdf`, laid out by typst
+//! (`less_report::pdf`).
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use less_report::Report;
 
 use crate::{workspace_root, Ctx};
 
-/// Report targets in the paper's order (the PDF uses the same).
-const ORDER: &[&str] = &["table1", "fig2", "table2", "table3", "tableS1", "table4", "table5", "tableS2", "tableS3", "table6", "table7", "tableS4", "noise", "clicks"];
+use less_report::ORDER;
 
 /// The reports of `dir` in paper order.
 fn reports(dir: &Path) -> Vec<Report> {
@@ -120,20 +119,16 @@ pub fn write_markdown(ctx: &Ctx, wall: &[(String, f64)]) -> Result<PathBuf> {
     Ok(path)
 }
 
-/// `OUT/report.pdf`, by the `less-pdf` workspace (built on first use: typst takes minutes to compile).
+/// `OUT/report.pdf`. typst comes from PyPI into `.cache/typst-<version>/` of the workspace on first use.
 pub fn write_pdf(ctx: &Ctx, wall: &[(String, f64)]) -> Result<PathBuf> {
-    let manifest = workspace_root().join("less-pdf").join("Cargo.toml");
     let out = ctx.out.join("report.pdf");
-    let mut cmd = std::process::Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()));
-    cmd.arg("run").arg("--quiet").arg("--manifest-path").arg(&manifest).arg("--");
-    cmd.arg("--reports").arg(&ctx.out).arg("--out").arg(&out).arg("--title").arg("less: reproduction of LESS (ECCV 2022)");
-    for line in preamble(ctx, wall) {
-        cmd.arg("--preamble").arg(line);
-    }
-    eprintln!("report.pdf: building and running less-pdf (the first build compiles typst, several minutes)");
-    let st = cmd.status().with_context(|| format!("running cargo for {}", manifest.display()))?;
-    if !st.success() {
-        bail!("less-pdf failed ({st}); the markdown reports in {} are complete", ctx.out.display());
-    }
+    let cache = workspace_root().join(".cache");
+    let typst = less_report::pdf::Typst::install(&cache).with_context(|| {
+        format!("report.pdf was not written (`--no-pdf` skips it); the markdown reports in {} are complete", ctx.out.display())
+    })?;
+    let title = "less: reproduction of LESS (ECCV 2022)";
+    let r = less_report::pdf::render(&typst, &ctx.out, &out, title, &preamble(ctx, wall))
+        .with_context(|| format!("report.pdf was not written; the markdown reports in {} are complete", ctx.out.display()))?;
+    eprintln!("report.pdf: {} sections, {} pages, {} bytes", r.sections, r.pages, r.bytes);
     Ok(out)
 }

@@ -1,10 +1,21 @@
-//! End to end: report JSON files in a temporary folder, rendered to a PDF.
+//! End to end: report JSON files in a temporary folder, rendered to a PDF by the typst wheel (installed into
+//! the workspace's `.cache/` on first use, as `cargo xtask reproduce all` does).
 
 use std::collections::BTreeMap;
 use std::fs;
 use std::path::Path;
+use std::sync::OnceLock;
 
-use less_pdf::report::{Claim, Column, Figure, Report, Table};
+use less_report::pdf::{self, Typst};
+use less_report::{Claim, Column, Figure, Report, Table};
+
+fn typst() -> &'static Typst {
+    static TYPST: OnceLock<Typst> = OnceLock::new();
+    TYPST.get_or_init(|| {
+        let cache = Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(".cache");
+        Typst::install(&cache).unwrap_or_else(|e| panic!("{e}"))
+    })
+}
 
 /// A small chart whose text asks for the generic family, as plotters' SVGs do.
 const SVG: &str = r##"<svg xmlns="http://www.w3.org/2000/svg" width="320" height="160" viewBox="0 0 320 160">
@@ -64,32 +75,6 @@ fn full_report() -> Report {
     }
 }
 
-/// A fresh folder under the system's temporary folder, removed when dropped. (No tempfile crate: a
-/// dev-dependency would change shared dependency features and make `cargo test` and `cargo run` of this
-/// workspace build typst twice.)
-struct TempDir(std::path::PathBuf);
-
-impl TempDir {
-    fn new() -> TempDir {
-        static NEXT: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
-        let n = NEXT.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
-        let p = std::env::temp_dir().join(format!("less-pdf-test-{}-{n}", std::process::id()));
-        let _ = fs::remove_dir_all(&p);
-        fs::create_dir_all(&p).unwrap();
-        TempDir(p)
-    }
-
-    fn path(&self) -> &Path {
-        &self.0
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = fs::remove_dir_all(&self.0);
-    }
-}
-
 fn contains(haystack: &[u8], needle: &[u8]) -> bool {
     haystack.windows(needle.len()).any(|w| w == needle)
 }
@@ -101,8 +86,8 @@ fn write_figure(dir: &Path, name: &str, body: &str) {
 
 #[test]
 fn renders_a_report_folder_to_pdf_with_embedded_font() {
-    let dir = TempDir::new();
-    full_report().write_json(dir.path()).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    full_report().write(dir.path()).unwrap();
     write_figure(dir.path(), "table6.svg", SVG);
     // Not reports: skipped without a word.
     fs::write(dir.path().join("manifest.json"), r#"{"runs": [1, 2, 3]}"#).unwrap();
@@ -115,8 +100,9 @@ fn renders_a_report_folder_to_pdf_with_embedded_font() {
         "profile: default; seeds 0, 1, 2".to_string(),
         "commit 6d57c9f, wall time 12 min".to_string(),
     ];
-    let n = less_pdf::render(dir.path(), &out, "less: reproduction #1", &preamble).unwrap();
-    assert_eq!(n, 1);
+    let r = pdf::render(typst(), dir.path(), &out, "less: reproduction #1", &preamble).unwrap();
+    assert_eq!(r.sections, 1);
+    assert_eq!(r.pages, 2, "the title page and the section");
 
     let pdf = fs::read(&out).unwrap();
     assert!(pdf.starts_with(b"%PDF"), "not a PDF");
@@ -125,17 +111,20 @@ fn renders_a_report_folder_to_pdf_with_embedded_font() {
         contains(&pdf, b"FontFile") || contains(&pdf, b"/FontDescriptor"),
         "no embedded font"
     );
-    assert!(
-        !out.with_file_name("report.pdf.tmp").exists(),
-        "temporary file left behind"
-    );
+    let left: Vec<_> = fs::read_dir(dir.path().join("out")).unwrap().map(|e| e.unwrap().file_name()).collect();
+    assert_eq!(left, vec![std::ffi::OsString::from("report.pdf")], "temporary file left behind");
+    // The same folder gives the same bytes: no date in the file, no machine font in the layout.
+    assert!(!contains(&pdf, b"CreationDate") && !contains(&pdf, b"ModDate"), "the PDF carries a date");
+    let again = dir.path().join("again.pdf");
+    pdf::render(typst(), dir.path(), &again, "less: reproduction #1", &preamble).unwrap();
+    assert!(fs::read(&again).unwrap() == pdf, "two renders of one folder differ");
 }
 
 #[test]
 fn markup_escapes_report_text_and_notes_missing_figures() {
-    let dir = TempDir::new();
+    let dir = tempfile::tempdir().unwrap();
     write_figure(dir.path(), "table6.svg", SVG);
-    let markup = less_pdf::to_markup(dir.path(), &[full_report()], "T", &[]);
+    let markup = pdf::to_markup(dir.path(), &[full_report()], "T", &[]);
     assert!(markup.contains("= Table 6\\: annotation policies \\# at the same budget\n"));
     assert!(markup.contains("image(\"figures/table6.svg\")"));
     assert!(markup.contains("figure missing: figures\\/gone\\.svg"));
@@ -150,13 +139,13 @@ fn markup_escapes_report_text_and_notes_missing_figures() {
 
 #[test]
 fn reports_are_ordered_like_the_paper_then_alphabetically() {
-    let dir = TempDir::new();
+    let dir = tempfile::tempdir().unwrap();
     for target in [
         "zeta", "noise", "table6", "alpha", "table1", "tableS2", "fig2",
     ] {
-        report(target, target).write_json(dir.path()).unwrap();
+        report(target, target).write(dir.path()).unwrap();
     }
-    let order: Vec<String> = less_pdf::load_reports(dir.path())
+    let order: Vec<String> = pdf::load_reports(dir.path())
         .unwrap()
         .into_iter()
         .map(|(_, r)| r.target)
@@ -169,7 +158,7 @@ fn reports_are_ordered_like_the_paper_then_alphabetically() {
 
 #[test]
 fn wide_long_tables_and_a_broken_figure_still_render() {
-    let dir = TempDir::new();
+    let dir = tempfile::tempdir().unwrap();
     let columns: Vec<Column> = std::iter::once(Column::str(
         "class",
         (0..80).map(|i| format!("class number {i}")),
@@ -196,11 +185,11 @@ fn wide_long_tables_and_a_broken_figure_still_render() {
         png: "figures/bad.png".into(),
         svg: Some("figures/bad.svg".into()),
     });
-    r.write_json(dir.path()).unwrap();
+    r.write(dir.path()).unwrap();
     write_figure(dir.path(), "bad.svg", "this is not an svg file");
 
     let out = dir.path().join("wide.pdf");
-    let rendered = less_pdf::render_document(dir.path(), &out, "wide", &[]).unwrap();
+    let rendered = pdf::render(typst(), dir.path(), &out, "wide", &[]).unwrap();
     assert_eq!(rendered.sections, 1);
     // Title page, then a table that has to continue over at least one more page.
     assert!(rendered.pages >= 3, "{} pages", rendered.pages);
@@ -209,7 +198,8 @@ fn wide_long_tables_and_a_broken_figure_still_render() {
 
 #[test]
 fn a_missing_folder_is_an_error_that_names_it() {
-    let err = less_pdf::render(
+    let err = pdf::render(
+        typst(),
         Path::new("/nonexistent/reports"),
         Path::new("/tmp/x.pdf"),
         "t",
@@ -217,8 +207,8 @@ fn a_missing_folder_is_an_error_that_names_it() {
     )
     .unwrap_err();
     assert!(
-        format!("{err:#}").contains("/nonexistent/reports"),
-        "{err:#}"
+        format!("{err}").contains("/nonexistent/reports"),
+        "{err}"
     );
 }
 
@@ -233,11 +223,11 @@ fn a_report_with_an_invalid_table_still_renders() {
       "claims": [], "figures": [{"caption": "outside", "png": "../secret.png", "svg": null}],
       "notes": ["line one\nline two"], "meta": {}
     }"##;
-    let dir = TempDir::new();
+    let dir = tempfile::tempdir().unwrap();
     fs::write(dir.path().join("odd.json"), json).unwrap();
-    let markup = less_pdf::to_markup(
+    let markup = pdf::to_markup(
         dir.path(),
-        &less_pdf::load_reports(dir.path())
+        &pdf::load_reports(dir.path())
             .unwrap()
             .into_iter()
             .map(|(_, r)| r)
@@ -252,7 +242,7 @@ fn a_report_with_an_invalid_table_still_renders() {
     assert!(markup.contains("table not shown"));
     assert!(markup.contains("figure missing: \\.\\.\\/secret\\.png"));
     let out = dir.path().join("odd.pdf");
-    let rendered = less_pdf::render_document(dir.path(), &out, "t", &[]).unwrap();
+    let rendered = pdf::render(typst(), dir.path(), &out, "t", &[]).unwrap();
     assert_eq!(rendered.sections, 1);
     assert_eq!(
         rendered.pages, 2,

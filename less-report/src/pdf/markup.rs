@@ -6,9 +6,10 @@ use std::fmt::Write as _;
 use std::ops::Range;
 use std::path::{Component, Path};
 
-use crate::report::{Claim, Figure, Report, Table, Values};
+use crate::table::fmt_fixed;
+use crate::{Claim, Figure, Report, Table, Values};
 
-use crate::world::FONT_FAMILY;
+use super::typst::FONT_FAMILY;
 
 /// Escapes text for typst markup: the result shows exactly `text`, read as plain text.
 ///
@@ -75,25 +76,12 @@ fn paragraphs(text: &str) -> String {
     paras.join("\n\n")
 }
 
-/// Fixed-point with `decimals` digits, as `Table::to_markdown` writes it: "-0.00" is shown as
-/// "0.00" because the sign of a value that rounds to zero carries no information.
-pub fn format_number(x: f64, decimals: usize) -> String {
-    // f64 carries ~17 significant digits; the cap only guards against absurd inputs.
-    let decimals = decimals.min(40);
-    let s = format!("{x:.decimals$}");
-    if s.starts_with('-') && s[1..].chars().all(|c| c == '0' || c == '.') {
-        s[1..].to_string()
-    } else {
-        s
-    }
-}
-
 /// The cell text of one value, as in `Table::to_markdown` (None: an em dash).
 fn cell_text(values: &Values, row: usize, decimals: usize) -> String {
     match values {
         Values::Str(v) => v.get(row).cloned().unwrap_or_default(),
         Values::F64(v) => match v.get(row).copied().flatten() {
-            Some(x) => format_number(x, decimals),
+            Some(x) => fmt_fixed(x, decimals),
             None => "—".to_string(),
         },
     }
@@ -176,7 +164,7 @@ pub(crate) struct Markup {
 fn preamble_rules(out: &mut String, title: &str) {
     let _ = write!(
         out,
-        r##"#set document(title: [{title}])
+        r##"#set document(title: [{title}], date: none)
 #set page(paper: "a4", margin: (x: 2cm, top: 2cm, bottom: 2.2cm), numbering: "1 / 1")
 #set text(font: "{FONT_FAMILY}", size: 9.5pt, lang: "en")
 #set par(leading: 0.6em, spacing: 1em)
@@ -248,6 +236,8 @@ pub(crate) fn document(
     let mut figures = Vec::new();
     let title_text = escape(title);
     preamble_rules(&mut out, &title_text);
+    // Invisible: tells the compiler script how many pages the document has.
+    out.push_str("#context [#metadata(counter(page).final().first()) <less-page-count>]\n");
 
     let _ = writeln!(
         out,
@@ -493,8 +483,8 @@ fn write_table(out: &mut String, target: &str, table: &Table) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::report::{Column, Table};
-    use typst::syntax::{parse, SyntaxKind, SyntaxNode};
+    use crate::{Column, Table};
+    use typst_syntax::{parse, SyntaxKind, SyntaxNode};
 
     /// Every node kind in the tree below `node`.
     fn kinds(node: &SyntaxNode, out: &mut Vec<SyntaxKind>) {
@@ -575,7 +565,7 @@ mod tests {
     fn string_literal_round_trips_through_typst() {
         let lit = string_literal("figures/a \"b\"\\c\n.svg");
         assert_eq!(lit, "\"figures/a \\\"b\\\"\\\\c\\n.svg\"");
-        let tree = typst::syntax::parse_code(&lit);
+        let tree = typst_syntax::parse_code(&lit);
         assert!(
             tree.errors_and_warnings().0.is_empty(),
             "{:?}",
@@ -601,8 +591,8 @@ mod tests {
             assert_eq!(cell_text(&table.columns[0].values, row, 2), *w);
         }
         assert_eq!(cell_text(&table.columns[0].values, 1, 2), "—");
-        assert_eq!(format_number(-0.0001, 2), "0.00");
-        assert_eq!(format_number(3.14159, 0), "3");
+        assert_eq!(fmt_fixed(-0.0001, 2), "0.00");
+        assert_eq!(fmt_fixed(3.14159, 0), "3");
         // Out of range rows never panic.
         assert_eq!(cell_text(&table.columns[0].values, 99, 2), "—");
     }
