@@ -57,6 +57,15 @@ pub struct PresegConfig {
     pub min_points: u32,
     /// Seed of the RANSAC hypotheses (each cell draws from its own stream, keyed by the cell).
     pub seed: u64,
+    /// When set, a hypothesis with more than this share of the cell's points lying further than
+    /// `ransac_threshold_m` *below* it is rejected: ground is the lowest surface of a cell. Not in the paper,
+    /// and off by default (`None`, the paper's RANSAC). Without it, a cell where a dense vertical structure
+    /// (a fence, a hedge, the foot of a facade) has more points in one 0.4 m horizontal band than the cell has
+    /// ground points gets that band as its "ground": a near-horizontal plane through the structure wins on
+    /// inliers. Sparse far ground then falls out of the ground and, its rings being further apart than the
+    /// adaptive distance, forms one component per ring.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub max_below_share: Option<f32>,
 }
 
 impl crate::settings::Checked for PresegConfig {
@@ -71,6 +80,9 @@ impl crate::settings::Checked for PresegConfig {
         r.positive("d", self.d as f64, "the adaptive connectivity factor");
         r.positive("max_component_m", self.max_component_m as f64, "a size in metres");
         r.int("min_points", self.min_points as usize, 0, MAX_COUNT, "points");
+        if let Some(b) = self.max_below_share {
+            r.share("max_below_share", b as f64, false, true, "a share of a cell's points");
+        }
     }
 }
 
@@ -86,6 +98,7 @@ impl Default for PresegConfig {
             max_component_m: 2.0,
             min_points: 100,
             seed: 0,
+            max_below_share: None,
         }
     }
 }
@@ -392,6 +405,31 @@ fn count_inliers(xs: &[f32], ys: &[f32], zs: &[f32], pl: [f32; 4], thr: f32) -> 
     lanes.iter().sum::<u32>() + (tail..n).map(|i| inlier(xs[i], ys[i], zs[i])).sum::<u32>()
 }
 
+/// Points further than `thr` below the plane (`pl`'s normal points up).
+#[inline]
+fn count_below(xs: &[f32], ys: &[f32], zs: &[f32], pl: [f32; 4], thr: f32) -> u32 {
+    const W: usize = 8;
+    let n = xs.len();
+    let (ys, zs) = (&ys[..n], &zs[..n]);
+    let below = |x: f32, y: f32, z: f32| (pl[0] * x + pl[1] * y + pl[2] * z + pl[3] < -thr) as u32;
+    let mut lanes = [0u32; W];
+    for ((x, y), z) in xs.chunks_exact(W).zip(ys.chunks_exact(W)).zip(zs.chunks_exact(W)) {
+        for l in 0..W {
+            lanes[l] += below(x[l], y[l], z[l]);
+        }
+    }
+    let tail = n - n % W;
+    lanes.iter().sum::<u32>() + (tail..n).map(|i| below(xs[i], ys[i], zs[i])).sum::<u32>()
+}
+
+/// Whether a plane passes [`PresegConfig::max_below_share`] on these points (always, when it is unset).
+fn low_enough(xs: &[f32], ys: &[f32], zs: &[f32], pl: [f32; 4], cfg: &PresegConfig) -> bool {
+    match cfg.max_below_share {
+        None => true,
+        Some(share) => count_below(xs, ys, zs, pl, cfg.ransac_threshold_m) as f64 <= share as f64 * xs.len() as f64,
+    }
+}
+
 /// Hypotheses are scored on at most this many points of a cell (an even stride through the cell's points);
 /// the chosen plane's inliers are then counted, refined and selected on all points.
 pub const RANSAC_SCORE_POINTS: usize = 1024;
@@ -438,7 +476,7 @@ fn fit_ground(xs: &[f32], ys: &[f32], zs: &[f32], cfg: &PresegConfig, rng: &mut 
         }
         let pl = [nrm.x as f32, nrm.y as f32, nrm.z as f32, -nrm.dot(&p1) as f32];
         let score = count_inliers(sx, sy, sz, pl, thr);
-        if best.is_none_or(|(_, c)| score > c) {
+        if best.is_none_or(|(_, c)| score > c) && low_enough(sx, sy, sz, pl, cfg) {
             best = Some((pl, score));
         }
     }
@@ -479,7 +517,7 @@ fn fit_ground(xs: &[f32], ys: &[f32], zs: &[f32], cfg: &PresegConfig, rng: &mut 
         nrm /= len;
         if nrm.z >= cos_tilt {
             let refined = [nrm.x as f32, nrm.y as f32, nrm.z as f32, -nrm.dot(&mean) as f32];
-            if count_inliers(xs, ys, zs, refined, thr) >= count {
+            if count_inliers(xs, ys, zs, refined, thr) >= count && low_enough(xs, ys, zs, refined, cfg) {
                 return Some(refined);
             }
         }
@@ -1698,6 +1736,29 @@ mod tests {
         let plain = detect_ground(&cloud, &PresegConfig { max_tilt_deg: 90.0, ..PresegConfig::default() });
         let share = plain.is_ground.iter().filter(|&&x| x).count() as f64 / cloud.len() as f64;
         assert!(share > 0.9, "plain RANSAC: {share} of the wall is ground");
+    }
+
+    #[test]
+    fn a_dense_fence_over_sparse_ground_takes_the_ground_unless_planes_must_be_lowest() {
+        // One 5 m cell: 300 ground points (z = -1.6, as far ground is sparse) and a 1 m fence along
+        // y = 2.5 (z -1.6 .. -0.6) with 2000 points. A horizontal plane through the fence's middle holds
+        // about 40% of the fence (800 points), more than the ground's 300 plus the fence's foot; a plane
+        // tilted across the cell does better still, cutting the fence's band and a strip of the ground.
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let mut xyz: Vec<[f32; 3]> =
+            (0..300).map(|_| [rng.random_range(0.1..4.9), rng.random_range(0.1..4.9), -1.6 + rng.random_range(-0.02..0.02)]).collect();
+        xyz.extend((0..2000).map(|_| [rng.random_range(0.1..4.9), 2.5 + rng.random_range(-0.02..0.02), rng.random_range(-1.6..-0.6)]));
+        let cloud = cloud_of(xyz);
+        let ground_share = |g: &Ground| g.is_ground[..300].iter().filter(|&&x| x).count() as f64 / 300.0;
+        let fence_mid = |g: &Ground| {
+            (300..2300).filter(|&i| g.is_ground[i] && cloud.xyz[i][2] > -1.2).count() as f64 / 2000.0
+        };
+        let paper = detect_ground(&cloud, &PresegConfig::default());
+        assert!(ground_share(&paper) < 0.5, "the paper's RANSAC keeps {} of the ground", ground_share(&paper));
+        assert!(fence_mid(&paper) > 0.2, "and takes {} of the fence as ground", fence_mid(&paper));
+        let lowest = detect_ground(&cloud, &PresegConfig { max_below_share: Some(0.05), ..PresegConfig::default() });
+        assert!(ground_share(&lowest) > 0.98, "with the guard: {} of the ground", ground_share(&lowest));
+        assert_eq!(fence_mid(&lowest), 0.0, "and none of the fence above its foot");
     }
 
     #[test]
