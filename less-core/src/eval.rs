@@ -139,10 +139,16 @@ fn unknown_ids(known: &[bool], words: &[u32]) -> Option<(usize, u16, usize)> {
 /// the ids the map sends to ignore (unlabelled, outlier, other-structure, other-object) are fine. Sequences
 /// without scans or without any labelled point are an error too, since their scores would mean nothing.
 pub fn evaluate_predictions(ds: &Dataset, predictions: &Path, sequences: &[String]) -> Result<Confusion, EvalError> {
+    evaluate_split(ds, predictions, sequences).map(|e| e.confusion)
+}
+
+/// [`evaluate_predictions`], keeping each scan's counts too (for [`bootstrap_iou`]).
+pub fn evaluate_split(ds: &Dataset, predictions: &Path, sequences: &[String]) -> Result<Evaluation, EvalError> {
     let space: LabelSpace = ds.info.label_space;
     let lut = space.lut();
     let known = space.known_raw_ids();
     let mut conf = Confusion::new(space.num_classes());
+    let mut per_scan = Vec::new();
     let mut scans = 0usize;
     for id in sequences {
         let seq = ds.sequence(id)?;
@@ -179,7 +185,10 @@ pub fn evaluate_predictions(ds: &Dataset, predictions: &Path, sequences: &[Strin
             }
             let t: Vec<u8> = truth.iter().map(|&w| lut[semantic(w) as usize]).collect();
             let p: Vec<u8> = pred.iter().map(|&w| lut[semantic(w) as usize]).collect();
-            conf.add(&p, &t);
+            let mut one = Confusion::new(space.num_classes());
+            one.add(&p, &t);
+            per_scan.push(ScanCounts::of(&one));
+            conf.merge(&one);
             scans += 1;
         }
     }
@@ -192,7 +201,106 @@ pub fn evaluate_predictions(ds: &Dataset, predictions: &Path, sequences: &[Strin
         let message = format!("the {scans} scans of sequences [{names}] have no labelled (non-ignore) point to evaluate");
         return Err(EvalError::Empty { path: ds.root.clone(), message });
     }
-    Ok(conf)
+    Ok(Evaluation { confusion: conf, per_scan })
+}
+
+/// A split's confusion matrix and the counts of each of its scans.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Evaluation {
+    pub confusion: Confusion,
+    pub per_scan: Vec<ScanCounts>,
+}
+
+/// One scan's counts per class (index 0 unused): true positives, labelled points predicted as the class, and
+/// labelled points of the class. IoU over any set of scans is `sum tp / (sum pred + sum truth - sum tp)`.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ScanCounts {
+    pub tp: Vec<u64>,
+    pub pred: Vec<u64>,
+    pub truth: Vec<u64>,
+}
+
+impl ScanCounts {
+    /// The counts of a confusion matrix (of one scan), with the benchmark's ignore rule.
+    pub fn of(conf: &Confusion) -> ScanCounts {
+        let n = conf.n;
+        let mut c = ScanCounts { tp: vec![0; n], pred: vec![0; n], truth: vec![0; n] };
+        for k in 1..n {
+            c.tp[k] = conf.at(k, k);
+            c.pred[k] = (0..n).map(|t| conf.at(k, t)).sum();
+            c.truth[k] = (0..n).map(|p| conf.at(p, k)).sum();
+        }
+        c
+    }
+}
+
+/// Percentile bootstrap intervals of per-class IoU and mIoU over scans.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Intervals {
+    /// Coverage, e.g. 0.95.
+    pub level: f64,
+    /// Resamples drawn.
+    pub resamples: usize,
+    /// Scans resampled (each resample draws this many, with replacement).
+    pub scans: usize,
+    /// `[low, high]` of classes `1..n` (index 0 unused, `[NaN, NaN]`).
+    pub iou: Vec<[f64; 2]>,
+    /// `[low, high]` of the benchmark mIoU (mean over all classes).
+    pub miou: [f64; 2],
+}
+
+/// The `level` percentile bootstrap interval of every class IoU and of mIoU: `resamples` times, draw as many
+/// scans as there are with replacement, sum their counts and score them as [`Confusion::scores`] does (a
+/// class with an empty union scores 0); the interval is the (1 - level) / 2 and (1 + level) / 2 quantiles of
+/// the resampled values (linear between order statistics). Scans, not points, are resampled, because points
+/// of one scan are not independent: a class seen in few scans gets a wide interval however many points those
+/// scans hold. Resample r draws from ChaCha8 stream r of `seed`, so the result does not depend on threads.
+pub fn bootstrap_iou(scans: &[ScanCounts], resamples: usize, seed: u64, level: f64) -> Intervals {
+    use rand::{Rng, SeedableRng};
+    use rayon::prelude::*;
+    let n = scans.first().map_or(1, |s| s.tp.len());
+    let m = scans.len();
+    let samples: Vec<(Vec<f64>, f64)> = (0..resamples)
+        .into_par_iter()
+        .map(|r| {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            rng.set_stream(r as u64);
+            let (mut tp, mut pred, mut truth) = (vec![0u64; n], vec![0u64; n], vec![0u64; n]);
+            for _ in 0..m {
+                let s = &scans[rng.random_range(0..m)];
+                for k in 1..n {
+                    tp[k] += s.tp[k];
+                    pred[k] += s.pred[k];
+                    truth[k] += s.truth[k];
+                }
+            }
+            let iou: Vec<f64> = (0..n)
+                .map(|k| {
+                    let union = pred[k] + truth[k] - tp[k];
+                    if k == 0 || union == 0 { 0.0 } else { tp[k] as f64 / union as f64 }
+                })
+                .collect();
+            let miou = iou[1..].iter().sum::<f64>() / (n - 1).max(1) as f64;
+            (iou, miou)
+        })
+        .collect();
+    let quantiles = |mut v: Vec<f64>| -> [f64; 2] {
+        if v.is_empty() {
+            return [f64::NAN; 2];
+        }
+        v.sort_by(f64::total_cmp);
+        let at = |q: f64| {
+            let x = q * (v.len() - 1) as f64;
+            let (i, f) = (x.floor() as usize, x - x.floor());
+            if i + 1 < v.len() { v[i] + f * (v[i + 1] - v[i]) } else { v[i] }
+        };
+        [at((1.0 - level) / 2.0), at((1.0 + level) / 2.0)]
+    };
+    let mut iou = vec![[f64::NAN; 2]];
+    for k in 1..n {
+        iou.push(quantiles(samples.iter().map(|s| s.0[k]).collect()));
+    }
+    Intervals { level, resamples, scans: m, iou, miou: quantiles(samples.iter().map(|s| s.1).collect()) }
 }
 
 #[cfg(test)]
@@ -218,6 +326,51 @@ mod tests {
         // accuracy: 7 correct of the 9 labelled points not predicted ignore... the benchmark's denominator is
         // tp + fp over classes: (4 + 1) + (3 + 1) = 9.
         assert!((s.accuracy - 7.0 / 9.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn scan_counts_score_like_the_confusion_matrix() {
+        let truth = [1, 1, 1, 1, 1, 1, 2, 2, 2, 2, 0, 0, 0, 0, 0];
+        let pred = [1, 1, 1, 1, 2, 0, 2, 2, 2, 1, 1, 2, 0, 1, 2];
+        let mut c = Confusion::new(2);
+        c.add(&pred, &truth);
+        let k = ScanCounts::of(&c);
+        assert_eq!((k.tp[1], k.pred[1], k.truth[1]), (4, 5, 6));
+        assert_eq!((k.tp[2], k.pred[2], k.truth[2]), (3, 4, 4));
+        // One scan resampled is always itself: the interval is the point value.
+        let b = bootstrap_iou(&[k], 200, 0, 0.95);
+        assert_eq!(b.iou[1], [4.0 / 7.0; 2]);
+        assert_eq!(b.iou[2], [3.0 / 5.0; 2]);
+    }
+
+    #[test]
+    fn bootstrap_intervals_are_wide_for_a_class_seen_in_few_scans_and_do_not_depend_on_threads() {
+        // 40 scans: class 1 in every scan with IoU 0.8 or 0.9 alternating; class 2 only in scans 0 and 1,
+        // once perfect (10/10), once missed entirely (0/10).
+        let mut scans = Vec::new();
+        for i in 0..40 {
+            let mut c = Confusion::new(2);
+            let (tp, fp) = if i % 2 == 0 { (80, 20) } else { (90, 10) };
+            c.add(&vec![1u8; tp], &vec![1u8; tp]);
+            c.add(&vec![1u8; fp], &vec![0u8; fp]); // predictions on unlabelled points are dropped
+            c.add(&vec![0u8; fp], &vec![1u8; fp]); // missed points of class 1
+            if i == 0 {
+                c.add(&[2u8; 10], &[2u8; 10]);
+            }
+            if i == 1 {
+                c.add(&[1u8; 10], &[2u8; 10]);
+            }
+            scans.push(ScanCounts::of(&c));
+        }
+        let b = bootstrap_iou(&scans, 1000, 7, 0.95);
+        let (w1, w2) = (b.iou[1][1] - b.iou[1][0], b.iou[2][1] - b.iou[2][0]);
+        // Pooled: tp 3400 of 4000 labelled, 10 more predicted from class 2: 3400 / 4010.
+        let pooled = 3400.0 / 4010.0;
+        assert!(b.iou[1][0] < pooled && pooled < b.iou[1][1], "{:?} around {pooled}", b.iou[1]);
+        assert!(w1 < 0.05 && w2 > 0.5, "class 1 width {w1}, class 2 width {w2}");
+        let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap().install(|| bootstrap_iou(&scans, 1000, 7, 0.95));
+        // (Debug, not ==: the unused slot 0 is NaN.)
+        assert_eq!(format!("{one:?}"), format!("{b:?}"), "one thread and many give the same intervals");
     }
 
     #[test]

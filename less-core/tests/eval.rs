@@ -2,7 +2,7 @@
 
 use less_core::classes::{label_word, semantic};
 use less_core::dataset::kitti;
-use less_core::eval::{evaluate_predictions, EvalError};
+use less_core::eval::{bootstrap_iou, evaluate_predictions, evaluate_split, EvalError};
 
 mod common;
 
@@ -30,8 +30,22 @@ fn perfect_predictions_score_one_and_bad_files_are_named() {
         let n = seq.read_scan(i).unwrap().len();
         kitti::write_labels(&pdir.join(format!("{i:06}.label")), &vec![label_word(space.learning_map_inv(road), 0); n]).unwrap();
     }
-    let s = evaluate_predictions(&ds, pred_root.path(), &["08".to_string()]).unwrap().scores();
+    let ev = evaluate_split(&ds, pred_root.path(), &["08".to_string()]).unwrap();
+    let s = ev.confusion.scores();
     let labelled: u64 = s.support.iter().sum();
+    // One count per scan, summing to the split's: every labelled point of class c is in truth[c].
+    assert_eq!(ev.per_scan.len(), seq.len());
+    for c in 1..s.support.len() {
+        assert_eq!(ev.per_scan.iter().map(|k| k.truth[c]).sum::<u64>(), s.support[c]);
+    }
+    let road_tp: u64 = ev.per_scan.iter().map(|k| k.tp[road as usize]).sum();
+    assert_eq!(road_tp, s.support[road as usize], "every road point is predicted road");
+    // The interval of road's IoU holds its value; classes never predicted stay at 0.
+    let ci = bootstrap_iou(&ev.per_scan, 500, 0, 0.95);
+    let [lo, hi] = ci.iou[road as usize];
+    assert!(lo <= s.iou[road as usize] + 1e-12 && s.iou[road as usize] <= hi + 1e-12, "{lo} {hi}");
+    let car = space.class_id("car").unwrap() as usize;
+    assert_eq!(ci.iou[car], [0.0, 0.0]);
     assert!((s.iou[road as usize] - s.support[road as usize] as f64 / labelled as f64).abs() < 1e-12);
     assert!(s.miou < 0.2);
     // A prediction one point short is an error naming the file.

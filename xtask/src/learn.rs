@@ -18,7 +18,7 @@ use less_core::labels::{derive, LabelQuality, TrainingLabels};
 use less_core::runs::RunStore;
 use less_core::distill::{multi_scan, ScanRef, TeacherConfig};
 use less_core::nn::model::{PolarNet, PolarNetConfig, Segmenter};
-use less_core::train::{evaluate, load_run, train_with, LabelBudget, Learning, Start, Teacher, TrainConfig, TrainScan};
+use less_core::train::{load_run, predict_points, train_with, LabelBudget, Learning, Start, Teacher, TrainConfig, TrainScan};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -45,6 +45,10 @@ pub struct RowMetrics {
     /// The training labels against the ground truth (single-scan rows; none for multi-scan rows).
     #[serde(default)]
     pub quality: Option<less_core::labels::LabelQuality>,
+    /// 95% percentile bootstrap intervals of every class IoU and of mIoU over the validation scans
+    /// ([`less_core::eval::bootstrap_iou`], 2000 resamples, seed 0). Runs trained before it have none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub intervals: Option<less_core::eval::Intervals>,
     /// The run folder's name (its key), filled when the run is loaded; for `predict --run`.
     #[serde(skip)]
     pub run: String,
@@ -670,18 +674,31 @@ pub fn run_row(
             }
         };
         pb.finish_and_clear();
-        let conf = match &learning.teacher {
-            None => evaluate(&trained.model, &tcfg.net, &validation(sp)?, classes)?,
-            Some(t) => {
-                let mut conf = less_core::eval::Confusion::new(classes);
-                for (pts, center, truth) in validation_multi(sp, t)? {
-                    let batch = tcfg.net.batch(&[&pts], &candle_core::Device::Cpu)?;
+        // Each validation scan's confusion, then their sum.
+        let per_scan: Vec<less_core::eval::Confusion> = match &learning.teacher {
+            None => validation(sp)?
+                .iter()
+                .map(|(pts, truth)| {
+                    let mut c = less_core::eval::Confusion::new(classes);
+                    c.add(&predict_points(&trained.model, &tcfg.net, pts)?, truth);
+                    Ok(c)
+                })
+                .collect::<Result<_>>()?,
+            Some(t) => validation_multi(sp, t)?
+                .iter()
+                .map(|(pts, center, truth)| {
+                    let batch = tcfg.net.batch(&[pts], &candle_core::Device::Cpu)?;
                     let pred = trained.model.predict(&batch)?;
-                    conf.add(&pred[..center], &truth);
-                }
-                conf
-            }
+                    let mut c = less_core::eval::Confusion::new(classes);
+                    c.add(&pred[..*center], truth);
+                    Ok(c)
+                })
+                .collect::<Result<_>>()?,
         };
+        let mut conf = less_core::eval::Confusion::new(classes);
+        per_scan.iter().for_each(|c| conf.merge(c));
+        let counts: Vec<less_core::eval::ScanCounts> = per_scan.iter().map(less_core::eval::ScanCounts::of).collect();
+        let intervals = less_core::eval::bootstrap_iou(&counts, crate::BOOTSTRAP_RESAMPLES, 0, 0.95);
         // The confusion matrix beside the metrics (`eval::Confusion`: counts[pred * n + truth], training ids).
         let cpath = dir.join("confusion.json");
         std::fs::write(&cpath, serde_json::to_string(&conf)?).with_context(|| format!("writing {}", cpath.display()))?;
@@ -697,6 +714,7 @@ pub fn run_row(
             sparse_per_class,
             propagated_per_class,
             quality,
+            intervals: Some(intervals),
             run: String::new(),
         })
     })?;

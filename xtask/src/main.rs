@@ -681,6 +681,9 @@ fn predict(run: &Path, dataset: &Path, split: &str, out: &Path) -> Result<()> {
     Ok(())
 }
 
+/// Resamples of `eval`'s bootstrap intervals.
+pub const BOOTSTRAP_RESAMPLES: usize = 2000;
+
 fn eval(dataset: &Path, predictions: &Path, split: &str, json: Option<&Path>) -> Result<()> {
     let ds = Dataset::open(dataset).with_context(|| format!("opening {}", dataset.display()))?;
     let seqs = match split {
@@ -690,15 +693,28 @@ fn eval(dataset: &Path, predictions: &Path, split: &str, json: Option<&Path>) ->
     };
     // Every sequence of the split must be on disk and labelled; the error names all that are not.
     ds.labelled_sequences(&seqs).with_context(|| format!("the {split} split"))?;
-    let conf = less_core::eval::evaluate_predictions(&ds, predictions, &seqs)?;
-    let s = conf.scores();
+    let ev = less_core::eval::evaluate_split(&ds, predictions, &seqs)?;
+    let (conf, s) = (&ev.confusion, ev.confusion.scores());
+    let ci = less_core::eval::bootstrap_iou(&ev.per_scan, BOOTSTRAP_RESAMPLES, 0, 0.95);
     let space = ds.info.label_space;
-    println!("{split} sequences {}: accuracy {:.3}, mIoU {:.3} (over classes present: {:.3})", seqs.join(" "), s.accuracy, s.miou, s.miou_present);
+    println!(
+        "{split} sequences {}: accuracy {:.3}, mIoU {:.3} [{:.3}, {:.3}] (over classes present: {:.3})",
+        seqs.join(" "),
+        s.accuracy,
+        s.miou,
+        ci.miou[0],
+        ci.miou[1],
+        s.miou_present
+    );
+    println!("[low, high]: 95% percentile bootstrap over the {} scans ({BOOTSTRAP_RESAMPLES} resamples of scans, seed 0)", ci.scans);
     for c in 1..=space.num_classes() {
-        println!("IoU class {c:>2} [{}] = {:.3} ({} points)", space.class_name(c as u8), s.iou[c], s.support[c]);
+        let [lo, hi] = ci.iou[c];
+        println!("IoU class {c:>2} [{}] = {:.3} [{lo:.3}, {hi:.3}] ({} points)", space.class_name(c as u8), s.iou[c], s.support[c]);
     }
     if let Some(path) = json {
-        let text = serde_json::to_string_pretty(&serde_json::json!({ "split": split, "sequences": seqs, "scores": s, "confusion": conf }))?;
+        let text = serde_json::to_string_pretty(
+            &serde_json::json!({ "split": split, "sequences": seqs, "scores": s, "intervals": ci, "confusion": conf }),
+        )?;
         std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
     }
     Ok(())
