@@ -243,10 +243,26 @@ pub struct Intervals {
     pub resamples: usize,
     /// Scans resampled (each resample draws this many, with replacement).
     pub scans: usize,
-    /// `[low, high]` of classes `1..n` (index 0 unused, `[NaN, NaN]`).
+    /// `[low, high]` of classes `1..n` (index 0 unused, `[NaN, NaN]`, which JSON writes as nulls).
+    #[serde(deserialize_with = "null_pairs_as_nan")]
     pub iou: Vec<[f64; 2]>,
-    /// `[low, high]` of the benchmark mIoU (mean over all classes).
+    /// `[low, high]` of the benchmark mIoU (mean over all classes; NaN without resamples).
+    #[serde(deserialize_with = "null_pair_as_nan")]
     pub miou: [f64; 2],
+}
+
+fn pair(p: [Option<f64>; 2]) -> [f64; 2] {
+    p.map(|x| x.unwrap_or(f64::NAN))
+}
+
+/// Reads back what serde_json wrote for NaN (null) in pairs.
+fn null_pairs_as_nan<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Vec<[f64; 2]>, D::Error> {
+    let v: Vec<[Option<f64>; 2]> = Vec::deserialize(d)?;
+    Ok(v.into_iter().map(pair).collect())
+}
+
+fn null_pair_as_nan<'de, D: serde::Deserializer<'de>>(d: D) -> Result<[f64; 2], D::Error> {
+    Ok(pair(<[Option<f64>; 2]>::deserialize(d)?))
 }
 
 /// The `level` percentile bootstrap interval of every class IoU and of mIoU: `resamples` times, draw as many
@@ -371,6 +387,9 @@ mod tests {
         let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap().install(|| bootstrap_iou(&scans, 1000, 7, 0.95));
         // (Debug, not ==: the unused slot 0 is NaN.)
         assert_eq!(format!("{one:?}"), format!("{b:?}"), "one thread and many give the same intervals");
+        // A run folder's metrics hold them as JSON (NaN as null) and must read back.
+        let back: Intervals = serde_json::from_str(&serde_json::to_string(&b).unwrap()).unwrap();
+        assert_eq!(format!("{back:?}"), format!("{b:?}"));
     }
 
     #[test]
