@@ -313,7 +313,6 @@ pub const CHECKPOINT_FILE: &str = "checkpoint.safetensors";
 const STATE_TENSOR: &str = "less.state";
 const PROTOTYPES_TENSOR: &str = "less.prototypes";
 
-
 /// The trained model and its training log.
 pub struct Trained {
     pub model: Segmenter<PolarNet>,
@@ -602,8 +601,7 @@ pub(crate) fn load_checkpoint(r: Resumable<'_>, dir: &Path) -> Result<Option<Che
     }
     let (state, prototypes) = match (tensors.get(STATE_TENSOR), tensors.get(PROTOTYPES_TENSOR)) {
         (Some(s), Some(p)) => {
-            let st: CheckpointState = serde_json::from_slice(&s.to_vec1::<u8>()?).map_err(|e| bad(format!("state: {e}")))?;
-            (st, p.clone())
+            (decode_state(s).map_err(bad)?, p.clone())
         }
         _ => {
             // Checkpoints written before the optimiser state was kept: the state and prototypes sit in
@@ -696,8 +694,14 @@ pub fn checkpoint_log(dir: &Path) -> Result<Option<(usize, Vec<StepLog>)>, Train
     let bad = |m: String| TrainError::Invalid(format!("{}: {m}", ckpt.display()));
     let tensors = candle_core::safetensors::load(&ckpt, &Device::Cpu).map_err(|e| bad(e.to_string()))?;
     let state = tensors.get(STATE_TENSOR).ok_or_else(|| bad("no training state".into()))?;
-    let s: CheckpointState = serde_json::from_slice(&state.to_vec1::<u8>()?).map_err(|e| bad(format!("state: {e}")))?;
+    let s = decode_state(state).map_err(bad)?;
     Ok(Some((s.step, s.log)))
+}
+
+/// The training state a checkpoint keeps as JSON bytes in [`STATE_TENSOR`]; the error says what is wrong.
+fn decode_state(t: &Tensor) -> Result<CheckpointState, String> {
+    let bytes = t.to_vec1::<u8>().map_err(|e| format!("state: {e}"))?;
+    serde_json::from_slice(&bytes).map_err(|e| format!("state: {e}"))
 }
 
 /// Write the checkpoint of `r` after `step` steps into `dir` as one file, renamed into place when complete.
