@@ -387,39 +387,34 @@ fn cell_rng(seed: u64, cx: i64, cy: i64) -> ChaCha8Rng {
     ChaCha8Rng::from_seed(s)
 }
 
-/// Points within `thr` of the plane `n . p + c = 0` (`pl = [nx, ny, nz, c]`).
+/// Points whose signed distance `d` to the plane `n . p + c = 0` (`pl = [nx, ny, nz, c]`) passes `keep`.
 #[inline]
-fn count_inliers(xs: &[f32], ys: &[f32], zs: &[f32], pl: [f32; 4], thr: f32) -> u32 {
+fn count_where(xs: &[f32], ys: &[f32], zs: &[f32], pl: [f32; 4], keep: impl Fn(f32) -> bool) -> u32 {
     const W: usize = 8;
     let n = xs.len();
     let (ys, zs) = (&ys[..n], &zs[..n]);
-    let inlier = |x: f32, y: f32, z: f32| ((pl[0] * x + pl[1] * y + pl[2] * z + pl[3]).abs() <= thr) as u32;
+    let hit = |x: f32, y: f32, z: f32| keep(pl[0] * x + pl[1] * y + pl[2] * z + pl[3]) as u32;
     // Fixed-width lanes so that the loop is vectorised.
     let mut lanes = [0u32; W];
     for ((x, y), z) in xs.chunks_exact(W).zip(ys.chunks_exact(W)).zip(zs.chunks_exact(W)) {
         for l in 0..W {
-            lanes[l] += inlier(x[l], y[l], z[l]);
+            lanes[l] += hit(x[l], y[l], z[l]);
         }
     }
     let tail = n - n % W;
-    lanes.iter().sum::<u32>() + (tail..n).map(|i| inlier(xs[i], ys[i], zs[i])).sum::<u32>()
+    lanes.iter().sum::<u32>() + (tail..n).map(|i| hit(xs[i], ys[i], zs[i])).sum::<u32>()
+}
+
+/// Points within `thr` of the plane.
+#[inline]
+fn count_inliers(xs: &[f32], ys: &[f32], zs: &[f32], pl: [f32; 4], thr: f32) -> u32 {
+    count_where(xs, ys, zs, pl, |d| d.abs() <= thr)
 }
 
 /// Points further than `thr` below the plane (`pl`'s normal points up).
 #[inline]
 fn count_below(xs: &[f32], ys: &[f32], zs: &[f32], pl: [f32; 4], thr: f32) -> u32 {
-    const W: usize = 8;
-    let n = xs.len();
-    let (ys, zs) = (&ys[..n], &zs[..n]);
-    let below = |x: f32, y: f32, z: f32| (pl[0] * x + pl[1] * y + pl[2] * z + pl[3] < -thr) as u32;
-    let mut lanes = [0u32; W];
-    for ((x, y), z) in xs.chunks_exact(W).zip(ys.chunks_exact(W)).zip(zs.chunks_exact(W)) {
-        for l in 0..W {
-            lanes[l] += below(x[l], y[l], z[l]);
-        }
-    }
-    let tail = n - n % W;
-    lanes.iter().sum::<u32>() + (tail..n).map(|i| below(xs[i], ys[i], zs[i])).sum::<u32>()
+    count_where(xs, ys, zs, pl, |d| d < -thr)
 }
 
 /// Whether a plane passes [`PresegConfig::max_below_share`] on these points (always, when it is unset).
