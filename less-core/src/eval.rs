@@ -234,6 +234,9 @@ impl ScanCounts {
     }
 }
 
+/// Resamples of the bootstrap intervals that `eval` prints and training runs store.
+pub const BOOTSTRAP_RESAMPLES: usize = 2000;
+
 /// Percentile bootstrap intervals of per-class IoU and mIoU over scans.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Intervals {
@@ -323,17 +326,21 @@ pub fn bootstrap_iou(scans: &[ScanCounts], resamples: usize, seed: u64, level: f
 mod tests {
     use super::*;
 
-    #[test]
-    fn iou_from_a_hand_made_confusion_matrix() {
-        // Two classes plus ignore. Truth / prediction pairs:
-        //   class 1: 6 points, 4 predicted 1, 1 predicted 2, 1 predicted ignore (a false negative)
-        //   class 2: 4 points, 3 predicted 2, 1 predicted 1
-        //   ignore:  5 points predicted anything: dropped
+    /// Two classes plus ignore. Truth / prediction pairs:
+    ///   class 1: 6 points, 4 predicted 1, 1 predicted 2, 1 predicted ignore (a false negative)
+    ///   class 2: 4 points, 3 predicted 2, 1 predicted 1
+    ///   ignore:  5 points predicted anything: dropped
+    fn hand_made() -> Confusion {
         let truth = [1, 1, 1, 1, 1, 1, 2, 2, 2, 2, 0, 0, 0, 0, 0];
         let pred = [1, 1, 1, 1, 2, 0, 2, 2, 2, 1, 1, 2, 0, 1, 2];
         let mut c = Confusion::new(2);
         c.add(&pred, &truth);
-        let s = c.scores();
+        c
+    }
+
+    #[test]
+    fn iou_from_a_hand_made_confusion_matrix() {
+        let s = hand_made().scores();
         // class 1: tp 4, fp 1 (the class-2 point), fn 2 -> 4/7; class 2: tp 3, fp 1, fn 1 -> 3/5.
         assert!((s.iou[1] - 4.0 / 7.0).abs() < 1e-12);
         assert!((s.iou[2] - 3.0 / 5.0).abs() < 1e-12);
@@ -346,11 +353,7 @@ mod tests {
 
     #[test]
     fn scan_counts_score_like_the_confusion_matrix() {
-        let truth = [1, 1, 1, 1, 1, 1, 2, 2, 2, 2, 0, 0, 0, 0, 0];
-        let pred = [1, 1, 1, 1, 2, 0, 2, 2, 2, 1, 1, 2, 0, 1, 2];
-        let mut c = Confusion::new(2);
-        c.add(&pred, &truth);
-        let k = ScanCounts::of(&c);
+        let k = ScanCounts::of(&hand_made());
         assert_eq!((k.tp[1], k.pred[1], k.truth[1]), (4, 5, 6));
         assert_eq!((k.tp[2], k.pred[2], k.truth[2]), (3, 4, 4));
         // One scan resampled is always itself: the interval is the point value.

@@ -698,7 +698,7 @@ pub fn run_row(
         let mut conf = less_core::eval::Confusion::new(classes);
         per_scan.iter().for_each(|c| conf.merge(c));
         let counts: Vec<less_core::eval::ScanCounts> = per_scan.iter().map(less_core::eval::ScanCounts::of).collect();
-        let intervals = less_core::eval::bootstrap_iou(&counts, crate::BOOTSTRAP_RESAMPLES, 0, 0.95);
+        let intervals = less_core::eval::bootstrap_iou(&counts, less_core::eval::BOOTSTRAP_RESAMPLES, 0, 0.95);
         // The confusion matrix beside the metrics (`eval::Confusion`: counts[pred * n + truth], training ids).
         let cpath = dir.join("confusion.json");
         std::fs::write(&cpath, serde_json::to_string(&conf)?).with_context(|| format!("writing {}", cpath.display()))?;

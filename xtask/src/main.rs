@@ -681,9 +681,6 @@ fn predict(run: &Path, dataset: &Path, split: &str, out: &Path) -> Result<()> {
     Ok(())
 }
 
-/// Resamples of `eval`'s bootstrap intervals.
-pub const BOOTSTRAP_RESAMPLES: usize = 2000;
-
 fn eval(dataset: &Path, predictions: &Path, split: &str, json: Option<&Path>) -> Result<()> {
     let ds = Dataset::open(dataset).with_context(|| format!("opening {}", dataset.display()))?;
     let seqs = match split {
@@ -695,7 +692,7 @@ fn eval(dataset: &Path, predictions: &Path, split: &str, json: Option<&Path>) ->
     ds.labelled_sequences(&seqs).with_context(|| format!("the {split} split"))?;
     let ev = less_core::eval::evaluate_split(&ds, predictions, &seqs)?;
     let (conf, s) = (&ev.confusion, ev.confusion.scores());
-    let ci = less_core::eval::bootstrap_iou(&ev.per_scan, BOOTSTRAP_RESAMPLES, 0, 0.95);
+    let ci = less_core::eval::bootstrap_iou(&ev.per_scan, less_core::eval::BOOTSTRAP_RESAMPLES, 0, 0.95);
     let space = ds.info.label_space;
     println!(
         "{split} sequences {}: accuracy {:.3}, mIoU {:.3} [{:.3}, {:.3}] (over classes present: {:.3})",
@@ -706,7 +703,7 @@ fn eval(dataset: &Path, predictions: &Path, split: &str, json: Option<&Path>) ->
         ci.miou[1],
         s.miou_present
     );
-    println!("[low, high]: 95% percentile bootstrap over the {} scans ({BOOTSTRAP_RESAMPLES} resamples of scans, seed 0)", ci.scans);
+    println!("[low, high]: 95% percentile bootstrap over the {} scans ({} resamples of scans, seed 0)", ci.scans, ci.resamples);
     for c in 1..=space.num_classes() {
         let [lo, hi] = ci.iou[c];
         println!("IoU class {c:>2} [{}] = {:.3} [{lo:.3}, {hi:.3}] ({} points)", space.class_name(c as u8), s.iou[c], s.support[c]);
