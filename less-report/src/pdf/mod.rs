@@ -36,9 +36,14 @@ pub fn render(typst: &Typst, reports_dir: &Path, out: &Path, title: &str, preamb
     if let Some(parent) = out.parent().filter(|p| !p.as_os_str().is_empty()) {
         fs::create_dir_all(parent).map_err(|e| ReportError::io(parent, e))?;
     }
-    let (bytes, pages) = compile(typst, reports_dir, &reports, title, preamble, &scratch)?;
-    crate::fsutil::write_bytes_atomic(out, &bytes)?;
-    Ok(Rendered { sections: reports.len(), pages, bytes: bytes.len() })
+    let pages = compile(typst, reports_dir, &reports, title, preamble, &scratch)?;
+    // The compiler wrote the PDF to the temporary name: made durable, then renamed into place.
+    let bytes = std::fs::File::open(&scratch).and_then(|f| f.sync_all().and_then(|()| f.metadata())).map_err(|e| {
+        let _ = fs::remove_file(&scratch);
+        ReportError::io(&scratch, e)
+    })?;
+    crate::fsutil::commit(&scratch, out)?;
+    Ok(Rendered { sections: reports.len(), pages, bytes: bytes.len() as usize })
 }
 
 /// Every `<dir>/*.json` that parses as a [`Report`], with its path, in report order ([`ORDER`], then the
@@ -82,8 +87,8 @@ fn locate_figures(root: &Path, reports: &[Report]) -> Vec<Vec<FigureFile>> {
     reports.iter().map(|r| r.figures.iter().map(|f| markup::locate_figure(root, &r.target, f)).collect()).collect()
 }
 
-/// Compiles the document; a figure that typst cannot decode is replaced by a note and the document compiled
-/// once more, so one broken chart does not cost the whole PDF.
+/// Compiles the document into `scratch` and returns its page count; a figure that typst cannot decode is
+/// replaced by a note and the document compiled once more, so one broken chart does not cost the whole PDF.
 fn compile(
     typst: &Typst,
     root: &Path,
@@ -91,13 +96,13 @@ fn compile(
     title: &str,
     preamble: &[String],
     scratch: &Path,
-) -> Result<(Vec<u8>, usize), ReportError> {
+) -> Result<usize, ReportError> {
     let files = locate_figures(root, reports);
     let mut broken: HashMap<(usize, usize), String> = HashMap::new();
     loop {
         let doc = markup::document(reports, title, preamble, &files, &broken);
         let diagnostic = match typst.compile(&doc.text, root, scratch)? {
-            Compiled::Pdf { bytes, pages } => return Ok((bytes, pages)),
+            Compiled::Pdf { pages } => return Ok(pages),
             Compiled::Failed(d) => d,
         };
         let new: Vec<_> = failed_figures(&doc.text, &doc.figures, &diagnostic).into_iter().filter(|(k, _, _)| !broken.contains_key(k)).collect();

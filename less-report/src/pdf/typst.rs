@@ -71,7 +71,8 @@ pub struct Typst {
 /// What one compilation gave.
 #[derive(Debug)]
 pub(crate) enum Compiled {
-    Pdf { bytes: Vec<u8>, pages: usize },
+    /// The PDF is at the `scratch` path given to [`Typst::compile`].
+    Pdf { pages: usize },
     /// typst's own diagnostic text (errors with their file, line and column).
     Failed(String),
 }
@@ -97,7 +98,7 @@ impl Typst {
     }
 
     /// Compiles `markup` with `root` as the folder that relative paths (figures) resolve against; the PDF
-    /// goes through `scratch`. The markup is written into `root` for the time of the compilation (typst
+    /// is left at `scratch`. The markup is written into `root` for the time of the compilation (typst
     /// reads its main file from disk), under a name of this process, and removed after.
     pub(crate) fn compile(&self, markup: &str, root: &Path, scratch: &Path) -> Result<Compiled, ReportError> {
         let root = std::path::absolute(root).map_err(|e| ReportError::io(root, e))?;
@@ -128,12 +129,13 @@ impl Typst {
             return Err(ReportError::typst_setup(&self.python, format!("the typst script failed ({}): {}", out.status, stderr.trim())));
         }
         let stdout = String::from_utf8_lossy(&out.stdout);
-        let pages = stdout.trim().parse::<usize>().map_err(|_| {
-            ReportError::typst_setup(&self.python, format!("the typst script printed no page count: {stdout:?}"))
-        })?;
-        let bytes = std::fs::read(scratch).map_err(|e| ReportError::io(scratch, e))?;
-        let _ = std::fs::remove_file(scratch);
-        Ok(Compiled::Pdf { bytes, pages })
+        match stdout.trim().parse::<usize>() {
+            Ok(pages) => Ok(Compiled::Pdf { pages }),
+            Err(_) => {
+                let _ = std::fs::remove_file(scratch);
+                Err(ReportError::typst_setup(&self.python, format!("the typst script printed no page count: {stdout:?}")))
+            }
+        }
     }
 }
 
