@@ -139,11 +139,17 @@ fn unknown_ids(known: &[bool], words: &[u32]) -> Option<(usize, u16, usize)> {
 /// the ids the map sends to ignore (unlabelled, outlier, other-structure, other-object) are fine. Sequences
 /// without scans or without any labelled point are an error too, since their scores would mean nothing.
 pub fn evaluate_predictions(ds: &Dataset, predictions: &Path, sequences: &[String]) -> Result<Confusion, EvalError> {
-    evaluate_split(ds, predictions, sequences).map(|e| e.confusion)
+    evaluate_split(ds, predictions, sequences, EVERY_SCAN).map(|e| e.confusion)
 }
 
-/// [`evaluate_predictions`], keeping each scan's counts too (for [`bootstrap_iou`]).
-pub fn evaluate_split(ds: &Dataset, predictions: &Path, sequences: &[String]) -> Result<Evaluation, EvalError> {
+/// Evaluate every scan (the official protocol).
+pub const EVERY_SCAN: std::num::NonZeroUsize = std::num::NonZeroUsize::MIN;
+
+/// [`evaluate_predictions`] over every `every`-th scan of each sequence (scans 0, k, 2k, ...; 1 is the official
+/// protocol), keeping each scan's counts too (for [`bootstrap_iou`]). A long validation drive read every k-th
+/// scan covers as many places and objects at a k-th of the cost, since neighbouring scans at 10 Hz are
+/// nearly the same; predictions of the scans in between are not needed.
+pub fn evaluate_split(ds: &Dataset, predictions: &Path, sequences: &[String], every: std::num::NonZeroUsize) -> Result<Evaluation, EvalError> {
     let space: LabelSpace = ds.info.label_space;
     let lut = space.lut();
     let known = space.known_raw_ids();
@@ -157,7 +163,7 @@ pub fn evaluate_split(ds: &Dataset, predictions: &Path, sequences: &[String]) ->
         if !dir.is_dir() {
             return Err(EvalError::Predictions { path: dir, message: "missing predictions folder".into() });
         }
-        for (i, lf) in label_files.iter().enumerate() {
+        for (i, lf) in label_files.iter().enumerate().step_by(every.get()) {
             let name = lf.file_name().expect("label files have names");
             let pf = dir.join(name);
             if !pf.is_file() {

@@ -200,6 +200,10 @@ pub struct Learning {
     /// Pre-training and selection of the active-labeling policy (rows with labels = "active" only).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub active: Option<crate::active::ActiveConfig>,
+    /// Score every this many-th validation scan of each sequence (0, k, 2k, ...; see
+    /// [`crate::eval::evaluate_split`]); absent: every scan.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub eval_every: Option<std::num::NonZeroUsize>,
 }
 
 impl ProfileSteps {

@@ -2,7 +2,7 @@
 
 use less_core::classes::{label_word, semantic};
 use less_core::dataset::kitti;
-use less_core::eval::{bootstrap_iou, evaluate_predictions, evaluate_split, EvalError};
+use less_core::eval::{bootstrap_iou, evaluate_predictions, evaluate_split, EvalError, EVERY_SCAN};
 
 mod common;
 
@@ -30,7 +30,7 @@ fn perfect_predictions_score_one_and_bad_files_are_named() {
         let n = seq.read_scan(i).unwrap().len();
         kitti::write_labels(&pdir.join(format!("{i:06}.label")), &vec![label_word(space.learning_map_inv(road), 0); n]).unwrap();
     }
-    let ev = evaluate_split(&ds, pred_root.path(), &["08".to_string()]).unwrap();
+    let ev = evaluate_split(&ds, pred_root.path(), &["08".to_string()], EVERY_SCAN).unwrap();
     let s = ev.confusion.scores();
     let labelled: u64 = s.support.iter().sum();
     // One count per scan, summing to the split's: every labelled point of class c is in truth[c].
@@ -54,6 +54,13 @@ fn perfect_predictions_score_one_and_bad_files_are_named() {
     kitti::write_labels(&f, &words[1..]).unwrap();
     let err = evaluate_predictions(&ds, pred_root.path(), &["08".to_string()]).unwrap_err();
     assert!(err.to_string().contains("000001.label"), "{err}");
+    // Every second scan: scans 0 and 2, counted as the full evaluation counted them; scan 1 is not read.
+    let two = std::num::NonZeroUsize::new(2).unwrap();
+    let half = evaluate_split(&ds, pred_root.path(), &["08".to_string()], two).unwrap();
+    assert_eq!(half.per_scan.len(), 2);
+    assert_eq!(half.per_scan[0].tp, ev.per_scan[0].tp);
+    assert_eq!(half.per_scan[1].truth, ev.per_scan[2].truth);
+    assert_ne!(half.per_scan[1].truth, ev.per_scan[1].truth);
     // A missing folder is named too.
     std::fs::remove_dir_all(&pdir).unwrap();
     let err = evaluate_predictions(&ds, pred_root.path(), &["08".to_string()]).unwrap_err();

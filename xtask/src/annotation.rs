@@ -7,7 +7,6 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 use less_core::campaign::{self, CampaignConfig};
-use less_core::dataset::Dataset;
 use less_core::experiment::{Check, Experiment};
 use less_core::labels::LabelCounts;
 use less_core::runs::RunStore;
@@ -85,15 +84,14 @@ pub fn campaign(ctx: &Ctx, r: &Resolved) -> Result<CampaignMetrics> {
     if cfg.fused_scans == 0 {
         bail!("{}: campaign.fused_scans must be at least 1", r.name);
     }
-    let ds = Dataset::open(&r.root).with_context(|| format!("opening dataset {}", r.name))?;
-    let present = ds.sequence_ids();
-    let seqs: Vec<String> = ds.info.train.iter().filter(|s| present.contains(s)).cloned().collect();
+    let seqs = r.present_train()?;
     if seqs.is_empty() {
-        bail!("{}: none of the training sequences ({:?}) is under {}/sequences", r.name, ds.info.train, r.root.display());
+        bail!("{}: none of the training sequences ({:?}) is under {}/sequences", r.name, r.declared()?.train, r.root()?.display());
     }
     let store = RunStore::new(ctx.out.join("runs"));
     let key = RunConfig { metrics_version: METRICS_VERSION, dataset: &r.name, identity: &r.identity, sequences: &seqs, campaign: &cfg };
     let outcome = store.get_or_run("less-campaign", &key, cfg.seed, |_| -> Result<CampaignMetrics> {
+        let ds = r.open()?;
         let space = ds.info.label_space;
         let pb = progress(0, &format!("annotating {}", r.name));
         let mut m = CampaignMetrics {

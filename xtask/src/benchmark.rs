@@ -5,7 +5,6 @@ use std::collections::HashMap;
 
 use anyhow::{Context, Result};
 use less_core::classes::{instance, semantic};
-use less_core::dataset::Dataset;
 use less_core::sim::SensorProfile;
 use less_core::{LabelSpace, Scan};
 use less_report::Figure;
@@ -139,17 +138,47 @@ fn showcase_scan(seq: &less_core::dataset::Sequence, space: LabelSpace) -> Resul
     Ok(best.0)
 }
 
-/// Writes the benchmark's pictures of dataset `r` into `figures/` and returns them as report figures.
+/// Bumped when the pictures change, so that their stored runs are drawn again.
+const FIGURES_VERSION: u32 = 1;
+
+#[derive(serde::Serialize)]
+struct FiguresKey<'a> {
+    version: u32,
+    dataset: &'a str,
+    identity: &'a str,
+}
+
+/// The benchmark's pictures of dataset `r` as report figures in `figures/`. They are drawn into a run of their
+/// own (keyed by the data's identity) and copied from there, so a report of stored runs needs no data.
 pub fn figures(ctx: &Ctx, r: &Resolved) -> Result<Vec<Figure>> {
-    let ds = Dataset::open(&r.root).with_context(|| format!("opening dataset {}", r.name))?;
+    let store = less_core::runs::RunStore::new(ctx.out.join("runs"));
+    let key = FiguresKey { version: FIGURES_VERSION, dataset: &r.name, identity: &r.identity };
+    let outcome = store.get_or_run("benchmark-figures", &key, 0, |dir| draw(r, dir))?;
+    if outcome.reused {
+        eprintln!("table1: {}: reusing pictures {}", r.name, outcome.key);
+    }
+    let figures_dir = ctx.out.join("figures");
+    std::fs::create_dir_all(&figures_dir).with_context(|| format!("creating {}", figures_dir.display()))?;
+    outcome
+        .metrics
+        .into_iter()
+        .map(|f| {
+            let (from, to) = (outcome.dir.join(&f.png), figures_dir.join(&f.png));
+            std::fs::copy(&from, &to).with_context(|| format!("copying {} to {}", from.display(), to.display()))?;
+            Ok(Figure { png: format!("figures/{}", f.png), ..f })
+        })
+        .collect()
+}
+
+/// Draws the pictures into `dir`; each figure's `png` is its file name there.
+fn draw(r: &Resolved, dir: &std::path::Path) -> Result<Vec<Figure>> {
+    let ds = r.open()?;
     let space = ds.info.label_space;
     let Some(val) = ds.info.val.first() else { return Ok(vec![]) };
     let seq = ds.sequence(val)?;
     if seq.is_empty() {
         return Ok(vec![]);
     }
-    let dir = ctx.out.join("figures");
-    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     let stem = format!("benchmark-{}", r.paper);
     let index = showcase_scan(&seq, space)?;
     let scan = seq.read_scan(index)?;
@@ -157,26 +186,26 @@ pub fn figures(ctx: &Ctx, r: &Resolved) -> Result<Vec<Figure>> {
 
     let (xy, colors) = crate::semantic_view(&scan, space);
     let title = format!("{}, sequence {val}, scan {index}: {} points", r.name, scan.len());
-    let bev = format!("figures/{stem}-bev.png");
-    less_report::bev_image(&xy, &colors, BEV_EXTENT_M, BEV_PX, &title, &ctx.out.join(&bev))?;
+    let bev = format!("{stem}-bev.png");
+    less_report::bev_image(&xy, &colors, BEV_EXTENT_M, BEV_PX, &title, &dir.join(&bev))?;
     out.push(Figure { caption: format!("{}: a validation scan from above ({BEV_EXTENT_M} m each way), coloured by class: of every {PICTURE_EVERY}th scan, the one showing the most classes.", r.name), png: bev, svg: None });
 
-    let legend = format!("figures/{stem}-legend.png");
+    let legend = format!("{stem}-legend.png");
     let entries: Vec<(String, [u8; 3])> =
         (1..=space.num_classes() as u8).map(|id| (space.class_name(id).to_string(), space.rgb(id))).collect();
-    less_report::legend_image(&entries, &ctx.out.join(&legend))?;
+    less_report::legend_image(&entries, &dir.join(&legend))?;
     out.push(Figure { caption: format!("{}: the class colours (the official palette).", r.name), png: legend, svg: None });
 
     let sensor = sensor_of(r, space);
     let cells = range_cells(&scan, space, &sensor);
-    let range = format!("figures/{stem}-range.png");
+    let range = format!("{stem}-range.png");
     let title = format!(
         "{}: the same scan as the sensor sees it, {} beams x {} columns (straight ahead in the middle)",
         r.name,
         sensor.elevations.len(),
         sensor.columns
     );
-    less_report::range_image(sensor.elevations.len(), sensor.columns, &cells, RANGE_ROW_PX, &title, &ctx.out.join(&range))?;
+    less_report::range_image(sensor.elevations.len(), sensor.columns, &cells, RANGE_ROW_PX, &title, &dir.join(&range))?;
     out.push(Figure { caption: format!("{}: range image of the scan above, coloured by class (black: no return).", r.name), png: range, svg: None });
 
     for class in closeup_classes(space) {
@@ -187,9 +216,9 @@ pub fn figures(ctx: &Ctx, r: &Resolved) -> Result<Vec<Figure>> {
         let colors: Vec<[u8; 3]> =
             pts.iter().map(|p| rgb.map(|c| (c as f32 * (0.45 + 0.55 * p[3].clamp(0.0, 1.0))) as u8)).collect();
         let xyz = along_principal_axis(&pts);
-        let png = format!("figures/{stem}-{class}.png");
+        let png = format!("{stem}-{class}.png");
         let title = format!("{class}: {} points at {dist:.1} m (sequence {val}, scan {i})", pts.len());
-        less_report::closeup_views(&xyz, &colors, 500, &title, &ctx.out.join(&png))?;
+        less_report::closeup_views(&xyz, &colors, 500, &title, &dir.join(&png))?;
         out.push(Figure {
             caption: format!("{}: the {class} with the most points at {} to {} m in the validation drive, from the side and from above (turned so that its length runs across).", r.name, CLOSEUP_RANGE_M.start, CLOSEUP_RANGE_M.end),
             png,

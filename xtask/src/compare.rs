@@ -26,7 +26,7 @@ pub fn run(ctx: &Ctx, target: &str) -> Result<()> {
     let file = if target == "table2" { "table2" } else { "table3" };
     let (path, exp, r) = learn::load_single(ctx, "experiments", file)?;
     let rows = learn::run_rows(ctx, &r, &exp, &path)?;
-    let space = learn::splits(&r)?.ds.info.label_space;
+    let space = r.declared()?.space;
     let classes = space.class_names();
     let annotation: Vec<String> = exp.paper_list(&path, "annotation")?;
     if annotation.len() != exp.rows.len() {

@@ -1,51 +1,131 @@
 //! Datasets named by experiment files, resolved to folders: the synthetic benchmark of the chosen profile
 //! (generated into the cache on first use), or a real dataset when `--kitti-root` / `--nuscenes-root` is given.
 
-use std::path::PathBuf;
+use std::cell::OnceCell;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use less_core::campaign::CampaignConfig;
+use less_core::dataset::Dataset;
 use less_core::experiment::{DataSource, Experiment};
-use less_core::sim::Flavour;
+use less_core::sim::{Flavour, SimConfig};
+use less_core::LabelSpace;
 
 use crate::{generate, workspace_root, Ctx};
 
 /// A dataset as resolved for this run: its name, what the paper calls it, and where it lies.
+///
+/// The synthetic benchmark is generated only when something reads it ([`Resolved::root`]): a target whose runs
+/// are all in the run store writes its report from them without the data, so a fresh clone's first
+/// `reproduce` does not spend minutes generating datasets that no run reads.
 pub struct Resolved {
     pub name: String,
     pub paper: String,
-    pub root: PathBuf,
     /// What identifies the data in the run key: the simulator config hash or the folder.
     pub identity: String,
     /// How the experiment pre-segments and annotates this dataset (targets that annotate).
     pub campaign: Option<CampaignConfig>,
     /// The simulator config, when the data is the synthetic benchmark.
-    pub sim: Option<less_core::sim::SimConfig>,
+    pub sim: Option<SimConfig>,
+    location: Location,
+}
+
+enum Location {
+    Disk(PathBuf),
+    /// Generated into this cache folder on first use.
+    Cache { cache: PathBuf, root: OnceCell<PathBuf> },
+}
+
+/// The split a dataset declares, known without reading (or generating) its scans.
+pub struct Declared {
+    pub space: LabelSpace,
+    pub train: Vec<String>,
+    pub val: Vec<String>,
+}
+
+impl Resolved {
+    /// The dataset's folder, generating the synthetic benchmark into the cache if it is not there yet.
+    pub fn root(&self) -> Result<&Path> {
+        match &self.location {
+            Location::Disk(p) => Ok(p),
+            Location::Cache { cache, root } => {
+                if root.get().is_none() {
+                    let cfg = self.sim.as_ref().expect("a cached dataset has its simulator config");
+                    let _ = root.set(generate(cfg, cache)?);
+                }
+                Ok(root.get().expect("set above"))
+            }
+        }
+    }
+
+    /// Opens the dataset (generating it first where it is the synthetic benchmark and not yet in the cache).
+    pub fn open(&self) -> Result<Dataset> {
+        let root = self.root()?;
+        Dataset::open(root).with_context(|| format!("opening dataset {} ({})", self.name, root.display()))
+    }
+
+    /// Label space and split of the dataset: from the simulator config for the synthetic benchmark (the same
+    /// lists its generator writes into `less-dataset.toml`), else from the dataset on disk.
+    pub fn declared(&self) -> Result<Declared> {
+        match &self.sim {
+            Some(cfg) => Ok(Declared {
+                space: cfg.label_space(),
+                train: cfg.train.iter().map(|s| s.id.clone()).collect(),
+                val: cfg.val.iter().map(|s| s.id.clone()).collect(),
+            }),
+            None => {
+                let ds = self.open()?;
+                Ok(Declared { space: ds.info.label_space, train: ds.info.train, val: ds.info.val })
+            }
+        }
+    }
+
+    /// Scans in the training split: the config's counts for the synthetic benchmark (one labelled scan per
+    /// `SequenceSpec::scans`), else counted on disk.
+    pub fn train_scans(&self) -> Result<usize> {
+        if let Some(cfg) = &self.sim {
+            return Ok(cfg.train.iter().map(|s| s.scans).sum());
+        }
+        let ds = self.open()?;
+        let seqs = ds.labelled_sequences(&ds.info.train).with_context(|| format!("{}: the training sequences", self.name))?;
+        Ok(seqs.iter().map(|s| s.len()).sum())
+    }
+
+    /// The training sequences present on disk, in split order: for the synthetic benchmark every sequence its
+    /// config declares (the generator writes them all).
+    pub fn present_train(&self) -> Result<Vec<String>> {
+        if self.sim.is_some() {
+            return Ok(self.declared()?.train);
+        }
+        let ds = self.open()?;
+        let present = ds.sequence_ids();
+        Ok(ds.info.train.iter().filter(|s| present.contains(s)).cloned().collect())
+    }
 }
 
 pub fn resolve(exp: &Experiment, ctx: &Ctx) -> Result<Vec<Resolved>> {
     let mut out = Vec::new();
     for d in &exp.datasets {
-        let (root, identity, sim) = match &d.data {
+        let (location, identity, sim) = match &d.data {
             DataSource::Synthetic { flavour, edition } => {
                 let real = match flavour {
                     Flavour::Kitti => ctx.kitti_root.clone(),
                     Flavour::Nuscenes => ctx.nuscenes_root.clone(),
                 };
                 match real {
-                    Some(r) => (r.clone(), format!("disk:{}", r.display()), None),
+                    Some(r) => (Location::Disk(r.clone()), format!("disk:{}", r.display()), None),
                     None => {
                         let edition = edition.unwrap_or(less_core::sim::SIM_VERSION);
-                        let cfg = less_core::sim::SimConfig::preset_edition(*flavour, ctx.profile, edition)
+                        let cfg = SimConfig::preset_edition(*flavour, ctx.profile, edition)
                             .with_context(|| format!("{}: benchmark edition {edition} is unknown", d.name))?;
-                        let root = generate(&cfg, &ctx.cache)?;
-                        (root, format!("synthetic:{}", cfg.hash()), Some(cfg))
+                        let identity = format!("synthetic:{}", cfg.hash());
+                        (Location::Cache { cache: ctx.cache.clone(), root: OnceCell::new() }, identity, Some(cfg))
                     }
                 }
             }
-            DataSource::Disk { root } => (root.clone(), format!("disk:{}", root.display()), None),
+            DataSource::Disk { root } => (Location::Disk(root.clone()), format!("disk:{}", root.display()), None),
         };
-        out.push(Resolved { name: d.name.clone(), paper: d.paper.clone(), root, identity, campaign: d.campaign.clone(), sim });
+        out.push(Resolved { name: d.name.clone(), paper: d.paper.clone(), identity, campaign: d.campaign.clone(), sim, location });
     }
     Ok(out)
 }

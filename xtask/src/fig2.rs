@@ -69,7 +69,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         },
     ];
     // How many whole scans the random-scans budget buys here (SemanticKITTI's 19,130 training scans give 19).
-    let n_scans: usize = learn::splits(r)?.train.iter().map(|s| s.len()).sum();
+    let n_scans = r.train_scans()?;
     let rs = arms[2];
     let per_scan = rs.training_points as f64 / n_scans.max(1) as f64;
     let scans_note = format!(

@@ -10,7 +10,7 @@ use less_core::active::{ActiveConfig, ContrastiveConfig, PairSource, SelectionCo
 use less_core::annotate::Clicks;
 use less_core::campaign::{random_scan_plan, run_less, run_policy, run_selected, scan_sizes, Budget, CampaignConfig};
 use less_core::classes::semantic;
-use less_core::dataset::{Dataset, DatasetError, Sequence};
+use less_core::dataset::{DatasetError, Sequence};
 use less_core::eval::Scores;
 use less_core::experiment::{Experiment, InLoopSpec, LabelSource, RowSpec};
 use less_core::inloop::{self, Choice, Part, ScoreConfig, Uncertainty};
@@ -97,6 +97,9 @@ pub struct RowKey<'a> {
     pub partition_trim: Option<&'static str>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub inloop: Option<InLoopKey<'a>>,
+    /// Every k-th validation scan scored (absent: all).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub eval_every: Option<std::num::NonZeroUsize>,
 }
 
 /// A model-in-the-loop row's inputs beyond a plain row: the run of the model that chose its components.
@@ -200,24 +203,47 @@ fn truth_of(seq: &Sequence, i: usize, lut: &[u8]) -> Result<(Vec<[f32; 4]>, Vec<
     Ok((s.points, t))
 }
 
-/// The training and validation sequences of a dataset.
-pub struct Splits {
-    pub ds: Dataset,
-    pub train: Vec<Sequence>,
-    pub val: Vec<Sequence>,
+/// The training and validation sequences of a dataset, opened the first time a run reads a scan: rows whose
+/// runs are all stored are reported without the data (and without generating the synthetic benchmark).
+pub struct Splits<'a> {
+    r: &'a Resolved,
+    pub space: less_core::LabelSpace,
+    opened: std::cell::OnceCell<Opened>,
 }
 
-pub fn splits(r: &Resolved) -> Result<Splits> {
-    let ds = Dataset::open(&r.root).with_context(|| format!("opening {}", r.name))?;
-    // Training and validation need ground truth: a split sequence that is missing or unlabelled is an error.
-    let pick = |ids: &[String], split: &str| -> Result<Vec<Sequence>> {
-        ds.labelled_sequences(ids).with_context(|| format!("{}: the {split} sequences", r.name))
-    };
-    let (train, val) = (pick(&ds.info.train, "training")?, pick(&ds.info.val, "validation")?);
-    if train.is_empty() || val.is_empty() {
-        bail!("{}: needs training and validation sequences", r.name);
+struct Opened {
+    train: Vec<Sequence>,
+    val: Vec<Sequence>,
+}
+
+impl Splits<'_> {
+    fn opened(&self) -> Result<&Opened> {
+        if self.opened.get().is_none() {
+            let ds = self.r.open()?;
+            // Training and validation need ground truth: a split sequence that is missing or unlabelled is an error.
+            let pick = |ids: &[String], split: &str| -> Result<Vec<Sequence>> {
+                ds.labelled_sequences(ids).with_context(|| format!("{}: the {split} sequences", self.r.name))
+            };
+            let (train, val) = (pick(&ds.info.train, "training")?, pick(&ds.info.val, "validation")?);
+            if train.is_empty() || val.is_empty() {
+                bail!("{}: needs training and validation sequences", self.r.name);
+            }
+            let _ = self.opened.set(Opened { train, val });
+        }
+        Ok(self.opened.get().expect("set above"))
     }
-    Ok(Splits { ds, train, val })
+
+    pub fn train(&self) -> Result<&[Sequence]> {
+        Ok(&self.opened()?.train)
+    }
+
+    pub fn val(&self) -> Result<&[Sequence]> {
+        Ok(&self.opened()?.val)
+    }
+}
+
+pub fn splits(r: &Resolved) -> Result<Splits<'_>> {
+    Ok(Splits { r, space: r.declared()?.space, opened: std::cell::OnceCell::new() })
 }
 
 /// The training scans of one annotated sub-sequence, labels derived from its clicks (and, for LESS and the
@@ -240,12 +266,12 @@ impl LabelCache {
         if let Some(s) = self.scans.get(&key) {
             return Ok(s.clone());
         }
-        let space = sp.ds.info.label_space;
+        let space = sp.space;
         let pb = progress(0, "labelling (LESS)");
         let mut out = Vec::new();
         let mut clicks = Vec::new();
         let mut parts = Vec::new();
-        for (si, seq) in sp.train.iter().enumerate() {
+        for (si, seq) in sp.train()?.iter().enumerate() {
             let mut per_seq = Vec::new();
             run_less::<anyhow::Error>(seq, space, cfg, &pb, |a| {
                 per_seq.push(a.clicks.len());
@@ -268,7 +294,7 @@ impl LabelCache {
     fn budgets(&mut self, sp: &Splits, budget: LabelBudget, cfg: &CampaignConfig) -> Result<Vec<Vec<usize>>> {
         Ok(match budget {
             LabelBudget::Share(share) => sp
-                .train
+                .train()?
                 .iter()
                 .map(|seq| {
                     let sizes = scan_sizes(seq)?;
@@ -319,7 +345,7 @@ impl LabelCache {
         let (worths, kept, chooser_name) = match chooser {
             Chooser::Random => (inloop::random_worths(&parts, less_core::campaign::subsequence_seed(cfg.seed, "random-components", 0)), None, "random".to_string()),
             Chooser::Model { run, model, net, score, kept } => {
-                let classes = sp.ds.info.label_space.num_classes();
+                let classes = sp.space.num_classes();
                 let pb = progress(parts.len() as u64, "model in the loop: predicting the training scans");
                 let mut unc = Vec::with_capacity(parts.len());
                 let mut counts = vec![0u64; classes + 1];
@@ -366,11 +392,11 @@ impl LabelCache {
             return Ok(s.clone());
         }
         let budgets = self.budgets(sp, budget, cfg)?;
-        let space = sp.ds.info.label_space;
+        let space = sp.space;
         let pb = progress(0, "active selection (features, k-means)");
         let d = net.projection;
         let mut out = Vec::new();
-        for (seq, budgets) in sp.train.iter().zip(&budgets) {
+        for (seq, budgets) in sp.train()?.iter().zip(&budgets) {
             let select = |cloud: &less_core::fuse::FusedCloud, truth: &[u8], budget: usize, key: u64| -> Result<Clicks> {
                 let mut x = vec![0f32; cloud.len() * d];
                 for k in 0..cloud.n_scans() {
@@ -410,14 +436,14 @@ impl LabelCache {
         if let Some(s) = self.scans.get(&key) {
             return Ok(s.clone());
         }
-        let space = sp.ds.info.label_space;
+        let space = sp.space;
         let lut = space.lut();
-        let total_scans: usize = sp.train.iter().map(|s| s.len()).sum();
+        let total_scans: usize = sp.train()?.iter().map(|s| s.len()).sum();
         let pb = progress(total_scans as u64, &format!("labelling ({source:?})"));
         let mut out = Vec::new();
         match source.policy() {
             None => {
-                for seq in &sp.train {
+                for seq in sp.train()? {
                     for i in 0..seq.len() {
                         let (points, t) = truth_of(seq, i, &lut)?;
                         let n = t.len();
@@ -429,8 +455,8 @@ impl LabelCache {
             Some(policy) => {
                 let budgets = self.budgets(sp, budget, cfg)?;
                 let total: usize = budgets.iter().flatten().sum();
-                let plan = random_scan_plan(&sp.train, total, cfg.seed)?;
-                for (seq, budgets) in sp.train.iter().zip(&budgets) {
+                let plan = random_scan_plan(sp.train()?, total, cfg.seed)?;
+                for (seq, budgets) in sp.train()?.iter().zip(&budgets) {
                     let budget = Budget { per_subsequence: budgets, scan_plan: &plan };
                     run_policy::<anyhow::Error>(seq, space, cfg, &policy, budget, &indicatif::ProgressBar::hidden(), |a| {
                         let n = push_labelled(&mut out, seq, &a)?;
@@ -459,7 +485,7 @@ impl LabelCache {
         let pb = progress(less.len() as u64, "fusing teacher inputs");
         let mut out = Vec::with_capacity(less.len());
         let mut start = 0;
-        for seq in &sp.train {
+        for seq in sp.train()? {
             // The LESS scans of a sequence are contiguous and in scan order.
             let own = &less[start..start + seq.len()];
             if own.iter().enumerate().any(|(i, s)| s.labels.scan != i) {
@@ -497,13 +523,14 @@ pub fn teacher_others(student: &[TrainScan], fused: &[TrainScan]) -> Vec<Vec<[f3
 
 /// The validation scans as the teacher sees them: each fused with its neighbours (no labels), the ground truth
 /// of the centre scan for its first points.
-fn validation_multi(sp: &Splits, tcfg: &TeacherConfig) -> Result<Vec<(Vec<[f32; 5]>, usize, Vec<u8>)>> {
-    let lut = sp.ds.info.label_space.lut();
+fn validation_multi(sp: &Splits, tcfg: &TeacherConfig, every: usize) -> Result<Vec<(Vec<[f32; 5]>, usize, Vec<u8>)>> {
+    let lut = sp.space.lut();
     let mut out = Vec::new();
-    for seq in &sp.val {
+    for seq in sp.val()? {
         let scans: Vec<(Vec<[f32; 4]>, Vec<u8>)> = (0..seq.len()).map(|i| truth_of(seq, i, &lut)).collect::<Result<_, _>>()?;
         let fused: Vec<_> = (0..seq.len())
             .into_par_iter()
+            .filter(|t| t % every == 0)
             .map(|t| {
                 let m = multi_scan(&seq.poses, &seq.times, t, |k| ScanRef { points: &scans[k].0, labels: None }, tcfg);
                 (m.points, m.center, scans[t].1.clone())
@@ -514,12 +541,12 @@ fn validation_multi(sp: &Splits, tcfg: &TeacherConfig) -> Result<Vec<(Vec<[f32; 
     Ok(out)
 }
 
-/// The validation scans with their ground truth (training ids).
-fn validation(sp: &Splits) -> Result<Vec<(Vec<[f32; 4]>, Vec<u8>)>> {
-    let lut = sp.ds.info.label_space.lut();
+/// Every `every`-th validation scan of each sequence with its ground truth (training ids).
+fn validation(sp: &Splits, every: usize) -> Result<Vec<(Vec<[f32; 4]>, Vec<u8>)>> {
+    let lut = sp.space.lut();
     let mut val = Vec::new();
-    for seq in &sp.val {
-        for i in 0..seq.len() {
+    for seq in sp.val()? {
+        for i in (0..seq.len()).step_by(every) {
             val.push(truth_of(seq, i, &lut)?);
         }
     }
@@ -543,7 +570,7 @@ fn per_class_counts(scans: &[TrainScan], classes: usize) -> (Vec<u64>, Vec<u64>)
 /// The training scans' labels against their ground truth. Single-scan label sets hold every scan of every
 /// training sequence, sequence by sequence in scan order, so the scan numbers restart where a sequence does.
 fn label_quality(sp: &Splits, scans: &[TrainScan]) -> Result<LabelQuality> {
-    let lut = sp.ds.info.label_space.lut();
+    let lut = sp.space.lut();
     let mut q = LabelQuality::default();
     let (mut s, mut prev): (usize, Option<usize>) = (0, None);
     for t in scans {
@@ -551,7 +578,7 @@ fn label_quality(sp: &Splits, scans: &[TrainScan]) -> Result<LabelQuality> {
             s += 1;
         }
         prev = Some(t.labels.scan);
-        let seq = sp.train.get(s).with_context(|| "label quality: more label sequences than training sequences")?;
+        let seq = sp.train()?.get(s).with_context(|| "label quality: more label sequences than training sequences")?;
         let (_, truth) = truth_of(seq, t.labels.scan, &lut)?;
         if truth.len() != t.labels.sparse.len() {
             bail!("sequence {} scan {}: {} labels for {} ground-truth points", seq.id, t.labels.scan, t.labels.sparse.len(), truth.len());
@@ -582,7 +609,7 @@ pub fn run_row(
         Some(d) => Some((d, above(&d.student)?, above(&d.teacher)?)),
         None => None,
     };
-    let space = sp.ds.info.label_space;
+    let space = sp.space;
     let classes = space.num_classes();
     let pretrained = match &learning.active {
         Some(a) => Some(pretrain_run(ctx, r, sp, a, &tcfg, classes)?),
@@ -608,6 +635,7 @@ pub fn run_row(
         train: &tcfg,
         teacher: learning.teacher.as_ref(),
         distill: distill.map(|(d, s, t)| DistillKey { student: s.key.clone(), teacher: t.key.clone(), temperature: d.temperature }),
+        eval_every: learning.eval_every,
     };
     let store = RunStore::new(ctx.out.join("runs"));
     let outcome = store.get_or_run(RUN_TARGET, &key, tcfg.seed, |dir| -> Result<RowMetrics> {
@@ -674,9 +702,10 @@ pub fn run_row(
             }
         };
         pb.finish_and_clear();
-        // Each validation scan's confusion, then their sum.
+        // Each scored validation scan's confusion, then their sum.
+        let every = learning.eval_every.map_or(1, |k| k.get());
         let per_scan: Vec<less_core::eval::Confusion> = match &learning.teacher {
-            None => validation(sp)?
+            None => validation(sp, every)?
                 .iter()
                 .map(|(pts, truth)| {
                     let mut c = less_core::eval::Confusion::new(classes);
@@ -684,7 +713,7 @@ pub fn run_row(
                     Ok(c)
                 })
                 .collect::<Result<_>>()?,
-            Some(t) => validation_multi(sp, t)?
+            Some(t) => validation_multi(sp, t, every)?
                 .iter()
                 .map(|(pts, center, truth)| {
                     let batch = tcfg.net.batch(&[pts], &candle_core::Device::Cpu)?;
@@ -780,8 +809,9 @@ fn pretrain_run(ctx: &Ctx, r: &Resolved, sp: &Splits, a: &ActiveConfig, tcfg: &T
     let key = PretrainKey { dataset: &r.name, identity: &r.identity, classes, train: &ptrain, contrastive: &a.contrastive };
     let store = RunStore::new(ctx.out.join("runs"));
     let o = store.get_or_run(PRETRAIN_TARGET, &key, ptrain.seed, |dir| -> Result<PretrainMetrics> {
-        let read = |s: usize, i: usize| -> Result<Vec<[f32; 4]>, less_core::train::TrainError> { Ok(sp.train[s].read_scan(i)?.points) };
-        let src = PairSource { poses: sp.train.iter().map(|s| s.poses.as_slice()).collect(), read: &read };
+        let train = sp.train()?;
+        let read = |s: usize, i: usize| -> Result<Vec<[f32; 4]>, less_core::train::TrainError> { Ok(train[s].read_scan(i)?.points) };
+        let src = PairSource { poses: train.iter().map(|s| s.poses.as_slice()).collect(), read: &read };
         let pb = progress(0, "contrastive pre-training");
         let p = less_core::active::pretrain(&src, classes, &ptrain, &a.contrastive, steps, dir, &pb)?;
         pb.finish_and_clear();
@@ -828,8 +858,16 @@ pub fn rows_meta(ctx: &Ctx, exp: &Experiment, rows: &[RowMetrics], r: &Resolved)
         meta.insert(
             format!("row: {}", row.name),
             format!(
-                "{} sparse, {} propagated, {} weak of {} training points; {} steps; final loss {:.3}; mIoU {:.1}; run {}",
-                m.sparse_points, m.propagated_points, m.weak_points, m.training_points, m.steps, m.final_loss, 100.0 * m.scores.miou, m.run
+                "{} sparse, {} propagated, {} weak of {} training points; {} steps; final loss {:.3}; mIoU {:.1}{}; run {}",
+                m.sparse_points,
+                m.propagated_points,
+                m.weak_points,
+                m.training_points,
+                m.steps,
+                m.final_loss,
+                100.0 * m.scores.miou,
+                m.intervals.as_ref().map(|ci| format!(" over {} validation scans", ci.scans)).unwrap_or_default(),
+                m.run
             ),
         );
     }

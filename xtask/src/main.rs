@@ -232,6 +232,9 @@ enum Cmd {
         /// Also write the scores as JSON here.
         #[arg(long)]
         json: Option<PathBuf>,
+        /// Score every k-th scan of each sequence (0, k, 2k, ...); 1, the default, is the official protocol.
+        #[arg(long, default_value = "1")]
+        every: std::num::NonZeroUsize,
     },
     /// Write a trained run's predictions in the SemanticKITTI submission layout
     /// (OUT/sequences/NN/predictions/*.label, raw ids), for `eval` or the benchmark's own tools.
@@ -507,7 +510,7 @@ fn main() -> Result<()> {
             let _lock = less_core::runs::FolderLock::try_take(&out)?;
             predict(&run, &root, &split, &out)?
         }
-        Cmd::Eval { dataset, predictions, split, json } => eval(&dataset, &predictions, &split, json.as_deref())?,
+        Cmd::Eval { dataset, predictions, split, json, every } => eval(&dataset, &predictions, &split, json.as_deref(), every)?,
         Cmd::Presegment { dataset, sequence, out, fused } => preseg::run(&dataset, &sequence, fused, &out)?,
         Cmd::Calibrate { flavour, worlds, drive, every, render, blocks, edition } => {
             calibrate(flavour.into(), worlds, drive, every, render, blocks, edition.unwrap_or(sim::SIM_VERSION))?
@@ -714,7 +717,7 @@ fn predict(run: &Path, dataset: &Path, split: &str, out: &Path) -> Result<()> {
     Ok(())
 }
 
-fn eval(dataset: &Path, predictions: &Path, split: &str, json: Option<&Path>) -> Result<()> {
+fn eval(dataset: &Path, predictions: &Path, split: &str, json: Option<&Path>, every: std::num::NonZeroUsize) -> Result<()> {
     let ds = Dataset::open(dataset).with_context(|| format!("opening {}", dataset.display()))?;
     let seqs = match split {
         "valid" => ds.info.val.clone(),
@@ -723,7 +726,7 @@ fn eval(dataset: &Path, predictions: &Path, split: &str, json: Option<&Path>) ->
     };
     // Every sequence of the split must be on disk and labelled; the error names all that are not.
     ds.labelled_sequences(&seqs).with_context(|| format!("the {split} split"))?;
-    let ev = less_core::eval::evaluate_split(&ds, predictions, &seqs)?;
+    let ev = less_core::eval::evaluate_split(&ds, predictions, &seqs, every)?;
     let (conf, s) = (&ev.confusion, ev.confusion.scores());
     let ci = less_core::eval::bootstrap_iou(&ev.per_scan, less_core::eval::BOOTSTRAP_RESAMPLES, 0, 0.95);
     let space = ds.info.label_space;
@@ -736,14 +739,15 @@ fn eval(dataset: &Path, predictions: &Path, split: &str, json: Option<&Path>) ->
         ci.miou[1],
         s.miou_present
     );
-    println!("[low, high]: 95% percentile bootstrap over the {} scans ({} resamples of scans, seed 0)", ci.scans, ci.resamples);
+    let which = if every.get() == 1 { String::new() } else { format!(", every {every}th scan of each sequence") };
+    println!("[low, high]: 95% percentile bootstrap over the {} scans{which} ({} resamples of scans, seed 0)", ci.scans, ci.resamples);
     for c in 1..=space.num_classes() {
         let [lo, hi] = ci.iou[c];
         println!("IoU class {c:>2} [{}] = {:.3} [{lo:.3}, {hi:.3}] ({} points)", space.class_name(c as u8), s.iou[c], s.support[c]);
     }
     if let Some(path) = json {
         let text = serde_json::to_string_pretty(
-            &serde_json::json!({ "split": split, "sequences": seqs, "scores": s, "intervals": ci, "confusion": conf }),
+            &serde_json::json!({ "split": split, "sequences": seqs, "every": every, "scores": s, "intervals": ci, "confusion": conf }),
         )?;
         std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
     }

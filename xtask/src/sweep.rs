@@ -147,7 +147,7 @@ pub fn run(ctx: &Ctx, a: &Args) -> Result<()> {
                 }
                 eprintln!("sweep: task {}/{} (point {}: {}, seed +{})", k + 1, mine.len(), t.point, show(&points[t.point]), t.seed);
                 let rows = learn::run_rows(ctx, &resolved, &e, &path)?;
-                let space = learn::splits(&resolved)?.ds.info.label_space;
+                let space = resolved.declared()?.space;
                 let rec = TaskRecord {
                     key,
                     point: t.point,

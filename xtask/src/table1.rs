@@ -8,7 +8,7 @@ use anyhow::{bail, Context, Result};
 use less_core::experiment::{Check, Experiment};
 use less_core::runs::RunStore;
 use less_core::stats::{class_stats, ClassStats};
-use less_core::{dataset::Dataset, LabelSpace};
+use less_core::LabelSpace;
 use less_report::{bar_chart, BarChart, Claim, Column, Figure, Report, Table};
 use serde::Serialize;
 
@@ -33,24 +33,25 @@ struct Measured {
 }
 
 fn measure(ctx: &Ctx, r: &Resolved) -> Result<Measured> {
-    let ds = Dataset::open(&r.root).with_context(|| format!("opening dataset {}", r.name))?;
-    if ds.info.train.is_empty() || ds.info.val.is_empty() {
+    let d = r.declared()?;
+    if d.train.is_empty() || d.val.is_empty() {
         bail!("{}: the dataset's split needs training and validation sequences", r.name);
     }
-    let train = measure_split(ctx, r, &ds, &ds.info.train)?;
-    let val = measure_split(ctx, r, &ds, &ds.info.val)?;
-    Ok(Measured { train, val, space: ds.info.label_space, train_seqs: ds.info.train.len(), val_seqs: ds.info.val.len() })
+    let train = measure_split(ctx, r, &d.train)?;
+    let val = measure_split(ctx, r, &d.val)?;
+    Ok(Measured { train, val, space: d.space, train_seqs: d.train.len(), val_seqs: d.val.len() })
 }
 
-fn measure_split(ctx: &Ctx, r: &Resolved, ds: &Dataset, seqs: &[String]) -> Result<ClassStats> {
+fn measure_split(ctx: &Ctx, r: &Resolved, seqs: &[String]) -> Result<ClassStats> {
     let seqs = seqs.to_vec();
-    // Every split sequence is counted, so each must be on disk and labelled.
-    ds.labelled_sequences(&seqs).with_context(|| format!("{}: the sequences of Table 1", r.name))?;
     let store = RunStore::new(ctx.out.join("runs"));
     let cfg = RunConfig { dataset: &r.name, identity: &r.identity, sequences: &seqs };
     let outcome = store.get_or_run("table1", &cfg, 0, |_| -> Result<ClassStats> {
+        let ds = r.open()?;
+        // Every split sequence is counted, so each must be on disk and labelled.
+        ds.labelled_sequences(&seqs).with_context(|| format!("{}: the sequences of Table 1", r.name))?;
         let pb = progress(0, &format!("counting {}", r.name));
-        let s = class_stats(ds, &seqs, &pb)?;
+        let s = class_stats(&ds, &seqs, &pb)?;
         pb.finish_and_clear();
         Ok(s)
     })?;

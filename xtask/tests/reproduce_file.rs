@@ -36,3 +36,24 @@ fn reproduce_runs_a_users_experiment_file() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && err.contains("mine.toml") && err.contains("paper_rfe"), "{err}");
 }
+
+#[test]
+fn stored_runs_are_reported_without_their_data() {
+    // A first reproduction generates the quick datasets into one cache; a second one, every run stored, is
+    // pointed at an empty cache and must write the same reports without generating anything there.
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    let run = |cache: &std::path::Path| {
+        let args = ["reproduce", "table1", "table5", "fig2", "--profile", "quick", "--no-pdf", "--out", out.to_str().unwrap()];
+        let o = xtask().args(args).arg("--cache").arg(cache).output().unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        ["table1.md", "table5.md", "fig2.md"].map(|f| std::fs::read_to_string(out.join(f)).unwrap())
+    };
+    let (first, second) = (dir.path().join("cache-1"), dir.path().join("cache-2"));
+    let before = run(&first);
+    assert!(std::fs::read_dir(&first).unwrap().count() >= 2, "the first run generated both flavours");
+    let after = run(&second);
+    let generated: Vec<_> = std::fs::read_dir(&second).map(|d| d.flatten().map(|e| e.file_name()).collect()).unwrap_or_default();
+    assert!(generated.is_empty(), "nothing is generated when every run is stored: {generated:?}");
+    assert_eq!(before, after);
+}
