@@ -7,6 +7,12 @@
 //!
 //! Input features per point: x, y, z, remission, range in the xy plane, and a time channel (0 for a single
 //! scan; the scan's time offset for a fused multi-scan cloud, paper Sec. 3.6).
+//!
+//! The grid is a [`Grid`]: the polar bird's-eye view (PolarNet, the default), or the sensor's spherical range
+//! image (RangeNet++, SalsaNext, CENet), whose rows are elevation bins and whose columns are azimuth bins. A
+//! range image is dense where a scan has returns and gives a pedestrian its own pixels instead of sharing a
+//! bird's-eye cell with the sidewalk under it; the point MLP, pooling, encoder-decoder and gather back to the
+//! points are the same for both.
 
 use candle_core::{DType, Device, Result, Tensor, D};
 use serde::{Deserialize, Serialize};
@@ -30,11 +36,36 @@ pub struct Batch {
     pub samples: usize,
 }
 
-/// Polar grid and network widths.
+/// The 2D grid points are pooled into: its rows are `range_bins`, its columns `azimuth_bins`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", tag = "kind", deny_unknown_fields)]
+pub enum Grid {
+    /// Bird's-eye polar cells: rows are range bins over [0, max_range_m) in the xy plane.
+    #[default]
+    Polar,
+    /// A spherical range image: row 0 looks up at `fov_up_deg`, the last row down at `fov_down_deg`
+    /// (elevation above the sensor's horizontal plane, degrees), in equal steps; a point outside the vertical
+    /// field of view goes to the nearest row (RangeNet++'s projection clips the same way). The HDL-64E
+    /// spans about +2.0 to -24.9 deg, the HDL-32E about +10.7 to -30.7 (sensors-and-scenes.md).
+    Range { fov_up_deg: f32, fov_down_deg: f32 },
+}
+
+impl Grid {
+    fn is_polar(&self) -> bool {
+        *self == Grid::Polar
+    }
+}
+
+/// Grid and network widths.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PolarNetConfig {
-    /// Range bins over [0, max_range_m) (Cylinder3D: 480) and azimuth bins over 360 deg (Cylinder3D: 360).
+    /// Which grid (absent: polar; not serialised then, so polar configs keep their run keys).
+    #[serde(skip_serializing_if = "Grid::is_polar")]
+    pub grid: Grid,
+    /// Rows: range bins over [0, max_range_m) of the polar grid (Cylinder3D: 480), or elevation bins of the
+    /// range image (64 for a 64-beam sensor). Columns: azimuth bins over 360 deg (Cylinder3D: 360; range-view
+    /// networks 512 to 2048).
     pub range_bins: usize,
     pub azimuth_bins: usize,
     pub max_range_m: f32,
@@ -63,7 +94,7 @@ pub enum ConvImpl {
 impl Default for PolarNetConfig {
     /// Sized to train in minutes on 2 CPU cores.
     fn default() -> Self {
-        PolarNetConfig { range_bins: 64, azimuth_bins: 256, max_range_m: 60.0, width: 16, depth: 3, embedding: 32, projection: 32, conv: ConvImpl::Im2col, circular_azimuth: true }
+        PolarNetConfig { grid: Grid::Polar, range_bins: 64, azimuth_bins: 256, max_range_m: 60.0, width: 16, depth: 3, embedding: 32, projection: 32, conv: ConvImpl::Im2col, circular_azimuth: true }
     }
 }
 
@@ -76,6 +107,13 @@ impl crate::settings::Checked for PolarNetConfig {
             r.require(key, v % div == 0, v, &format!("must be a multiple of 2^(depth - 1) = {div}: the grid is pooled by 2 at each of depth {} stages but the first", self.depth));
         }
         r.positive("max_range_m", self.max_range_m as f64, "the grid's range in metres");
+        if let Grid::Range { fov_up_deg, fov_down_deg } = self.grid {
+            r.within("grid", |r| {
+                r.real("fov_up_deg", fov_up_deg as f64, (-90.0, false), (90.0, false), "degrees of elevation");
+                r.real("fov_down_deg", fov_down_deg as f64, (-90.0, false), (90.0, false), "degrees of elevation");
+                r.require("fov_down_deg", fov_down_deg < fov_up_deg, fov_down_deg, &format!("must lie below fov_up_deg = {fov_up_deg}"));
+            });
+        }
         r.int("width", self.width, 1, 1024, "channels");
         r.int("embedding", self.embedding, 1, 4096, "channels");
         r.int("projection", self.projection, 1, 4096, "channels");
@@ -91,17 +129,26 @@ impl PolarNetConfig {
 
     /// Closer to the paper's Cylinder3D scale (for a GPU).
     pub fn full() -> Self {
-        PolarNetConfig { range_bins: 480, azimuth_bins: 360, max_range_m: 50.0, width: 32, depth: 4, embedding: 64, projection: 64, conv: ConvImpl::Im2col, circular_azimuth: true }
+        PolarNetConfig { grid: Grid::Polar, range_bins: 480, azimuth_bins: 360, max_range_m: 50.0, width: 32, depth: 4, embedding: 64, projection: 64, conv: ConvImpl::Im2col, circular_azimuth: true }
     }
 
     pub fn cells(&self) -> usize {
         self.range_bins * self.azimuth_bins
     }
 
-    /// Polar cell of a point (x, y in the sensor frame); beyond `max_range_m` goes to the last range bin.
-    pub fn cell_of(&self, x: f32, y: f32) -> u32 {
+    /// Grid cell of a point (sensor frame). Polar: beyond `max_range_m` goes to the last range bin. Range
+    /// image: above or below the field of view goes to the first or last row.
+    pub fn cell_of(&self, x: f32, y: f32, z: f32) -> u32 {
         let r = (x * x + y * y).sqrt();
-        let ri = ((r / self.max_range_m * self.range_bins as f32) as usize).min(self.range_bins - 1);
+        let ri = match self.grid {
+            Grid::Polar => ((r / self.max_range_m * self.range_bins as f32) as usize).min(self.range_bins - 1),
+            Grid::Range { fov_up_deg, fov_down_deg } => {
+                let elevation = z.atan2(r).to_degrees();
+                let v = (fov_up_deg - elevation) / (fov_up_deg - fov_down_deg) * self.range_bins as f32;
+                // `as usize` saturates: negative (above the field of view) gives row 0.
+                (v.max(0.0) as usize).min(self.range_bins - 1)
+            }
+        };
         let a = (y.atan2(x) + std::f32::consts::PI) / std::f32::consts::TAU;
         let ai = ((a * self.azimuth_bins as f32) as usize).min(self.azimuth_bins - 1);
         (ri * self.azimuth_bins + ai) as u32
@@ -119,7 +166,7 @@ impl PolarNetConfig {
                 let r = (p[0] * p[0] + p[1] * p[1]).sqrt();
                 // Coordinates scaled to about unit range for the first layer.
                 feats.extend_from_slice(&[p[0] / 20.0, p[1] / 20.0, p[2] / 2.0, p[3], r / 20.0, p[4]]);
-                let k = s * cells + self.cell_of(p[0], p[1]) as usize;
+                let k = s * cells + self.cell_of(p[0], p[1], p[2]) as usize;
                 cell.push(k as u32);
                 count[k] += 1.0;
             }
@@ -364,11 +411,108 @@ mod tests {
     #[test]
     fn cells_cover_the_polar_grid() {
         let cfg = PolarNetConfig::default();
-        assert_eq!(cfg.cell_of(0.1, 0.0) as usize / cfg.azimuth_bins, 0);
-        assert_eq!(cfg.cell_of(1000.0, 0.0) as usize / cfg.azimuth_bins, cfg.range_bins - 1);
-        let a = cfg.cell_of(10.0, 0.001) as usize % cfg.azimuth_bins;
-        let b = cfg.cell_of(10.0, -0.001) as usize % cfg.azimuth_bins;
+        assert_eq!(cfg.cell_of(0.1, 0.0, 0.0) as usize / cfg.azimuth_bins, 0);
+        assert_eq!(cfg.cell_of(1000.0, 0.0, 0.0) as usize / cfg.azimuth_bins, cfg.range_bins - 1);
+        let a = cfg.cell_of(10.0, 0.001, 0.0) as usize % cfg.azimuth_bins;
+        let b = cfg.cell_of(10.0, -0.001, 0.0) as usize % cfg.azimuth_bins;
         assert!(a.abs_diff(b) <= 1, "the azimuth bins are contiguous across 0 deg");
-        assert!((cfg.cell_of(-10.0, 0.001) as usize) < cfg.cells());
+        assert!((cfg.cell_of(-10.0, 0.001, 0.0) as usize) < cfg.cells());
+        // The polar grid ignores height.
+        assert_eq!(cfg.cell_of(10.0, 3.0, -1.7), cfg.cell_of(10.0, 3.0, 2.0));
+    }
+
+    /// A 64 x 512 range image over +2 to -24.9 deg: 0.42 deg per row, 0.70 deg per column.
+    fn range_cfg() -> PolarNetConfig {
+        PolarNetConfig { grid: Grid::Range { fov_up_deg: 2.0, fov_down_deg: -24.9 }, range_bins: 64, azimuth_bins: 512, ..Default::default() }
+    }
+
+    /// The point at `range` metres (xy plane), `az` and `el` degrees.
+    fn at(range: f32, az: f32, el: f32) -> [f32; 3] {
+        let (az, el) = (az.to_radians(), el.to_radians());
+        [range * az.cos(), range * az.sin(), range * el.tan()]
+    }
+
+    #[test]
+    fn range_image_pixels_are_elevation_rows_and_azimuth_columns() {
+        let cfg = range_cfg();
+        let step = 26.9 / 64.0;
+        let pixel = |p: [f32; 3]| {
+            let k = cfg.cell_of(p[0], p[1], p[2]) as usize;
+            (k / cfg.azimuth_bins, k % cfg.azimuth_bins)
+        };
+        // Row k spans elevations (2 - (k + 1) step, 2 - k step]; a point in the middle of a row lands in it.
+        for k in [0usize, 1, 31, 62, 63] {
+            let el = 2.0 - (k as f32 + 0.5) * step;
+            assert_eq!(pixel(at(12.0, 30.0, el)).0, k, "elevation {el}");
+        }
+        // The same row at any range: a range image bins directions, not distances.
+        assert_eq!(pixel(at(3.0, 30.0, -10.0)), pixel(at(60.0, 30.0, -10.0)));
+        // Outside the field of view: clipped to the first and last rows.
+        assert_eq!(pixel(at(10.0, 30.0, 15.0)).0, 0);
+        assert_eq!(pixel(at(10.0, 30.0, -60.0)).0, 63);
+        // Columns: azimuth -180 deg is column 0, straight ahead (0 deg) the middle, 0.70 deg each.
+        assert_eq!(pixel(at(10.0, 0.1, -5.0)).1, 256);
+        assert_eq!(pixel(at(10.0, -0.1, -5.0)).1, 255);
+        assert_eq!(pixel(at(10.0, 90.0 + 0.35, -5.0)).1, 384);
+        assert_eq!(pixel(at(10.0, 179.9, -5.0)).1, 511);
+    }
+
+    #[test]
+    fn a_range_image_batch_counts_collisions_and_gathers_back() -> Result<()> {
+        let cfg = range_cfg();
+        let p = |q: [f32; 3]| [q[0], q[1], q[2], 0.5, 0.0];
+        // Two returns in one pixel (a pole in front of a wall), one alone, one above the field of view.
+        let cloud = [p(at(5.0, 10.0, -3.0)), p(at(20.0, 10.05, -3.02)), p(at(8.0, -45.0, -12.0)), p(at(8.0, -45.0, 40.0))];
+        let b = cfg.batch(&[&cloud, &cloud[..1]], &Device::Cpu)?;
+        let cell = b.cell.to_vec1::<u32>()?;
+        assert_eq!(cell[0], cell[1], "the two returns share a pixel");
+        assert_ne!(cell[0], cell[2]);
+        assert_eq!(cell[3] as usize / cfg.azimuth_bins, 0, "clipped to row 0");
+        assert_eq!(cell[4] as usize, cfg.cells() + cell[0] as usize, "the second sample's pixels come after the first's");
+        let count = b.cell_count.flatten_all()?.to_vec1::<f32>()?;
+        assert_eq!(count[cell[0] as usize], 2.0);
+        assert_eq!(count[cell[2] as usize], 1.0);
+        // Empty pixels divide by 1; every pixel's count sums to the points, plus one per empty pixel.
+        let empty = count.iter().filter(|&&c| c == 1.0).count();
+        assert_eq!(count.iter().sum::<f32>() as usize, 5 + empty - 3);
+        Ok(())
+    }
+
+    #[test]
+    fn a_tiny_range_view_model_overfits_a_tiny_scan() -> Result<()> {
+        let dev = Device::Cpu;
+        let mut p = Params::new(7, dev.clone(), DType::F32);
+        let cfg = PolarNetConfig { grid: Grid::Range { fov_up_deg: 30.0, fov_down_deg: -30.0 }, range_bins: 16, azimuth_bins: 64, width: 8, depth: 2, embedding: 16, projection: 8, ..Default::default() };
+        let backbone = PolarNet::new(&mut p, cfg.clone())?;
+        let net = Segmenter::new(&mut p, backbone, 3, 8)?;
+        let (pts, y) = toy_scan();
+        let batch = cfg.batch(&[&pts], &dev)?;
+        let idx = Tensor::arange(0u32, pts.len() as u32, &dev)?;
+        let yt = Tensor::new(y.as_slice(), &dev)?;
+        let w = Tensor::new(&[1f32, 1.0, 1.0], &dev)?;
+        let mut opt = candle_nn::AdamW::new(p.trainable(), candle_nn::ParamsAdamW { lr: 1e-2, weight_decay: 0.0, ..Default::default() })?;
+        for _ in 0..60 {
+            let out = net.forward(&batch, true)?;
+            opt.backward_step(&weighted_ce(&out.log_probs, &idx, &yt, &w)?)?;
+        }
+        let pred = net.predict(&batch)?;
+        let acc = pred.iter().zip(&y).filter(|(p, t)| **p as u32 == **t + 1).count() as f64 / y.len() as f64;
+        assert!(acc > 0.95, "training accuracy {acc}");
+        Ok(())
+    }
+
+    #[test]
+    fn grids_serialise_so_that_polar_configs_keep_their_keys() {
+        let polar = serde_json::to_string(&PolarNetConfig::default()).unwrap();
+        assert!(!polar.contains("grid"), "{polar}");
+        let range: PolarNetConfig = toml::from_str("grid = { kind = \"range\", fov_up_deg = 2.0, fov_down_deg = -24.9 }\nrange_bins = 64").unwrap();
+        assert_eq!(range.grid, Grid::Range { fov_up_deg: 2.0, fov_down_deg: -24.9 });
+        let back: PolarNetConfig = serde_json::from_str(&serde_json::to_string(&range).unwrap()).unwrap();
+        assert_eq!(back, range);
+        use crate::settings::Checked;
+        let bad = PolarNetConfig { grid: Grid::Range { fov_up_deg: -25.0, fov_down_deg: 2.0 }, ..Default::default() };
+        let v = bad.violations();
+        assert_eq!(v.len(), 1, "{v:?}");
+        assert!(format!("{}", v[0]).contains("grid.fov_down_deg"), "{}", v[0]);
     }
 }
