@@ -181,13 +181,15 @@ impl SimConfig {
                     (Flavour::Kitti, Profile::Quick) => {
                         (SensorProfile::Lite32, seqs(&["00"], 40), floor(seqs(&["08"], 30), 3))
                     }
-                    // Ten independent drives of 12 s (each its own world and route, and each long enough for
-                    // the 100-scan sub-sequence of the 0.01% setting) and a 200 s validation drive (half of
-                    // SemanticKITTI's 08): long enough for traffic signs, small and mostly above the beams, to
-                    // reach their points.
+                    // Ten independent drives of 25 s (each its own world and route) and a 200 s validation
+                    // drive (half of SemanticKITTI's 08): long enough for traffic signs, small and mostly
+                    // above the beams, to reach their points. The training drives are as long as the disk
+                    // budget of the default datasets allows (under 15 GB for both flavours): a rare class's
+                    // share in the split rests on a few dozen objects, and the longer the drives the more
+                    // of them it meets.
                     (Flavour::Kitti, Profile::Default) => (
                         SensorProfile::Kitti64,
-                        seqs(&KITTI_TRAIN_IDS, 120),
+                        seqs(&KITTI_TRAIN_IDS, 250),
                         floor(seqs(&["08"], 2000), VAL_MIN_INSTANCES),
                     ),
                     (Flavour::Kitti, Profile::Full) => {
@@ -198,9 +200,10 @@ impl SimConfig {
                     (Flavour::Nuscenes, Profile::Quick) => {
                         (SensorProfile::Nusc32, seqs(&["00"], 40), floor(seqs(&["08"], 30), 3))
                     }
+                    // Ten training drives of 125 s (250 key frames), for the same reason as above.
                     (Flavour::Nuscenes, Profile::Default) => (
                         SensorProfile::Nusc32,
-                        seqs(&KITTI_TRAIN_IDS, 100),
+                        seqs(&KITTI_TRAIN_IDS, 250),
                         // 500 s: at 2 Hz and 32 beams a small object returns a few hundred points in all, so the
                         // drive must be long for bicycles, motorcycles and cones to reach their points.
                         floor(seqs(&["08"], 1000), VAL_MIN_INSTANCES),
