@@ -93,6 +93,10 @@ pub struct Experiment {
     /// overrides keys of `[learning]`.
     #[serde(default)]
     pub rows: Vec<RowSpec>,
+    /// Seeds every row is trained with, for targets that aggregate over seeds (`train.seed` plus 0, 1, ...);
+    /// absent: one.
+    #[serde(default)]
+    pub seeds: Option<std::num::NonZeroU32>,
 }
 
 /// Where a row's training labels come from.

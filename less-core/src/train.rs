@@ -147,6 +147,25 @@ impl Checked for Learning {
         if let Some(a) = &self.active {
             r.within("active", |r| a.check_ranges(r));
         }
+        if let Some(at) = &self.eval_at {
+            for (k, &f) in at.iter().enumerate() {
+                r.share(&format!("eval_at[{k}]"), f, true, false, "a share of the steps");
+            }
+            let ascending = at.windows(2).all(|w| w[0] < w[1]);
+            r.require("eval_at", !at.is_empty() && ascending, format!("{at:?}"), "must be a non-empty list of shares in ascending order");
+        }
+    }
+}
+
+impl Learning {
+    /// The steps after which a run of `steps` steps is evaluated: each `eval_at` share of them (rounded, at
+    /// least 1, repeats dropped) and always the last.
+    pub fn eval_steps(&self, steps: usize) -> Vec<usize> {
+        let mut out: Vec<usize> =
+            self.eval_at.iter().flatten().map(|f| ((f * steps as f64).round() as usize).clamp(1, steps)).collect();
+        out.push(steps);
+        out.dedup();
+        out
     }
 }
 
@@ -204,6 +223,10 @@ pub struct Learning {
     /// [`crate::eval::evaluate_split`]); absent: every scan.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub eval_every: Option<std::num::NonZeroUsize>,
+    /// A learning curve: the run is also evaluated after these shares of its steps (ascending, each in
+    /// (0, 1]; the last evaluation is always at the end), from its checkpoints as it trains.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub eval_at: Option<Vec<f64>>,
 }
 
 impl ProfileSteps {

@@ -49,6 +49,9 @@ pub struct RowMetrics {
     /// ([`less_core::eval::bootstrap_iou`], 2000 resamples, seed 0). Runs trained before it have none.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub intervals: Option<less_core::eval::Intervals>,
+    /// The learning curve of a row with `eval_at`: its evaluations as it trained, the last at its end.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub curve: Option<Curve>,
     /// The run folder's name (its key), filled when the run is loaded; for `predict --run`.
     #[serde(skip)]
     pub run: String,
@@ -63,6 +66,56 @@ impl RowMetrics {
     /// without a quality record or with nothing to share.
     pub fn quality_percent(&self, f: impl Fn(&LabelQuality) -> Option<f64>) -> Option<f64> {
         self.quality.as_ref().and_then(f).map(|v| 100.0 * v)
+    }
+}
+
+/// A row's learning curve: its evaluations after the `eval_at` shares of its steps, and the wall time of the
+/// training segments between them (evaluation excluded).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Curve {
+    pub points: Vec<CurvePoint>,
+    pub segments: Vec<CurveSegment>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CurvePoint {
+    pub step: usize,
+    pub scores: Scores,
+    pub intervals: less_core::eval::Intervals,
+}
+
+/// Steps trained in one uninterrupted call and the seconds it took.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CurveSegment {
+    pub steps: usize,
+    pub seconds: f64,
+}
+
+const CURVE_FILE: &str = "curve.json";
+
+impl Curve {
+    fn load(dir: &Path) -> Result<Curve> {
+        let path = dir.join(CURVE_FILE);
+        if !path.is_file() {
+            return Ok(Curve::default());
+        }
+        let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+        serde_json::from_str(&text).with_context(|| format!("parsing {} (delete it to evaluate the run's curve again)", path.display()))
+    }
+
+    fn save(&self, dir: &Path) -> Result<()> {
+        let path = dir.join(CURVE_FILE);
+        let tmp = dir.join(format!("{CURVE_FILE}.tmp"));
+        std::fs::write(&tmp, serde_json::to_string_pretty(self)?).with_context(|| format!("writing {}", tmp.display()))?;
+        std::fs::rename(&tmp, &path).with_context(|| format!("writing {}", path.display()))
+    }
+
+    /// Mean wall seconds per training step over the recorded segments. A segment killed before its end is
+    /// not recorded, and the steps it had checkpointed are counted in no segment, so the mean over what was
+    /// recorded stands in for those steps.
+    pub fn seconds_per_step(&self) -> f64 {
+        let (steps, s) = self.segments.iter().fold((0usize, 0.0), |(n, t), g| (n + g.steps, t + g.seconds));
+        s / steps.max(1) as f64
     }
 }
 
@@ -675,16 +728,11 @@ pub fn run_row(
             Some(_) => None,
         };
         let pb = progress(0, &format!("training `{}`", row.name));
-        let trained = match distill {
-            None => {
-                // Active labeling fine-tunes the pre-trained network (CSC's protocol), unless told otherwise.
-                let init = match (&learning.active, &pretrained) {
-                    (Some(a), Some((_, pdir))) if a.fine_tune => Some(pdir.as_path()),
-                    _ => None,
-                };
-                train_with(&scans, classes, &tcfg, dir, tcfg.steps, &Start { init, teacher: None }, &pb)?
-            }
-            Some((d, student, teacher)) => {
+        // Where training starts: fresh, from the pre-trained network (active labeling fine-tunes it, CSC's
+        // protocol, unless told otherwise), or from the student with its teacher (distillation).
+        let teacher = match distill {
+            None => None,
+            Some((d, _, teacher)) => {
                 let tl = exp.row_learning(path, exp.rows.iter().find(|r| r.name == d.teacher).expect("checked at parse"))?;
                 let tc = tl.teacher.as_ref().expect("checked at parse");
                 let fused = cache.multi_scan(sp, tc, &campaign)?;
@@ -696,38 +744,75 @@ pub fn run_row(
                     bail!("row `{}`: a distillation row needs labels = \"less\", the teacher's labels", row.name);
                 }
                 let (teacher_cfg, model) = load_run(&teacher.dir, classes)?;
-                let teacher = Teacher { model, net: teacher_cfg.net, others: teacher_others(&scans, &fused), temperature: d.temperature };
-                let start = Start { init: Some(&student.dir), teacher: Some(&teacher) };
-                train_with(&scans, classes, &tcfg, dir, tcfg.steps, &start, &pb)?
+                Some(Teacher { model, net: teacher_cfg.net, others: teacher_others(&scans, &fused), temperature: d.temperature })
             }
         };
-        pb.finish_and_clear();
-        // Each scored validation scan's confusion, then their sum.
-        let every = learning.eval_every.map_or(1, |k| k.get());
-        let per_scan: Vec<less_core::eval::Confusion> = match &learning.teacher {
-            None => validation(sp, every)?
-                .iter()
-                .map(|(pts, truth)| {
-                    let mut c = less_core::eval::Confusion::new(classes);
-                    c.add(&predict_points(&trained.model, &tcfg.net, pts)?, truth);
-                    Ok(c)
-                })
-                .collect::<Result<_>>()?,
-            Some(t) => validation_multi(sp, t, every)?
-                .iter()
-                .map(|(pts, center, truth)| {
-                    let batch = tcfg.net.batch(&[pts], &candle_core::Device::Cpu)?;
-                    let pred = trained.model.predict(&batch)?;
-                    let mut c = less_core::eval::Confusion::new(classes);
-                    c.add(&pred[..*center], truth);
-                    Ok(c)
-                })
-                .collect::<Result<_>>()?,
+        let init = match (distill, &learning.active, &pretrained) {
+            (Some((_, student, _)), _, _) => Some(student.dir.as_path()),
+            (None, Some(a), Some((_, pdir))) if a.fine_tune => Some(pdir.as_path()),
+            _ => None,
         };
-        let mut conf = less_core::eval::Confusion::new(classes);
-        per_scan.iter().for_each(|c| conf.merge(c));
-        let counts: Vec<less_core::eval::ScanCounts> = per_scan.iter().map(less_core::eval::ScanCounts::of).collect();
-        let intervals = less_core::eval::bootstrap_iou(&counts, less_core::eval::BOOTSTRAP_RESAMPLES, 0, 0.95);
+        let start = Start { init, teacher: teacher.as_ref() };
+        // Each scored validation scan's confusion, then their sum, and the intervals over the scans.
+        let every = learning.eval_every.map_or(1, |k| k.get());
+        let score = |model: &Segmenter<PolarNet>| -> Result<(less_core::eval::Confusion, less_core::eval::Intervals)> {
+            let per_scan: Vec<less_core::eval::Confusion> = match &learning.teacher {
+                None => validation(sp, every)?
+                    .iter()
+                    .map(|(pts, truth)| {
+                        let mut c = less_core::eval::Confusion::new(classes);
+                        c.add(&predict_points(model, &tcfg.net, pts)?, truth);
+                        Ok(c)
+                    })
+                    .collect::<Result<_>>()?,
+                Some(t) => validation_multi(sp, t, every)?
+                    .iter()
+                    .map(|(pts, center, truth)| {
+                        let batch = tcfg.net.batch(&[pts], &candle_core::Device::Cpu)?;
+                        let pred = model.predict(&batch)?;
+                        let mut c = less_core::eval::Confusion::new(classes);
+                        c.add(&pred[..*center], truth);
+                        Ok(c)
+                    })
+                    .collect::<Result<_>>()?,
+            };
+            let mut conf = less_core::eval::Confusion::new(classes);
+            per_scan.iter().for_each(|c| conf.merge(c));
+            let counts: Vec<less_core::eval::ScanCounts> = per_scan.iter().map(less_core::eval::ScanCounts::of).collect();
+            Ok((conf, less_core::eval::bootstrap_iou(&counts, less_core::eval::BOOTSTRAP_RESAMPLES, 0, 0.95)))
+        };
+        // Trained in segments that end at the curve's evaluation steps (one segment without a curve); each
+        // segment resumes from the checkpoint the one before it left, so the run is the same as one trained
+        // straight through. A curve row keeps its points and segment times in `curve.json` as they come, so a
+        // killed run evaluates no step twice.
+        let mut curve = match learning.eval_at {
+            Some(_) => Some(Curve::load(dir)?),
+            None => None,
+        };
+        let mut trained = None;
+        for until in learning.eval_steps(tcfg.steps) {
+            if until < tcfg.steps && curve.as_ref().is_some_and(|c| c.points.iter().any(|p| p.step == until)) {
+                continue;
+            }
+            let done = less_core::train::checkpoint_log(dir)?.map_or(0, |(step, _)| step);
+            let t0 = std::time::Instant::now();
+            let t = train_with(&scans, classes, &tcfg, dir, until, &start, &pb)?;
+            if let Some(c) = curve.as_mut() {
+                c.segments.push(CurveSegment { steps: until.saturating_sub(done), seconds: t0.elapsed().as_secs_f64() });
+                if until < tcfg.steps {
+                    let (conf, intervals) = score(&t.model)?;
+                    c.points.push(CurvePoint { step: until, scores: conf.scores(), intervals });
+                }
+                c.save(dir)?;
+            }
+            trained = Some(t);
+        }
+        let trained = trained.expect("the last step is always trained");
+        pb.finish_and_clear();
+        let (conf, intervals) = score(&trained.model)?;
+        if let Some(c) = curve.as_mut() {
+            c.points.push(CurvePoint { step: tcfg.steps, scores: conf.scores(), intervals: intervals.clone() });
+        }
         // The confusion matrix beside the metrics (`eval::Confusion`: counts[pred * n + truth], training ids).
         let cpath = dir.join("confusion.json");
         std::fs::write(&cpath, serde_json::to_string(&conf)?).with_context(|| format!("writing {}", cpath.display()))?;
@@ -744,6 +829,7 @@ pub fn run_row(
             propagated_per_class,
             quality,
             intervals: Some(intervals),
+            curve,
             run: String::new(),
         })
     })?;

@@ -5,6 +5,7 @@ mod annotation;
 mod bench_nn;
 mod clicks;
 mod compare;
+mod curve;
 mod data;
 mod fig2;
 mod index;
@@ -323,7 +324,11 @@ pub fn generate(cfg: &SimConfig, cache: &Path) -> Result<PathBuf> {
         .with_context(|| format!("generating the {:?} dataset into {}", cfg.flavour, cache.display()))
 }
 
-const TARGETS: [(&str, &str); 15] = [
+/// Targets `all` leaves out: `curve` trains 18 rows for hours on the default profile, and joins `all` when
+/// its default runs are committed.
+const NOT_IN_ALL: [&str; 1] = ["curve"];
+
+const TARGETS: [(&str, &str); 16] = [
     ("table1", "issue 2"),
     ("fig2", "issue 4"),
     ("table2", ""),
@@ -338,6 +343,7 @@ const TARGETS: [(&str, &str); 15] = [
     ("tableS4", "issue 5"),
     ("noise", "issue 5"),
     ("clicks", "issue 6"),
+    ("curve", ""),
     ("all", ""),
 ];
 
@@ -429,7 +435,7 @@ fn main() -> Result<()> {
                     bail!("unknown target `{t}`; targets are: {}", names.join(", "));
                 }
                 if t == "all" {
-                    list.extend(TARGETS.iter().filter(|(n, _)| *n != "all").map(|(n, _)| n.to_string()));
+                    list.extend(TARGETS.iter().filter(|(n, _)| *n != "all" && !NOT_IN_ALL.contains(n)).map(|(n, _)| n.to_string()));
                 } else {
                     list.push(t.clone());
                 }
@@ -450,6 +456,7 @@ fn main() -> Result<()> {
                     "table7" | "tableS4" => table7::run(&ctx, &t)?,
                     "noise" => policies::noise(&ctx)?,
                     "clicks" => clicks::run(&ctx)?,
+                    "curve" => curve::run(&ctx)?,
                     "table2" | "table3" | "tableS1" => compare::run(&ctx, &t)?,
                     "table5" => annotation::table5(&ctx)?,
                     "tableS2" | "tableS3" => annotation::per_class(&ctx, &t)?,

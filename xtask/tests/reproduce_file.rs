@@ -40,14 +40,15 @@ fn reproduce_runs_a_users_experiment_file() {
 #[test]
 fn stored_runs_are_reported_without_their_data() {
     // A first reproduction generates the quick datasets into one cache; a second one, every run stored, is
-    // pointed at an empty cache and must write the same reports without generating anything there.
+    // pointed at an empty cache and must write the same reports without generating anything there (an
+    // annotation target and a training target: the two ways runs read data).
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("out");
     let run = |cache: &std::path::Path| {
-        let args = ["reproduce", "table1", "table5", "fig2", "--profile", "quick", "--no-pdf", "--out", out.to_str().unwrap()];
+        let args = ["reproduce", "table5", "fig2", "--profile", "quick", "--no-pdf", "--out", out.to_str().unwrap()];
         let o = xtask().args(args).arg("--cache").arg(cache).output().unwrap();
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-        ["table1.md", "table5.md", "fig2.md"].map(|f| std::fs::read_to_string(out.join(f)).unwrap())
+        ["table5.md", "fig2.md"].map(|f| std::fs::read_to_string(out.join(f)).unwrap())
     };
     let (first, second) = (dir.path().join("cache-1"), dir.path().join("cache-2"));
     let before = run(&first);
