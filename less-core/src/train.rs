@@ -862,3 +862,32 @@ pub fn write_predictions(
     }
     Ok(written)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn learning(eval_at: Option<Vec<f64>>) -> Learning {
+        let mut l: Learning = toml::from_str("budget = { share = 1.0 }\nsteps = { quick = 2, default = 600, full = 60000 }").unwrap();
+        l.eval_at = eval_at;
+        l
+    }
+
+    #[test]
+    fn a_curve_is_evaluated_at_its_shares_of_the_steps_and_at_the_end() {
+        assert_eq!(learning(None).eval_steps(600), vec![600]);
+        assert_eq!(learning(Some(vec![0.125, 0.25, 0.5])).eval_steps(600), vec![75, 150, 300, 600]);
+        assert_eq!(learning(Some(vec![0.5, 1.0])).eval_steps(600), vec![300, 600], "the end once");
+        // Few steps: shares that round to the same step (or to 0) are evaluated once, never before step 1.
+        assert_eq!(learning(Some(vec![0.125, 0.25, 0.5])).eval_steps(2), vec![1, 2]);
+    }
+
+    #[test]
+    fn curve_shares_must_be_ascending_shares() {
+        for (bad, key) in [(vec![0.5, 0.25], "eval_at"), (vec![0.0, 0.5], "eval_at[0]"), (vec![0.5, 1.5], "eval_at[1]"), (vec![], "eval_at")] {
+            let v = learning(Some(bad.clone())).violations();
+            assert!(v.iter().any(|o| o.key == key), "{bad:?}: {v:?}");
+        }
+        assert!(learning(Some(vec![0.25, 1.0])).violations().is_empty());
+    }
+}
