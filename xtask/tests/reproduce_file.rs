@@ -44,8 +44,14 @@ fn stored_runs_are_reported_without_their_data() {
     // annotation target and a training target: the two ways runs read data).
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("out");
+    // Fig. 2's file with one step per arm: what is tested is which data is read, not the training.
+    let shipped = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../experiments/fig2.toml")).unwrap();
+    let short = shipped.replace("quick = 10,", "quick = 1,");
+    assert_ne!(short, shipped);
+    let fig2 = dir.path().join("fig2.toml");
+    std::fs::write(&fig2, short).unwrap();
     let run = |cache: &std::path::Path| {
-        let args = ["reproduce", "table5", "fig2", "--profile", "quick", "--no-pdf", "--out", out.to_str().unwrap()];
+        let args = ["reproduce", "table5", fig2.to_str().unwrap(), "--profile", "quick", "--no-pdf", "--out", out.to_str().unwrap()];
         let o = xtask().args(args).arg("--cache").arg(cache).output().unwrap();
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
         ["table5.md", "fig2.md"].map(|f| std::fs::read_to_string(out.join(f)).unwrap())
