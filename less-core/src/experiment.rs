@@ -540,6 +540,45 @@ impl Experiment {
 mod tests {
     use super::*;
 
+    fn committed(name: &str) -> (std::path::PathBuf, Experiment) {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments").join(name);
+        let exp = Experiment::load(&path).unwrap_or_else(|e| panic!("{e}"));
+        (path, exp)
+    }
+
+    #[test]
+    fn the_recipe_study_varies_one_choice_at_a_time_from_the_paper_row_of_the_curve() {
+        use crate::train::{Sampling, Schedule};
+        let (rp, recipe) = committed("recipe.toml");
+        let (cp, curve) = committed("curve.toml");
+        let rows: Vec<crate::train::Learning> = recipe.rows.iter().map(|r| recipe.row_learning(&rp, r).unwrap()).collect();
+        // The paper row is the curve's default-backbone row, so both targets share its runs.
+        assert_eq!(rows[0], curve.row_learning(&cp, &curve.rows[0]).unwrap());
+        assert_eq!(rows[0].train.schedule, Schedule::Step);
+        let base = &rows[1].train;
+        assert_eq!((base.schedule, base.lr), (Schedule::Cosine { warmup: 0.05 }, 3e-3));
+        // Every other row differs from the base in the one setting its name states.
+        let changed = |t: &crate::train::TrainConfig| {
+            let (a, b) = (serde_json::to_value(t).unwrap(), serde_json::to_value(base).unwrap());
+            let (a, b) = (a.as_object().unwrap(), b.as_object().unwrap());
+            let keys: std::collections::BTreeSet<String> = a.keys().chain(b.keys()).filter(|k| a.get(*k) != b.get(*k)).cloned().collect();
+            keys.into_iter().collect::<Vec<_>>()
+        };
+        assert_eq!(changed(&rows[2].train), ["lr"]);
+        assert_eq!(changed(&rows[3].train), ["terms"]);
+        assert!(rows[3].train.terms.lovasz);
+        assert_eq!(changed(&rows[4].train), ["sampling"]);
+        assert_eq!(rows[4].train.sampling, Sampling::ClassBalanced);
+        assert_eq!(changed(&rows[5].train), ["net"]);
+        assert_eq!(rows[5].train.net.width, 32);
+        assert_eq!(changed(&rows[6].train), ["lr"]);
+        assert_eq!(changed(&rows[7].train), ["max_points"]);
+        assert_eq!(changed(&rows[8].train), ["batch"]);
+        for (row, l) in recipe.rows.iter().zip(&rows) {
+            assert_eq!((l.budget, l.eval_every, &l.eval_at), (rows[0].budget, rows[0].eval_every, &rows[0].eval_at), "{}", row.name);
+        }
+    }
+
     const GOOD: &str = r#"
 target = "table1"
 title = "t"

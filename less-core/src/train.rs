@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::eval::Confusion;
 use crate::labels::TrainingLabels;
-use crate::nn::loss::{class_weights, weak_loss, weighted_ce, LossTerms, Prototypes};
+use crate::nn::loss::{class_weights, lovasz_softmax, weak_loss, weighted_ce, LossTerms, Prototypes};
 use crate::nn::model::{Batch, PolarNet, PolarNetConfig, Segmenter};
 use crate::nn::adam::{Adam, ParamsAdamW};
 use crate::nn::Params;
@@ -50,6 +50,47 @@ impl Default for Augment {
     }
 }
 
+/// How the learning rate moves over a run.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", tag = "kind", deny_unknown_fields)]
+pub enum Schedule {
+    /// `lr` until `decay_at` of the steps, then `lr_final` (supplement S.1: 1e-3, then 1e-4).
+    #[default]
+    Step,
+    /// Linear warm-up from `lr_final` to `lr` over the first `warmup` share of the steps, then a half cosine
+    /// from `lr` down to `lr_final` at the last step (the one-cycle shape of short-budget recipes).
+    Cosine { warmup: f64 },
+}
+
+impl Schedule {
+    fn is_step(&self) -> bool {
+        *self == Schedule::Step
+    }
+}
+
+/// Which points of a densely labelled scan a step keeps when it holds more than `max_points`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Sampling {
+    /// A uniform random subset.
+    #[default]
+    Uniform,
+    /// Every class of the scan gets an equal share of the kept points (a class with fewer points keeps all
+    /// of them and leaves its share to the others), so rare classes are seen at full density and the ground
+    /// classes thinned: label-balanced sampling of the points, not of the loss.
+    ClassBalanced,
+}
+
+impl Sampling {
+    fn is_uniform(&self) -> bool {
+        *self == Sampling::Uniform
+    }
+}
+
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
+}
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TrainConfig {
@@ -58,10 +99,20 @@ pub struct TrainConfig {
     pub batch: usize,
     pub lr: f64,
     pub lr_final: f64,
-    /// Share of the steps after which the learning rate drops to `lr_final`.
+    /// Share of the steps after which the learning rate drops to `lr_final` (the step schedule).
     pub decay_at: f64,
+    /// The learning-rate schedule (absent: the paper's step; the fields below are not serialised at their
+    /// defaults, so configs that leave them out keep their run keys).
+    #[serde(skip_serializing_if = "Schedule::is_step")]
+    pub schedule: Schedule,
+    /// Decoupled weight decay (AdamW); 0, the paper's Adam, by default.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub weight_decay: f64,
     /// Points kept per scan and step (random subset; 0 = all), to bound the cost of a step.
     pub max_points: usize,
+    /// How a densely labelled scan is thinned to `max_points`.
+    #[serde(skip_serializing_if = "Sampling::is_uniform")]
+    pub sampling: Sampling,
     pub augment: Augment,
     pub terms: LossTerms,
     pub net: PolarNetConfig,
@@ -80,7 +131,10 @@ impl Default for TrainConfig {
             lr: 1e-3,
             lr_final: 1e-4,
             decay_at: 0.7,
+            schedule: Schedule::Step,
+            weight_decay: 0.0,
             max_points: 40_000,
+            sampling: Sampling::Uniform,
             augment: Augment::default(),
             terms: LossTerms::default(),
             net: PolarNetConfig::default(),
@@ -88,6 +142,35 @@ impl Default for TrainConfig {
             proto_temperature: 0.1,
             checkpoint_every: 200,
             seed: 0,
+        }
+    }
+}
+
+impl TrainConfig {
+    /// The learning rate of step `step` (0-based) under the schedule: the step schedule gives `lr` before
+    /// `decay_at` of the steps and `lr_final` after (supplement S.1); the cosine one rises linearly from
+    /// `lr_final` over the warm-up steps and falls along a half cosine to `lr_final` at the last step.
+    pub fn lr_at(&self, step: usize) -> f64 {
+        let n = self.steps.max(1) as f64;
+        match self.schedule {
+            Schedule::Step => {
+                if (step as f64) < self.decay_at * n {
+                    self.lr
+                } else {
+                    self.lr_final
+                }
+            }
+            Schedule::Cosine { warmup } => {
+                let warm = (warmup * n).round();
+                let s = step as f64;
+                if s < warm {
+                    self.lr_final + (self.lr - self.lr_final) * (s + 1.0) / warm
+                } else {
+                    let rest = (n - 1.0 - warm).max(1.0);
+                    let t = ((s - warm) / rest).min(1.0);
+                    self.lr_final + 0.5 * (self.lr - self.lr_final) * (1.0 + (std::f64::consts::PI * t).cos())
+                }
+            }
         }
     }
 }
@@ -108,6 +191,11 @@ impl Checked for TrainConfig {
         r.positive("lr", self.lr, "a learning rate");
         r.positive("lr_final", self.lr_final, "a learning rate");
         r.share("decay_at", self.decay_at, false, false, "the share of the steps after which the rate drops");
+        if let Schedule::Cosine { warmup } = self.schedule {
+            r.within("schedule", |r| r.share("warmup", warmup, false, true, "the share of the steps spent warming up"));
+        }
+        r.require("lr_final", self.lr_final <= self.lr, self.lr_final, &format!("must not exceed lr = {}", self.lr));
+        r.real("weight_decay", self.weight_decay, (0.0, false), (1.0, true), "a decoupled weight decay per unit of learning rate");
         r.int("max_points", self.max_points, 0, MAX_COUNT, "points per scan and step (0 = all)");
         r.within("augment", |r| self.augment.check_ranges(r));
         r.within("net", |r| self.net.check_ranges(r));
@@ -285,6 +373,8 @@ pub struct StepLog {
     pub proto: f64,
     #[serde(default)]
     pub distill: f64,
+    #[serde(default)]
+    pub lovasz: f64,
     pub points: usize,
 }
 
@@ -410,6 +500,32 @@ struct Sample {
     weak: Vec<u32>,
 }
 
+/// `budget` of the points whose labels are `labels`, an equal share per label value present (unlabelled
+/// points are one more group): groups smaller than their share keep every point, and what they leave is
+/// shared by the larger ones, smallest first.
+fn class_balanced(rng: &mut ChaCha8Rng, labels: &[u8], budget: usize) -> Vec<usize> {
+    let mut groups: Vec<Vec<usize>> = vec![Vec::new(); 256];
+    for (i, &l) in labels.iter().enumerate() {
+        groups[l as usize].push(i);
+    }
+    let mut groups: Vec<Vec<usize>> = groups.into_iter().filter(|g| !g.is_empty()).collect();
+    groups.sort_by_key(|g| (g.len(), g[0]));
+    let mut left = budget;
+    let mut keep = Vec::with_capacity(budget);
+    let total = groups.len();
+    for (k, g) in groups.iter().enumerate() {
+        let share = left / (total - k);
+        if g.len() <= share {
+            keep.extend_from_slice(g);
+            left -= g.len();
+        } else {
+            keep.extend(sample(rng, g.len(), share).into_iter().map(|j| g[j]));
+            left -= share;
+        }
+    }
+    keep
+}
+
 fn make_sample(index: usize, scan: &TrainScan, cfg: &TrainConfig, rng: &mut ChaCha8Rng) -> Sample {
     let n = scan.points.len();
     let keep: Vec<usize> = if cfg.max_points > 0 && n > cfg.max_points {
@@ -420,6 +536,8 @@ fn make_sample(index: usize, scan: &TrainScan, cfg: &TrainConfig, rng: &mut ChaC
             let mut k = sparse;
             k.extend(sample(rng, n, rest).into_iter().filter(|&i| scan.labels.sparse[i] == 0));
             k
+        } else if cfg.sampling == Sampling::ClassBalanced {
+            class_balanced(rng, &scan.labels.sparse, cfg.max_points)
         } else {
             // Dense labels (the 100% arm): a uniform subset.
             sample(rng, n, cfg.max_points).into_vec()
@@ -465,13 +583,13 @@ impl Trainer {
         let w_sparse = w(counts(scans, num_classes, |l, i| l.sparse[i]))?;
         let w_prop = w(counts(scans, num_classes, |l, i| l.propagated[i]))?;
         let w_proto = w(counts(scans, num_classes, |l, i| if l.sparse[i] != 0 { l.sparse[i] } else { l.propagated[i] }))?;
-        let opt = Adam::new(params.trainable(), ParamsAdamW { lr: cfg.lr, weight_decay: 0.0, ..Default::default() })?;
+        let opt = Adam::new(params.trainable(), ParamsAdamW { lr: cfg.lr, weight_decay: cfg.weight_decay, ..Default::default() })?;
         Ok(Trainer { cfg: cfg.clone(), num_classes, params, model, protos, opt, w_sparse, w_prop, w_proto, device: device.clone() })
     }
 
-    /// The learning rate of step `step` (1e-3, then 1e-4 after `decay_at` of the steps: supplement S.1).
+    /// The learning rate of step `step` (see [`TrainConfig::lr_at`]).
     pub fn lr_at(&self, step: usize) -> f64 {
-        if (step as f64) < self.cfg.decay_at * self.cfg.steps as f64 { self.cfg.lr } else { self.cfg.lr_final }
+        self.cfg.lr_at(step)
     }
 
     /// The samples of step `step`: scans drawn and subsampled by an RNG that depends only on (seed, step), so
@@ -530,6 +648,11 @@ impl Trainer {
         if cfg.terms.sparse {
             let l = weighted_ce(&out.log_probs, &t(&sp_i)?, &t(&sp_y)?, &self.w_sparse)?;
             entry.sparse = l.to_scalar::<f32>()? as f64;
+            total = (total + l)?;
+        }
+        if cfg.terms.lovasz {
+            let l = lovasz_softmax(&out.log_probs, &t(&sp_i)?, &t(&sp_y)?)?;
+            entry.lovasz = l.to_scalar::<f32>()? as f64;
             total = (total + l)?;
         }
         if cfg.terms.propagated {
@@ -889,5 +1012,81 @@ mod tests {
             assert!(v.iter().any(|o| o.key == key), "{bad:?}: {v:?}");
         }
         assert!(learning(Some(vec![0.25, 1.0])).violations().is_empty());
+    }
+}
+
+#[cfg(test)]
+mod recipe_tests {
+    use super::*;
+
+    #[test]
+    fn the_step_schedule_drops_once_at_its_share() {
+        let cfg = TrainConfig { steps: 10, lr: 1e-3, lr_final: 1e-4, decay_at: 0.7, ..Default::default() };
+        let lr: Vec<f64> = (0..10).map(|s| cfg.lr_at(s)).collect();
+        assert_eq!(lr[..7], [1e-3; 7]);
+        assert_eq!(lr[7..], [1e-4; 3]);
+    }
+
+    #[test]
+    fn the_cosine_schedule_warms_up_peaks_and_ends_at_its_floor() {
+        let cfg = TrainConfig { steps: 101, lr: 1e-2, lr_final: 1e-4, schedule: Schedule::Cosine { warmup: 0.1 }, ..Default::default() };
+        // 10 warm-up steps rise linearly to the peak at step 9.
+        assert!((cfg.lr_at(0) - (1e-4 + (1e-2 - 1e-4) * 0.1)).abs() < 1e-15);
+        assert!((cfg.lr_at(9) - 1e-2).abs() < 1e-15);
+        assert!((1..10).all(|s| cfg.lr_at(s) > cfg.lr_at(s - 1)));
+        // Then a half cosine: the peak at step 10, half way at step 55, the floor at the last step.
+        assert!((cfg.lr_at(10) - 1e-2).abs() < 1e-15);
+        assert!((cfg.lr_at(55) - (1e-4 + 1e-2) / 2.0).abs() < 1e-12);
+        assert!((cfg.lr_at(100) - 1e-4).abs() < 1e-15);
+        assert!((11..101).all(|s| cfg.lr_at(s) < cfg.lr_at(s - 1)));
+    }
+
+    #[test]
+    fn recipe_options_at_their_defaults_leave_the_config_as_it_was_serialised() {
+        // Run keys hash the serialised config: the options must not appear until a file sets them.
+        let v = serde_json::to_value(TrainConfig::default()).unwrap();
+        for key in ["schedule", "weight_decay", "sampling"] {
+            assert!(v.get(key).is_none(), "{key} is serialised at its default");
+        }
+        assert!(v["terms"].get("lovasz").is_none());
+        let set = TrainConfig { schedule: Schedule::Cosine { warmup: 0.05 }, weight_decay: 0.01, sampling: Sampling::ClassBalanced, ..Default::default() };
+        let v = serde_json::to_value(&set).unwrap();
+        assert_eq!(v["schedule"], serde_json::json!({ "kind": "cosine", "warmup": 0.05 }));
+        assert_eq!(v["sampling"], "class-balanced");
+        let back: TrainConfig = serde_json::from_value(v).unwrap();
+        assert_eq!(back, set);
+    }
+
+    #[test]
+    fn bad_recipe_settings_are_named() {
+        let cfg = TrainConfig { lr: 1e-3, lr_final: 1e-2, weight_decay: 1.5, schedule: Schedule::Cosine { warmup: 1.0 }, ..Default::default() };
+        let mut r = Ranges::new();
+        cfg.check_ranges(&mut r);
+        let keys: Vec<String> = r.violations.iter().map(|v| v.key.clone()).collect();
+        for k in ["lr_final", "weight_decay", "schedule.warmup"] {
+            assert!(keys.iter().any(|x| x == k), "{k} not reported: {keys:?}");
+        }
+    }
+
+    #[test]
+    fn class_balanced_sampling_gives_every_class_an_equal_share() {
+        // 9,000 road (1), 900 car (10), 60 person (30) and 40 unlabelled points; keep 3,000.
+        let mut labels = vec![1u8; 9000];
+        labels.extend([10u8; 900]);
+        labels.extend([30u8; 60]);
+        labels.extend([0u8; 40]);
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let keep = class_balanced(&mut rng, &labels, 3000);
+        assert_eq!(keep.len(), 3000);
+        let count = |c: u8| keep.iter().filter(|&&i| labels[i] == c).count();
+        // The two small groups keep all 100 points; car keeps all 900 (under its share of 1,450 of the 2,900
+        // left), and road the 2,000 that remain.
+        assert_eq!((count(0), count(30)), (40, 60));
+        assert_eq!(count(10), 900);
+        assert_eq!(count(1), 2000);
+        let mut sorted = keep.clone();
+        sorted.sort_unstable();
+        sorted.dedup();
+        assert_eq!(sorted.len(), 3000, "a point kept twice");
     }
 }

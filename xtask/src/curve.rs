@@ -1,7 +1,8 @@
-//! Learning curves (beyond the paper): fully supervised mIoU against training minutes and steps, per backbone
-//! and dataset, over seeds, from the rows of `experiments/curve.toml` (SemanticKITTI-like) and
-//! `experiments/curve-nuscenes.toml` trained by [`crate::learn`] with `eval_at` (each run evaluated from its
-//! checkpoints as it trains, not one run per point).
+//! Learning curves (beyond the paper): fully supervised mIoU against training minutes and steps, per row
+//! and dataset, over seeds, trained by [`crate::learn`] with `eval_at` (each run evaluated from its
+//! checkpoints as it trains, not one run per point). Two targets share it: `curve`, one row per backbone
+//! (`experiments/curve.toml`, SemanticKITTI-like, and `experiments/curve-nuscenes.toml`), and `recipe`, one
+//! row per training-recipe choice on the default backbone (`experiments/recipe.toml`).
 
 use anyhow::{bail, Context, Result};
 use less_report::{line_chart, Claim, Column, Figure, LineChart, Report, Table};
@@ -9,20 +10,58 @@ use less_report::{line_chart, Claim, Column, Figure, LineChart, Report, Table};
 use crate::learn::{self, RowMetrics};
 use crate::Ctx;
 
-/// The experiment files, one per dataset.
-const FILES: [&str; 2] = ["curve", "curve-nuscenes"];
+/// A learning-curve target: its experiment files (one per dataset) and its words.
+pub struct Spec {
+    pub target: &'static str,
+    pub files: &'static [&'static str],
+    /// What a row is ("backbone", "recipe").
+    pub row: &'static str,
+    pub title: &'static str,
+    pub summary: &'static str,
+    pub note: &'static str,
+}
+
+pub const CURVE: Spec = Spec {
+    target: "curve",
+    files: &["curve", "curve-nuscenes"],
+    row: "backbone",
+    title: "Learning curves: fully supervised mIoU against training minutes, per backbone",
+    summary: "Beyond the paper: how much the fully supervised model learns per CPU-minute here, for the default polar \
+              backbone, a finer polar grid and a range-image grid. Every row is ours.",
+    note: "Every row trains with the settings of the other training targets (the paper's Adam from lr 1e-3 to 1e-4 at 70% of \
+           the steps, batch 2, 40,000 points per scan); the points before the last are checkpoints of the same run, taken \
+           before its learning-rate step.",
+};
+
+pub const RECIPE: Spec = Spec {
+    target: "recipe",
+    files: &["recipe"],
+    row: "recipe",
+    title: "Training recipe: fully supervised mIoU against training minutes, one choice at a time",
+    summary: "Beyond the paper: which optimiser schedule, loss and point sampling make the default backbone learn fastest in \
+              short runs on 2 cores. One factor at a time around a base fixed before the runs; the paper's settings are \
+              the first row. Every row is ours.",
+    note: "Rows are chosen on the validation scans they are scored on (sequence 08, every 20th scan): the recipe that wins \
+           here is selected, not tested, and the other targets' rows measure it afresh. Decoupled weight decay is not a row: \
+           at a rate of 3e-3 over 600 steps a decay of 0.01 shrinks the weights by under 2% in all.",
+};
 
 /// The goal a backbone is measured against (the network study's, not the paper's): fully supervised mIoU
 /// (%) on the SemanticKITTI-like data within this many training minutes per row, every class above 0 IoU.
 const GOAL_MIOU: f64 = 60.0;
 const GOAL_MINUTES: f64 = 5.0;
 
-/// One dataset's rows over every seed: `runs[row][seed]`.
+/// One dataset's rows over the seeds stored: `runs[row][seed]` (every seed, unless `--stored` left some
+/// out; rows with no stored seed are dropped).
 struct Measured {
     dataset: String,
     paper: String,
     rows: Vec<String>,
     runs: Vec<Vec<RowMetrics>>,
+    /// Seeds the experiment file asks for.
+    seeds: u32,
+    /// "row, seed N" of every run `--stored` found missing.
+    missing: Vec<String>,
     space: less_core::LabelSpace,
     meta: std::collections::BTreeMap<String, String>,
 }
@@ -40,34 +79,66 @@ fn sd(v: &[f64]) -> f64 {
     (v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / (v.len() - 1) as f64).sqrt()
 }
 
-fn measure(ctx: &Ctx, file: &str) -> Result<Measured> {
+/// `None` when `--stored` found no run of any row of the file.
+fn measure(ctx: &Ctx, spec: &Spec, file: &str) -> Result<Option<Measured>> {
     let (path, exp, r) = learn::load_single(ctx, "experiments", file)?;
-    if exp.target != "curve" {
-        bail!("{}: target is `{}`, expected `curve`", path.display(), exp.target);
+    if exp.target != spec.target {
+        bail!("{}: target is `{}`, expected `{}`", path.display(), exp.target, spec.target);
     }
     let seeds = exp.seeds.map_or(1, |s| s.get());
     let base = exp.learning.as_ref().map_or(0, |l| l.train.seed);
-    let mut by_seed = Vec::new();
+    let mut runs: Vec<Vec<RowMetrics>> = vec![Vec::new(); exp.rows.len()];
+    let mut missing = Vec::new();
     for s in 0..seeds as u64 {
         let e = exp.with_overrides(&path, &[("train.seed".into(), toml::Value::Integer((base + s) as i64))])?;
-        by_seed.push(learn::run_rows(ctx, &r, &e, &path)?);
+        let found: Vec<Option<RowMetrics>> = if ctx.stored_only {
+            learn::stored_rows(ctx, &r, &e, &path)?
+        } else {
+            learn::run_rows(ctx, &r, &e, &path)?.into_iter().map(Some).collect()
+        };
+        for (k, m) in found.into_iter().enumerate() {
+            match m {
+                Some(m) => runs[k].push(m),
+                None => missing.push(format!("{}, seed {}", exp.rows[k].name, base + s)),
+            }
+        }
     }
-    for (row, m) in exp.rows.iter().zip(&by_seed[0]) {
-        if m.curve.is_none() {
+    let mut shown = exp.clone();
+    let keep: Vec<bool> = runs.iter().map(|v| !v.is_empty()).collect();
+    let mut it = keep.iter();
+    shown.rows.retain(|_| *it.next().expect("one flag per row"));
+    runs.retain(|v| !v.is_empty());
+    if runs.is_empty() {
+        return Ok(None);
+    }
+    for (row, m) in shown.rows.iter().zip(&runs) {
+        if m[0].curve.is_none() {
             bail!("{}: row `{}` has no learning curve: give [learning] an eval_at list", path.display(), row.name);
         }
     }
-    let runs: Vec<Vec<RowMetrics>> = (0..exp.rows.len()).map(|k| by_seed.iter().map(|rows| rows[k].clone()).collect()).collect();
-    let mut meta = learn::rows_meta(ctx, &exp, &by_seed[0], &r);
-    for (row, per_seed) in exp.rows.iter().zip(&runs) {
+    let first: Vec<RowMetrics> = runs.iter().map(|v| v[0].clone()).collect();
+    let mut meta = learn::rows_meta(ctx, &shown, &first, &r);
+    for (row, per_seed) in shown.rows.iter().zip(&runs) {
         let keys: Vec<&str> = per_seed.iter().map(|m| m.run.as_str()).collect();
         meta.insert(format!("runs: {} ({})", row.name, r.name), keys.join(" "));
     }
-    Ok(Measured { dataset: r.name.clone(), paper: r.paper.clone(), rows: exp.rows.iter().map(|r| r.name.clone()).collect(), runs, space: r.declared()?.space, meta })
+    if !missing.is_empty() {
+        meta.insert(format!("not stored yet ({})", r.name), missing.join("; "));
+    }
+    Ok(Some(Measured {
+        dataset: r.name.clone(),
+        paper: r.paper.clone(),
+        rows: shown.rows.iter().map(|r| r.name.clone()).collect(),
+        runs,
+        seeds,
+        missing,
+        space: r.declared()?.space,
+        meta,
+    }))
 }
 
-/// Per row and evaluation step: the step, minutes (step x the run's mean seconds per step, mean over seeds)
-/// and mIoU (%) per seed.
+/// Per row and evaluation step: the step, minutes (step x the run's fastest seconds per step, mean over
+/// seeds) and mIoU (%) per seed.
 fn points(per_seed: &[RowMetrics]) -> Vec<(usize, f64, Vec<f64>)> {
     let curves: Vec<&learn::Curve> = per_seed.iter().filter_map(|m| m.curve.as_ref()).collect();
     let Some(first) = curves.first() else { return vec![] };
@@ -76,33 +147,39 @@ fn points(per_seed: &[RowMetrics]) -> Vec<(usize, f64, Vec<f64>)> {
         .iter()
         .enumerate()
         .map(|(i, p)| {
-            let minutes = mean(&curves.iter().map(|c| p.step as f64 * c.seconds_per_step() / 60.0).collect::<Vec<_>>());
+            let minutes = mean(&curves.iter().map(|c| p.step as f64 * c.fastest_seconds_per_step() / 60.0).collect::<Vec<_>>());
             let miou = curves.iter().filter_map(|c| c.points.get(i)).map(|q| 100.0 * q.scores.miou).collect();
             (p.step, minutes, miou)
         })
         .collect()
 }
 
-pub fn run(ctx: &Ctx) -> Result<()> {
-    let measured: Vec<Measured> = FILES.iter().map(|f| measure(ctx, f)).collect::<Result<_>>()?;
+pub fn run(ctx: &Ctx, spec: &Spec) -> Result<()> {
+    let found: Vec<Option<Measured>> = spec.files.iter().map(|f| measure(ctx, spec, f)).collect::<Result<_>>()?;
+    let measured: Vec<Measured> = found.into_iter().flatten().collect();
+    if measured.is_empty() {
+        bail!("{}: no run of any row is stored yet in {} (run `cargo xtask reproduce {}` to train them)", spec.target, ctx.out.join("runs").display(), spec.target);
+    }
     std::fs::create_dir_all(ctx.out.join("figures")).context("creating the figures folder")?;
     let mut tables = Vec::new();
     let mut figures = Vec::new();
     let mut claims = Vec::new();
     let mut meta = std::collections::BTreeMap::new();
     for m in &measured {
-        let seeds = m.runs.first().map_or(0, Vec::len);
-        let (mut name, mut step, mut minutes, mut mu, mut sdev, mut lo, mut hi, mut ci) =
-            (vec![], vec![], vec![], vec![], vec![], vec![], vec![], vec![]);
+        // The fewest seeds any shown row rests on (every row has all of them unless --stored left some out).
+        let seeds = m.runs.iter().map(Vec::len).min().unwrap_or(0);
+        let (mut name, mut step, mut minutes, mut mu, mut sdev, mut lo, mut hi, mut ci, mut nseeds) =
+            (vec![], vec![], vec![], vec![], vec![], vec![], vec![], vec![], vec![]);
         let mut series = Vec::new();
         for (row, per_seed) in m.rows.iter().zip(&m.runs) {
             let pts = points(per_seed);
             for (k, (s, t, v)) in pts.iter().enumerate() {
                 name.push(row.clone());
+                nseeds.push(Some(v.len() as f64));
                 step.push(Some(*s as f64));
                 minutes.push(Some(*t));
                 mu.push(Some(mean(v)));
-                sdev.push(Some(sd(v)));
+                sdev.push((v.len() > 1).then(|| sd(v)));
                 lo.push(v.iter().copied().reduce(f64::min));
                 hi.push(v.iter().copied().reduce(f64::max));
                 // The first seed's bootstrap interval over validation scans: how tightly one run is measured.
@@ -114,15 +191,17 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         tables.push(Table::new(
             format!("points-{}", m.paper),
             format!(
-                "{}: fully supervised mIoU (%) on the validation scans scored, against training steps and minutes, over {seeds} \
-                 seed(s). Minutes are the step times this host measured for each run (evaluation excluded), mean over seeds; \
-                 the interval is the first seed's 95% bootstrap interval over the validation scans.",
-                m.dataset
+                "{}: fully supervised mIoU (%) on the validation scans scored, against training steps and minutes, over the \
+                 seeds stored ({} asked for). Minutes are steps times the run's fastest measured seconds per step (its fastest \
+                 training segment of at least 10 steps, evaluation excluded: builds or other runs on the same 2 cores only slow \
+                 a segment), mean over seeds; the interval is the first seed's 95% bootstrap interval over the validation scans.",
+                m.dataset, m.seeds
             ),
             vec![
-                Column::str("backbone", name),
+                Column::str(spec.row, name),
                 Column::f64("step", step, 0),
                 Column::f64("minutes", minutes, 1),
+                Column::f64("seeds", nseeds, 0),
                 Column::f64("mIoU mean", mu, 1),
                 Column::f64("sd over seeds", sdev, 1),
                 Column::f64("min", lo, 1),
@@ -142,20 +221,20 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         }
         tables.push(Table::new(format!("classes-{}", m.paper), format!("{}: IoU (%) per class at the last step, mean over seeds.", m.dataset), cols)?);
 
-        let png = format!("figures/curve-{}.png", m.paper);
-        let svg = format!("figures/curve-{}.svg", m.paper);
+        let png = format!("figures/{}-{}.png", spec.target, m.paper);
+        let svg = format!("figures/{}-{}.svg", spec.target, m.paper);
         line_chart(
             &LineChart {
                 title: format!("{}: mIoU against training minutes", m.dataset),
                 series,
-                x_label: "training minutes on this host (mean over seeds)".into(),
+                x_label: "training minutes on this host at each run's fastest pace (mean over seeds)".into(),
                 y_label: "mIoU % (mean over seeds)".into(),
                 log_x: false,
             },
             &ctx.out.join(&png),
             &ctx.out.join(&svg),
         )?;
-        figures.push(Figure { caption: format!("{}: one line per backbone, mIoU (mean over seeds) at each evaluated step.", m.dataset), png, svg: Some(svg) });
+        figures.push(Figure { caption: format!("{}: one line per {}, mIoU (mean over seeds) at each evaluated step.", m.dataset, spec.row), png, svg: Some(svg) });
 
         if m.paper == "semantickitti" {
             // Decided only over three seeds or more: the best mean within the budget, and no class at 0 in
@@ -170,8 +249,9 @@ pub fn run(ctx: &Ctx) -> Result<()> {
             }
             claims.push(Claim {
                 text: format!(
-                    "goal of the network study, not a claim of the paper: a backbone reaches {GOAL_MIOU}% fully supervised mIoU \
-                     within {GOAL_MINUTES} training minutes, every class above 0 IoU (the paper's Cylinder3D: 65.9)"
+                    "goal of the network study, not a claim of the paper: a {} reaches {GOAL_MIOU}% fully supervised mIoU \
+                     within {GOAL_MINUTES} training minutes, every class above 0 IoU (the paper's Cylinder3D: 65.9)",
+                    spec.row
                 ),
                 held: (seeds >= 3).then(|| best.as_ref().is_some_and(|b| b.1 >= GOAL_MIOU && b.3 == 0)),
                 evidence: match &best {
@@ -184,21 +264,22 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         }
         meta.extend(m.meta.iter().map(|(k, v)| (format!("{}: {k}", m.dataset), v.clone())));
     }
+    let missing: Vec<String> = measured.iter().flat_map(|m| m.missing.iter().map(move |x| format!("{} ({})", x, m.dataset))).collect();
     meta.insert("profile".into(), format!("{:?}", ctx.profile).to_lowercase());
     meta.insert("commit".into(), crate::data::commit());
     let mut notes = learn::quick_note(ctx);
-    notes.push(
-        "Every row trains with the settings of the other training targets (the paper's Adam from lr 1e-3 to 1e-4 at 70% of \
-         the steps, batch 2, 40,000 points per scan); the points before the last are checkpoints of the same run, taken \
-         before its learning-rate step."
-            .into(),
-    );
+    notes.push(spec.note.into());
+    if !missing.is_empty() {
+        notes.push(format!(
+            "Rendered with --stored from the runs finished so far; not stored yet, so not shown: {}. A claim over fewer than \
+             three seeds is not decided.",
+            missing.join("; ")
+        ));
+    }
     Report {
-        target: "curve".into(),
-        title: "Learning curves: fully supervised mIoU against training minutes, per backbone".into(),
-        summary: "Beyond the paper: how much the fully supervised model learns per CPU-minute here, for the default polar \
-                  backbone, a finer polar grid and a range-image grid. Every row is ours."
-            .into(),
+        target: spec.target.into(),
+        title: spec.title.into(),
+        summary: spec.summary.into(),
         tables,
         claims,
         figures,

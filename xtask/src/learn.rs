@@ -117,6 +117,18 @@ impl Curve {
         let (steps, s) = self.segments.iter().fold((0usize, 0.0), |(n, t), g| (n + g.steps, t + g.seconds));
         s / steps.max(1) as f64
     }
+
+    /// Wall seconds per step of the fastest recorded segment of at least 10 steps (the mean when there is
+    /// none): other work on the same cores only ever slows a segment, so the fastest is the closest to the
+    /// run's own cost on an idle machine.
+    pub fn fastest_seconds_per_step(&self) -> f64 {
+        self.segments
+            .iter()
+            .filter(|g| g.steps >= 10)
+            .map(|g| g.seconds / g.steps as f64)
+            .reduce(f64::min)
+            .unwrap_or_else(|| self.seconds_per_step())
+    }
 }
 
 /// The note every report over trained rows carries on the quick profile.
@@ -642,6 +654,21 @@ fn label_quality(sp: &Splits, scans: &[TrainScan]) -> Result<LabelQuality> {
 }
 
 /// Train and score one row (reusing its finished run when there is one); `done` holds the rows above it.
+/// A row `reproduce --stored` needs whose run has not finished: it is left out, never trained.
+#[derive(Debug)]
+pub struct NotStored {
+    pub row: String,
+    pub run: String,
+}
+
+impl std::fmt::Display for NotStored {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "row `{}`: run {} is not stored (--stored never trains)", self.row, self.run)
+    }
+}
+
+impl std::error::Error for NotStored {}
+
 pub fn run_row(
     ctx: &Ctx,
     r: &Resolved,
@@ -691,6 +718,13 @@ pub fn run_row(
         eval_every: learning.eval_every,
     };
     let store = RunStore::new(ctx.out.join("runs"));
+    if ctx.stored_only {
+        // Checked before the store is asked: it would wait on the lock of a run another process trains.
+        let run = less_core::runs::run_key(RUN_TARGET, &key, tcfg.seed);
+        if !ctx.out.join("runs").join(&run).join("metrics.json").is_file() {
+            return Err(NotStored { row: row.name.clone(), run }.into());
+        }
+    }
     let outcome = store.get_or_run(RUN_TARGET, &key, tcfg.seed, |dir| -> Result<RowMetrics> {
         let scans = match &learning.teacher {
             Some(t) if row.labels == LabelSource::Less => cache.multi_scan(sp, t, &campaign)?,
@@ -967,6 +1001,26 @@ pub fn mean_iou(m: &RowMetrics, space: less_core::LabelSpace, names: &[String]) 
 }
 
 /// Every row of a training experiment, in file order.
+/// [`run_rows`] that leaves out (as `None`) the rows whose runs are not stored, under `reproduce --stored`;
+/// every other error stops it.
+pub fn stored_rows(ctx: &Ctx, r: &Resolved, exp: &Experiment, path: &Path) -> Result<Vec<Option<RowMetrics>>> {
+    let sp = splits(r)?;
+    let mut cache = LabelCache::default();
+    let mut done: HashMap<String, RowOutcome> = HashMap::new();
+    let mut out = Vec::new();
+    for row in &exp.rows {
+        match run_row(ctx, r, &sp, exp, path, row, &mut cache, &done) {
+            Ok(o) => {
+                out.push(Some(o.metrics.clone()));
+                done.insert(row.name.clone(), o);
+            }
+            Err(e) if e.downcast_ref::<NotStored>().is_some() => out.push(None),
+            Err(e) => return Err(e),
+        }
+    }
+    Ok(out)
+}
+
 pub fn run_rows(ctx: &Ctx, r: &Resolved, exp: &Experiment, path: &Path) -> Result<Vec<RowMetrics>> {
     if exp.rows.is_empty() {
         bail!("{}: a training target needs [[rows]]", path.display());
@@ -981,4 +1035,21 @@ pub fn run_rows(ctx: &Ctx, r: &Resolved, exp: &Experiment, path: &Path) -> Resul
         done.insert(row.name.clone(), o);
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_curve_is_timed_by_its_fastest_segment_of_ten_steps_or_more() {
+        let seg = |steps, seconds| CurveSegment { steps, seconds };
+        // 75 steps slowed by a build, 75 idle, 3 steps after a resume (too few to time), 150 idle.
+        let c = Curve { points: vec![], segments: vec![seg(75, 90.0), seg(75, 45.0), seg(3, 0.3), seg(150, 96.0)] };
+        assert!((c.fastest_seconds_per_step() - 0.6).abs() < 1e-12);
+        assert!((c.seconds_per_step() - 231.3 / 303.0).abs() < 1e-12);
+        // Only short segments: the mean stands in.
+        let c = Curve { points: vec![], segments: vec![seg(2, 3.0), seg(4, 3.0)] };
+        assert!((c.fastest_seconds_per_step() - 1.0).abs() < 1e-12);
+    }
 }

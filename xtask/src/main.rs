@@ -126,6 +126,11 @@ enum Cmd {
         /// With `all`: skip report.pdf (README.md is still written).
         #[arg(long)]
         no_pdf: bool,
+        /// Never train: render the learning-curve targets (curve, recipe) from the runs already finished in
+        /// OUT/runs, leaving out the rows and seeds not stored yet (the report names them), while a long job
+        /// still trains them elsewhere.
+        #[arg(long)]
+        stored: bool,
     },
     /// Train every row of a training experiment file over a grid of `[learning]` overrides and seeds, in
     /// shards, parallel jobs or a Slurm job array; finished runs are reused, interrupted ones resume, and
@@ -324,11 +329,14 @@ pub fn generate(cfg: &SimConfig, cache: &Path) -> Result<PathBuf> {
         .with_context(|| format!("generating the {:?} dataset into {}", cfg.flavour, cache.display()))
 }
 
-/// Targets `all` leaves out: `curve` trains 18 rows for hours on the default profile, and joins `all` when
-/// its default runs are committed.
-const NOT_IN_ALL: [&str; 1] = ["curve"];
+/// Targets `all` leaves out: `curve` and `recipe` train 18 and 27 rows for hours on the default profile,
+/// and join `all` when their default runs are committed.
+const NOT_IN_ALL: [&str; 2] = ["curve", "recipe"];
 
-const TARGETS: [(&str, &str); 16] = [
+/// Targets `reproduce --stored` can render from a partial set of runs.
+const STORED_TARGETS: [&str; 2] = ["curve", "recipe"];
+
+const TARGETS: [(&str, &str); 17] = [
     ("table1", "issue 2"),
     ("fig2", "issue 4"),
     ("table2", ""),
@@ -344,6 +352,7 @@ const TARGETS: [(&str, &str); 16] = [
     ("noise", "issue 5"),
     ("clicks", "issue 6"),
     ("curve", ""),
+    ("recipe", ""),
     ("all", ""),
 ];
 
@@ -399,11 +408,11 @@ fn main() -> Result<()> {
             if jobs == 0 {
                 bail!("--jobs needs at least 1");
             }
-            let ctx = Ctx { profile: profile.into(), seeds: 1, out, cache: cache.unwrap_or_else(default_cache), kitti_root, nuscenes_root, files: Default::default() };
+            let ctx = Ctx { profile: profile.into(), seeds: 1, out, cache: cache.unwrap_or_else(default_cache), kitti_root, nuscenes_root, files: Default::default(), stored_only: false };
             let args = sweep::Args { file, set, seeds, shard, jobs, slurm: emit.is_some(), array, aggregate_only: aggregate, vary_labels, command };
             sweep::run(&ctx, &args)?;
         }
-        Cmd::Reproduce { targets, profile, seeds, out, data: DataArgs { kitti_root, nuscenes_root, cache }, pdf, no_pdf } => {
+        Cmd::Reproduce { targets, profile, seeds, out, data: DataArgs { kitti_root, nuscenes_root, cache }, pdf, no_pdf, stored } => {
             if seeds != 1 {
                 bail!(
                     "reproduce renders one seed per row; for {seeds} seeds run `cargo xtask sweep experiments/<target>.toml --seeds {seeds}` \
@@ -440,8 +449,13 @@ fn main() -> Result<()> {
                     list.push(t.clone());
                 }
             }
+            if stored {
+                if let Some(t) = list.iter().find(|t| !STORED_TARGETS.contains(&t.as_str())) {
+                    bail!("--stored renders {} only (targets that can leave out rows not trained yet); `{t}` trains what it lacks", STORED_TARGETS.join(" and "));
+                }
+            }
             let out = out.unwrap_or_else(|| PathBuf::from("reports"));
-            let ctx = Ctx { profile: profile.into(), seeds, out, cache, kitti_root, nuscenes_root, files };
+            let ctx = Ctx { profile: profile.into(), seeds, out, cache, kitti_root, nuscenes_root, files, stored_only: stored };
             // Two processes writing one report folder would overwrite each other's reports.
             let _lock = less_core::runs::FolderLock::try_take(&ctx.out)?;
             let mut wall: Vec<(String, f64)> = Vec::new();
@@ -456,7 +470,8 @@ fn main() -> Result<()> {
                     "table7" | "tableS4" => table7::run(&ctx, &t)?,
                     "noise" => policies::noise(&ctx)?,
                     "clicks" => clicks::run(&ctx)?,
-                    "curve" => curve::run(&ctx)?,
+                    "curve" => curve::run(&ctx, &curve::CURVE)?,
+                    "recipe" => curve::run(&ctx, &curve::RECIPE)?,
                     "table2" | "table3" | "tableS1" => compare::run(&ctx, &t)?,
                     "table5" => annotation::table5(&ctx)?,
                     "tableS2" | "tableS3" => annotation::per_class(&ctx, &t)?,
@@ -558,6 +573,9 @@ pub struct Ctx {
     /// Experiment files given on the command line, by the target they declare (they replace the shipped
     /// file of that target).
     pub files: std::collections::BTreeMap<String, PathBuf>,
+    /// Use finished runs only: a row whose run is not stored fails with [`learn::NotStored`] instead of
+    /// training (`reproduce --stored`).
+    pub stored_only: bool,
 }
 
 impl Ctx {

@@ -64,3 +64,70 @@ fn stored_runs_are_reported_without_their_data() {
     assert!(generated.is_empty(), "nothing is generated when every run is stored: {generated:?}");
     assert_eq!(before, after);
 }
+
+#[test]
+fn stored_renders_the_finished_runs_of_a_curve_and_names_the_rest() {
+    // Two recipe rows over two seeds, one step each on the quick data; then one run is removed and
+    // `--stored` must render the other three without training or generating anything, naming the missing one.
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("recipe.toml");
+    std::fs::write(
+        &file,
+        r#"
+target = "recipe"
+title = "two recipes"
+paper_ref = "test"
+seeds = 2
+[[datasets]]
+name = "SemanticKITTI-like"
+paper = "semantickitti"
+data = { source = "synthetic", flavour = "kitti", edition = 5 }
+[learning]
+budget = { share = 1.0 }
+steps = { quick = 2, default = 2, full = 2 }
+eval_every = 50
+eval_at = [0.5]
+train = { batch = 1, max_points = 2000, terms = { sparse = true, propagated = false, weak = false, proto = false } }
+[[rows]]
+name = "slow"
+labels = "dense"
+[[rows]]
+name = "fast"
+labels = "dense"
+set = { "train.lr" = 3e-3, "train.schedule" = { kind = "cosine", warmup = 0.5 }, "train.terms.lovasz" = true }
+"#,
+    )
+    .unwrap();
+    let out = dir.path().join("out");
+    let args = |extra: &[&str]| {
+        let mut a = vec!["reproduce", file.to_str().unwrap(), "--profile", "quick", "--no-pdf", "--out", out.to_str().unwrap()];
+        a.extend_from_slice(extra);
+        a.into_iter().map(String::from).collect::<Vec<_>>()
+    };
+    let cache = dir.path().join("cache");
+    let o = xtask().args(args(&[])).arg("--cache").arg(&cache).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("recipe.json")).unwrap()).unwrap();
+    let runs = report["meta"].as_object().unwrap().iter().find(|(k, _)| k.contains("runs: fast")).map(|(_, v)| v.as_str().unwrap().to_string()).unwrap();
+    let keys: Vec<&str> = runs.split(' ').collect();
+    assert_eq!(keys.len(), 2, "one run per seed: {runs}");
+    std::fs::remove_dir_all(out.join("runs").join(keys[1])).unwrap();
+
+    let empty = dir.path().join("empty-cache");
+    let o = xtask().args(args(&["--stored"])).arg("--cache").arg(&empty).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(!out.join("runs").join(keys[1]).exists(), "--stored trained the missing run");
+    assert!(!empty.exists() || std::fs::read_dir(&empty).unwrap().next().is_none(), "--stored generated data");
+    let md = std::fs::read_to_string(out.join("recipe.md")).unwrap();
+    assert!(md.contains("not stored yet, so not shown: fast, seed 1"), "{md}");
+    // The row with one seed left says so in the seeds column; the other keeps both.
+    let fast: Vec<&str> = md.lines().filter(|l| l.starts_with("| fast |")).collect();
+    let slow: Vec<&str> = md.lines().filter(|l| l.starts_with("| slow |")).collect();
+    assert!(!fast.is_empty() && fast.iter().all(|l| l.split('|').nth(4).unwrap().trim() == "1"), "{fast:?}");
+    assert!(!slow.is_empty() && slow.iter().all(|l| l.split('|').nth(4).unwrap().trim() == "2"), "{slow:?}");
+
+    // Only the learning-curve targets can leave rows out.
+    let o = xtask().args(["reproduce", "table4", "--stored", "--out", out.to_str().unwrap()]).output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("--stored") && err.contains("table4"), "{err}");
+}

@@ -10,6 +10,9 @@
 //! * [`weak_loss`]: L_weak = -(1/n) sum_i log(1 - sum_{j not in W_i} p_ij), computed as the log of the
 //!   probability mass on the allowed classes (a masked log-sum-exp of the log-probabilities), which is the same
 //!   number without cancellation.
+//! * [`lovasz_softmax`]: the Lovász-softmax loss (Berman et al., CVPR 2018), the convex surrogate of the
+//!   per-class Jaccard loss that Cylinder3D trains with beside its weighted cross-entropy; beyond the paper's
+//!   objective, an option of the training recipe.
 //! * [`Prototypes`]: L_proto, a weighted softmax cross-entropy over cosine similarities (temperature 0.1)
 //!   between projected embeddings and momentum prototypes P_c <- m P_c + (1 - m) mean(stopgrad(h(f(x)))).
 
@@ -24,11 +27,15 @@ pub struct LossTerms {
     pub propagated: bool,
     pub weak: bool,
     pub proto: bool,
+    /// The Lovász-softmax loss over the sparse labels, added to L_sparse (Cylinder3D's objective; not part
+    /// of LESS's). Not serialised when off, so configs without it keep their run keys.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub lovasz: bool,
 }
 
 impl Default for LossTerms {
     fn default() -> Self {
-        LossTerms { sparse: true, propagated: true, weak: true, proto: true }
+        LossTerms { sparse: true, propagated: true, weak: true, proto: true, lovasz: false }
     }
 }
 
@@ -68,6 +75,63 @@ pub fn weak_loss(log_probs: &Tensor, idx: &Tensor, allowed: &Tensor) -> Result<T
     let masked = (lp + ((allowed - 1.0)? * 1e4)?)?;
     let log_mass = masked.log_sum_exp(D::Minus1)?;
     (log_mass.sum_all()?.neg()? / m as f64)?.contiguous()
+}
+
+/// Lovász-softmax over the points `idx` with targets `y` (columns): the mean over the classes present in `y`
+/// of the Lovász extension of the Jaccard loss, evaluated at the errors e_i = |[y_i = c] - p_ic|. Sorting the
+/// errors is piecewise constant, so the loss is the dot product of the errors with a constant weight per
+/// point and class (the Jaccard increments along the sorted order): the gradient of that product is the
+/// reference implementation's gradient through its sort. Zero (with a zero gradient) when `idx` is empty.
+pub fn lovasz_softmax(log_probs: &Tensor, idx: &Tensor, y: &Tensor) -> Result<Tensor> {
+    use rayon::prelude::*;
+    let m = idx.dim(0)?;
+    if m == 0 {
+        return log_probs.sum_all()?.affine(0.0, 0.0);
+    }
+    let c = log_probs.dim(1)?;
+    let p = log_probs.index_select(idx, 0)?.exp()?;
+    let ys = y.to_vec1::<u32>()?;
+    let mut onehot = vec![0f32; m * c];
+    for (i, &k) in ys.iter().enumerate() {
+        onehot[i * c + k as usize] = 1.0;
+    }
+    let fg = Tensor::from_vec(onehot.clone(), (m, c), p.device())?.to_dtype(p.dtype())?;
+    let err = (fg - &p)?.abs()?;
+    let e = err.detach().to_dtype(DType::F32)?.to_vec2::<f32>()?;
+    let present: Vec<usize> = (0..c).filter(|&k| ys.iter().any(|&v| v as usize == k)).collect();
+    // One column of weights per present class: the Jaccard increments along the errors sorted descending.
+    let columns: Vec<(usize, Vec<(usize, f64)>)> = present
+        .par_iter()
+        .map(|&k| {
+            let mut order: Vec<usize> = (0..m).collect();
+            // Ties broken by index so the weights, and every run, are deterministic.
+            order.sort_by(|&a, &b| e[b][k].total_cmp(&e[a][k]).then(a.cmp(&b)));
+            let gts: f64 = order.iter().map(|&i| onehot[i * c + k] as f64).sum();
+            let (mut cum_fg, mut cum_bg, mut prev) = (0.0f64, 0.0f64, 0.0f64);
+            let w = order
+                .iter()
+                .map(|&i| {
+                    let f = onehot[i * c + k] as f64;
+                    cum_fg += f;
+                    cum_bg += 1.0 - f;
+                    let jaccard = 1.0 - (gts - cum_fg) / (gts + cum_bg);
+                    let g = jaccard - prev;
+                    prev = jaccard;
+                    (i, g)
+                })
+                .collect();
+            (k, w)
+        })
+        .collect();
+    let mut weights = vec![0f64; m * c];
+    let share = 1.0 / present.len() as f64;
+    for (k, col) in columns {
+        for (i, g) in col {
+            weights[i * c + k] = g * share;
+        }
+    }
+    let w = Tensor::from_vec(weights, (m, c), p.device())?.to_dtype(p.dtype())?;
+    (err * w)?.sum_all()
 }
 
 /// Momentum prototypes for L_proto.
@@ -241,6 +305,65 @@ mod tests {
             b[i] -= 1e-6;
             let num = (f(&Tensor::from_vec(a, (3, 2), &dev)?) - f(&Tensor::from_vec(b, (3, 2), &dev)?)) / 2e-6;
             assert!((num - g[i]).abs() < 1e-5, "z[{i}]: {num} vs {}", g[i]);
+        }
+        Ok(())
+    }
+
+    /// The Jaccard loss of class `k` when the points of `wrong` are mispredicted (Berman et al.'s set
+    /// function): |wrong| / |foreground ∪ wrong|.
+    fn jaccard_of_set(y: &[u32], k: u32, wrong: &[usize]) -> f64 {
+        let union = (0..y.len()).filter(|i| y[*i] == k || wrong.contains(i)).count();
+        if union == 0 { 0.0 } else { wrong.len() as f64 / union as f64 }
+    }
+
+    #[test]
+    fn lovasz_softmax_equals_the_lovasz_extension_from_its_definition() -> Result<()> {
+        // Five points, three classes (class 2 absent, so it is not averaged over).
+        let lp = candle_nn::ops::log_softmax(&t2(&[&[2.0, 0.1, -1.0], &[0.5, 0.4, 0.0], &[-0.3, 1.2, 0.2], &[0.0, 0.0, 0.0], &[1.5, -0.5, 0.3]]), D::Minus1)?;
+        let y = [0u32, 1, 1, 0, 1];
+        let got = lovasz_softmax(&lp, &u32s(&[0, 1, 2, 3, 4]), &u32s(&y))?.to_scalar::<f64>()?;
+        // The Lovász extension of a set function F at errors e: sum_i e_(i) (F({1..i}) - F({1..i-1})) over
+        // the errors sorted descending; written here from the definition, independently of the weights.
+        let p = lp.exp()?.to_vec2::<f64>()?;
+        let mut want = 0.0;
+        for k in [0u32, 1] {
+            let e: Vec<f64> = (0..5).map(|i| ((y[i] == k) as u8 as f64 - p[i][k as usize]).abs()).collect();
+            let mut order: Vec<usize> = (0..5).collect();
+            order.sort_by(|&a, &b| e[b].total_cmp(&e[a]));
+            let mut ext = 0.0;
+            for i in 0..5 {
+                ext += e[order[i]] * (jaccard_of_set(&y, k, &order[..=i]) - jaccard_of_set(&y, k, &order[..i]));
+            }
+            want += ext / 2.0;
+        }
+        assert!((got - want).abs() < 1e-12, "{got} vs {want}");
+        // On hard 0/1 errors the extension is the Jaccard loss itself: every point right but one of class 1.
+        let hard = t2(&[&[0.0, -1e3, -1e3], &[-1e3, 0.0, -1e3], &[0.0, -1e3, -1e3], &[0.0, -1e3, -1e3], &[-1e3, 0.0, -1e3]]);
+        let l = lovasz_softmax(&hard, &u32s(&[0, 1, 2, 3, 4]), &u32s(&y))?.to_scalar::<f64>()?;
+        // Class 0: {0, 3} plus the wrong point 2 -> 1/3; class 1: {1, 2, 4} with 2 missed -> 1/3.
+        assert!((l - 1.0 / 3.0).abs() < 1e-9, "{l}");
+        assert_eq!(lovasz_softmax(&lp, &u32s(&[]), &u32s(&[]))?.to_scalar::<f64>()?, 0.0);
+        Ok(())
+    }
+
+    #[test]
+    fn lovasz_softmax_gradient_matches_finite_differences() -> Result<()> {
+        let dev = Device::Cpu;
+        let rows: &[&[f64]] = &[&[0.3, -0.2, 0.5], &[1.0, 0.0, -1.0], &[0.2, 0.25, 0.1], &[-0.4, 0.9, 0.3]];
+        let logits = Var::from_tensor(&t2(rows))?;
+        let (idx, y) = (u32s(&[0, 1, 2, 3]), u32s(&[2, 0, 1, 1]));
+        let f = |lg: &Tensor| lovasz_softmax(&candle_nn::ops::log_softmax(lg, D::Minus1).unwrap(), &idx, &y).unwrap().to_scalar::<f64>().unwrap();
+        let g = f(logits.as_tensor());
+        assert!(g > 0.0);
+        let loss = lovasz_softmax(&candle_nn::ops::log_softmax(logits.as_tensor(), D::Minus1)?, &idx, &y)?;
+        let grad = loss.backward()?.get(logits.as_tensor()).unwrap().flatten_all()?.to_vec1::<f64>()?;
+        let base = logits.as_tensor().flatten_all()?.to_vec1::<f64>()?;
+        for i in 0..base.len() {
+            let (mut a, mut b) = (base.clone(), base.clone());
+            a[i] += 1e-6;
+            b[i] -= 1e-6;
+            let num = (f(&Tensor::from_vec(a, (4, 3), &dev)?) - f(&Tensor::from_vec(b, (4, 3), &dev)?)) / 2e-6;
+            assert!((num - grad[i]).abs() < 1e-6, "logit[{i}]: {num} vs {}", grad[i]);
         }
         Ok(())
     }
