@@ -306,10 +306,51 @@ fn set_dotted(table: &mut toml::Table, key: &str, value: toml::Value) -> Result<
     Ok(())
 }
 
+/// The top-level key naming a file of shared settings (Pointcept's `_base_`): a path relative to the file
+/// that names it, whose tables the file is laid over key by key (the file wins).
+pub const BASE_KEY: &str = "base";
+
+/// `over` laid onto `base`: tables merge key by key, any other value of `over` replaces `base`'s.
+fn lay_over(base: &mut toml::Table, over: toml::Table) {
+    for (k, v) in over {
+        match (base.get_mut(&k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => lay_over(b, o),
+            (_, v) => {
+                base.insert(k, v);
+            }
+        }
+    }
+}
+
+/// The experiment table of `text`, laid over its base file when it names one.
+fn with_base(path: &Path, text: &str) -> Result<Option<toml::Table>, ExperimentError> {
+    let parse = |p: &Path, t: &str| t.parse::<toml::Table>().map_err(|e| ExperimentError::Parse { path: p.to_path_buf(), message: e.to_string() });
+    let mut table = parse(path, text)?;
+    let Some(base) = table.remove(BASE_KEY) else { return Ok(None) };
+    let invalid = |message: String| ExperimentError::Invalid { path: path.to_path_buf(), message };
+    let rel = base.as_str().ok_or_else(|| invalid(format!("`{BASE_KEY}` must be the path of a settings file, not {base}")))?;
+    let bpath = path.parent().unwrap_or(Path::new("")).join(rel);
+    let btext = std::fs::read_to_string(&bpath)
+        .map_err(|e| invalid(format!("{BASE_KEY} = \"{rel}\": cannot read {}: {e} (the path is relative to this file)", bpath.display())))?;
+    let mut merged = parse(&bpath, &btext)?;
+    if merged.contains_key(BASE_KEY) {
+        return Err(ExperimentError::Invalid { path: bpath, message: format!("a base file cannot name a `{BASE_KEY}` of its own") });
+    }
+    lay_over(&mut merged, table);
+    Ok(Some(merged))
+}
+
 impl Experiment {
+    /// An experiment file's settings, laid over the file its `base` key names, if any.
     pub fn parse(path: &Path, text: &str) -> Result<Experiment, ExperimentError> {
-        let exp: Experiment =
-            toml::from_str(text).map_err(|e| ExperimentError::Parse { path: path.to_path_buf(), message: e.to_string() })?;
+        let exp: Experiment = match with_base(path, text)? {
+            // Straight from the text, so toml's messages keep their lines and columns.
+            None => toml::from_str(text).map_err(|e| ExperimentError::Parse { path: path.to_path_buf(), message: e.to_string() })?,
+            Some(merged) => toml::Value::Table(merged).try_into().map_err(|e: toml::de::Error| ExperimentError::Parse {
+                path: path.to_path_buf(),
+                message: format!("{} (with the settings of its {BASE_KEY})", e.message()),
+            })?,
+        };
         exp.check_names(path, text)?;
         exp.check(path).map_err(|e| locate(e, text))?;
         if let Some(v) = exp.range_violations(path)?.into_iter().next() {
@@ -544,6 +585,41 @@ mod tests {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments").join(name);
         let exp = Experiment::load(&path).unwrap_or_else(|e| panic!("{e}"));
         (path, exp)
+    }
+
+    #[test]
+    fn a_file_is_laid_over_its_base_key_by_key() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::create_dir(dir.path().join("_base_")).unwrap();
+        std::fs::write(dir.path().join("_base_/recipe.toml"), "[learning.train]\nbatch = 3\nlr = 5e-4\nmax_points = 1234\n").unwrap();
+        let file = dir.path().join("t.toml");
+        let text = ROWS.replacen("target = \"table4\"", "base = \"_base_/recipe.toml\"\ntarget = \"table4\"", 1);
+        assert_ne!(text, ROWS);
+        // The file's own train keys win; the base fills in the rest; the rest of the file is untouched.
+        let text = text.replacen("train = {", "train = { lr = 2e-3,", 1);
+        std::fs::write(&file, &text).unwrap();
+        let e = Experiment::load(&file).unwrap();
+        let plain = Experiment::parse(Path::new("x.toml"), ROWS).unwrap();
+        let (t, p) = (&e.learning.as_ref().unwrap().train, &plain.learning.as_ref().unwrap().train);
+        assert_eq!((t.batch, t.lr, t.max_points), (1, 2e-3, 1234), "batch and lr from the file, max_points from the base");
+        assert_eq!((t.seed, &t.terms, t.steps), (p.seed, &p.terms, p.steps));
+        assert_eq!(e.rows, plain.rows);
+
+        // A base that is missing, broken or names a base of its own is an error naming the file at fault.
+        std::fs::write(&file, text.replace("_base_/recipe.toml", "_base_/nope.toml")).unwrap();
+        let err = Experiment::load(&file).unwrap_err().to_string();
+        assert!(err.contains("t.toml") && err.contains("nope.toml") && err.contains("relative to this file"), "{err}");
+        std::fs::write(dir.path().join("_base_/recipe.toml"), "[learning.train\nbatch = 3\n").unwrap();
+        std::fs::write(&file, &text).unwrap();
+        let err = Experiment::load(&file).unwrap_err().to_string();
+        assert!(err.contains("recipe.toml"), "{err}");
+        std::fs::write(dir.path().join("_base_/recipe.toml"), "base = \"other.toml\"\n").unwrap();
+        let err = Experiment::load(&file).unwrap_err().to_string();
+        assert!(err.contains("recipe.toml") && err.contains("cannot name"), "{err}");
+        // A mistyped key in the base is refused like one in the file.
+        std::fs::write(dir.path().join("_base_/recipe.toml"), "[learning.train]\nbatchsize = 3\n").unwrap();
+        let err = Experiment::load(&file).unwrap_err().to_string();
+        assert!(err.contains("t.toml") && err.contains("batchsize"), "{err}");
     }
 
     #[test]

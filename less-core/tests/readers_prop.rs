@@ -347,6 +347,16 @@ fn experiment_seed() -> Vec<u8> {
     std::fs::read(Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments/fig2.toml")).unwrap()
 }
 
+/// A folder for mutated experiment files with the shipped base file they name beside them, so the mutations
+/// reach the parser instead of stopping at a missing base.
+fn experiment_dir() -> tempfile::TempDir {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::create_dir(dir.path().join("_base_")).unwrap();
+    let base = Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments/_base_/recipe.toml");
+    std::fs::copy(base, dir.path().join("_base_/recipe.toml")).unwrap();
+    dir
+}
+
 /// A named property run at a given number of cases.
 type Check = (&'static str, Box<dyn FnOnce()>);
 
@@ -399,7 +409,7 @@ fn prediction_files_never_panic_and_are_checked() {
 
 #[test]
 fn experiment_files_never_panic() {
-    let dir = tempfile::tempdir().unwrap();
+    let dir = experiment_dir();
     run(CASES, mutated(experiment_seed()), |b| experiment_property(b, dir.path()));
 }
 
@@ -413,6 +423,7 @@ fn every_reader_with_many_cases() {
     run(MANY_CASES, size_input(), |v| sizes_property(v, dir.path()));
     let fx = eval_fixture();
     run(MANY_CASES, mutated(prediction_seed()), |b| prediction_property(b, &fx));
+    let dir = experiment_dir();
     run(MANY_CASES, mutated(experiment_seed()), |b| experiment_property(b, dir.path()));
 }
 
@@ -425,8 +436,10 @@ fn the_seed_files_parse() {
     assert_eq!(kitti::parse_times(Path::new("times.txt"), times_seed().as_bytes()).unwrap().len(), 4);
     let fx = eval_fixture();
     prediction_property(prediction_seed(), &fx).unwrap();
-    let dir = tempfile::tempdir().unwrap();
+    let dir = experiment_dir();
     let path = dir.path().join("experiment.toml");
     std::fs::write(&path, experiment_seed()).unwrap();
-    assert!(Experiment::load(&path).is_ok());
+    if let Err(e) = Experiment::load(&path) {
+        panic!("{e}");
+    }
 }

@@ -50,6 +50,9 @@ fn stored_runs_are_reported_without_their_data() {
     assert_ne!(short, shipped);
     let fig2 = dir.path().join("fig2.toml");
     std::fs::write(&fig2, short).unwrap();
+    // The shared settings it names, beside it as in experiments/.
+    std::fs::create_dir(dir.path().join("_base_")).unwrap();
+    std::fs::copy(concat!(env!("CARGO_MANIFEST_DIR"), "/../experiments/_base_/recipe.toml"), dir.path().join("_base_/recipe.toml")).unwrap();
     let run = |cache: &std::path::Path| {
         let args = ["reproduce", "table5", fig2.to_str().unwrap(), "--profile", "quick", "--no-pdf", "--out", out.to_str().unwrap()];
         let o = xtask().args(args).arg("--cache").arg(cache).output().unwrap();
