@@ -631,7 +631,8 @@ mod tests {
         // The paper row is the curve's default-backbone row, so both targets share its runs.
         assert_eq!(rows[0], curve.row_learning(&cp, &curve.rows[0]).unwrap());
         assert_eq!(rows[0].train.schedule, Schedule::Step);
-        let base = &rows[1].train;
+        let row = |name: &str| &rows[recipe.rows.iter().position(|r| r.name == name).unwrap_or_else(|| panic!("no row `{name}`"))].train;
+        let base = row("base: cosine, peak 3e-3");
         assert_eq!((base.schedule, base.lr), (Schedule::Cosine { warmup: 0.05 }, 3e-3));
         // Every other row differs from the base in the one setting its name states.
         let changed = |t: &crate::train::TrainConfig| {
@@ -640,16 +641,18 @@ mod tests {
             let keys: std::collections::BTreeSet<String> = a.keys().chain(b.keys()).filter(|k| a.get(*k) != b.get(*k)).cloned().collect();
             keys.into_iter().collect::<Vec<_>>()
         };
-        assert_eq!(changed(&rows[2].train), ["lr"]);
-        assert_eq!(changed(&rows[3].train), ["terms"]);
-        assert!(rows[3].train.terms.lovasz);
-        assert_eq!(changed(&rows[4].train), ["sampling"]);
-        assert_eq!(rows[4].train.sampling, Sampling::ClassBalanced);
-        assert_eq!(changed(&rows[5].train), ["net"]);
-        assert_eq!(rows[5].train.net.width, 32);
-        assert_eq!(changed(&rows[6].train), ["lr"]);
-        assert_eq!(changed(&rows[7].train), ["max_points"]);
-        assert_eq!(changed(&rows[8].train), ["batch"]);
+        for (name, lr) in [("cosine, peak 1e-3", 1e-3), ("cosine, peak 1e-2", 1e-2), ("cosine, peak 3e-2", 3e-2)] {
+            assert_eq!((changed(row(name)), row(name).lr), (vec!["lr".to_string()], lr), "{name}");
+        }
+        assert_eq!(changed(row("base + Lovász-softmax")), ["terms"]);
+        assert!(row("base + Lovász-softmax").terms.lovasz);
+        assert_eq!(changed(row("base + class-balanced points")), ["sampling"]);
+        assert_eq!(row("base + class-balanced points").sampling, Sampling::ClassBalanced);
+        assert_eq!(changed(row("base + width 32")), ["net"]);
+        assert_eq!(row("base + width 32").net.width, 32);
+        assert_eq!((changed(row("base + 20,000 points per scan")), row("base + 20,000 points per scan").max_points), (vec!["max_points".to_string()], 20000));
+        assert_eq!((changed(row("base + batch 4")), row("base + batch 4").batch), (vec!["batch".to_string()], 4));
+        assert_eq!(rows.len(), 10);
         for (row, l) in recipe.rows.iter().zip(&rows) {
             assert_eq!((l.budget, l.eval_every, &l.eval_at), (rows[0].budget, rows[0].eval_every, &rows[0].eval_at), "{}", row.name);
         }
