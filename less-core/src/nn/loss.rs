@@ -95,23 +95,28 @@ pub fn lovasz_softmax(log_probs: &Tensor, idx: &Tensor, y: &Tensor) -> Result<Te
     for (i, &k) in ys.iter().enumerate() {
         onehot[i * c + k as usize] = 1.0;
     }
-    let fg = Tensor::from_vec(onehot.clone(), (m, c), p.device())?.to_dtype(p.dtype())?;
+    let fg = Tensor::from_vec(onehot, (m, c), p.device())?.to_dtype(p.dtype())?;
     let err = (fg - &p)?.abs()?;
-    let e = err.detach().to_dtype(DType::F32)?.to_vec2::<f32>()?;
-    let present: Vec<usize> = (0..c).filter(|&k| ys.iter().any(|&v| v as usize == k)).collect();
+    let e = err.detach().to_dtype(DType::F32)?.flatten_all()?.to_vec1::<f32>()?;
+    let mut present = vec![false; c];
+    for &k in &ys {
+        present[k as usize] = true;
+    }
+    let present: Vec<usize> = (0..c).filter(|&k| present[k]).collect();
     // One column of weights per present class: the Jaccard increments along the errors sorted descending.
-    let columns: Vec<(usize, Vec<(usize, f64)>)> = present
+    // Each class sorts its own contiguous (error, point) pairs; ties are broken by the point's index, so
+    // the order, the weights and every run are deterministic.
+    let columns: Vec<(usize, Vec<(u32, f64)>)> = present
         .par_iter()
         .map(|&k| {
-            let mut order: Vec<usize> = (0..m).collect();
-            // Ties broken by index so the weights, and every run, are deterministic.
-            order.sort_by(|&a, &b| e[b][k].total_cmp(&e[a][k]).then(a.cmp(&b)));
-            let gts: f64 = order.iter().map(|&i| onehot[i * c + k] as f64).sum();
+            let mut order: Vec<(f32, u32)> = (0..m).map(|i| (e[i * c + k], i as u32)).collect();
+            order.sort_unstable_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+            let gts = ys.iter().filter(|&&v| v as usize == k).count() as f64;
             let (mut cum_fg, mut cum_bg, mut prev) = (0.0f64, 0.0f64, 0.0f64);
             let w = order
                 .iter()
-                .map(|&i| {
-                    let f = onehot[i * c + k] as f64;
+                .map(|&(_, i)| {
+                    let f = (ys[i as usize] as usize == k) as u8 as f64;
                     cum_fg += f;
                     cum_bg += 1.0 - f;
                     let jaccard = 1.0 - (gts - cum_fg) / (gts + cum_bg);
@@ -127,7 +132,7 @@ pub fn lovasz_softmax(log_probs: &Tensor, idx: &Tensor, y: &Tensor) -> Result<Te
     let share = 1.0 / present.len() as f64;
     for (k, col) in columns {
         for (i, g) in col {
-            weights[i * c + k] = g * share;
+            weights[i as usize * c + k] = g * share;
         }
     }
     let w = Tensor::from_vec(weights, (m, c), p.device())?.to_dtype(p.dtype())?;
