@@ -652,7 +652,11 @@ mod tests {
         assert_eq!(row("base + width 32").net.width, 32);
         assert_eq!((changed(row("base + 20,000 points per scan")), row("base + 20,000 points per scan").max_points), (vec!["max_points".to_string()], 20000));
         assert_eq!((changed(row("base + batch 4")), row("base + batch 4").batch), (vec!["batch".to_string()], 4));
-        assert_eq!(rows.len(), 10);
+        let lovasz = row("cosine, peak 1e-2 + Lovász-softmax");
+        assert_eq!((changed(lovasz), lovasz.lr, lovasz.terms.lovasz), (vec!["lr".to_string(), "terms".to_string()], 1e-2, true));
+        let balanced = row("cosine, peak 1e-2 + class-balanced points");
+        assert_eq!((changed(balanced), balanced.lr, balanced.sampling), (vec!["lr".to_string(), "sampling".to_string()], 1e-2, Sampling::ClassBalanced));
+        assert_eq!(rows.len(), 12);
         for (row, l) in recipe.rows.iter().zip(&rows) {
             assert_eq!((l.budget, l.eval_every, &l.eval_at), (rows[0].budget, rows[0].eval_every, &rows[0].eval_at), "{}", row.name);
         }
