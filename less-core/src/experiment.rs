@@ -228,6 +228,8 @@ fn locate(e: ExperimentError, text: &str) -> ExperimentError {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Section {
     Learning,
+    /// `[learning]` on one dataset profile only, after its `[learning.profile.*]` overrides.
+    LearningOn(crate::sim::Profile),
     Campaign,
     Row,
 }
@@ -243,9 +245,10 @@ pub struct Violation {
 impl std::fmt::Display for Violation {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         let section = match self.section {
-            Section::Learning => "[learning]",
-            Section::Campaign => "campaign",
-            Section::Row => "the row",
+            Section::Learning => "[learning]".to_string(),
+            Section::LearningOn(p) => format!("[learning] on the {} profile", format!("{p:?}").to_lowercase()),
+            Section::Campaign => "campaign".into(),
+            Section::Row => "the row".into(),
         };
         match &self.row {
             Some(r) => write!(f, "row `{r}`: {section}: {}", self.v),
@@ -276,6 +279,7 @@ fn locate_key(text: &str, v: &Violation) -> String {
     let in_row = row_at.zip(row_end).and_then(|(a, e)| if v.section == Section::Row || quoted.is_none() { find_word(a, e) } else { None });
     let section_start = match v.section {
         Section::Learning => text.find("[learning]"),
+        Section::LearningOn(_) => text.find("[learning.profile.").or_else(|| text.find("[learning]")),
         Section::Campaign => text.find("[[datasets]]"),
         Section::Row => None,
     };
@@ -396,7 +400,13 @@ impl Experiment {
         let base_campaign = self.datasets.first().and_then(|d| d.campaign.clone()).unwrap_or_default();
         for row in &self.rows {
             let at = |section: Section| move |v| Violation { row: Some(row.name.clone()), section, v };
-            out.extend(self.row_learning(path, row)?.violations().into_iter().map(at(Section::Learning)));
+            // Each profile's settings: a profile's overrides may move a value out of its range there only.
+            let everywhere = self.row_learning(path, row, crate::sim::Profile::Default)?.violations();
+            for profile in crate::sim::Profile::ALL {
+                let own = self.row_learning(path, row, profile)?.violations().into_iter().filter(|v| !everywhere.contains(v));
+                out.extend(own.map(at(Section::LearningOn(profile))));
+            }
+            out.extend(everywhere.into_iter().map(at(Section::Learning)));
             out.extend(self.row_campaign(path, row, &base_campaign)?.violations().into_iter().map(at(Section::Campaign)));
             let mut r = crate::settings::Ranges::new();
             if let Some(d) = &row.distill {
@@ -449,7 +459,12 @@ impl Experiment {
         }
         let base_campaign = exp.datasets.first().and_then(|d| d.campaign.clone()).unwrap_or_default();
         for (k, row) in exp.rows.iter().enumerate() {
-            let learning = exp.row_learning(path, row)?;
+            // A profile overrides `train` only, so what is checked here is the same on every profile; each
+            // profile's resolved section must still parse.
+            for profile in crate::sim::Profile::ALL {
+                exp.row_learning(path, row, profile)?;
+            }
+            let learning = exp.row_learning(path, row, crate::sim::Profile::Default)?;
             exp.row_campaign(path, row, &base_campaign)?;
             if (row.labels == LabelSource::Active) != learning.active.is_some() {
                 return Err(ExperimentError::Invalid {
@@ -488,7 +503,7 @@ impl Experiment {
                     invalid(format!("row `{}`: inloop.model `{}` is not a row above it", row.name, m.model))
                 })?;
                 let model = &exp.rows[j];
-                let ml = exp.row_learning(path, model)?;
+                let ml = exp.row_learning(path, model, crate::sim::Profile::Default)?;
                 if ml.teacher.is_some() {
                     return Err(invalid(format!("row `{}`: inloop.model `{}` is a multi-scan row; it predicts single scans", row.name, m.model)));
                 }
@@ -514,7 +529,7 @@ impl Experiment {
                             row.name
                         )));
                     }
-                    let is_teacher = exp.row_learning(path, &exp.rows[j])?.teacher.is_some();
+                    let is_teacher = exp.row_learning(path, &exp.rows[j], crate::sim::Profile::Default)?.teacher.is_some();
                     if is_teacher != (role == "teacher") {
                         return Err(invalid(format!(
                             "row `{}`: distill.{role} `{name}` {} a multi-scan row",
@@ -545,11 +560,21 @@ impl Experiment {
         Ok(c)
     }
 
-    /// The base `[learning]` with a row's overrides applied.
-    pub fn row_learning(&self, path: &Path, row: &RowSpec) -> Result<crate::train::Learning, ExperimentError> {
+    /// The base `[learning]` on a dataset profile, with that profile's `[learning.profile.*]` overrides and
+    /// then the row's own applied.
+    pub fn row_learning(&self, path: &Path, row: &RowSpec, profile: crate::sim::Profile) -> Result<crate::train::Learning, ExperimentError> {
         let invalid = |message: String| ExperimentError::Invalid { path: path.to_path_buf(), message };
         let base = self.learning.as_ref().ok_or_else(|| invalid(format!("row `{}` needs a [learning] section to override", row.name)))?;
-        let mut table = toml::Table::try_from(base).map_err(|e| invalid(format!("[learning]: {e}")))?;
+        let mut base = base.clone();
+        let on_profile = std::mem::take(&mut base.profile);
+        let mut table = toml::Table::try_from(&base).map_err(|e| invalid(format!("[learning]: {e}")))?;
+        let name = format!("{profile:?}").to_lowercase();
+        for (key, value) in on_profile.get(profile) {
+            if !key.starts_with("train.") {
+                return Err(invalid(format!("[learning.profile.{name}]: `{key}`: a profile overrides keys of `train` only (`train.lr`, ...)")));
+            }
+            set_dotted(&mut table, key, value.clone()).map_err(|e| invalid(format!("[learning.profile.{name}]: {e}")))?;
+        }
         for (key, value) in &row.set {
             set_dotted(&mut table, key, value.clone()).map_err(|e| invalid(format!("row `{}`: set: {e}", row.name)))?;
         }
@@ -623,13 +648,57 @@ mod tests {
     }
 
     #[test]
+    fn a_profile_overrides_train_on_that_profile_only_and_a_rows_set_still_wins() {
+        use crate::sim::Profile;
+        use crate::train::Schedule;
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::create_dir(dir.path().join("_base_")).unwrap();
+        let base = dir.path().join("_base_/recipe.toml");
+        std::fs::write(
+            &base,
+            "[learning.train]\nlr = 1e-2\nschedule = { kind = \"cosine\", warmup = 0.05 }\n\
+             [learning.profile.full]\n\"train.lr\" = 1e-3\n\"train.schedule\" = { kind = \"step\" }\n\"train.batch\" = 4\n",
+        )
+        .unwrap();
+        let file = dir.path().join("t.toml");
+        std::fs::write(&file, ROWS.replacen("target = \"table4\"", "base = \"_base_/recipe.toml\"\ntarget = \"table4\"", 1)).unwrap();
+        let e = Experiment::load(&file).unwrap();
+        let (sparse, weak) = (&e.rows[0], &e.rows[1]);
+        for p in [Profile::Quick, Profile::Default] {
+            let t = e.row_learning(&file, sparse, p).unwrap().train;
+            assert_eq!((t.lr, t.schedule, t.batch), (1e-2, Schedule::Cosine { warmup: 0.05 }, 1), "{p:?}: the file's batch, the base's recipe");
+        }
+        let full = e.row_learning(&file, sparse, Profile::Full).unwrap();
+        assert_eq!((full.train.lr, full.train.schedule, full.train.batch), (1e-3, Schedule::Step, 4), "the profile's keys win over the file's");
+        assert!(full.profile.is_empty(), "a resolved row carries no profile overrides");
+        // The `+ weak` row sets its own lr: it wins on every profile; the profile's other keys still apply.
+        let t = e.row_learning(&file, weak, Profile::Full).unwrap().train;
+        assert_eq!((t.lr, t.schedule, t.terms.weak), (0.01, Schedule::Step, true));
+        // Without overrides the resolved section serialises as before (run keys of files without profiles stand).
+        let plain = Experiment::parse(Path::new("x.toml"), ROWS).unwrap();
+        let l = plain.row_learning(Path::new("x.toml"), &plain.rows[0], Profile::Full).unwrap();
+        assert!(!toml::to_string(&l).unwrap().contains("profile"));
+
+        // A key outside `train`, and a value out of its range on one profile, are errors naming the section.
+        std::fs::write(&base, "[learning.profile.full]\n\"steps.full\" = 3\n").unwrap();
+        let err = Experiment::load(&file).unwrap_err().to_string();
+        assert!(err.contains("t.toml") && err.contains("[learning.profile.full]") && err.contains("steps.full"), "{err}");
+        std::fs::write(&base, "[learning.profile.full]\n\"train.lr\" = -1.0\n").unwrap();
+        let err = Experiment::load(&file).unwrap_err().to_string();
+        assert!(err.contains("t.toml") && err.contains("lr") && err.contains("-1") && err.contains("on the full profile"), "{err}");
+        std::fs::write(&base, "[learning.profile.fulll]\n\"train.lr\" = 1e-3\n").unwrap();
+        let err = Experiment::load(&file).unwrap_err().to_string();
+        assert!(err.contains("fulll"), "{err}");
+    }
+
+    #[test]
     fn the_recipe_study_varies_one_choice_at_a_time_from_the_paper_row_of_the_curve() {
         use crate::train::{Sampling, Schedule};
         let (rp, recipe) = committed("recipe.toml");
         let (cp, curve) = committed("curve.toml");
-        let rows: Vec<crate::train::Learning> = recipe.rows.iter().map(|r| recipe.row_learning(&rp, r).unwrap()).collect();
+        let rows: Vec<crate::train::Learning> = recipe.rows.iter().map(|r| recipe.row_learning(&rp, r, crate::sim::Profile::Default).unwrap()).collect();
         // The paper row is the curve's default-backbone row, so both targets share its runs.
-        assert_eq!(rows[0], curve.row_learning(&cp, &curve.rows[0]).unwrap());
+        assert_eq!(rows[0], curve.row_learning(&cp, &curve.rows[0], crate::sim::Profile::Default).unwrap());
         assert_eq!(rows[0].train.schedule, Schedule::Step);
         let row = |name: &str| &rows[recipe.rows.iter().position(|r| r.name == name).unwrap_or_else(|| panic!("no row `{name}`"))].train;
         let base = row("base: cosine, peak 3e-3");
@@ -703,10 +772,10 @@ paper_miou = 61.6
     fn rows_override_the_base_learning_section() {
         let p = Path::new("ablations/t.toml");
         let e = Experiment::parse(p, ROWS).unwrap();
-        let base = e.row_learning(p, &e.rows[0]).unwrap();
+        let base = e.row_learning(p, &e.rows[0], crate::sim::Profile::Default).unwrap();
         assert!(!base.train.terms.weak && base.train.terms.sparse);
         assert_eq!(base.train.batch, 1);
-        let weak = e.row_learning(p, &e.rows[1]).unwrap();
+        let weak = e.row_learning(p, &e.rows[1], crate::sim::Profile::Default).unwrap();
         assert!(weak.train.terms.weak && weak.train.terms.sparse && !weak.train.terms.proto);
         assert_eq!(weak.train.lr, 0.01);
         // Everything not overridden stays the base's.
@@ -750,7 +819,7 @@ paper_miou = 61.6
         let good = format!("{ROWS}{teacher}{}", distill("sparse only", "teacher"));
         let e = Experiment::parse(p, &good).unwrap();
         assert_eq!(e.rows[3].distill.as_ref().unwrap().temperature, 4.0);
-        assert!(e.row_learning(p, &e.rows[2]).unwrap().teacher.is_some());
+        assert!(e.row_learning(p, &e.rows[2], crate::sim::Profile::Default).unwrap().teacher.is_some());
         let missing = format!("{ROWS}{teacher}{}", distill("sparse onyl", "teacher"));
         let err = Experiment::parse(p, &missing).unwrap_err().to_string();
         assert!(err.contains("sparse onyl") && err.contains("not a row above"), "{err}");
@@ -764,7 +833,7 @@ paper_miou = 61.6
         let p = Path::new("t.toml");
         let active = "\n[[rows]]\nname = \"active\"\nlabels = \"active\"\nset = { active = { steps = { quick = 1, default = 2, full = 3 }, selection = { iterations = 4 } } }\n";
         let e = Experiment::parse(p, &format!("{ROWS}{active}")).unwrap();
-        let a = e.row_learning(p, &e.rows[2]).unwrap().active.unwrap();
+        let a = e.row_learning(p, &e.rows[2], crate::sim::Profile::Default).unwrap().active.unwrap();
         assert_eq!((a.steps.default, a.selection.iterations, a.fine_tune), (2, 4, true));
         assert_eq!(a.contrastive, crate::active::ContrastiveConfig::default());
         let bare = "\n[[rows]]\nname = \"active\"\nlabels = \"active\"\n";
@@ -895,7 +964,7 @@ paper_miou = 61.6
         let m = e.rows[3].inloop.as_ref().unwrap();
         assert!(m.keep);
         assert_eq!(m.score, crate::inloop::ScoreConfig { entropy: 1.0, rarity: 1.0 });
-        assert_eq!(e.row_learning(p, &e.rows[3]).unwrap().budget, crate::train::LabelBudget::LessShare(0.25));
+        assert_eq!(e.row_learning(p, &e.rows[3], crate::sim::Profile::Default).unwrap().budget, crate::train::LabelBudget::LessShare(0.25));
         // The model must be a row above.
         let err = Experiment::parse(p, &format!("{ROWS}{}{subset}", looped("eighth", ""))).unwrap_err().to_string();
         assert!(err.contains("round 1") && err.contains("not a row above"), "{err}");

@@ -4,6 +4,7 @@
 //! step, safetensors checkpoints, and resumption from the last checkpoint. Labels come in fixed
 //! ([`crate::labels::TrainingLabels`], derived once per experiment) and are never re-sampled.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use candle_core::{DType, Device, Tensor};
@@ -315,6 +316,39 @@ pub struct Learning {
     /// (0, 1]; the last evaluation is always at the end), from its checkpoints as it trains.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub eval_at: Option<Vec<f64>>,
+    /// Training settings that differ by dataset profile (`[learning.profile.full]`, dotted keys of `train`
+    /// as in a row's `set`): laid over `train` on that profile before each row's own `set`, so a row's choice
+    /// still wins. The short-run recipe serves `quick` and `default`; `full` keeps the paper's settings.
+    /// Resolved rows ([`crate::experiment::Experiment::row_learning`]) carry none.
+    #[serde(default, skip_serializing_if = "ProfileSets::is_empty")]
+    pub profile: ProfileSets,
+}
+
+/// Dotted `train.*` overrides per dataset profile.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProfileSets {
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub quick: BTreeMap<String, toml::Value>,
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub default: BTreeMap<String, toml::Value>,
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub full: BTreeMap<String, toml::Value>,
+}
+
+impl ProfileSets {
+    pub fn is_empty(&self) -> bool {
+        self.quick.is_empty() && self.default.is_empty() && self.full.is_empty()
+    }
+
+    /// The overrides of one profile.
+    pub fn get(&self, profile: crate::sim::Profile) -> &BTreeMap<String, toml::Value> {
+        match profile {
+            crate::sim::Profile::Quick => &self.quick,
+            crate::sim::Profile::Default => &self.default,
+            crate::sim::Profile::Full => &self.full,
+        }
+    }
 }
 
 impl ProfileSteps {

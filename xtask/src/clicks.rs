@@ -35,7 +35,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
     let mut policy = Vec::new();
     let mut share = Vec::new();
     for row in &exp.rows {
-        let budget = exp.row_learning(&path, row)?.budget.normalized();
+        let budget = exp.row_learning(&path, row, ctx.profile)?.budget.normalized();
         policy.push(match (row.labels, &row.inloop) {
             (LabelSource::Less, None) => Policy::Less,
             (LabelSource::Less, Some(_)) => Policy::InLoop,

@@ -679,7 +679,7 @@ pub fn run_row(
     cache: &mut LabelCache,
     done: &HashMap<String, RowOutcome>,
 ) -> Result<RowOutcome> {
-    let mut learning: Learning = exp.row_learning(path, row)?;
+    let mut learning: Learning = exp.row_learning(path, row, ctx.profile)?;
     learning.budget = learning.budget.normalized();
     let mut tcfg = learning.train.clone();
     tcfg.steps = learning.steps_for(ctx.profile);
@@ -767,7 +767,7 @@ pub fn run_row(
         let teacher = match distill {
             None => None,
             Some((d, _, teacher)) => {
-                let tl = exp.row_learning(path, exp.rows.iter().find(|r| r.name == d.teacher).expect("checked at parse"))?;
+                let tl = exp.row_learning(path, exp.rows.iter().find(|r| r.name == d.teacher).expect("checked at parse"), ctx.profile)?;
                 let tc = tl.teacher.as_ref().expect("checked at parse");
                 let fused = cache.multi_scan(sp, tc, &campaign)?;
                 // The teacher's extra points are matched to the student's scans by position in the list.

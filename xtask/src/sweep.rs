@@ -78,7 +78,7 @@ fn task_path(out: &Path, t: Task) -> PathBuf {
 /// The experiment of one task: the point's overrides on every row, and every row's seed moved by the task's
 /// seed offset (the rows keep their own base seeds); with `vary_labels` every row's campaign seed too (the
 /// annotator's draws and the pre-segmentation's RANSAC), so each seed labels the data anew.
-fn task_experiment(exp: &Experiment, path: &Path, point: &[(String, toml::Value)], seed: u64, vary_labels: bool) -> Result<Experiment> {
+fn task_experiment(ctx: &Ctx, exp: &Experiment, path: &Path, point: &[(String, toml::Value)], seed: u64, vary_labels: bool) -> Result<Experiment> {
     let at_point = exp.with_overrides(path, point)?;
     if seed == 0 {
         return Ok(at_point);
@@ -86,7 +86,7 @@ fn task_experiment(exp: &Experiment, path: &Path, point: &[(String, toml::Value)
     let base_campaign = exp.datasets.first().and_then(|d| d.campaign.clone()).unwrap_or_default();
     let mut e = at_point.clone();
     for (row, orig) in e.rows.iter_mut().zip(&at_point.rows) {
-        let base = at_point.row_learning(path, orig)?.train.seed;
+        let base = at_point.row_learning(path, orig, ctx.profile)?.train.seed;
         row.set.insert("train.seed".into(), toml::Value::Integer((base + seed) as i64));
         if vary_labels {
             let c = at_point.row_campaign(path, orig, &base_campaign)?.seed;
@@ -131,7 +131,7 @@ pub fn run(ctx: &Ctx, a: &Args) -> Result<()> {
             let resolved = learn::load_single_resolved(ctx, &exp, &path)?;
             for (k, t) in mine.iter().enumerate() {
                 let record = task_path(&ctx.out, *t);
-                let e = task_experiment(&exp, &path, &points[t.point], t.seed, a.vary_labels)?;
+                let e = task_experiment(ctx, &exp, &path, &points[t.point], t.seed, a.vary_labels)?;
                 let key = task_key(ctx, &e, &resolved);
                 if let Some(old) = read_record(&record)? {
                     same_sweep(&old, &record, &points[t.point], a.vary_labels)?;
@@ -251,7 +251,7 @@ fn aggregate_folder(ctx: &Ctx, exp: &Experiment, path: &Path, points: &[Vec<(Str
         let p = task_path(&ctx.out, *t);
         if let Some(rec) = read_record(&p)? {
             same_sweep(&rec, &p, &points[t.point], vary_labels)?;
-            let e = task_experiment(exp, path, &points[t.point], t.seed, vary_labels)?;
+            let e = task_experiment(ctx, exp, path, &points[t.point], t.seed, vary_labels)?;
             if rec.key != task_key(ctx, &e, &resolved) {
                 stale.push(p.display().to_string());
                 continue;

@@ -29,7 +29,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
     let shown: Vec<usize> = (0..exp.rows.len()).filter(|&k| !exp.rows[k].auxiliary).collect();
     let specs: Vec<&less_core::experiment::RowSpec> = shown.iter().map(|&k| &exp.rows[k]).collect();
     let rows: Vec<&learn::RowMetrics> = shown.iter().map(|&k| &all[k]).collect();
-    let learnings: Vec<_> = specs.iter().map(|row| exp.row_learning(&path, row)).collect::<Result<_, _>>()?;
+    let learnings: Vec<_> = specs.iter().map(|row| exp.row_learning(&path, row, ctx.profile)).collect::<Result<_, _>>()?;
     let pct = |v: f64| Some(100.0 * v);
     let n = rows.len();
     let flag = |f: &dyn Fn(usize) -> bool| (0..n).map(|k| mark(f(k)).to_string()).collect::<Vec<_>>();

@@ -61,6 +61,10 @@ pub enum Profile {
     Full,
 }
 
+impl Profile {
+    pub const ALL: [Profile; 3] = [Profile::Quick, Profile::Default, Profile::Full];
+}
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SequenceSpec {
