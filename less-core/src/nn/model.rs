@@ -378,11 +378,11 @@ mod tests {
         (pts, y)
     }
 
-    #[test]
-    fn a_tiny_model_overfits_a_tiny_scan() -> Result<()> {
+    /// Trains a tiny model of `cfg` on the toy scan for 60 Adam steps: (first loss, last loss, training
+    /// accuracy).
+    fn overfit_toy_scan(cfg: PolarNetConfig) -> Result<(f32, f32, f64)> {
         let dev = Device::Cpu;
         let mut p = Params::new(7, dev.clone(), DType::F32);
-        let cfg = PolarNetConfig { range_bins: 16, azimuth_bins: 32, max_range_m: 20.0, width: 8, depth: 2, embedding: 16, projection: 8, ..Default::default() };
         let backbone = PolarNet::new(&mut p, cfg.clone())?;
         let net = Segmenter::new(&mut p, backbone, 3, 8)?;
         let (pts, y) = toy_scan();
@@ -400,10 +400,16 @@ mod tests {
             first.get_or_insert(last);
             opt.backward_step(&loss)?;
         }
-        let first = first.unwrap();
-        assert!(last < 0.2 * first, "loss fell only from {first} to {last}");
         let pred = net.predict(&batch)?;
         let acc = pred.iter().zip(&y).filter(|(p, t)| **p as u32 == **t + 1).count() as f64 / y.len() as f64;
+        Ok((first.unwrap(), last, acc))
+    }
+
+    #[test]
+    fn a_tiny_model_overfits_a_tiny_scan() -> Result<()> {
+        let cfg = PolarNetConfig { range_bins: 16, azimuth_bins: 32, max_range_m: 20.0, width: 8, depth: 2, embedding: 16, projection: 8, ..Default::default() };
+        let (first, last, acc) = overfit_toy_scan(cfg)?;
+        assert!(last < 0.2 * first, "loss fell only from {first} to {last}");
         assert!(acc > 0.95, "training accuracy {acc}");
         Ok(())
     }
@@ -480,23 +486,8 @@ mod tests {
 
     #[test]
     fn a_tiny_range_view_model_overfits_a_tiny_scan() -> Result<()> {
-        let dev = Device::Cpu;
-        let mut p = Params::new(7, dev.clone(), DType::F32);
         let cfg = PolarNetConfig { grid: Grid::Range { fov_up_deg: 30.0, fov_down_deg: -30.0 }, range_bins: 16, azimuth_bins: 64, width: 8, depth: 2, embedding: 16, projection: 8, ..Default::default() };
-        let backbone = PolarNet::new(&mut p, cfg.clone())?;
-        let net = Segmenter::new(&mut p, backbone, 3, 8)?;
-        let (pts, y) = toy_scan();
-        let batch = cfg.batch(&[&pts], &dev)?;
-        let idx = Tensor::arange(0u32, pts.len() as u32, &dev)?;
-        let yt = Tensor::new(y.as_slice(), &dev)?;
-        let w = Tensor::new(&[1f32, 1.0, 1.0], &dev)?;
-        let mut opt = candle_nn::AdamW::new(p.trainable(), candle_nn::ParamsAdamW { lr: 1e-2, weight_decay: 0.0, ..Default::default() })?;
-        for _ in 0..60 {
-            let out = net.forward(&batch, true)?;
-            opt.backward_step(&weighted_ce(&out.log_probs, &idx, &yt, &w)?)?;
-        }
-        let pred = net.predict(&batch)?;
-        let acc = pred.iter().zip(&y).filter(|(p, t)| **p as u32 == **t + 1).count() as f64 / y.len() as f64;
+        let (_, _, acc) = overfit_toy_scan(cfg)?;
         assert!(acc > 0.95, "training accuracy {acc}");
         Ok(())
     }
