@@ -43,7 +43,11 @@ pub const RECIPE: Spec = Spec {
               the first row. Every row is ours.",
     note: "Rows are chosen on the validation scans they are scored on (sequence 08, every 20th scan): the recipe that wins \
            here is selected, not tested, and the other targets' rows measure it afresh. Decoupled weight decay is not a row: \
-           at a rate of 3e-3 over 600 steps a decay of 0.01 shrinks the weights by under 2% in all.",
+           at a rate of 3e-3 over 600 steps a decay of 0.01 shrinks the weights by under 2% in all. Minutes compare \
+           rows only roughly: a run's fastest segment still carries whatever else shared the 2 cores through it (builds, \
+           tests, another run), so rows of the same arithmetic per step (the schedules and peak rates) can differ by up to \
+           1.5x in minutes; compare rows at equal steps, and time them on an idle machine (`cargo xtask bench train`) \
+           before trading steps for minutes.",
 };
 
 /// The goal a backbone is measured against (the network study's, not the paper's): fully supervised mIoU
