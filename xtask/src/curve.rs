@@ -45,8 +45,9 @@ pub const RECIPE: Spec = Spec {
            here is selected, not tested, and the other targets' rows measure it afresh. Decoupled weight decay is not a row: \
            at a rate of 3e-3 over 600 steps a decay of 0.01 shrinks the weights by under 2% in all. Minutes compare \
            rows only roughly: a run's fastest segment still carries whatever else shared the 2 cores through it (builds, \
-           tests, another run), so rows of the same arithmetic per step (the schedules and peak rates) can differ by up to \
-           1.5x in minutes; compare rows at equal steps, and time them on an idle machine (`cargo xtask bench train`) \
+           tests, another run), and the runs were made over several sessions whose machines ran on different hosts (AMD \
+           EPYC and Intel Xeon), so rows of the same arithmetic per step (the schedules and peak rates) differ by up to \
+           1.5x in minutes; compare rows at equal steps, and time them on one idle machine (`cargo xtask bench train`) \
            before trading steps for minutes.",
 };
 
