@@ -402,7 +402,7 @@ impl Experiment {
             let at = |section: Section| move |v| Violation { row: Some(row.name.clone()), section, v };
             // Each profile's settings: a profile's overrides may move a value out of its range there only.
             let everywhere = self.row_learning(path, row, crate::sim::Profile::Default)?.violations();
-            for profile in crate::sim::Profile::ALL {
+            for profile in crate::sim::Profile::ALL.into_iter().filter(|&p| p != crate::sim::Profile::Default) {
                 let own = self.row_learning(path, row, profile)?.violations().into_iter().filter(|v| !everywhere.contains(v));
                 out.extend(own.map(at(Section::LearningOn(profile))));
             }
