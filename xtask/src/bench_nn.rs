@@ -203,6 +203,80 @@ pub fn train(root: &std::path::Path, sequence: &str, reps: usize, python: &str) 
     Ok(())
 }
 
+/// `cargo xtask bench train --file FILE`: seconds per training step of every fully supervised row of a
+/// training experiment file, each with its own resolved settings on `ctx.profile` (width, grid, batch, points
+/// per scan, loss terms), on the same scans of the file's first dataset, timed one row after another in one
+/// process. The runs' own timings carry whatever else shared the cores while they trained; this puts the rows
+/// side by side on one machine at one moment, and gives each row's minutes at its step count.
+pub fn train_rows(file: &std::path::Path, ctx: &crate::Ctx, sequence: &str, reps: usize) -> Result<()> {
+    use anyhow::{bail, Context};
+    use less_core::classes::semantic;
+    use less_core::experiment::{Experiment, LabelSource};
+    use less_core::labels::TrainingLabels;
+    use less_core::train::TrainScan;
+    let exp = Experiment::load(file)?;
+    if exp.learning.is_none() {
+        bail!("{}: not a training experiment file (it has no [learning] section)", file.display());
+    }
+    let mut rows = Vec::new();
+    for row in &exp.rows {
+        let learning = exp.row_learning(file, row, ctx.profile)?;
+        // Only rows that train a single-scan model on every point: a multi-scan teacher reads other clouds,
+        // and sparse rows' loss terms depend on labels this benchmark does not derive.
+        if row.labels != LabelSource::Dense || row.distill.is_some() || learning.teacher.is_some() {
+            println!("{}: skipped (only fully supervised single-scan rows are timed)", row.name);
+            continue;
+        }
+        rows.push((row.name.clone(), learning));
+    }
+    if rows.is_empty() {
+        bail!("{}: no fully supervised single-scan row (labels = \"dense\") to time", file.display());
+    }
+    let data = crate::data::resolve(&exp, ctx)?;
+    let first = data.first().with_context(|| format!("{}: no [[datasets]]", file.display()))?;
+    let ds = first.open()?;
+    let seq = ds.sequence(sequence).with_context(|| format!("{}: sequence {sequence}", first.name))?;
+    let space = ds.info.label_space;
+    let lut = space.lut();
+    let batch = rows.iter().map(|(_, l)| l.train.batch).max().unwrap_or(1);
+    if seq.len() < batch {
+        bail!("{}: sequence {sequence} holds {} scans, the largest batch asks for {batch}", first.name, seq.len());
+    }
+    let mut scans = Vec::new();
+    for i in 0..batch {
+        let s = seq.read_scan(i)?;
+        let labels: Vec<u8> = s.labels.as_deref().unwrap_or(&[]).iter().map(|&w| lut[semantic(w) as usize]).collect();
+        if labels.len() != s.points.len() {
+            bail!("{}: scan {i} of sequence {sequence} has no labels to train on", first.name);
+        }
+        let n = labels.len();
+        scans.push(TrainScan::new(s.points, TrainingLabels { scan: i, sparse: labels, weak: vec![0; n], propagated: vec![0; n] }));
+    }
+    println!(
+        "{}: {} rows on {} ({:?} profile), sequence {sequence}, {} threads; median of {reps} steps after one warm-up step",
+        file.display(),
+        rows.len(),
+        first.name,
+        ctx.profile,
+        rayon::current_num_threads()
+    );
+    println!("{:<48} {:>9} {:>10} {:>6} {:>8} {:>8}", "row", "ms/step", "points/s", "steps", "minutes", "peak MiB");
+    for (name, learning) in &rows {
+        let mut cfg = learning.train.clone();
+        cfg.steps = reps + 1;
+        let t = time_trainer(&scans, &cfg, space.num_classes(), reps)?;
+        let steps = learning.steps.get(ctx.profile);
+        println!(
+            "{name:<48} {:>9.1} {:>10.0} {steps:>6} {:>8.2} {:>8}",
+            t.step * 1e3,
+            t.points as f64 / t.step,
+            steps as f64 * t.step / 60.0,
+            t.peak.map_or("n/a".to_string(), |b| format!("{:.0}", b as f64 / 1048576.0))
+        );
+    }
+    Ok(())
+}
+
 /// `bench select`: the active-labeling selection of one sub-sequence at the default profile's size (5 fused
 /// scans of about 120k points, 32-d unit features, LESS's mean of about 420 clicks), on seeded random
 /// features; the k-means and the nearest-point search timed apart.

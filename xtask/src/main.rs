@@ -305,6 +305,13 @@ enum Cmd {
         /// `sim`: the benchmark edition to cast (default: the current one), to compare editions on one host.
         #[arg(long)]
         edition: Option<u32>,
+        /// `train`: time a step of every fully supervised row of this training experiment file instead (each
+        /// row's own resolved settings, on its first dataset), one row after another in one process.
+        #[arg(long)]
+        file: Option<PathBuf>,
+        /// `train --file`: the dataset profile whose settings and data the rows are timed on.
+        #[arg(long, value_enum, default_value = "default")]
+        profile: ProfileArg,
     },
 }
 
@@ -537,7 +544,7 @@ fn main() -> Result<()> {
         Cmd::Calibrate { flavour, worlds, drive, every, render, blocks, edition } => {
             calibrate(flavour.into(), worlds, drive, every, render, blocks, edition.unwrap_or(sim::SIM_VERSION))?
         }
-        Cmd::Bench { what, sensor, scans, dataset, sequence, repeats, python, edition } => match what.as_str() {
+        Cmd::Bench { what, sensor, scans, dataset, sequence, repeats, python, edition, file, profile } => match what.as_str() {
             "sim" => bench_sim(sensor, scans.unwrap_or(20), edition.unwrap_or(sim::SIM_VERSION))?,
             "preseg" => {
                 let root = match dataset {
@@ -548,6 +555,20 @@ fn main() -> Result<()> {
             }
             "conv" => bench_nn::conv(repeats.max(3))?,
             "select" => bench_nn::select(repeats.max(1))?,
+            "train" if file.is_some() => {
+                let file = file.expect("checked by the guard");
+                let ctx = Ctx {
+                    profile: profile.into(),
+                    seeds: 1,
+                    out: PathBuf::new(),
+                    cache: default_cache(),
+                    kitti_root: None,
+                    nuscenes_root: None,
+                    files: Default::default(),
+                    stored_only: false,
+                };
+                bench_nn::train_rows(&file, &ctx, &sequence, repeats.max(1))?
+            }
             "train" => {
                 let root = match dataset {
                     Some(d) => d,
