@@ -563,9 +563,28 @@ impl Experiment {
     /// The base `[learning]` on a dataset profile, with that profile's `[learning.profile.*]` overrides and
     /// then the row's own applied.
     pub fn row_learning(&self, path: &Path, row: &RowSpec, profile: crate::sim::Profile) -> Result<crate::train::Learning, ExperimentError> {
+        self.resolve_learning(path, profile, &row.set, &format!("row `{}`", row.name))
+    }
+
+    /// The `[learning]` every row starts from on a dataset profile (the base with that profile's overrides,
+    /// before any row's `set`): the recipe a report states; `None` for a file without a `[learning]` section.
+    pub fn base_learning(&self, path: &Path, profile: crate::sim::Profile) -> Result<Option<crate::train::Learning>, ExperimentError> {
+        if self.learning.is_none() {
+            return Ok(None);
+        }
+        self.resolve_learning(path, profile, &BTreeMap::new(), "[learning]").map(Some)
+    }
+
+    /// `[learning]` with `profile`'s overrides and then `set` applied; `who` names the overrides in errors.
+    fn resolve_learning(
+        &self,
+        path: &Path,
+        profile: crate::sim::Profile,
+        set: &BTreeMap<String, toml::Value>,
+        who: &str,
+    ) -> Result<crate::train::Learning, ExperimentError> {
         let invalid = |message: String| ExperimentError::Invalid { path: path.to_path_buf(), message };
-        let base = self.learning.as_ref().ok_or_else(|| invalid(format!("row `{}` needs a [learning] section to override", row.name)))?;
-        let mut base = base.clone();
+        let mut base = self.learning.clone().ok_or_else(|| invalid(format!("{who} needs a [learning] section to override")))?;
         let on_profile = std::mem::take(&mut base.profile);
         let mut table = toml::Table::try_from(&base).map_err(|e| invalid(format!("[learning]: {e}")))?;
         let name = format!("{profile:?}").to_lowercase();
@@ -575,12 +594,12 @@ impl Experiment {
             }
             set_dotted(&mut table, key, value.clone()).map_err(|e| invalid(format!("[learning.profile.{name}]: {e}")))?;
         }
-        for (key, value) in &row.set {
-            set_dotted(&mut table, key, value.clone()).map_err(|e| invalid(format!("row `{}`: set: {e}", row.name)))?;
+        for (key, value) in set {
+            set_dotted(&mut table, key, value.clone()).map_err(|e| invalid(format!("{who}: set: {e}")))?;
         }
         toml::Value::Table(table)
             .try_into()
-            .map_err(|e: toml::de::Error| invalid(format!("row `{}`: [learning] after its overrides: {}", row.name, e.message())))
+            .map_err(|e: toml::de::Error| invalid(format!("{who}: [learning] after its overrides: {}", e.message())))
     }
 
     pub fn load(path: &Path) -> Result<Experiment, ExperimentError> {
@@ -674,6 +693,12 @@ mod tests {
         // The `+ weak` row sets its own lr: it wins on every profile; the profile's other keys still apply.
         let t = e.row_learning(&file, weak, Profile::Full).unwrap().train;
         assert_eq!((t.lr, t.schedule, t.terms.weak), (0.01, Schedule::Step, true));
+        // The recipe a report states: the base on each profile, before any row's own keys.
+        let b = |p| e.base_learning(&file, p).unwrap().unwrap().train;
+        assert_eq!((b(Profile::Default).lr, b(Profile::Default).schedule, b(Profile::Full).lr, b(Profile::Full).batch), (1e-2, Schedule::Cosine { warmup: 0.05 }, 1e-3, 4));
+        assert!(!b(Profile::Full).terms.weak, "the `+ weak` row's own key is not the base's");
+        let stats = ROWS.split("[learning]").next().unwrap().replace("table4", "table1");
+        assert_eq!(Experiment::parse(Path::new("x.toml"), &stats).unwrap().base_learning(Path::new("x.toml"), Profile::Full).unwrap(), None);
         // Without overrides the resolved section serialises as before (run keys of files without profiles stand).
         let plain = Experiment::parse(Path::new("x.toml"), ROWS).unwrap();
         let l = plain.row_learning(Path::new("x.toml"), &plain.rows[0], Profile::Full).unwrap();

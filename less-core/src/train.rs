@@ -148,6 +148,28 @@ impl Default for TrainConfig {
 }
 
 impl TrainConfig {
+    /// The optimiser, schedule, loss and sampling in words, for a report's notes (what a reader compares with
+    /// supplement S.1's settings); the network is described by its own config.
+    pub fn recipe_summary(&self) -> String {
+        let schedule = match self.schedule {
+            Schedule::Step => format!("lr {:e} stepped to {:e} after {}% of the steps", self.lr, self.lr_final, (100.0 * self.decay_at).round()),
+            Schedule::Cosine { warmup } => format!(
+                "one-cycle cosine: {}% linear warm-up to lr {:e}, a half cosine down to {:e} at the last step",
+                (100.0 * warmup).round(),
+                self.lr,
+                self.lr_final
+            ),
+        };
+        let optimiser = if self.weight_decay > 0.0 { format!("AdamW (weight decay {:e})", self.weight_decay) } else { "Adam".to_string() };
+        let loss = if self.terms.lovasz { "weighted cross-entropy with Lovász-softmax" } else { "weighted cross-entropy" };
+        let points = match (self.max_points, self.sampling) {
+            (0, _) => "every point of each scan".to_string(),
+            (n, Sampling::Uniform) => format!("{n} points per scan drawn uniformly"),
+            (n, Sampling::ClassBalanced) => format!("{n} points per scan, an equal share per class"),
+        };
+        format!("{optimiser}, {schedule}; {loss}; batch {}, {points}", self.batch)
+    }
+
     /// The learning rate of step `step` (0-based) under the schedule: the step schedule gives `lr` before
     /// `decay_at` of the steps and `lr_final` after (supplement S.1); the cosine one rises linearly from
     /// `lr_final` over the warm-up steps and falls along a half cosine to `lr_final` at the last step.
@@ -1089,6 +1111,24 @@ mod recipe_tests {
         assert_eq!(v["sampling"], "class-balanced");
         let back: TrainConfig = serde_json::from_value(v).unwrap();
         assert_eq!(back, set);
+    }
+
+    #[test]
+    fn a_recipe_reads_as_its_settings() {
+        assert_eq!(
+            TrainConfig::default().recipe_summary(),
+            "Adam, lr 1e-3 stepped to 1e-4 after 70% of the steps; weighted cross-entropy; batch 2, 40000 points per scan drawn uniformly"
+        );
+        let mut cfg = TrainConfig { lr: 1e-2, lr_final: 1e-5, schedule: Schedule::Cosine { warmup: 0.05 }, weight_decay: 0.01, ..Default::default() };
+        cfg.terms.lovasz = true;
+        cfg.sampling = Sampling::ClassBalanced;
+        assert_eq!(
+            cfg.recipe_summary(),
+            "AdamW (weight decay 1e-2), one-cycle cosine: 5% linear warm-up to lr 1e-2, a half cosine down to 1e-5 at the last step; \
+             weighted cross-entropy with Lovász-softmax; batch 2, 40000 points per scan, an equal share per class"
+        );
+        cfg.max_points = 0;
+        assert!(cfg.recipe_summary().ends_with("batch 2, every point of each scan"));
     }
 
     #[test]

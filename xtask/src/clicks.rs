@@ -135,7 +135,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         evidence: less_rows.iter().map(|&k| format!("{}: {:.1}", share[k], miou[k])).collect::<Vec<_>>().join(", "),
     });
 
-    let mut meta = learn::rows_meta(ctx, &exp, &rows, &r);
+    let mut meta = learn::rows_meta(ctx, &exp, &path, &rows, &r)?;
     for (row, m) in exp.rows.iter().zip(&rows) {
         let spath = ctx.out.join("runs").join(&m.run).join("selection.json");
         if spath.is_file() {

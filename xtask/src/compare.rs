@@ -134,7 +134,7 @@ pub fn run(ctx: &Ctx, target: &str) -> Result<()> {
         vec![Figure { caption: "mIoU of our rows beside the paper's number for the same setting.".into(), png: format!("figures/{name}"), svg: Some(format!("figures/{target}.svg")) }]
     };
 
-    let meta = learn::rows_meta(ctx, &exp, &rows, &r);
+    let meta = learn::rows_meta(ctx, &exp, &path, &rows, &r)?;
     let mut notes = vec![
         "Only the rows marked \"ours\" were run here; every other row is copied from the paper (shared/paper/tables.toml) for context.".to_string(),
         "The LESS rows are the full model: weak and propagated labels, prototypes, and the multi-scan distillation fine-tune (the auxiliary student and teacher rows are listed in the meta).".to_string(),

@@ -28,9 +28,9 @@ pub const CURVE: Spec = Spec {
     title: "Learning curves: fully supervised mIoU against training minutes, per backbone",
     summary: "Beyond the paper: how much the fully supervised model learns per CPU-minute here, for the default polar \
               backbone, a finer polar grid and a range-image grid. Every row is ours.",
-    note: "Every row trains with the settings of the other training targets (the paper's Adam from lr 1e-3 to 1e-4 at 70% of \
-           the steps, batch 2, 40,000 points per scan); the points before the last are checkpoints of the same run, taken \
-           before its learning-rate step.",
+    note: "Every row trains with the recipe the other training targets share (experiments/_base_/recipe.toml, chosen by the \
+           recipe study: reports/recipe.md), batch 2, 40,000 points per scan; the points before the last are checkpoints of \
+           the same run, taken before its learning rate has decayed, so they lie below what a run stopped there would reach.",
 };
 
 pub const RECIPE: Spec = Spec {
@@ -122,7 +122,7 @@ fn measure(ctx: &Ctx, spec: &Spec, file: &str) -> Result<Option<Measured>> {
         }
     }
     let first: Vec<RowMetrics> = runs.iter().map(|v| v[0].clone()).collect();
-    let mut meta = learn::rows_meta(ctx, &shown, &first, &r);
+    let mut meta = learn::rows_meta(ctx, &shown, &path, &first, &r)?;
     for (row, per_seed) in shown.rows.iter().zip(&runs) {
         let keys: Vec<&str> = per_seed.iter().map(|m| m.run.as_str()).collect();
         meta.insert(format!("runs: {} ({})", row.name, r.name), keys.join(" "));

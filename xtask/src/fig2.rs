@@ -83,6 +83,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
     meta.insert("profile".into(), format!("{:?}", ctx.profile).to_lowercase());
     meta.insert("commit".into(), commit());
     meta.insert("dataset".into(), crate::data::describe(r));
+    learn::insert_recipe(&mut meta, ctx, &exp, &path)?;
     for (a, m) in names.iter().zip(&arms) {
         meta.insert(
             format!("arm: {a}"),

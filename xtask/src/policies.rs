@@ -90,12 +90,12 @@ pub fn table6(ctx: &Ctx) -> Result<()> {
             a - s
         ));
     }
-    write(ctx, &exp, r, &rows, table, claims, &summary, "Table 6: mIoU per annotation policy (%)")
+    write(ctx, &exp, &path, r, &rows, table, claims, &summary, "Table 6: mIoU per annotation policy (%)")
 }
 
 /// The report of a target with one table and one mIoU chart.
 #[allow(clippy::too_many_arguments)]
-fn write(ctx: &Ctx, exp: &Experiment, r: &Resolved, rows: &[RowMetrics], table: Table, claims: Vec<Claim>, summary: &str, chart_title: &str) -> Result<()> {
+fn write(ctx: &Ctx, exp: &Experiment, path: &std::path::Path, r: &Resolved, rows: &[RowMetrics], table: Table, claims: Vec<Claim>, summary: &str, chart_title: &str) -> Result<()> {
     let figure = chart(ctx, &exp.target, chart_title, exp, rows)?;
     Report {
         target: exp.target.clone(),
@@ -105,7 +105,7 @@ fn write(ctx: &Ctx, exp: &Experiment, r: &Resolved, rows: &[RowMetrics], table: 
         claims,
         figures: vec![figure],
         notes: learn::quick_note(ctx),
-        meta: learn::rows_meta(ctx, exp, rows, r),
+        meta: learn::rows_meta(ctx, exp, path, rows, r)?,
     }
     .write(&ctx.out)?;
     Ok(())
@@ -136,5 +136,5 @@ pub fn noise(ctx: &Ctx) -> Result<()> {
         evidence: (1..miou.len()).map(|k| format!("{}: -{:.1}", exp.rows[k].name, miou[0] - miou[k])).collect::<Vec<_>>().join(", "),
     }];
     let summary = "The full LESS model trained on clicks of which a share was flipped before the weak and propagated labels were derived.";
-    write(ctx, &exp, r, &rows, table, claims, summary, "Label noise: mIoU (%)")
+    write(ctx, &exp, &path, r, &rows, table, claims, summary, "Label noise: mIoU (%)")
 }

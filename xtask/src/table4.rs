@@ -106,6 +106,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
     meta.insert("profile".into(), format!("{:?}", ctx.profile).to_lowercase());
     meta.insert("commit".into(), commit());
     meta.insert("dataset".into(), crate::data::describe(r));
+    learn::insert_recipe(&mut meta, ctx, &exp, &path)?;
     for (row, m) in exp.rows.iter().zip(&all) {
         meta.insert(
             format!("row: {}", row.name),

@@ -91,6 +91,7 @@ pub fn run(ctx: &Ctx, target: &str) -> Result<()> {
     meta.insert("profile".into(), format!("{:?}", ctx.profile).to_lowercase());
     meta.insert("commit".into(), commit());
     meta.insert("dataset".into(), crate::data::describe(r));
+    learn::insert_recipe(&mut meta, ctx, &exp, &path)?;
     for (name, m) in names.iter().zip(&rows) {
         meta.insert(
             format!("row: {name}"),
