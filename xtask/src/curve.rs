@@ -47,8 +47,8 @@ pub const RECIPE: Spec = Spec {
            rows only roughly: a run's fastest segment still carries whatever else shared the 2 cores through it (builds, \
            tests, another run), and the runs were made over several sessions whose machines ran on different hosts (AMD \
            EPYC and Intel Xeon), so rows of the same arithmetic per step (the schedules and peak rates) differ by up to \
-           1.5x in minutes; compare rows at equal steps, and time them on one idle machine (`cargo xtask bench train`) \
-           before trading steps for minutes.",
+           1.5x in minutes; compare rows at equal steps, and time them side by side on one idle machine (`cargo xtask bench \
+           train --file experiments/recipe.toml`; the README has its figures) before trading steps for minutes.",
 };
 
 /// The goal a backbone is measured against (the network study's, not the paper's): fully supervised mIoU
