@@ -717,15 +717,22 @@ mod tests {
     }
 
     #[test]
-    fn the_recipe_study_varies_one_choice_at_a_time_from_the_paper_row_of_the_curve() {
+    fn the_recipe_study_varies_one_choice_at_a_time_and_its_pick_is_the_curves_default_row() {
         use crate::train::{Sampling, Schedule};
         let (rp, recipe) = committed("recipe.toml");
         let (cp, curve) = committed("curve.toml");
         let rows: Vec<crate::train::Learning> = recipe.rows.iter().map(|r| recipe.row_learning(&rp, r, crate::sim::Profile::Default).unwrap()).collect();
-        // The paper row is the curve's default-backbone row, so both targets share its runs.
-        assert_eq!(rows[0], curve.row_learning(&cp, &curve.rows[0], crate::sim::Profile::Default).unwrap());
-        assert_eq!(rows[0].train.schedule, Schedule::Step);
-        let row = |name: &str| &rows[recipe.rows.iter().position(|r| r.name == name).unwrap_or_else(|| panic!("no row `{name}`"))].train;
+        let at = |name: &str| recipe.rows.iter().position(|r| r.name == name).unwrap_or_else(|| panic!("no row `{name}`"));
+        // The shared recipe is the study's pick: the curve's default-backbone row, trained with the shared
+        // base, is that row of the study, so both targets share its runs.
+        let pick = &rows[at("cosine, peak 1e-2 + Lovász-softmax")];
+        assert_eq!(pick, &curve.row_learning(&cp, &curve.rows[0], crate::sim::Profile::Default).unwrap());
+        // The paper row keeps supplement S.1's settings, and so does the shared base on the full profile.
+        let paper = &rows[0].train;
+        assert_eq!((paper.schedule, paper.lr, paper.lr_final, paper.decay_at, paper.terms.lovasz), (Schedule::Step, 1e-3, 1e-4, 0.7, false));
+        let full = curve.row_learning(&cp, &curve.rows[0], crate::sim::Profile::Full).unwrap().train;
+        assert_eq!((full.schedule, full.lr, full.lr_final, full.decay_at, full.terms.lovasz), (Schedule::Step, 1e-3, 1e-4, 0.7, false));
+        let row = |name: &str| &rows[at(name)].train;
         let base = row("base: cosine, peak 3e-3");
         assert_eq!((base.schedule, base.lr), (Schedule::Cosine { warmup: 0.05 }, 3e-3));
         // Every other row differs from the base in the one setting its name states.

@@ -114,6 +114,12 @@ pub struct TrainConfig {
     /// How a densely labelled scan is thinned to `max_points`.
     #[serde(skip_serializing_if = "Sampling::is_uniform")]
     pub sampling: Sampling,
+    /// For a multi-scan (teacher) cloud: the share of the points a step keeps that come from the centre scan,
+    /// the rest from the other scans (supp. S.1's teacher input is 120k points of each: 0.5). Absent: uniform
+    /// over the fused cloud, where the centre scan's ~122k points outweigh 40k of the others three to one.
+    /// Single scans are unaffected.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub centre_share: Option<f64>,
     pub augment: Augment,
     pub terms: LossTerms,
     pub net: PolarNetConfig,
@@ -136,6 +142,7 @@ impl Default for TrainConfig {
             weight_decay: 0.0,
             max_points: 40_000,
             sampling: Sampling::Uniform,
+            centre_share: None,
             augment: Augment::default(),
             terms: LossTerms::default(),
             net: PolarNetConfig::default(),
@@ -220,6 +227,10 @@ impl Checked for TrainConfig {
         r.require("lr_final", self.lr_final <= self.lr, self.lr_final, &format!("must not exceed lr = {}", self.lr));
         r.real("weight_decay", self.weight_decay, (0.0, false), (1.0, true), "a decoupled weight decay per unit of learning rate");
         r.int("max_points", self.max_points, 0, MAX_COUNT, "points per scan and step (0 = all)");
+        if let Some(c) = self.centre_share {
+            r.share("centre_share", c, true, true, "the share of a multi-scan cloud's kept points from its centre scan");
+            r.require("centre_share", self.sampling == Sampling::Uniform, c, "applies to uniform point sampling only (sampling = \"class-balanced\" is set)");
+        }
         r.within("augment", |r| self.augment.check_ranges(r));
         r.within("net", |r| self.net.check_ranges(r));
         r.share("proto_momentum", self.proto_momentum, false, true, "a momentum");
@@ -398,19 +409,23 @@ pub struct TrainScan {
     /// Time offset of every point in seconds (the input's time channel); empty for a single scan (all 0).
     pub time: Vec<f32>,
     pub labels: TrainingLabels,
+    /// The leading points that are the scan's own (all of them for a single scan; a fused cloud's centre
+    /// scan comes first, then the other scans').
+    pub centre: usize,
 }
 
 impl TrainScan {
     /// A single scan.
     pub fn new(points: Vec<[f32; 4]>, labels: TrainingLabels) -> TrainScan {
-        TrainScan { points, time: Vec::new(), labels }
+        let centre = points.len();
+        TrainScan { points, time: Vec::new(), labels, centre }
     }
 
     /// A fused cloud of `(x, y, z, remission, time)` points (see [`crate::distill::multi_scan`]).
     pub fn fused(m: crate::distill::MultiScan, scan: usize) -> TrainScan {
         let points = m.points.iter().map(|p| [p[0], p[1], p[2], p[3]]).collect();
         let time = m.points.iter().map(|p| p[4]).collect();
-        TrainScan { points, time, labels: TrainingLabels { scan, sparse: m.sparse, weak: m.weak, propagated: m.propagated } }
+        TrainScan { points, time, labels: TrainingLabels { scan, sparse: m.sparse, weak: m.weak, propagated: m.propagated }, centre: m.center }
     }
 
     fn time_of(&self, i: usize) -> f32 {
@@ -582,6 +597,24 @@ fn class_balanced(rng: &mut ChaCha8Rng, labels: &[u8], budget: usize) -> Vec<usi
     keep
 }
 
+/// `count` random point indices of `scan`: uniform over its points, or, for a fused cloud and a
+/// `centre_share`, that share of them from the centre scan and the rest from the other scans (each part
+/// capped at what it holds). Without a share the draws are exactly those of a plain uniform sample.
+fn uniform_pick(rng: &mut ChaCha8Rng, scan: &TrainScan, count: usize, centre_share: Option<f64>) -> Vec<usize> {
+    let n = scan.points.len();
+    match centre_share {
+        Some(c) if scan.centre < n => {
+            let others = n - scan.centre;
+            let from_centre = ((c * count as f64).round() as usize).min(scan.centre);
+            let from_others = (count - from_centre).min(others);
+            let mut k = sample(rng, scan.centre, from_centre).into_vec();
+            k.extend(sample(rng, others, from_others).into_iter().map(|j| scan.centre + j));
+            k
+        }
+        _ => sample(rng, n, count).into_vec(),
+    }
+}
+
 fn make_sample(index: usize, scan: &TrainScan, cfg: &TrainConfig, rng: &mut ChaCha8Rng) -> Sample {
     let n = scan.points.len();
     let keep: Vec<usize> = if cfg.max_points > 0 && n > cfg.max_points {
@@ -590,13 +623,13 @@ fn make_sample(index: usize, scan: &TrainScan, cfg: &TrainConfig, rng: &mut ChaC
             // Sparse labels are a tiny share (0.1%): keep them all, fill up with random points.
             let rest = cfg.max_points - sparse.len();
             let mut k = sparse;
-            k.extend(sample(rng, n, rest).into_iter().filter(|&i| scan.labels.sparse[i] == 0));
+            k.extend(uniform_pick(rng, scan, rest, cfg.centre_share).into_iter().filter(|&i| scan.labels.sparse[i] == 0));
             k
         } else if cfg.sampling == Sampling::ClassBalanced {
             class_balanced(rng, &scan.labels.sparse, cfg.max_points)
         } else {
             // Dense labels (the 100% arm): a uniform subset.
-            sample(rng, n, cfg.max_points).into_vec()
+            uniform_pick(rng, scan, cfg.max_points, cfg.centre_share)
         };
         k.sort_unstable();
         k.dedup();
@@ -1139,6 +1172,49 @@ mod recipe_tests {
         let keys: Vec<String> = r.violations.iter().map(|v| v.key.clone()).collect();
         for k in ["lr_final", "weight_decay", "schedule.warmup"] {
             assert!(keys.iter().any(|x| x == k), "{k} not reported: {keys:?}");
+        }
+    }
+
+    #[test]
+    fn a_centre_share_splits_a_fused_clouds_sample_between_its_scans() {
+        use rand::SeedableRng;
+        // A fused cloud: 1,000 points of the centre scan (time 0), then 3,000 of two other scans.
+        let fused = |sparse: Vec<u8>| TrainScan {
+            points: (0..4000).map(|i| [i as f32, 0.0, 0.0, 0.5]).collect(),
+            time: (0..4000).map(|i| if i < 1000 { 0.0 } else { 0.5 }).collect(),
+            labels: TrainingLabels { scan: 0, sparse, weak: vec![0; 4000], propagated: vec![0; 4000] },
+            centre: 1000,
+        };
+        let from_centre = |scan: &TrainScan, cfg: &TrainConfig| {
+            let s = make_sample(0, scan, cfg, &mut ChaCha8Rng::seed_from_u64(3));
+            (s.keep.iter().filter(|&&i| i < 1000).count(), s.keep.len())
+        };
+        let dense = fused(vec![1; 4000]);
+        let uniform = TrainConfig { max_points: 400, ..Default::default() };
+        let split = TrainConfig { centre_share: Some(0.5), ..uniform.clone() };
+        // Uniform over the cloud, the centre scan gets about its quarter; with the share, exactly half.
+        let (c, n) = from_centre(&dense, &uniform);
+        assert!(n == 400 && (70..130).contains(&c), "uniform: {c} of {n} from the centre");
+        assert_eq!(from_centre(&dense, &split), (200, 400));
+        // Sparse clicks are all kept, and the fill is split the same way (a click at point 5 and one at 2,500).
+        let mut clicks = vec![0u8; 4000];
+        clicks[5] = 3;
+        clicks[2500] = 9;
+        let sparse = fused(clicks);
+        let s = make_sample(0, &sparse, &split, &mut ChaCha8Rng::seed_from_u64(3));
+        assert!(s.keep.contains(&5) && s.keep.contains(&2500));
+        let centre_fill = s.keep.iter().filter(|&&i| i < 1000 && i != 5).count();
+        assert!((198..=200).contains(&centre_fill), "{centre_fill} of the 398 filled points from the centre");
+        // A single scan is unaffected by the share: the same draws as without it.
+        let single = TrainScan::new(dense.points.clone(), dense.labels.clone());
+        let a = make_sample(0, &single, &uniform, &mut ChaCha8Rng::seed_from_u64(3)).keep;
+        assert_eq!(a, make_sample(0, &single, &split, &mut ChaCha8Rng::seed_from_u64(3)).keep);
+        // Absent, it is not serialised (run keys stand); out of (0, 1) or with class-balanced sampling, refused.
+        assert!(serde_json::to_value(&uniform).unwrap().get("centre_share").is_none());
+        for bad in [TrainConfig { centre_share: Some(1.0), ..Default::default() }, TrainConfig { centre_share: Some(0.5), sampling: Sampling::ClassBalanced, ..Default::default() }] {
+            let mut r = Ranges::new();
+            bad.check_ranges(&mut r);
+            assert!(r.violations.iter().any(|v| v.key == "centre_share"), "{bad:?}");
         }
     }
 
