@@ -557,6 +557,9 @@ fn main() -> Result<()> {
             "select" => bench_nn::select(repeats.max(1))?,
             "train" if file.is_some() => {
                 let file = file.expect("checked by the guard");
+                if dataset.is_some() {
+                    bail!("bench train --file times the rows on the file's own first dataset; --dataset does not apply (put the folder in the file's [[datasets]])");
+                }
                 let ctx = Ctx {
                     profile: profile.into(),
                     seeds: 1,

@@ -56,6 +56,10 @@ fn bench_train_times_every_dense_row_of_a_file() {
         assert!((minutes - 3.0 * ms / 60_000.0).abs() <= 0.006, "{line}");
     }
 
+    // --dataset would be ignored beside the file's own datasets: refused.
+    let o = xtask().args(["bench", "train", "--file", file.to_str().unwrap(), "--dataset", "/tmp", "--profile", "quick"]).output().unwrap();
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("--dataset does not apply"));
+
     // A file with nothing to time says so and names itself.
     let sparse = FILE.split("[[rows]]").next().unwrap().to_string() + "[[rows]]\nname = \"random points\"\nlabels = \"random-points\"\n";
     std::fs::write(&file, sparse).unwrap();
