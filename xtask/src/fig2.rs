@@ -2,7 +2,6 @@
 //! points and with 0.1% random scans, per-class IoU on the validation sequence, common classes beside rare
 //! ones. The arms are the rows of `experiments/fig2.toml`, trained by [`crate::learn`].
 
-use std::collections::BTreeMap;
 
 use anyhow::{Context, Result};
 use less_core::experiment::LabelSource;
@@ -10,7 +9,6 @@ use less_core::sim::Profile;
 use less_core::LabelSpace;
 use less_report::{bar_chart, BarChart, Claim, Column, Figure, Report, Table};
 
-use crate::data::commit;
 use crate::learn::{self, RowMetrics};
 use crate::Ctx;
 
@@ -79,11 +77,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         rs.sparse_points as f64 / per_scan.max(1.0),
         rs.sparse_points
     );
-    let mut meta = BTreeMap::new();
-    meta.insert("profile".into(), format!("{:?}", ctx.profile).to_lowercase());
-    meta.insert("commit".into(), commit());
-    meta.insert("dataset".into(), crate::data::describe(r));
-    learn::insert_recipe(&mut meta, ctx, &exp, &path)?;
+    let mut meta = learn::target_meta(ctx, &exp, &path, r)?;
     for (a, m) in names.iter().zip(&arms) {
         meta.insert(
             format!("arm: {a}"),

@@ -970,11 +970,7 @@ pub fn load_single_resolved(ctx: &Ctx, exp: &Experiment, path: &Path) -> Result<
 /// The meta block of a report over trained rows: profile, commit, dataset, and per row its label counts,
 /// steps, final loss, mIoU and run (auxiliary rows, absent from the tables, included).
 pub fn rows_meta(ctx: &Ctx, exp: &Experiment, path: &Path, rows: &[RowMetrics], r: &Resolved) -> Result<std::collections::BTreeMap<String, String>> {
-    let mut meta = std::collections::BTreeMap::new();
-    meta.insert("profile".into(), format!("{:?}", ctx.profile).to_lowercase());
-    meta.insert("commit".into(), crate::data::commit());
-    meta.insert("dataset".into(), crate::data::describe(r));
-    insert_recipe(&mut meta, ctx, exp, path)?;
+    let mut meta = target_meta(ctx, exp, path, r)?;
     for (row, m) in exp.rows.iter().zip(rows) {
         meta.insert(
             format!("row: {}", row.name),
@@ -999,14 +995,18 @@ pub fn rows_meta(ctx: &Ctx, exp: &Experiment, path: &Path, rows: &[RowMetrics], 
 pub const PAPER_RECIPE: &str =
     "Adam, lr 1e-3 decayed to 1e-4; weighted cross-entropy; batch 12 single scans (8 multi-scan), every point of each scan";
 
-/// The report meta entry `training recipe`: what every row of `exp` starts from on `ctx.profile` (a row's own
-/// `set` may change it, as the fine-tunes' lr 1e-4 does), beside supplement S.1's settings, so a reader sees
-/// each deviation from the paper in the report itself.
-pub fn insert_recipe(meta: &mut std::collections::BTreeMap<String, String>, ctx: &Ctx, exp: &Experiment, path: &Path) -> Result<()> {
+/// The meta every training target's report opens with: profile, commit, dataset and `training recipe`, what
+/// every row of `exp` starts from on `ctx.profile` (a row's own `set` may change it, as the fine-tunes' lr
+/// 1e-4 does) beside supplement S.1's settings, so a reader sees each deviation from the paper in the report.
+pub fn target_meta(ctx: &Ctx, exp: &Experiment, path: &Path, r: &Resolved) -> Result<std::collections::BTreeMap<String, String>> {
+    let mut meta = std::collections::BTreeMap::new();
+    meta.insert("profile".into(), format!("{:?}", ctx.profile).to_lowercase());
+    meta.insert("commit".into(), crate::data::commit());
+    meta.insert("dataset".into(), crate::data::describe(r));
     if let Some(l) = exp.base_learning(path, ctx.profile)? {
         meta.insert("training recipe".into(), format!("{} (supplement S.1: {PAPER_RECIPE})", l.train.recipe_summary()));
     }
-    Ok(())
+    Ok(meta)
 }
 
 /// Mean IoU (%) over the named classes of the label space (unknown names skipped).

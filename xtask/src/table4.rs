@@ -2,14 +2,12 @@
 //! experiment, trained at the same label budget by [`crate::learn`] and scored on the validation sequence,
 //! with the paper's mIoU beside each row and the claims its text makes.
 
-use std::collections::BTreeMap;
 
 use anyhow::Result;
 use less_core::experiment::LabelSource;
 use less_core::sim::Profile;
 use less_report::{bar_chart, BarChart, Claim, Column, Figure, Report, Table};
 
-use crate::data::commit;
 use crate::learn;
 use crate::Ctx;
 
@@ -102,11 +100,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         gain("prototype learning adds on top (paper: 63.5 -> 64.9)", "+ prototypes", &["+ weak + propagated"])?,
         gain("multi-scan distillation adds on top (paper: 64.9 -> 66.0)", "+ multi-scan distillation", &["+ prototypes"])?,
     ];
-    let mut meta = BTreeMap::new();
-    meta.insert("profile".into(), format!("{:?}", ctx.profile).to_lowercase());
-    meta.insert("commit".into(), commit());
-    meta.insert("dataset".into(), crate::data::describe(r));
-    learn::insert_recipe(&mut meta, ctx, &exp, &path)?;
+    let mut meta = learn::target_meta(ctx, &exp, &path, r)?;
     for (row, m) in exp.rows.iter().zip(&all) {
         meta.insert(
             format!("row: {}", row.name),

@@ -3,13 +3,11 @@
 //! distillation fine-tune) trained by [`crate::learn`]; Table 7 shows the mIoU and the bicycle IoU, Table S4
 //! every class, each beside the paper's.
 
-use std::collections::BTreeMap;
 
 use anyhow::{bail, Result};
 use less_core::LabelSpace;
 use less_report::{bar_chart, BarChart, Claim, Column, Figure, Report, Table};
 
-use crate::data::commit;
 use crate::learn::{self, RowMetrics};
 use crate::Ctx;
 
@@ -87,11 +85,7 @@ pub fn run(ctx: &Ctx, target: &str) -> Result<()> {
             evidence: format!("rare classes {:.1} -> {:.1}, all classes {:.1} -> {:.1}", rare_mean(0), rare_mean(2), miou(0), miou(2)),
         },
     ];
-    let mut meta = BTreeMap::new();
-    meta.insert("profile".into(), format!("{:?}", ctx.profile).to_lowercase());
-    meta.insert("commit".into(), commit());
-    meta.insert("dataset".into(), crate::data::describe(r));
-    learn::insert_recipe(&mut meta, ctx, &exp, &path)?;
+    let mut meta = learn::target_meta(ctx, &exp, &path, r)?;
     for (name, m) in names.iter().zip(&rows) {
         meta.insert(
             format!("row: {name}"),
