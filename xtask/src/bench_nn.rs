@@ -129,11 +129,9 @@ fn time_trainer(scans: &[less_core::train::TrainScan], cfg: &less_core::train::T
 /// network in PyTorch (`xtask/bench/polarnet_torch.py`) when `python` can import torch.
 pub fn train(root: &std::path::Path, sequence: &str, reps: usize, python: &str) -> Result<()> {
     use anyhow::Context;
-    use less_core::classes::semantic;
     use less_core::dataset::Dataset;
-    use less_core::labels::TrainingLabels;
     use less_core::nn::model::ConvImpl;
-    use less_core::train::{TrainConfig, TrainScan};
+    use less_core::train::TrainConfig;
     let ds = Dataset::open(root).with_context(|| format!("opening {}", root.display()))?;
     let seq = ds.sequence(sequence)?;
     let space = ds.info.label_space;
@@ -141,11 +139,7 @@ pub fn train(root: &std::path::Path, sequence: &str, reps: usize, python: &str) 
     let mut cfg = TrainConfig::default();
     let mut scans = Vec::new();
     for i in 0..cfg.batch.min(seq.len()) {
-        let s = seq.read_scan(i)?;
-        let t: Vec<u8> = s.labels.as_deref().unwrap_or(&[]).iter().map(|&w| lut[semantic(w) as usize]).collect();
-        let n = s.points.len();
-        let (sparse, weak, propagated) = if t.len() == n { (t, vec![0; n], vec![0; n]) } else { (vec![1; n], vec![0; n], vec![0; n]) };
-        scans.push(TrainScan::new(s.points, TrainingLabels { scan: i, sparse, weak, propagated }));
+        scans.push(dense_scan(&seq, &lut, i)?.0);
     }
     cfg.steps = reps + 1;
     let classes = space.num_classes();
@@ -203,6 +197,19 @@ pub fn train(root: &std::path::Path, sequence: &str, reps: usize, python: &str) 
     Ok(())
 }
 
+/// Scan `i` of `seq` as a fully supervised training scan (every point's class as its label), and whether it
+/// had labels: an unlabelled scan gets class 1 everywhere, enough to time a step.
+fn dense_scan(seq: &less_core::dataset::Sequence, lut: &[u8], i: usize) -> Result<(less_core::train::TrainScan, bool)> {
+    use less_core::classes::semantic;
+    let s = seq.read_scan(i)?;
+    let t: Vec<u8> = s.labels.as_deref().unwrap_or(&[]).iter().map(|&w| lut[semantic(w) as usize]).collect();
+    let n = s.points.len();
+    let labelled = t.len() == n;
+    let sparse = if labelled { t } else { vec![1; n] };
+    let labels = less_core::labels::TrainingLabels { scan: i, sparse, weak: vec![0; n], propagated: vec![0; n] };
+    Ok((less_core::train::TrainScan::new(s.points, labels), labelled))
+}
+
 /// `cargo xtask bench train --file FILE`: seconds per training step of every fully supervised row of a
 /// training experiment file, each with its own resolved settings on `ctx.profile` (width, grid, batch, points
 /// per scan, loss terms), on the same scans of the file's first dataset, timed one row after another in one
@@ -210,10 +217,7 @@ pub fn train(root: &std::path::Path, sequence: &str, reps: usize, python: &str) 
 /// side by side on one machine at one moment, and gives each row's minutes at its step count.
 pub fn train_rows(file: &std::path::Path, ctx: &crate::Ctx, sequence: &str, reps: usize) -> Result<()> {
     use anyhow::{bail, Context};
-    use less_core::classes::semantic;
     use less_core::experiment::{Experiment, LabelSource};
-    use less_core::labels::TrainingLabels;
-    use less_core::train::TrainScan;
     let exp = Experiment::load(file)?;
     if exp.learning.is_none() {
         bail!("{}: not a training experiment file (it has no [learning] section)", file.display());
@@ -244,13 +248,11 @@ pub fn train_rows(file: &std::path::Path, ctx: &crate::Ctx, sequence: &str, reps
     }
     let mut scans = Vec::new();
     for i in 0..batch {
-        let s = seq.read_scan(i)?;
-        let labels: Vec<u8> = s.labels.as_deref().unwrap_or(&[]).iter().map(|&w| lut[semantic(w) as usize]).collect();
-        if labels.len() != s.points.len() {
+        let (scan, labelled) = dense_scan(&seq, &lut, i)?;
+        if !labelled {
             bail!("{}: scan {i} of sequence {sequence} has no labels to train on", first.name);
         }
-        let n = labels.len();
-        scans.push(TrainScan::new(s.points, TrainingLabels { scan: i, sparse: labels, weak: vec![0; n], propagated: vec![0; n] }));
+        scans.push(scan);
     }
     println!(
         "{}: {} rows on {} ({:?} profile), sequence {sequence}, {} threads; median of {reps} steps after one warm-up step",
