@@ -166,35 +166,69 @@ pub fn train(root: &std::path::Path, sequence: &str, reps: usize, python: &str) 
     row("im2col + matmul (less)", &ours);
     row("candle conv2d", &candle);
     println!("training step: {:.2}x faster than the same network on candle conv2d (target: at least 3x)", candle.step / ours.step);
-    let script = crate::workspace_root().join("xtask/bench/polarnet_torch.py");
-    let out = std::process::Command::new(python)
-        .arg(&script)
-        .args(["--points", &ours.points.to_string(), "--samples", &cfg.batch.to_string(), "--steps", &reps.to_string()])
-        .args(["--threads", &rayon::current_num_threads().to_string()])
-        .output();
-    let parsed = out.ok().filter(|o| o.status.success()).and_then(|o| {
-        let text = String::from_utf8_lossy(&o.stdout).to_string();
-        text.lines().rev().find_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
-    });
-    match parsed {
-        Some(v) => {
-            let step = v["step_s"].as_f64().unwrap_or(f64::NAN);
-            let fwd = v["forward_s"].as_f64().unwrap_or(f64::NAN);
+    match torch_step(python, &cfg, ours.points, reps) {
+        Ok(t) => {
             println!(
                 "PyTorch {} (same network, {} threads): step {:.1} ms, inference {:.1} ms",
-                v["torch"].as_str().unwrap_or("?"),
-                v["threads"],
-                step * 1e3,
-                fwd * 1e3
+                t.version,
+                t.threads,
+                t.step * 1e3,
+                t.forward * 1e3
             );
-            println!("training step vs PyTorch: {:.2}x its time (target: within 4x); inference {:.2}x", ours.step / step, ours.forward / fwd);
+            println!("training step vs PyTorch: {:.2}x its time (target: within 4x); inference {:.2}x", ours.step / t.step, ours.forward / t.forward);
         }
-        None => println!(
-            "PyTorch: `{python}` could not run {} (torch not installed?); pass --python with an interpreter that has torch to compare",
-            script.display()
-        ),
+        Err(why) => println!("PyTorch: {why}"),
     }
     Ok(())
+}
+
+/// One training step of the PyTorch twin (`xtask/bench/polarnet_torch.py`), median of `reps`.
+struct TorchTiming {
+    version: String,
+    threads: u64,
+    step: f64,
+    forward: f64,
+}
+
+/// Times the PyTorch twin of `cfg`'s network and loss terms on `points` random points in `cfg.batch`
+/// samples, with as many threads as rayon has; the error says why it could not (in words, for the report).
+fn torch_step(python: &str, cfg: &less_core::train::TrainConfig, points: usize, reps: usize) -> Result<TorchTiming, String> {
+    let script = crate::workspace_root().join("xtask/bench/polarnet_torch.py");
+    let net = &cfg.net;
+    // The twin's cross-entropy stands for every weighted cross-entropy term: a fully supervised scan labels
+    // every point sparse, so the propagated and weak terms select no point and cost nothing.
+    let mut terms = vec!["ce"];
+    if cfg.terms.lovasz {
+        terms.push("lovasz");
+    }
+    if cfg.terms.proto {
+        terms.push("proto");
+    }
+    let mut cmd = std::process::Command::new(python);
+    cmd.arg(&script)
+        .args(["--points", &points.to_string(), "--samples", &cfg.batch.to_string(), "--steps", &reps.to_string()])
+        .args(["--threads", &rayon::current_num_threads().to_string()])
+        .args(["--range-bins", &net.range_bins.to_string(), "--azimuth-bins", &net.azimuth_bins.to_string()])
+        .args(["--width", &net.width.to_string(), "--depth", &net.depth.to_string()])
+        .args(["--embedding", &net.embedding.to_string(), "--projection", &net.projection.to_string()])
+        .args(["--terms", &terms.join(",")]);
+    if !net.circular_azimuth {
+        cmd.arg("--no-circular");
+    }
+    let out = cmd.output().map_err(|e| format!("could not start `{python}` ({e}); pass --python with an interpreter that has torch to compare"))?;
+    if !out.status.success() {
+        let err = String::from_utf8_lossy(&out.stderr);
+        let last = err.lines().last().unwrap_or("no message");
+        return Err(format!("`{python}` could not run {} ({last}); pass --python with an interpreter that has torch to compare", script.display()));
+    }
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    let v = text
+        .lines()
+        .rev()
+        .find_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .ok_or_else(|| format!("{} printed no JSON line", script.display()))?;
+    let num = |k: &str| v[k].as_f64().ok_or_else(|| format!("{}: no number `{k}` in its output", script.display()));
+    Ok(TorchTiming { version: v["torch"].as_str().unwrap_or("?").to_string(), threads: v["threads"].as_u64().unwrap_or(0), step: num("step_s")?, forward: num("forward_s")? })
 }
 
 /// Scan `i` of `seq` as a fully supervised training scan (every point's class as its label), and whether it
@@ -215,7 +249,7 @@ fn dense_scan(seq: &less_core::dataset::Sequence, lut: &[u8], i: usize) -> Resul
 /// per scan, loss terms), on the same scans of the file's first dataset, timed one row after another in one
 /// process. The runs' own timings carry whatever else shared the cores while they trained; this puts the rows
 /// side by side on one machine at one moment, and gives each row's minutes at its step count.
-pub fn train_rows(file: &std::path::Path, ctx: &crate::Ctx, sequence: &str, reps: usize) -> Result<()> {
+pub fn train_rows(file: &std::path::Path, ctx: &crate::Ctx, sequence: &str, reps: usize, python: Option<&str>) -> Result<()> {
     use anyhow::{bail, Context};
     use less_core::experiment::{Experiment, LabelSource};
     let exp = Experiment::load(file)?;
@@ -262,19 +296,40 @@ pub fn train_rows(file: &std::path::Path, ctx: &crate::Ctx, sequence: &str, reps
         ctx.profile,
         rayon::current_num_threads()
     );
-    println!("{:<48} {:>9} {:>10} {:>6} {:>8} {:>8}", "row", "ms/step", "points/s", "steps", "minutes", "peak MiB");
+    let torch_head = if python.is_some() { format!(" {:>11} {:>10}", "PyTorch ms", "x PyTorch") } else { String::new() };
+    println!("{:<48} {:>9} {:>10} {:>6} {:>8} {:>8}{torch_head}", "row", "ms/step", "points/s", "steps", "minutes", "peak MiB");
+    let mut versions = std::collections::BTreeSet::new();
+    let mut failures = Vec::new();
     for (name, learning) in &rows {
         let mut cfg = learning.train.clone();
         cfg.steps = reps + 1;
         let t = time_trainer(&scans, &cfg, space.num_classes(), reps)?;
         let steps = learning.steps.get(ctx.profile);
+        // The twin runs after ours, never beside it: two processes would share the two cores.
+        let torch = match python.map(|py| torch_step(py, &cfg, t.points, reps)) {
+            None => String::new(),
+            Some(Ok(pt)) => {
+                versions.insert(format!("{} ({} threads)", pt.version, pt.threads));
+                format!(" {:>11.1} {:>10.2}", pt.step * 1e3, t.step / pt.step)
+            }
+            Some(Err(why)) => {
+                failures.push(format!("{name}: {why}"));
+                format!(" {:>11} {:>10}", "n/a", "n/a")
+            }
+        };
         println!(
-            "{name:<48} {:>9.1} {:>10.0} {steps:>6} {:>8.2} {:>8}",
+            "{name:<48} {:>9.1} {:>10.0} {steps:>6} {:>8.2} {:>8}{torch}",
             t.step * 1e3,
             t.points as f64 / t.step,
             steps as f64 * t.step / 60.0,
             t.peak.map_or("n/a".to_string(), |b| format!("{:.0}", b as f64 / 1048576.0))
         );
+    }
+    for v in &versions {
+        println!("PyTorch twin: torch {v}, the same network, batch, points and loss terms on random inputs (xtask/bench/polarnet_torch.py)");
+    }
+    for f in &failures {
+        println!("PyTorch: {f}");
     }
     Ok(())
 }

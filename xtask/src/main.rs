@@ -299,9 +299,10 @@ enum Cmd {
         sequence: String,
         #[arg(long, default_value_t = 3)]
         repeats: usize,
-        /// `train`: the Python interpreter whose torch runs the PyTorch twin of the network.
-        #[arg(long, default_value = "python3")]
-        python: String,
+        /// `train`: the Python interpreter whose torch runs the PyTorch twin of the network (default `python3`;
+        /// with `--file`, the twin runs only when this is given).
+        #[arg(long)]
+        python: Option<String>,
         /// `sim`: the benchmark edition to cast (default: the current one), to compare editions on one host.
         #[arg(long)]
         edition: Option<u32>,
@@ -570,14 +571,14 @@ fn main() -> Result<()> {
                     files: Default::default(),
                     stored_only: false,
                 };
-                bench_nn::train_rows(&file, &ctx, &sequence, repeats.max(1))?
+                bench_nn::train_rows(&file, &ctx, &sequence, repeats.max(1), python.as_deref())?
             }
             "train" => {
                 let root = match dataset {
                     Some(d) => d,
                     None => synthetic(Flavour::Kitti, Profile::Default, &default_cache())?,
                 };
-                bench_nn::train(&root, &sequence, repeats.max(3), &python)?
+                bench_nn::train(&root, &sequence, repeats.max(3), python.as_deref().unwrap_or("python3"))?
             }
             other => bail!("unknown benchmark `{other}`; available: sim, preseg, conv, train, select"),
         },
