@@ -2,7 +2,7 @@
 //! and the maps from the raw ids stored in `.label` files to training ids (0 = ignored).
 //!
 //! SemanticKITTI facts come from the official `semantic-kitti.yaml` (as transcribed in
-//! `shared/paper/semantickitti-facts.toml`); the nuScenes map is the official lidarseg 32 -> 16 class map.
+//! `paper/semantickitti-facts.toml`); the nuScenes map is the official lidarseg 32 -> 16 class map.
 
 use serde::{Deserialize, Serialize};
 

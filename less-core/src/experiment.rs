@@ -81,7 +81,7 @@ pub struct Experiment {
     /// Where in the paper the table is.
     pub paper_ref: String,
     pub datasets: Vec<DatasetRef>,
-    /// The paper's numbers, as in shared/paper/tables.toml (free-form per target).
+    /// The paper's numbers, as in paper/tables.toml (free-form per target).
     #[serde(default)]
     pub paper: BTreeMap<String, toml::Value>,
     #[serde(default)]

@@ -42,7 +42,7 @@ pub struct PresegConfig {
     /// Hypotheses whose normal is further than this from vertical are rejected, degrees. Not in the paper,
     /// whose RANSAC is unconstrained, but plain RANSAC happily fits walls and facades in cells with little
     /// ground: on 5 fused 64-beam scans it found ground with precision 0.61 / recall 0.78, and with a 30
-    /// degree limit 0.91 / 0.98 at no cost (`shared/notes/measured-here.md`). Roads do not slope by 30 deg.
+    /// degree limit 0.91 / 0.98 at no cost (measured on this project's 2-core machine). Roads do not slope by 30 deg.
     pub max_tilt_deg: f32,
     /// A cell with fewer points than this gets no ground plane, and a plane supported by fewer inliers is not
     /// accepted: three points always span a plane, so a handful of points in a cell (a pole top, a lone

@@ -1,5 +1,5 @@
 //! `cargo xtask bench conv`: the im2col + matmul convolution against candle's own conv2d, forward and
-//! forward + backward, on the shape `shared/notes/measured-here.md` measured (PyTorch 2.15 on this machine:
+//! forward + backward, on the shape PyTorch was once measured on for this project (PyTorch 2.15, 2 threads:
 //! 4.9 ms forward, 10.2 ms forward + backward). `cargo xtask bench train`: a whole training step of the
 //! default backbone, against the same network on candle's conv2d and in PyTorch.
 
@@ -73,7 +73,7 @@ pub fn conv(reps: usize) -> Result<()> {
     row("im2col + matmul (less)", f_ours, fb_ours);
     row("candle conv2d", f_candle, fb_candle);
     println!("speed-up over candle conv2d: forward {:.1}x, forward+backward {:.1}x", f_candle / f_ours, fb_candle / fb_ours);
-    println!("vs PyTorch 2.15 CPU as measured in shared/notes (4.9 ms / 10.2 ms): {:.1}x / {:.1}x slower", f_ours / 4.9e-3, fb_ours / 10.2e-3);
+    println!("vs PyTorch 2.15 CPU as measured once on this shape (4.9 ms / 10.2 ms): {:.1}x / {:.1}x slower", f_ours / 4.9e-3, fb_ours / 10.2e-3);
     Ok(())
 }
 

@@ -136,7 +136,7 @@ pub fn run(ctx: &Ctx, target: &str) -> Result<()> {
 
     let meta = learn::rows_meta(ctx, &exp, &path, &rows, &r)?;
     let mut notes = vec![
-        "Only the rows marked \"ours\" were run here; every other row is copied from the paper (shared/paper/tables.toml) for context.".to_string(),
+        "Only the rows marked \"ours\" were run here; every other row is copied from the paper (paper/tables.toml) for context.".to_string(),
         "The LESS rows are the full model: weak and propagated labels, prototypes, and the multi-scan distillation fine-tune (the auxiliary student and teacher rows are listed in the meta).".to_string(),
     ];
     notes.extend(learn::quick_note(ctx));

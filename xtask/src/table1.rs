@@ -88,7 +88,7 @@ fn ratio(stats: &ClassStats, space: LabelSpace, num: &str, den: &str) -> Option<
 }
 
 /// Real figures per split beside ours: scans of the labelled splits and points per scan (the datasets'
-/// papers and devkits, shared/paper/sensors-and-scenes.md).
+/// papers and devkits, paper/sensors-and-scenes.md).
 fn real_split(paper: &str, split: &str) -> (&'static str, &'static str) {
     match (paper, split) {
         ("semantickitti", "train") => ("19,130 (sequences 00-07, 09, 10)", "about 120k"),

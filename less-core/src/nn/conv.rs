@@ -1,7 +1,7 @@
 //! Fast 2D convolution for channels-last (`[B, H, W, C]`) tensors on the CPU: im2col as a candle custom op
 //! whose backward is col2im, then one large matmul that candle runs through its gemm.
 //!
-//! Why not `candle_nn::Conv2d`: `shared/notes/measured-here.md` measured candle 0.11.1's CPU conv2d at about a
+//! Why not `candle_nn::Conv2d`: measured on this project's 2-core machine, candle 0.11.1's CPU conv2d ran at about a
 //! tenth of its own matmul speed (and its input-gradient as a direct conv_transpose loop at 7.7 GFLOP/s);
 //! routing the same FLOPs through matmul is what makes CPU training affordable. Both custom ops are exact
 //! (gathers and sums, no approximation) and parallel over output rows with rayon.

@@ -1,5 +1,5 @@
 //! Procedural object models in a local frame (x forward, y left, z up, origin on the ground under the
-//! object's centre). Sizes follow shared/paper/sensors-and-scenes.md.
+//! object's centre). Sizes follow paper/sensors-and-scenes.md.
 
 use glam::Vec3;
 use rand::Rng;

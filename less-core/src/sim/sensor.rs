@@ -1,4 +1,4 @@
-//! Rotating multi-beam LiDAR models (public figures in shared/paper/sensors-and-scenes.md).
+//! Rotating multi-beam LiDAR models (public figures in paper/sensors-and-scenes.md).
 
 use serde::{Deserialize, Serialize};
 
