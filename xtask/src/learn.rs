@@ -342,7 +342,6 @@ impl LabelCache {
                 per_seq.push(a.clicks.len());
                 push_labelled(&mut out, seq, &a)?;
                 parts.push(Part::from_annotated(si, &a).expect("LESS has components"));
-                pb.inc(1);
                 Ok(())
             })?;
             clicks.push(per_seq);
