@@ -404,6 +404,7 @@ impl Learning {
 
 /// One training sample: a scan's points (sensor frame) and its fixed labels, or a fused multi-scan cloud
 /// (the teacher's input) whose points also carry a time offset.
+#[derive(Clone, Debug, PartialEq)]
 pub struct TrainScan {
     pub points: Vec<[f32; 4]>,
     /// Time offset of every point in seconds (the input's time channel); empty for a single scan (all 0).
@@ -430,6 +431,103 @@ impl TrainScan {
 
     fn time_of(&self, i: usize) -> f32 {
         self.time.get(i).copied().unwrap_or(0.0)
+    }
+
+    /// Only the other scans' points of a fused cloud (those after its centre scan's), with their time
+    /// offsets and labels: what [`FusedScans`] keeps of each cloud.
+    pub fn others_of(m: crate::distill::MultiScan, scan: usize) -> TrainScan {
+        let c = m.center;
+        let points = m.points[c..].iter().map(|p| [p[0], p[1], p[2], p[3]]).collect();
+        let time = m.points[c..].iter().map(|p| p[4]).collect();
+        let labels = TrainingLabels { scan, sparse: m.sparse[c..].to_vec(), weak: m.weak[c..].to_vec(), propagated: m.propagated[c..].to_vec() };
+        TrainScan { points, time, labels, centre: 0 }
+    }
+}
+
+/// A teacher's training clouds held lean: for every centre scan of a single-scan set (shared, not copied),
+/// only the points the other scans add to it ([`TrainScan::others_of`]). Cloud `t` is assembled when a step
+/// asks for it, equal to [`TrainScan::fused`] of the [`crate::distill::multi_scan`] it came from: the centre
+/// scan's points, labels and order verbatim first at time offset 0, then the others. The fused clouds of a
+/// 2,500-scan training split would otherwise hold every centre scan a second time (about 8 GB).
+pub struct FusedScans {
+    centres: std::rc::Rc<Vec<TrainScan>>,
+    others: Vec<TrainScan>,
+}
+
+impl FusedScans {
+    /// `others[t]` must hold the other scans' points of centre scan `centres[t]`'s cloud.
+    pub fn new(centres: std::rc::Rc<Vec<TrainScan>>, others: Vec<TrainScan>) -> Result<FusedScans, TrainError> {
+        if centres.len() != others.len() {
+            return Err(TrainError::Invalid(format!("{} fused clouds for {} centre scans", others.len(), centres.len())));
+        }
+        if let Some(t) = (0..others.len()).find(|&t| others[t].labels.scan != centres[t].labels.scan || centres[t].centre != centres[t].points.len()) {
+            return Err(TrainError::Invalid(format!("fused cloud {t} does not belong to centre scan {t} (a single scan)")));
+        }
+        Ok(FusedScans { centres, others })
+    }
+
+    /// Per centre scan, the points the teacher sees beside it: `(x, y, z, remission, time offset)`.
+    pub fn other_points(&self) -> Vec<Vec<[f32; 5]>> {
+        self.others.iter().map(|o| o.points.iter().zip(&o.time).map(|(p, &t)| [p[0], p[1], p[2], p[3], t]).collect()).collect()
+    }
+
+    /// The single-scan set the clouds are centred on.
+    pub fn centres(&self) -> &[TrainScan] {
+        &self.centres
+    }
+}
+
+impl ScanSet for FusedScans {
+    fn len(&self) -> usize {
+        self.others.len()
+    }
+
+    fn scan(&self, t: usize) -> std::borrow::Cow<'_, TrainScan> {
+        let (c, o) = (&self.centres[t], &self.others[t]);
+        let cat = |a: &[u8], b: &[u8]| [a, b].concat();
+        let mut time = vec![0.0; c.points.len()];
+        time.extend_from_slice(&o.time);
+        std::borrow::Cow::Owned(TrainScan {
+            points: [c.points.as_slice(), o.points.as_slice()].concat(),
+            time,
+            labels: TrainingLabels {
+                scan: c.labels.scan,
+                sparse: cat(&c.labels.sparse, &o.labels.sparse),
+                weak: [c.labels.weak.as_slice(), o.labels.weak.as_slice()].concat(),
+                propagated: cat(&c.labels.propagated, &o.labels.propagated),
+            },
+            centre: c.points.len(),
+        })
+    }
+}
+
+/// The training samples a trainer draws from, by index: scans held in memory, or clouds assembled when a step
+/// asks for one (the teacher's fused clouds, [`crate::distill::FusedScans`], keep only the other scans' points
+/// beside the centre scans they share with the student's set).
+pub trait ScanSet {
+    fn len(&self) -> usize;
+    /// Sample `i` (`i < len()`).
+    fn scan(&self, i: usize) -> std::borrow::Cow<'_, TrainScan>;
+    fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
+impl ScanSet for [TrainScan] {
+    fn len(&self) -> usize {
+        <[TrainScan]>::len(self)
+    }
+    fn scan(&self, i: usize) -> std::borrow::Cow<'_, TrainScan> {
+        std::borrow::Cow::Borrowed(&self[i])
+    }
+}
+
+impl ScanSet for Vec<TrainScan> {
+    fn len(&self) -> usize {
+        Vec::len(self)
+    }
+    fn scan(&self, i: usize) -> std::borrow::Cow<'_, TrainScan> {
+        std::borrow::Cow::Borrowed(&self[i])
     }
 }
 
@@ -462,13 +560,13 @@ pub struct Teacher {
 
 impl Teacher {
     /// The teacher's log-probabilities at the kept points of every sample, in the student's row order.
-    fn logits_at(&self, samples: &[Sample], scans: &[TrainScan]) -> Result<Tensor, TrainError> {
+    fn logits_at<S: ScanSet + ?Sized>(&self, samples: &[Sample], scans: &S) -> Result<Tensor, TrainError> {
         let dev = Device::Cpu;
         let mut clouds = Vec::with_capacity(samples.len());
         let mut rows = Vec::new();
         let mut off = 0u32;
         for s in samples {
-            let scan = &scans[s.scan];
+            let scan = scans.scan(s.scan);
             let mut c: Vec<[f32; 5]> = s.keep.iter().map(|&i| { let p = scan.points[i]; [p[0], p[1], p[2], p[3], 0.0] }).collect();
             rows.extend(off..off + c.len() as u32);
             c.extend_from_slice(self.others.get(s.scan).map_or(&[][..], |v| v.as_slice()));
@@ -522,9 +620,10 @@ pub fn build(cfg: &TrainConfig, num_classes: usize, device: &Device) -> Result<(
 }
 
 /// Per-class counts of a label type over all scans (class columns 0..C).
-fn counts(scans: &[TrainScan], num_classes: usize, pick: impl Fn(&TrainingLabels, usize) -> u8) -> Vec<u64> {
+fn counts<S: ScanSet + ?Sized>(scans: &S, num_classes: usize, pick: impl Fn(&TrainingLabels, usize) -> u8) -> Vec<u64> {
     let mut c = vec![0u64; num_classes];
-    for s in scans {
+    for j in 0..scans.len() {
+        let s = scans.scan(j);
         for i in 0..s.points.len() {
             let k = pick(&s.labels, i);
             if k > 0 {
@@ -666,7 +765,7 @@ pub struct Trainer {
 
 impl Trainer {
     /// A fresh network (weights from `cfg.seed`); the loss weights come from the label counts of `scans`.
-    pub fn new(scans: &[TrainScan], num_classes: usize, cfg: &TrainConfig, device: &Device) -> Result<Trainer, TrainError> {
+    pub fn new<S: ScanSet + ?Sized>(scans: &S, num_classes: usize, cfg: &TrainConfig, device: &Device) -> Result<Trainer, TrainError> {
         let (params, model, protos) = build(cfg, num_classes, device)?;
         let w = |v: Vec<u64>| Tensor::new(class_weights(&v).as_slice(), device);
         let w_sparse = w(counts(scans, num_classes, |l, i| l.sparse[i]))?;
@@ -683,22 +782,22 @@ impl Trainer {
 
     /// The samples of step `step`: scans drawn and subsampled by an RNG that depends only on (seed, step), so
     /// a resumed run draws the same batches.
-    fn samples(&self, step: usize, scans: &[TrainScan]) -> Vec<Sample> {
+    fn samples<S: ScanSet + ?Sized>(&self, step: usize, scans: &S) -> Vec<Sample> {
         let mut rng = ChaCha8Rng::seed_from_u64(self.cfg.seed ^ 0x7EA1_5EED_0000);
         rng.set_stream(step as u64);
         let picks: Vec<usize> = (0..self.cfg.batch).map(|_| rng.random_range(0..scans.len())).collect();
-        picks.iter().map(|&k| make_sample(k, &scans[k], &self.cfg, &mut rng)).collect()
+        picks.iter().map(|&k| make_sample(k, &scans.scan(k), &self.cfg, &mut rng)).collect()
     }
 
     /// One optimisation step: batch, forward, the enabled loss terms, backward, Adam, prototype update.
-    pub fn step(&mut self, step: usize, scans: &[TrainScan]) -> Result<StepLog, TrainError> {
+    pub fn step<S: ScanSet + ?Sized>(&mut self, step: usize, scans: &S) -> Result<StepLog, TrainError> {
         self.step_with(step, scans, None)
     }
 
     /// [`Trainer::step`] with the distillation term L_dis against `teacher` (paper Sec. 3.6): the teacher sees
     /// each sample's kept points, unaugmented, followed by the other scans around it, and its logits at the
     /// kept points are the targets of the student's.
-    pub fn step_with(&mut self, step: usize, scans: &[TrainScan], teacher: Option<&Teacher>) -> Result<StepLog, TrainError> {
+    pub fn step_with<S: ScanSet + ?Sized>(&mut self, step: usize, scans: &S, teacher: Option<&Teacher>) -> Result<StepLog, TrainError> {
         let (cfg, dev, num_classes) = (&self.cfg, &self.device, self.num_classes);
         self.opt.set_learning_rate(self.lr_at(step));
         let samples = self.samples(step, scans);
@@ -778,8 +877,8 @@ impl Trainer {
 }
 
 /// Train on `scans` (labels fixed), checkpointing into `dir` and resuming from it when a checkpoint exists.
-pub fn train(
-    scans: &[TrainScan],
+pub fn train<S: ScanSet + ?Sized>(
+    scans: &S,
     num_classes: usize,
     cfg: &TrainConfig,
     dir: &Path,
@@ -792,8 +891,8 @@ pub fn train(
 /// would; a later call resumes there. Resumption restores the weights, normalisation statistics, prototypes,
 /// Adam's moments and update count, and the step (the position of every RNG stream: batches are drawn from
 /// streams keyed by (seed, step)), so a resumed run is bit-identical with an uninterrupted one.
-pub fn train_until(
-    scans: &[TrainScan],
+pub fn train_until<S: ScanSet + ?Sized>(
+    scans: &S,
     num_classes: usize,
     cfg: &TrainConfig,
     dir: &Path,
@@ -872,8 +971,8 @@ pub(crate) fn load_checkpoint(r: Resumable<'_>, dir: &Path) -> Result<Option<Che
 }
 
 /// [`train_until`] from a [`Start`].
-pub fn train_with(
-    scans: &[TrainScan],
+pub fn train_with<S: ScanSet + ?Sized>(
+    scans: &S,
     num_classes: usize,
     cfg: &TrainConfig,
     dir: &Path,
@@ -1238,5 +1337,69 @@ mod recipe_tests {
         sorted.sort_unstable();
         sorted.dedup();
         assert_eq!(sorted.len(), 3000, "a point kept twice");
+    }
+}
+
+#[cfg(test)]
+mod fused_tests {
+    use super::*;
+    use crate::distill::{multi_scan, ScanRef, TeacherConfig};
+    use nalgebra::Matrix4;
+
+    /// Five labelled scans 0.5 s apart, each translated 1 m further along x, with distinct points and labels.
+    fn sequence() -> (Vec<Matrix4<f64>>, Vec<f64>, Vec<TrainScan>) {
+        let poses = (0..5).map(|k| Matrix4::new_translation(&nalgebra::Vector3::new(k as f64, 0.0, 0.0))).collect();
+        let times = (0..5).map(|k| k as f64 * 0.5).collect();
+        let scans = (0..5)
+            .map(|k| {
+                let n = 20 + k;
+                let points: Vec<[f32; 4]> = (0..n).map(|i| [i as f32 * 0.7, k as f32 * 3.1, 0.5 * i as f32, 0.1 * k as f32]).collect();
+                let labels = TrainingLabels {
+                    scan: k,
+                    sparse: (0..n).map(|i| (i % 3) as u8).collect(),
+                    weak: (0..n).map(|i| (i as u32) << 1).collect(),
+                    propagated: (0..n).map(|i| ((i + k) % 4) as u8).collect(),
+                };
+                TrainScan::new(points, labels)
+            })
+            .collect();
+        (poses, times, scans)
+    }
+
+    #[test]
+    fn a_lean_fused_cloud_is_the_fused_cloud() {
+        let (poses, times, scans) = sequence();
+        let cfg = TeacherConfig { half_window: 2, step_s: 0.5, other_points: 30, seed: 3 };
+        let fuse = |t: usize| multi_scan(&poses, &times, t, |k| ScanRef { points: &scans[k].points, labels: Some(&scans[k].labels) }, &cfg);
+        let others: Vec<TrainScan> = (0..5).map(|t| TrainScan::others_of(fuse(t), t)).collect();
+        let lean = FusedScans::new(std::rc::Rc::new(scans.clone()), others).unwrap();
+        assert_eq!(ScanSet::len(&lean), 5);
+        for t in 0..5 {
+            let want = TrainScan::fused(fuse(t), t);
+            assert!(want.points.len() > scans[t].points.len(), "scan {t} has neighbours");
+            assert_eq!(*lean.scan(t), want, "cloud {t}");
+            // What the distillation teacher adds to the student's scan: the same points with their times.
+            let extra: Vec<[f32; 5]> = (want.centre..want.points.len()).map(|i| { let p = want.points[i]; [p[0], p[1], p[2], p[3], want.time[i]] }).collect();
+            assert_eq!(lean.other_points()[t], extra);
+        }
+        // A trainer draws the same samples from either: the first step's loss is the same, bit for bit.
+        let fused: Vec<TrainScan> = (0..5).map(|t| TrainScan::fused(fuse(t), t)).collect();
+        let cfg = TrainConfig { steps: 1, batch: 2, max_points: 25, centre_share: Some(0.5), ..Default::default() };
+        let dev = Device::Cpu;
+        let a = Trainer::new(&fused, 19, &cfg, &dev).unwrap().step(0, &fused).unwrap();
+        let b = Trainer::new(&lean, 19, &cfg, &dev).unwrap().step(0, &lean).unwrap();
+        assert_eq!(a, b);
+    }
+
+    #[test]
+    fn clouds_that_do_not_match_their_centre_scans_are_refused() {
+        let (poses, times, scans) = sequence();
+        let cfg = TeacherConfig { half_window: 1, step_s: 0.5, other_points: 0, seed: 0 };
+        let others: Vec<TrainScan> = (0..5).map(|t| TrainScan::others_of(multi_scan(&poses, &times, t, |k| ScanRef { points: &scans[k].points, labels: None }, &cfg), t)).collect();
+        assert!(FusedScans::new(std::rc::Rc::new(scans[..4].to_vec()), others.clone()).is_err());
+        let mut shuffled = others;
+        shuffled.swap(1, 2);
+        let e = FusedScans::new(std::rc::Rc::new(scans), shuffled).err().expect("refused");
+        assert!(e.to_string().contains("fused cloud 1"), "{e}");
     }
 }

@@ -18,7 +18,7 @@ use less_core::labels::{derive, LabelQuality, TrainingLabels};
 use less_core::runs::RunStore;
 use less_core::distill::{multi_scan, ScanRef, TeacherConfig};
 use less_core::nn::model::{PolarNet, PolarNetConfig, Segmenter};
-use less_core::train::{load_run, predict_points, train_with, LabelBudget, Learning, Start, Teacher, TrainConfig, TrainScan};
+use less_core::train::{load_run, predict_points, train_with, FusedScans, LabelBudget, Learning, ScanSet, Start, Teacher, TrainConfig, TrainScan};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -254,8 +254,8 @@ pub const RUN_TARGET: &str = "train";
 pub struct LabelCache {
     /// By (source, budget, campaign).
     scans: HashMap<(LabelSource, String, String), std::rc::Rc<Vec<TrainScan>>>,
-    /// Multi-scan clouds (teacher inputs) built from the LESS labels, per (teacher config, campaign).
-    multi: HashMap<(String, String), std::rc::Rc<Vec<TrainScan>>>,
+    /// Multi-scan clouds (teacher inputs), per (label source, budget, teacher config, campaign).
+    multi: HashMap<(LabelSource, String, String, String), std::rc::Rc<FusedScans>>,
     /// Clicks LESS spent per training sequence and sub-sequence (the `less-clicks` budget), per campaign.
     less_clicks: HashMap<String, Vec<Vec<usize>>>,
     /// LESS's pre-segmented sub-sequences of the training set (components and clicks), per campaign.
@@ -538,51 +538,43 @@ impl LabelCache {
 }
 
 impl LabelCache {
-    /// The teacher's training clouds: every LESS-labelled training scan fused with its neighbours in time,
-    /// labels travelling with their points, in the order of [`LabelCache::get`]'s LESS scans.
-    pub fn multi_scan(&mut self, sp: &Splits, tcfg: &TeacherConfig, cfg: &CampaignConfig) -> Result<std::rc::Rc<Vec<TrainScan>>> {
-        let key = (serde_json::to_string(tcfg)?, serde_json::to_string(cfg)?);
+    /// The teacher's training clouds: every labelled training scan (LESS or dense labels) fused with its
+    /// neighbours in time, labels travelling with their points, in the order of [`LabelCache::get`]'s scans
+    /// (each cloud keeps only the other scans' points beside the shared single scans: [`FusedScans`]).
+    pub fn multi_scan(&mut self, sp: &Splits, source: LabelSource, budget: LabelBudget, tcfg: &TeacherConfig, cfg: &CampaignConfig) -> Result<std::rc::Rc<FusedScans>> {
+        if !matches!(source, LabelSource::Less | LabelSource::Dense) {
+            bail!("multi-scan (teacher) rows need labels = \"less\" or \"dense\" (every training scan labelled), not {source:?}");
+        }
+        let key = (source, format!("{budget:?}"), serde_json::to_string(tcfg)?, serde_json::to_string(cfg)?);
         if let Some(m) = self.multi.get(&key) {
             return Ok(m.clone());
         }
-        let less = self.less(sp, cfg)?;
-        let pb = progress(less.len() as u64, "fusing teacher inputs");
-        let mut out = Vec::with_capacity(less.len());
+        let singles = self.get(sp, source, budget, cfg)?;
+        let pb = progress(singles.len() as u64, "fusing teacher inputs");
+        let mut others = Vec::with_capacity(singles.len());
         let mut start = 0;
         for seq in sp.train()? {
-            // The LESS scans of a sequence are contiguous and in scan order.
-            let own = &less[start..start + seq.len()];
+            // The scans of a sequence are contiguous and in scan order.
+            let own = singles.get(start..start + seq.len()).with_context(|| format!("sequence {}: fewer labelled scans than the sequence holds", seq.id))?;
             if own.iter().enumerate().any(|(i, s)| s.labels.scan != i) {
-                bail!("sequence {}: LESS labels are not in scan order", seq.id);
+                bail!("sequence {}: {source:?} labels are not in scan order", seq.id);
             }
             let fused: Vec<TrainScan> = (0..seq.len())
                 .into_par_iter()
                 .map(|t| {
                     let m = multi_scan(&seq.poses, &seq.times, t, |k| ScanRef { points: &own[k].points, labels: Some(&own[k].labels) }, tcfg);
                     pb.inc(1);
-                    TrainScan::fused(m, t)
+                    TrainScan::others_of(m, t)
                 })
                 .collect();
-            out.extend(fused);
+            others.extend(fused);
             start += seq.len();
         }
         pb.finish_and_clear();
-        let rc = std::rc::Rc::new(out);
+        let rc = std::rc::Rc::new(FusedScans::new(singles, others)?);
         self.multi.insert(key, rc.clone());
         Ok(rc)
     }
-}
-
-/// The points each student scan's teacher input adds to it: the fused cloud beyond the scan's own points.
-pub fn teacher_others(student: &[TrainScan], fused: &[TrainScan]) -> Vec<Vec<[f32; 5]>> {
-    student
-        .iter()
-        .zip(fused)
-        .map(|(s, f)| (s.points.len()..f.points.len()).map(|i| {
-            let p = f.points[i];
-            [p[0], p[1], p[2], p[3], f.time[i]]
-        }).collect())
-        .collect()
 }
 
 /// The validation scans as the teacher sees them: each fused with its neighbours (no labels), the ground truth
@@ -618,9 +610,10 @@ fn validation(sp: &Splits, every: usize) -> Result<Vec<(Vec<[f32; 4]>, Vec<u8>)>
 }
 
 /// Sparse and propagated labels per training id (index 0, the ignore class, left 0).
-fn per_class_counts(scans: &[TrainScan], classes: usize) -> (Vec<u64>, Vec<u64>) {
+fn per_class_counts(scans: &dyn ScanSet, classes: usize) -> (Vec<u64>, Vec<u64>) {
     let (mut sparse, mut prop) = (vec![0u64; classes + 1], vec![0u64; classes + 1]);
-    for s in scans {
+    for j in 0..scans.len() {
+        let s = scans.scan(j);
         for i in 0..s.points.len() {
             sparse[s.labels.sparse[i] as usize] += 1;
             prop[s.labels.propagated[i] as usize] += 1;
@@ -633,11 +626,12 @@ fn per_class_counts(scans: &[TrainScan], classes: usize) -> (Vec<u64>, Vec<u64>)
 
 /// The training scans' labels against their ground truth. Single-scan label sets hold every scan of every
 /// training sequence, sequence by sequence in scan order, so the scan numbers restart where a sequence does.
-fn label_quality(sp: &Splits, scans: &[TrainScan]) -> Result<LabelQuality> {
+fn label_quality(sp: &Splits, scans: &dyn ScanSet) -> Result<LabelQuality> {
     let lut = sp.space.lut();
     let mut q = LabelQuality::default();
     let (mut s, mut prev): (usize, Option<usize>) = (0, None);
-    for t in scans {
+    for j in 0..scans.len() {
+        let t = scans.scan(j);
         if prev.is_some_and(|p| t.labels.scan <= p) {
             s += 1;
         }
@@ -725,9 +719,8 @@ pub fn run_row(
         }
     }
     let outcome = store.get_or_run(RUN_TARGET, &key, tcfg.seed, |dir| -> Result<RowMetrics> {
-        let scans = match &learning.teacher {
-            Some(t) if row.labels == LabelSource::Less => cache.multi_scan(sp, t, &campaign)?,
-            Some(_) => bail!("row `{}`: multi-scan (teacher) rows need labels = \"less\"", row.name),
+        let scans: std::rc::Rc<dyn ScanSet> = match &learning.teacher {
+            Some(t) => cache.multi_scan(sp, row.labels, learning.budget, t, &campaign).with_context(|| format!("row `{}`", row.name))?,
             None => match (&learning.active, &pretrained) {
                 (Some(a), Some((pkey, pdir))) => {
                     let (pcfg, model) = load_run(pdir, classes)?;
@@ -749,15 +742,15 @@ pub fn run_row(
             },
         };
         let count = |f: &dyn Fn(&TrainingLabels, usize) -> bool| -> u64 {
-            scans.iter().map(|s| (0..s.points.len()).filter(|&i| f(&s.labels, i)).count() as u64).sum()
+            (0..scans.len()).map(|j| { let s = scans.scan(j); (0..s.points.len()).filter(|&i| f(&s.labels, i)).count() as u64 }).sum()
         };
         let sparse_points = count(&|l, i| l.sparse[i] > 0);
         let propagated_points = count(&|l, i| l.propagated[i] > 0);
         let weak_points = count(&|l, i| l.weak[i] != 0);
-        let training_points: u64 = scans.iter().map(|s| s.points.len() as u64).sum();
-        let (sparse_per_class, propagated_per_class) = per_class_counts(&scans, classes);
+        let training_points: u64 = (0..scans.len()).map(|j| scans.scan(j).points.len() as u64).sum();
+        let (sparse_per_class, propagated_per_class) = per_class_counts(&*scans, classes);
         let quality = match learning.teacher {
-            None => Some(label_quality(sp, &scans)?),
+            None => Some(label_quality(sp, &*scans)?),
             Some(_) => None,
         };
         let pb = progress(0, &format!("training `{}`", row.name));
@@ -768,16 +761,19 @@ pub fn run_row(
             Some((d, _, teacher)) => {
                 let tl = exp.row_learning(path, exp.rows.iter().find(|r| r.name == d.teacher).expect("checked at parse"), ctx.profile)?;
                 let tc = tl.teacher.as_ref().expect("checked at parse");
-                let fused = cache.multi_scan(sp, tc, &campaign)?;
-                // The teacher's extra points are matched to the student's scans by position in the list.
-                if row.labels != LabelSource::Less
-                    || fused.len() != scans.len()
-                    || fused.iter().zip(scans.iter()).any(|(f, s)| f.labels.scan != s.labels.scan || f.points.len() < s.points.len())
-                {
-                    bail!("row `{}`: a distillation row needs labels = \"less\", the teacher's labels", row.name);
+                let teacher_row = exp.rows.iter().find(|r| r.name == d.teacher).expect("checked at parse");
+                // The teacher's extra points are matched to the student's scans by position in the list: both
+                // must be the same labelled scans.
+                if row.labels != teacher_row.labels {
+                    bail!("row `{}`: a distillation row needs the teacher's labels ({:?}), not {:?}", row.name, teacher_row.labels, row.labels);
+                }
+                let fused = cache.multi_scan(sp, teacher_row.labels, tl.budget, tc, &campaign)?;
+                let student = fused.centres();
+                if student.len() != scans.len() || (0..scans.len()).any(|j| student[j] != *scans.scan(j)) {
+                    bail!("row `{}`: the student's training scans are not the teacher's centre scans", row.name);
                 }
                 let (teacher_cfg, model) = load_run(&teacher.dir, classes)?;
-                Some(Teacher { model, net: teacher_cfg.net, others: teacher_others(&scans, &fused), temperature: d.temperature })
+                Some(Teacher { model, net: teacher_cfg.net, others: fused.other_points(), temperature: d.temperature })
             }
         };
         let init = match (distill, &learning.active, &pretrained) {
@@ -829,7 +825,7 @@ pub fn run_row(
             }
             let done = less_core::train::checkpoint_log(dir)?.map_or(0, |(step, _)| step);
             let t0 = std::time::Instant::now();
-            let t = train_with(&scans, classes, &tcfg, dir, until, &start, &pb)?;
+            let t = train_with(&*scans, classes, &tcfg, dir, until, &start, &pb)?;
             if let Some(c) = curve.as_mut() {
                 c.segments.push(CurveSegment { steps: until.saturating_sub(done), seconds: t0.elapsed().as_secs_f64() });
                 if until < tcfg.steps {
@@ -879,15 +875,15 @@ pub fn run_row(
         if matches!((row.labels, learning.budget), (LabelSource::Less, LabelBudget::LessShare(_))) {
             bail!("run {} of row `{}` has no label counts or quality; remove it to retrain", outcome.key, row.name);
         }
-        let scans = match &learning.teacher {
-            Some(t) => cache.multi_scan(sp, t, &campaign)?,
+        let scans: std::rc::Rc<dyn ScanSet> = match &learning.teacher {
+            Some(t) => cache.multi_scan(sp, row.labels, learning.budget, t, &campaign)?,
             None => cache.get(sp, row.labels, learning.budget, &campaign)?,
         };
         if needs_counts {
-            (metrics.sparse_per_class, metrics.propagated_per_class) = per_class_counts(&scans, classes);
+            (metrics.sparse_per_class, metrics.propagated_per_class) = per_class_counts(&*scans, classes);
         }
         if needs_quality {
-            metrics.quality = Some(label_quality(sp, &scans)?);
+            metrics.quality = Some(label_quality(sp, &*scans)?);
         }
         less_core::runs::upgrade_metrics(&outcome.dir, &metrics)?;
     }

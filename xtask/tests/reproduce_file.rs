@@ -134,3 +134,33 @@ set = { "train.lr" = 3e-3, "train.schedule" = { kind = "cosine", warmup = 0.5 },
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && err.contains("--stored") && err.contains("table4"), "{err}");
 }
+
+#[test]
+fn a_teacher_and_its_distillation_train_on_dense_labels_too() {
+    // Table 7's rows on every point's ground truth instead of LESS's labels: the teacher fuses the densely
+    // labelled scans with their neighbours, the student is fine-tuned against it on the same scans.
+    let dir = tempfile::tempdir().unwrap();
+    let shipped = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../experiments/table7.toml")).unwrap();
+    let dense = shipped.replace("labels = \"less\"", "labels = \"dense\"").replace("quick = 10,", "quick = 2,").replace("\"steps.quick\" = 5", "\"steps.quick\" = 1");
+    assert_eq!(dense.matches("labels = \"dense\"").count(), 3);
+    let file = dir.path().join("table7.toml");
+    std::fs::write(&file, dense).unwrap();
+    std::fs::create_dir(dir.path().join("_base_")).unwrap();
+    std::fs::copy(concat!(env!("CARGO_MANIFEST_DIR"), "/../experiments/_base_/recipe.toml"), dir.path().join("_base_/recipe.toml")).unwrap();
+    let out = dir.path().join("out");
+    let o = xtask().args(["reproduce", file.to_str().unwrap(), "--profile", "quick", "--out", out.to_str().unwrap()]).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(std::fs::read_to_string(out.join("table7.md")).unwrap().contains("multi-scan teacher"));
+    // Three runs: the student and its fine-tune on the single scans, the teacher on the fused clouds.
+    let mut points: Vec<u64> = std::fs::read_dir(out.join("runs"))
+        .unwrap()
+        .map(|e| {
+            let m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(e.unwrap().path().join("metrics.json")).unwrap()).unwrap();
+            m["training_points"].as_u64().unwrap()
+        })
+        .collect();
+    points.sort();
+    assert_eq!(points.len(), 3, "{points:?}");
+    assert_eq!(points[0], points[1], "student and fine-tune train on the same scans: {points:?}");
+    assert!(points[2] > points[0], "the teacher's clouds hold the other scans' points too: {points:?}");
+}
