@@ -583,13 +583,23 @@ fn validation_multi(sp: &Splits, tcfg: &TeacherConfig, every: usize) -> Result<V
     let lut = sp.space.lut();
     let mut out = Vec::new();
     for seq in sp.val()? {
-        let scans: Vec<(Vec<[f32; 4]>, Vec<u8>)> = (0..seq.len()).map(|i| truth_of(seq, i, &lut)).collect::<Result<_, _>>()?;
+        // Only the scans the scored clouds fuse are read: all 2,000 of a default validation drive would hold
+        // about 4 GB beside the teacher's training set.
+        let mut scans: Vec<Option<(Vec<[f32; 4]>, Vec<u8>)>> = (0..seq.len()).map(|_| None).collect();
+        for t in (0..seq.len()).step_by(every) {
+            for k in less_core::distill::neighbours(&seq.times, t, tcfg) {
+                if scans[k].is_none() {
+                    scans[k] = Some(truth_of(seq, k, &lut)?);
+                }
+            }
+        }
+        let read = |k: usize| scans[k].as_ref().expect("every neighbour of a scored scan is read");
         let fused: Vec<_> = (0..seq.len())
             .into_par_iter()
             .filter(|t| t % every == 0)
             .map(|t| {
-                let m = multi_scan(&seq.poses, &seq.times, t, |k| ScanRef { points: &scans[k].0, labels: None }, tcfg);
-                (m.points, m.center, scans[t].1.clone())
+                let m = multi_scan(&seq.poses, &seq.times, t, |k| ScanRef { points: &read(k).0, labels: None }, tcfg);
+                (m.points, m.center, read(t).1.clone())
             })
             .collect();
         out.extend(fused);
