@@ -202,32 +202,26 @@ fn a_wrong_copy_is_caught() {
     let root = root();
     let tables = load(&root.join("paper/tables.toml"));
     let facts = load(&root.join("paper/semantickitti-facts.toml"));
-    let file = root.join("experiments/table7.toml");
-    let shipped = std::fs::read_to_string(&file).unwrap();
-    let (_, ok) = problems(&file, &shipped.parse().unwrap(), &tables, &facts);
-    assert!(ok.is_empty(), "{ok:?}");
-    // A typo'd mIoU, a per-class row with two figures swapped, and a literature row with a wrong figure.
-    for (from, to) in [
-        ("paper_miou = 66.8", "paper_miou = 68.6"),
-        ("iou_after = [97, 50, 73", "iou_after = [97, 73, 50"),
-    ] {
+    // The problems found in a shipped file with one edit made to it (none for an edit that is no change).
+    let problems_after = |name: &str, from: &str, to: &str| -> Vec<String> {
+        let file = root.join("experiments").join(name);
+        let shipped = std::fs::read_to_string(&file).unwrap();
         let edited = shipped.replacen(from, to, 1);
-        assert_ne!(edited, shipped);
-        let (_, bad) = problems(&file, &edited.parse().unwrap(), &tables, &facts);
-        assert!(!bad.is_empty(), "{to}: not caught");
+        assert!(from == to || edited != shipped, "{name}: `{from}` not found");
+        problems(&file, &edited.parse().unwrap(), &tables, &facts).1
+    };
+    assert_eq!(problems_after("table7.toml", "", ""), Vec::<String>::new());
+    // A typo'd mIoU, a per-class row with two figures swapped, a literature row with a wrong figure, a
+    // point share off by ten.
+    for (name, from, to, says) in [
+        ("table7.toml", "paper_miou = 66.8", "paper_miou = 68.6", "68.6 is in none"),
+        ("table7.toml", "iou_after = [97, 50, 73", "iou_after = [97, 73, 50", "is not one of"),
+        ("table2.toml", "method = \"PolarNet\", annotation = \"100%\", miou = 53.6", "method = \"PolarNet\", annotation = \"100%\", miou = 57.0", "literature"),
+        ("table1.toml", "bicycle = 0.000166095", "bicycle = 0.00166095", "point_share] bicycle"),
+    ] {
+        let bad = problems_after(name, from, to);
+        assert!(bad.iter().any(|b| b.contains(says)), "{name}: {to}: {bad:?}");
     }
-    let file = root.join("experiments/table2.toml");
-    let shipped = std::fs::read_to_string(&file).unwrap();
-    let edited = shipped.replacen("method = \"PolarNet\", annotation = \"100%\", miou = 53.6", "method = \"PolarNet\", annotation = \"100%\", miou = 57.0", 1);
-    assert_ne!(edited, shipped);
-    let (_, bad) = problems(&file, &edited.parse().unwrap(), &tables, &facts);
-    assert!(bad.iter().any(|b| b.contains("literature")), "{bad:?}");
-    let file = root.join("experiments/table1.toml");
-    let shipped = std::fs::read_to_string(&file).unwrap();
-    let edited = shipped.replacen("bicycle = 0.000166095", "bicycle = 0.00166095", 1);
-    assert_ne!(edited, shipped);
-    let (_, bad) = problems(&file, &edited.parse().unwrap(), &tables, &facts);
-    assert!(bad.iter().any(|b| b.contains("point_share] bicycle")), "{bad:?}");
 }
 
 /// Files the repository ships (sources, experiment files, documents, generated reports) name no path outside
