@@ -1042,15 +1042,20 @@ pub fn stored_rows(ctx: &Ctx, r: &Resolved, exp: &Experiment, path: &Path) -> Re
 }
 
 pub fn run_rows(ctx: &Ctx, r: &Resolved, exp: &Experiment, path: &Path) -> Result<Vec<RowMetrics>> {
+    run_rows_cached(ctx, r, exp, path, &mut LabelCache::default())
+}
+
+/// [`run_rows`] with the labels (and a teacher's fused clouds) of `cache`, filled as rows need them: a sweep
+/// keeps one across the seeds of its tasks, whose labels do not change with the training seed.
+pub fn run_rows_cached(ctx: &Ctx, r: &Resolved, exp: &Experiment, path: &Path, cache: &mut LabelCache) -> Result<Vec<RowMetrics>> {
     if exp.rows.is_empty() {
         bail!("{}: a training target needs [[rows]]", path.display());
     }
     let sp = splits(r)?;
-    let mut cache = LabelCache::default();
     let mut done: HashMap<String, RowOutcome> = HashMap::new();
     let mut out = Vec::new();
     for row in &exp.rows {
-        let o = run_row(ctx, r, &sp, exp, path, row, &mut cache, &done)?;
+        let o = run_row(ctx, r, &sp, exp, path, row, cache, &done)?;
         out.push(o.metrics.clone());
         done.insert(row.name.clone(), o);
     }

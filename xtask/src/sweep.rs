@@ -129,6 +129,12 @@ pub fn run(ctx: &Ctx, a: &Args) -> Result<()> {
         } else {
             let mine = a.shard.select(&all);
             let resolved = learn::load_single_resolved(ctx, &exp, &path)?;
+            // The seeds of one grid point train on the same labels (LESS's take minutes on the default
+            // profile, a teacher's fused clouds more): labelled once for them, unless each seed draws its own
+            // (--vary-labels). A new point starts afresh, so that label sets of several points (a grid over
+            // the budget, say) never pile up in memory.
+            let mut cache = learn::LabelCache::default();
+            let mut cached_point = None;
             for (k, t) in mine.iter().enumerate() {
                 let record = task_path(&ctx.out, *t);
                 let e = task_experiment(ctx, &exp, &path, &points[t.point], t.seed, a.vary_labels)?;
@@ -146,7 +152,11 @@ pub fn run(ctx: &Ctx, a: &Args) -> Result<()> {
                     );
                 }
                 eprintln!("sweep: task {}/{} (point {}: {}, seed +{})", k + 1, mine.len(), t.point, show(&points[t.point]), t.seed);
-                let rows = learn::run_rows(ctx, &resolved, &e, &path)?;
+                if a.vary_labels || cached_point != Some(t.point) {
+                    cache = learn::LabelCache::default();
+                    cached_point = Some(t.point);
+                }
+                let rows = learn::run_rows_cached(ctx, &resolved, &e, &path, &mut cache)?;
                 let space = resolved.declared()?.space;
                 let rec = TaskRecord {
                     key,

@@ -190,3 +190,33 @@ fn vary_labels_moves_the_campaign_seed_and_a_folder_holds_one_sweep() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("recorded by another sweep") && err.contains("p0000-s000.json"), "{err}");
 }
+
+#[test]
+fn seeds_that_share_their_labels_in_one_process_train_as_in_separate_ones() {
+    // One process labels the data once for both seeds of a point; two processes, one seed each, label it
+    // twice. The runs must be the same, byte for byte.
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("exp.toml");
+    std::fs::write(&file, EXPERIMENT.replace("quick = 24", "quick = 2")).unwrap();
+    let sweep = |out: &Path, extra: &[&str]| {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_xtask"));
+        c.args(["sweep", file.to_str().unwrap(), "--profile", "quick", "--out", out.to_str().unwrap()]).args(extra);
+        let o = c.output().unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    };
+    let shared = dir.path().join("shared");
+    sweep(&shared, &["--seeds", "2"]);
+    let apart = dir.path().join("apart");
+    sweep(&apart, &["--seeds", "1"]);
+    // Seed +1 of the shared sweep is training seed 1: the same run as a one-seed sweep of a file saying so.
+    let seed1 = dir.path().join("seed1.toml");
+    std::fs::write(&seed1, EXPERIMENT.replace("quick = 24", "quick = 2").replace("checkpoint_every = 2,", "checkpoint_every = 2, seed = 1,")).unwrap();
+    let mut c = Command::new(env!("CARGO_BIN_EXE_xtask"));
+    let o = c.args(["sweep", seed1.to_str().unwrap(), "--profile", "quick", "--out", apart.join("one").to_str().unwrap()]).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let mut both = metrics(&apart);
+    both.extend(metrics(&apart.join("one")));
+    both.sort();
+    assert_eq!(both.len(), 2);
+    assert_eq!(metrics(&shared), both);
+}
