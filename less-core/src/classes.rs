@@ -51,6 +51,16 @@ const KITTI_LEARNING_MAP: [(u16, u8); 34] = [
     (80, 18), (81, 19), (99, 0), (252, 1), (253, 7), (254, 6), (255, 8), (256, 5), (257, 5), (258, 4), (259, 5),
 ];
 
+/// SemanticKITTI raw label names (the `labels` of the development kit's semantic-kitti.yaml), in the order of
+/// [`KITTI_LEARNING_MAP`].
+const KITTI_RAW_NAMES: [&str; 34] = [
+    "unlabeled", "outlier", "car", "bicycle", "bus", "motorcycle", "on-rails", "truck", "other-vehicle", "person",
+    "bicyclist", "motorcyclist", "road", "parking", "sidewalk", "other-ground", "building", "fence",
+    "other-structure", "lane-marking", "vegetation", "trunk", "terrain", "pole", "traffic-sign", "other-object",
+    "moving-car", "moving-bicyclist", "moving-person", "moving-motorcyclist", "moving-on-rails", "moving-bus",
+    "moving-truck", "moving-other-vehicle",
+];
+
 /// SemanticKITTI learning_map_inv: training id -> the raw id written in submissions.
 const KITTI_LEARNING_MAP_INV: [u16; 20] =
     [0, 10, 11, 15, 18, 20, 30, 31, 32, 40, 44, 48, 49, 50, 51, 70, 71, 72, 80, 81];
@@ -84,6 +94,15 @@ impl LabelSpace {
             LabelSpace::Nuscenes => 10,
         };
         (1..=things).contains(&id)
+    }
+
+    /// The dataset's own name of raw label id `raw` (SemanticKITTI's `moving-car`, ...), where this build
+    /// knows it; `None` for nuScenes ids and ids outside the learning map.
+    pub fn raw_name(self, raw: u16) -> Option<&'static str> {
+        match self {
+            LabelSpace::SemanticKitti => KITTI_LEARNING_MAP.iter().position(|&(r, _)| r == raw).map(|i| KITTI_RAW_NAMES[i]),
+            LabelSpace::Nuscenes => None,
+        }
     }
 
     /// Name of training id `id` (1-based), "ignore" for 0.
@@ -188,6 +207,8 @@ mod tests {
         let s = LabelSpace::SemanticKitti;
         assert_eq!(s.learning_map(10), s.class_id("car").unwrap());
         assert_eq!(s.learning_map(252), s.class_id("car").unwrap());
+        assert_eq!((s.raw_name(252), s.raw_name(10), s.raw_name(259), s.raw_name(60)), (Some("moving-car"), Some("car"), Some("moving-other-vehicle"), Some("lane-marking")));
+        assert_eq!((s.raw_name(2), LabelSpace::Nuscenes.raw_name(17)), (None, None));
         assert_eq!(s.learning_map(60), s.class_id("road").unwrap()); // lane-marking is road
         assert_eq!(s.learning_map(253), s.class_id("bicyclist").unwrap());
         assert_eq!(s.learning_map(52), IGNORE); // other-structure

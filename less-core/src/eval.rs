@@ -155,6 +155,7 @@ pub fn evaluate_split(ds: &Dataset, predictions: &Path, sequences: &[String], ev
     let known = space.known_raw_ids();
     let mut conf = Confusion::new(space.num_classes());
     let mut per_scan = Vec::new();
+    let mut by_raw = std::collections::BTreeMap::new();
     let mut scans = 0usize;
     for id in sequences {
         let seq = ds.sequence(id)?;
@@ -191,6 +192,9 @@ pub fn evaluate_split(ds: &Dataset, predictions: &Path, sequences: &[String], ev
             }
             let t: Vec<u8> = truth.iter().map(|&w| lut[semantic(w) as usize]).collect();
             let p: Vec<u8> = pred.iter().map(|&w| lut[semantic(w) as usize]).collect();
+            for (&w, &k) in truth.iter().zip(&p) {
+                by_raw.entry(semantic(w)).or_insert_with(|| vec![0u64; space.num_classes() + 1])[k as usize] += 1;
+            }
             let mut one = Confusion::new(space.num_classes());
             one.add(&p, &t);
             per_scan.push(ScanCounts::of(&one));
@@ -207,7 +211,7 @@ pub fn evaluate_split(ds: &Dataset, predictions: &Path, sequences: &[String], ev
         let message = format!("the {scans} scans of sequences [{names}] have no labelled (non-ignore) point to evaluate");
         return Err(EvalError::Empty { path: ds.root.clone(), message });
     }
-    Ok(Evaluation { confusion: conf, per_scan })
+    Ok(Evaluation { confusion: conf, per_scan, by_raw })
 }
 
 /// A split's confusion matrix and the counts of each of its scans.
@@ -215,6 +219,10 @@ pub fn evaluate_split(ds: &Dataset, predictions: &Path, sequences: &[String], ev
 pub struct Evaluation {
     pub confusion: Confusion,
     pub per_scan: Vec<ScanCounts>,
+    /// Per ground-truth raw id (ignored ones included): points predicted as each training class (index 0:
+    /// predicted ignore). Splits a class into the raw labels it merges, such as SemanticKITTI's parked `car`
+    /// and `moving-car`, which the learning map makes one class.
+    pub by_raw: std::collections::BTreeMap<u16, Vec<u64>>,
 }
 
 /// One scan's counts per class (index 0 unused): true positives, labelled points predicted as the class, and

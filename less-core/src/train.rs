@@ -1142,14 +1142,42 @@ pub fn load_run(dir: &Path, num_classes: usize) -> Result<(TrainConfig, Segmente
     Ok((cfg, model))
 }
 
-/// Write the model's predictions for every scan of `sequences` in the benchmark's submission layout:
+/// The multi-scan teacher settings a run folder was trained with (`config.teacher` of its `config.json`), or
+/// `None` for a single-scan run. A teacher's model expects each scan fused with its neighbours: fed one scan
+/// alone it sees an input it never trained on.
+pub fn run_teacher(dir: &Path) -> Result<Option<crate::distill::TeacherConfig>, TrainError> {
+    let cfg_path = dir.join("config.json");
+    let text = std::fs::read_to_string(&cfg_path).map_err(io(&cfg_path))?;
+    let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| TrainError::Invalid(format!("{}: {e}", cfg_path.display())))?;
+    match v.pointer("/config/teacher") {
+        None | Some(serde_json::Value::Null) => Ok(None),
+        Some(t) => serde_json::from_value(t.clone())
+            .map(Some)
+            .map_err(|e| TrainError::Invalid(format!("{}: config.teacher: {e}", cfg_path.display()))),
+    }
+}
+
+/// What the model sees of each predicted scan.
+#[derive(Clone, Copy, Debug)]
+pub enum Inference<'a> {
+    /// The scan alone, time channel 0: how a single-scan model is trained and scored.
+    SingleScan,
+    /// The scan fused with its neighbours as a multi-scan teacher is trained and scored
+    /// ([`crate::distill::multi_scan`]); only the scan's own points are predicted.
+    MultiScan(&'a crate::distill::TeacherConfig),
+}
+
+/// Write the model's predictions for every `every`-th scan of `sequences` (scans 0, k, 2k, ...; 1 writes
+/// all, the benchmark's protocol) in the benchmark's submission layout:
 /// `out/sequences/NN/predictions/XXXXXX.label`, one u32 per point holding the raw label id (the inverse
 /// learning map of the predicted class). Returns the number of scans written.
 pub fn write_predictions(
     ds: &crate::dataset::Dataset,
     model: &Segmenter<PolarNet>,
     cfg: &PolarNetConfig,
+    input: Inference,
     sequences: &[String],
+    every: std::num::NonZeroUsize,
     out: &Path,
     progress: &indicatif::ProgressBar,
 ) -> Result<usize, TrainError> {
@@ -1159,10 +1187,34 @@ pub fn write_predictions(
         let seq = ds.sequence(id)?;
         let dir = out.join("sequences").join(id).join("predictions");
         std::fs::create_dir_all(&dir).map_err(io(&dir))?;
-        progress.inc_length(seq.len() as u64);
-        for i in 0..seq.len() {
-            let scan = seq.read_scan(i)?;
-            let pred = predict_points(model, cfg, &scan.points)?;
+        let scored: Vec<usize> = (0..seq.len()).step_by(every.get()).collect();
+        progress.inc_length(scored.len() as u64);
+        // The scans a teacher fuses, read once each and dropped once no later scored scan needs them.
+        let mut held: BTreeMap<usize, Vec<[f32; 4]>> = BTreeMap::new();
+        for &i in &scored {
+            let pred = match input {
+                Inference::SingleScan => predict_points(model, cfg, &seq.read_scan(i)?.points)?,
+                Inference::MultiScan(tcfg) => {
+                    let need = crate::distill::neighbours(&seq.times, i, tcfg);
+                    let first = need.iter().copied().min().unwrap_or(i);
+                    held.retain(|&k, _| k >= first);
+                    for &k in &need {
+                        if !held.contains_key(&k) {
+                            held.insert(k, seq.read_scan(k)?.points);
+                        }
+                    }
+                    let m = crate::distill::multi_scan(
+                        &seq.poses,
+                        &seq.times,
+                        i,
+                        |k| crate::distill::ScanRef { points: &held[&k], labels: None },
+                        tcfg,
+                    );
+                    let mut p = model.predict(&cfg.batch(&[&m.points], &Device::Cpu)?)?;
+                    p.truncate(m.center);
+                    p
+                }
+            };
             let raw: Vec<u32> = pred.iter().map(|&k| space.learning_map_inv(k) as u32).collect();
             let name = seq.scan_files[i].file_stem().and_then(|s| s.to_str()).unwrap_or("scan").to_string();
             let path = dir.join(format!("{name}.label"));

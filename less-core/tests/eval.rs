@@ -112,6 +112,24 @@ fn prediction_ids_outside_the_learning_map_are_a_malformed_submission() {
 }
 
 #[test]
+fn counts_per_raw_id_split_a_class_into_the_labels_it_merges() {
+    // Two scans: parked cars (10), moving cars (252), a moving bus (257, other-vehicle), road (40), other-object
+    // (99, ignored); the moving car and the bus are half mistaken for cars and road.
+    let (_d, ds) = hand_made(&[vec![10, 10, 252, 252, 257, 40], vec![252, 257, 99, 40]]);
+    let preds = tempfile::tempdir().unwrap();
+    predict(preds.path(), &[vec![10, 10, 10, 40, 10, 40], vec![10, 20, 10, 40]]);
+    let ev = evaluate_split(&ds, preds.path(), &["08".to_string()], EVERY_SCAN).unwrap();
+    let space = ds.info.label_space;
+    let (car, road, ov) = ["car", "road", "other-vehicle"].map(|c| space.class_id(c).unwrap() as usize).into();
+    let at = |raw: u16, k: usize| ev.by_raw[&raw][k];
+    assert_eq!(ev.by_raw.keys().copied().collect::<Vec<_>>(), vec![10, 40, 99, 252, 257]);
+    assert_eq!((at(10, car), at(252, car), at(252, road), at(257, car), at(257, ov), at(40, road), at(99, car)), (2, 2, 1, 1, 1, 2, 1));
+    // Each raw id's counts sum to its points; the merged class's truth is the sum over its raw ids.
+    assert_eq!(ev.by_raw.values().map(|v| v.iter().sum::<u64>()).sum::<u64>(), 10);
+    assert_eq!(ev.confusion.scores().support[car], 5);
+}
+
+#[test]
 fn ground_truth_ids_outside_the_learning_map_are_an_error() {
     let (_d, ds) = hand_made(&[vec![10, 40, 300, 300, 1]]);
     let preds = tempfile::tempdir().unwrap();

@@ -111,7 +111,8 @@ fn training_learns_is_seeded_and_resumes() {
 #[test]
 fn predictions_round_trip_through_the_submission_layout() {
     use less_core::runs::RunStore;
-    use less_core::train::{load_run, write_predictions};
+    use less_core::train::{load_run, run_teacher, write_predictions, Inference};
+    use std::num::NonZeroUsize;
     let (_d, ds, scans, val) = data_and_dataset();
     let runs = tempfile::tempdir().unwrap();
     let store = RunStore::new(runs.path());
@@ -131,13 +132,42 @@ fn predictions_round_trip_through_the_submission_layout() {
     let in_memory = evaluate(&model, &loaded_cfg.net, &val, 19).unwrap();
     assert_eq!(in_memory.scores().miou, done.metrics, "the loaded weights are the trained ones");
     let out = tempfile::tempdir().unwrap();
-    let n = write_predictions(&ds, &model, &loaded_cfg.net, &["08".to_string()], out.path(), &ProgressBar::hidden()).unwrap();
+    let n = write_predictions(&ds, &model, &loaded_cfg.net, Inference::SingleScan, &["08".to_string()], NonZeroUsize::MIN, out.path(), &ProgressBar::hidden()).unwrap();
     assert_eq!(n, val.len());
     let first = out.path().join("sequences/08/predictions/000000.label");
     let raw = std::fs::read(&first).unwrap();
     assert_eq!(raw.len(), 4 * val[0].0.len(), "one u32 per point");
     let from_disk = less_core::eval::evaluate_predictions(&ds, out.path(), &["08".to_string()]).unwrap();
     assert_eq!(from_disk, in_memory);
+    // A single-scan run names no teacher.
+    assert_eq!(run_teacher(&done.dir).unwrap(), None);
+
+    // A teacher's scans are each fused with their neighbours and only the scan's own points are written,
+    // equal to predicting the fused cloud in memory; with `every` 2 only scan 0 of the two is written.
+    let seq = ds.sequence("08").unwrap();
+    let tcfg = less_core::distill::TeacherConfig { half_window: 1, step_s: 0.1, other_points: 500, seed: 3 };
+    let read: Vec<Vec<[f32; 4]>> = (0..seq.len()).map(|i| seq.read_scan(i).unwrap().points).collect();
+    let m = less_core::distill::multi_scan(&seq.poses, &seq.times, 0, |k| less_core::distill::ScanRef { points: &read[k], labels: None }, &tcfg);
+    assert!(m.points.len() > m.center && m.scans == vec![0, 1], "scan 0 fuses scan 1: {:?}", m.scans);
+    let mut want = model.predict(&loaded_cfg.net.batch(&[&m.points], &candle_core::Device::Cpu).unwrap()).unwrap();
+    want.truncate(m.center);
+    let fused_out = tempfile::tempdir().unwrap();
+    let every = NonZeroUsize::new(2).unwrap();
+    let n = write_predictions(&ds, &model, &loaded_cfg.net, Inference::MultiScan(&tcfg), &["08".to_string()], every, fused_out.path(), &ProgressBar::hidden()).unwrap();
+    assert_eq!(n, 1);
+    let dir = fused_out.path().join("sequences/08/predictions");
+    assert!(!dir.join("000001.label").exists(), "every 2nd scan only");
+    let raw = std::fs::read(dir.join("000000.label")).unwrap();
+    let got: Vec<u8> = raw.chunks(4).map(|b| LabelSpace::SemanticKitti.lut()[u32::from_le_bytes(b.try_into().unwrap()) as usize]).collect();
+    assert_eq!(got, want, "the centre scan's points, predicted from the fused cloud");
+    // The teacher settings are read back from a run's config.json; a malformed one is named.
+    let fake = tempfile::tempdir().unwrap();
+    let json = serde_json::json!({ "config": { "teacher": tcfg, "train": key.train } });
+    std::fs::write(fake.path().join("config.json"), json.to_string()).unwrap();
+    assert_eq!(run_teacher(fake.path()).unwrap(), Some(tcfg));
+    std::fs::write(fake.path().join("config.json"), r#"{"config": {"teacher": {"half_window": "two"}}}"#).unwrap();
+    let err = run_teacher(fake.path()).unwrap_err().to_string();
+    assert!(err.contains("config.json") && err.contains("config.teacher"), "{err}");
     // A dataset of another label space is refused with the class counts, not a tensor shape.
     let err = load_run(&done.dir, 16).err().unwrap().to_string();
     assert!(err.contains("trained for 19 classes") && err.contains("the dataset has 16"), "{err}");

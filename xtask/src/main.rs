@@ -241,6 +241,10 @@ enum Cmd {
         /// Score every k-th scan of each sequence (0, k, 2k, ...); 1, the default, is the official protocol.
         #[arg(long, default_value = "1")]
         every: std::num::NonZeroUsize,
+        /// Also print, per raw ground-truth label (SemanticKITTI's `car` and `moving-car` are one class), its
+        /// points, the share predicted as its class and what the rest was taken for.
+        #[arg(long)]
+        by_raw: bool,
     },
     /// Write a trained run's predictions in the SemanticKITTI submission layout
     /// (OUT/sequences/NN/predictions/*.label, raw ids), for `eval` or the benchmark's own tools.
@@ -258,6 +262,19 @@ enum Cmd {
         split: String,
         #[arg(long)]
         out: PathBuf,
+        /// Predict every k-th scan of each sequence (0, k, 2k, ...), for `eval --every k`; 1, the default,
+        /// writes every scan (the official protocol).
+        #[arg(long, default_value = "1")]
+        every: std::num::NonZeroUsize,
+        /// Feed a multi-scan teacher's model one scan at a time (time channel 0) instead of each scan fused
+        /// with its neighbours as it was trained: what the neighbours add, measured on the same weights.
+        /// Refused for a single-scan run, which is always fed one scan.
+        #[arg(long)]
+        single_scan: bool,
+        /// Points a multi-scan teacher keeps from the neighbouring scans at inference, instead of the number
+        /// it was trained with (0 keeps them all): how its score depends on the density of its context.
+        #[arg(long, conflicts_with = "single_scan")]
+        other_points: Option<usize>,
     },
     /// Class mix of a city style over many independent drives, beside the real datasets' shares (for
     /// calibrating the simulator against the data, never against a method's results).
@@ -532,15 +549,15 @@ fn main() -> Result<()> {
                 ColorArg::LabelType => preseg::render(&view, true)?,
             }
         }
-        Cmd::Predict { run, dataset, profile, split, out } => {
+        Cmd::Predict { run, dataset, profile, split, out, every, single_scan, other_points } => {
             let root = match dataset {
                 Some(d) => d,
                 None => synthetic(Flavour::Kitti, profile.into(), &default_cache())?,
             };
             let _lock = less_core::runs::FolderLock::try_take(&out)?;
-            predict(&run, &root, &split, &out)?
+            predict(&run, &root, &split, &out, every, single_scan, other_points)?
         }
-        Cmd::Eval { dataset, predictions, split, json, every } => eval(&dataset, &predictions, &split, json.as_deref(), every)?,
+        Cmd::Eval { dataset, predictions, split, json, every, by_raw } => eval(&dataset, &predictions, &split, json.as_deref(), every, by_raw)?,
         Cmd::Presegment { dataset, sequence, out, fused } => preseg::run(&dataset, &sequence, fused, &out)?,
         Cmd::Calibrate { flavour, worlds, drive, every, render, blocks, edition } => {
             calibrate(flavour.into(), worlds, drive, every, render, blocks, edition.unwrap_or(sim::SIM_VERSION))?
@@ -744,7 +761,15 @@ fn calibrate(
     Ok(())
 }
 
-fn predict(run: &Path, dataset: &Path, split: &str, out: &Path) -> Result<()> {
+fn predict(
+    run: &Path,
+    dataset: &Path,
+    split: &str,
+    out: &Path,
+    every: std::num::NonZeroUsize,
+    single_scan: bool,
+    other_points: Option<usize>,
+) -> Result<()> {
     let ds = Dataset::open(dataset).with_context(|| format!("opening {}", dataset.display()))?;
     let present = ds.sequence_ids();
     let seqs: Vec<String> = match split {
@@ -759,15 +784,37 @@ fn predict(run: &Path, dataset: &Path, split: &str, out: &Path) -> Result<()> {
     if seqs.is_empty() {
         bail!("{}: no {split} sequences on disk", dataset.display());
     }
+    let mut teacher = less_core::train::run_teacher(run)?;
+    match (&mut teacher, other_points) {
+        (Some(t), Some(n)) => t.other_points = n,
+        (None, Some(_)) => bail!("{}: --other-points is for a multi-scan teacher's run; this run is single-scan", run.display()),
+        _ => {}
+    }
+    let input = match (&teacher, single_scan) {
+        (Some(t), false) => less_core::train::Inference::MultiScan(t),
+        (Some(_), true) => less_core::train::Inference::SingleScan,
+        (None, true) => bail!("{}: --single-scan is for a multi-scan teacher's run; this run is single-scan already", run.display()),
+        (None, false) => less_core::train::Inference::SingleScan,
+    };
     let (cfg, model) = less_core::train::load_run(run, ds.info.label_space.num_classes())?;
     let pb = progress(0, "predicting");
-    let n = less_core::train::write_predictions(&ds, &model, &cfg.net, &seqs, out, &pb)?;
+    let n = less_core::train::write_predictions(&ds, &model, &cfg.net, input, &seqs, every, out, &pb)?;
     pb.finish_and_clear();
-    eprintln!("wrote predictions for {n} scans of sequences {} to {}", seqs.join(" "), out.display());
+    let fed = match (&teacher, single_scan) {
+        (Some(t), false) => format!(
+            ", each fused with its neighbours (a multi-scan teacher: {} on each side, {} s apart, {} of their points)",
+            t.half_window,
+            t.step_s,
+            if t.other_points == 0 { "all".to_string() } else { t.other_points.to_string() }
+        ),
+        (Some(_), true) => ", each alone (a multi-scan teacher fed single scans)".to_string(),
+        (None, _) => String::new(),
+    };
+    eprintln!("wrote predictions for {n} scans of sequences {}{fed} to {}", seqs.join(" "), out.display());
     Ok(())
 }
 
-fn eval(dataset: &Path, predictions: &Path, split: &str, json: Option<&Path>, every: std::num::NonZeroUsize) -> Result<()> {
+fn eval(dataset: &Path, predictions: &Path, split: &str, json: Option<&Path>, every: std::num::NonZeroUsize, by_raw: bool) -> Result<()> {
     let ds = Dataset::open(dataset).with_context(|| format!("opening {}", dataset.display()))?;
     let seqs = match split {
         "valid" => ds.info.val.clone(),
@@ -795,10 +842,47 @@ fn eval(dataset: &Path, predictions: &Path, split: &str, json: Option<&Path>, ev
         let [lo, hi] = ci.iou[c];
         println!("IoU class {c:>2} [{}] = {:.3} [{lo:.3}, {hi:.3}] ({} points)", space.class_name(c as u8), s.iou[c], s.support[c]);
     }
+    // Per raw id: its points by predicted class, the share taken for its own class and the commonest other.
+    let raw_rows: Vec<serde_json::Value> = ev
+        .by_raw
+        .iter()
+        .map(|(&raw, counts)| {
+            let own = space.learning_map(raw);
+            let n: u64 = counts.iter().sum();
+            let other = (0..counts.len()).filter(|&k| k != own as usize).max_by_key(|&k| (counts[k], std::cmp::Reverse(k)));
+            serde_json::json!({
+                "raw": raw,
+                "name": space.raw_name(raw),
+                "class": space.class_name(own),
+                "points": n,
+                "as_class": counts[own as usize] as f64 / n.max(1) as f64,
+                "commonest_other": other.filter(|&k| counts[k] > 0).map(|k| (space.class_name(k as u8), counts[k] as f64 / n.max(1) as f64)),
+                "predicted": counts,
+            })
+        })
+        .collect();
+    if by_raw {
+        println!("per raw label: points, share predicted as its class, and the commonest other prediction");
+        for r in &raw_rows {
+            let name = r["name"].as_str().map_or(String::new(), |n| format!(" {n}"));
+            let other = match r["commonest_other"].as_array() {
+                Some(o) => format!(", else mostly {} ({:.1}%)", o[0].as_str().unwrap_or("?"), 100.0 * o[1].as_f64().unwrap_or(0.0)),
+                None => String::new(),
+            };
+            println!(
+                "raw {:>3}{name} [{}]: {} points, {:.1}% predicted {}{other}",
+                r["raw"],
+                r["class"].as_str().unwrap_or("?"),
+                r["points"],
+                100.0 * r["as_class"].as_f64().unwrap_or(0.0),
+                r["class"].as_str().unwrap_or("?")
+            );
+        }
+    }
     if let Some(path) = json {
-        let text = serde_json::to_string_pretty(
-            &serde_json::json!({ "split": split, "sequences": seqs, "every": every, "scores": s, "intervals": ci, "confusion": conf }),
-        )?;
+        let text = serde_json::to_string_pretty(&serde_json::json!({
+            "split": split, "sequences": seqs, "every": every, "scores": s, "intervals": ci, "confusion": conf, "by_raw": raw_rows,
+        }))?;
         std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
     }
     Ok(())

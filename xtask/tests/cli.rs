@@ -150,6 +150,22 @@ fn eval_and_predict_name_every_missing_split_sequence() {
 }
 
 #[test]
+fn predict_refuses_teacher_flags_for_a_single_scan_run() {
+    let d = tempfile::tempdir().unwrap();
+    tiny(d.path(), 2);
+    // The flags are checked against the run's config.json before any weights are read.
+    let run = d.path().join("run");
+    std::fs::create_dir_all(&run).unwrap();
+    std::fs::write(run.join("config.json"), r#"{"config": {"train": {}}}"#).unwrap();
+    let out = d.path().join("preds");
+    for flag in [&["--single-scan"][..], &["--other-points", "1000"]] {
+        let mut args = vec!["predict", "--run", s(&run), "--dataset", s(d.path()), "--out", s(&out)];
+        args.extend_from_slice(flag);
+        fails_with(&xtask(&args), &[flag[0], "single-scan", s(&run)]);
+    }
+}
+
+#[test]
 fn simulate_into_a_half_written_folder_says_so() {
     let d = tempfile::tempdir().unwrap();
     let out = d.path().join("ds");
