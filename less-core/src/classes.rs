@@ -105,6 +105,16 @@ impl LabelSpace {
         }
     }
 
+    /// Whether raw id `raw` marks a moving object: SemanticKITTI's `moving-*` ids (252-259), which its
+    /// learning map folds into the classes of the parked ones. nuScenes keeps motion in attributes, not in its
+    /// raw ids: `false` for all.
+    pub fn is_moving_raw(self, raw: u16) -> bool {
+        match self {
+            LabelSpace::SemanticKitti => (252..=259).contains(&raw),
+            LabelSpace::Nuscenes => false,
+        }
+    }
+
     /// Name of training id `id` (1-based), "ignore" for 0.
     pub fn class_name(self, id: u8) -> &'static str {
         if id == IGNORE {
@@ -209,6 +219,8 @@ mod tests {
         assert_eq!(s.learning_map(252), s.class_id("car").unwrap());
         assert_eq!((s.raw_name(252), s.raw_name(10), s.raw_name(259), s.raw_name(60)), (Some("moving-car"), Some("car"), Some("moving-other-vehicle"), Some("lane-marking")));
         assert_eq!((s.raw_name(2), LabelSpace::Nuscenes.raw_name(17)), (None, None));
+        assert!(s.is_moving_raw(252) && s.is_moving_raw(259) && !s.is_moving_raw(10) && !s.is_moving_raw(260));
+        assert!((0..32).all(|r| !LabelSpace::Nuscenes.is_moving_raw(r)));
         assert_eq!(s.learning_map(60), s.class_id("road").unwrap()); // lane-marking is road
         assert_eq!(s.learning_map(253), s.class_id("bicyclist").unwrap());
         assert_eq!(s.learning_map(52), IGNORE); // other-structure

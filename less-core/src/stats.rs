@@ -21,6 +21,10 @@ pub struct ClassStats {
     pub instances: Vec<usize>,
     /// Points of the largest instance of each class.
     pub largest_instance: Vec<u64>,
+    /// Points per training id on moving objects ([`LabelSpace::is_moving_raw`]); empty in counts made before
+    /// they were kept.
+    #[serde(default)]
+    pub moving: Vec<u64>,
 }
 
 impl ClassStats {
@@ -48,8 +52,8 @@ impl ClassStats {
     }
 }
 
-/// Per scan: points per class, points per (class, instance), points.
-type ScanCounts = (Vec<u64>, HashMap<(u8, u16), u64>, usize);
+/// Per scan: points per class, points per (class, instance), points, moving points per class.
+type ScanCounts = (Vec<u64>, HashMap<(u8, u16), u64>, usize, Vec<u64>);
 
 /// From points per (class, sequence, instance) to instances per class and the points of each class's
 /// largest instance, for `n` classes.
@@ -73,6 +77,7 @@ pub fn class_stats(
     let lut = space.lut();
     let n = space.num_classes() + 1;
     let mut per_class = vec![0u64; n];
+    let mut moving = vec![0u64; n];
     let mut scans = 0;
     let mut points = 0u64;
     // (class, sequence, instance) -> points
@@ -87,22 +92,27 @@ pub fn class_stats(
             .map(|i| {
                 let scan = seq.read_scan(i)?;
                 let mut counts = vec![0u64; n];
+                let mut moves = vec![0u64; n];
                 let mut inst = HashMap::new();
                 for &w in scan.labels.as_deref().unwrap_or(&[]) {
                     let c = lut[semantic(w) as usize];
                     counts[c as usize] += 1;
+                    moves[c as usize] += space.is_moving_raw(semantic(w)) as u64;
                     if instance(w) != 0 && c != 0 {
                         *inst.entry((c, instance(w))).or_insert(0) += 1;
                     }
                 }
                 progress.inc(1);
-                Ok((counts, inst, scan.len()))
+                Ok((counts, inst, scan.len(), moves))
             })
             .collect::<Result<_, DatasetError>>()?;
-        for (counts, inst, len) in parts {
+        for (counts, inst, len, moves) in parts {
             scans += 1;
             points += len as u64;
             for (a, b) in per_class.iter_mut().zip(counts) {
+                *a += b;
+            }
+            for (a, b) in moving.iter_mut().zip(moves) {
                 *a += b;
             }
             for ((c, i), p) in inst {
@@ -111,7 +121,7 @@ pub fn class_stats(
         }
     }
     let (instances, largest_instance) = instance_summary(inst_points, n);
-    Ok(ClassStats { label_space: Some(space), scans, points, per_class, instances, largest_instance })
+    Ok(ClassStats { label_space: Some(space), scans, points, per_class, instances, largest_instance, moving })
 }
 
 #[cfg(test)]

@@ -112,6 +112,14 @@ fn every_class_occurs_in_the_quick_profile() {
         for id in 1..=space.num_classes() as u8 {
             assert!(stats.per_class[id as usize] > 0, "{flavour:?}: no {} points", space.class_name(id));
         }
+        // Moving objects are counted within their class (SemanticKITTI's moving-* ids; nuScenes has none).
+        let car = space.class_id("car").unwrap() as usize;
+        let road = space.class_id(if flavour == Flavour::Kitti { "road" } else { "drivable-surface" }).unwrap() as usize;
+        assert_eq!(stats.moving[road], 0);
+        match flavour {
+            Flavour::Kitti => assert!(stats.moving[car] > 0 && stats.moving[car] < stats.per_class[car], "{:?}", stats.moving),
+            Flavour::Nuscenes => assert!(stats.moving.iter().all(|&m| m == 0)),
+        }
         // Ground dominates and bicycles are rare, as in Table 1.
         let road = stats.count(space, if flavour == Flavour::Kitti { "road" } else { "drivable-surface" }).unwrap();
         assert!(road > 20 * stats.count(space, "bicycle").unwrap());

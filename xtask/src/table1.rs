@@ -20,6 +20,32 @@ struct RunConfig<'a> {
     dataset: &'a str,
     identity: &'a str,
     sequences: &'a [String],
+    /// What the counts hold: 2 adds the moving points per class (`ClassStats::moving`), so counts made
+    /// before are not reused without them.
+    counts: u32,
+}
+
+/// The version of the counts a Table 1 run stores (see [`RunConfig::counts`]).
+const COUNTS: u32 = 2;
+
+/// SemanticKITTI's share of each class's points on moving objects: the `content` of its moving raw ids over
+/// the class's share, both from the development kit's `semantic-kitti.yaml` (`paper/`, read at build time).
+fn official_moving_share() -> Result<BTreeMap<String, f64>> {
+    let facts: toml::Table = include_str!("../../paper/semantickitti-facts.toml").parse().context("paper/semantickitti-facts.toml")?;
+    let table = |name: &str| facts.get(name).and_then(|v| v.as_table()).with_context(|| format!("paper/semantickitti-facts.toml: no [{name}]"));
+    let (moving, shares) = (table("moving_content")?, table("point_share")?);
+    let space = LabelSpace::SemanticKitti;
+    let mut out: BTreeMap<String, f64> = BTreeMap::new();
+    for (raw, v) in moving {
+        let raw: u16 = raw.parse().with_context(|| format!("paper/semantickitti-facts.toml [moving_content]: `{raw}` is no raw id"))?;
+        let class = space.class_name(space.learning_map(raw)).to_string();
+        *out.entry(class).or_insert(0.0) += v.as_float().context("[moving_content] holds numbers")?;
+    }
+    for (class, m) in out.iter_mut() {
+        let total = shares.get(class).and_then(|v| v.as_float()).with_context(|| format!("[point_share] lacks {class}"))?;
+        *m /= total;
+    }
+    Ok(out)
 }
 
 /// Counts of one dataset: its training split (Table 1's ratios, the calibrated mix) and its validation split
@@ -45,7 +71,7 @@ fn measure(ctx: &Ctx, r: &Resolved) -> Result<Measured> {
 fn measure_split(ctx: &Ctx, r: &Resolved, seqs: &[String]) -> Result<ClassStats> {
     let seqs = seqs.to_vec();
     let store = RunStore::new(ctx.out.join("runs"));
-    let cfg = RunConfig { dataset: &r.name, identity: &r.identity, sequences: &seqs };
+    let cfg = RunConfig { dataset: &r.name, identity: &r.identity, sequences: &seqs, counts: COUNTS };
     let outcome = store.get_or_run("table1", &cfg, 0, |_| -> Result<ClassStats> {
         let ds = r.open()?;
         // Every split sequence is counted, so each must be on disk and labelled.
@@ -71,7 +97,7 @@ const STYLE_EVERY_S: f64 = 4.0;
 fn style_mix(ctx: &Ctx, r: &Resolved) -> Result<Option<ClassStats>> {
     let Some(cfg) = &r.sim else { return Ok(None) };
     let store = RunStore::new(ctx.out.join("runs"));
-    let key = (cfg.hash(), STYLE_DRIVES, STYLE_DRIVE_S, STYLE_EVERY_S);
+    let key = (cfg.hash(), STYLE_DRIVES, STYLE_DRIVE_S, STYLE_EVERY_S, COUNTS);
     let outcome = store.get_or_run("table1-style", &key, cfg.seed, |_| -> Result<ClassStats> {
         let pb = progress(0, &format!("sampling the {} style", r.name));
         let s = less_core::sim::calibrate::class_mix(cfg, STYLE_DRIVES, STYLE_DRIVE_S, STYLE_EVERY_S, &pb)?;
@@ -219,6 +245,35 @@ pub fn run(ctx: &Ctx) -> Result<()> {
             format!("{}: points and distinct instances per class and split, and the share of the training points.", r.name),
             cols,
         )?);
+        // Moving objects: SemanticKITTI labels them apart (moving-car, ...) and its learning map folds them
+        // into their class; a multi-scan teacher sees each smeared along its path.
+        if space == LabelSpace::SemanticKitti {
+            let official = official_moving_share()?;
+            let moving: Vec<u8> = (1..=space.num_classes() as u8).filter(|c| official.contains_key(space.class_name(*c))).collect();
+            let pct = |s: &ClassStats| -> Vec<Option<f64>> {
+                moving
+                    .iter()
+                    .map(|&c| {
+                        let (m, n) = (s.moving.get(c as usize).copied(), s.per_class[c as usize]);
+                        m.filter(|_| n > 0).map(|m| 100.0 * m as f64 / n as f64)
+                    })
+                    .collect()
+            };
+            let mut cols = vec![
+                Column::str("class", moving.iter().map(|&c| space.class_name(c).to_string())),
+                Column::f64("moving % train (ours)", pct(&m.train), 1),
+                Column::f64("moving % val (ours)", pct(&m.val), 1),
+            ];
+            if let Some(mix) = style_mix(ctx, r)? {
+                cols.push(Column::f64(format!("moving % (style, {STYLE_DRIVES} drives)"), pct(&mix), 1));
+            }
+            cols.push(Column::f64("moving % (official SemanticKITTI)", moving.iter().map(|&c| Some(100.0 * official[space.class_name(c)])), 1));
+            tables.push(Table::new(
+                format!("moving-{}", r.paper),
+                format!("{}: the share of each class's points on moving objects, beside the real dataset's.", r.name),
+                cols,
+            )?);
+        }
         let (min_inst, min_points) = measurability_bar(r, ctx.profile);
         let short = m.val.shortfalls(space, min_inst, min_points);
         notes.push(if short.is_empty() {
@@ -367,3 +422,18 @@ fn translate(name: &str, space: LabelSpace) -> String {
     }
 }
 
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_official_moving_shares_fold_the_moving_ids_into_their_classes() {
+        let m = official_moving_share().unwrap();
+        let near = |c: &str, want: f64| (m[c] - want).abs() < 5e-4;
+        // moving-car over car; moving-bus and moving-other-vehicle over other-vehicle; riders all but always move.
+        assert!(near("car", 0.04199) && near("truck", 0.04692) && near("other-vehicle", 0.08708) && near("person", 0.47573), "{m:?}");
+        assert!(m["bicyclist"] > 0.999 && m["motorcyclist"] > 0.999, "{m:?}");
+        assert_eq!(m.keys().map(String::as_str).collect::<Vec<_>>(), ["bicyclist", "car", "motorcyclist", "other-vehicle", "person", "truck"]);
+    }
+}
