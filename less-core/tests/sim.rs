@@ -117,7 +117,14 @@ fn every_class_occurs_in_the_quick_profile() {
         let road = space.class_id(if flavour == Flavour::Kitti { "road" } else { "drivable-surface" }).unwrap() as usize;
         assert_eq!(stats.moving[road], 0);
         match flavour {
-            Flavour::Kitti => assert!(stats.moving[car] > 0 && stats.moving[car] < stats.per_class[car], "{:?}", stats.moving),
+            Flavour::Kitti => {
+                // The showcase's truck drives and the floor's park; riders always ride.
+                let truck = space.class_id("truck").unwrap() as usize;
+                assert!(stats.moving[truck] > 0 && stats.moving[truck] < stats.per_class[truck], "{:?}", stats.moving);
+                let rider = space.class_id("bicyclist").unwrap() as usize;
+                assert_eq!(stats.moving[rider], stats.per_class[rider]);
+                assert!(stats.moving[car] < stats.per_class[car]);
+            }
             Flavour::Nuscenes => assert!(stats.moving.iter().all(|&m| m == 0)),
         }
         // Ground dominates and bicycles are rare, as in Table 1.
@@ -261,6 +268,54 @@ fn the_legacy_edition_writes_the_bytes_it_always_wrote() {
     let dir = tempfile::tempdir().unwrap();
     let err = sim::simulate(&cfg, dir.path(), &ProgressBar::hidden()).unwrap_err();
     assert!(err.to_string().contains("edition 99"), "{err}");
+}
+
+/// Edition 5 is frozen too: the learning curves and the teacher study were made on it and name it in their
+/// experiment files. The digests (of a tiny config whose validation drive has a floor, so the floor's code
+/// path is pinned as well) were taken from the generator before edition 6 was added.
+#[test]
+fn the_shaped_edition_writes_the_bytes_it_always_wrote() {
+    for (flavour, want) in [(Flavour::Kitti, "d2c4d959ae4629467af395e2dbdb6150a6f2a5b4801a7fe7be4c791b89250032"), (Flavour::Nuscenes, "f4ce1d5157353ddc1bc83c1d05a1fe7340b0021233f59523c6be314b1bdeba22")] {
+        let mut cfg = tiny_edition(flavour, sim::SHAPED_EDITION);
+        cfg.val[0].min_instances = Some(2);
+        let dir = tempfile::tempdir().unwrap();
+        sim::simulate(&cfg, dir.path(), &ProgressBar::hidden()).unwrap();
+        assert_eq!(digest(dir.path()), want, "{flavour:?}");
+    }
+    for (flavour, profile, key) in [
+        (Flavour::Kitti, Profile::Quick, "ae881bf7dc89f43b"),
+        (Flavour::Kitti, Profile::Default, "860265e99a7a0990"),
+        (Flavour::Nuscenes, Profile::Quick, "c4aeb3ae926b6f03"),
+        (Flavour::Nuscenes, Profile::Default, "4310249a4e25dc41"),
+    ] {
+        let cfg = SimConfig::preset_edition(flavour, profile, sim::SHAPED_EDITION).unwrap();
+        assert_eq!(&cfg.hash()[..16], key, "{flavour:?} {profile:?}");
+    }
+}
+
+/// Edition 6 parks most of the validation floor's vehicles, as SemanticKITTI's are (4.7% of its truck points
+/// and 8.7% of its other-vehicle points are on moving ones); edition 5 drove every floor vehicle, so most of
+/// its validation trucks and buses moved. Measured on the quick profile's validation drive (3 floor objects
+/// of each class, besides what the street holds).
+#[test]
+fn the_validation_floor_parks_most_vehicles_from_edition_6() {
+    let cache = tempfile::tempdir().unwrap();
+    let moving_share = |edition: u32| {
+        let cfg = SimConfig::preset_edition(Flavour::Kitti, Profile::Quick, edition).unwrap();
+        let root = sim::ensure_dataset(&cfg, cache.path(), &ProgressBar::hidden()).unwrap();
+        let ds = Dataset::open(&root).unwrap();
+        let stats = class_stats(&ds, &ds.info.val, &ProgressBar::hidden()).unwrap();
+        let space = ds.info.label_space;
+        let ids: Vec<usize> = ["truck", "other-vehicle"].iter().map(|n| space.class_id(n).unwrap() as usize).collect();
+        let moving: u64 = ids.iter().map(|&c| stats.moving[c]).sum();
+        let all: u64 = ids.iter().map(|&c| stats.per_class[c]).sum();
+        assert!(all > 0, "edition {edition}: no truck or other-vehicle points");
+        moving as f64 / all as f64
+    };
+    let (before, now) = (moving_share(sim::SHAPED_EDITION), moving_share(sim::SIM_VERSION));
+    eprintln!("moving share of truck and other-vehicle points: edition 5 {before:.3}, edition 6 {now:.3}");
+    assert!(before > 0.5, "{before}");
+    assert!(now < 0.5, "{now}");
 }
 
 /// The validation drive measures every class: the quick profile's drive floors 3 objects of every thing class

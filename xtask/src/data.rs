@@ -137,8 +137,9 @@ pub fn describe(r: &Resolved) -> String {
     match &r.sim {
         Some(cfg) if cfg.edition == less_core::sim::SIM_VERSION => format!("{base}, benchmark edition {}", cfg.edition),
         Some(cfg) => format!(
-            "{base}, benchmark edition {}: the previous benchmark (box-shaped objects, six short training drives, a validation drive missing classes), not the current edition {}",
+            "{base}, benchmark edition {}: a previous benchmark ({}), not the current edition {}",
             cfg.edition,
+            less_core::sim::edition_summary(cfg.edition),
             less_core::sim::SIM_VERSION
         ),
         None => base,

@@ -112,9 +112,12 @@ pub fn write_markdown(ctx: &Ctx, wall: &[(String, f64)]) -> Result<PathBuf> {
     }
     s.push_str(&format!("**Claims of the paper checked here:** {held} held, {not} did not hold, {unchecked} could not be checked.\n\n"));
     s.push_str(&format!(
-        "The benchmark column names the synthetic benchmark's edition each target was run on: the current one is {}; a target marked previous was run on edition {} (box-shaped objects, six short training drives) and is re-run on the current edition with the work that follows.\n\n",
+        "The benchmark column names the synthetic benchmark's edition each target was run on: the current one is {}; a target marked previous was run on edition {} ({}) or {} ({}) and is re-run on the current edition with the work that follows.\n\n",
         less_core::sim::SIM_VERSION,
-        less_core::sim::LEGACY_EDITION
+        less_core::sim::LEGACY_EDITION,
+        less_core::sim::edition_summary(less_core::sim::LEGACY_EDITION),
+        less_core::sim::SHAPED_EDITION,
+        less_core::sim::edition_summary(less_core::sim::SHAPED_EDITION),
     ));
     s.push_str("| target | report | benchmark | claims held |\n|---|---|---|---|\n");
     for r in &rs {

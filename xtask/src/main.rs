@@ -743,12 +743,20 @@ fn calibrate(
     pb.finish_and_clear();
     let total = stats.points as f64;
     println!("{worlds} drives of {drive} s, a scan every {every} s: {} scans, {:.0} points/scan, {:.1} s", stats.scans, total / stats.scans as f64, t0.elapsed().as_secs_f64());
-    println!("{:<22} {:>9} {:>9} {:>8} {:>9}", "class", "ours %", "real %", "inst", "largest%");
+    // The share of a class's points on moving objects, beside SemanticKITTI's (nuScenes has no moving classes).
+    let moving_real = if flavour == Flavour::Kitti { Some(table1::official_moving_share()?) } else { None };
+    println!("{:<22} {:>9} {:>9} {:>8} {:>9} {:>9} {:>9}", "class", "ours %", "real %", "inst", "largest%", "moving%", "real mov%");
     for (id, name) in std::iter::once("unlabeled").chain(space.class_names().iter().copied()).enumerate() {
         let c = stats.per_class[id];
         let real = official.as_ref().and_then(|o| o.get(name)).map_or("-".to_string(), |v| format!("{:.3}", 100.0 * v));
         let largest = if stats.instances[id] > 0 { format!("{:.0}", 100.0 * stats.largest_instance[id] as f64 / c.max(1) as f64) } else { "-".into() };
-        println!("{:<22} {:>9.3} {:>9} {:>8} {:>9}", name, 100.0 * c as f64 / total, real, stats.instances[id], largest);
+        let real_m = moving_real.as_ref().and_then(|m| m.get(name));
+        let moving = match &moving_real {
+            Some(_) if c > 0 && (real_m.is_some() || stats.moving[id] > 0) => format!("{:.1}", 100.0 * stats.moving[id] as f64 / c as f64),
+            _ => "-".into(),
+        };
+        let moving_real = real_m.map_or("-".to_string(), |v| format!("{:.1}", 100.0 * v));
+        println!("{:<22} {:>9.3} {:>9} {:>8} {:>9} {:>9} {:>9}", name, 100.0 * c as f64 / total, real, stats.instances[id], largest, moving, moving_real);
     }
     let names: Vec<String> = exp.paper_list(&path, &format!("classes_{paper}"))?;
     let refs: Vec<f64> = exp.paper_list(&path, paper)?;

@@ -30,7 +30,7 @@ const COUNTS: u32 = 2;
 
 /// SemanticKITTI's share of each class's points on moving objects: the `content` of its moving raw ids over
 /// the class's share, both from the development kit's `semantic-kitti.yaml` (`paper/`, read at build time).
-fn official_moving_share() -> Result<BTreeMap<String, f64>> {
+pub(crate) fn official_moving_share() -> Result<BTreeMap<String, f64>> {
     let facts: toml::Table = include_str!("../../paper/semantickitti-facts.toml").parse().context("paper/semantickitti-facts.toml")?;
     let table = |name: &str| facts.get(name).and_then(|v| v.as_table()).with_context(|| format!("paper/semantickitti-facts.toml: no [{name}]"));
     let (moving, shares) = (table("moving_content")?, table("point_share")?);

@@ -32,15 +32,31 @@ pub use world::{Drive, Style, World};
 
 /// The current edition of the benchmark: bump when the simulator's output changes, so cached datasets are
 /// regenerated (the edition is part of every dataset's cache key, and so of every run key).
-pub const SIM_VERSION: u32 = 5;
+pub const SIM_VERSION: u32 = 6;
+
+/// The first edition with shaped objects, ten training drives and a validation floor; kept bit for bit, since
+/// the learning curves and the teacher study were made on it and their experiment files name it. Edition 6
+/// keeps its models and drives and moves the traffic towards SemanticKITTI's moving shares (see
+/// [`Style::karlsruhe_moving`]).
+pub const SHAPED_EDITION: u32 = 5;
 
 /// The previous edition (box-shaped objects, six short training drives, a validation drive that misses
 /// classes), kept bit for bit: the committed training runs were made on it, and experiment files that name
 /// `edition = 4` still reproduce them until they are re-run on the current edition.
 pub const LEGACY_EDITION: u32 = 4;
 
+/// What an edition that is not the current one lacks, in a phrase a report can show beside its results.
+pub fn edition_summary(edition: u32) -> &'static str {
+    match edition {
+        LEGACY_EDITION => "box-shaped objects, six short training drives, a validation drive missing classes",
+        SHAPED_EDITION => "shaped objects and ten training drives, but traffic far from SemanticKITTI's moving shares and a validation floor whose vehicles all drive",
+        SIM_VERSION => "the current benchmark",
+        _ => "an edition this build does not know",
+    }
+}
+
 /// The editions this build can generate.
-pub const EDITIONS: [u32; 2] = [LEGACY_EDITION, SIM_VERSION];
+pub const EDITIONS: [u32; 3] = [LEGACY_EDITION, SHAPED_EDITION, SIM_VERSION];
 
 /// Which real dataset the synthetic one imitates: its city style and its label vocabulary.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -175,7 +191,7 @@ impl SimConfig {
                     (SensorProfile::Nusc32, seqs(&KITTI_TRAIN_IDS, 2800), seqs(&["08"], 6000))
                 }
             },
-            SIM_VERSION => {
+            SHAPED_EDITION | SIM_VERSION => {
                 let floor = |mut v: Vec<SequenceSpec>, n: u32| {
                     v.iter_mut().for_each(|s| s.min_instances = Some(n));
                     v
@@ -224,7 +240,9 @@ impl SimConfig {
         let style = match (flavour, edition) {
             (Flavour::Kitti, LEGACY_EDITION) => Style::karlsruhe(),
             (Flavour::Nuscenes, LEGACY_EDITION) => Style::boston(),
-            (Flavour::Kitti, _) => Style::karlsruhe_shaped(),
+            (Flavour::Kitti, SHAPED_EDITION) => Style::karlsruhe_shaped(),
+            (Flavour::Nuscenes, SHAPED_EDITION) => Style::boston_shaped(),
+            (Flavour::Kitti, _) => Style::karlsruhe_moving(),
             (Flavour::Nuscenes, _) => Style::boston_shaped(),
         };
         Some(SimConfig {

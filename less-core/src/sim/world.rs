@@ -133,8 +133,23 @@ pub struct Style {
     /// Of parked and moving vehicles: shares of trucks and of buses/vans (other-vehicle).
     pub truck_share: f64,
     pub other_vehicle_share: f64,
+    /// Of moving vehicles only, the shares of trucks and buses, where they differ from the parked ones
+    /// (absent: `truck_share` and `other_vehicle_share`, as editions before 6 have it; not serialised then,
+    /// so their configs keep their hashes).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub moving_truck_share: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub moving_other_vehicle_share: Option<f64>,
     /// Construction zones (barriers, cones, a construction vehicle, a trailer) per 100 m of route.
     pub construction_per_100m: f64,
+    /// Distance between neighbouring parallel streets (m, drawn uniformly from this range); absent: 80 to
+    /// 135 m, as editions before 6 have it (not serialised then, so their configs keep their hashes).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub block_length_m: Option<[f64; 2]>,
+    /// Distance between the signs along a street, beyond those at its crossings (m, drawn uniformly from this
+    /// range); absent: 20 to 50 m, as editions before 6 have it (not serialised then).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sign_spacing_m: Option<[f64; 2]>,
     /// Amplitude (m) of the rolling terrain.
     pub hill_amplitude_m: f64,
     /// Riders (bicyclist, motorcyclist) every drive meets at least, whatever the rates: SemanticKITTI has
@@ -165,7 +180,11 @@ impl Style {
             motorcyclists_per_100m: 0.03,
             truck_share: 0.03,
             other_vehicle_share: 0.02,
+            moving_truck_share: None,
+            moving_other_vehicle_share: None,
             construction_per_100m: 0.0,
+            block_length_m: None,
+            sign_spacing_m: None,
             hill_amplitude_m: 3.0,
             min_riders_per_drive: 1,
         }
@@ -188,6 +207,37 @@ impl Style {
             cyclists_per_100m: 0.015,
             motorcyclists_per_100m: 0.006,
             ..Style::karlsruhe()
+        }
+    }
+
+    /// The German town of edition 6: edition 5's models, with its traffic moved towards SemanticKITTI's share
+    /// of each class's points on moving objects (`semantic-kitti.yaml`'s moving-* content over the class's,
+    /// paper/semantickitti-facts.toml: car 4.2%, truck 4.7%, other-vehicle 8.7%, person 47.6%), and its streets
+    /// towards the real point shares. Edition 5's training split had car 10.7%, truck 25.6%, other-vehicle
+    /// 73.8% moving: too much oncoming traffic, and a bus was always a moving one. Moving vehicles now have
+    /// their own class mix (few trucks and buses), parked vans are more common, blocks are longer (fewer
+    /// crossings with long open views of asphalt), wide streets and parking strips rarer. Measured with
+    /// `cargo xtask calibrate --worlds 100` (1,600 scans of 100 one-minute drives), against the real shares:
+    /// moving car 2.8%, truck 4.7%, other-vehicle 14.8%, person 43.5%; road 30.2% (real 19.9), parking 2.3
+    /// (1.5), sidewalk 20.8 (14.4), vegetation 17.6 (26.7), building 8.2 (13.3), car 3.3 (4.3), truck 0.19
+    /// (0.22), other-vehicle 0.15 (0.18), bicycle 0.021 (0.017), person 0.039 (0.034), pole 0.76 (0.29),
+    /// traffic-sign 0.015 (0.062). The streets are still more open than KITTI's: too much ground, too little
+    /// vegetation and building (the building ratio to bicycle, 393 against the paper's 799, is just outside a
+    /// factor of 2 in this mix).
+    pub fn karlsruhe_moving() -> Style {
+        Style {
+            oncoming_vehicles_per_100m: 0.2,
+            walkers_per_100m: 0.175,
+            other_vehicle_share: 0.035,
+            moving_truck_share: Some(0.039),
+            moving_other_vehicle_share: Some(0.015),
+            block_length_m: Some([120.0, 220.0]),
+            // Longer blocks have fewer crossings, where most signs stand; traffic-sign was already 0.016% of
+            // the points against SemanticKITTI's 0.062%.
+            sign_spacing_m: Some([8.0, 20.0]),
+            wide_street_share: 0.05,
+            parking_strip_share: 0.2,
+            ..Style::karlsruhe_shaped()
         }
     }
 
@@ -215,7 +265,11 @@ impl Style {
             motorcyclists_per_100m: 0.05,
             truck_share: 0.08,
             other_vehicle_share: 0.06,
+            moving_truck_share: None,
+            moving_other_vehicle_share: None,
             construction_per_100m: 0.15,
+            block_length_m: None,
+            sign_spacing_m: None,
             hill_amplitude_m: 2.0,
             // nuScenes counts riders with their bicycle or motorcycle: no separate class to keep alive.
             min_riders_per_drive: 0,
@@ -290,14 +344,15 @@ const GRID_LINES: usize = 61;
 impl StreetGrid {
     fn new(seed: u64, style: &Style) -> StreetGrid {
         let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed_0001);
+        let [lo, hi] = style.block_length_m.unwrap_or([80.0, 135.0]);
         let lines = |rng: &mut ChaCha8Rng| {
             let mut v = vec![0.0f64; GRID_LINES];
             let mid = GRID_LINES / 2;
             for k in mid + 1..GRID_LINES {
-                v[k] = v[k - 1] + rng.random_range(80.0..135.0);
+                v[k] = v[k - 1] + rng.random_range(lo..hi);
             }
             for k in (0..mid).rev() {
-                v[k] = v[k + 1] - rng.random_range(80.0..135.0);
+                v[k] = v[k + 1] - rng.random_range(lo..hi);
             }
             v
         };
@@ -733,9 +788,10 @@ impl World {
         // Signs near the crossings and now and then along the street.
         let mut sign_at = vec![a0 + rng.random_range(1.0..4.0), a1 - rng.random_range(1.0..4.0)];
         let mut a = a0 + rng.random_range(10.0..40.0);
+        let [lo, hi] = style.sign_spacing_m.unwrap_or([20.0, 50.0]);
         while a < a1 - 10.0 {
             sign_at.push(a);
-            a += rng.random_range(20.0..50.0);
+            a += rng.random_range(lo..hi);
         }
         for a in sign_at {
             if rng.random_bool(0.8) {
@@ -1059,6 +1115,20 @@ impl World {
             Sem::Person => self.spawn_agent(rng, 1, s),
             Sem::Bicyclist => self.spawn_agent(rng, 2, s),
             Sem::Motorcyclist => self.spawn_agent(rng, 3, s),
+            Sem::Car | Sem::Truck | Sem::Bus | Sem::OtherVehicle if self.edition >= PARKED_FLOOR_EDITION && !rng.random_bool(moving_share(sem)) => {
+                // Parked at the curb: in the parking strip where the street has one, else up on the sidewalk
+                // (as German residential streets allow), on either side.
+                let inst = self.instance();
+                let model = match sem {
+                    Sem::Car => models.car,
+                    Sem::Truck => models.truck,
+                    Sem::Bus => models.bus,
+                    _ => models.van,
+                };
+                let parts = model(rng, &mut self.surfaces, sem, inst);
+                let (d, z) = if profile.park > 0.0 { (profile.hw + profile.park / 2.0, 0.0) } else { (profile.hw + 1.25, curb) };
+                self.place(&parts, at(0.0, side * d), z, face);
+            }
             Sem::Truck => self.spawn_agent(rng, 4, s),
             Sem::Bus => self.spawn_agent(rng, 5, s),
             Sem::OtherVehicle => self.spawn_agent(rng, 6, s),
@@ -1197,9 +1267,11 @@ impl World {
             0 => {
                 // Oncoming traffic in the lane to the left.
                 let u: f64 = rng.random();
-                let (parts, sem_speed) = if u < style.truck_share {
+                let trucks = style.moving_truck_share.unwrap_or(style.truck_share);
+                let buses = style.moving_other_vehicle_share.unwrap_or(style.other_vehicle_share);
+                let (parts, sem_speed) = if u < trucks {
                     ((self.models.truck)(rng, &mut self.surfaces, Sem::Truck, inst), 9.0)
-                } else if u < style.truck_share + style.other_vehicle_share {
+                } else if u < trucks + buses {
                     ((self.models.bus)(rng, &mut self.surfaces, Sem::Bus, inst), 8.0)
                 } else {
                     ((self.models.car)(rng, &mut self.surfaces, Sem::Car, inst), 11.0)
@@ -1249,6 +1321,21 @@ impl World {
             Place { x: x as f32, y: y as f32, z, yaw }.apply(&a.parts, &mut out);
         }
         out
+    }
+}
+
+/// The first edition whose validation floor parks most of its vehicles, as SemanticKITTI's are (earlier
+/// editions drive every floor vehicle, so their validation drive is mostly moving trucks and buses).
+const PARKED_FLOOR_EDITION: u32 = 6;
+
+/// SemanticKITTI's share of a vehicle class's points on moving objects (`semantic-kitti.yaml`'s moving-car,
+/// moving-truck and moving-other-vehicle content over the class's; paper/semantickitti-facts.toml): the
+/// chance that a floor vehicle drives rather than parks. Buses are other-vehicle there.
+fn moving_share(sem: Sem) -> f64 {
+    match sem {
+        Sem::Car => 0.042,
+        Sem::Truck => 0.047,
+        _ => 0.087,
     }
 }
 
