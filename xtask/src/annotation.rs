@@ -152,7 +152,7 @@ fn load(ctx: &Ctx, target: &str) -> Result<(std::path::PathBuf, Experiment)> {
 
 fn meta(ctx: &Ctx, resolved: &[Resolved], metrics: &[CampaignMetrics]) -> BTreeMap<String, String> {
     let mut meta = BTreeMap::new();
-    meta.insert("profile".to_string(), format!("{:?}", ctx.profile).to_lowercase());
+    meta.insert("profile".to_string(), ctx.profile.name().to_string());
     meta.insert("commit".to_string(), commit());
     for (r, m) in resolved.iter().zip(metrics) {
         let (p, rc) = m.ground_precision_recall();

@@ -270,7 +270,7 @@ pub fn run(ctx: &Ctx, spec: &Spec) -> Result<()> {
         meta.extend(m.meta.iter().map(|(k, v)| (format!("{}: {k}", m.dataset), v.clone())));
     }
     let missing: Vec<String> = measured.iter().flat_map(|m| m.missing.iter().map(move |x| format!("{} ({})", x, m.dataset))).collect();
-    meta.insert("profile".into(), format!("{:?}", ctx.profile).to_lowercase());
+    meta.insert("profile".into(), ctx.profile.name().to_string());
     meta.insert("commit".into(), crate::data::commit());
     let mut notes = learn::quick_note(ctx);
     notes.push(spec.note.into());

@@ -72,7 +72,7 @@ fn editions(r: &Report) -> String {
 pub fn preamble(ctx: &Ctx, wall: &[(String, f64)]) -> Vec<String> {
     let total: f64 = wall.iter().map(|(_, s)| s).sum();
     vec![
-        format!("Profile: {}; seeds per training row: 1 (sweeps over seeds: `cargo xtask sweep`).", format!("{:?}", ctx.profile).to_lowercase()),
+        format!("Profile: {}; seeds per training row: 1 (sweeps over seeds: `cargo xtask sweep`).", ctx.profile.name()),
         format!("Commit: {}.", crate::data::commit()),
         format!(
             "Wall time of this invocation: {:.1} min ({}); finished runs found in {} were reused, not re-measured.",

@@ -1005,7 +1005,7 @@ pub const PAPER_RECIPE: &str =
 /// 1e-4 does) beside supplement S.1's settings, so a reader sees each deviation from the paper in the report.
 pub fn target_meta(ctx: &Ctx, exp: &Experiment, path: &Path, r: &Resolved) -> Result<std::collections::BTreeMap<String, String>> {
     let mut meta = std::collections::BTreeMap::new();
-    meta.insert("profile".into(), format!("{:?}", ctx.profile).to_lowercase());
+    meta.insert("profile".into(), ctx.profile.name().to_string());
     meta.insert("commit".into(), crate::data::commit());
     meta.insert("dataset".into(), crate::data::describe(r));
     if let Some(l) = exp.base_learning(path, ctx.profile)? {

@@ -332,7 +332,7 @@ fn aggregate_folder(ctx: &Ctx, exp: &Experiment, path: &Path, points: &[Vec<(Str
     let done = recs.len();
     let mut meta = std::collections::BTreeMap::new();
     meta.insert("experiment".into(), path.display().to_string());
-    meta.insert("profile".into(), format!("{:?}", ctx.profile).to_lowercase());
+    meta.insert("profile".into(), ctx.profile.name().to_string());
     meta.insert("tasks finished".into(), format!("{done} of {}", all.len()));
     meta.insert("commit".into(), crate::data::commit());
     Report {

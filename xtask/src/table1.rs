@@ -311,7 +311,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
     }
 
     let mut meta = BTreeMap::new();
-    meta.insert("profile".to_string(), format!("{:?}", ctx.profile).to_lowercase());
+    meta.insert("profile".to_string(), ctx.profile.name().to_string());
     meta.insert("commit".to_string(), commit());
     for (r, m) in resolved.iter().zip(&measured) {
         meta.insert(

@@ -79,6 +79,15 @@ pub enum Profile {
 
 impl Profile {
     pub const ALL: [Profile; 3] = [Profile::Quick, Profile::Default, Profile::Full];
+
+    /// The name the command line, the experiment files and the reports use.
+    pub fn name(self) -> &'static str {
+        match self {
+            Profile::Quick => "quick",
+            Profile::Default => "default",
+            Profile::Full => "full",
+        }
+    }
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
