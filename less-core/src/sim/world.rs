@@ -1076,7 +1076,11 @@ impl World {
         for (ci, &sem) in sems.iter().enumerate() {
             // Signs and cones, the smallest, get twice the slots: each returns a few dozen points per scan at
             // most, so `n` of them fall short of the points the other classes reach.
-            let slots = if matches!(sem, Sem::TrafficSign | Sem::TrafficCone) { 2 * n } else { n };
+            // From edition 6 two-wheelers too: parked at the curb, the floor's vehicles hide the ones on the
+            // sidewalk, and the nuScenes-like drive's motorcycles fell to 48,246 points, short of the bar.
+            let small = matches!(sem, Sem::TrafficSign | Sem::TrafficCone)
+                || (self.edition >= PARKED_FLOOR_EDITION && matches!(sem, Sem::Bicycle | Sem::Motorcycle));
+            let slots = if small { 2 * n } else { n };
             for k in 0..slots {
                 // Evenly spread, each class shifted so that classes do not stack at one spot.
                 let u = (k as f64 + (ci as f64 + rng.random_range(0.0..1.0)) / sems.len() as f64) / slots as f64;
