@@ -100,6 +100,29 @@ fn calibrate_rejects_out_of_range_flags_without_panicking() {
     fails_with(&xtask(&["calibrate", "--worlds", "0"]), &["--worlds"]);
 }
 
+/// `calibrate` prints each class's share of points on moving objects beside SemanticKITTI's (the moving-*
+/// content over the class's, from paper/semantickitti-facts.toml); stuff classes, which never move, show none.
+#[test]
+fn calibrate_prints_the_moving_share_beside_semantickittis() {
+    let o = xtask(&["calibrate", "--worlds", "1", "--drive", "4", "--every", "4"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = String::from_utf8_lossy(&o.stdout);
+    let row = |class: &str| -> Vec<String> {
+        let line = out.lines().find(|l| l.split_whitespace().next() == Some(class)).unwrap_or_else(|| panic!("no {class} row: {out}"));
+        line.split_whitespace().map(str::to_string).collect()
+    };
+    let header = out.lines().find(|l| l.starts_with("class")).expect("a header");
+    assert!(header.contains("moving%") && header.contains("real mov%"), "{header}");
+    // class, ours %, real %, instances, largest %, moving %, real moving %
+    let (car, truck, person, road) = (row("car"), row("truck"), row("person"), row("road"));
+    assert_eq!(car[6], "4.2");
+    assert_eq!(truck[6], "4.7");
+    assert_eq!(person[6], "47.6");
+    assert_eq!(&road[5..7], ["-", "-"]);
+    let moving: f64 = car[5].parse().expect("two scans of a drive see cars");
+    assert!((0.0..=100.0).contains(&moving), "{moving}");
+}
+
 #[test]
 fn render_needs_a_png_name() {
     let d = tempfile::tempdir().unwrap();
