@@ -241,27 +241,39 @@ fn digest(root: &Path) -> String {
     h.finalize().iter().map(|b| format!("{b:02x}")).collect()
 }
 
+/// A frozen edition writes the bytes it always wrote and keeps its presets' cache keys: `digests` per flavour
+/// of a tiny config (its validation drive floored at `floor` objects per class where given), `keys` the first
+/// 16 hex digits of each preset's hash.
+fn assert_frozen(edition: u32, floor: Option<u32>, digests: [(Flavour, &str); 2], keys: [(Flavour, Profile, &str); 4]) {
+    for (flavour, want) in digests {
+        let mut cfg = tiny_edition(flavour, edition);
+        cfg.val[0].min_instances = floor;
+        let dir = tempfile::tempdir().unwrap();
+        sim::simulate(&cfg, dir.path(), &ProgressBar::hidden()).unwrap();
+        assert_eq!(digest(dir.path()), want, "edition {edition}, {flavour:?}");
+    }
+    for (flavour, profile, key) in keys {
+        let cfg = SimConfig::preset_edition(flavour, profile, edition).unwrap();
+        assert_eq!(&cfg.hash()[..16], key, "edition {edition}, {flavour:?} {profile:?}");
+    }
+}
+
 /// The legacy edition is frozen: the committed training runs were made on it and name its datasets by config
 /// hash, so its generator must keep writing the same bytes. The digests were taken from the generator before
 /// the current edition was added.
 #[test]
 fn the_legacy_edition_writes_the_bytes_it_always_wrote() {
-    for (flavour, want) in [(Flavour::Kitti, "be5e4cc139a5d95c6c3c7dfed5207b0d1c6c181c8810a6c6154d1e083bb721c8"), (Flavour::Nuscenes, "fcb729696b405b0ea5aa965cec5aef696bb9c75da3f772a2bd65bdfa5934aa94")] {
-        let dir = tempfile::tempdir().unwrap();
-        let cfg = tiny_edition(flavour, sim::LEGACY_EDITION);
-        sim::simulate(&cfg, dir.path(), &ProgressBar::hidden()).unwrap();
-        assert_eq!(digest(dir.path()), want, "{flavour:?}");
-    }
-    // The legacy presets keep the cache keys the committed runs name.
-    for (flavour, profile, key) in [
-        (Flavour::Kitti, Profile::Quick, "ef1fa608f45d251b"),
-        (Flavour::Kitti, Profile::Default, "f8d5804461300251"),
-        (Flavour::Nuscenes, Profile::Quick, "ab7c9b7e74f723f4"),
-        (Flavour::Nuscenes, Profile::Default, "f303104775b767c8"),
-    ] {
-        let cfg = SimConfig::preset_edition(flavour, profile, sim::LEGACY_EDITION).unwrap();
-        assert_eq!(&cfg.hash()[..16], key, "{flavour:?} {profile:?}");
-    }
+    assert_frozen(
+        sim::LEGACY_EDITION,
+        None,
+        [(Flavour::Kitti, "be5e4cc139a5d95c6c3c7dfed5207b0d1c6c181c8810a6c6154d1e083bb721c8"), (Flavour::Nuscenes, "fcb729696b405b0ea5aa965cec5aef696bb9c75da3f772a2bd65bdfa5934aa94")],
+        [
+            (Flavour::Kitti, Profile::Quick, "ef1fa608f45d251b"),
+            (Flavour::Kitti, Profile::Default, "f8d5804461300251"),
+            (Flavour::Nuscenes, Profile::Quick, "ab7c9b7e74f723f4"),
+            (Flavour::Nuscenes, Profile::Default, "f303104775b767c8"),
+        ],
+    );
     // An edition this build does not know is refused, not generated as another.
     let mut cfg = tiny(Flavour::Kitti);
     cfg.edition = 99;
@@ -275,22 +287,17 @@ fn the_legacy_edition_writes_the_bytes_it_always_wrote() {
 /// path is pinned as well) were taken from the generator before edition 6 was added.
 #[test]
 fn the_shaped_edition_writes_the_bytes_it_always_wrote() {
-    for (flavour, want) in [(Flavour::Kitti, "d2c4d959ae4629467af395e2dbdb6150a6f2a5b4801a7fe7be4c791b89250032"), (Flavour::Nuscenes, "f4ce1d5157353ddc1bc83c1d05a1fe7340b0021233f59523c6be314b1bdeba22")] {
-        let mut cfg = tiny_edition(flavour, sim::SHAPED_EDITION);
-        cfg.val[0].min_instances = Some(2);
-        let dir = tempfile::tempdir().unwrap();
-        sim::simulate(&cfg, dir.path(), &ProgressBar::hidden()).unwrap();
-        assert_eq!(digest(dir.path()), want, "{flavour:?}");
-    }
-    for (flavour, profile, key) in [
-        (Flavour::Kitti, Profile::Quick, "ae881bf7dc89f43b"),
-        (Flavour::Kitti, Profile::Default, "860265e99a7a0990"),
-        (Flavour::Nuscenes, Profile::Quick, "c4aeb3ae926b6f03"),
-        (Flavour::Nuscenes, Profile::Default, "4310249a4e25dc41"),
-    ] {
-        let cfg = SimConfig::preset_edition(flavour, profile, sim::SHAPED_EDITION).unwrap();
-        assert_eq!(&cfg.hash()[..16], key, "{flavour:?} {profile:?}");
-    }
+    assert_frozen(
+        sim::SHAPED_EDITION,
+        Some(2),
+        [(Flavour::Kitti, "d2c4d959ae4629467af395e2dbdb6150a6f2a5b4801a7fe7be4c791b89250032"), (Flavour::Nuscenes, "f4ce1d5157353ddc1bc83c1d05a1fe7340b0021233f59523c6be314b1bdeba22")],
+        [
+            (Flavour::Kitti, Profile::Quick, "ae881bf7dc89f43b"),
+            (Flavour::Kitti, Profile::Default, "860265e99a7a0990"),
+            (Flavour::Nuscenes, Profile::Quick, "c4aeb3ae926b6f03"),
+            (Flavour::Nuscenes, Profile::Default, "4310249a4e25dc41"),
+        ],
+    );
 }
 
 /// Edition 6 parks most of the validation floor's vehicles, as SemanticKITTI's are (4.7% of its truck points
