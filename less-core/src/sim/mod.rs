@@ -40,9 +40,9 @@ pub const SIM_VERSION: u32 = 6;
 /// [`Style::karlsruhe_moving`]).
 pub const SHAPED_EDITION: u32 = 5;
 
-/// The previous edition (box-shaped objects, six short training drives, a validation drive that misses
-/// classes), kept bit for bit: the committed training runs were made on it, and experiment files that name
-/// `edition = 4` still reproduce them until they are re-run on the current edition.
+/// The oldest edition (box-shaped objects, six short training drives, a validation drive that misses
+/// classes), kept bit for bit: the committed paper training runs were made on it, and experiment files that
+/// name `edition = 4` still reproduce them until they are re-run on the current edition.
 pub const LEGACY_EDITION: u32 = 4;
 
 /// What an edition that is not the current one lacks, in a phrase a report can show beside its results.
@@ -97,9 +97,9 @@ pub struct SequenceSpec {
     pub id: String,
     /// Labelled scans to write.
     pub scans: usize,
-    /// At least this many distinct objects of every thing class stand or move along the drive (current
-    /// edition only): a validation drive must measure every class, however rare it is in the real data's mix.
-    /// Not serialised when absent, so older configs keep their hashes.
+    /// At least this many distinct objects of every thing class stand or move along the drive (set by the
+    /// presets from edition 5 on): a validation drive must measure every class, however rare it is in the
+    /// real data's mix. Not serialised when absent, so older configs keep their hashes.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub min_instances: Option<u32>,
 }
