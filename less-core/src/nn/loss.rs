@@ -104,13 +104,10 @@ pub fn lovasz_softmax(log_probs: &Tensor, idx: &Tensor, y: &Tensor) -> Result<Te
     }
     let present: Vec<usize> = (0..c).filter(|&k| present[k]).collect();
     // One column of weights per present class: the Jaccard increments along the errors sorted descending.
-    // Each class sorts its own contiguous (error, point) pairs; ties are broken by the point's index, so
-    // the order, the weights and every run are deterministic.
     let columns: Vec<(usize, Vec<(u32, f64)>)> = present
         .par_iter()
         .map(|&k| {
-            let mut order: Vec<(f32, u32)> = (0..m).map(|i| (e[i * c + k], i as u32)).collect();
-            order.sort_unstable_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+            let order = descending((0..m).map(|i| e[i * c + k]));
             let gts = ys.iter().filter(|&&v| v as usize == k).count() as f64;
             let (mut cum_fg, mut cum_bg, mut prev) = (0.0f64, 0.0f64, 0.0f64);
             let w = order
@@ -137,6 +134,17 @@ pub fn lovasz_softmax(log_probs: &Tensor, idx: &Tensor, y: &Tensor) -> Result<Te
     }
     let w = Tensor::from_vec(weights, (m, c), p.device())?.to_dtype(p.dtype())?;
     (err * w)?.sum_all()
+}
+
+/// The (error, point) pairs of non-negative `errors`, sorted by error descending, ties by ascending point
+/// index, so the order, the Lovász weights and every run are deterministic. Non-negative floats order as
+/// their bit patterns do, so the complemented bits sort them descending; the radix sort is stable, so equal
+/// errors keep the ascending index order they start in. It is several times faster than a comparison sort
+/// on a batch's tens of thousands of points per class.
+fn descending(errors: impl Iterator<Item = f32>) -> Vec<(f32, u32)> {
+    let mut order: Vec<(f32, u32)> = errors.enumerate().map(|(i, e)| (e, i as u32)).collect();
+    radsort::sort_by_key(&mut order, |&(e, _)| !e.to_bits());
+    order
 }
 
 /// Momentum prototypes for L_proto.
@@ -349,6 +357,20 @@ mod tests {
         assert!((l - 1.0 / 3.0).abs() < 1e-9, "{l}");
         assert_eq!(lovasz_softmax(&lp, &u32s(&[]), &u32s(&[]))?.to_scalar::<f64>()?, 0.0);
         Ok(())
+    }
+
+    #[test]
+    fn lovasz_errors_sort_descending_with_ties_by_index() {
+        // Ties, zeros, a subnormal, 1.0 and values a bit apart: the order of the comparison it replaces.
+        let mut errors = vec![0.5f32, 0.0, 1.0, 0.5, f32::from_bits(1), 0.25, 0.0, 1.0, 0.5000001, 0.25];
+        let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(3);
+        errors.extend((0..5000).map(|_| (rand::Rng::random_range(&mut rng, 0..64) as f32) / 64.0));
+        let got = descending(errors.iter().copied());
+        let mut want: Vec<(f32, u32)> = errors.iter().enumerate().map(|(i, &e)| (e, i as u32)).collect();
+        want.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+        assert_eq!(got, want);
+        assert_eq!(&got[..2], &[(1.0, 2), (1.0, 7)]);
+        assert_eq!(got.last(), Some(&(0.0, want.iter().filter(|p| p.0 == 0.0).map(|p| p.1).max().unwrap())));
     }
 
     #[test]
