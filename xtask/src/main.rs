@@ -386,15 +386,19 @@ const TARGETS: [(&str, &str); 17] = [
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
+/// `mi_option_purge_delay`: entry 15 of the option enum of mimalloc 2 and 3 alike.
+const MI_OPTION_PURGE_DELAY: libmimalloc_sys::mi_option_t = 15;
+
 /// Tell mimalloc never to hand freed memory back to the kernel: a training step frees and re-allocates the
-/// same large tensors, and each purged page comes back zeroed by a page fault (`bench train`: 800 -> 713 ms
-/// per step). `mi_option_purge_delay` is entry 15 of mimalloc 2's option enum; the documented default (10 ms)
-/// is checked first, so a different numbering leaves the allocator as it was.
+/// same large tensors, and each purged page comes back zeroed by a page fault. Measured with `perf stat` over
+/// `bench train --file` (12 steps of the default backbone): about 6,000 page faults a step with purging,
+/// none after the first steps without. The documented default is checked first (10 ms in mimalloc 2, 1000 ms
+/// in mimalloc 3, which libmimalloc-sys builds unless its `v2` feature is on), so a different numbering
+/// leaves the allocator as it was.
 fn keep_freed_memory() {
-    const MI_OPTION_PURGE_DELAY: libmimalloc_sys::mi_option_t = 15;
     // SAFETY: plain option getters and setters of the allocator, called before any thread starts.
     unsafe {
-        if libmimalloc_sys::mi_option_get(MI_OPTION_PURGE_DELAY) == 10 {
+        if matches!(libmimalloc_sys::mi_option_get(MI_OPTION_PURGE_DELAY), 10 | 1000) {
             libmimalloc_sys::mi_option_set(MI_OPTION_PURGE_DELAY, -1);
         }
     }
@@ -894,4 +898,15 @@ fn eval(dataset: &Path, predictions: &Path, split: &str, json: Option<&Path>, ev
         std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn the_allocator_is_told_to_keep_freed_memory() {
+        super::keep_freed_memory();
+        // SAFETY: a plain option getter.
+        let delay = unsafe { libmimalloc_sys::mi_option_get(super::MI_OPTION_PURGE_DELAY) };
+        assert_eq!(delay, -1, "mimalloc's purge delay is {delay} ms: freed memory goes back to the kernel");
+    }
 }
