@@ -49,12 +49,20 @@ pub struct DatasetRef {
     pub campaign: Option<crate::campaign::CampaignConfig>,
 }
 
-/// A claim of the paper, checked against our numbers by a typed rule.
+/// A claim of the paper, checked against our numbers by a typed rule: `check` for a statistic of the data or
+/// the labels, `compare` for trained rows (decided over seeds, [`crate::verdict`]). Its threshold is the
+/// paper's own statement, written in the file before the runs that decide it.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ClaimSpec {
     pub text: String,
-    pub check: Check,
+    /// The paper's statement and numbers the claim comes from, as the report quotes them.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub paper: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub check: Option<Check>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub compare: Option<crate::verdict::RowCheck>,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -357,6 +365,7 @@ impl Experiment {
         };
         exp.check_names(path, text)?;
         exp.check(path).map_err(|e| locate(e, text))?;
+        exp.check_claims(path, text)?;
         if let Some(v) = exp.range_violations(path)?.into_iter().next() {
             let at = locate_key(text, &v);
             return Err(ExperimentError::Invalid { path: path.to_path_buf(), message: format!("{at}{v}") });
@@ -535,6 +544,69 @@ impl Experiment {
                             "row `{}`: distill.{role} `{name}` {} a multi-scan row",
                             row.name,
                             if is_teacher { "is" } else { "is not" }
+                        )));
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Each claim has one rule; a `compare` names rows of this file and a class of every dataset's label
+    /// space. Errors give the line and column of the claim (or of the unknown name) in `text`.
+    fn check_claims(&self, path: &Path, text: &str) -> Result<(), ExperimentError> {
+        let at = |needle: &str, from: usize| -> String {
+            let k = text[from..].find(needle).map_or(from, |k| from + k);
+            let line = text[..k].matches('\n').count() + 1;
+            let column = k - text[..k].rfind('\n').map_or(0, |j| j + 1) + 1;
+            format!("line {line}, column {column}: ")
+        };
+        let invalid = |message: String| ExperimentError::Invalid { path: path.to_path_buf(), message };
+        let names: Vec<&str> = self.rows.iter().map(|r| r.name.as_str()).collect();
+        for c in &self.claims {
+            // The claim's own text, quoted as toml writes it, locates it in the file.
+            let from = text.find(&format!("{:?}", c.text)).unwrap_or(0);
+            let compare = match (&c.check, &c.compare) {
+                (Some(_), None) => continue,
+                (Some(_), Some(_)) | (None, None) => {
+                    return Err(invalid(format!(
+                        "{}claim `{}`: give one rule, `check` (a statistic of the data or labels) or `compare` (trained rows)",
+                        at("", from),
+                        c.text
+                    )))
+                }
+                (None, Some(r)) => r,
+            };
+            if let Some(m) = compare.malformed() {
+                return Err(invalid(format!("{}claim `{}`: {m}", at("", from), c.text)));
+            }
+            for row in compare.rows() {
+                if !names.contains(&row) {
+                    let allowed = names.iter().map(|n| format!("`{n}`")).collect::<Vec<_>>().join(", ");
+                    return Err(invalid(format!(
+                        "{}claim `{}`: `{row}` is not a row of this file (rows: {})",
+                        at(&format!("{row:?}"), from),
+                        c.text,
+                        if allowed.is_empty() { "none".into() } else { allowed }
+                    )));
+                }
+            }
+            if let crate::verdict::Metric::Class(class) = compare.metric() {
+                for d in &self.datasets {
+                    let space = match &d.data {
+                        DataSource::Synthetic { flavour, .. } => flavour.label_space(),
+                        DataSource::Disk { .. } => match d.paper.as_str() {
+                            "nuscenes" => crate::LabelSpace::Nuscenes,
+                            _ => crate::LabelSpace::SemanticKitti,
+                        },
+                    };
+                    if !space.class_names().contains(&class.as_str()) {
+                        return Err(invalid(format!(
+                            "{}claim `{}`: `{class}` is not a class of dataset `{}` ({})",
+                            at(&format!("{class:?}"), from),
+                            c.text,
+                            d.name,
+                            space.class_names().join(", ")
                         )));
                     }
                 }
@@ -814,6 +886,41 @@ paper_miou = 61.6
         assert_eq!(weak.train.batch, 1);
         assert_eq!(weak.steps, base.steps);
         assert_eq!(e.rows[1].paper_miou, Some(61.6));
+    }
+
+    #[test]
+    fn a_claim_comparing_rows_is_read_and_a_typo_in_it_is_named_with_its_line() {
+        let p = Path::new("ablations/t.toml");
+        let good = format!(
+            "{ROWS}[[claims]]\ntext = \"weak labels add\"\npaper = \"59.3 -> 61.6\"\ncompare = {{ kind = \"beats\", better = \"+ weak\", worse = [\"sparse only\"] }}\n"
+        );
+        let e = Experiment::parse(p, &good).unwrap();
+        let want = crate::verdict::RowCheck::Beats { better: "+ weak".into(), worse: vec!["sparse only".into()], metric: crate::verdict::Metric::Miou };
+        assert_eq!(e.claims[0].compare.as_ref(), Some(&want));
+        assert_eq!(e.claims[0].paper.as_deref(), Some("59.3 -> 61.6"));
+        let line_of = |text: &str, needle: &str| text[..text.find(needle).unwrap()].matches('\n').count() + 1;
+        // A row name that no row has: the file, the line and column of the name, and the names allowed.
+        let typo = good.replace("worse = [\"sparse only\"]", "worse = [\"sparse-only\"]");
+        let err = Experiment::parse(p, &typo).unwrap_err().to_string();
+        let line = line_of(&typo, "\"sparse-only\"");
+        assert!(err.starts_with(&format!("ablations/t.toml: line {line}, column ")), "{err}");
+        assert!(err.contains("`sparse-only` is not a row of this file (rows: `sparse only`, `+ weak`)"), "{err}");
+        // A class metric must be a class of the dataset's label space.
+        let class = good.replace("worse = [\"sparse only\"]", "worse = [\"sparse only\"], metric = { class = \"pedestrian\" }");
+        let err = Experiment::parse(p, &class).unwrap_err().to_string();
+        assert!(err.contains("`pedestrian` is not a class of dataset `SemanticKITTI-like`"), "{err}");
+        let person = good.replace("worse = [\"sparse only\"]", "worse = [\"sparse only\"], metric = { class = \"person\" }");
+        let e = Experiment::parse(p, &person).unwrap();
+        assert_eq!(e.claims[0].compare.as_ref().unwrap().metric(), &crate::verdict::Metric::Class("person".into()));
+        // One rule per claim, and a well-formed one.
+        let none = good.replace("compare = ", "# compare = ");
+        let err = Experiment::parse(p, &none).unwrap_err().to_string();
+        assert!(err.contains(&format!("line {}, column 8: claim `weak labels add`: give one rule", line_of(&none, "text = \"weak"))), "{err}");
+        let itself = good.replace("worse = [\"sparse only\"]", "worse = [\"+ weak\"]");
+        assert!(Experiment::parse(p, &itself).unwrap_err().to_string().contains("compared with itself"));
+        // An unknown kind of comparison is refused by the parser, with its position.
+        let kind = good.replace("kind = \"beats\"", "kind = \"beat\"");
+        assert!(Experiment::parse(p, &kind).unwrap_err().to_string().contains("beat"));
     }
 
     #[test]

@@ -22,6 +22,7 @@ pub mod sim;
 pub mod stats;
 pub mod sweep;
 pub mod train;
+pub mod verdict;
 
 pub use classes::LabelSpace;
 pub use scan::Scan;

@@ -5,7 +5,6 @@
 use std::path::Path;
 
 use polars::prelude::*;
-use statrs::distribution::{ContinuousCDF, StudentsT};
 
 use crate::{Column, ReportError, Table};
 
@@ -13,10 +12,8 @@ fn pe(path: &Path) -> impl FnOnce(PolarsError) -> ReportError + '_ {
     move |source| ReportError::Polars { path: path.to_path_buf(), source }
 }
 
-/// The 0.975 quantile of Student's t with `df` degrees of freedom.
-pub fn t975(df: f64) -> Option<f64> {
-    StudentsT::new(0.0, 1.0, df).ok().map(|t| t.inverse_cdf(0.975))
-}
+/// The 0.975 quantile of Student's t: the library's, which the verdicts over seeds use too.
+pub use less_core::verdict::t975;
 
 /// Per group of the columns `by`, the columns `n`, `<value> mean`, `<value> sd` and `<value> ci95` over the
 /// rows of `df`, for every column in `values`; groups in order of first appearance. `path` names the file
@@ -107,15 +104,6 @@ pub fn write_csv_parquet(df: &mut DataFrame, stem: &Path) -> Result<(), ReportEr
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn t_quantiles_match_the_tables() {
-        // Standard t tables: 12.706 (1 df), 2.776 (4 df), 2.262 (9 df), 1.960 in the limit.
-        assert!((t975(1.0).unwrap() - 12.7062).abs() < 1e-3);
-        assert!((t975(4.0).unwrap() - 2.7764).abs() < 1e-3);
-        assert!((t975(9.0).unwrap() - 2.2622).abs() < 1e-3);
-        assert!((t975(1e6).unwrap() - 1.95996).abs() < 1e-3);
-    }
 
     #[test]
     fn summary_against_hand_numbers() {

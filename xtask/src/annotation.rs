@@ -185,7 +185,7 @@ fn stat_claims(exp: &Experiment, resolved: &[Resolved], stats: &[Vec<(String, f6
     exp.claims
         .iter()
         .map(|c| {
-            let Check::StatRange { stat, min, max } = &c.check else {
+            let Some(Check::StatRange { stat, min, max }) = &c.check else {
                 return Claim { text: c.text.clone(), held: None, evidence: "this target checks statistics only".into() };
             };
             let mut held = true;

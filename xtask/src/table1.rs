@@ -355,11 +355,15 @@ fn check_claims(exp: &Experiment, resolved: &[Resolved], measured: &[Measured]) 
     exp.claims
         .iter()
         .map(|c| {
+            // A file without rows cannot declare a `compare` (its row names are checked when it is read).
+            let Some(check) = &c.check else {
+                return Claim { text: c.text.clone(), held: None, evidence: "this target checks statistics only".into() };
+            };
             let mut held = true;
             let mut evidence = Vec::new();
             for (r, m) in resolved.iter().zip(measured) {
                 let (stats, space) = (&m.train, &m.space);
-                match &c.check {
+                match check {
                     Check::RatioRange { numerator, denominator, min, max } => {
                         // Class names may differ per label space: "road" is "drivable-surface" in nuScenes.
                         let (n, d) = (translate(numerator, *space), translate(denominator, *space));

@@ -68,6 +68,16 @@ pub enum Flavour {
     Nuscenes,
 }
 
+impl Flavour {
+    /// The label vocabulary of the real dataset this flavour imitates.
+    pub fn label_space(self) -> LabelSpace {
+        match self {
+            Flavour::Kitti => LabelSpace::SemanticKitti,
+            Flavour::Nuscenes => LabelSpace::Nuscenes,
+        }
+    }
+}
+
 /// Dataset size: `quick` for tests and CI, `default` for this 2-core machine, `full` for paper scale.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -275,10 +285,7 @@ impl SimConfig {
     }
 
     pub fn label_space(&self) -> LabelSpace {
-        match self.flavour {
-            Flavour::Kitti => LabelSpace::SemanticKitti,
-            Flavour::Nuscenes => LabelSpace::Nuscenes,
-        }
+        self.flavour.label_space()
     }
 
     /// Seconds between labelled scans (KITTI: every turn at 10 Hz; nuScenes: key frames at 2 Hz).

@@ -1,0 +1,390 @@
+//! Verdicts over seeds: whether a claim of the paper holds on our rows, decided from the 95% Student-t
+//! interval of a mean over training seeds, never from one run.
+//!
+//! A claim compares trained rows (an experiment file's `[[claims]]`, [`RowCheck`]). Each comparison is a
+//! statistic per seed, paired by seed where two rows meet (the difference of their mIoU on the same seed,
+//! which moves the training seed and the campaign's clicks together), against the paper's own threshold:
+//! **held** when the interval of the statistic's mean lies on the paper's side of the threshold, **did not
+//! hold** when it lies wholly on the other side, **no clear effect** otherwise, and always with fewer than
+//! [`MIN_SEEDS`] seeds. A claim of several comparisons (a row beating two others, rows rising in order) holds
+//! when every one holds and fails when any fails.
+
+use std::collections::BTreeMap;
+
+use serde::{Deserialize, Serialize};
+use statrs::distribution::{ContinuousCDF, StudentsT};
+
+/// Fewest seeds a comparison is decided on: with two, the interval rests on one degree of freedom and a
+/// single deviant run decides it.
+pub const MIN_SEEDS: usize = 3;
+
+/// The 0.975 quantile of Student's t with `df` degrees of freedom (the half-width factor of a two-sided 95%
+/// interval); `None` for `df` that is not positive.
+pub fn t975(df: f64) -> Option<f64> {
+    StudentsT::new(0.0, 1.0, df).ok().map(|t| t.inverse_cdf(0.975))
+}
+
+/// The mean of per-seed values with its sample standard deviation and two-sided 95% Student-t interval
+/// (both `None` for a single value).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MeanInterval {
+    pub n: usize,
+    pub mean: f64,
+    pub sd: Option<f64>,
+    /// `[mean - h, mean + h]` with `h = t(0.975, n - 1) * sd / sqrt(n)`.
+    pub interval: Option<[f64; 2]>,
+}
+
+impl MeanInterval {
+    /// `None` for no values.
+    pub fn of(values: &[f64]) -> Option<MeanInterval> {
+        let n = values.len();
+        if n == 0 {
+            return None;
+        }
+        let mean = values.iter().sum::<f64>() / n as f64;
+        if n == 1 {
+            return Some(MeanInterval { n, mean, sd: None, interval: None });
+        }
+        let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1) as f64;
+        let sd = var.sqrt();
+        let h = t975((n - 1) as f64).map(|t| t * sd / (n as f64).sqrt());
+        Some(MeanInterval { n, mean, sd: Some(sd), interval: h.map(|h| [mean - h, mean + h]) })
+    }
+}
+
+/// A claim's outcome on our rows.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Verdict {
+    Held,
+    DidNotHold,
+    NoClearEffect,
+}
+
+impl Verdict {
+    pub fn label(self) -> &'static str {
+        match self {
+            Verdict::Held => "held",
+            Verdict::DidNotHold => "did not hold",
+            Verdict::NoClearEffect => "no clear effect",
+        }
+    }
+
+    /// Every part must hold for the whole to hold; one part that fails makes the whole fail.
+    pub fn all(parts: impl IntoIterator<Item = Verdict>) -> Verdict {
+        let mut out = Verdict::Held;
+        for v in parts {
+            match v {
+                Verdict::DidNotHold => return Verdict::DidNotHold,
+                Verdict::NoClearEffect => out = Verdict::NoClearEffect,
+                Verdict::Held => {}
+            }
+        }
+        out
+    }
+}
+
+/// The verdict on "the statistic lies above `threshold`" from its per-seed values.
+pub fn above(stat: &MeanInterval, threshold: f64) -> Verdict {
+    match stat.interval {
+        Some([lo, hi]) if stat.n >= MIN_SEEDS => {
+            if lo > threshold {
+                Verdict::Held
+            } else if hi < threshold {
+                Verdict::DidNotHold
+            } else {
+                Verdict::NoClearEffect
+            }
+        }
+        _ => Verdict::NoClearEffect,
+    }
+}
+
+/// What a comparison reads off each row and seed.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum Metric {
+    /// The benchmark mIoU (all classes; a class absent from validation counts 0), in points.
+    #[default]
+    Miou,
+    /// One class's IoU, in points.
+    Class(String),
+}
+
+impl Metric {
+    pub fn label(&self) -> String {
+        match self {
+            Metric::Miou => "mIoU".into(),
+            Metric::Class(c) => format!("{c} IoU"),
+        }
+    }
+}
+
+/// A claim about trained rows, declared in an experiment file, with its threshold from the paper's text.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum RowCheck {
+    /// `better` scores above every row of `worse`: per worse row, the paired difference better - worse has
+    /// its interval above 0.
+    Beats {
+        better: String,
+        worse: Vec<String>,
+        #[serde(default)]
+        metric: Metric,
+    },
+    /// `num` keeps at least `min` of `den`'s score: the per-seed ratio num / den has its interval above `min`.
+    RatioAtLeast {
+        num: String,
+        den: String,
+        min: f64,
+        #[serde(default)]
+        metric: Metric,
+    },
+    /// Each row scores above the one before it (a chain of paired differences above 0).
+    Rises {
+        rows: Vec<String>,
+        #[serde(default)]
+        metric: Metric,
+    },
+}
+
+impl RowCheck {
+    /// Every row name the check reads, in the order written.
+    pub fn rows(&self) -> Vec<&str> {
+        match self {
+            RowCheck::Beats { better, worse, .. } => std::iter::once(better.as_str()).chain(worse.iter().map(String::as_str)).collect(),
+            RowCheck::RatioAtLeast { num, den, .. } => vec![num.as_str(), den.as_str()],
+            RowCheck::Rises { rows, .. } => rows.iter().map(String::as_str).collect(),
+        }
+    }
+
+    pub fn metric(&self) -> &Metric {
+        match self {
+            RowCheck::Beats { metric, .. } | RowCheck::RatioAtLeast { metric, .. } | RowCheck::Rises { metric, .. } => metric,
+        }
+    }
+
+    /// What is wrong with the check itself (a comparison that needs two rows and names one, a row compared
+    /// with itself, a ratio bound that is no share); `None` when it is well formed.
+    pub fn malformed(&self) -> Option<String> {
+        match self {
+            RowCheck::Beats { better, worse, .. } => {
+                if worse.is_empty() {
+                    Some("`beats` needs at least one row in `worse`".into())
+                } else if worse.contains(better) {
+                    Some(format!("`beats`: row `{better}` is compared with itself"))
+                } else {
+                    None
+                }
+            }
+            RowCheck::RatioAtLeast { num, den, min, .. } => {
+                if num == den {
+                    Some(format!("`ratio-at-least`: row `{num}` is compared with itself"))
+                } else if !(min.is_finite() && *min > 0.0) {
+                    Some(format!("`ratio-at-least`: min = {min} must be a positive share"))
+                } else {
+                    None
+                }
+            }
+            RowCheck::Rises { rows, .. } => {
+                if rows.len() < 2 {
+                    Some("`rises` needs at least two rows".into())
+                } else if rows.windows(2).any(|w| w[0] == w[1]) {
+                    Some("`rises`: a row follows itself".into())
+                } else {
+                    None
+                }
+            }
+        }
+    }
+}
+
+/// One comparison of a check: what it measures, its statistic over the paired seeds, and its verdict.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Comparison {
+    /// E.g. "+ weak - pre-seg, sparse only" or "LESS 0.1% / 100%".
+    pub what: String,
+    pub threshold: f64,
+    /// `None` when the two rows share no seed.
+    pub stat: Option<MeanInterval>,
+    pub verdict: Verdict,
+}
+
+/// A check's outcome: its comparisons and their combined verdict.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Outcome {
+    pub verdict: Verdict,
+    pub comparisons: Vec<Comparison>,
+}
+
+impl Outcome {
+    /// Fewest paired seeds any comparison rests on.
+    pub fn seeds(&self) -> usize {
+        self.comparisons.iter().map(|c| c.stat.map_or(0, |s| s.n)).min().unwrap_or(0)
+    }
+
+    /// The evidence a report prints: each comparison's mean and interval, and the seeds it rests on.
+    pub fn evidence(&self, unit: &str) -> String {
+        let parts: Vec<String> = self
+            .comparisons
+            .iter()
+            .map(|c| match c.stat {
+                None => format!("{}: no seed in common", c.what),
+                Some(s) => {
+                    let iv = match s.interval {
+                        Some([lo, hi]) => format!(", 95% interval {lo:+.2} to {hi:+.2}"),
+                        None => String::new(),
+                    };
+                    let vs = if c.threshold == 0.0 { String::new() } else { format!(" against {}", c.threshold) };
+                    format!("{}: {:+.2}{unit}{iv}{vs}, n = {}", c.what, s.mean, s.n)
+                }
+            })
+            .collect();
+        parts.join("; ")
+    }
+}
+
+/// Per-seed values of one row: seed offset -> value.
+pub type SeedValues = BTreeMap<u64, f64>;
+
+/// The paired statistic `f(a, b)` over the seeds both rows have.
+fn paired(a: &SeedValues, b: &SeedValues, f: impl Fn(f64, f64) -> f64) -> Option<MeanInterval> {
+    let v: Vec<f64> = a.iter().filter_map(|(s, x)| b.get(s).map(|y| f(*x, *y))).collect();
+    MeanInterval::of(&v)
+}
+
+/// Decides `check` from each row's per-seed values of its metric (`values(row)`; a row without values has
+/// no seeds, and its comparisons are no clear effect).
+pub fn evaluate(check: &RowCheck, values: &dyn Fn(&str) -> SeedValues) -> Outcome {
+    let diff = |better: &str, worse: &str| {
+        let stat = paired(&values(better), &values(worse), |x, y| x - y);
+        Comparison { what: format!("{better} - {worse}"), threshold: 0.0, stat, verdict: stat.map_or(Verdict::NoClearEffect, |s| above(&s, 0.0)) }
+    };
+    let comparisons: Vec<Comparison> = match check {
+        RowCheck::Beats { better, worse, .. } => worse.iter().map(|w| diff(better, w)).collect(),
+        RowCheck::Rises { rows, .. } => rows.windows(2).map(|w| diff(&w[1], &w[0])).collect(),
+        RowCheck::RatioAtLeast { num, den, min, .. } => {
+            let stat = paired(&values(num), &values(den), |x, y| x / y);
+            vec![Comparison { what: format!("{num} / {den}"), threshold: *min, stat, verdict: stat.map_or(Verdict::NoClearEffect, |s| above(&s, *min)) }]
+        }
+    };
+    Outcome { verdict: Verdict::all(comparisons.iter().map(|c| c.verdict)), comparisons }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn seeds(v: &[f64]) -> SeedValues {
+        v.iter().enumerate().map(|(k, x)| (k as u64, *x)).collect()
+    }
+
+    #[test]
+    fn t_quantiles_match_the_tables() {
+        // Student's t table, two-sided 95%: df 1 12.706, 2 4.303, 4 2.776, 9 2.262, 30 2.042; 1.960 in the limit.
+        for (df, want) in [(1.0, 12.706), (2.0, 4.303), (4.0, 2.776), (9.0, 2.262), (30.0, 2.042), (1e6, 1.960)] {
+            assert!((t975(df).unwrap() - want).abs() < 1e-3, "df {df}");
+        }
+        assert_eq!(t975(0.0), None);
+    }
+
+    #[test]
+    fn the_interval_is_a_hand_computed_one() {
+        // 1, 2, 6: mean 3, sd sqrt(((-2)^2 + (-1)^2 + 3^2) / 2) = sqrt(7), h = 4.303 * sqrt(7) / sqrt(3).
+        let m = MeanInterval::of(&[1.0, 2.0, 6.0]).unwrap();
+        assert_eq!(m.n, 3);
+        assert!((m.mean - 3.0).abs() < 1e-12);
+        assert!((m.sd.unwrap() - 7f64.sqrt()).abs() < 1e-12);
+        let h = 4.302_652_7 * 7f64.sqrt() / 3f64.sqrt();
+        let [lo, hi] = m.interval.unwrap();
+        assert!((lo - (3.0 - h)).abs() < 1e-6 && (hi - (3.0 + h)).abs() < 1e-6, "{lo} {hi}");
+        let one = MeanInterval::of(&[4.0]).unwrap();
+        assert_eq!((one.sd, one.interval), (None, None));
+        assert_eq!(MeanInterval::of(&[]), None);
+    }
+
+    #[test]
+    fn a_paired_difference_decides_beats_three_ways() {
+        let check = RowCheck::Beats { better: "b".into(), worse: vec!["a".into()], metric: Metric::Miou };
+        let rows = |a: &[f64], b: &[f64]| {
+            let (a, b) = (seeds(a), seeds(b));
+            move |name: &str| if name == "a" { a.clone() } else { b.clone() }
+        };
+        // The seeds move both rows together; their difference is steady: +1.0, +1.2, +0.8.
+        let held = evaluate(&check, &rows(&[30.0, 35.0, 40.0], &[31.0, 36.2, 40.8]));
+        assert_eq!(held.verdict, Verdict::Held);
+        let s = held.comparisons[0].stat.unwrap();
+        assert!((s.mean - 1.0).abs() < 1e-9);
+        // Unpaired, the same numbers would straddle 0: pairing is what decides it.
+        let unpaired = MeanInterval::of(&[31.0 - 35.0, 36.2 - 40.0, 40.8 - 30.0]).unwrap();
+        assert!(unpaired.interval.unwrap()[0] < 0.0);
+        let failed = evaluate(&check, &rows(&[31.0, 36.2, 40.8], &[30.0, 35.0, 40.0]));
+        assert_eq!(failed.verdict, Verdict::DidNotHold);
+        let unclear = evaluate(&check, &rows(&[30.0, 35.0, 40.0], &[31.0, 34.0, 40.5]));
+        assert_eq!(unclear.verdict, Verdict::NoClearEffect);
+        assert_eq!(unclear.seeds(), 3);
+    }
+
+    #[test]
+    fn fewer_than_three_seeds_never_decide() {
+        let check = RowCheck::Beats { better: "b".into(), worse: vec!["a".into()], metric: Metric::Miou };
+        for n in 1..MIN_SEEDS {
+            let a = seeds(&vec![10.0; n]);
+            let b = seeds(&(0..n).map(|k| 30.0 + k as f64).collect::<Vec<_>>());
+            let out = evaluate(&check, &|r: &str| if r == "a" { a.clone() } else { b.clone() });
+            assert_eq!(out.verdict, Verdict::NoClearEffect, "n = {n}");
+            assert!(out.evidence(" points").contains(&format!("n = {n}")), "{}", out.evidence(""));
+        }
+        // Only the seeds both rows have are paired: rows on seeds {0, 1, 2} and {1, 2, 3} share two.
+        let a: SeedValues = [(0, 1.0), (1, 1.0), (2, 1.0)].into();
+        let b: SeedValues = [(1, 5.0), (2, 5.0), (3, 5.0)].into();
+        let out = evaluate(&check, &|r: &str| if r == "a" { a.clone() } else { b.clone() });
+        assert_eq!((out.seeds(), out.verdict), (2, Verdict::NoClearEffect));
+    }
+
+    #[test]
+    fn a_claim_of_several_comparisons_needs_each() {
+        let vals: BTreeMap<&str, SeedValues> = [
+            ("low", seeds(&[10.0, 11.0, 12.0])),
+            ("mid", seeds(&[20.0, 21.0, 22.5])),
+            ("high", seeds(&[25.0, 26.5, 27.0])),
+            ("tie", seeds(&[20.0, 22.0, 21.5])),
+        ]
+        .into();
+        let get = |r: &str| vals[r].clone();
+        let rises = |rows: &[&str]| RowCheck::Rises { rows: rows.iter().map(|s| s.to_string()).collect(), metric: Metric::Miou };
+        assert_eq!(evaluate(&rises(&["low", "mid", "high"]), &get).verdict, Verdict::Held);
+        assert_eq!(evaluate(&rises(&["low", "high", "mid"]), &get).verdict, Verdict::DidNotHold);
+        // mid against tie is unclear, so "beats both" is unclear although it beats low.
+        let beats = RowCheck::Beats { better: "mid".into(), worse: vec!["low".into(), "tie".into()], metric: Metric::Miou };
+        let out = evaluate(&beats, &get);
+        assert_eq!(out.comparisons.iter().map(|c| c.verdict).collect::<Vec<_>>(), vec![Verdict::Held, Verdict::NoClearEffect]);
+        assert_eq!(out.verdict, Verdict::NoClearEffect);
+    }
+
+    #[test]
+    fn a_ratio_is_decided_against_the_papers_share() {
+        let full = seeds(&[40.0, 42.0, 44.0]);
+        let few = seeds(&[37.0, 38.9, 40.6]);
+        let get = |r: &str| if r == "full" { full.clone() } else { few.clone() };
+        let check = |min: f64| RowCheck::RatioAtLeast { num: "few".into(), den: "full".into(), min, metric: Metric::Miou };
+        // Ratios 0.925, 0.926, 0.923: above 0.9, below 0.95, and not clearly either side of 0.925.
+        assert_eq!(evaluate(&check(0.90), &get).verdict, Verdict::Held);
+        assert_eq!(evaluate(&check(0.95), &get).verdict, Verdict::DidNotHold);
+        assert_eq!(evaluate(&check(0.925), &get).verdict, Verdict::NoClearEffect);
+        assert!(evaluate(&check(0.90), &get).evidence("").contains("against 0.9"));
+    }
+
+    #[test]
+    fn malformed_checks_are_named() {
+        let b = |better: &str, worse: &[&str]| RowCheck::Beats { better: better.into(), worse: worse.iter().map(|s| s.to_string()).collect(), metric: Metric::Miou };
+        assert!(b("a", &[]).malformed().unwrap().contains("worse"));
+        assert!(b("a", &["a"]).malformed().unwrap().contains("itself"));
+        assert_eq!(b("a", &["b"]).malformed(), None);
+        let r = RowCheck::RatioAtLeast { num: "a".into(), den: "b".into(), min: 0.0, metric: Metric::Miou };
+        assert!(r.malformed().unwrap().contains("positive"));
+        let rises = RowCheck::Rises { rows: vec!["a".into()], metric: Metric::Miou };
+        assert!(rises.malformed().unwrap().contains("two rows"));
+    }
+}
