@@ -448,6 +448,32 @@ impl Experiment {
         Ok(exp)
     }
 
+    /// The experiment of seed offset `seed`: every row's training seed moved by it from the row's own (on
+    /// `profile`), and with `vary_labels` its campaign seed too (the annotator's draws, the random policies'
+    /// and the pre-segmentation's RANSAC), so that each seed labels the data anew. Offset 0 is the file as
+    /// written, so its runs keep their keys.
+    pub fn with_seed(&self, path: &Path, profile: crate::sim::Profile, seed: u64, vary_labels: bool) -> Result<Experiment, ExperimentError> {
+        if seed == 0 {
+            return Ok(self.clone());
+        }
+        let invalid = |message: String| ExperimentError::Invalid { path: path.to_path_buf(), message };
+        let int = |base: u64| i64::try_from(base.checked_add(seed)?).ok().map(toml::Value::Integer);
+        let base_campaign = self.datasets.first().and_then(|d| d.campaign.clone()).unwrap_or_default();
+        let mut e = self.clone();
+        for (row, orig) in e.rows.iter_mut().zip(&self.rows) {
+            let base = self.row_learning(path, orig, profile)?.train.seed;
+            let moved = int(base).ok_or_else(|| invalid(format!("row `{}`: train.seed {base} + {seed} is out of range", orig.name)))?;
+            row.set.insert("train.seed".into(), moved);
+            if vary_labels {
+                let c = self.row_campaign(path, orig, &base_campaign)?.seed;
+                let moved = int(c).ok_or_else(|| invalid(format!("row `{}`: campaign seed {c} + {seed} is out of range", orig.name)))?;
+                row.campaign.insert("seed".into(), moved);
+            }
+        }
+        e.check(path)?;
+        Ok(e)
+    }
+
     /// Every row's resolved learning section, and the rows a distillation row names, are checked when the
     /// file is read, not when the row comes to run.
     fn check(&self, path: &Path) -> Result<(), ExperimentError> {
@@ -921,6 +947,28 @@ paper_miou = 61.6
         // An unknown kind of comparison is refused by the parser, with its position.
         let kind = good.replace("kind = \"beats\"", "kind = \"beat\"");
         assert!(Experiment::parse(p, &kind).unwrap_err().to_string().contains("beat"));
+    }
+
+    #[test]
+    fn a_seed_offset_moves_each_rows_own_training_and_campaign_seeds() {
+        let p = Path::new("ablations/t.toml");
+        let text = ROWS.replacen("set = { \"train.terms.weak\" = true", "campaign = { seed = 7 }\nset = { \"train.seed\" = 40, \"train.terms.weak\" = true", 1);
+        let e = Experiment::parse(p, &text).unwrap();
+        let base_campaign = crate::campaign::CampaignConfig::default();
+        let seeds = |e: &Experiment| -> Vec<(u64, u64)> {
+            e.rows
+                .iter()
+                .map(|r| (e.row_learning(p, r, crate::sim::Profile::Default).unwrap().train.seed, e.row_campaign(p, r, &base_campaign).unwrap().seed))
+                .collect()
+        };
+        let (s0, c0) = seeds(&e)[0];
+        assert_eq!(seeds(&e)[1], (40, 7));
+        assert_eq!(e.with_seed(p, crate::sim::Profile::Default, 0, true).unwrap(), e, "offset 0 is the file as written");
+        let moved = e.with_seed(p, crate::sim::Profile::Default, 2, true).unwrap();
+        assert_eq!(seeds(&moved), vec![(s0 + 2, c0 + 2), (42, 9)]);
+        // Without vary_labels the labels stay those of the file.
+        let same_labels = e.with_seed(p, crate::sim::Profile::Default, 2, false).unwrap();
+        assert_eq!(seeds(&same_labels), vec![(s0 + 2, c0), (42, 7)]);
     }
 
     #[test]

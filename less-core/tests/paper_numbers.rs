@@ -80,6 +80,32 @@ fn method_rows<'a>(v: &'a Value, out: &mut Vec<&'a toml::Table>) {
     }
 }
 
+/// The figures a claim quotes in its `paper` text ("Table 4: 59.3 -> 61.6", "mIoU from 48.1% to 59.3%"):
+/// every number but one that names a section, table or figure ("Sec. 4.3", "Table 4").
+fn quoted_figures(text: &str) -> Vec<f64> {
+    let mut out = Vec::new();
+    let b = text.as_bytes();
+    let mut i = 0;
+    while i < b.len() {
+        if b[i].is_ascii_digit() {
+            let start = i;
+            while i < b.len() && (b[i].is_ascii_digit() || (b[i] == b'.' && i + 1 < b.len() && b[i + 1].is_ascii_digit())) {
+                i += 1;
+            }
+            let before = text[..start].trim_end();
+            let names_a_part = ["Sec.", "Section", "Table", "Tables", "Fig.", "Figure", "S."].iter().any(|w| before.ends_with(w));
+            if !names_a_part {
+                if let Ok(x) = text[start..i].parse::<f64>() {
+                    out.push(x);
+                }
+            }
+        } else {
+            i += 1;
+        }
+    }
+    out
+}
+
 fn same(a: f64, b: f64) -> bool {
     (a - b).abs() < 1e-9
 }
@@ -137,6 +163,15 @@ fn problems(file: &Path, exp: &toml::Table, tables: &toml::Table, facts: &toml::
         }
     }
     copies.extend(paper.into_iter().map(|(k, v)| (format!("[paper] {k}"), v)));
+    // A claim's quoted statement: every figure in it, but the numbers of sections, tables and figures.
+    for c in exp.get("claims").and_then(Value::as_array).into_iter().flatten() {
+        let Some(text) = c.get("paper").and_then(Value::as_str) else { continue };
+        let figures = quoted_figures(text);
+        if !figures.is_empty() {
+            let claim = c.get("text").and_then(Value::as_str).unwrap_or("?");
+            copies.push((format!("claim `{claim}`: paper"), Value::Array(figures.into_iter().map(Value::Float).collect())));
+        }
+    }
     let mut pool = Vec::new();
     let mut pool_arrays = Vec::new();
     for v in &refs {
@@ -211,6 +246,13 @@ fn a_wrong_copy_is_caught() {
         problems(&file, &edited.parse().unwrap(), &tables, &facts).1
     };
     assert_eq!(problems_after("table7.toml", "", ""), Vec::<String>::new());
+    assert_eq!(quoted_figures("Sec. 4.3: \"from 48.1% to 59.3%\" (Table 4: 63.5 against 61.6)"), vec![48.1, 59.3, 63.5, 61.6]);
+    let table4 = root.join("ablations/table4.toml");
+    let shipped = std::fs::read_to_string(&table4).unwrap();
+    let edited = shipped.replacen("paper = \"Table 4: 59.3 -> 61.6\"", "paper = \"Table 4: 59.3 -> 61.9\"", 1);
+    assert_ne!(edited, shipped);
+    let bad = problems(&table4, &edited.parse().unwrap(), &tables, &facts).1;
+    assert!(bad.iter().any(|b| b.contains("claim `weak labels add to sparse labels`") && b.contains("61.9")), "{bad:?}");
     // A typo'd mIoU, a per-class row with two figures swapped, a literature row with a wrong figure, a
     // point share off by ten.
     for (name, from, to, says) in [

@@ -220,9 +220,31 @@ impl Table {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Claim {
     pub text: String,
-    /// `None`: the claim could not be checked (missing data, run skipped).
+    /// `None`: no clear effect over the claim's seeds (see `seeds`), or not checked (missing data, run
+    /// skipped).
     pub held: Option<bool>,
     pub evidence: String,
+    /// The seeds a claim about trained rows rests on ([`less_core::verdict`]); `None` for a claim about the
+    /// data or labels, which no seed moves.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub seeds: Option<usize>,
+}
+
+impl Claim {
+    /// A claim about the data or the labels, decided (or not checked, with `held: None`) without seeds.
+    pub fn new(text: impl Into<String>, held: Option<bool>, evidence: impl Into<String>) -> Claim {
+        Claim { text: text.into(), held, evidence: evidence.into(), seeds: None }
+    }
+
+    /// The verdict as the reports print it.
+    pub fn verdict(&self) -> &'static str {
+        match (self.held, self.seeds) {
+            (Some(true), _) => "held",
+            (Some(false), _) => "did not hold",
+            (None, Some(_)) => "no clear effect",
+            (None, None) => "not checked",
+        }
+    }
 }
 
 /// A chart that belongs to the report; file names are relative to the report folder.
@@ -336,11 +358,7 @@ impl Report {
         if !self.claims.is_empty() {
             let _ = writeln!(out, "## Claims\n");
             for (i, claim) in self.claims.iter().enumerate() {
-                let verdict = match claim.held {
-                    Some(true) => "held",
-                    Some(false) => "did not hold",
-                    None => "not checked",
-                };
+                let verdict = claim.verdict();
                 let _ = write!(out, "{}. **{verdict}**: {}", i + 1, one_line(&claim.text));
                 if claim.evidence.is_empty() {
                     out.push('\n');

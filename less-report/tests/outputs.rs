@@ -44,16 +44,25 @@ fn report() -> Report {
                 text: "LESS beats ContrastiveSceneContext".into(),
                 held: Some(true),
                 evidence: "66.0 vs 63.0".into(),
+                seeds: None,
             },
             Claim {
                 text: "0.1% is within 5 points of full".into(),
                 held: Some(false),
                 evidence: "gap 8.2".into(),
+                seeds: None,
             },
             Claim {
                 text: "runs in 2 h".into(),
                 held: None,
                 evidence: String::new(),
+                seeds: None,
+            },
+            Claim {
+                text: "weak labels add".into(),
+                held: None,
+                evidence: "+0.40 points, 95% interval -1.10 to +1.90, n = 3".into(),
+                seeds: Some(3),
             },
         ],
         figures: vec![Figure {
@@ -105,6 +114,8 @@ fn markdown_has_header_fixed_decimals_and_dash_for_missing() {
     assert!(md.contains("Evidence: 66.0 vs 63.0"));
     assert!(md.contains("2. **did not hold**"));
     assert!(md.contains("3. **not checked**"));
+    // A comparison over seeds whose interval straddles the paper's threshold.
+    assert!(md.contains("4. **no clear effect**: weak labels add"), "{md}");
     assert!(md.contains("![IoU per class](iou.png)"));
     assert!(md.contains("| seed | 7 |"));
     assert!(md.contains("- Synthetic data"));

@@ -62,9 +62,9 @@ fn full_report() -> Report {
         summary: "First paragraph with `backticks`, a \\ backslash and 50% ~ tildes.\n\nSecond paragraph:\n- not a list".into(),
         tables: vec![table],
         claims: vec![
-            Claim { text: "LESS is first (paper: 64.9)".into(), held: Some(true), evidence: "LESS 24.2, best other 23.3".into() },
-            Claim { text: "random scans are last".into(), held: Some(false), evidence: String::new() },
-            Claim { text: "an unchecked claim".into(), held: None, evidence: "no data".into() },
+            Claim { text: "LESS is first (paper: 64.9)".into(), held: Some(true), evidence: "LESS 24.2, best other 23.3".into(), seeds: None },
+            Claim { text: "random scans are last".into(), held: Some(false), evidence: String::new(), seeds: None },
+            Claim { text: "an unchecked claim".into(), held: None, evidence: "no data".into(), seeds: None },
         ],
         figures: vec![
             Figure { caption: "mIoU per policy (SVG)".into(), png: "figures/table6.png".into(), svg: Some("figures/table6.svg".into()) },

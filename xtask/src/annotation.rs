@@ -186,7 +186,7 @@ fn stat_claims(exp: &Experiment, resolved: &[Resolved], stats: &[Vec<(String, f6
         .iter()
         .map(|c| {
             let Some(Check::StatRange { stat, min, max }) = &c.check else {
-                return Claim { text: c.text.clone(), held: None, evidence: "this target checks statistics only".into() };
+                return Claim { text: c.text.clone(), held: None, evidence: "this target checks statistics only".into(), seeds: None };
             };
             let mut held = true;
             let mut ev = Vec::new();
@@ -202,7 +202,7 @@ fn stat_claims(exp: &Experiment, resolved: &[Resolved], stats: &[Vec<(String, f6
                     }
                 }
             }
-            Claim { text: c.text.clone(), held: Some(held), evidence: ev.join("; ") }
+            Claim { text: c.text.clone(), held: Some(held), evidence: ev.join("; "), seeds: None }
         })
         .collect()
 }

@@ -113,6 +113,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         text: text.into(),
         held: (!v.is_empty()).then(|| v.iter().all(|(_, x, y)| x > y)),
         evidence: v.iter().map(|(s, x, y)| format!("share {s}: {na} {x:.1}, {nb} {y:.1}")).collect::<Vec<_>>().join("; "),
+        seeds: None,
     };
     let mut claims = vec![
         claim(
@@ -133,6 +134,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         text: "LESS's mIoU grows with every increase of its clicks".into(),
         held: (less_curve.len() > 1).then(|| less_curve.windows(2).all(|w| w[1] > w[0])),
         evidence: less_rows.iter().map(|&k| format!("{}: {:.1}", share[k], miou[k])).collect::<Vec<_>>().join(", "),
+        seeds: None,
     });
 
     let mut meta = learn::rows_meta(ctx, &exp, &path, &rows, &r)?;

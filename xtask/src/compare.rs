@@ -98,6 +98,7 @@ pub fn run(ctx: &Ctx, target: &str) -> Result<()> {
                 text: format!("LESS at {low} keeps at least 90% of the fully supervised mIoU ({paper_ratio})"),
                 held: Some(ours_low >= 0.9 * full),
                 evidence: format!("ours: {ours_low:.1} vs {full:.1}, {:.0}%", 100.0 * ours_low / full.max(1e-9)),
+                seeds: None,
             });
         }
     }
@@ -108,6 +109,7 @@ pub fn run(ctx: &Ctx, target: &str) -> Result<()> {
                 text: format!("LESS at {a} and at {b} come in the paper's order ({a} {pa:.1}, {b} {pb:.1})"),
                 held: Some((x > y) == (pa > pb)),
                 evidence: format!("ours: {a} {x:.1}, {b} {y:.1}"),
+                seeds: None,
             });
         }
     }

@@ -265,6 +265,8 @@ pub fn run(ctx: &Ctx, spec: &Spec) -> Result<()> {
                     ),
                     None => format!("no evaluated step within {GOAL_MINUTES} minutes"),
                 },
+                // A goal met or missed by the mean of three seeds or more, not a comparison of rows.
+                seeds: None,
             });
         }
         meta.extend(m.meta.iter().map(|(k, v)| (format!("{}: {k}", m.dataset), v.clone())));

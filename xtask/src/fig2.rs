@@ -55,6 +55,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
             text: "random points beat random scans at the same 0.1% budget (paper: 48.0 vs 35.6 mIoU)".into(),
             held: Some(miou(1) > miou(2)),
             evidence: format!("{:.1} vs {:.1}", miou(1), miou(2)),
+            seeds: None,
         },
         Claim {
             text: "with 0.1% random points, common classes stay close to full labels while rare classes fall far behind".into(),
@@ -64,6 +65,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
                 mean_iou(0, &common) - mean_iou(1, &common),
                 mean_iou(0, &rare) - mean_iou(1, &rare)
             ),
+            seeds: None,
         },
     ];
     // How many whole scans the random-scans budget buys here (SemanticKITTI's 19,130 training scans give 19).

@@ -100,17 +100,17 @@ pub fn write_markdown(ctx: &Ctx, wall: &[(String, f64)]) -> Result<PathBuf> {
     }
     s.push_str("The same content as one document: [report.pdf](report.pdf).\n\n");
     let rs = reports(&ctx.out);
-    let (mut held, mut not, mut unchecked) = (0, 0, 0);
-    for r in &rs {
-        for c in &r.claims {
-            match c.held {
-                Some(true) => held += 1,
-                Some(false) => not += 1,
-                None => unchecked += 1,
-            }
-        }
-    }
-    s.push_str(&format!("**Claims of the paper checked here:** {held} held, {not} did not hold, {unchecked} could not be checked.\n\n"));
+    let count = |v: &str| rs.iter().flat_map(|r| &r.claims).filter(|c| c.verdict() == v).count();
+    let unclear = match count("no clear effect") {
+        0 => String::new(),
+        n => format!(", {n} showed no clear effect over their seeds"),
+    };
+    s.push_str(&format!(
+        "**Claims of the paper checked here:** {} held, {} did not hold{unclear}, {} could not be checked.\n\n",
+        count("held"),
+        count("did not hold"),
+        count("not checked")
+    ));
     s.push_str(&format!(
         "The benchmark column names the synthetic benchmark's edition each target was run on: the current one is {}; a target marked previous was run on edition {} ({}) or {} ({}) and is re-run on the current edition with the work that follows.\n\n",
         less_core::sim::SIM_VERSION,
@@ -137,11 +137,7 @@ pub fn write_markdown(ctx: &Ctx, wall: &[(String, f64)]) -> Result<PathBuf> {
         }
         s.push_str(&format!("\n## {}\n\n", r.title));
         for c in &r.claims {
-            let verdict = match c.held {
-                Some(true) => "held",
-                Some(false) => "did not hold",
-                None => "not checked",
-            };
+            let verdict = c.verdict();
             s.push_str(&format!("- **{verdict}**: {} ({})\n", c.text, c.evidence));
         }
     }

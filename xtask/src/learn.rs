@@ -1041,6 +1041,87 @@ pub fn stored_rows(ctx: &Ctx, r: &Resolved, exp: &Experiment, path: &Path) -> Re
     Ok(out)
 }
 
+/// Seeds a training target trains every row with: `--seeds`, else the file's `seeds` on the default and
+/// full profiles (the quick profile is a smoke test of one seed unless `--seeds` asks), else one.
+pub fn seeds_for(ctx: &Ctx, exp: &Experiment) -> u32 {
+    match ctx.seeds {
+        Some(n) => n,
+        None if ctx.profile == less_core::sim::Profile::Quick => 1,
+        None => exp.seeds.map_or(1, |s| s.get()),
+    }
+}
+
+/// Every row of `exp` trained on seed offsets `0..seeds` ([`Experiment::with_seed`]: each offset moves every
+/// row's training and campaign seeds, so the clicks are drawn anew): per seed, the rows' metrics in file
+/// order. Offset 0 is the file as written, and a run of any offset is keyed like every other run, so runs
+/// are shared with other targets and with `sweep`, and reused.
+pub fn run_seeds(ctx: &Ctx, r: &Resolved, exp: &Experiment, path: &Path, seeds: u32) -> Result<Vec<Vec<RowMetrics>>> {
+    (0..seeds as u64)
+        .map(|s| {
+            if seeds > 1 {
+                eprintln!("{}: seed +{s} of {seeds}", exp.target);
+            }
+            run_rows(ctx, r, &exp.with_seed(path, ctx.profile, s, true)?, path)
+        })
+        .collect()
+}
+
+/// Row `k`'s statistic `f` over the seeds of `per_seed` (mean, sd and 95% interval), in percent when `f`
+/// gives a share.
+pub fn over_seeds(per_seed: &[Vec<RowMetrics>], k: usize, f: impl Fn(&RowMetrics) -> f64) -> Option<less_core::verdict::MeanInterval> {
+    let v: Vec<f64> = per_seed.iter().filter_map(|rows| rows.get(k)).map(f).filter(|v| v.is_finite()).collect();
+    less_core::verdict::MeanInterval::of(&v)
+}
+
+/// The half-width of a 95% interval over seeds (none for one seed), for a table's `±` column.
+pub fn half_width(m: Option<less_core::verdict::MeanInterval>) -> Option<f64> {
+    m.and_then(|m| m.interval).map(|[lo, hi]| (hi - lo) / 2.0)
+}
+
+/// The claims `exp` declares about its rows (`compare`, [`less_core::verdict`]), decided over the seeds of
+/// `per_seed` (per seed offset, every row's metrics in file order); claims with a `check` are the label
+/// targets' and are skipped here.
+pub fn compare_claims(exp: &Experiment, per_seed: &[Vec<RowMetrics>], space: less_core::LabelSpace) -> Vec<less_report::Claim> {
+    use less_core::verdict::{evaluate, Metric, RowCheck, SeedValues, Verdict};
+    exp.claims
+        .iter()
+        .filter_map(|c| c.compare.as_ref().map(|check| (c, check)))
+        .map(|(c, check)| {
+            let values = |name: &str| -> SeedValues {
+                let Some(k) = exp.rows.iter().position(|r| r.name == name) else { return SeedValues::new() };
+                per_seed
+                    .iter()
+                    .enumerate()
+                    .filter_map(|(s, rows)| {
+                        let m = rows.get(k)?;
+                        let v = match check.metric() {
+                            Metric::Miou => m.scores.miou,
+                            Metric::Class(class) => *m.scores.iou.get(space.class_id(class)? as usize)?,
+                        };
+                        Some((s as u64, 100.0 * v))
+                    })
+                    .collect()
+            };
+            let out = evaluate(check, &values);
+            let unit = if matches!(check, RowCheck::RatioAtLeast { .. }) { "" } else { " points" };
+            let mut evidence = format!("{} of {}", check.metric().label(), out.evidence(unit));
+            if let Some(p) = &c.paper {
+                evidence.push_str(&format!("; paper: {p}"));
+            }
+            less_report::Claim {
+                text: c.text.clone(),
+                held: match out.verdict {
+                    Verdict::Held => Some(true),
+                    Verdict::DidNotHold => Some(false),
+                    Verdict::NoClearEffect => None,
+                },
+                evidence,
+                seeds: Some(out.seeds()),
+            }
+        })
+        .collect()
+}
+
 pub fn run_rows(ctx: &Ctx, r: &Resolved, exp: &Experiment, path: &Path) -> Result<Vec<RowMetrics>> {
     run_rows_cached(ctx, r, exp, path, &mut LabelCache::default())
 }

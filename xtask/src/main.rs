@@ -110,10 +110,12 @@ enum Cmd {
         targets: Vec<String>,
         #[arg(long, value_enum, default_value = "default")]
         profile: ProfileArg,
-        /// Seeds per training row; tables of one seed only so far: for more, `cargo xtask sweep FILE --seeds N`
-        /// gives every row's mean, sd and 95% interval.
-        #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
-        seeds: u32,
+        /// Seeds per training row (default: the experiment file's `seeds` on the default and full profiles,
+        /// one on quick). Each seed draws the clicks and the training anew; tables show the mean and 95%
+        /// interval, and claims are decided over the seeds. Targets that render seeds so far: table4; for the
+        /// others, `cargo xtask sweep FILE --seeds N` gives every row's mean, sd and interval.
+        #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
+        seeds: Option<u32>,
         /// Where tables, figures and run folders go (default: reports). One process at a time: a second one
         /// into the same folder stops at once, naming the first.
         #[arg(long)]
@@ -361,6 +363,10 @@ const NOT_IN_ALL: [&str; 2] = ["curve", "recipe"];
 /// Targets `reproduce --stored` can render from a partial set of runs.
 const STORED_TARGETS: [&str; 2] = ["curve", "recipe"];
 
+/// Targets whose tables and claims are rendered over several seeds (`reproduce --seeds N`, or the file's
+/// `seeds`).
+const SEEDED_TARGETS: [&str; 1] = ["table4"];
+
 const TARGETS: [(&str, &str); 17] = [
     ("table1", "issue 2"),
     ("fig2", "issue 4"),
@@ -437,17 +443,11 @@ fn main() -> Result<()> {
             if jobs == 0 {
                 bail!("--jobs needs at least 1");
             }
-            let ctx = Ctx { profile: profile.into(), seeds: 1, out, cache: cache.unwrap_or_else(default_cache), kitti_root, nuscenes_root, files: Default::default(), stored_only: false };
+            let ctx = Ctx { profile: profile.into(), seeds: None, out, cache: cache.unwrap_or_else(default_cache), kitti_root, nuscenes_root, files: Default::default(), stored_only: false };
             let args = sweep::Args { file, set, seeds, shard, jobs, slurm: emit.is_some(), array, aggregate_only: aggregate, vary_labels, command };
             sweep::run(&ctx, &args)?;
         }
         Cmd::Reproduce { targets, profile, seeds, out, data: DataArgs { kitti_root, nuscenes_root, cache }, pdf, no_pdf, stored } => {
-            if seeds != 1 {
-                bail!(
-                    "reproduce renders one seed per row; for {seeds} seeds run `cargo xtask sweep experiments/<target>.toml --seeds {seeds}` \
-                     (mean, sd and 95% interval per row), e.g. `cargo xtask sweep ablations/table4.toml --seeds {seeds}`"
-                );
-            }
             let front_page = targets.iter().any(|t| t == "all") || pdf;
             let cache = cache.unwrap_or_else(default_cache);
             let mut list = Vec::new();
@@ -476,6 +476,15 @@ fn main() -> Result<()> {
                     list.extend(TARGETS.iter().filter(|(n, _)| *n != "all" && !NOT_IN_ALL.contains(n)).map(|(n, _)| n.to_string()));
                 } else {
                     list.push(t.clone());
+                }
+            }
+            if let Some(n) = seeds.filter(|n| *n != 1) {
+                if let Some(t) = list.iter().find(|t| !SEEDED_TARGETS.contains(&t.as_str())) {
+                    bail!(
+                        "--seeds {n}: `{t}` renders one seed per row so far (targets with seeds: {}); for {n} seeds of it run \
+                         `cargo xtask sweep <its experiment file> --seeds {n}` (mean, sd and 95% interval per row)",
+                        SEEDED_TARGETS.join(", ")
+                    );
                 }
             }
             if stored {
@@ -584,7 +593,7 @@ fn main() -> Result<()> {
                 }
                 let ctx = Ctx {
                     profile: profile.into(),
-                    seeds: 1,
+                    seeds: None,
                     out: PathBuf::new(),
                     cache: default_cache(),
                     kitti_root: None,
@@ -610,8 +619,8 @@ fn main() -> Result<()> {
 /// Everything a reproduce target needs to know.
 pub struct Ctx {
     pub profile: Profile,
-    #[allow(dead_code)] // used by the training targets of later issues
-    pub seeds: u32,
+    /// `reproduce --seeds`: seeds per training row, or `None` for the experiment file's ([`learn::seeds_for`]).
+    pub seeds: Option<u32>,
     pub out: PathBuf,
     pub cache: PathBuf,
     pub kitti_root: Option<PathBuf>,

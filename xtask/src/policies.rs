@@ -70,14 +70,15 @@ pub fn table6(ctx: &Ctx) -> Result<()> {
     let best_other = paper_rows.iter().filter(|(n, _)| *n != "LESS").map(|(_, v)| *v).fold(f64::NEG_INFINITY, f64::max);
     let worst_other = paper_rows.iter().filter(|(n, _)| *n != "random scans").map(|(_, v)| *v).fold(f64::INFINITY, f64::min);
     let mut claims = vec![
-        Claim { text: "LESS is first among the policies (paper: 64.9)".into(), held: Some(less > best_other), evidence: format!("LESS {less:.1}, best other {best_other:.1}") },
-        Claim { text: "random scans are last (paper: 35.6)".into(), held: Some(scans < worst_other), evidence: format!("random scans {scans:.1}, worst other {worst_other:.1}") },
+        Claim { text: "LESS is first among the policies (paper: 64.9)".into(), held: Some(less > best_other), evidence: format!("LESS {less:.1}, best other {best_other:.1}"), seeds: None },
+        Claim { text: "random scans are last (paper: 35.6)".into(), held: Some(scans < worst_other), evidence: format!("random scans {scans:.1}, worst other {worst_other:.1}"), seeds: None },
     ];
     if let (Some(active), Some(points)) = (at("active labeling"), at("random points")) {
         claims.push(Claim {
             text: "active labeling beats random points at the same budget (paper: 54.2 vs 48.1)".into(),
             held: Some(active > points),
             evidence: format!("active labeling {active:.1}, random points {points:.1}"),
+            seeds: None,
         });
     }
     let mut summary = "The same backbone, steps and seed for every policy; only the labels differ (active labeling \
@@ -134,6 +135,7 @@ pub fn noise(ctx: &Ctx) -> Result<()> {
         text: "LESS degrades gracefully: a small drop at 3% and 10% noise, larger at 10% (paper: 2.1 and 3.7)".into(),
         held: Some((1..miou.len()).all(|k| miou[0] - miou[k] < 10.0) && miou[0] - miou[miou.len() - 1] >= miou[0] - miou[1]),
         evidence: (1..miou.len()).map(|k| format!("{}: -{:.1}", exp.rows[k].name, miou[0] - miou[k])).collect::<Vec<_>>().join(", "),
+        seeds: None,
     }];
     let summary = "The full LESS model trained on clicks of which a share was flipped before the weak and propagated labels were derived.";
     write(ctx, &exp, &path, r, &rows, table, claims, summary, "Label noise: mIoU (%)")

@@ -75,25 +75,10 @@ fn task_path(out: &Path, t: Task) -> PathBuf {
     out.join("tasks").join(format!("p{:04}-s{:03}.json", t.point, t.seed))
 }
 
-/// The experiment of one task: the point's overrides on every row, and every row's seed moved by the task's
-/// seed offset (the rows keep their own base seeds); with `vary_labels` every row's campaign seed too (the
-/// annotator's draws and the pre-segmentation's RANSAC), so each seed labels the data anew.
+/// The experiment of one task: the point's overrides on every row, then the task's seed offset
+/// ([`Experiment::with_seed`]).
 fn task_experiment(ctx: &Ctx, exp: &Experiment, path: &Path, point: &[(String, toml::Value)], seed: u64, vary_labels: bool) -> Result<Experiment> {
-    let at_point = exp.with_overrides(path, point)?;
-    if seed == 0 {
-        return Ok(at_point);
-    }
-    let base_campaign = exp.datasets.first().and_then(|d| d.campaign.clone()).unwrap_or_default();
-    let mut e = at_point.clone();
-    for (row, orig) in e.rows.iter_mut().zip(&at_point.rows) {
-        let base = at_point.row_learning(path, orig, ctx.profile)?.train.seed;
-        row.set.insert("train.seed".into(), toml::Value::Integer((base + seed) as i64));
-        if vary_labels {
-            let c = at_point.row_campaign(path, orig, &base_campaign)?.seed;
-            row.campaign.insert("seed".into(), toml::Value::Integer((c + seed) as i64));
-        }
-    }
-    Ok(e)
+    Ok(exp.with_overrides(path, point)?.with_seed(path, ctx.profile, seed, vary_labels)?)
 }
 
 pub fn run(ctx: &Ctx, a: &Args) -> Result<()> {

@@ -357,7 +357,7 @@ fn check_claims(exp: &Experiment, resolved: &[Resolved], measured: &[Measured]) 
         .map(|c| {
             // A file without rows cannot declare a `compare` (its row names are checked when it is read).
             let Some(check) = &c.check else {
-                return Claim { text: c.text.clone(), held: None, evidence: "this target checks statistics only".into() };
+                return Claim { text: c.text.clone(), held: None, evidence: "this target checks statistics only".into(), seeds: None };
             };
             let mut held = true;
             let mut evidence = Vec::new();
@@ -411,7 +411,7 @@ fn check_claims(exp: &Experiment, resolved: &[Resolved], measured: &[Measured]) 
                     }
                 }
             }
-            Claim { text: c.text.clone(), held: Some(held), evidence: evidence.join("; ") }
+            Claim { text: c.text.clone(), held: Some(held), evidence: evidence.join("; "), seeds: None }
         })
         .collect()
 }

@@ -6,7 +6,7 @@
 use anyhow::Result;
 use less_core::experiment::LabelSource;
 use less_core::sim::Profile;
-use less_report::{bar_chart, BarChart, Claim, Column, Figure, Report, Table};
+use less_report::{bar_chart, BarChart, Column, Figure, Report, Table};
 
 use crate::learn;
 use crate::Ctx;
@@ -22,11 +22,18 @@ fn mark(on: bool) -> &'static str {
 pub fn run(ctx: &Ctx) -> Result<()> {
     let (path, exp, r) = learn::load_single(ctx, "ablations", "table4")?;
     let r = &r;
-    let all = learn::run_rows(ctx, r, &exp, &path)?;
+    let seeds = learn::seeds_for(ctx, &exp);
+    let per_seed = learn::run_seeds(ctx, r, &exp, &path, seeds)?;
+    let all = per_seed[0].clone();
     // The table's rows: every row but the auxiliary ones (the teacher the distillation row learns from).
     let shown: Vec<usize> = (0..exp.rows.len()).filter(|&k| !exp.rows[k].auxiliary).collect();
     let specs: Vec<&less_core::experiment::RowSpec> = shown.iter().map(|&k| &exp.rows[k]).collect();
     let rows: Vec<&learn::RowMetrics> = shown.iter().map(|&k| &all[k]).collect();
+    // Each shown row's statistic over the seeds, in percent.
+    let stat = |f: &dyn Fn(&learn::RowMetrics) -> f64| -> Vec<Option<less_core::verdict::MeanInterval>> {
+        shown.iter().map(|&k| learn::over_seeds(&per_seed, k, |m| 100.0 * f(m))).collect()
+    };
+    let miou = stat(&|m| m.scores.miou);
     let learnings: Vec<_> = specs.iter().map(|row| exp.row_learning(&path, row, ctx.profile)).collect::<Result<_, _>>()?;
     let pct = |v: f64| Some(100.0 * v);
     let n = rows.len();
@@ -41,29 +48,34 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         Column::str("proto", flag(&|k| terms(k).proto)),
         Column::str("distill", flag(&|k| specs[k].distill.is_some())),
         Column::f64("sparse labels %", rows.iter().map(|m| pct(m.sparse_share())), 3),
-        Column::f64("mIoU % (ours)", rows.iter().map(|m| pct(m.scores.miou)), 1),
+        Column::f64("mIoU % (ours)", miou.iter().map(|m| m.map(|m| m.mean)), 1),
+        Column::f64("± 95% over seeds", miou.iter().map(|m| learn::half_width(*m)), 1),
+        Column::f64("seeds", miou.iter().map(|m| m.map(|m| m.n as f64)), 0),
         Column::f64("mIoU % (paper)", specs.iter().map(|r| r.paper_miou), 1),
     ];
     let table = Table::new(
         "table4",
         "Ablation on the validation sequence; every row spends the clicks LESS spends. The distillation row fine-tunes \
-         the \"+ prototypes\" row against a multi-scan teacher (experiments/table7.toml has the same runs).",
+         the \"+ prototypes\" row against a multi-scan teacher (experiments/table7.toml has the same runs). mIoU is \
+         the mean over the seeds, each of which draws the clicks and the training anew; ± is the half-width of its \
+         95% Student-t interval (none for one seed).",
         cols,
     )?;
     let space = less_core::LabelSpace::SemanticKitti;
     let classes: Vec<String> = space.class_names().iter().map(|s| s.to_string()).collect();
     let mut per_class = vec![Column::str("class", classes.iter().cloned())];
-    for (row, m) in specs.iter().zip(&rows) {
-        per_class.push(Column::f64(row.name.clone(), (1..=classes.len()).map(|c| pct(m.scores.iou[c])), 1));
+    for (row, &k) in specs.iter().zip(&shown) {
+        let iou = (1..=classes.len()).map(|c| learn::over_seeds(&per_seed, k, |m| 100.0 * m.scores.iou[c]).map(|m| m.mean));
+        per_class.push(Column::f64(row.name.clone(), iou, 1));
     }
-    let per_class = Table::new("per-class", "Per-class IoU (%) of each row on the validation sequence.", per_class)?;
+    let per_class = Table::new("per-class", "Per-class IoU (%) of each row on the validation sequence, mean over the seeds.", per_class)?;
     std::fs::create_dir_all(ctx.out.join("figures"))?;
     bar_chart(
         &BarChart {
             title: "Table 4: mIoU per ablation row (%)".into(),
             categories: specs.iter().map(|r| r.name.clone()).collect(),
             series: vec![
-                ("ours".into(), rows.iter().map(|m| pct(m.scores.miou)).collect()),
+                ("ours".into(), miou.iter().map(|m| m.map(|m| m.mean)).collect()),
                 ("paper".into(), specs.iter().map(|r| r.paper_miou).collect()),
             ],
             y_label: "mIoU %".into(),
@@ -72,40 +84,19 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         &ctx.out.join("figures/table4.png"),
         &ctx.out.join("figures/table4.svg"),
     )?;
-    // The claims of Sec. 4.3, by row name so that reordering the file cannot mismatch them.
-    let row = |name: &str| -> Result<f64> {
-        let k = exp.rows.iter().position(|r| r.name == name).ok_or_else(|| anyhow::anyhow!("{}: no row `{name}`", path.display()))?;
-        Ok(100.0 * all[k].scores.miou)
-    };
-    let gain = |text: &str, better: &str, worse: &[&str]| -> Result<Claim> {
-        let b = row(better)?;
-        let w: Vec<f64> = worse.iter().map(|n| row(n)).collect::<Result<_>>()?;
-        let top = w.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
-        Ok(Claim {
-            text: text.into(),
-            held: Some(b > top),
-            evidence: format!(
-                "{better}: {b:.1} vs {} ({:+.2} points, one seed; the spread over seeds is not measured yet)",
-                worse.iter().zip(&w).map(|(n, v)| format!("{n}: {v:.1}")).collect::<Vec<_>>().join(", "),
-                b - top
-            ),
-        })
-    };
-    let claims = vec![
-        gain("pre-segmentation spends the same budget better than random points (paper: 48.1 -> 59.3)", "pre-seg, sparse only", &["random points"])?,
-        gain("weak labels add to sparse labels (paper: 59.3 -> 61.6)", "+ weak", &["pre-seg, sparse only"])?,
-        gain("propagated labels add to sparse labels (paper: 59.3 -> 62.2)", "+ propagated", &["pre-seg, sparse only"])?,
-        gain("propagated labels help more than weak labels (paper: 62.2 vs 61.6)", "+ propagated", &["+ weak"])?,
-        gain("weak and propagated labels together beat either alone (paper: 63.5)", "+ weak + propagated", &["+ weak", "+ propagated"])?,
-        gain("prototype learning adds on top (paper: 63.5 -> 64.9)", "+ prototypes", &["+ weak + propagated"])?,
-        gain("multi-scan distillation adds on top (paper: 64.9 -> 66.0)", "+ multi-scan distillation", &["+ prototypes"])?,
-    ];
+    // The claims of Sec. 4.3 as the file declares them, decided over the seeds.
+    let claims = learn::compare_claims(&exp, &per_seed, space);
     let mut meta = learn::target_meta(ctx, &exp, &path, r)?;
+    meta.insert("seeds".into(), seeds.to_string());
+    for (k, row) in exp.rows.iter().enumerate() {
+        let runs: Vec<&str> = per_seed.iter().map(|rows| rows[k].run.as_str()).collect();
+        meta.insert(format!("runs: {}", row.name), runs.join(" "));
+    }
     for (row, m) in exp.rows.iter().zip(&all) {
         meta.insert(
             format!("row: {}", row.name),
             format!(
-                "{} sparse, {} propagated, {} weak of {} training points; {} steps; final loss {:.3}; run {}; mIoU over present classes {:.1}",
+                "seed 0: {} sparse, {} propagated, {} weak of {} training points; {} steps; final loss {:.3}; run {}; mIoU over present classes {:.1}",
                 m.sparse_points,
                 m.propagated_points,
                 m.weak_points,
@@ -133,7 +124,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         target: "table4".into(),
         title: exp.title.clone(),
         summary: format!(
-            "{}. Networks trained on the same training sequences with the same steps and seed; they differ only in \
+            "{}. Networks trained on the same training sequences with the same steps and seeds; they differ only in \
              their labels (random points, or LESS's pre-segmentation and clicks at the same budget), in the loss \
              terms switched on, and, for the last row, in a fine-tune against a multi-scan teacher. mIoU is the \
              benchmark's (all classes, absent ones count 0).",

@@ -73,16 +73,19 @@ pub fn run(ctx: &Ctx, target: &str) -> Result<()> {
             text: "the multi-scan teacher beats the single-scan student (paper: 66.8 vs 64.9)".into(),
             held: Some(miou(1) > miou(0)),
             evidence: format!("{:.1} vs {:.1}", miou(1), miou(0)),
+            seeds: None,
         },
         Claim {
             text: "distillation lifts the single-scan student (paper: 64.9 -> 66.0)".into(),
             held: Some(miou(2) > miou(0)),
             evidence: format!("{:.1} -> {:.1}", miou(0), miou(2)),
+            seeds: None,
         },
         Claim {
             text: "the gain is largest on rare classes (paper: bicycle 45.6 -> 49.9)".into(),
             held: Some(rare_mean(2) > rare_mean(0) && rare_mean(2) - rare_mean(0) > miou(2) - miou(0)),
             evidence: format!("rare classes {:.1} -> {:.1}, all classes {:.1} -> {:.1}", rare_mean(0), rare_mean(2), miou(0), miou(2)),
+            seeds: None,
         },
     ];
     let mut meta = learn::target_meta(ctx, &exp, &path, r)?;

@@ -3,6 +3,8 @@
 
 use std::process::Command;
 
+use less_report::{Report, Values};
+
 fn xtask() -> Command {
     Command::new(env!("CARGO_BIN_EXE_xtask"))
 }
@@ -163,4 +165,48 @@ fn a_teacher_and_its_distillation_train_on_dense_labels_too() {
     assert_eq!(points.len(), 3, "{points:?}");
     assert_eq!(points[0], points[1], "student and fine-tune train on the same scans: {points:?}");
     assert!(points[2] > points[0], "the teacher's clouds hold the other scans' points too: {points:?}");
+}
+
+#[test]
+fn table4_over_two_seeds_shows_their_mean_decides_nothing_and_keeps_seed_0s_runs() {
+    // Table 4's file with one step per row on the quick data, beside the shared settings it names.
+    let dir = tempfile::tempdir().unwrap();
+    let shipped = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../ablations/table4.toml")).unwrap();
+    let short = shipped.replace("quick = 10,", "quick = 1,").replace("\"steps.quick\" = 5", "\"steps.quick\" = 1");
+    assert_ne!(short, shipped);
+    std::fs::create_dir_all(dir.path().join("ablations")).unwrap();
+    std::fs::create_dir_all(dir.path().join("experiments/_base_")).unwrap();
+    std::fs::copy(concat!(env!("CARGO_MANIFEST_DIR"), "/../experiments/_base_/recipe.toml"), dir.path().join("experiments/_base_/recipe.toml")).unwrap();
+    let file = dir.path().join("ablations/table4.toml");
+    std::fs::write(&file, short).unwrap();
+    let (out, cache) = (dir.path().join("out"), dir.path().join("cache"));
+    let run = |seeds: &str| {
+        let args = ["reproduce", file.to_str().unwrap(), "--profile", "quick", "--seeds", seeds, "--out", out.to_str().unwrap(), "--cache", cache.to_str().unwrap()];
+        let o = xtask().args(args).output().unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        (Report::read_json(&out.join("table4.json")).unwrap(), String::from_utf8_lossy(&o.stderr).to_string())
+    };
+    let (two, _) = run("2");
+    let table = &two.tables[0];
+    let col = |name: &str| match &table.columns.iter().find(|c| c.name == name).unwrap_or_else(|| panic!("no column {name}")).values {
+        Values::F64(v) => v.clone(),
+        Values::Str(_) => panic!("{name} is text"),
+    };
+    assert!(col("seeds").iter().all(|v| *v == Some(2.0)), "every row over two seeds");
+    assert!(col("± 95% over seeds").iter().all(|v| v.is_some_and(|h| h >= 0.0)));
+    // The claims come from the file, each decided over the two seeds: too few to call any held.
+    let declared = shipped.matches("[[claims]]").count();
+    assert_eq!(two.claims.len(), declared);
+    for c in &two.claims {
+        assert_eq!((c.held, c.seeds, c.verdict()), (None, Some(2), "no clear effect"), "{c:?}");
+        assert!(c.evidence.contains("n = 2") && c.evidence.contains("paper:"), "{}", c.evidence);
+    }
+    // Each seed trained its own runs; one seed again reuses seed 0's and trains nothing.
+    let runs = |r: &Report| r.meta.iter().filter(|(k, _)| k.starts_with("runs: ")).map(|(_, v)| v.split(' ').map(String::from).collect::<Vec<_>>()).collect::<Vec<_>>();
+    let per_row = runs(&two);
+    assert!(!per_row.is_empty() && per_row.iter().all(|v| v.len() == 2 && v[0] != v[1]), "{per_row:?}");
+    let (one, err) = run("1");
+    assert!(!err.contains("training `") && err.matches("reusing run").count() == per_row.len(), "seed 0's runs are reused: {err}");
+    assert_eq!(runs(&one).iter().map(|v| v[0].clone()).collect::<Vec<_>>(), per_row.iter().map(|v| v[0].clone()).collect::<Vec<_>>());
+    assert!(one.claims.iter().all(|c| c.seeds == Some(1) && c.verdict() == "no clear effect"));
 }

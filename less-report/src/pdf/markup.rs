@@ -353,11 +353,12 @@ fn section(
 }
 
 fn write_claim(out: &mut String, claim: &Claim) {
-    let (verdict, colour) = match claim.held {
-        Some(true) => ("held", "rgb(\"#1a7f37\")"),
-        Some(false) => ("did not hold", "rgb(\"#b42318\")"),
-        None => ("not checked", "luma(100)"),
+    let colour = match claim.held {
+        Some(true) => "rgb(\"#1a7f37\")",
+        Some(false) => "rgb(\"#b42318\")",
+        None => "luma(100)",
     };
+    let verdict = claim.verdict();
     let _ = write!(
         out,
         "+ #text(fill: {colour}, strong[{verdict}]): {}",
