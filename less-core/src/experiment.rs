@@ -617,7 +617,7 @@ impl Experiment {
                     )));
                 }
             }
-            if let crate::verdict::Metric::Class(class) = compare.metric() {
+            for class in compare.metrics().into_iter().flat_map(|m| m.classes()) {
                 for d in &self.datasets {
                     let space = match &d.data {
                         DataSource::Synthetic { flavour, .. } => flavour.label_space(),
@@ -626,7 +626,7 @@ impl Experiment {
                             _ => crate::LabelSpace::SemanticKitti,
                         },
                     };
-                    if !space.class_names().contains(&class.as_str()) {
+                    if !space.class_names().contains(&class) {
                         return Err(invalid(format!(
                             "{}claim `{}`: `{class}` is not a class of dataset `{}` ({})",
                             at(&format!("{class:?}"), from),
@@ -921,7 +921,7 @@ paper_miou = 61.6
             "{ROWS}[[claims]]\ntext = \"weak labels add\"\npaper = \"59.3 -> 61.6\"\ncompare = {{ kind = \"beats\", better = \"+ weak\", worse = [\"sparse only\"] }}\n"
         );
         let e = Experiment::parse(p, &good).unwrap();
-        let want = crate::verdict::RowCheck::Beats { better: "+ weak".into(), worse: vec!["sparse only".into()], metric: crate::verdict::Metric::Miou };
+        let want = crate::verdict::RowCheck::Beats { better: crate::verdict::Names::One("+ weak".into()), worse: vec!["sparse only".into()], metric: crate::verdict::Metric::Miou };
         assert_eq!(e.claims[0].compare.as_ref(), Some(&want));
         assert_eq!(e.claims[0].paper.as_deref(), Some("59.3 -> 61.6"));
         let line_of = |text: &str, needle: &str| text[..text.find(needle).unwrap()].matches('\n').count() + 1;
@@ -937,7 +937,7 @@ paper_miou = 61.6
         assert!(err.contains("`pedestrian` is not a class of dataset `SemanticKITTI-like`"), "{err}");
         let person = good.replace("worse = [\"sparse only\"]", "worse = [\"sparse only\"], metric = { class = \"person\" }");
         let e = Experiment::parse(p, &person).unwrap();
-        assert_eq!(e.claims[0].compare.as_ref().unwrap().metric(), &crate::verdict::Metric::Class("person".into()));
+        assert_eq!(e.claims[0].compare.as_ref().unwrap().metrics(), vec![&crate::verdict::Metric::Class("person".into())]);
         // One rule per claim, and a well-formed one.
         let none = good.replace("compare = ", "# compare = ");
         let err = Experiment::parse(p, &none).unwrap_err().to_string();

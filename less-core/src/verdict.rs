@@ -110,6 +110,8 @@ pub enum Metric {
     Miou,
     /// One class's IoU, in points.
     Class(String),
+    /// The mean IoU of the named classes (the paper's rare or common classes), in points.
+    Classes(Vec<String>),
 }
 
 impl Metric {
@@ -117,6 +119,33 @@ impl Metric {
         match self {
             Metric::Miou => "mIoU".into(),
             Metric::Class(c) => format!("{c} IoU"),
+            Metric::Classes(c) => format!("mean IoU of {}", c.join(", ")),
+        }
+    }
+
+    /// The class names the metric reads (none for mIoU).
+    pub fn classes(&self) -> Vec<&str> {
+        match self {
+            Metric::Miou => Vec::new(),
+            Metric::Class(c) => vec![c.as_str()],
+            Metric::Classes(c) => c.iter().map(String::as_str).collect(),
+        }
+    }
+}
+
+/// One row name or several (`better = "a"` or `better = ["a", "b"]`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum Names {
+    One(String),
+    Many(Vec<String>),
+}
+
+impl Names {
+    pub fn list(&self) -> Vec<&str> {
+        match self {
+            Names::One(n) => vec![n.as_str()],
+            Names::Many(v) => v.iter().map(String::as_str).collect(),
         }
     }
 }
@@ -125,13 +154,23 @@ impl Metric {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
 pub enum RowCheck {
-    /// `better` scores above every row of `worse`: per worse row, the paired difference better - worse has
-    /// its interval above 0.
+    /// Every row of `better` scores above every row of `worse`: per pair, the paired difference
+    /// better - worse has its interval above 0.
     Beats {
-        better: String,
+        better: Names,
         worse: Vec<String>,
         #[serde(default)]
         metric: Metric,
+    },
+    /// Going from row `from` to row `to` gains more on `metric` than on `than`: the paired difference of the
+    /// two gains, (to - from on metric) - (to - from on than), has its interval above 0 (the paper's "the
+    /// gain is largest on rare classes", "rare classes fall far behind").
+    GainsMore {
+        from: String,
+        to: String,
+        metric: Metric,
+        #[serde(default)]
+        than: Metric,
     },
     /// `num` keeps at least `min` of `den`'s score: the per-seed ratio num / den has its interval above `min`.
     RatioAtLeast {
@@ -153,15 +192,26 @@ impl RowCheck {
     /// Every row name the check reads, in the order written.
     pub fn rows(&self) -> Vec<&str> {
         match self {
-            RowCheck::Beats { better, worse, .. } => std::iter::once(better.as_str()).chain(worse.iter().map(String::as_str)).collect(),
+            RowCheck::Beats { better, worse, .. } => better.list().into_iter().chain(worse.iter().map(String::as_str)).collect(),
+            RowCheck::GainsMore { from, to, .. } => vec![from.as_str(), to.as_str()],
             RowCheck::RatioAtLeast { num, den, .. } => vec![num.as_str(), den.as_str()],
             RowCheck::Rises { rows, .. } => rows.iter().map(String::as_str).collect(),
         }
     }
 
-    pub fn metric(&self) -> &Metric {
+    /// Every metric the check reads.
+    pub fn metrics(&self) -> Vec<&Metric> {
         match self {
-            RowCheck::Beats { metric, .. } | RowCheck::RatioAtLeast { metric, .. } | RowCheck::Rises { metric, .. } => metric,
+            RowCheck::Beats { metric, .. } | RowCheck::RatioAtLeast { metric, .. } | RowCheck::Rises { metric, .. } => vec![metric],
+            RowCheck::GainsMore { metric, than, .. } => vec![metric, than],
+        }
+    }
+
+    /// The unit of the check's statistic in a report: points for differences, none for a ratio.
+    pub fn unit(&self) -> &'static str {
+        match self {
+            RowCheck::RatioAtLeast { .. } => "",
+            _ => " points",
         }
     }
 
@@ -170,10 +220,19 @@ impl RowCheck {
     pub fn malformed(&self) -> Option<String> {
         match self {
             RowCheck::Beats { better, worse, .. } => {
-                if worse.is_empty() {
-                    Some("`beats` needs at least one row in `worse`".into())
-                } else if worse.contains(better) {
-                    Some(format!("`beats`: row `{better}` is compared with itself"))
+                if worse.is_empty() || better.list().is_empty() {
+                    Some("`beats` needs at least one row in `better` and in `worse`".into())
+                } else if let Some(b) = better.list().into_iter().find(|b| worse.iter().any(|w| w == b)) {
+                    Some(format!("`beats`: row `{b}` is compared with itself"))
+                } else {
+                    None
+                }
+            }
+            RowCheck::GainsMore { from, to, metric, than } => {
+                if from == to {
+                    Some(format!("`gains-more`: row `{from}` is compared with itself"))
+                } else if metric == than {
+                    Some("`gains-more`: `metric` and `than` are the same".into())
                 } else {
                     None
                 }
@@ -254,19 +313,33 @@ fn paired(a: &SeedValues, b: &SeedValues, f: impl Fn(f64, f64) -> f64) -> Option
     MeanInterval::of(&v)
 }
 
-/// Decides `check` from each row's per-seed values of its metric (`values(row)`; a row without values has
-/// no seeds, and its comparisons are no clear effect).
-pub fn evaluate(check: &RowCheck, values: &dyn Fn(&str) -> SeedValues) -> Outcome {
-    let diff = |better: &str, worse: &str| {
-        let stat = paired(&values(better), &values(worse), |x, y| x - y);
-        Comparison { what: format!("{better} - {worse}"), threshold: 0.0, stat, verdict: stat.map_or(Verdict::NoClearEffect, |s| above(&s, 0.0)) }
+/// Decides `check` from each row's per-seed values of a metric (`values(row, metric)`; a row without values
+/// has no seeds, and its comparisons are no clear effect).
+pub fn evaluate(check: &RowCheck, values: &dyn Fn(&str, &Metric) -> SeedValues) -> Outcome {
+    let decide = |what: String, threshold: f64, stat: Option<MeanInterval>| Comparison {
+        what,
+        threshold,
+        stat,
+        verdict: stat.map_or(Verdict::NoClearEffect, |s| above(&s, threshold)),
+    };
+    let diff = |better: &str, worse: &str, m: &Metric| {
+        decide(format!("{better} - {worse}"), 0.0, paired(&values(better, m), &values(worse, m), |x, y| x - y))
     };
     let comparisons: Vec<Comparison> = match check {
-        RowCheck::Beats { better, worse, .. } => worse.iter().map(|w| diff(better, w)).collect(),
-        RowCheck::Rises { rows, .. } => rows.windows(2).map(|w| diff(&w[1], &w[0])).collect(),
-        RowCheck::RatioAtLeast { num, den, min, .. } => {
-            let stat = paired(&values(num), &values(den), |x, y| x / y);
-            vec![Comparison { what: format!("{num} / {den}"), threshold: *min, stat, verdict: stat.map_or(Verdict::NoClearEffect, |s| above(&s, *min)) }]
+        RowCheck::Beats { better, worse, metric } => {
+            better.list().into_iter().flat_map(|b| worse.iter().map(move |w| (b, w.as_str()))).map(|(b, w)| diff(b, w, metric)).collect()
+        }
+        RowCheck::Rises { rows, metric } => rows.windows(2).map(|w| diff(&w[1], &w[0], metric)).collect(),
+        RowCheck::RatioAtLeast { num, den, min, metric } => {
+            vec![decide(format!("{num} / {den}"), *min, paired(&values(num, metric), &values(den, metric), |x, y| x / y))]
+        }
+        RowCheck::GainsMore { from, to, metric, than } => {
+            let gain = |m: &Metric| -> SeedValues {
+                let (a, b) = (values(to, m), values(from, m));
+                a.iter().filter_map(|(s, x)| b.get(s).map(|y| (*s, x - y))).collect()
+            };
+            let what = format!("({to} - {from}) on {} minus on {}", metric.label(), than.label());
+            vec![decide(what, 0.0, paired(&gain(metric), &gain(than), |x, y| x - y))]
         }
     };
     Outcome { verdict: Verdict::all(comparisons.iter().map(|c| c.verdict)), comparisons }
@@ -306,10 +379,10 @@ mod tests {
 
     #[test]
     fn a_paired_difference_decides_beats_three_ways() {
-        let check = RowCheck::Beats { better: "b".into(), worse: vec!["a".into()], metric: Metric::Miou };
+        let check = RowCheck::Beats { better: Names::One("b".into()), worse: vec!["a".into()], metric: Metric::Miou };
         let rows = |a: &[f64], b: &[f64]| {
             let (a, b) = (seeds(a), seeds(b));
-            move |name: &str| if name == "a" { a.clone() } else { b.clone() }
+            move |name: &str, _: &Metric| if name == "a" { a.clone() } else { b.clone() }
         };
         // The seeds move both rows together; their difference is steady: +1.0, +1.2, +0.8.
         let held = evaluate(&check, &rows(&[30.0, 35.0, 40.0], &[31.0, 36.2, 40.8]));
@@ -328,18 +401,18 @@ mod tests {
 
     #[test]
     fn fewer_than_three_seeds_never_decide() {
-        let check = RowCheck::Beats { better: "b".into(), worse: vec!["a".into()], metric: Metric::Miou };
+        let check = RowCheck::Beats { better: Names::One("b".into()), worse: vec!["a".into()], metric: Metric::Miou };
         for n in 1..MIN_SEEDS {
             let a = seeds(&vec![10.0; n]);
             let b = seeds(&(0..n).map(|k| 30.0 + k as f64).collect::<Vec<_>>());
-            let out = evaluate(&check, &|r: &str| if r == "a" { a.clone() } else { b.clone() });
+            let out = evaluate(&check, &|r: &str, _: &Metric| if r == "a" { a.clone() } else { b.clone() });
             assert_eq!(out.verdict, Verdict::NoClearEffect, "n = {n}");
             assert!(out.evidence(" points").contains(&format!("n = {n}")), "{}", out.evidence(""));
         }
         // Only the seeds both rows have are paired: rows on seeds {0, 1, 2} and {1, 2, 3} share two.
         let a: SeedValues = [(0, 1.0), (1, 1.0), (2, 1.0)].into();
         let b: SeedValues = [(1, 5.0), (2, 5.0), (3, 5.0)].into();
-        let out = evaluate(&check, &|r: &str| if r == "a" { a.clone() } else { b.clone() });
+        let out = evaluate(&check, &|r: &str, _: &Metric| if r == "a" { a.clone() } else { b.clone() });
         assert_eq!((out.seeds(), out.verdict), (2, Verdict::NoClearEffect));
     }
 
@@ -352,12 +425,12 @@ mod tests {
             ("tie", seeds(&[20.0, 22.0, 21.5])),
         ]
         .into();
-        let get = |r: &str| vals[r].clone();
+        let get = |r: &str, _: &Metric| vals[r].clone();
         let rises = |rows: &[&str]| RowCheck::Rises { rows: rows.iter().map(|s| s.to_string()).collect(), metric: Metric::Miou };
         assert_eq!(evaluate(&rises(&["low", "mid", "high"]), &get).verdict, Verdict::Held);
         assert_eq!(evaluate(&rises(&["low", "high", "mid"]), &get).verdict, Verdict::DidNotHold);
         // mid against tie is unclear, so "beats both" is unclear although it beats low.
-        let beats = RowCheck::Beats { better: "mid".into(), worse: vec!["low".into(), "tie".into()], metric: Metric::Miou };
+        let beats = RowCheck::Beats { better: Names::One("mid".into()), worse: vec!["low".into(), "tie".into()], metric: Metric::Miou };
         let out = evaluate(&beats, &get);
         assert_eq!(out.comparisons.iter().map(|c| c.verdict).collect::<Vec<_>>(), vec![Verdict::Held, Verdict::NoClearEffect]);
         assert_eq!(out.verdict, Verdict::NoClearEffect);
@@ -367,7 +440,7 @@ mod tests {
     fn a_ratio_is_decided_against_the_papers_share() {
         let full = seeds(&[40.0, 42.0, 44.0]);
         let few = seeds(&[37.0, 38.9, 40.6]);
-        let get = |r: &str| if r == "full" { full.clone() } else { few.clone() };
+        let get = |r: &str, _: &Metric| if r == "full" { full.clone() } else { few.clone() };
         let check = |min: f64| RowCheck::RatioAtLeast { num: "few".into(), den: "full".into(), min, metric: Metric::Miou };
         // Ratios 0.925, 0.926, 0.923: above 0.9, below 0.95, and not clearly either side of 0.925.
         assert_eq!(evaluate(&check(0.90), &get).verdict, Verdict::Held);
@@ -377,8 +450,44 @@ mod tests {
     }
 
     #[test]
+    fn several_better_rows_are_paired_with_every_worse_row() {
+        let vals: BTreeMap<&str, SeedValues> =
+            [("a", seeds(&[30.0, 31.0, 32.0])), ("b", seeds(&[29.0, 30.2, 31.0])), ("last", seeds(&[20.0, 20.5, 22.0]))].into();
+        let get = |r: &str, _: &Metric| vals[r].clone();
+        let check = RowCheck::Beats { better: Names::Many(vec!["a".into(), "b".into()]), worse: vec!["last".into()], metric: Metric::Miou };
+        let out = evaluate(&check, &get);
+        assert_eq!(out.comparisons.iter().map(|c| c.what.as_str()).collect::<Vec<_>>(), vec!["a - last", "b - last"]);
+        assert_eq!(out.verdict, Verdict::Held);
+    }
+
+    #[test]
+    fn a_larger_gain_on_some_classes_is_a_difference_of_paired_gains() {
+        let rare = Metric::Classes(vec!["bicycle".into(), "person".into()]);
+        // Per seed: before and after, on the rare classes and on mIoU. The rare classes gain 4.0, 5.0, 4.5;
+        // mIoU gains 1.0, 1.5, 0.5: a difference of 3.0, 3.5, 4.0.
+        let table: BTreeMap<(&str, bool), SeedValues> = [
+            (("before", true), seeds(&[10.0, 12.0, 11.0])),
+            (("after", true), seeds(&[14.0, 17.0, 15.5])),
+            (("before", false), seeds(&[40.0, 41.0, 42.0])),
+            (("after", false), seeds(&[41.0, 42.5, 42.5])),
+        ]
+        .into();
+        let get = |r: &str, m: &Metric| table[&(r, *m != Metric::Miou)].clone();
+        let check = RowCheck::GainsMore { from: "before".into(), to: "after".into(), metric: rare.clone(), than: Metric::Miou };
+        let out = evaluate(&check, &get);
+        let s = out.comparisons[0].stat.unwrap();
+        assert!((s.mean - 3.5).abs() < 1e-9, "{s:?}");
+        assert_eq!(out.verdict, Verdict::Held);
+        // The other way round the same numbers fail.
+        let reversed = RowCheck::GainsMore { from: "before".into(), to: "after".into(), metric: Metric::Miou, than: rare.clone() };
+        assert_eq!(evaluate(&reversed, &get).verdict, Verdict::DidNotHold);
+        let same = RowCheck::GainsMore { from: "before".into(), to: "after".into(), metric: rare.clone(), than: rare };
+        assert!(same.malformed().unwrap().contains("same"));
+    }
+
+    #[test]
     fn malformed_checks_are_named() {
-        let b = |better: &str, worse: &[&str]| RowCheck::Beats { better: better.into(), worse: worse.iter().map(|s| s.to_string()).collect(), metric: Metric::Miou };
+        let b = |better: &str, worse: &[&str]| RowCheck::Beats { better: Names::One(better.into()), worse: worse.iter().map(|s| s.to_string()).collect(), metric: Metric::Miou };
         assert!(b("a", &[]).malformed().unwrap().contains("worse"));
         assert!(b("a", &["a"]).malformed().unwrap().contains("itself"));
         assert_eq!(b("a", &["b"]).malformed(), None);

@@ -1082,29 +1082,36 @@ pub fn half_width(m: Option<less_core::verdict::MeanInterval>) -> Option<f64> {
 /// `per_seed` (per seed offset, every row's metrics in file order); claims with a `check` are the label
 /// targets' and are skipped here.
 pub fn compare_claims(exp: &Experiment, per_seed: &[Vec<RowMetrics>], space: less_core::LabelSpace) -> Vec<less_report::Claim> {
-    use less_core::verdict::{evaluate, Metric, RowCheck, SeedValues, Verdict};
+    use less_core::verdict::{evaluate, Metric, SeedValues, Verdict};
     exp.claims
         .iter()
         .filter_map(|c| c.compare.as_ref().map(|check| (c, check)))
         .map(|(c, check)| {
-            let values = |name: &str| -> SeedValues {
+            let values = |name: &str, metric: &Metric| -> SeedValues {
                 let Some(k) = exp.rows.iter().position(|r| r.name == name) else { return SeedValues::new() };
                 per_seed
                     .iter()
                     .enumerate()
                     .filter_map(|(s, rows)| {
                         let m = rows.get(k)?;
-                        let v = match check.metric() {
+                        let iou = |class: &str| -> Option<f64> { m.scores.iou.get(space.class_id(class)? as usize).copied() };
+                        let v = match metric {
                             Metric::Miou => m.scores.miou,
-                            Metric::Class(class) => *m.scores.iou.get(space.class_id(class)? as usize)?,
+                            Metric::Class(class) => iou(class)?,
+                            Metric::Classes(classes) => {
+                                let v: Vec<f64> = classes.iter().map(|c| iou(c)).collect::<Option<_>>()?;
+                                v.iter().sum::<f64>() / v.len().max(1) as f64
+                            }
                         };
                         Some((s as u64, 100.0 * v))
                     })
                     .collect()
             };
             let out = evaluate(check, &values);
-            let unit = if matches!(check, RowCheck::RatioAtLeast { .. }) { "" } else { " points" };
-            let mut evidence = format!("{} of {}", check.metric().label(), out.evidence(unit));
+            let mut evidence = match check.metrics().as_slice() {
+                [one] => format!("{} of {}", one.label(), out.evidence(check.unit())),
+                _ => out.evidence(check.unit()),
+            };
             if let Some(p) = &c.paper {
                 evidence.push_str(&format!("; paper: {p}"));
             }

@@ -6,7 +6,7 @@
 
 use anyhow::{bail, Result};
 use less_core::LabelSpace;
-use less_report::{bar_chart, BarChart, Claim, Column, Figure, Report, Table};
+use less_report::{bar_chart, BarChart, Column, Figure, Report, Table};
 
 use crate::learn::{self, RowMetrics};
 use crate::Ctx;
@@ -14,85 +14,77 @@ use crate::Ctx;
 pub fn run(ctx: &Ctx, target: &str) -> Result<()> {
     let (path, exp, r) = learn::load_single(ctx, "experiments", "table7")?;
     let r = &r;
-    let rows = learn::run_rows(ctx, r, &exp, &path)?;
+    let seeds = learn::seeds_for(ctx, &exp);
+    let per_seed = learn::run_seeds(ctx, r, &exp, &path, seeds)?;
+    let rows = per_seed[0].clone();
     if rows.len() != 3 {
         bail!("{}: table7 needs three rows (before, teacher, after), found {}", path.display(), rows.len());
     }
     let space = LabelSpace::SemanticKitti;
     let classes: Vec<String> = space.class_names().iter().map(|s| s.to_string()).collect();
-    let pct = |v: f64| Some(100.0 * v);
+    // Row k's statistic over the seeds, in percent.
+    let stat = |k: usize, f: &dyn Fn(&RowMetrics) -> f64| learn::over_seeds(&per_seed, k, |m| 100.0 * f(m));
+    let mean = |k: usize, f: &dyn Fn(&RowMetrics) -> f64| stat(k, f).map(|m| m.mean);
     let names: Vec<String> = exp.rows.iter().map(|r| r.name.clone()).collect();
     let bicycle = space.class_id("bicycle").expect("a SemanticKITTI class") as usize;
     let paper_bicycle: Vec<f64> = exp.paper_list(&path, "bicycle")?;
     let paper_iou: Vec<Vec<f64>> = ["iou_before", "iou_teacher", "iou_after"].iter().map(|k| exp.paper_list(&path, k)).collect::<Result<_, _>>()?;
-    let rare: Vec<String> = exp.paper_list(&path, "rare")?;
     let (table, figure) = if target == "table7" {
         let t = Table::new(
             "table7",
-            "mIoU and bicycle IoU (%) on the validation sequence; the teacher is scored on the centre scan's points of \
-             its fused input.",
+            "mIoU and bicycle IoU (%) on the validation sequence, mean over the seeds (each draws the clicks and the \
+             training anew; ± is the half-width of the 95% interval of the mean mIoU, none for one seed); the teacher \
+             is scored on the centre scan's points of its fused input.",
             vec![
                 Column::str("model", names.clone()),
-                Column::f64("mIoU (ours)", rows.iter().map(|m| pct(m.scores.miou)), 1),
+                Column::f64("mIoU (ours)", (0..rows.len()).map(|k| mean(k, &|m| m.scores.miou)), 1),
+                Column::f64("± 95% over seeds", (0..rows.len()).map(|k| learn::half_width(stat(k, &|m| m.scores.miou))), 1),
+                Column::f64("seeds", (0..rows.len()).map(|k| stat(k, &|m| m.scores.miou).map(|m| m.n as f64)), 0),
                 Column::f64("mIoU (paper)", exp.rows.iter().map(|r| r.paper_miou), 1),
-                Column::f64("bicycle (ours)", rows.iter().map(|m| pct(m.scores.iou[bicycle])), 1),
+                Column::f64("bicycle (ours)", (0..rows.len()).map(|k| mean(k, &|m| m.scores.iou[bicycle])), 1),
                 Column::f64("bicycle (paper)", paper_bicycle.iter().map(|&v| Some(v)), 1),
             ],
         )?;
         (t, "table7")
     } else {
         let mut cols = vec![Column::str("class", classes.iter().cloned().chain(["mIoU".to_string()]))];
-        for (k, (name, m)) in names.iter().zip(&rows).enumerate() {
-            cols.push(Column::f64(format!("{name} (ours)"), (1..=classes.len()).map(|c| pct(m.scores.iou[c])).chain([pct(m.scores.miou)]), 1));
+        for (k, name) in names.iter().enumerate() {
+            let iou = (1..=classes.len()).map(|c| mean(k, &|m| m.scores.iou[c]));
+            cols.push(Column::f64(format!("{name} (ours)"), iou.chain([mean(k, &|m| m.scores.miou)]), 1));
             cols.push(Column::f64(
                 format!("{name} (paper)"),
                 paper_iou[k].iter().map(|&v| Some(v)).chain([exp.rows[k].paper_miou]),
                 1,
             ));
         }
-        (Table::new("tableS4", "Per-class IoU (%) of the three models on the validation sequence.", cols)?, "tableS4")
+        (Table::new("tableS4", "Per-class IoU (%) of the three models on the validation sequence, mean over the seeds.", cols)?, "tableS4")
     };
     std::fs::create_dir_all(ctx.out.join("figures"))?;
     let shown: Vec<String> = if target == "table7" { vec!["mIoU".into(), "bicycle".into()] } else { classes.clone() };
-    let value = |m: &RowMetrics, n: &str| if n == "mIoU" { pct(m.scores.miou) } else { space.class_id(n).map(|c| 100.0 * m.scores.iou[c as usize]) };
+    let value = |k: usize, n: &str| if n == "mIoU" { mean(k, &|m| m.scores.miou) } else { space.class_id(n).and_then(|c| mean(k, &|m| m.scores.iou[c as usize])) };
     bar_chart(
         &BarChart {
             title: format!("{}: single-scan before, teacher, after (%)", if target == "table7" { "Table 7" } else { "Table S4" }),
             categories: shown.clone(),
-            series: names.iter().zip(&rows).map(|(n, m)| (n.clone(), shown.iter().map(|c| value(m, c)).collect())).collect(),
+            series: names.iter().enumerate().map(|(k, n)| (n.clone(), shown.iter().map(|c| value(k, c)).collect())).collect(),
             y_label: "IoU %".into(),
             log_y: false,
         },
         &ctx.out.join(format!("figures/{figure}.png")),
         &ctx.out.join(format!("figures/{figure}.svg")),
     )?;
-    let miou = |k: usize| 100.0 * rows[k].scores.miou;
-    let rare_mean = |k: usize| learn::mean_iou(&rows[k], space, &rare);
-    let claims = vec![
-        Claim {
-            text: "the multi-scan teacher beats the single-scan student (paper: 66.8 vs 64.9)".into(),
-            held: Some(miou(1) > miou(0)),
-            evidence: format!("{:.1} vs {:.1}", miou(1), miou(0)),
-            seeds: None,
-        },
-        Claim {
-            text: "distillation lifts the single-scan student (paper: 64.9 -> 66.0)".into(),
-            held: Some(miou(2) > miou(0)),
-            evidence: format!("{:.1} -> {:.1}", miou(0), miou(2)),
-            seeds: None,
-        },
-        Claim {
-            text: "the gain is largest on rare classes (paper: bicycle 45.6 -> 49.9)".into(),
-            held: Some(rare_mean(2) > rare_mean(0) && rare_mean(2) - rare_mean(0) > miou(2) - miou(0)),
-            evidence: format!("rare classes {:.1} -> {:.1}, all classes {:.1} -> {:.1}", rare_mean(0), rare_mean(2), miou(0), miou(2)),
-            seeds: None,
-        },
-    ];
+    // The claims of Sec. 4.5 as the file declares them, decided over the seeds.
+    let claims = learn::compare_claims(&exp, &per_seed, space);
     let mut meta = learn::target_meta(ctx, &exp, &path, r)?;
+    meta.insert("seeds".into(), seeds.to_string());
+    for (k, name) in names.iter().enumerate() {
+        let runs: Vec<&str> = per_seed.iter().map(|rows| rows[k].run.as_str()).collect();
+        meta.insert(format!("runs: {name}"), runs.join(" "));
+    }
     for (name, m) in names.iter().zip(&rows) {
         meta.insert(
             format!("row: {name}"),
-            format!("{} training points, {} steps, final loss {:.3}; run {}, mIoU over present classes {:.1}", m.training_points, m.steps, m.final_loss,
+            format!("seed 0: {} training points, {} steps, final loss {:.3}; run {}, mIoU over present classes {:.1}", m.training_points, m.steps, m.final_loss,
                 m.run, 100.0 * m.scores.miou_present),
         );
     }
