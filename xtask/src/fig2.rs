@@ -7,7 +7,7 @@ use anyhow::{Context, Result};
 use less_core::experiment::LabelSource;
 use less_core::sim::Profile;
 use less_core::LabelSpace;
-use less_report::{bar_chart, BarChart, Claim, Column, Figure, Report, Table};
+use less_report::{bar_chart, BarChart, Column, Figure, Report, Table};
 
 use crate::learn::{self, RowMetrics};
 use crate::Ctx;
@@ -19,8 +19,13 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         exp.rows.iter().position(|row| row.labels == src).with_context(|| format!("{}: fig2 needs a row with labels {src:?}", path.display()))
     };
     let order = [arm(LabelSource::Dense)?, arm(LabelSource::RandomPoints)?, arm(LabelSource::RandomScans)?];
-    let all = learn::run_rows(ctx, r, &exp, &path)?;
+    let seeds = learn::seeds_for(ctx, &exp);
+    let per_seed = learn::run_seeds(ctx, r, &exp, &path, seeds)?;
+    let all = per_seed[0].clone();
     let arms: Vec<&RowMetrics> = order.iter().map(|&k| &all[k]).collect();
+    // Row k's statistic over the seeds, in percent.
+    let stat = |k: usize, f: &dyn Fn(&RowMetrics) -> f64| learn::over_seeds(&per_seed, k, |m| 100.0 * f(m));
+    let mean = |k: usize, f: &dyn Fn(&RowMetrics) -> f64| stat(k, f).map(|m| m.mean);
     let names: Vec<&str> = order.iter().map(|&k| exp.rows[k].name.as_str()).collect();
     let common: Vec<String> = exp.paper_list(&path, "common")?;
     let rare: Vec<String> = exp.paper_list(&path, "rare")?;
@@ -28,19 +33,29 @@ pub fn run(ctx: &Ctx) -> Result<()> {
     let space = LabelSpace::SemanticKitti;
     let classes: Vec<String> = space.class_names().iter().map(|s| s.to_string()).collect();
     let mut cols = vec![Column::str("class", classes.iter().cloned().chain(["mIoU".to_string()]))];
-    for (a, m) in names.iter().zip(&arms) {
-        let v = (1..=classes.len()).map(|c| Some(100.0 * m.scores.iou[c])).chain([Some(100.0 * m.scores.miou)]);
+    for (a, &k) in names.iter().zip(&order) {
+        let v = (1..=classes.len()).map(|c| mean(k, &|m| m.scores.iou[c])).chain([mean(k, &|m| m.scores.miou)]);
         cols.push(Column::f64(format!("{a} (ours)"), v, 1));
+        let half = (0..classes.len()).map(|_| None).chain([learn::half_width(stat(k, &|m| m.scores.miou))]);
+        cols.push(Column::f64(format!("{a} ± 95%"), half, 1));
     }
     for (k, v) in paper_miou.iter().enumerate() {
         cols.push(Column::f64(format!("{} (paper mIoU)", names[k]), (0..=classes.len()).map(|i| if i == classes.len() { Some(*v) } else { None }), 1));
     }
-    let table = Table::new("fig2", "Per-class IoU (%) on the validation sequence; the paper states only the mIoUs.", cols)?;
+    let table = Table::new(
+        "fig2",
+        &format!(
+            "Per-class IoU (%) on the validation sequence, mean over {seeds} seed(s) (each draws the clicks and the training \
+             anew; ± is the half-width of the 95% interval of the mean mIoU, none for one seed); the paper states only the \
+             mIoUs."
+        ),
+        cols,
+    )?;
     let shown: Vec<String> = common.iter().chain(&rare).cloned().collect();
     let series = names
         .iter()
-        .zip(&arms)
-        .map(|(a, m)| (a.to_string(), shown.iter().map(|n| space.class_id(n).map(|c| 100.0 * m.scores.iou[c as usize])).collect()))
+        .zip(&order)
+        .map(|(a, &k)| (a.to_string(), shown.iter().map(|n| space.class_id(n).and_then(|c| mean(k, &|m| m.scores.iou[c as usize]))).collect()))
         .collect();
     std::fs::create_dir_all(ctx.out.join("figures"))?;
     bar_chart(
@@ -48,26 +63,8 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         &ctx.out.join("figures/fig2.png"),
         &ctx.out.join("figures/fig2.svg"),
     )?;
-    let miou = |k: usize| 100.0 * arms[k].scores.miou;
-    let mean_iou = |k: usize, set: &[String]| learn::mean_iou(arms[k], space, set);
-    let claims = vec![
-        Claim {
-            text: "random points beat random scans at the same 0.1% budget (paper: 48.0 vs 35.6 mIoU)".into(),
-            held: Some(miou(1) > miou(2)),
-            evidence: format!("{:.1} vs {:.1}", miou(1), miou(2)),
-            seeds: None,
-        },
-        Claim {
-            text: "with 0.1% random points, common classes stay close to full labels while rare classes fall far behind".into(),
-            held: Some((mean_iou(0, &common) - mean_iou(1, &common)) < (mean_iou(0, &rare) - mean_iou(1, &rare))),
-            evidence: format!(
-                "gap to 100% labels: common {:.1} points, rare {:.1} points",
-                mean_iou(0, &common) - mean_iou(1, &common),
-                mean_iou(0, &rare) - mean_iou(1, &rare)
-            ),
-            seeds: None,
-        },
-    ];
+    // The claims of Sec. 3.1 as the file declares them, decided over the seeds.
+    let claims = learn::compare_claims(&exp, &per_seed, space);
     // How many whole scans the random-scans budget buys here (SemanticKITTI's 19,130 training scans give 19).
     let n_scans = r.train_scans()?;
     let rs = arms[2];
@@ -80,11 +77,16 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         rs.sparse_points
     );
     let mut meta = learn::target_meta(ctx, &exp, &path, r)?;
+    meta.insert("seeds".into(), seeds.to_string());
+    for (k, row) in exp.rows.iter().enumerate() {
+        let runs: Vec<&str> = per_seed.iter().map(|rows| rows[k].run.as_str()).collect();
+        meta.insert(format!("runs: {}", row.name), runs.join(" "));
+    }
     for (a, m) in names.iter().zip(&arms) {
         meta.insert(
             format!("arm: {a}"),
             format!(
-                "{} labelled of {} training points ({:.3}%), {} steps, final loss {:.3}; run {}, mIoU over present classes {:.1}",
+                "seed 0: {} labelled of {} training points ({:.3}%), {} steps, final loss {:.3}; run {}, mIoU over present classes {:.1}",
                 m.sparse_points,
                 m.training_points,
                 100.0 * m.sparse_share(),
@@ -100,7 +102,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         title: exp.title.clone(),
         summary: format!(
             "{}. The default backbone (a polar-grid network in the spirit of Cylinder3D, not Cylinder3D itself) trained \
-             three times on the same training sequences with the same steps and seed: all labels, 0.1% of the points \
+             three times on the same training sequences with the same steps and seeds: all labels, 0.1% of the points \
              drawn at random, and every point of randomly drawn scans up to 0.1%. mIoU is the benchmark's (all \
              classes, absent ones count 0). The paper's numbers are Cylinder3D on real SemanticKITTI.",
             exp.paper_ref

@@ -1014,13 +1014,6 @@ pub fn target_meta(ctx: &Ctx, exp: &Experiment, path: &Path, r: &Resolved) -> Re
     Ok(meta)
 }
 
-/// Mean IoU (%) over the named classes of the label space (unknown names skipped).
-pub fn mean_iou(m: &RowMetrics, space: less_core::LabelSpace, names: &[String]) -> f64 {
-    let v: Vec<f64> = names.iter().filter_map(|n| space.class_id(n)).map(|c| 100.0 * m.scores.iou[c as usize]).collect();
-    v.iter().sum::<f64>() / v.len().max(1) as f64
-}
-
-/// Every row of a training experiment, in file order.
 /// [`run_rows`] that leaves out (as `None`) the rows whose runs are not stored, under `reproduce --stored`;
 /// every other error stops it.
 pub fn stored_rows(ctx: &Ctx, r: &Resolved, exp: &Experiment, path: &Path) -> Result<Vec<Option<RowMetrics>>> {
@@ -1129,6 +1122,7 @@ pub fn compare_claims(exp: &Experiment, per_seed: &[Vec<RowMetrics>], space: les
         .collect()
 }
 
+/// Every row of a training experiment, in file order.
 pub fn run_rows(ctx: &Ctx, r: &Resolved, exp: &Experiment, path: &Path) -> Result<Vec<RowMetrics>> {
     run_rows_cached(ctx, r, exp, path, &mut LabelCache::default())
 }
