@@ -921,7 +921,7 @@ paper_miou = 61.6
             "{ROWS}[[claims]]\ntext = \"weak labels add\"\npaper = \"59.3 -> 61.6\"\ncompare = {{ kind = \"beats\", better = \"+ weak\", worse = [\"sparse only\"] }}\n"
         );
         let e = Experiment::parse(p, &good).unwrap();
-        let want = crate::verdict::RowCheck::Beats { better: crate::verdict::Names::One("+ weak".into()), worse: vec!["sparse only".into()], metric: crate::verdict::Metric::Miou };
+        let want = crate::verdict::RowCheck::Beats { better: crate::verdict::Names::One("+ weak".into()), worse: vec!["sparse only".into()], metric: crate::verdict::Metric::Miou, by: 0.0 };
         assert_eq!(e.claims[0].compare.as_ref(), Some(&want));
         assert_eq!(e.claims[0].paper.as_deref(), Some("59.3 -> 61.6"));
         let line_of = |text: &str, needle: &str| text[..text.find(needle).unwrap()].matches('\n').count() + 1;

@@ -155,12 +155,15 @@ impl Names {
 #[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
 pub enum RowCheck {
     /// Every row of `better` scores above every row of `worse`: per pair, the paired difference
-    /// better - worse has its interval above 0.
+    /// better - worse has its interval above `by` (0 unless given; a negative `by` bounds a loss, e.g. "noise
+    /// costs at most the paper's 2.1 points" is `better = "noisy", worse = ["clean"], by = -2.1`).
     Beats {
         better: Names,
         worse: Vec<String>,
         #[serde(default)]
         metric: Metric,
+        #[serde(default)]
+        by: f64,
     },
     /// Going from row `from` to row `to` gains more on `metric` than on `than`: the paired difference of the
     /// two gains, (to - from on metric) - (to - from on than), has its interval above 0 (the paper's "the
@@ -322,14 +325,14 @@ pub fn evaluate(check: &RowCheck, values: &dyn Fn(&str, &Metric) -> SeedValues) 
         stat,
         verdict: stat.map_or(Verdict::NoClearEffect, |s| above(&s, threshold)),
     };
-    let diff = |better: &str, worse: &str, m: &Metric| {
-        decide(format!("{better} - {worse}"), 0.0, paired(&values(better, m), &values(worse, m), |x, y| x - y))
+    let diff = |better: &str, worse: &str, m: &Metric, by: f64| {
+        decide(format!("{better} - {worse}"), by, paired(&values(better, m), &values(worse, m), |x, y| x - y))
     };
     let comparisons: Vec<Comparison> = match check {
-        RowCheck::Beats { better, worse, metric } => {
-            better.list().into_iter().flat_map(|b| worse.iter().map(move |w| (b, w.as_str()))).map(|(b, w)| diff(b, w, metric)).collect()
+        RowCheck::Beats { better, worse, metric, by } => {
+            better.list().into_iter().flat_map(|b| worse.iter().map(move |w| (b, w.as_str()))).map(|(b, w)| diff(b, w, metric, *by)).collect()
         }
-        RowCheck::Rises { rows, metric } => rows.windows(2).map(|w| diff(&w[1], &w[0], metric)).collect(),
+        RowCheck::Rises { rows, metric } => rows.windows(2).map(|w| diff(&w[1], &w[0], metric, 0.0)).collect(),
         RowCheck::RatioAtLeast { num, den, min, metric } => {
             vec![decide(format!("{num} / {den}"), *min, paired(&values(num, metric), &values(den, metric), |x, y| x / y))]
         }
@@ -379,7 +382,7 @@ mod tests {
 
     #[test]
     fn a_paired_difference_decides_beats_three_ways() {
-        let check = RowCheck::Beats { better: Names::One("b".into()), worse: vec!["a".into()], metric: Metric::Miou };
+        let check = RowCheck::Beats { better: Names::One("b".into()), worse: vec!["a".into()], metric: Metric::Miou, by: 0.0 };
         let rows = |a: &[f64], b: &[f64]| {
             let (a, b) = (seeds(a), seeds(b));
             move |name: &str, _: &Metric| if name == "a" { a.clone() } else { b.clone() }
@@ -401,7 +404,7 @@ mod tests {
 
     #[test]
     fn fewer_than_three_seeds_never_decide() {
-        let check = RowCheck::Beats { better: Names::One("b".into()), worse: vec!["a".into()], metric: Metric::Miou };
+        let check = RowCheck::Beats { better: Names::One("b".into()), worse: vec!["a".into()], metric: Metric::Miou, by: 0.0 };
         for n in 1..MIN_SEEDS {
             let a = seeds(&vec![10.0; n]);
             let b = seeds(&(0..n).map(|k| 30.0 + k as f64).collect::<Vec<_>>());
@@ -430,7 +433,7 @@ mod tests {
         assert_eq!(evaluate(&rises(&["low", "mid", "high"]), &get).verdict, Verdict::Held);
         assert_eq!(evaluate(&rises(&["low", "high", "mid"]), &get).verdict, Verdict::DidNotHold);
         // mid against tie is unclear, so "beats both" is unclear although it beats low.
-        let beats = RowCheck::Beats { better: Names::One("mid".into()), worse: vec!["low".into(), "tie".into()], metric: Metric::Miou };
+        let beats = RowCheck::Beats { better: Names::One("mid".into()), worse: vec!["low".into(), "tie".into()], metric: Metric::Miou, by: 0.0 };
         let out = evaluate(&beats, &get);
         assert_eq!(out.comparisons.iter().map(|c| c.verdict).collect::<Vec<_>>(), vec![Verdict::Held, Verdict::NoClearEffect]);
         assert_eq!(out.verdict, Verdict::NoClearEffect);
@@ -454,10 +457,24 @@ mod tests {
         let vals: BTreeMap<&str, SeedValues> =
             [("a", seeds(&[30.0, 31.0, 32.0])), ("b", seeds(&[29.0, 30.2, 31.0])), ("last", seeds(&[20.0, 20.5, 22.0]))].into();
         let get = |r: &str, _: &Metric| vals[r].clone();
-        let check = RowCheck::Beats { better: Names::Many(vec!["a".into(), "b".into()]), worse: vec!["last".into()], metric: Metric::Miou };
+        let check = RowCheck::Beats { better: Names::Many(vec!["a".into(), "b".into()]), worse: vec!["last".into()], metric: Metric::Miou, by: 0.0 };
         let out = evaluate(&check, &get);
         assert_eq!(out.comparisons.iter().map(|c| c.what.as_str()).collect::<Vec<_>>(), vec!["a - last", "b - last"]);
         assert_eq!(out.verdict, Verdict::Held);
+    }
+
+    #[test]
+    fn a_loss_is_bounded_by_a_negative_margin() {
+        // Noise costs 1.5, 2.0, 1.0 points: within the paper's 2.1, and not within 0.5.
+        let (clean, noisy) = (seeds(&[40.0, 42.0, 41.0]), seeds(&[38.5, 40.0, 40.0]));
+        let get = |r: &str, _: &Metric| if r == "clean" { clean.clone() } else { noisy.clone() };
+        let costs_at_most = |by: f64| RowCheck::Beats { better: Names::One("noisy".into()), worse: vec!["clean".into()], metric: Metric::Miou, by };
+        let out = evaluate(&costs_at_most(-2.1), &get);
+        // Mean -1.5, sd 0.5, half-width 4.303 * 0.5 / sqrt(3) = 1.24: from -2.74 to -0.26, not above -2.1.
+        assert_eq!(out.verdict, Verdict::NoClearEffect);
+        assert!(out.evidence(" points").contains("against -2.1"), "{}", out.evidence(""));
+        assert_eq!(evaluate(&costs_at_most(-3.0), &get).verdict, Verdict::Held);
+        assert_eq!(evaluate(&costs_at_most(0.0), &get).verdict, Verdict::DidNotHold);
     }
 
     #[test]
@@ -487,7 +504,7 @@ mod tests {
 
     #[test]
     fn malformed_checks_are_named() {
-        let b = |better: &str, worse: &[&str]| RowCheck::Beats { better: Names::One(better.into()), worse: worse.iter().map(|s| s.to_string()).collect(), metric: Metric::Miou };
+        let b = |better: &str, worse: &[&str]| RowCheck::Beats { better: Names::One(better.into()), worse: worse.iter().map(|s| s.to_string()).collect(), metric: Metric::Miou, by: 0.0 };
         assert!(b("a", &[]).malformed().unwrap().contains("worse"));
         assert!(b("a", &["a"]).malformed().unwrap().contains("itself"));
         assert_eq!(b("a", &["b"]).malformed(), None);
