@@ -267,6 +267,9 @@ impl RowCheck {
 pub struct Comparison {
     /// E.g. "+ weak - pre-seg, sparse only" or "LESS 0.1% / 100%".
     pub what: String,
+    /// A ratio of two rows (printed as a share), not a difference (printed in points, signed).
+    #[serde(default)]
+    pub ratio: bool,
     pub threshold: f64,
     /// `None` when the two rows share no seed.
     pub stat: Option<MeanInterval>,
@@ -294,12 +297,13 @@ impl Outcome {
             .map(|c| match c.stat {
                 None => format!("{}: no seed in common", c.what),
                 Some(s) => {
+                    let v = |x: f64| if c.ratio { format!("{x:.3}") } else { format!("{x:+.2}{unit}") };
                     let iv = match s.interval {
-                        Some([lo, hi]) => format!(", 95% interval {lo:+.2} to {hi:+.2}"),
+                        Some([lo, hi]) => format!(", 95% interval {} to {}", v(lo), v(hi)),
                         None => String::new(),
                     };
-                    let vs = if c.threshold == 0.0 { String::new() } else { format!(" against {}", c.threshold) };
-                    format!("{}: {:+.2}{unit}{iv}{vs}, n = {}", c.what, s.mean, s.n)
+                    let vs = if c.threshold == 0.0 && !c.ratio { String::new() } else { format!(" against {}", c.threshold) };
+                    format!("{}: {}{iv}{vs}, n = {}", c.what, v(s.mean), s.n)
                 }
             })
             .collect();
@@ -320,6 +324,7 @@ fn paired(a: &SeedValues, b: &SeedValues, f: impl Fn(f64, f64) -> f64) -> Option
 /// has no seeds, and its comparisons are no clear effect).
 pub fn evaluate(check: &RowCheck, values: &dyn Fn(&str, &Metric) -> SeedValues) -> Outcome {
     let decide = |what: String, threshold: f64, stat: Option<MeanInterval>| Comparison {
+        ratio: matches!(check, RowCheck::RatioAtLeast { .. }),
         what,
         threshold,
         stat,
@@ -449,7 +454,8 @@ mod tests {
         assert_eq!(evaluate(&check(0.90), &get).verdict, Verdict::Held);
         assert_eq!(evaluate(&check(0.95), &get).verdict, Verdict::DidNotHold);
         assert_eq!(evaluate(&check(0.925), &get).verdict, Verdict::NoClearEffect);
-        assert!(evaluate(&check(0.90), &get).evidence("").contains("against 0.9"));
+        let ev = evaluate(&check(0.90), &get).evidence("");
+        assert!(ev.starts_with("few / full: 0.925, 95% interval 0.920 to 0.929 against 0.9, n = 3"), "{ev}");
     }
 
     #[test]

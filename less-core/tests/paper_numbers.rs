@@ -94,7 +94,9 @@ fn quoted_figures(text: &str) -> Vec<f64> {
             }
             let before = text[..start].trim_end();
             let names_a_part = ["Sec.", "Section", "Table", "Tables", "Fig.", "Figure", "S."].iter().any(|w| before.ends_with(w));
-            if !names_a_part {
+            // Digits inside a word ("Cylinder3D", "S3Net") are part of a name.
+            let in_word = start > 0 && b[start - 1].is_ascii_alphabetic() || i < b.len() && b[i].is_ascii_alphabetic();
+            if !names_a_part && !in_word {
                 if let Ok(x) = text[start..i].parse::<f64>() {
                     out.push(x);
                 }
@@ -246,7 +248,7 @@ fn a_wrong_copy_is_caught() {
         problems(&file, &edited.parse().unwrap(), &tables, &facts).1
     };
     assert_eq!(problems_after("table7.toml", "", ""), Vec::<String>::new());
-    assert_eq!(quoted_figures("Sec. 4.3: \"from 48.1% to 59.3%\" (Table 4: 63.5 against 61.6)"), vec![48.1, 59.3, 63.5, 61.6]);
+    assert_eq!(quoted_figures("Sec. 4.3: \"from 48.1% to 59.3%\" (Table 4: 63.5 against 61.6, Cylinder3D)"), vec![48.1, 59.3, 63.5, 61.6]);
     let table4 = root.join("ablations/table4.toml");
     let shipped = std::fs::read_to_string(&table4).unwrap();
     let edited = shipped.replacen("paper = \"Table 4: 59.3 -> 61.6\"", "paper = \"Table 4: 59.3 -> 61.9\"", 1);

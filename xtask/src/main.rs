@@ -112,7 +112,7 @@ enum Cmd {
         profile: ProfileArg,
         /// Seeds per training row (default: the experiment file's `seeds` on the default and full profiles,
         /// one on quick). Each seed draws the clicks and the training anew; tables show the mean and 95%
-        /// interval, and claims are decided over the seeds. Targets that render seeds so far: fig2, table4, table6, table7, tableS4, noise; for the
+        /// interval, and claims are decided over the seeds. Targets that render seeds so far: fig2, table2, table3, tableS1, table4, table6, table7, tableS4, noise; for the
         /// others, `cargo xtask sweep FILE --seeds N` gives every row's mean, sd and interval.
         #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
         seeds: Option<u32>,
@@ -365,7 +365,7 @@ const STORED_TARGETS: [&str; 2] = ["curve", "recipe"];
 
 /// Targets whose tables and claims are rendered over several seeds (`reproduce --seeds N`, or the file's
 /// `seeds`).
-const SEEDED_TARGETS: [&str; 6] = ["fig2", "table4", "table6", "table7", "tableS4", "noise"];
+const SEEDED_TARGETS: [&str; 9] = ["fig2", "table2", "table3", "tableS1", "table4", "table6", "table7", "tableS4", "noise"];
 
 const TARGETS: [(&str, &str); 17] = [
     ("table1", "issue 2"),
