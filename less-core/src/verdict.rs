@@ -165,6 +165,14 @@ pub enum RowCheck {
         #[serde(default)]
         by: f64,
     },
+    /// Each row of `better` scores above the row of `worse` at the same position (the same budget, say):
+    /// one paired difference per position, each with its interval above 0.
+    BeatsEach {
+        better: Vec<String>,
+        worse: Vec<String>,
+        #[serde(default)]
+        metric: Metric,
+    },
     /// Going from row `from` to row `to` gains more on `metric` than on `than`: the paired difference of the
     /// two gains, (to - from on metric) - (to - from on than), has its interval above 0 (the paper's "the
     /// gain is largest on rare classes", "rare classes fall far behind").
@@ -197,6 +205,7 @@ impl RowCheck {
         match self {
             RowCheck::Beats { better, worse, .. } => better.list().into_iter().chain(worse.iter().map(String::as_str)).collect(),
             RowCheck::GainsMore { from, to, .. } => vec![from.as_str(), to.as_str()],
+            RowCheck::BeatsEach { better, worse, .. } => better.iter().chain(worse).map(String::as_str).collect(),
             RowCheck::RatioAtLeast { num, den, .. } => vec![num.as_str(), den.as_str()],
             RowCheck::Rises { rows, .. } => rows.iter().map(String::as_str).collect(),
         }
@@ -205,7 +214,9 @@ impl RowCheck {
     /// Every metric the check reads.
     pub fn metrics(&self) -> Vec<&Metric> {
         match self {
-            RowCheck::Beats { metric, .. } | RowCheck::RatioAtLeast { metric, .. } | RowCheck::Rises { metric, .. } => vec![metric],
+            RowCheck::Beats { metric, .. } | RowCheck::BeatsEach { metric, .. } | RowCheck::RatioAtLeast { metric, .. } | RowCheck::Rises { metric, .. } => {
+                vec![metric]
+            }
             RowCheck::GainsMore { metric, than, .. } => vec![metric, than],
         }
     }
@@ -227,6 +238,15 @@ impl RowCheck {
                     Some("`beats` needs at least one row in `better` and in `worse`".into())
                 } else if let Some(b) = better.list().into_iter().find(|b| worse.iter().any(|w| w == b)) {
                     Some(format!("`beats`: row `{b}` is compared with itself"))
+                } else {
+                    None
+                }
+            }
+            RowCheck::BeatsEach { better, worse, .. } => {
+                if better.is_empty() || better.len() != worse.len() {
+                    Some(format!("`beats-each` pairs rows by position: `better` has {} and `worse` {}", better.len(), worse.len()))
+                } else if let Some(b) = better.iter().zip(worse).find(|(b, w)| b == w).map(|(b, _)| b) {
+                    Some(format!("`beats-each`: row `{b}` is compared with itself"))
                 } else {
                     None
                 }
@@ -297,13 +317,14 @@ impl Outcome {
             .map(|c| match c.stat {
                 None => format!("{}: no seed in common", c.what),
                 Some(s) => {
-                    let v = |x: f64| if c.ratio { format!("{x:.3}") } else { format!("{x:+.2}{unit}") };
+                    let v = |x: f64| if c.ratio { format!("{x:.3}") } else { format!("{x:+.2}") };
                     let iv = match s.interval {
                         Some([lo, hi]) => format!(", 95% interval {} to {}", v(lo), v(hi)),
                         None => String::new(),
                     };
                     let vs = if c.threshold == 0.0 && !c.ratio { String::new() } else { format!(" against {}", c.threshold) };
-                    format!("{}: {}{iv}{vs}, n = {}", c.what, v(s.mean), s.n)
+                    let unit = if c.ratio { "" } else { unit };
+                    format!("{}: {}{unit}{iv}{vs}, n = {}", c.what, v(s.mean), s.n)
                 }
             })
             .collect();
@@ -338,6 +359,7 @@ pub fn evaluate(check: &RowCheck, values: &dyn Fn(&str, &Metric) -> SeedValues) 
             better.list().into_iter().flat_map(|b| worse.iter().map(move |w| (b, w.as_str()))).map(|(b, w)| diff(b, w, metric, *by)).collect()
         }
         RowCheck::Rises { rows, metric } => rows.windows(2).map(|w| diff(&w[1], &w[0], metric, 0.0)).collect(),
+        RowCheck::BeatsEach { better, worse, metric } => better.iter().zip(worse).map(|(b, w)| diff(b, w, metric, 0.0)).collect(),
         RowCheck::RatioAtLeast { num, den, min, metric } => {
             vec![decide(format!("{num} / {den}"), *min, paired(&values(num, metric), &values(den, metric), |x, y| x / y))]
         }
@@ -467,6 +489,27 @@ mod tests {
         let out = evaluate(&check, &get);
         assert_eq!(out.comparisons.iter().map(|c| c.what.as_str()).collect::<Vec<_>>(), vec!["a - last", "b - last"]);
         assert_eq!(out.verdict, Verdict::Held);
+    }
+
+    #[test]
+    fn rows_paired_by_position_are_compared_one_to_one() {
+        let vals: BTreeMap<&str, SeedValues> = [
+            ("less 1/4", seeds(&[30.0, 31.0, 32.0])),
+            ("less 1/2", seeds(&[35.0, 36.0, 36.5])),
+            ("points 1/4", seeds(&[25.0, 26.0, 26.5])),
+            ("points 1/2", seeds(&[33.0, 34.5, 35.0])),
+        ]
+        .into();
+        let get = |r: &str, _: &Metric| vals[r].clone();
+        let each = |b: &[&str], w: &[&str]| RowCheck::BeatsEach {
+            better: b.iter().map(|s| s.to_string()).collect(),
+            worse: w.iter().map(|s| s.to_string()).collect(),
+            metric: Metric::Miou,
+        };
+        let out = evaluate(&each(&["less 1/4", "less 1/2"], &["points 1/4", "points 1/2"]), &get);
+        assert_eq!(out.comparisons.iter().map(|c| c.what.as_str()).collect::<Vec<_>>(), vec!["less 1/4 - points 1/4", "less 1/2 - points 1/2"]);
+        assert_eq!(out.verdict, Verdict::Held);
+        assert!(each(&["less 1/4"], &["points 1/4", "points 1/2"]).malformed().unwrap().contains("by position"));
     }
 
     #[test]

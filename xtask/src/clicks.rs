@@ -6,7 +6,7 @@ use anyhow::{bail, Context, Result};
 use less_core::experiment::LabelSource;
 use less_core::labels::LabelQuality;
 use less_core::train::LabelBudget;
-use less_report::{line_chart, Claim, Column, Figure, LineChart, Report, Table};
+use less_report::{line_chart, Column, Figure, LineChart, Report, Table};
 
 use crate::learn::{self, Selection};
 use crate::Ctx;
@@ -31,7 +31,10 @@ impl Policy {
 
 pub fn run(ctx: &Ctx) -> Result<()> {
     let (path, exp, r) = learn::load_single(ctx, "experiments", "clicks")?;
-    let rows = learn::run_rows(ctx, &r, &exp, &path)?;
+    let seeds = learn::seeds_for(ctx, &exp);
+    let per_seed = learn::run_seeds(ctx, &r, &exp, &path, seeds)?;
+    let rows = per_seed[0].clone();
+    let stat: Vec<_> = (0..rows.len()).map(|k| learn::over_seeds(&per_seed, k, |m| 100.0 * m.scores.miou)).collect();
     let mut policy = Vec::new();
     let mut share = Vec::new();
     for row in &exp.rows {
@@ -48,11 +51,13 @@ pub fn run(ctx: &Ctx) -> Result<()> {
             LabelBudget::Share(_) => bail!("{}: row `{}`: the clicks curve's budgets are shares of LESS's clicks", path.display(), row.name),
         });
     }
-    let miou: Vec<f64> = rows.iter().map(|m| 100.0 * m.scores.miou).collect();
+    let miou: Vec<f64> = stat.iter().map(|m| m.map_or(f64::NAN, |m| m.mean)).collect();
     let clicks: Vec<f64> = rows.iter().map(|m| m.sparse_points as f64).collect();
     let table = Table::new(
         "clicks",
-        "mIoU on the validation sequence against the clicks spent on the training sequences. Clicks are the points \
+        "mIoU on the validation sequence against the clicks spent on the training sequences, mean over the seeds (each \
+         draws the clicks and the training anew; ± is the half-width of the 95% interval of the mean, none for one \
+         seed; the label counts are seed 0's). Clicks are the points \
          with a sparse label. Below its full budget LESS labels random whole components, taken by a uniform random \
          worth per click (so cheap single-class components come first, as for the model); the model in the loop \
          keeps the round before it and adds the components its model scores highest per click. Weak labels equal \
@@ -65,7 +70,9 @@ pub fn run(ctx: &Ctx) -> Result<()> {
             Column::f64("weak labels", rows.iter().map(|m| Some(m.weak_points as f64)), 0),
             Column::f64("propagated labels", rows.iter().map(|m| Some(m.propagated_points as f64)), 0),
             Column::f64("propagated correct %", rows.iter().map(|m| m.quality_percent(|q| LabelQuality::share(q.propagated_correct, q.propagated))), 1),
-            Column::f64("mIoU %", miou.iter().map(|&v| Some(v)), 1),
+            Column::f64("mIoU %", miou.iter().map(|&v| v.is_finite().then_some(v)), 1),
+            Column::f64("± 95% over seeds", stat.iter().map(|m| learn::half_width(*m)), 1),
+            Column::f64("seeds", stat.iter().map(|m| m.map(|m| m.n as f64)), 0),
         ],
     )?;
 
@@ -102,42 +109,16 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         &ctx.out.join("figures/clicks.svg"),
     )?;
 
-    // Claims compare rows at the same share of LESS's clicks.
-    let at = |p: Policy, s: f64| (0..rows.len()).find(|&k| policy[k] == p && share[k] == s);
-    let pairs = |a: Policy, b: Policy| -> Vec<(f64, f64, f64)> {
-        let mut shares: Vec<f64> = (0..rows.len()).filter(|&k| policy[k] == a).map(|k| share[k]).collect();
-        shares.sort_by(f64::total_cmp);
-        shares.into_iter().filter_map(|s| Some((s, miou[at(a, s)?], miou[at(b, s)?]))).collect()
-    };
-    let claim = |text: &str, v: Vec<(f64, f64, f64)>, na: &str, nb: &str| Claim {
-        text: text.into(),
-        held: (!v.is_empty()).then(|| v.iter().all(|(_, x, y)| x > y)),
-        evidence: v.iter().map(|(s, x, y)| format!("share {s}: {na} {x:.1}, {nb} {y:.1}")).collect::<Vec<_>>().join("; "),
-        seeds: None,
-    };
-    let mut claims = vec![
-        claim(
-            "ours, not the paper's: the model in the loop beats LESS's random components at the same clicks",
-            pairs(Policy::InLoop, Policy::Less).into_iter().filter(|(s, _, _)| *s < 1.0).collect(),
-            "in the loop",
-            "LESS",
-        ),
-        claim(
-            "LESS's components beat random points at every share of the budget (Table 6's ranking, at each budget)",
-            pairs(Policy::Less, Policy::RandomPoints),
-            "LESS",
-            "random points",
-        ),
-    ];
-    let less_curve: Vec<f64> = less_rows.iter().map(|&k| miou[k]).collect();
-    claims.push(Claim {
-        text: "LESS's mIoU grows with every increase of its clicks".into(),
-        held: (less_curve.len() > 1).then(|| less_curve.windows(2).all(|w| w[1] > w[0])),
-        evidence: less_rows.iter().map(|&k| format!("{}: {:.1}", share[k], miou[k])).collect::<Vec<_>>().join(", "),
-        seeds: None,
-    });
+    // The claims as the file declares them (rows compared at the same share of LESS's clicks), decided over the
+    // seeds.
+    let claims = learn::compare_claims(&exp, &per_seed, r.declared()?.space);
 
     let mut meta = learn::rows_meta(ctx, &exp, &path, &rows, &r)?;
+    meta.insert("seeds".into(), seeds.to_string());
+    for (k, row) in exp.rows.iter().enumerate() {
+        let runs: Vec<&str> = per_seed.iter().map(|rows| rows[k].run.as_str()).collect();
+        meta.insert(format!("runs: {}", row.name), runs.join(" "));
+    }
     for (row, m) in exp.rows.iter().zip(&rows) {
         let spath = ctx.out.join("runs").join(&m.run).join("selection.json");
         if spath.is_file() {
@@ -153,7 +134,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         title: exp.title.clone(),
         summary: format!(
             "{}. The paper names this as future work and reports no numbers, so every row is ours. The same backbone, \
-             steps and seed for every row; only the labels differ. Rows on LESS's components train the full LESS model \
+             steps and seeds for every row; only the labels differ. Rows on LESS's components train the full LESS model \
              (weak and propagated labels, prototypes), random points their sparse labels.",
             exp.paper_ref
         ),

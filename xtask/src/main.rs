@@ -112,8 +112,8 @@ enum Cmd {
         profile: ProfileArg,
         /// Seeds per training row (default: the experiment file's `seeds` on the default and full profiles,
         /// one on quick). Each seed draws the clicks and the training anew; tables show the mean and 95%
-        /// interval, and claims are decided over the seeds. Targets that render seeds so far: fig2, table2, table3, tableS1, table4, table6, table7, tableS4, noise; for the
-        /// others, `cargo xtask sweep FILE --seeds N` gives every row's mean, sd and interval.
+        /// interval, and claims are decided over the seeds. Targets that train nothing ignore it; the learning
+        /// curves (curve, recipe) take their seeds from their files.
         #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
         seeds: Option<u32>,
         /// Where tables, figures and run folders go (default: reports). One process at a time: a second one
@@ -363,9 +363,8 @@ const NOT_IN_ALL: [&str; 2] = ["curve", "recipe"];
 /// Targets `reproduce --stored` can render from a partial set of runs.
 const STORED_TARGETS: [&str; 2] = ["curve", "recipe"];
 
-/// Targets whose tables and claims are rendered over several seeds (`reproduce --seeds N`, or the file's
-/// `seeds`).
-const SEEDED_TARGETS: [&str; 9] = ["fig2", "table2", "table3", "tableS1", "table4", "table6", "table7", "tableS4", "noise"];
+/// Training targets whose seeds only their experiment file sets (`seeds = N`): `--seeds` is refused for them.
+const FILE_SEEDED_TARGETS: [&str; 2] = ["curve", "recipe"];
 
 const TARGETS: [(&str, &str); 17] = [
     ("table1", "issue 2"),
@@ -478,13 +477,9 @@ fn main() -> Result<()> {
                     list.push(t.clone());
                 }
             }
-            if let Some(n) = seeds.filter(|n| *n != 1) {
-                if let Some(t) = list.iter().find(|t| !SEEDED_TARGETS.contains(&t.as_str())) {
-                    bail!(
-                        "--seeds {n}: `{t}` renders one seed per row so far (targets with seeds: {}); for {n} seeds of it run \
-                         `cargo xtask sweep <its experiment file> --seeds {n}` (mean, sd and 95% interval per row)",
-                        SEEDED_TARGETS.join(", ")
-                    );
+            if let Some(n) = seeds {
+                if let Some(t) = list.iter().find(|t| FILE_SEEDED_TARGETS.contains(&t.as_str())) {
+                    bail!("--seeds {n}: `{t}` takes its seeds from its experiment file (`seeds = N`, or `cargo xtask sweep <file> --seeds {n}`)");
                 }
             }
             if stored {

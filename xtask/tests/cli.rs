@@ -198,8 +198,8 @@ fn simulate_into_a_half_written_folder_says_so() {
 }
 
 #[test]
-fn seeds_are_refused_for_a_target_that_renders_one_seed_naming_those_that_render_more() {
-    let o = xtask(&["reproduce", "clicks", "--seeds", "3", "--profile", "quick", "--out", "/nonexistent/less-out"]);
-    fails_with(&o, &["--seeds 3", "`clicks`", "fig2, table2", "sweep"]);
+fn seeds_are_refused_for_a_learning_curve_whose_file_sets_them() {
+    let o = xtask(&["reproduce", "curve", "--seeds", "3", "--profile", "quick", "--out", "/nonexistent/less-out"]);
+    fails_with(&o, &["--seeds 3", "`curve`", "seeds = N", "sweep"]);
     fails_with(&xtask(&["reproduce", "table4", "--seeds", "0"]), &["--seeds"]);
 }
