@@ -100,13 +100,16 @@ pub fn write_markdown(ctx: &Ctx, wall: &[(String, f64)]) -> Result<PathBuf> {
     }
     s.push_str("The same content as one document: [report.pdf](report.pdf).\n\n");
     let rs = reports(&ctx.out);
-    let count = |v: &str| rs.iter().flat_map(|r| &r.claims).filter(|c| c.verdict() == v).count();
+    // Tables S1 and S4 show Tables 3 and 7's rows and claims again: a claim is counted once, by its text.
+    let mut seen = std::collections::BTreeSet::new();
+    let distinct: Vec<&less_report::Claim> = rs.iter().flat_map(|r| &r.claims).filter(|c| seen.insert(c.text.as_str())).collect();
+    let count = |v: &str| distinct.iter().filter(|c| c.verdict() == v).count();
     let unclear = match count("no clear effect") {
         0 => String::new(),
         n => format!(", {n} showed no clear effect over their seeds"),
     };
     s.push_str(&format!(
-        "**Claims of the paper checked here:** {} held, {} did not hold{unclear}, {} could not be checked.\n\n",
+        "**Claims of the paper checked here** (each counted once where two reports show it): {} held, {} did not hold{unclear}, {} could not be checked.\n\n",
         count("held"),
         count("did not hold"),
         count("not checked")
