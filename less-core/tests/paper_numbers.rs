@@ -30,6 +30,8 @@ fn sections(target: &str) -> &'static [&'static str] {
         "tableS2" => &["tableS2"],
         "tableS3" => &["tableS3"],
         "noise" => &["noise"],
+        // The clicks curve is beyond the paper; its claims quote Table 6's ranking.
+        "clicks" => &["table6"],
         _ => &[],
     }
 }
