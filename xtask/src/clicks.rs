@@ -114,11 +114,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
     let claims = learn::compare_claims(&exp, &per_seed, r.declared()?.space);
 
     let mut meta = learn::rows_meta(ctx, &exp, &path, &rows, &r)?;
-    meta.insert("seeds".into(), seeds.to_string());
-    for (k, row) in exp.rows.iter().enumerate() {
-        let runs: Vec<&str> = per_seed.iter().map(|rows| rows[k].run.as_str()).collect();
-        meta.insert(format!("runs: {}", row.name), runs.join(" "));
-    }
+    learn::seed_runs_meta(&mut meta, &exp, &per_seed);
     for (row, m) in exp.rows.iter().zip(&rows) {
         let spath = ctx.out.join("runs").join(&m.run).join("selection.json");
         if spath.is_file() {

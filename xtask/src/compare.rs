@@ -113,11 +113,7 @@ pub fn run(ctx: &Ctx, target: &str) -> Result<()> {
     };
 
     let mut meta = learn::rows_meta(ctx, &exp, &path, &rows, &r)?;
-    meta.insert("seeds".into(), seeds.to_string());
-    for (k, row) in exp.rows.iter().enumerate() {
-        let runs: Vec<&str> = per_seed.iter().map(|rows| rows[k].run.as_str()).collect();
-        meta.insert(format!("runs: {}", row.name), runs.join(" "));
-    }
+    learn::seed_runs_meta(&mut meta, &exp, &per_seed);
     let mut notes = vec![
         "Only the rows marked \"ours\" were run here; every other row is copied from the paper (paper/tables.toml) for context.".to_string(),
         "The LESS rows are the full model: weak and propagated labels, prototypes, and the multi-scan distillation fine-tune (the auxiliary student and teacher rows are listed in the meta).".to_string(),

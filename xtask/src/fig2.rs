@@ -77,11 +77,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         rs.sparse_points
     );
     let mut meta = learn::target_meta(ctx, &exp, &path, r)?;
-    meta.insert("seeds".into(), seeds.to_string());
-    for (k, row) in exp.rows.iter().enumerate() {
-        let runs: Vec<&str> = per_seed.iter().map(|rows| rows[k].run.as_str()).collect();
-        meta.insert(format!("runs: {}", row.name), runs.join(" "));
-    }
+    learn::seed_runs_meta(&mut meta, &exp, &per_seed);
     for (a, m) in names.iter().zip(&arms) {
         meta.insert(
             format!("arm: {a}"),

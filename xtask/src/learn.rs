@@ -1059,6 +1059,15 @@ pub fn run_seeds(ctx: &Ctx, r: &Resolved, exp: &Experiment, path: &Path, seeds: 
         .collect()
 }
 
+/// A seeded target's meta: how many seeds, and per row its run of each seed (`runs: <row>`, seed order).
+pub fn seed_runs_meta(meta: &mut std::collections::BTreeMap<String, String>, exp: &Experiment, per_seed: &[Vec<RowMetrics>]) {
+    meta.insert("seeds".into(), per_seed.len().to_string());
+    for (k, row) in exp.rows.iter().enumerate() {
+        let runs: Vec<&str> = per_seed.iter().filter_map(|rows| rows.get(k)).map(|m| m.run.as_str()).collect();
+        meta.insert(format!("runs: {}", row.name), runs.join(" "));
+    }
+}
+
 /// Row `k`'s statistic `f` over the seeds of `per_seed` (mean, sd and 95% interval), in percent when `f`
 /// gives a share.
 pub fn over_seeds(per_seed: &[Vec<RowMetrics>], k: usize, f: impl Fn(&RowMetrics) -> f64) -> Option<less_core::verdict::MeanInterval> {

@@ -97,11 +97,7 @@ fn write(ctx: &Ctx, exp: &Experiment, path: &std::path::Path, r: &Resolved, per_
     let rows = &per_seed[0];
     let figure = chart(ctx, &exp.target, chart_title, exp, &mean_miou(per_seed, rows.len()))?;
     let mut meta = learn::rows_meta(ctx, exp, path, rows, r)?;
-    meta.insert("seeds".into(), per_seed.len().to_string());
-    for (k, row) in exp.rows.iter().enumerate() {
-        let runs: Vec<&str> = per_seed.iter().map(|rows| rows[k].run.as_str()).collect();
-        meta.insert(format!("runs: {}", row.name), runs.join(" "));
-    }
+    learn::seed_runs_meta(&mut meta, exp, per_seed);
     Report {
         target: exp.target.clone(),
         title: exp.title.clone(),

@@ -87,11 +87,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
     // The claims of Sec. 4.3 as the file declares them, decided over the seeds.
     let claims = learn::compare_claims(&exp, &per_seed, space);
     let mut meta = learn::target_meta(ctx, &exp, &path, r)?;
-    meta.insert("seeds".into(), seeds.to_string());
-    for (k, row) in exp.rows.iter().enumerate() {
-        let runs: Vec<&str> = per_seed.iter().map(|rows| rows[k].run.as_str()).collect();
-        meta.insert(format!("runs: {}", row.name), runs.join(" "));
-    }
+    learn::seed_runs_meta(&mut meta, &exp, &per_seed);
     for (row, m) in exp.rows.iter().zip(&all) {
         meta.insert(
             format!("row: {}", row.name),

@@ -76,11 +76,7 @@ pub fn run(ctx: &Ctx, target: &str) -> Result<()> {
     // The claims of Sec. 4.5 as the file declares them, decided over the seeds.
     let claims = learn::compare_claims(&exp, &per_seed, space);
     let mut meta = learn::target_meta(ctx, &exp, &path, r)?;
-    meta.insert("seeds".into(), seeds.to_string());
-    for (k, name) in names.iter().enumerate() {
-        let runs: Vec<&str> = per_seed.iter().map(|rows| rows[k].run.as_str()).collect();
-        meta.insert(format!("runs: {name}"), runs.join(" "));
-    }
+    learn::seed_runs_meta(&mut meta, &exp, &per_seed);
     for (name, m) in names.iter().zip(&rows) {
         meta.insert(
             format!("row: {name}"),
