@@ -19,7 +19,9 @@ use serde::{Deserialize, Serialize};
 use crate::nn::loss::l2_normalize;
 use crate::nn::model::{PolarNet, PolarNetConfig, Segmenter};
 use crate::nn::adam::{Adam, ParamsAdamW};
-use crate::train::{build, io, load_checkpoint, save_checkpoint, Augment, ProfileSteps, Resumable, StepLog, TrainConfig, TrainError, Transform};
+use crate::checkpoint::{load_checkpoint, save_checkpoint, Resumable};
+use crate::learning::ProfileSteps;
+use crate::train::{build, io, Augment, StepLog, TrainConfig, TrainError, Transform};
 
 /// The unsupervised pre-training.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

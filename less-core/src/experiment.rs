@@ -96,7 +96,7 @@ pub struct Experiment {
     pub claims: Vec<ClaimSpec>,
     /// Training settings, for targets that train: the base every row overrides.
     #[serde(default)]
-    pub learning: Option<crate::train::Learning>,
+    pub learning: Option<crate::learning::Learning>,
     /// The arms of a training target (Fig. 2's three, Table 4's ablation rows): each names its labels and
     /// overrides keys of `[learning]`.
     #[serde(default)]
@@ -511,7 +511,7 @@ impl Experiment {
                     },
                 });
             }
-            if let crate::train::LabelBudget::LessShare(f) = learning.budget {
+            if let crate::learning::LabelBudget::LessShare(f) = learning.budget {
                 if !(f > 0.0 && f.is_finite()) || (row.labels == LabelSource::Less && f > 1.0) {
                     return Err(ExperimentError::Invalid {
                         path: path.to_path_buf(),
@@ -519,7 +519,7 @@ impl Experiment {
                     });
                 }
             }
-            let share_of_less = row.labels == LabelSource::Less && matches!(learning.budget.normalized(), crate::train::LabelBudget::LessShare(_));
+            let share_of_less = row.labels == LabelSource::Less && matches!(learning.budget.normalized(), crate::learning::LabelBudget::LessShare(_));
             if share_of_less && (learning.teacher.is_some() || row.distill.is_some()) {
                 return Err(ExperimentError::Invalid {
                     path: path.to_path_buf(),
@@ -528,7 +528,7 @@ impl Experiment {
             }
             if let Some(m) = &row.inloop {
                 let invalid = |message: String| ExperimentError::Invalid { path: path.to_path_buf(), message };
-                if row.labels != LabelSource::Less || !matches!(learning.budget, crate::train::LabelBudget::LessShare(_)) || row.distill.is_some() {
+                if row.labels != LabelSource::Less || !matches!(learning.budget, crate::learning::LabelBudget::LessShare(_)) || row.distill.is_some() {
                     return Err(invalid(format!(
                         "row `{}`: a model-in-the-loop row labels LESS components under a share of LESS's clicks: labels = \"less\", budget = {{ less-share = ... }}, no distill",
                         row.name
@@ -543,7 +543,7 @@ impl Experiment {
                     return Err(invalid(format!("row `{}`: inloop.model `{}` is a multi-scan row; it predicts single scans", row.name, m.model)));
                 }
                 if m.keep {
-                    let subset = model.labels == LabelSource::Less && matches!(ml.budget, crate::train::LabelBudget::LessShare(f) if f < 1.0);
+                    let subset = model.labels == LabelSource::Less && matches!(ml.budget, crate::learning::LabelBudget::LessShare(f) if f < 1.0);
                     if !subset || model.campaign != row.campaign || model.noise != row.noise {
                         return Err(invalid(format!(
                             "row `{}`: inloop.keep needs `{}` to label a share of the same LESS components (labels = \"less\", budget = {{ less-share = f }} with f < 1, the same campaign and noise)",
@@ -660,13 +660,13 @@ impl Experiment {
 
     /// The base `[learning]` on a dataset profile, with that profile's `[learning.profile.*]` overrides and
     /// then the row's own applied.
-    pub fn row_learning(&self, path: &Path, row: &RowSpec, profile: crate::sim::Profile) -> Result<crate::train::Learning, ExperimentError> {
+    pub fn row_learning(&self, path: &Path, row: &RowSpec, profile: crate::sim::Profile) -> Result<crate::learning::Learning, ExperimentError> {
         self.resolve_learning(path, profile, &row.set, &format!("row `{}`", row.name))
     }
 
     /// The `[learning]` every row starts from on a dataset profile (the base with that profile's overrides,
     /// before any row's `set`): the recipe a report states; `None` for a file without a `[learning]` section.
-    pub fn base_learning(&self, path: &Path, profile: crate::sim::Profile) -> Result<Option<crate::train::Learning>, ExperimentError> {
+    pub fn base_learning(&self, path: &Path, profile: crate::sim::Profile) -> Result<Option<crate::learning::Learning>, ExperimentError> {
         if self.learning.is_none() {
             return Ok(None);
         }
@@ -680,7 +680,7 @@ impl Experiment {
         profile: crate::sim::Profile,
         set: &BTreeMap<String, toml::Value>,
         who: &str,
-    ) -> Result<crate::train::Learning, ExperimentError> {
+    ) -> Result<crate::learning::Learning, ExperimentError> {
         let invalid = |message: String| ExperimentError::Invalid { path: path.to_path_buf(), message };
         let mut base = self.learning.clone().ok_or_else(|| invalid(format!("{who} needs a [learning] section to override")))?;
         let on_profile = std::mem::take(&mut base.profile);
@@ -819,7 +819,7 @@ mod tests {
         use crate::train::{Sampling, Schedule};
         let (rp, recipe) = committed("recipe.toml");
         let (cp, curve) = committed("curve.toml");
-        let rows: Vec<crate::train::Learning> = recipe.rows.iter().map(|r| recipe.row_learning(&rp, r, crate::sim::Profile::Default).unwrap()).collect();
+        let rows: Vec<crate::learning::Learning> = recipe.rows.iter().map(|r| recipe.row_learning(&rp, r, crate::sim::Profile::Default).unwrap()).collect();
         let at = |name: &str| recipe.rows.iter().position(|r| r.name == name).unwrap_or_else(|| panic!("no row `{name}`"));
         // The shared recipe is the study's pick: the curve's default-backbone row, trained with the shared
         // base, is that row of the study, so both targets share its runs.
@@ -1151,7 +1151,7 @@ paper_miou = 61.6
         let m = e.rows[3].inloop.as_ref().unwrap();
         assert!(m.keep);
         assert_eq!(m.score, crate::inloop::ScoreConfig { entropy: 1.0, rarity: 1.0 });
-        assert_eq!(e.row_learning(p, &e.rows[3], crate::sim::Profile::Default).unwrap().budget, crate::train::LabelBudget::LessShare(0.25));
+        assert_eq!(e.row_learning(p, &e.rows[3], crate::sim::Profile::Default).unwrap().budget, crate::learning::LabelBudget::LessShare(0.25));
         // The model must be a row above.
         let err = Experiment::parse(p, &format!("{ROWS}{}{subset}", looped("eighth", ""))).unwrap_err().to_string();
         assert!(err.contains("round 1") && err.contains("not a row above"), "{err}");
@@ -1181,7 +1181,7 @@ paper_miou = 61.6
         let err = Experiment::parse(p, &teacher).unwrap_err().to_string();
         assert!(err.contains("single-scan rows"), "{err}");
         // `less-share = 1` is LESS's own budget.
-        assert_eq!(crate::train::LabelBudget::LessShare(1.0).normalized(), crate::train::LabelBudget::LessClicks);
-        assert_eq!(crate::train::LabelBudget::LessShare(0.5).normalized(), crate::train::LabelBudget::LessShare(0.5));
+        assert_eq!(crate::learning::LabelBudget::LessShare(1.0).normalized(), crate::learning::LabelBudget::LessClicks);
+        assert_eq!(crate::learning::LabelBudget::LessShare(0.5).normalized(), crate::learning::LabelBudget::LessShare(0.5));
     }
 }

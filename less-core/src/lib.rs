@@ -4,6 +4,7 @@
 pub mod active;
 pub mod annotate;
 pub mod campaign;
+pub mod checkpoint;
 pub mod classes;
 pub mod dataset;
 pub mod distill;
@@ -13,6 +14,7 @@ pub mod fuse;
 pub mod geometric;
 pub mod inloop;
 pub mod labels;
+pub mod learning;
 pub mod nn;
 pub mod presegment;
 pub mod runs;

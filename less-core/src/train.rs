@@ -19,6 +19,7 @@ use crate::nn::loss::{class_weights, lovasz_softmax, weak_loss, weighted_ce, Los
 use crate::nn::model::{Batch, PolarNet, PolarNetConfig, Segmenter};
 use crate::nn::adam::{Adam, ParamsAdamW};
 use crate::nn::Params;
+use crate::checkpoint::{load_checkpoint, save_checkpoint, Resumable};
 use crate::settings::{Checked, Ranges, MAX_COUNT};
 
 #[derive(Debug, thiserror::Error)]
@@ -239,169 +240,6 @@ impl Checked for TrainConfig {
     }
 }
 
-impl Checked for ProfileSteps {
-    fn check_ranges(&self, r: &mut Ranges) {
-        for (k, v) in [("quick", self.quick), ("default", self.default), ("full", self.full)] {
-            r.int(k, v, 1, MAX_COUNT, "steps");
-        }
-    }
-}
-
-impl Checked for LabelBudget {
-    fn check_ranges(&self, r: &mut Ranges) {
-        match *self {
-            // A share of 0 labels nothing and one above 1 would label every point: neither is a budget.
-            LabelBudget::Share(f) => r.share("share", f, true, false, "a share of the training points"),
-            LabelBudget::LessShare(f) => r.positive("less-share", f, "a share of LESS's clicks"),
-            LabelBudget::LessClicks => {}
-        }
-    }
-}
-
-impl Checked for Learning {
-    fn check_ranges(&self, r: &mut Ranges) {
-        r.within("budget", |r| self.budget.check_ranges(r));
-        r.within("steps", |r| self.steps.check_ranges(r));
-        r.within("train", |r| self.train.check_ranges(r));
-        if let Some(t) = &self.teacher {
-            r.within("teacher", |r| t.check_ranges(r));
-        }
-        if let Some(a) = &self.active {
-            r.within("active", |r| a.check_ranges(r));
-        }
-        if let Some(at) = &self.eval_at {
-            for (k, &f) in at.iter().enumerate() {
-                r.share(&format!("eval_at[{k}]"), f, true, false, "a share of the steps");
-            }
-            let ascending = at.windows(2).all(|w| w[0] < w[1]);
-            r.require("eval_at", !at.is_empty() && ascending, format!("{at:?}"), "must be a non-empty list of shares in ascending order");
-        }
-    }
-}
-
-impl Learning {
-    /// The steps after which a run of `steps` steps is evaluated: each `eval_at` share of them (rounded, at
-    /// least 1, repeats dropped) and always the last.
-    pub fn eval_steps(&self, steps: usize) -> Vec<usize> {
-        let mut out: Vec<usize> =
-            self.eval_at.iter().flatten().map(|f| ((f * steps as f64).round() as usize).clamp(1, steps)).collect();
-        out.push(steps);
-        out.dedup();
-        out
-    }
-}
-
-/// Training steps per dataset profile (the same experiment trains for seconds in CI and for hours at
-/// paper scale).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ProfileSteps {
-    pub quick: usize,
-    pub default: usize,
-    pub full: usize,
-}
-
-/// How many clicks the budgeted label sources (random points, random scans) may spend.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case", deny_unknown_fields)]
-pub enum LabelBudget {
-    /// A share of the training points (0.001 = the paper's 0.1%), per sub-sequence for random points and
-    /// over the training set for random scans.
-    Share(f64),
-    /// Exactly the clicks LESS spends on each sub-sequence (Table 4 and 6: the same budget for every row).
-    LessClicks,
-    /// A share of the clicks LESS spends on each sub-sequence (the clicks curve). LESS rows then label
-    /// random whole components (by a random worth per click), and model-in-the-loop rows the components their model picks, under
-    /// the share of LESS's total; `less-share = 1` is `less-clicks`.
-    LessShare(f64),
-}
-
-impl LabelBudget {
-    /// The budget with `less-share = 1` written as `less-clicks` (the same labels, so the same runs).
-    pub fn normalized(self) -> LabelBudget {
-        match self {
-            LabelBudget::LessShare(1.0) => LabelBudget::LessClicks,
-            b => b,
-        }
-    }
-}
-
-/// The learning part of an experiment file.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Learning {
-    /// The budget of the random-points and random-scans labels (LESS's own rule sets its clicks).
-    pub budget: LabelBudget,
-    pub steps: ProfileSteps,
-    #[serde(default)]
-    pub train: TrainConfig,
-    /// Train on multi-scan clouds (the teacher of Sec. 3.6) assembled this way instead of single scans.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub teacher: Option<crate::distill::TeacherConfig>,
-    /// Pre-training and selection of the active-labeling policy (rows with labels = "active" only).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub active: Option<crate::active::ActiveConfig>,
-    /// Score every this many-th validation scan of each sequence (0, k, 2k, ...; see
-    /// [`crate::eval::evaluate_split`]); absent: every scan.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub eval_every: Option<std::num::NonZeroUsize>,
-    /// A learning curve: the run is also evaluated after these shares of its steps (ascending, each in
-    /// (0, 1]; the last evaluation is always at the end), from its checkpoints as it trains.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub eval_at: Option<Vec<f64>>,
-    /// Training settings that differ by dataset profile (`[learning.profile.full]`, dotted keys of `train`
-    /// as in a row's `set`): laid over `train` on that profile before each row's own `set`, so a row's choice
-    /// still wins. The short-run recipe serves `quick` and `default`; `full` keeps the paper's settings.
-    /// Resolved rows ([`crate::experiment::Experiment::row_learning`]) carry none.
-    #[serde(default, skip_serializing_if = "ProfileSets::is_empty")]
-    pub profile: ProfileSets,
-}
-
-/// Dotted `train.*` overrides per dataset profile.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ProfileSets {
-    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
-    pub quick: BTreeMap<String, toml::Value>,
-    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
-    pub default: BTreeMap<String, toml::Value>,
-    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
-    pub full: BTreeMap<String, toml::Value>,
-}
-
-impl ProfileSets {
-    pub fn is_empty(&self) -> bool {
-        self.quick.is_empty() && self.default.is_empty() && self.full.is_empty()
-    }
-
-    /// The overrides of one profile.
-    pub fn get(&self, profile: crate::sim::Profile) -> &BTreeMap<String, toml::Value> {
-        match profile {
-            crate::sim::Profile::Quick => &self.quick,
-            crate::sim::Profile::Default => &self.default,
-            crate::sim::Profile::Full => &self.full,
-        }
-    }
-}
-
-impl ProfileSteps {
-    /// The steps of a dataset profile.
-    pub fn get(&self, profile: crate::sim::Profile) -> usize {
-        match profile {
-            crate::sim::Profile::Quick => self.quick,
-            crate::sim::Profile::Default => self.default,
-            crate::sim::Profile::Full => self.full,
-        }
-    }
-}
-
-impl Learning {
-    /// Training steps for a dataset profile.
-    pub fn steps_for(&self, profile: crate::sim::Profile) -> usize {
-        self.steps.get(profile)
-    }
-}
-
 /// One training sample: a scan's points (sensor frame) and its fixed labels, or a fused multi-scan cloud
 /// (the teacher's input) whose points also carry a time offset.
 #[derive(Clone, Debug, PartialEq)]
@@ -580,24 +418,6 @@ impl Teacher {
         Ok(lp.index_select(&Tensor::from_vec(rows, n, &dev)?, 0)?)
     }
 }
-
-/// What a checkpoint holds beside the tensors: the steps done, Adam's update count and the training log.
-/// (Batches, subsamples and augmentations are drawn from RNG streams keyed by (seed, step), so the step is
-/// their whole position.)
-#[derive(Serialize, Deserialize)]
-pub(crate) struct CheckpointState {
-    pub(crate) step: usize,
-    #[serde(default)]
-    pub(crate) adam_steps: usize,
-    pub(crate) log: Vec<StepLog>,
-}
-
-/// The checkpoint's file in a run folder: weights and normalisation statistics under their own names (what
-/// [`load_run`] reads), and under `less.*`/`adam.*` the prototypes, Adam's moments and the state, so that one
-/// rename replaces all of it at once.
-pub const CHECKPOINT_FILE: &str = "checkpoint.safetensors";
-const STATE_TENSOR: &str = "less.state";
-const PROTOTYPES_TENSOR: &str = "less.prototypes";
 
 /// The trained model and its training log.
 pub struct Trained {
@@ -912,64 +732,6 @@ pub struct Start<'a> {
     pub teacher: Option<&'a Teacher>,
 }
 
-/// Everything a step depends on that changes as training goes: the weights and normalisation statistics,
-/// the prototypes, and (when resuming rather than starting from another run's weights) Adam's state.
-pub(crate) struct Resumable<'a> {
-    pub(crate) params: &'a Params,
-    pub(crate) protos: &'a mut Prototypes,
-    pub(crate) opt: Option<&'a mut Adam>,
-}
-
-/// Restore a checkpoint of `dir` into `r`; `None` when the folder has none. With an optimiser to restore, the
-/// checkpoint must hold its state (one written before optimiser state was saved cannot resume exactly, and
-/// is refused with the way out).
-pub(crate) fn load_checkpoint(r: Resumable<'_>, dir: &Path) -> Result<Option<CheckpointState>, TrainError> {
-    let ckpt = dir.join(CHECKPOINT_FILE);
-    if !ckpt.is_file() {
-        return Ok(None);
-    }
-    let bad = |m: String| TrainError::Invalid(format!("{}: {m}", ckpt.display()));
-    let tensors = candle_core::safetensors::load(&ckpt, &Device::Cpu).map_err(|e| bad(e.to_string()))?;
-    for (name, var) in r.params.varmap.data().lock().expect("var map lock").iter() {
-        let t = tensors.get(name).ok_or_else(|| bad(format!("no tensor `{name}`; is this a checkpoint of this network?")))?;
-        if t.shape() != var.shape() {
-            return Err(bad(format!("tensor `{name}` has shape {:?}, the network's {:?}; was it trained with other settings?", t.shape(), var.shape())));
-        }
-        var.set(t)?;
-    }
-    let (state, prototypes) = match (tensors.get(STATE_TENSOR), tensors.get(PROTOTYPES_TENSOR)) {
-        (Some(s), Some(p)) => {
-            (decode_state(s).map_err(bad)?, p.clone())
-        }
-        _ => {
-            // Checkpoints written before the optimiser state was kept: the state and prototypes sit in
-            // checkpoint.json beside the weights. They can start another run, not resume their own.
-            let state_path = dir.join("checkpoint.json");
-            if r.opt.is_some() {
-                return Err(bad("an unfinished run from before checkpoints kept Adam's state; it cannot resume exactly: delete its folder to train it again".into()));
-            }
-            #[derive(Deserialize)]
-            struct Legacy {
-                step: usize,
-                prototypes: Vec<f32>,
-                log: Vec<StepLog>,
-            }
-            let text = std::fs::read_to_string(&state_path).map_err(io(&state_path))?;
-            let l: Legacy = serde_json::from_str(&text).map_err(|e| TrainError::Invalid(format!("{}: {e}", state_path.display())))?;
-            let n = l.prototypes.len();
-            (CheckpointState { step: l.step, adam_steps: 0, log: l.log }, Tensor::from_vec(l.prototypes, n, &Device::Cpu)?)
-        }
-    };
-    if prototypes.elem_count() != r.protos.p.elem_count() {
-        return Err(bad(format!("{} prototype values for a network with {}", prototypes.elem_count(), r.protos.p.elem_count())));
-    }
-    r.protos.p = prototypes.reshape(r.protos.p.shape())?;
-    if let Some(opt) = r.opt {
-        opt.load_state(|n| tensors.get(n).cloned(), state.adam_steps).map_err(bad)?;
-    }
-    Ok(Some(state))
-}
-
 /// [`train_until`] from a [`Start`].
 pub fn train_with<S: ScanSet + ?Sized>(
     scans: &S,
@@ -1020,42 +782,6 @@ pub fn train_with<S: ScanSet + ?Sized>(
         }
     }
     Ok(Trained { model: tr.model, log, params: tr.params })
-}
-
-/// The steps done and the training log of the checkpoint in `dir`, without building the network (for
-/// progress reports and tests); `None` when there is none.
-pub fn checkpoint_log(dir: &Path) -> Result<Option<(usize, Vec<StepLog>)>, TrainError> {
-    let ckpt = dir.join(CHECKPOINT_FILE);
-    if !ckpt.is_file() {
-        return Ok(None);
-    }
-    let bad = |m: String| TrainError::Invalid(format!("{}: {m}", ckpt.display()));
-    let tensors = candle_core::safetensors::load(&ckpt, &Device::Cpu).map_err(|e| bad(e.to_string()))?;
-    let state = tensors.get(STATE_TENSOR).ok_or_else(|| bad("no training state".into()))?;
-    let s = decode_state(state).map_err(bad)?;
-    Ok(Some((s.step, s.log)))
-}
-
-/// The training state a checkpoint keeps as JSON bytes in [`STATE_TENSOR`]; the error says what is wrong.
-fn decode_state(t: &Tensor) -> Result<CheckpointState, String> {
-    let bytes = t.to_vec1::<u8>().map_err(|e| format!("state: {e}"))?;
-    serde_json::from_slice(&bytes).map_err(|e| format!("state: {e}"))
-}
-
-/// Write the checkpoint of `r` after `step` steps into `dir` as one file, renamed into place when complete.
-pub(crate) fn save_checkpoint(params: &Params, protos: &Prototypes, opt: &Adam, step: usize, log: &[StepLog], dir: &Path) -> Result<(), TrainError> {
-    let ckpt = dir.join(CHECKPOINT_FILE);
-    let mut tensors: std::collections::HashMap<String, Tensor> =
-        params.varmap.data().lock().expect("var map lock").iter().map(|(n, v)| (n.clone(), v.as_tensor().clone())).collect();
-    let (moments, adam_steps) = opt.state();
-    tensors.extend(moments);
-    let state = serde_json::to_vec(&CheckpointState { step, adam_steps, log: log.to_vec() }).expect("state serialises");
-    let n = state.len();
-    tensors.insert(STATE_TENSOR.into(), Tensor::from_vec(state, n, &Device::Cpu)?);
-    tensors.insert(PROTOTYPES_TENSOR.into(), protos.p.flatten_all()?);
-    let tmp = crate::runs::temp_path(&ckpt);
-    candle_core::safetensors::save(&tensors, &tmp).map_err(|e| TrainError::Invalid(format!("{}: {e}", tmp.display())))?;
-    std::fs::rename(&tmp, &ckpt).map_err(io(&ckpt))
 }
 
 /// The network input of one single scan: every point, time channel 0, no augmentation.
@@ -1224,35 +950,6 @@ pub fn write_predictions(
         }
     }
     Ok(written)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn learning(eval_at: Option<Vec<f64>>) -> Learning {
-        let mut l: Learning = toml::from_str("budget = { share = 1.0 }\nsteps = { quick = 2, default = 600, full = 60000 }").unwrap();
-        l.eval_at = eval_at;
-        l
-    }
-
-    #[test]
-    fn a_curve_is_evaluated_at_its_shares_of_the_steps_and_at_the_end() {
-        assert_eq!(learning(None).eval_steps(600), vec![600]);
-        assert_eq!(learning(Some(vec![0.125, 0.25, 0.5])).eval_steps(600), vec![75, 150, 300, 600]);
-        assert_eq!(learning(Some(vec![0.5, 1.0])).eval_steps(600), vec![300, 600], "the end once");
-        // Few steps: shares that round to the same step (or to 0) are evaluated once, never before step 1.
-        assert_eq!(learning(Some(vec![0.125, 0.25, 0.5])).eval_steps(2), vec![1, 2]);
-    }
-
-    #[test]
-    fn curve_shares_must_be_ascending_shares() {
-        for (bad, key) in [(vec![0.5, 0.25], "eval_at"), (vec![0.0, 0.5], "eval_at[0]"), (vec![0.5, 1.5], "eval_at[1]"), (vec![], "eval_at")] {
-            let v = learning(Some(bad.clone())).violations();
-            assert!(v.iter().any(|o| o.key == key), "{bad:?}: {v:?}");
-        }
-        assert!(learning(Some(vec![0.25, 1.0])).violations().is_empty());
-    }
 }
 
 #[cfg(test)]

@@ -18,7 +18,8 @@ use less_core::labels::{derive, LabelQuality, TrainingLabels};
 use less_core::runs::RunStore;
 use less_core::distill::{multi_scan, ScanRef, TeacherConfig};
 use less_core::nn::model::{PolarNet, PolarNetConfig, Segmenter};
-use less_core::train::{load_run, predict_points, train_with, FusedScans, LabelBudget, Learning, ScanSet, Start, Teacher, TrainConfig, TrainScan};
+use less_core::learning::{LabelBudget, Learning};
+use less_core::train::{load_run, predict_points, train_with, FusedScans, ScanSet, Start, Teacher, TrainConfig, TrainScan};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -833,7 +834,7 @@ pub fn run_row(
             if until < tcfg.steps && curve.as_ref().is_some_and(|c| c.points.iter().any(|p| p.step == until)) {
                 continue;
             }
-            let done = less_core::train::checkpoint_log(dir)?.map_or(0, |(step, _)| step);
+            let done = less_core::checkpoint::checkpoint_log(dir)?.map_or(0, |(step, _)| step);
             let t0 = std::time::Instant::now();
             let t = train_with(&*scans, classes, &tcfg, dir, until, &start, &pb)?;
             if let Some(c) = curve.as_mut() {

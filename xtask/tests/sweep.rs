@@ -40,7 +40,7 @@ fn runs(out: &Path) -> Vec<(std::path::PathBuf, bool)> {
 
 /// The steps logged in a run folder's checkpoint.
 fn logged_steps(run: &Path) -> Option<Vec<usize>> {
-    less_core::train::checkpoint_log(run).ok().flatten().map(|(_, log)| log.iter().map(|e| e.step).collect())
+    less_core::checkpoint::checkpoint_log(run).ok().flatten().map(|(_, log)| log.iter().map(|e| e.step).collect())
 }
 
 /// `(run folder name, metrics.json bytes)` of every run, sorted.
