@@ -17,6 +17,7 @@ pub mod labels;
 pub mod learning;
 pub mod nn;
 pub mod presegment;
+pub mod rows;
 pub mod runs;
 pub mod scan;
 pub mod settings;

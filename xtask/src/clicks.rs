@@ -6,9 +6,10 @@ use anyhow::{bail, Context, Result};
 use less_core::experiment::LabelSource;
 use less_core::labels::LabelQuality;
 use less_core::learning::LabelBudget;
+use less_core::rows::Selection;
 use less_report::{line_chart, Column, Figure, LineChart, Report, Table};
 
-use crate::learn::{self, Selection};
+use crate::learn;
 use crate::Ctx;
 
 /// The three curves.

@@ -623,7 +623,7 @@ pub struct Ctx {
     /// Experiment files given on the command line, by the target they declare (they replace the shipped
     /// file of that target).
     pub files: std::collections::BTreeMap<String, PathBuf>,
-    /// Use finished runs only: a row whose run is not stored fails with [`learn::NotStored`] instead of
+    /// Use finished runs only: a row whose run is not stored fails with [`less_core::rows::NotStored`] instead of
     /// training (`reproduce --stored`).
     pub stored_only: bool,
 }

@@ -1,0 +1,443 @@
+//! Training labels per label source, made once per process and shared by the rows that need them: dense
+//! ground truth, LESS's labels (Sec. 3.2-3.4), the baseline policies under a budget (Table 6), active
+//! selection from a pre-trained network, components chosen at random or by a model, and the multi-scan
+//! clouds a teacher trains on (Sec. 3.6). Also the validation scans a row is scored on.
+
+use std::collections::HashMap;
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use super::{Context, Result, RowData, RowEnv, RowError};
+use crate::active::SelectionConfig;
+use crate::annotate::Clicks;
+use crate::campaign::{random_scan_plan, run_less, run_policy, run_selected, scan_sizes, Budget, CampaignConfig};
+use crate::classes::semantic;
+use crate::dataset::{DatasetError, Sequence};
+use crate::distill::{multi_scan, ScanRef, TeacherConfig};
+use crate::experiment::LabelSource;
+use crate::inloop::{self, Choice, Part, ScoreConfig, Uncertainty};
+use crate::labels::{derive, LabelQuality, TrainingLabels};
+use crate::learning::LabelBudget;
+use crate::nn::model::{PolarNet, PolarNetConfig, Segmenter};
+use crate::train::{FusedScans, ScanSet, TrainScan};
+use crate::LabelSpace;
+
+/// Which components a LESS row under a `less-share` budget labels, as recorded in its run folder
+/// (`selection.json`; a later model-in-the-loop round keeps them).
+#[derive(Serialize, Deserialize)]
+pub struct Selection {
+    /// Clicks allowed: the share of LESS's clicks over the training set.
+    pub budget: usize,
+    pub clicks: usize,
+    /// Clicks of the components kept from the model row's round.
+    pub kept_clicks: usize,
+    /// "random" or the model row's run key.
+    pub chooser: String,
+    /// Per sub-sequence of the training set (sequence by sequence), the labeled component ids.
+    pub components: Vec<Vec<u32>>,
+}
+
+/// Who chooses the components of a `less-share` LESS row.
+pub enum Chooser<'a> {
+    /// Seeded uniform worths: LESS at a smaller budget.
+    Random,
+    /// A trained model's uncertainty and predicted rarity, keeping `kept` (an earlier round's components).
+    Model { run: &'a str, model: &'a Segmenter<PolarNet>, net: &'a PolarNetConfig, score: &'a ScoreConfig, kept: Option<Vec<Vec<bool>>> },
+}
+
+/// Training scans per label source, labelled once per invocation.
+#[derive(Default)]
+pub struct LabelCache {
+    /// By (source, budget, campaign).
+    scans: HashMap<(LabelSource, String, String), std::rc::Rc<Vec<TrainScan>>>,
+    /// Multi-scan clouds (teacher inputs), per (label source, budget, teacher config, campaign).
+    multi: HashMap<(LabelSource, String, String, String), std::rc::Rc<FusedScans>>,
+    /// Clicks LESS spent per training sequence and sub-sequence (the `less-clicks` budget), per campaign.
+    less_clicks: HashMap<String, Vec<Vec<usize>>>,
+    /// LESS's pre-segmented sub-sequences of the training set (components and clicks), per campaign.
+    parts: HashMap<String, std::rc::Rc<Vec<Part>>>,
+}
+
+fn truth_of(seq: &Sequence, i: usize, lut: &[u8]) -> std::result::Result<(Vec<[f32; 4]>, Vec<u8>), DatasetError> {
+    let s = seq.read_scan(i)?;
+    let t = s.labels.as_deref().unwrap_or(&[]).iter().map(|&w| lut[semantic(w) as usize]).collect();
+    Ok((s.points, t))
+}
+
+/// The training and validation sequences of a dataset, opened the first time a run reads a scan: rows whose
+/// runs are all stored are reported without the data (and without generating the synthetic benchmark).
+pub struct Splits<'a> {
+    pub data: RowData<'a>,
+    pub space: LabelSpace,
+    opened: std::cell::OnceCell<Opened>,
+}
+
+struct Opened {
+    train: Vec<Sequence>,
+    val: Vec<Sequence>,
+}
+
+impl Splits<'_> {
+    fn opened(&self) -> Result<&Opened> {
+        if self.opened.get().is_none() {
+            let ds = (self.data.open)().map_err(RowError::Data)?;
+            // Training and validation need ground truth: a split sequence that is missing or unlabelled is an error.
+            let pick = |ids: &[String], split: &str| -> Result<Vec<Sequence>> {
+                ds.labelled_sequences(ids).with_context(|| format!("{}: the {split} sequences", self.data.name))
+            };
+            let (train, val) = (pick(&ds.info.train, "training")?, pick(&ds.info.val, "validation")?);
+            if train.is_empty() || val.is_empty() {
+                bail!("{}: needs training and validation sequences", self.data.name);
+            }
+            let _ = self.opened.set(Opened { train, val });
+        }
+        Ok(self.opened.get().expect("set above"))
+    }
+
+    pub fn train(&self) -> Result<&[Sequence]> {
+        Ok(&self.opened()?.train)
+    }
+
+    pub fn val(&self) -> Result<&[Sequence]> {
+        Ok(&self.opened()?.val)
+    }
+}
+
+impl<'a> Splits<'a> {
+    /// The splits of `data`, opened when a run first reads a scan.
+    pub fn new(data: RowData<'a>) -> Splits<'a> {
+        Splits { space: data.space, data, opened: std::cell::OnceCell::new() }
+    }
+}
+
+/// The training scans of one annotated sub-sequence, labels derived from its clicks (and, for LESS and the
+/// partition policies, from its components: weak and propagated labels; point and scan policies have none).
+/// Returns how many scans it added.
+fn push_labelled(out: &mut Vec<TrainScan>, seq: &Sequence, a: &crate::campaign::Annotated) -> Result<usize> {
+    let comp = a.components.as_ref().map(|c| (c.id.as_slice(), c.len()));
+    let labels = derive(&a.cloud, comp, &a.clicks);
+    let n = labels.len();
+    for l in labels {
+        out.push(TrainScan::new(seq.read_scan(l.scan)?.points, l));
+    }
+    Ok(n)
+}
+
+impl LabelCache {
+    /// LESS labels of every training scan, and the clicks LESS spent per sub-sequence.
+    fn less(&mut self, env: &RowEnv, sp: &Splits, cfg: &CampaignConfig) -> Result<std::rc::Rc<Vec<TrainScan>>> {
+        let key = (LabelSource::Less, String::new(), serde_json::to_string(cfg)?);
+        if let Some(s) = self.scans.get(&key) {
+            return Ok(s.clone());
+        }
+        let space = sp.space;
+        let pb = (env.progress)(0, "labelling (LESS)");
+        let mut out = Vec::new();
+        let mut clicks = Vec::new();
+        let mut parts = Vec::new();
+        for (si, seq) in sp.train()?.iter().enumerate() {
+            let mut per_seq = Vec::new();
+            run_less::<RowError>(seq, space, cfg, &pb, |a| {
+                per_seq.push(a.clicks.len());
+                push_labelled(&mut out, seq, &a)?;
+                parts.push(Part::from_annotated(si, &a).expect("LESS has components"));
+                Ok(())
+            })?;
+            clicks.push(per_seq);
+        }
+        pb.finish_and_clear();
+        self.less_clicks.insert(key.2.clone(), clicks);
+        self.parts.insert(key.2.clone(), std::rc::Rc::new(parts));
+        let rc = std::rc::Rc::new(out);
+        self.scans.insert(key, rc.clone());
+        Ok(rc)
+    }
+
+    /// The clicks a budgeted policy may spend per training sequence and sub-sequence.
+    fn budgets(&mut self, env: &RowEnv, sp: &Splits, budget: LabelBudget, cfg: &CampaignConfig) -> Result<Vec<Vec<usize>>> {
+        Ok(match budget {
+            LabelBudget::Share(share) => sp
+                .train()?
+                .iter()
+                .map(|seq| {
+                    let sizes = scan_sizes(seq)?;
+                    Ok(crate::fuse::subsequences(seq.len(), cfg.fused_scans)
+                        .into_iter()
+                        .map(|r| (share * sizes[r].iter().sum::<usize>() as f64).round() as usize)
+                        .collect())
+                })
+                .collect::<Result<_>>()?,
+            LabelBudget::LessClicks => {
+                let key = serde_json::to_string(cfg)?;
+                if !self.less_clicks.contains_key(&key) {
+                    self.less(env, sp, cfg)?;
+                }
+                self.less_clicks[&key].clone()
+            }
+            LabelBudget::LessShare(f) => self
+                .budgets(env, sp, LabelBudget::LessClicks, cfg)?
+                .into_iter()
+                .map(|v| v.into_iter().map(|n| (f * n as f64).round() as usize).collect())
+                .collect(),
+        })
+    }
+
+    /// LESS's pre-segmented training sub-sequences under `cfg` and their LESS-labelled scans (same order).
+    pub fn parts(&mut self, env: &RowEnv, sp: &Splits, cfg: &CampaignConfig) -> Result<(std::rc::Rc<Vec<Part>>, std::rc::Rc<Vec<TrainScan>>)> {
+        let less = self.less(env, sp, cfg)?;
+        Ok((self.parts[&serde_json::to_string(cfg)?].clone(), less))
+    }
+
+    /// LESS labels on the whole components `chooser` picks under `share` of LESS's clicks over the training
+    /// set ([`inloop::choose`]), and what was picked. Not cached: each row chooses once, inside its run.
+    pub fn components(&mut self, env: &RowEnv, sp: &Splits, cfg: &CampaignConfig, share: f64, chooser: Chooser<'_>) -> Result<(Vec<TrainScan>, Selection)> {
+        let (parts, less) = self.parts(env, sp, cfg)?;
+        let costs: Vec<Vec<u32>> = parts.iter().map(|p| p.costs()).collect();
+        let total: usize = parts.iter().map(|p| p.clicks.len()).sum();
+        let budget = (share * total as f64).round() as usize;
+        // The LESS scans follow the parts: part j's scans are the next `scan_ids.len()` of them.
+        let mut first = Vec::with_capacity(parts.len());
+        let mut at = 0;
+        for p in parts.iter() {
+            first.push(at);
+            at += p.scan_ids.len();
+        }
+        if at != less.len() {
+            bail!("{} LESS scans for {at} scans in the sub-sequences", less.len());
+        }
+        let (worths, kept, chooser_name) = match chooser {
+            Chooser::Random => (inloop::random_worths(&parts, crate::campaign::subsequence_seed(cfg.seed, "random-components", 0)), None, "random".to_string()),
+            Chooser::Model { run, model, net, score, kept } => {
+                let classes = sp.space.num_classes();
+                let pb = (env.progress)(parts.len() as u64, "model in the loop: predicting the training scans");
+                let mut unc = Vec::with_capacity(parts.len());
+                let mut counts = vec![0u64; classes + 1];
+                for (j, p) in parts.iter().enumerate() {
+                    let mut u = Uncertainty::default();
+                    for s in &less[first[j]..first[j] + p.scan_ids.len()] {
+                        u.extend_from_log_probs(&crate::train::log_probs_points(model, net, &s.points)?, classes);
+                    }
+                    if u.entropy.len() != p.ids.len() {
+                        bail!("sub-sequence {j}: {} predictions for {} fused points", u.entropy.len(), p.ids.len());
+                    }
+                    inloop::predicted_counts(p, &u, &mut counts);
+                    unc.push(u);
+                    pb.inc(1);
+                }
+                pb.finish_and_clear();
+                let rarity = inloop::rarity(&counts);
+                let worths = parts.iter().zip(&unc).map(|(p, u)| inloop::worths(p, u, &rarity, score)).collect();
+                (worths, kept, run.to_string())
+            }
+        };
+        let Choice { chosen, clicks, kept_clicks } = inloop::choose(&costs, &worths, kept.as_deref(), budget);
+        let mut out = Vec::with_capacity(less.len());
+        for (j, p) in parts.iter().enumerate() {
+            for (k, l) in p.labels(&chosen[j]).into_iter().enumerate() {
+                out.push(TrainScan::new(less[first[j] + k].points.clone(), l));
+            }
+        }
+        Ok((out, Selection { budget, clicks, kept_clicks, chooser: chooser_name, components: inloop::to_lists(&chosen) }))
+    }
+
+    /// The training scans labelled by active selection: on every sub-sequence, the points that
+    /// [`crate::active::select`] picks from the features of the pre-trained `model`, at `budget`.
+    pub fn active(
+        &mut self,
+        env: &RowEnv,
+        sp: &Splits,
+        budget: LabelBudget,
+        cfg: &CampaignConfig,
+        (pretrain, model, net): (&str, &Segmenter<PolarNet>, &PolarNetConfig),
+        selection: &SelectionConfig,
+    ) -> Result<std::rc::Rc<Vec<TrainScan>>> {
+        let key = (LabelSource::Active, format!("{budget:?} {pretrain} {}", serde_json::to_string(selection)?), serde_json::to_string(cfg)?);
+        if let Some(s) = self.scans.get(&key) {
+            return Ok(s.clone());
+        }
+        let budgets = self.budgets(env, sp, budget, cfg)?;
+        let space = sp.space;
+        let pb = (env.progress)(0, "active selection (features, k-means)");
+        let d = net.projection;
+        let mut out = Vec::new();
+        for (seq, budgets) in sp.train()?.iter().zip(&budgets) {
+            let select = |cloud: &crate::fuse::FusedCloud, truth: &[u8], budget: usize, key: u64| -> Result<Clicks> {
+                let mut x = vec![0f32; cloud.len() * d];
+                for k in 0..cloud.n_scans() {
+                    let f = crate::active::features(model, net, &seq.read_scan(cloud.scan_ids[k])?.points)?;
+                    for i in cloud.scan_slice(k) {
+                        let j = cloud.index[i] as usize;
+                        x[i * d..(i + 1) * d].copy_from_slice(&f[j * d..(j + 1) * d]);
+                    }
+                }
+                let eligible: Vec<u32> = (0..cloud.len() as u32).filter(|&i| truth[i as usize] != 0).collect();
+                let picked = crate::active::select(&x, d, &eligible, budget, selection, key)?;
+                Ok(Clicks::sorted(picked.iter().map(|&i| (i, truth[i as usize])).collect()))
+            };
+            run_selected::<RowError>(seq, space, cfg, budgets, &pb, select, |a| {
+                push_labelled(&mut out, seq, &a)?;
+                Ok(())
+            })?;
+        }
+        pb.finish_and_clear();
+        let rc = std::rc::Rc::new(out);
+        self.scans.insert(key, rc.clone());
+        Ok(rc)
+    }
+
+    /// The training scans with the labels of `source` under `budget`.
+    pub fn get(&mut self, env: &RowEnv, sp: &Splits, source: LabelSource, budget: LabelBudget, cfg: &CampaignConfig) -> Result<std::rc::Rc<Vec<TrainScan>>> {
+        let key = (source, format!("{budget:?}"), serde_json::to_string(cfg)?);
+        if source == LabelSource::Less {
+            if let LabelBudget::LessShare(_) = budget.normalized() {
+                bail!("LESS under a share of its clicks labels chosen components: LabelCache::components");
+            }
+            return self.less(env, sp, cfg);
+        }
+        if source == LabelSource::Active {
+            bail!("active labels need a pre-trained model: LabelCache::active");
+        }
+        if let Some(s) = self.scans.get(&key) {
+            return Ok(s.clone());
+        }
+        let space = sp.space;
+        let lut = space.lut();
+        let total_scans: usize = sp.train()?.iter().map(|s| s.len()).sum();
+        let pb = (env.progress)(total_scans as u64, &format!("labelling ({source:?})"));
+        let mut out = Vec::new();
+        match source.policy() {
+            None => {
+                for seq in sp.train()? {
+                    for i in 0..seq.len() {
+                        let (points, t) = truth_of(seq, i, &lut)?;
+                        let n = t.len();
+                        out.push(TrainScan::new(points, TrainingLabels { scan: i, sparse: t, weak: vec![0; n], propagated: vec![0; n] }));
+                        pb.inc(1);
+                    }
+                }
+            }
+            Some(policy) => {
+                let budgets = self.budgets(env, sp, budget, cfg)?;
+                let total: usize = budgets.iter().flatten().sum();
+                let plan = random_scan_plan(sp.train()?, total, cfg.seed)?;
+                for (seq, budgets) in sp.train()?.iter().zip(&budgets) {
+                    let budget = Budget { per_subsequence: budgets, scan_plan: &plan };
+                    run_policy::<RowError>(seq, space, cfg, &policy, budget, &indicatif::ProgressBar::hidden(), |a| {
+                        let n = push_labelled(&mut out, seq, &a)?;
+                        pb.inc(n as u64);
+                        Ok(())
+                    })?;
+                }
+            }
+        }
+        pb.finish_and_clear();
+        let rc = std::rc::Rc::new(out);
+        self.scans.insert(key, rc.clone());
+        Ok(rc)
+    }
+}
+
+impl LabelCache {
+    /// The teacher's training clouds: every labelled training scan (LESS or dense labels) fused with its
+    /// neighbours in time, labels travelling with their points, in the order of [`LabelCache::get`]'s scans
+    /// (each cloud keeps only the other scans' points beside the shared single scans: [`FusedScans`]).
+    pub fn multi_scan(&mut self, env: &RowEnv, sp: &Splits, source: LabelSource, budget: LabelBudget, tcfg: &TeacherConfig, cfg: &CampaignConfig) -> Result<std::rc::Rc<FusedScans>> {
+        if !matches!(source, LabelSource::Less | LabelSource::Dense) {
+            bail!("multi-scan (teacher) rows need labels = \"less\" or \"dense\" (every training scan labelled), not {source:?}");
+        }
+        let key = (source, format!("{budget:?}"), serde_json::to_string(tcfg)?, serde_json::to_string(cfg)?);
+        if let Some(m) = self.multi.get(&key) {
+            return Ok(m.clone());
+        }
+        let singles = self.get(env, sp, source, budget, cfg)?;
+        let pb = (env.progress)(singles.len() as u64, "fusing teacher inputs");
+        let mut others = Vec::with_capacity(singles.len());
+        let mut start = 0;
+        for seq in sp.train()? {
+            // The scans of a sequence are contiguous and in scan order.
+            let own = singles.get(start..start + seq.len()).with_context(|| format!("sequence {}: fewer labelled scans than the sequence holds", seq.id))?;
+            if own.iter().enumerate().any(|(i, s)| s.labels.scan != i) {
+                bail!("sequence {}: {source:?} labels are not in scan order", seq.id);
+            }
+            let fused: Vec<TrainScan> = (0..seq.len())
+                .into_par_iter()
+                .map(|t| {
+                    let m = multi_scan(&seq.poses, &seq.times, t, |k| ScanRef { points: &own[k].points, labels: Some(&own[k].labels) }, tcfg);
+                    pb.inc(1);
+                    TrainScan::others_of(m, t)
+                })
+                .collect();
+            others.extend(fused);
+            start += seq.len();
+        }
+        pb.finish_and_clear();
+        let rc = std::rc::Rc::new(FusedScans::new(singles, others)?);
+        self.multi.insert(key, rc.clone());
+        Ok(rc)
+    }
+}
+
+/// The validation scans as the teacher sees them: each fused with its neighbours (no labels), the ground truth
+/// of the centre scan for its first points.
+pub(super) fn validation_multi(sp: &Splits, tcfg: &TeacherConfig, every: usize) -> Result<Vec<(Vec<[f32; 5]>, usize, Vec<u8>)>> {
+    let lut = sp.space.lut();
+    let mut out = Vec::new();
+    for seq in sp.val()? {
+        // Only the scans the scored clouds fuse are read: all 2,000 of a default validation drive would hold
+        // about 4 GB beside the teacher's training set.
+        let mut scans: Vec<Option<(Vec<[f32; 4]>, Vec<u8>)>> = (0..seq.len()).map(|_| None).collect();
+        for t in (0..seq.len()).step_by(every) {
+            for k in crate::distill::neighbours(&seq.times, t, tcfg) {
+                if scans[k].is_none() {
+                    scans[k] = Some(truth_of(seq, k, &lut)?);
+                }
+            }
+        }
+        let read = |k: usize| scans[k].as_ref().expect("every neighbour of a scored scan is read");
+        let fused: Vec<_> = (0..seq.len())
+            .into_par_iter()
+            .filter(|t| t % every == 0)
+            .map(|t| {
+                let m = multi_scan(&seq.poses, &seq.times, t, |k| ScanRef { points: &read(k).0, labels: None }, tcfg);
+                (m.points, m.center, read(t).1.clone())
+            })
+            .collect();
+        out.extend(fused);
+    }
+    Ok(out)
+}
+
+/// Every `every`-th validation scan of each sequence with its ground truth (training ids).
+pub(super) fn validation(sp: &Splits, every: usize) -> Result<Vec<(Vec<[f32; 4]>, Vec<u8>)>> {
+    let lut = sp.space.lut();
+    let mut val = Vec::new();
+    for seq in sp.val()? {
+        for i in (0..seq.len()).step_by(every) {
+            val.push(truth_of(seq, i, &lut)?);
+        }
+    }
+    Ok(val)
+}
+
+/// The training scans' labels against their ground truth. Single-scan label sets hold every scan of every
+/// training sequence, sequence by sequence in scan order, so the scan numbers restart where a sequence does.
+pub(super) fn label_quality(sp: &Splits, scans: &dyn ScanSet) -> Result<LabelQuality> {
+    let lut = sp.space.lut();
+    let mut q = LabelQuality::default();
+    let (mut s, mut prev): (usize, Option<usize>) = (0, None);
+    for j in 0..scans.len() {
+        let t = scans.scan(j);
+        if prev.is_some_and(|p| t.labels.scan <= p) {
+            s += 1;
+        }
+        prev = Some(t.labels.scan);
+        let seq = sp.train()?.get(s).with_context(|| "label quality: more label sequences than training sequences")?;
+        let (_, truth) = truth_of(seq, t.labels.scan, &lut)?;
+        if truth.len() != t.labels.sparse.len() {
+            bail!("sequence {} scan {}: {} labels for {} ground-truth points", seq.id, t.labels.scan, t.labels.sparse.len(), truth.len());
+        }
+        q.add(&t.labels, &truth);
+    }
+    Ok(q)
+}
