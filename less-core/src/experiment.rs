@@ -687,8 +687,8 @@ impl Experiment {
         let mut table = toml::Table::try_from(&base).map_err(|e| invalid(format!("[learning]: {e}")))?;
         let name = format!("{profile:?}").to_lowercase();
         for (key, value) in on_profile.get(profile) {
-            if !key.starts_with("train.") {
-                return Err(invalid(format!("[learning.profile.{name}]: `{key}`: a profile overrides keys of `train` only (`train.lr`, ...)")));
+            if !(key.starts_with("train.") || key == "eval_every") {
+                return Err(invalid(format!("[learning.profile.{name}]: `{key}`: a profile overrides keys of `train` (`train.lr`, ...) and `eval_every` only")));
             }
             set_dotted(&mut table, key, value.clone()).map_err(|e| invalid(format!("[learning.profile.{name}]: {e}")))?;
         }
@@ -780,11 +780,18 @@ mod tests {
         let file = dir.path().join("t.toml");
         std::fs::write(&file, ROWS.replacen("target = \"table4\"", "base = \"_base_/recipe.toml\"\ntarget = \"table4\"", 1)).unwrap();
         let e = Experiment::load(&file).unwrap();
-        let (sparse, weak) = (&e.rows[0], &e.rows[1]);
+        let sparse = &e.rows[0];
         for p in [Profile::Quick, Profile::Default] {
             let t = e.row_learning(&file, sparse, p).unwrap().train;
             assert_eq!((t.lr, t.schedule, t.batch), (1e-2, Schedule::Cosine { warmup: 0.05 }, 1), "{p:?}: the file's batch, the base's recipe");
         }
+        // A profile may also thin the validation scans a row is scored on.
+        let thin = std::fs::read_to_string(&base).unwrap() + "[learning.profile.default]\neval_every = 20\n";
+        std::fs::write(&base, thin).unwrap();
+        let e = Experiment::load(&file).unwrap();
+        let every = |p| e.row_learning(&file, &e.rows[0], p).unwrap().eval_every.map(|k| k.get());
+        assert_eq!((every(Profile::Quick), every(Profile::Default), every(Profile::Full)), (None, Some(20), None));
+        let (sparse, weak) = (&e.rows[0], &e.rows[1]);
         let full = e.row_learning(&file, sparse, Profile::Full).unwrap();
         assert_eq!((full.train.lr, full.train.schedule, full.train.batch), (1e-3, Schedule::Step, 4), "the profile's keys win over the file's");
         assert!(full.profile.is_empty(), "a resolved row carries no profile overrides");

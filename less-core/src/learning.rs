@@ -120,15 +120,15 @@ pub struct Learning {
     /// (0, 1]; the last evaluation is always at the end), from its checkpoints as it trains.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub eval_at: Option<Vec<f64>>,
-    /// Training settings that differ by dataset profile (`[learning.profile.full]`, dotted keys of `train`
-    /// as in a row's `set`): laid over `train` on that profile before each row's own `set`, so a row's choice
-    /// still wins. The short-run recipe serves `quick` and `default`; `full` keeps the paper's settings.
+    /// Settings that differ by dataset profile (`[learning.profile.full]`, dotted keys of `train` as in a
+    /// row's `set`, and `eval_every`): laid over the section on that profile before each row's own `set`, so a
+    /// row's choice still wins. The short-run recipe serves `quick` and `default`; `full` keeps the paper's settings.
     /// Resolved rows ([`crate::experiment::Experiment::row_learning`]) carry none.
     #[serde(default, skip_serializing_if = "ProfileSets::is_empty")]
     pub profile: ProfileSets,
 }
 
-/// Dotted `train.*` overrides per dataset profile.
+/// Dotted `train.*` (and `eval_every`) overrides per dataset profile.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ProfileSets {

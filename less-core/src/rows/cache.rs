@@ -124,6 +124,35 @@ fn push_labelled(out: &mut Vec<TrainScan>, seq: &Sequence, a: &crate::campaign::
     Ok(n)
 }
 
+/// Labels a row still to run reads: its label source under a campaign (JSON, as the cache keys it), and the
+/// teacher settings when it reads a teacher's fused clouds.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Need {
+    pub source: LabelSource,
+    pub campaign: String,
+    pub teacher: Option<String>,
+}
+
+impl LabelCache {
+    /// Drops every label set that none of `needs` reads, so a target's label sources are not all held at
+    /// once: one set of single-scan labels for the 2,500 training scans of the default benchmark is about
+    /// 5 GB, and Table 6 has six. (LESS's clicks per sub-sequence, a few kilobytes, are always kept: the
+    /// budgets of the other sources are counted in them.)
+    pub fn retain(&mut self, needs: &[Need]) {
+        let reads = |source: LabelSource, campaign: &str, teacher: Option<&str>| {
+            needs.iter().any(|n| n.source == source && n.campaign == campaign && (teacher.is_none() || n.teacher.as_deref() == teacher))
+        };
+        self.scans.retain(|(source, _, campaign), _| reads(*source, campaign, None));
+        self.multi.retain(|(source, _, teacher, campaign), _| reads(*source, campaign, Some(teacher)));
+        self.parts.retain(|campaign, _| reads(LabelSource::Less, campaign, None));
+    }
+
+    /// How many label sets (single-scan and fused) the cache holds.
+    pub fn held(&self) -> usize {
+        self.scans.len() + self.multi.len()
+    }
+}
+
 impl LabelCache {
     /// LESS labels of every training scan, and the clicks LESS spent per sub-sequence.
     fn less(&mut self, env: &RowEnv, sp: &Splits, cfg: &CampaignConfig) -> Result<std::rc::Rc<Vec<TrainScan>>> {
@@ -378,46 +407,44 @@ impl LabelCache {
     }
 }
 
-/// The validation scans as the teacher sees them: each fused with its neighbours (no labels), the ground truth
-/// of the centre scan for its first points.
-pub(super) fn validation_multi(sp: &Splits, tcfg: &TeacherConfig, every: usize) -> Result<Vec<(Vec<[f32; 5]>, usize, Vec<u8>)>> {
+/// Every `every`-th validation scan of each sequence as the teacher sees it, one at a time: fused with its
+/// neighbours (no labels) into `f`, with the fused cloud's centre-scan point count and the centre scan's
+/// ground truth. Only the scans the current cloud fuses are held in memory.
+pub(super) fn for_validation_multi(
+    sp: &Splits,
+    tcfg: &TeacherConfig,
+    every: usize,
+    mut f: impl FnMut(&[[f32; 5]], usize, &[u8]) -> Result<()>,
+) -> Result<()> {
     let lut = sp.space.lut();
-    let mut out = Vec::new();
     for seq in sp.val()? {
-        // Only the scans the scored clouds fuse are read: all 2,000 of a default validation drive would hold
-        // about 4 GB beside the teacher's training set.
-        let mut scans: Vec<Option<(Vec<[f32; 4]>, Vec<u8>)>> = (0..seq.len()).map(|_| None).collect();
+        let mut held: HashMap<usize, (Vec<[f32; 4]>, Vec<u8>)> = HashMap::new();
         for t in (0..seq.len()).step_by(every) {
-            for k in crate::distill::neighbours(&seq.times, t, tcfg) {
-                if scans[k].is_none() {
-                    scans[k] = Some(truth_of(seq, k, &lut)?);
+            let needed = crate::distill::neighbours(&seq.times, t, tcfg);
+            held.retain(|k, _| needed.contains(k));
+            for &k in &needed {
+                if !held.contains_key(&k) {
+                    held.insert(k, truth_of(seq, k, &lut)?);
                 }
             }
+            let m = multi_scan(&seq.poses, &seq.times, t, |k| ScanRef { points: &held[&k].0, labels: None }, tcfg);
+            f(&m.points, m.center, &held[&t].1)?;
         }
-        let read = |k: usize| scans[k].as_ref().expect("every neighbour of a scored scan is read");
-        let fused: Vec<_> = (0..seq.len())
-            .into_par_iter()
-            .filter(|t| t % every == 0)
-            .map(|t| {
-                let m = multi_scan(&seq.poses, &seq.times, t, |k| ScanRef { points: &read(k).0, labels: None }, tcfg);
-                (m.points, m.center, read(t).1.clone())
-            })
-            .collect();
-        out.extend(fused);
     }
-    Ok(out)
+    Ok(())
 }
 
-/// Every `every`-th validation scan of each sequence with its ground truth (training ids).
-pub(super) fn validation(sp: &Splits, every: usize) -> Result<Vec<(Vec<[f32; 4]>, Vec<u8>)>> {
+/// Every `every`-th validation scan of each sequence with its ground truth (training ids), one at a time
+/// into `f`: a full validation split (4,071 scans of about 120k points on SemanticKITTI) is never in memory.
+pub(super) fn for_validation(sp: &Splits, every: usize, mut f: impl FnMut(&[[f32; 4]], &[u8]) -> Result<()>) -> Result<()> {
     let lut = sp.space.lut();
-    let mut val = Vec::new();
     for seq in sp.val()? {
         for i in (0..seq.len()).step_by(every) {
-            val.push(truth_of(seq, i, &lut)?);
+            let (points, truth) = truth_of(seq, i, &lut)?;
+            f(&points, &truth)?;
         }
     }
-    Ok(val)
+    Ok(())
 }
 
 /// The training scans' labels against their ground truth. Single-scan label sets hold every scan of every

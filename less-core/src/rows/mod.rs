@@ -35,11 +35,11 @@ pub mod claims;
 mod key;
 mod metrics;
 
-pub use cache::{Chooser, LabelCache, Selection, Splits};
+pub use cache::{Chooser, LabelCache, Need, Selection, Splits};
 pub use key::{ActiveKey, DistillKey, InLoopKey, RowKey, PRETRAIN_TARGET};
 pub use metrics::{Curve, CurvePoint, CurveSegment, RowMetrics};
 
-use cache::{label_quality, validation, validation_multi};
+use cache::{for_validation, for_validation_multi, label_quality};
 use key::{PretrainKey, PretrainMetrics};
 use metrics::per_class_counts;
 
@@ -211,6 +211,31 @@ fn row_key<'a>(
     })
 }
 
+/// The label sets `rows` read (see [`LabelCache::retain`]): each row's own source under its campaign, with
+/// its teacher settings for a teacher row; a distillation row also reads its teacher row's fused clouds.
+pub fn needs(profile: Profile, data: &RowData, exp: &Experiment, path: &Path, rows: &[RowSpec]) -> Result<Vec<Need>> {
+    let mut out = Vec::new();
+    for row in rows {
+        let p = plan(profile, data, exp, path, row)?;
+        let campaign = serde_json::to_string(&p.campaign)?;
+        let teacher = match &p.learning.teacher {
+            Some(t) => Some(serde_json::to_string(t)?),
+            None => None,
+        };
+        out.push(Need { source: row.labels, campaign: campaign.clone(), teacher: None });
+        if teacher.is_some() {
+            out.push(Need { source: row.labels, campaign: campaign.clone(), teacher });
+        }
+        if let Some(d) = &row.distill {
+            let teacher_row = exp.rows.iter().find(|r| r.name == d.teacher).expect("checked at parse");
+            if let Some(t) = &exp.row_learning(path, teacher_row, profile)?.teacher {
+                out.push(Need { source: teacher_row.labels, campaign: campaign.clone(), teacher: Some(serde_json::to_string(t)?) });
+            }
+        }
+    }
+    Ok(out)
+}
+
 /// Every row's run key on `profile`, in file order, without training or reading any data: what
 /// [`run_rows`] trains into or reuses. A row's key holds the keys of the rows it starts from.
 pub fn run_keys(profile: Profile, data: &RowData, exp: &Experiment, path: &Path) -> Result<Vec<String>> {
@@ -342,26 +367,23 @@ pub fn run_row(
         // Each scored validation scan's confusion, then their sum, and the intervals over the scans.
         let every = learning.eval_every.map_or(1, |k| k.get());
         let score = |model: &Segmenter<PolarNet>| -> Result<(crate::eval::Confusion, crate::eval::Intervals)> {
-            let per_scan: Vec<crate::eval::Confusion> = match &learning.teacher {
-                None => validation(sp, every)?
-                    .iter()
-                    .map(|(pts, truth)| {
-                        let mut c = crate::eval::Confusion::new(classes);
-                        c.add(&predict_points(model, &tcfg.net, pts)?, truth);
-                        Ok(c)
-                    })
-                    .collect::<Result<_>>()?,
-                Some(t) => validation_multi(sp, t, every)?
-                    .iter()
-                    .map(|(pts, center, truth)| {
-                        let batch = tcfg.net.batch(&[pts], &candle_core::Device::Cpu)?;
-                        let pred = model.predict(&batch)?;
-                        let mut c = crate::eval::Confusion::new(classes);
-                        c.add(&pred[..*center], truth);
-                        Ok(c)
-                    })
-                    .collect::<Result<_>>()?,
-            };
+            let mut per_scan: Vec<crate::eval::Confusion> = Vec::new();
+            match &learning.teacher {
+                None => for_validation(sp, every, |pts, truth| {
+                    let mut c = crate::eval::Confusion::new(classes);
+                    c.add(&predict_points(model, &tcfg.net, pts)?, truth);
+                    per_scan.push(c);
+                    Ok(())
+                })?,
+                Some(t) => for_validation_multi(sp, t, every, |pts, center, truth| {
+                    let batch = tcfg.net.batch(&[pts], &candle_core::Device::Cpu)?;
+                    let pred = model.predict(&batch)?;
+                    let mut c = crate::eval::Confusion::new(classes);
+                    c.add(&pred[..center], truth);
+                    per_scan.push(c);
+                    Ok(())
+                })?,
+            }
             let mut conf = crate::eval::Confusion::new(classes);
             per_scan.iter().for_each(|c| conf.merge(c));
             let counts: Vec<crate::eval::ScanCounts> = per_scan.iter().map(crate::eval::ScanCounts::of).collect();
@@ -456,7 +478,8 @@ pub fn run_rows(env: &RowEnv, sp: &Splits, exp: &Experiment, path: &Path, cache:
     }
     let mut done: HashMap<String, RowOutcome> = HashMap::new();
     let mut out = Vec::new();
-    for row in &exp.rows {
+    for (i, row) in exp.rows.iter().enumerate() {
+        cache.retain(&needs(env.profile, &sp.data, exp, path, &exp.rows[i..])?);
         let o = run_row(env, sp, exp, path, row, cache, &done)?;
         out.push(o.metrics.clone());
         done.insert(row.name.clone(), o);
@@ -469,7 +492,8 @@ pub fn run_rows(env: &RowEnv, sp: &Splits, exp: &Experiment, path: &Path, cache:
 pub fn stored_rows(env: &RowEnv, sp: &Splits, exp: &Experiment, path: &Path, cache: &mut LabelCache) -> Result<Vec<Option<RowMetrics>>> {
     let mut done: HashMap<String, RowOutcome> = HashMap::new();
     let mut out = Vec::new();
-    for row in &exp.rows {
+    for (i, row) in exp.rows.iter().enumerate() {
+        cache.retain(&needs(env.profile, &sp.data, exp, path, &exp.rows[i..])?);
         // A row that starts from, or is chosen by, a row left out is not stored either.
         let needs = row.distill.iter().flat_map(|d| [&d.student, &d.teacher]).chain(row.inloop.iter().map(|m| &m.model));
         if needs.into_iter().any(|n| !done.contains_key(n)) {
@@ -640,6 +664,28 @@ mod tests {
         let data = RowData { name: "SemanticKITTI-like", identity: "synthetic:test", space: sim.label_space(), campaign: CampaignConfig::default(), open: &no_data };
         let err = run_rows(&env, &Splits::new(data), &exp, &path, &mut LabelCache::default()).unwrap_err();
         assert!(format!("{err}").contains("must not read the data"), "{err}");
+    }
+
+    #[test]
+    fn label_sets_are_kept_only_while_a_later_row_reads_them() {
+        let path = repo("ablations/table4.toml");
+        let exp = Experiment::load(&path).unwrap();
+        let sim = SimConfig::preset_edition(crate::sim::Flavour::Kitti, Profile::Default, crate::sim::SIM_VERSION).unwrap();
+        let data = RowData { name: "SemanticKITTI-like", identity: "synthetic:test", space: sim.label_space(), campaign: exp.datasets[0].campaign.clone().unwrap(), open: &no_data };
+        let sources = |from: usize| -> Vec<(LabelSource, bool)> {
+            let mut v: Vec<_> = needs(Profile::Default, &data, &exp, &path, &exp.rows[from..]).unwrap().into_iter().map(|n| (n.source, n.teacher.is_some())).collect();
+            v.dedup();
+            v.sort_by_key(|(s, t)| (format!("{s:?}"), *t));
+            v.dedup();
+            v
+        };
+        // Before the first row: random points, LESS's labels and the teacher's fused clouds of them.
+        assert_eq!(sources(0), vec![(LabelSource::Less, false), (LabelSource::Less, true), (LabelSource::RandomPoints, false)]);
+        // After it, random points are read by no later row; the distillation row (last) still reads the
+        // teacher's clouds, though it is not a teacher itself.
+        assert_eq!(sources(1), vec![(LabelSource::Less, false), (LabelSource::Less, true)]);
+        assert_eq!(sources(exp.rows.len() - 1), vec![(LabelSource::Less, false), (LabelSource::Less, true)]);
+        assert!(needs(Profile::Default, &data, &exp, &path, &[]).unwrap().is_empty());
     }
 
     #[test]
