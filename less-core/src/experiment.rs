@@ -318,11 +318,13 @@ fn set_dotted(table: &mut toml::Table, key: &str, value: toml::Value) -> Result<
     Ok(())
 }
 
-/// The top-level key naming a file of shared settings (Pointcept's `_base_`): a path relative to the file
-/// that names it, whose tables the file is laid over key by key (the file wins).
+/// The top-level key naming the files of shared settings (Pointcept's `_base_`): a path, or a list of paths,
+/// relative to the file that names them. The bases are laid over one another in order and the file over them,
+/// key by key (a later base wins over an earlier one, the file over every base).
 pub const BASE_KEY: &str = "base";
 
-/// `over` laid onto `base`: tables merge key by key, any other value of `over` replaces `base`'s.
+/// `over` laid onto `base`: tables merge key by key, any other value of `over` replaces `base`'s (an array
+/// of tables such as `[[datasets]]` is replaced whole).
 fn lay_over(base: &mut toml::Table, over: toml::Table) {
     for (k, v) in over {
         match (base.get_mut(&k), v) {
@@ -334,19 +336,28 @@ fn lay_over(base: &mut toml::Table, over: toml::Table) {
     }
 }
 
-/// The experiment table of `text`, laid over its base file when it names one.
+/// The experiment table of `text`, laid over its base files when it names any.
 fn with_base(path: &Path, text: &str) -> Result<Option<toml::Table>, ExperimentError> {
     let parse = |p: &Path, t: &str| t.parse::<toml::Table>().map_err(|e| ExperimentError::Parse { path: p.to_path_buf(), message: e.to_string() });
     let mut table = parse(path, text)?;
     let Some(base) = table.remove(BASE_KEY) else { return Ok(None) };
     let invalid = |message: String| ExperimentError::Invalid { path: path.to_path_buf(), message };
-    let rel = base.as_str().ok_or_else(|| invalid(format!("`{BASE_KEY}` must be the path of a settings file, not {base}")))?;
-    let bpath = path.parent().unwrap_or(Path::new("")).join(rel);
-    let btext = std::fs::read_to_string(&bpath)
-        .map_err(|e| invalid(format!("{BASE_KEY} = \"{rel}\": cannot read {}: {e} (the path is relative to this file)", bpath.display())))?;
-    let mut merged = parse(&bpath, &btext)?;
-    if merged.contains_key(BASE_KEY) {
-        return Err(ExperimentError::Invalid { path: bpath, message: format!("a base file cannot name a `{BASE_KEY}` of its own") });
+    let not_a_path = || invalid(format!("`{BASE_KEY}` must be the path of a settings file or a list of them, not {base}"));
+    let rels: Vec<&str> = match &base {
+        toml::Value::String(s) => vec![s.as_str()],
+        toml::Value::Array(a) if !a.is_empty() => a.iter().map(|v| v.as_str().ok_or_else(not_a_path)).collect::<Result<_, _>>()?,
+        _ => return Err(not_a_path()),
+    };
+    let mut merged = toml::Table::new();
+    for rel in rels {
+        let bpath = path.parent().unwrap_or(Path::new("")).join(rel);
+        let btext = std::fs::read_to_string(&bpath)
+            .map_err(|e| invalid(format!("{BASE_KEY} = \"{rel}\": cannot read {}: {e} (the path is relative to this file)", bpath.display())))?;
+        let b = parse(&bpath, &btext)?;
+        if b.contains_key(BASE_KEY) {
+            return Err(ExperimentError::Invalid { path: bpath, message: format!("a base file cannot name a `{BASE_KEY}` of its own") });
+        }
+        lay_over(&mut merged, b);
     }
     lay_over(&mut merged, table);
     Ok(Some(merged))
@@ -762,6 +773,40 @@ mod tests {
         std::fs::write(dir.path().join("_base_/recipe.toml"), "[learning.train]\nbatchsize = 3\n").unwrap();
         let err = Experiment::load(&file).unwrap_err().to_string();
         assert!(err.contains("t.toml") && err.contains("batchsize"), "{err}");
+    }
+
+    #[test]
+    fn several_bases_are_laid_in_order_and_may_hold_the_datasets() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::create_dir(dir.path().join("_base_")).unwrap();
+        std::fs::write(dir.path().join("_base_/recipe.toml"), "[learning.train]\nbatch = 3\nlr = 5e-4\n").unwrap();
+        let datasets = ROWS[ROWS.find("[[datasets]]").unwrap()..ROWS.find("[learning]").unwrap()].replace(
+            "flavour = \"kitti\" }",
+            "flavour = \"kitti\", edition = 5 }\ncampaign = { fused_scans = 7 }",
+        );
+        std::fs::write(dir.path().join("_base_/data.toml"), format!("{datasets}[learning.train]\nlr = 1e-3\n")).unwrap();
+        // The file without its [[datasets]]: they come from the second base, whose lr wins over the first's.
+        let own = ROWS.replacen(&ROWS[ROWS.find("[[datasets]]").unwrap()..ROWS.find("[learning]").unwrap()], "", 1);
+        let text = own.replacen("target = \"table4\"", "base = [\"_base_/recipe.toml\", \"_base_/data.toml\"]\ntarget = \"table4\"", 1);
+        let file = dir.path().join("t.toml");
+        std::fs::write(&file, &text).unwrap();
+        let e = Experiment::load(&file).unwrap();
+        assert_eq!(e.datasets.len(), 1);
+        assert_eq!(e.datasets[0].data, DataSource::Synthetic { flavour: Flavour::Kitti, edition: Some(5) });
+        assert_eq!(e.datasets[0].campaign.as_ref().unwrap().fused_scans, 7);
+        let t = &e.learning.as_ref().unwrap().train;
+        assert_eq!((t.batch, t.lr), (1, 1e-3), "the file's batch, the later base's lr");
+        // A file's own [[datasets]] replace the base's whole.
+        let mine = text.replacen("[learning]", "[[datasets]]\nname = \"mine\"\npaper = \"semantickitti\"\ndata = { source = \"synthetic\", flavour = \"kitti\" }\n[learning]", 1);
+        std::fs::write(&file, &mine).unwrap();
+        let e = Experiment::load(&file).unwrap();
+        assert_eq!(e.datasets.iter().map(|d| d.name.as_str()).collect::<Vec<_>>(), ["mine"]);
+        // An empty list, or a list with a number in it, is refused.
+        for bad in ["base = []", "base = [\"_base_/recipe.toml\", 3]"] {
+            std::fs::write(&file, text.replacen("base = [\"_base_/recipe.toml\", \"_base_/data.toml\"]", bad, 1)).unwrap();
+            let err = Experiment::load(&file).unwrap_err().to_string();
+            assert!(err.contains("t.toml") && err.contains("list of them"), "{bad}: {err}");
+        }
     }
 
     #[test]
