@@ -122,5 +122,7 @@ pub(crate) fn save_checkpoint(params: &Params, protos: &Prototypes, opt: &Adam, 
     tensors.insert(PROTOTYPES_TENSOR.into(), protos.p.flatten_all()?);
     let tmp = crate::runs::temp_path(&ckpt);
     candle_core::safetensors::save(&tensors, &tmp).map_err(|e| TrainError::Invalid(format!("{}: {e}", tmp.display())))?;
-    std::fs::rename(&tmp, &ckpt).map_err(io(&ckpt))
+    std::fs::rename(&tmp, &ckpt).map_err(io(&ckpt))?;
+    // The run store counts a killed segment until its last checkpoint.
+    crate::runs::heartbeat(dir).map_err(|e| TrainError::Invalid(e.to_string()))
 }

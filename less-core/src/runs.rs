@@ -155,8 +155,8 @@ fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), RunError> {
 }
 
 /// One stretch of work on a run, by one process: when it started and ended (seconds since the Unix epoch).
-/// A segment killed before it finished has no `end`; its `last_write` is the time of the last file it wrote
-/// into the folder (its last checkpoint), the work a resume kept.
+/// A segment killed before it finished has no `end`; its `last_write` is the time of its last [`heartbeat`]
+/// (its last checkpoint), the work a resume kept, or without one the time of the newest file in the folder.
 #[derive(Clone, Debug, PartialEq, Serialize, serde::Deserialize)]
 pub struct Segment {
     pub start: f64,
@@ -204,6 +204,21 @@ fn last_write(dir: &Path) -> Option<f64> {
 /// The segments of an unfinished run, kept while it runs (`timings.json` replaces it at the end).
 const SEGMENTS: &str = "segments.json";
 
+/// Record in the segment log of the run being computed in `dir` that its work up to now is kept (a
+/// checkpoint was just written): a segment killed after it counts until here. The modification times of the
+/// folder's files are only a fallback, since copying or checking out a folder renews them (a run resumed in
+/// another session from a copied folder once counted 100 hours for its first segment). Does nothing for a
+/// folder that no run store is computing.
+pub fn heartbeat(dir: &Path) -> Result<(), RunError> {
+    let path = dir.join(SEGMENTS);
+    let Ok(text) = std::fs::read_to_string(&path) else { return Ok(()) };
+    let mut segments: Vec<Segment> = serde_json::from_str(&text).map_err(|e| RunError::Corrupt { path: path.clone(), message: e.to_string() })?;
+    if let Some(last) = segments.last_mut() {
+        last.last_write = Some(now_s());
+    }
+    write_atomic(&path, serde_json::to_string_pretty(&segments).expect("json").as_bytes())
+}
+
 impl RunStore {
     pub fn new(dir: impl Into<PathBuf>) -> RunStore {
         RunStore { dir: dir.into() }
@@ -247,7 +262,9 @@ impl RunStore {
         let seg_path = dir.join(SEGMENTS);
         let mut segments: Vec<Segment> = std::fs::read_to_string(&seg_path).ok().and_then(|t| serde_json::from_str(&t).ok()).unwrap_or_default();
         if let Some(last) = segments.last_mut() {
-            last.last_write = last_write(&dir).map(|t| t.max(last.start));
+            if last.last_write.is_none() {
+                last.last_write = last_write(&dir).map(|t| t.max(last.start));
+            }
         }
         // Temporary files of a killed process are half-written and nobody else writes here: remove them.
         for e in std::fs::read_dir(&dir).map_err(|source| RunError::Io { path: dir.clone(), source })?.flatten() {
@@ -362,6 +379,20 @@ mod tests {
         });
         assert!(err.is_err());
         std::thread::sleep(std::time::Duration::from_millis(300));
+        // A second run dies after its checkpoint's heartbeat; then its folder is copied (every file renewed).
+        let err = store.get_or_run("t", &2, 0, |dir| {
+            std::thread::sleep(std::time::Duration::from_millis(200));
+            std::fs::write(dir.join("checkpoint.safetensors"), b"x").unwrap();
+            heartbeat(dir).unwrap();
+            Err::<u32, _>(RunError::Corrupt { path: dir.to_path_buf(), message: "killed".into() })
+        });
+        assert!(err.is_err());
+        std::thread::sleep(std::time::Duration::from_millis(300));
+        let copied = tmp.path().join(run_key("t", &2, 0)).join("checkpoint.safetensors");
+        std::fs::write(&copied, b"x").unwrap();
+        let resumed = store.get_or_run("t", &2, 0, |_| Ok::<_, RunError>(2u32)).unwrap();
+        let t2: Timings = serde_json::from_str(&std::fs::read_to_string(resumed.dir.join("timings.json")).unwrap()).unwrap();
+        assert!(t2.wall_s >= 0.19 && t2.wall_s < 0.45, "counted until the heartbeat, not the copy: {}", t2.wall_s);
         let done = store
             .get_or_run("t", &1, 0, |_| {
                 std::thread::sleep(std::time::Duration::from_millis(100));

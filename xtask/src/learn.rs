@@ -187,3 +187,91 @@ pub fn run_rows_cached(ctx: &Ctx, r: &Resolved, exp: &Experiment, path: &Path, c
 pub fn stored_rows(ctx: &Ctx, r: &Resolved, exp: &Experiment, path: &Path) -> Result<Vec<Option<RowMetrics>>> {
     with_splits(r, |sp| Ok(rows::stored_rows(&env(ctx), sp, exp, path, &mut LabelCache::default())?))
 }
+
+/// The experiment files a reproduce target trains from, and whether their seeds are offsets of
+/// [`Experiment::with_seed`] (the paper targets) or of the training seed alone (the learning curves); `None`
+/// for a target that trains nothing.
+pub fn training_files(target: &str) -> Option<(&'static str, &'static [&'static str], bool)> {
+    Some(match target {
+        "fig2" => ("experiments", &["fig2"], true),
+        "table2" => ("experiments", &["table2"], true),
+        "table3" | "tableS1" => ("experiments", &["table3"], true),
+        "table4" => ("ablations", &["table4"], true),
+        "table6" => ("experiments", &["table6"], true),
+        "table7" | "tableS4" => ("experiments", &["table7"], true),
+        "noise" => ("experiments", &["noise"], true),
+        "clicks" => ("experiments", &["clicks"], true),
+        "curve" => ("experiments", &["curve", "curve-nuscenes"], false),
+        "recipe" => ("experiments", &["recipe"], false),
+        _ => return None,
+    })
+}
+
+/// One target's runs, as `reproduce --plan` lists them: every (row, seed) run key, in order.
+pub struct TargetPlan {
+    pub target: String,
+    pub rows: usize,
+    pub seeds: u32,
+    pub keys: Vec<String>,
+}
+
+/// The runs `target` trains or reuses under `ctx`, without training anything or reading any data.
+pub fn plan(ctx: &Ctx, target: &str) -> Result<Option<TargetPlan>> {
+    let Some((folder, files, offsets)) = training_files(target) else { return Ok(None) };
+    let mut p = TargetPlan { target: target.to_string(), rows: 0, seeds: 0, keys: Vec::new() };
+    for file in files {
+        let (path, exp, r) = load_single(ctx, folder, file)?;
+        let seeds = if offsets { seeds_for(ctx, &exp) } else { exp.seeds.map_or(1, |s| s.get()) };
+        let base = exp.learning.as_ref().map_or(0, |l| l.train.seed);
+        for s in 0..seeds as u64 {
+            let e = if offsets {
+                exp.with_seed(&path, ctx.profile, s, true)?
+            } else {
+                exp.with_overrides(&path, &[("train.seed".into(), toml::Value::Integer((base + s) as i64))])?
+            };
+            let open = || -> std::result::Result<less_core::dataset::Dataset, Box<dyn std::error::Error + Send + Sync>> {
+                Err("planning reads no data".into())
+            };
+            let data = RowData { name: &r.name, identity: &r.identity, space: r.declared()?.space, campaign: r.campaign.clone().unwrap_or_default(), open: &open };
+            p.keys.extend(rows::run_keys(ctx.profile, &data, &e, &path)?);
+        }
+        p.rows += exp.rows.len();
+        p.seeds = p.seeds.max(seeds);
+    }
+    Ok(Some(p))
+}
+
+/// `reproduce --plan`: per target, its runs and how many of them `OUT/runs` holds finished, then the distinct
+/// runs over all the targets (a row two targets share is one run) and the time the stored ones took.
+pub fn print_plan(ctx: &Ctx, targets: &[String]) -> Result<()> {
+    let finished = |k: &str| ctx.out.join("runs").join(k).join("metrics.json").is_file();
+    let wall = |k: &str| -> Option<f64> {
+        let text = std::fs::read_to_string(ctx.out.join("runs").join(k).join("timings.json")).ok()?;
+        serde_json::from_str::<serde_json::Value>(&text).ok()?.get("wall_s")?.as_f64()
+    };
+    let mut all: Vec<String> = Vec::new();
+    println!("{:<9} {:>5} {:>6} {:>5} {:>7} {:>9}", "target", "rows", "seeds", "runs", "stored", "to train");
+    for t in targets {
+        match plan(ctx, t)? {
+            None => println!("{t:<9} trains nothing"),
+            Some(p) => {
+                let stored = p.keys.iter().filter(|k| finished(k)).count();
+                println!("{:<9} {:>5} {:>6} {:>5} {:>7} {:>9}", p.target, p.rows, p.seeds, p.keys.len(), stored, p.keys.len() - stored);
+                all.extend(p.keys);
+            }
+        }
+    }
+    all.sort();
+    all.dedup();
+    let stored: Vec<&String> = all.iter().filter(|k| finished(k)).collect();
+    let mut secs: Vec<f64> = stored.iter().filter_map(|k| wall(k)).collect();
+    secs.sort_by(f64::total_cmp);
+    let todo = all.len() - stored.len();
+    print!("distinct runs: {}, stored {}, to train {todo}", all.len(), stored.len());
+    match secs.get(secs.len() / 2) {
+        // The median, since a run trained beside other work, or resumed, takes longer than its own cost.
+        Some(m) => println!("; a stored run took {:.1} min (median of {}), so about {:.1} h to go", m / 60.0, secs.len(), todo as f64 * m / 3600.0),
+        None => println!(),
+    }
+    Ok(())
+}

@@ -133,6 +133,10 @@ enum Cmd {
         /// still trains them elsewhere.
         #[arg(long)]
         stored: bool,
+        /// Train nothing: list each target's runs (rows x seeds) and how many OUT/runs holds finished, and the
+        /// distinct runs over all the targets, which a later `reproduce` trains or reuses.
+        #[arg(long)]
+        plan: bool,
     },
     /// Train every row of a training experiment file over a grid of `[learning]` overrides and seeds, in
     /// shards, parallel jobs or a Slurm job array; finished runs are reused, interrupted ones resume, and
@@ -446,7 +450,7 @@ fn main() -> Result<()> {
             let args = sweep::Args { file, set, seeds, shard, jobs, slurm: emit.is_some(), array, aggregate_only: aggregate, vary_labels, command };
             sweep::run(&ctx, &args)?;
         }
-        Cmd::Reproduce { targets, profile, seeds, out, data: DataArgs { kitti_root, nuscenes_root, cache }, pdf, no_pdf, stored } => {
+        Cmd::Reproduce { targets, profile, seeds, out, data: DataArgs { kitti_root, nuscenes_root, cache }, pdf, no_pdf, stored, plan } => {
             let front_page = targets.iter().any(|t| t == "all") || pdf;
             let cache = cache.unwrap_or_else(default_cache);
             let mut list = Vec::new();
@@ -489,6 +493,9 @@ fn main() -> Result<()> {
             }
             let out = out.unwrap_or_else(|| PathBuf::from("reports"));
             let ctx = Ctx { profile: profile.into(), seeds, out, cache, kitti_root, nuscenes_root, files, stored_only: stored };
+            if plan {
+                return learn::print_plan(&ctx, &list);
+            }
             // Two processes writing one report folder would overwrite each other's reports.
             let _lock = less_core::runs::FolderLock::try_take(&ctx.out)?;
             let mut wall: Vec<(String, f64)> = Vec::new();

@@ -203,3 +203,24 @@ fn seeds_are_refused_for_a_learning_curve_whose_file_sets_them() {
     fails_with(&o, &["--seeds 3", "`curve`", "seeds = N", "sweep"]);
     fails_with(&xtask(&["reproduce", "table4", "--seeds", "0"]), &["--seeds"]);
 }
+
+#[test]
+fn plan_lists_every_run_trains_nothing_and_counts_shared_rows_once() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("out");
+    let out_s = out.to_str().unwrap();
+    let stdout = |o: &Output| String::from_utf8_lossy(&o.stdout).into_owned();
+    let line = |text: &str, target: &str| -> Vec<String> {
+        let l = text.lines().find(|l| l.split_whitespace().next() == Some(target)).unwrap_or_else(|| panic!("no {target} in {text}"));
+        l.split_whitespace().map(String::from).collect()
+    };
+    let o = xtask(&["reproduce", "table4", "table7", "table1", "--profile", "quick", "--seeds", "2", "--plan", "--out", out_s]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = stdout(&o);
+    // table4: 8 rows x 2 seeds; table7's 3 rows are table4's "+ prototypes", teacher and distillation.
+    assert_eq!(line(&text, "table4"), ["table4", "8", "2", "16", "0", "16"]);
+    assert_eq!(line(&text, "table7"), ["table7", "3", "2", "6", "0", "6"]);
+    assert_eq!(line(&text, "table1"), ["table1", "trains", "nothing"]);
+    assert!(text.contains("distinct runs: 16, stored 0, to train 16"), "{text}");
+    assert!(!out.join("runs").exists(), "planning trains nothing");
+}
