@@ -1,3 +1,5 @@
+//! The report crate's error type: every failure to write or read a report file names the file.
+
 use std::path::PathBuf;
 
 /// Everything that can go wrong while writing or reading report files.

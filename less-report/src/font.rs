@@ -1,3 +1,6 @@
+//! The one font every chart draws with (DejaVu Sans, embedded), registered with plotters once, so charts need no
+//! system fonts.
+
 use std::sync::Once;
 
 use plotters::style::{register_font, FontStyle};

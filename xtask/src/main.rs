@@ -370,24 +370,10 @@ const STORED_TARGETS: [&str; 2] = ["curve", "recipe"];
 /// Training targets whose seeds only their experiment file sets (`seeds = N`): `--seeds` is refused for them.
 const FILE_SEEDED_TARGETS: [&str; 2] = ["curve", "recipe"];
 
-const TARGETS: [(&str, &str); 17] = [
-    ("table1", "issue 2"),
-    ("fig2", "issue 4"),
-    ("table2", ""),
-    ("table3", ""),
-    ("table4", "issue 4"),
-    ("table5", "issue 3"),
-    ("table6", "issue 5"),
-    ("table7", "issue 5"),
-    ("tableS1", ""),
-    ("tableS2", "issue 3"),
-    ("tableS3", "issue 3"),
-    ("tableS4", "issue 5"),
-    ("noise", "issue 5"),
-    ("clicks", "issue 6"),
-    ("curve", ""),
-    ("recipe", ""),
-    ("all", ""),
+/// Every `reproduce` target, `all` last.
+const TARGETS: [&str; 17] = [
+    "table1", "fig2", "table2", "table3", "table4", "table5", "table6", "table7", "tableS1", "tableS2", "tableS3", "tableS4",
+    "noise", "clicks", "curve", "recipe", "all",
 ];
 
 // Training allocates and frees tensors of tens of megabytes every step; glibc returns such blocks to the
@@ -460,8 +446,8 @@ fn main() -> Result<()> {
                     // A user's experiment file: it runs the target it declares, from this file.
                     let path = PathBuf::from(t);
                     let exp = less_core::experiment::Experiment::load(&path)?;
-                    if !TARGETS.iter().any(|(n, _)| *n == exp.target && *n != "all") {
-                        let names: Vec<&str> = TARGETS.iter().map(|(n, _)| *n).filter(|n| *n != "all").collect();
+                    if !TARGETS.iter().any(|n| *n == exp.target && *n != "all") {
+                        let names: Vec<&str> = TARGETS.iter().copied().filter(|n| *n != "all").collect();
                         bail!("{}: target = \"{}\" is no reproduce target; targets are: {}", path.display(), exp.target, names.join(", "));
                     }
                     if out.is_none() {
@@ -471,12 +457,12 @@ fn main() -> Result<()> {
                     files.insert(exp.target.clone(), path);
                     continue;
                 }
-                if !TARGETS.iter().any(|(n, _)| n == t) {
-                    let names: Vec<&str> = TARGETS.iter().map(|(n, _)| *n).collect();
+                if !TARGETS.iter().any(|n| n == t) {
+                    let names: Vec<&str> = TARGETS.to_vec();
                     bail!("unknown target `{t}`; targets are: {}", names.join(", "));
                 }
                 if t == "all" {
-                    list.extend(TARGETS.iter().filter(|(n, _)| *n != "all" && !NOT_IN_ALL.contains(n)).map(|(n, _)| n.to_string()));
+                    list.extend(TARGETS.iter().filter(|n| **n != "all" && !NOT_IN_ALL.contains(n)).map(|n| n.to_string()));
                 } else {
                     list.push(t.clone());
                 }
@@ -515,11 +501,7 @@ fn main() -> Result<()> {
                     "table2" | "table3" | "tableS1" => compare::run(&ctx, &t)?,
                     "table5" => annotation::table5(&ctx)?,
                     "tableS2" | "tableS3" => annotation::per_class(&ctx, &t)?,
-                    other => {
-                        let issue = TARGETS.iter().find(|(n, _)| *n == other).map_or("", |(_, i)| *i);
-                        eprintln!("{other}: not yet implemented (arrives with {issue})");
-                        continue;
-                    }
+                    other => bail!("reproduce: target `{other}` has no runner"),
                 }
                 index::stamp_sources(&ctx.out, &t, &less_core::runs::take_used())?;
                 eprintln!("{t}: done in {:.1} s, written to {}", start.elapsed().as_secs_f64(), ctx.out.display());

@@ -28,8 +28,8 @@ pub struct RowKey<'a> {
     pub distill: Option<DistillKey>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub active: Option<ActiveKey<'a>>,
-    /// How the partition policies trim an overshoot of the budget: by whole components since session 4
-    /// (single clicks before; those runs are not reused).
+    /// How the partition policies trim an overshoot of the budget: by whole components (runs that trimmed
+    /// single clicks were made before this field and are not reused).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub partition_trim: Option<&'static str>,
     #[serde(skip_serializing_if = "Option::is_none")]
