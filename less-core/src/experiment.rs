@@ -731,7 +731,7 @@ impl Experiment {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     fn committed(name: &str) -> (std::path::PathBuf, Experiment) {
@@ -928,7 +928,8 @@ text = "road dominates"
 check = { kind = "ratio-range", numerator = "road", denominator = "bicycle", min = 100.0, max = 5000.0 }
 "#;
 
-    const ROWS: &str = r#"
+    /// A training file of two rows, `sparse only` and `+ weak` (shared with other modules' tests).
+    pub(crate) const ROWS: &str = r#"
 target = "table4"
 title = "t"
 paper_ref = "Table 4"

@@ -347,13 +347,16 @@ fn experiment_seed() -> Vec<u8> {
     std::fs::read(Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments/fig2.toml")).unwrap()
 }
 
-/// A folder for mutated experiment files with the shipped base file they name beside them, so the mutations
+/// A folder for mutated experiment files with the shipped base files they name beside them, so the mutations
 /// reach the parser instead of stopping at a missing base.
 fn experiment_dir() -> tempfile::TempDir {
     let dir = tempfile::tempdir().unwrap();
     std::fs::create_dir(dir.path().join("_base_")).unwrap();
-    let base = Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments/_base_/recipe.toml");
-    std::fs::copy(base, dir.path().join("_base_/recipe.toml")).unwrap();
+    let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments/_base_");
+    for e in std::fs::read_dir(&shipped).unwrap() {
+        let e = e.unwrap();
+        std::fs::copy(e.path(), dir.path().join("_base_").join(e.file_name())).unwrap();
+    }
     dir
 }
 

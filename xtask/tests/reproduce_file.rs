@@ -9,6 +9,22 @@ fn xtask() -> Command {
     Command::new(env!("CARGO_BIN_EXE_xtask"))
 }
 
+/// The shipped shared settings (`experiments/_base_/`) copied into `to`, as experiment files copied beside
+/// it name them.
+fn copy_bases(to: &std::path::Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/../experiments/_base_")).unwrap() {
+        let e = e.unwrap();
+        std::fs::copy(e.path(), to.join(e.file_name())).unwrap();
+    }
+}
+
+/// `text` with its `[learning]` section training `quick` steps on the quick profile.
+fn quick_steps(text: &str, quick: usize) -> String {
+    assert!(text.contains("\n[learning]\n") && !text.contains("\nsteps = "), "steps come from the recipe");
+    text.replacen("\n[learning]\n", &format!("\n[learning]\nsteps = {{ quick = {quick}, default = 600, full = 60000 }}\n"), 1)
+}
+
 #[test]
 fn reproduce_runs_a_users_experiment_file() {
     let dir = tempfile::tempdir().unwrap();
@@ -48,13 +64,11 @@ fn stored_runs_are_reported_without_their_data() {
     let out = dir.path().join("out");
     // Fig. 2's file with one step per arm: what is tested is which data is read, not the training.
     let shipped = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../experiments/fig2.toml")).unwrap();
-    let short = shipped.replace("quick = 10,", "quick = 1,");
-    assert_ne!(short, shipped);
+    let short = quick_steps(&shipped, 1);
     let fig2 = dir.path().join("fig2.toml");
     std::fs::write(&fig2, short).unwrap();
     // The shared settings it names, beside it as in experiments/.
-    std::fs::create_dir(dir.path().join("_base_")).unwrap();
-    std::fs::copy(concat!(env!("CARGO_MANIFEST_DIR"), "/../experiments/_base_/recipe.toml"), dir.path().join("_base_/recipe.toml")).unwrap();
+    copy_bases(&dir.path().join("_base_"));
     let run = |cache: &std::path::Path| {
         let args = ["reproduce", "table5", fig2.to_str().unwrap(), "--profile", "quick", "--no-pdf", "--out", out.to_str().unwrap()];
         let o = xtask().args(args).arg("--cache").arg(cache).output().unwrap();
@@ -143,12 +157,11 @@ fn a_teacher_and_its_distillation_train_on_dense_labels_too() {
     // labelled scans with their neighbours, the student is fine-tuned against it on the same scans.
     let dir = tempfile::tempdir().unwrap();
     let shipped = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../experiments/table7.toml")).unwrap();
-    let dense = shipped.replace("labels = \"less\"", "labels = \"dense\"").replace("quick = 10,", "quick = 2,").replace("\"steps.quick\" = 5", "\"steps.quick\" = 1");
+    let dense = quick_steps(&shipped, 2).replace("labels = \"less\"", "labels = \"dense\"").replace("\"steps.quick\" = 5", "\"steps.quick\" = 1");
     assert_eq!(dense.matches("labels = \"dense\"").count(), 3);
     let file = dir.path().join("table7.toml");
     std::fs::write(&file, dense).unwrap();
-    std::fs::create_dir(dir.path().join("_base_")).unwrap();
-    std::fs::copy(concat!(env!("CARGO_MANIFEST_DIR"), "/../experiments/_base_/recipe.toml"), dir.path().join("_base_/recipe.toml")).unwrap();
+    copy_bases(&dir.path().join("_base_"));
     let out = dir.path().join("out");
     let o = xtask().args(["reproduce", file.to_str().unwrap(), "--profile", "quick", "--out", out.to_str().unwrap()]).output().unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -172,11 +185,10 @@ fn table4_over_two_seeds_shows_their_mean_decides_nothing_and_keeps_seed_0s_runs
     // Table 4's file with one step per row on the quick data, beside the shared settings it names.
     let dir = tempfile::tempdir().unwrap();
     let shipped = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../ablations/table4.toml")).unwrap();
-    let short = shipped.replace("quick = 10,", "quick = 1,").replace("\"steps.quick\" = 5", "\"steps.quick\" = 1");
+    let short = quick_steps(&shipped, 1).replace("\"steps.quick\" = 5", "\"steps.quick\" = 1");
     assert_ne!(short, shipped);
     std::fs::create_dir_all(dir.path().join("ablations")).unwrap();
-    std::fs::create_dir_all(dir.path().join("experiments/_base_")).unwrap();
-    std::fs::copy(concat!(env!("CARGO_MANIFEST_DIR"), "/../experiments/_base_/recipe.toml"), dir.path().join("experiments/_base_/recipe.toml")).unwrap();
+    copy_bases(&dir.path().join("experiments/_base_"));
     let file = dir.path().join("ablations/table4.toml");
     std::fs::write(&file, short).unwrap();
     let (out, cache) = (dir.path().join("out"), dir.path().join("cache"));

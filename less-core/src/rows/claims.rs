@@ -53,24 +53,12 @@ mod tests {
     use crate::eval::Scores;
     use crate::verdict::Verdict;
 
-    const FILE: &str = r#"
-target = "table4"
-title = "t"
-paper_ref = "Table 4"
-[[datasets]]
-name = "SemanticKITTI-like"
-paper = "semantickitti"
-data = { source = "synthetic", flavour = "kitti" }
-[learning]
-budget = "less-clicks"
-steps = { quick = 2, default = 10, full = 20 }
-[[rows]]
-name = "sparse only"
-labels = "less"
-[[rows]]
-name = "+ weak"
-labels = "less"
-set = { "train.terms.weak" = true }
+    /// The two rows of the experiment tests' file, with two claims about them and one about the data.
+    fn file() -> String {
+        format!(
+            "{}{}",
+            crate::experiment::tests::ROWS,
+            r#"
 [[claims]]
 text = "weak labels add"
 compare = { kind = "beats", better = "+ weak", worse = ["sparse only"] }
@@ -80,7 +68,9 @@ compare = { kind = "beats", better = "+ weak", worse = ["sparse only"], metric =
 [[claims]]
 text = "a data claim"
 check = { kind = "ratio-range", numerator = "road", denominator = "bicycle", min = 100.0, max = 5000.0 }
-"#;
+"#
+        )
+    }
 
     /// A row's metrics with mIoU `miou` and IoU `bicycle`, `person` for those classes (shares).
     fn row(miou: f64, bicycle: f64, person: f64) -> RowMetrics {
@@ -110,7 +100,7 @@ check = { kind = "ratio-range", numerator = "road", denominator = "bicycle", min
     #[test]
     fn claims_are_decided_on_the_rows_paired_by_seed() {
         let p = std::path::Path::new("ablations/t.toml");
-        let exp = Experiment::parse(p, FILE).unwrap();
+        let exp = Experiment::parse(p, &file()).unwrap();
         // Seeds 0, 1, 2: "+ weak" ahead by 2, 3, 4 mIoU points; on the rare classes by 0, +5, -5 points (bicycle by 0, +10, -10).
         let per_seed = vec![
             vec![row(0.40, 0.10, 0.20), row(0.42, 0.10, 0.20)],
