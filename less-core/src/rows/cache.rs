@@ -468,3 +468,40 @@ pub(super) fn label_quality(sp: &Splits, scans: &dyn ScanSet) -> Result<LabelQua
     }
     Ok(q)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn retain_keeps_what_a_later_row_reads_and_drops_the_rest() {
+        let (a, b) = ("{\"campaign\":\"a\"}".to_string(), "{\"campaign\":\"b\"}".to_string());
+        let teacher = "{\"half_window\":2}".to_string();
+        let empty = || std::rc::Rc::new(Vec::<TrainScan>::new());
+        let mut c = LabelCache::default();
+        c.scans.insert((LabelSource::RandomPoints, "LessClicks".into(), a.clone()), empty());
+        c.scans.insert((LabelSource::Less, String::new(), a.clone()), empty());
+        c.scans.insert((LabelSource::Less, String::new(), b.clone()), empty());
+        c.multi.insert((LabelSource::Less, "LessClicks".into(), teacher.clone(), a.clone()), std::rc::Rc::new(FusedScans::new(empty(), vec![]).unwrap()));
+        c.less_clicks.insert(a.clone(), vec![vec![3, 4]]);
+        c.parts.insert(a.clone(), std::rc::Rc::new(vec![]));
+        c.parts.insert(b.clone(), std::rc::Rc::new(vec![]));
+        assert_eq!(c.held(), 4);
+        // The rows still to run read LESS's labels under campaign a and its teacher's clouds.
+        let needs = vec![
+            Need { source: LabelSource::Less, campaign: a.clone(), teacher: None },
+            Need { source: LabelSource::Less, campaign: a.clone(), teacher: Some(teacher.clone()) },
+        ];
+        c.retain(&needs);
+        assert_eq!(c.held(), 2);
+        assert!(c.scans.contains_key(&(LabelSource::Less, String::new(), a.clone())));
+        assert!(c.multi.contains_key(&(LabelSource::Less, "LessClicks".into(), teacher.clone(), a.clone())));
+        assert_eq!(c.parts.keys().collect::<Vec<_>>(), [&a]);
+        assert_eq!(c.less_clicks[&a], vec![vec![3, 4]], "the clicks per sub-sequence stay");
+        // No teacher row left: its clouds go; nothing left to run: everything goes but the clicks.
+        c.retain(&needs[..1]);
+        assert_eq!(c.held(), 1);
+        c.retain(&[]);
+        assert_eq!((c.held(), c.parts.len(), c.less_clicks.len()), (0, 0, 1));
+    }
+}
