@@ -124,11 +124,13 @@ fn push_labelled(out: &mut Vec<TrainScan>, seq: &Sequence, a: &crate::campaign::
     Ok(n)
 }
 
-/// Labels a row still to run reads: its label source under a campaign (JSON, as the cache keys it), and the
-/// teacher settings when it reads a teacher's fused clouds.
+/// Labels a row still to run reads: its label source under a budget and a campaign (as the cache keys them:
+/// the budget's `Debug` form, the campaign's JSON), and the teacher settings (JSON) when it reads a teacher's
+/// fused clouds.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct Need {
     pub source: LabelSource,
+    pub budget: String,
     pub campaign: String,
     pub teacher: Option<String>,
 }
@@ -138,13 +140,26 @@ impl LabelCache {
     /// once: one set of single-scan labels for the 2,500 training scans of the default benchmark is about
     /// 5 GB, and Table 6 has six. (LESS's clicks per sub-sequence, a few kilobytes, are always kept: the
     /// budgets of the other sources are counted in them.)
+    ///
+    /// Each budget of a source is its own set (the clicks curve's random points at four shares are four), so
+    /// sets are matched by budget too, except LESS's labels and an active selection: LESS's are the same under
+    /// every budget (its rows on a share of its clicks choose among them), and an active set's key also names
+    /// its pre-training, which a row's needs do not know.
     pub fn retain(&mut self, needs: &[Need]) {
-        let reads = |source: LabelSource, campaign: &str, teacher: Option<&str>| {
-            needs.iter().any(|n| n.source == source && n.campaign == campaign && (teacher.is_none() || n.teacher.as_deref() == teacher))
+        let reads = |source: LabelSource, budget: Option<&str>, campaign: &str, teacher: Option<&str>| {
+            needs.iter().any(|n| {
+                n.source == source
+                    && n.campaign == campaign
+                    && budget.is_none_or(|b| n.budget == b)
+                    && teacher.is_none_or(|t| n.teacher.as_deref() == Some(t))
+            })
         };
-        self.scans.retain(|(source, _, campaign), _| reads(*source, campaign, None));
-        self.multi.retain(|(source, _, teacher, campaign), _| reads(*source, campaign, Some(teacher)));
-        self.parts.retain(|campaign, _| reads(LabelSource::Less, campaign, None));
+        self.scans.retain(|(source, budget, campaign), _| {
+            let by_budget = !matches!(source, LabelSource::Less | LabelSource::Active);
+            reads(*source, by_budget.then_some(budget.as_str()), campaign, None)
+        });
+        self.multi.retain(|(source, budget, teacher, campaign), _| reads(*source, Some(budget), campaign, Some(teacher)));
+        self.parts.retain(|campaign, _| reads(LabelSource::Less, None, campaign, None));
     }
 
     /// How many label sets (single-scan and fused) the cache holds.
@@ -480,19 +495,26 @@ mod tests {
         let empty = || std::rc::Rc::new(Vec::<TrainScan>::new());
         let mut c = LabelCache::default();
         c.scans.insert((LabelSource::RandomPoints, "LessClicks".into(), a.clone()), empty());
+        c.scans.insert((LabelSource::RandomPoints, "LessShare(0.25)".into(), a.clone()), empty());
         c.scans.insert((LabelSource::Less, String::new(), a.clone()), empty());
         c.scans.insert((LabelSource::Less, String::new(), b.clone()), empty());
         c.multi.insert((LabelSource::Less, "LessClicks".into(), teacher.clone(), a.clone()), std::rc::Rc::new(FusedScans::new(empty(), vec![]).unwrap()));
         c.less_clicks.insert(a.clone(), vec![vec![3, 4]]);
         c.parts.insert(a.clone(), std::rc::Rc::new(vec![]));
         c.parts.insert(b.clone(), std::rc::Rc::new(vec![]));
-        assert_eq!(c.held(), 4);
-        // The rows still to run read LESS's labels under campaign a and its teacher's clouds.
+        assert_eq!(c.held(), 5);
+        // The rows still to run read LESS's labels under campaign a (whatever the budget), its teacher's
+        // clouds, and random points at a quarter of LESS's clicks (not at all of them).
+        let need = |source, budget: &str, teacher: Option<&String>| Need { source, budget: budget.into(), campaign: a.clone(), teacher: teacher.cloned() };
         let needs = vec![
-            Need { source: LabelSource::Less, campaign: a.clone(), teacher: None },
-            Need { source: LabelSource::Less, campaign: a.clone(), teacher: Some(teacher.clone()) },
+            need(LabelSource::Less, "LessShare(0.5)", None),
+            need(LabelSource::Less, "LessClicks", Some(&teacher)),
+            need(LabelSource::RandomPoints, "LessShare(0.25)", None),
         ];
         c.retain(&needs);
+        assert_eq!(c.held(), 3);
+        assert!(c.scans.contains_key(&(LabelSource::RandomPoints, "LessShare(0.25)".into(), a.clone())));
+        c.retain(&needs[..2]);
         assert_eq!(c.held(), 2);
         assert!(c.scans.contains_key(&(LabelSource::Less, String::new(), a.clone())));
         assert!(c.multi.contains_key(&(LabelSource::Less, "LessClicks".into(), teacher.clone(), a.clone())));

@@ -218,18 +218,17 @@ pub fn needs(profile: Profile, data: &RowData, exp: &Experiment, path: &Path, ro
     for row in rows {
         let p = plan(profile, data, exp, path, row)?;
         let campaign = serde_json::to_string(&p.campaign)?;
-        let teacher = match &p.learning.teacher {
-            Some(t) => Some(serde_json::to_string(t)?),
-            None => None,
-        };
-        out.push(Need { source: row.labels, campaign: campaign.clone(), teacher: None });
-        if teacher.is_some() {
-            out.push(Need { source: row.labels, campaign: campaign.clone(), teacher });
+        let budget = format!("{:?}", p.learning.budget);
+        let need = |source, budget: &str, teacher: Option<String>| Need { source, budget: budget.to_string(), campaign: campaign.clone(), teacher };
+        out.push(need(row.labels, &budget, None));
+        if let Some(t) = &p.learning.teacher {
+            out.push(need(row.labels, &budget, Some(serde_json::to_string(t)?)));
         }
         if let Some(d) = &row.distill {
             let teacher_row = exp.rows.iter().find(|r| r.name == d.teacher).expect("checked at parse");
-            if let Some(t) = &exp.row_learning(path, teacher_row, profile)?.teacher {
-                out.push(Need { source: teacher_row.labels, campaign: campaign.clone(), teacher: Some(serde_json::to_string(t)?) });
+            let tl = exp.row_learning(path, teacher_row, profile)?;
+            if let Some(t) = &tl.teacher {
+                out.push(need(teacher_row.labels, &format!("{:?}", tl.budget.normalized()), Some(serde_json::to_string(t)?)));
             }
         }
     }
@@ -349,7 +348,7 @@ pub fn run_row(
                 if row.labels != teacher_row.labels {
                     bail!("row `{}`: a distillation row needs the teacher's labels ({:?}), not {:?}", row.name, teacher_row.labels, row.labels);
                 }
-                let fused = cache.multi_scan(env, sp, teacher_row.labels, tl.budget, tc, campaign)?;
+                let fused = cache.multi_scan(env, sp, teacher_row.labels, tl.budget.normalized(), tc, campaign)?;
                 let student = fused.centres();
                 if student.len() != scans.len() || (0..scans.len()).any(|j| student[j] != *scans.scan(j)) {
                     bail!("row `{}`: the student's training scans are not the teacher's centre scans", row.name);
