@@ -26,6 +26,11 @@ pub struct BarChart {
     pub series: Vec<(String, Vec<Option<f64>>)>,
     pub y_label: String,
     pub log_y: bool,
+    /// Error bars: per series (in `series` order), per category, a `[low, high]` interval drawn as a whisker
+    /// over the bar (the 95% interval of a mean over seeds); empty (for all series or one), or `None` for a
+    /// bar, draws none.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub errors: Vec<Vec<Option<[f64; 2]>>>,
 }
 
 type DrawResult<T, DB> = Result<T, DrawingAreaErrorKind<<DB as DrawingBackend>::ErrorType>>;
@@ -73,7 +78,28 @@ pub fn bar_chart(chart: &BarChart, png: &Path, svg: &Path) -> Result<(), ReportE
             ));
         }
     }
+    check_errors(png, chart.series.iter().map(|(n, _)| (n.as_str(), chart.categories.len(), "categories")), &chart.errors)?;
     write_png_and_svg(chart, png, svg)
+}
+
+/// Error bars fit their chart: none at all, or one list per series, each empty or one entry per value
+/// (`of` names the values), every interval from low to high.
+fn check_errors<'a>(path: &Path, series: impl ExactSizeIterator<Item = (&'a str, usize, &'a str)>, errors: &[Vec<Option<[f64; 2]>>]) -> Result<(), ReportError> {
+    if errors.is_empty() {
+        return Ok(());
+    }
+    if errors.len() != series.len() {
+        return Err(ReportError::input(path, format!("{} error-bar series for {} series", errors.len(), series.len())));
+    }
+    for ((name, n, of), e) in series.zip(errors) {
+        if !e.is_empty() && e.len() != n {
+            return Err(ReportError::input(path, format!("series `{name}` has {} error bars for {n} {of}", e.len())));
+        }
+        if let Some([lo, hi]) = e.iter().flatten().find(|[lo, hi]| !(lo <= hi)) {
+            return Err(ReportError::input(path, format!("series `{name}` has an error bar from {lo} to {hi}")));
+        }
+    }
+    Ok(())
 }
 
 /// A chart drawn by one routine onto any backend (the PNG's and the SVG's).
@@ -227,6 +253,7 @@ fn draw_bar_chart<DB: DrawingBackend>(
         .series
         .iter()
         .flat_map(|(_, v)| v.iter().flatten().copied())
+        .chain(c.errors.iter().flatten().flatten().map(|[_, hi]| *hi))
         .filter(|v| v.is_finite() && (!c.log_y || *v > 0.0))
         .collect();
     let (min, max) = values
@@ -298,6 +325,25 @@ where
             // A thin gap between neighbouring bars keeps same-height bars apart.
             Some(Rectangle::new([(x0, base), (x0 + slot * 0.9, v)], style))
         }))?;
+    }
+    // Whiskers over the bars they belong to: a vertical line from low to high with caps two thirds of a bar wide.
+    let whisker = BLACK.stroke_width(2);
+    for (j, errors) in c.errors.iter().enumerate() {
+        for (i, e) in errors.iter().enumerate() {
+            let Some([lo, hi]) = *e else { continue };
+            let drawn = c.series.get(j).and_then(|(_, v)| v.get(i).copied().flatten()).is_some_and(|v| v.is_finite());
+            if !drawn || !lo.is_finite() || !hi.is_finite() || (c.log_y && hi <= 0.0) {
+                continue;
+            }
+            let lo = if c.log_y { lo.max(hi * 1e-3) } else { lo };
+            let xc = i as f64 + 0.1 + j as f64 * slot + slot * 0.45;
+            let cap = slot * 0.3;
+            ctx.draw_series([
+                PathElement::new(vec![(xc, lo), (xc, hi)], whisker),
+                PathElement::new(vec![(xc - cap, lo), (xc + cap, lo)], whisker),
+                PathElement::new(vec![(xc - cap, hi), (xc + cap, hi)], whisker),
+            ])?;
+        }
     }
 
     let (_, y_px) = ctx.plotting_area().get_pixel_range();
@@ -382,6 +428,10 @@ pub struct LineChart {
     pub x_label: String,
     pub y_label: String,
     pub log_x: bool,
+    /// Error bars: per series, per point (in `series` order), a `[low, high]` interval of y drawn as a
+    /// vertical whisker in the series' colour; empty (for all series or one), or `None` for a point, draws none.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub errors: Vec<Vec<Option<[f64; 2]>>>,
 }
 
 /// Writes the line chart as `png` and `svg` ([`BAR_CHART_SIZE`]).
@@ -390,6 +440,7 @@ pub fn line_chart(chart: &LineChart, png: &Path, svg: &Path) -> Result<(), Repor
     if !chart.series.iter().any(|(_, p)| p.iter().any(drawable)) {
         return Err(ReportError::input(png, "a line chart needs at least one finite point".to_string()));
     }
+    check_errors(png, chart.series.iter().map(|(n, p)| (n.as_str(), p.len(), "points")), &chart.errors)?;
     write_png_and_svg(chart, png, svg)
 }
 
@@ -398,10 +449,14 @@ fn draw_line_chart<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, c: &LineCh
     let names: Vec<&str> = c.series.iter().map(|(n, _)| n.as_str()).collect();
     let top = draw_header(root, &c.title, &names)?;
     let area = root.margin(top as u32, 10, 10, SIDE_MARGIN_PX);
+    let whisker_ends = c.series.iter().zip(&c.errors).flat_map(|((_, p), e)| {
+        p.iter().zip(e).filter_map(|(&(x, _), e)| e.map(|[lo, hi]| [(x, lo), (x, hi)])).flatten()
+    });
     let pts: Vec<(f64, f64)> = c
         .series
         .iter()
         .flat_map(|(_, p)| p.iter().copied())
+        .chain(whisker_ends)
         .filter(|&(x, y)| x.is_finite() && y.is_finite() && (!c.log_x || x > 0.0))
         .collect();
     let fold = |f: fn(&(f64, f64)) -> f64| pts.iter().map(f).fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)));
@@ -446,6 +501,19 @@ where
         let p: Vec<(f64, f64)> = points.iter().copied().filter(|&(x, y)| x.is_finite() && y.is_finite() && (!c.log_x || x > 0.0)).collect();
         ctx.draw_series(LineSeries::new(p.clone(), color.stroke_width(2)))?;
         ctx.draw_series(p.into_iter().map(|q| Circle::new(q, 4, color.filled())))?;
+        // Its whiskers: a vertical line from low to high with 5-pixel caps.
+        let errors = c.errors.get(j).map_or(&[][..], |e| e.as_slice());
+        for (&(x, y), e) in points.iter().zip(errors) {
+            let Some([lo, hi]) = *e else { continue };
+            if !(x.is_finite() && y.is_finite() && lo.is_finite() && hi.is_finite()) || (c.log_x && x <= 0.0) {
+                continue;
+            }
+            let style = color.stroke_width(2);
+            ctx.draw_series([PathElement::new(vec![(x, lo), (x, hi)], style)])?;
+            for end in [lo, hi] {
+                ctx.draw_series([EmptyElement::at((x, end)) + PathElement::new(vec![(-5, 0), (5, 0)], style)])?;
+            }
+        }
     }
     let (_, y_px) = ctx.plotting_area().get_pixel_range();
     let (_, oy) = area.get_base_pixel();

@@ -271,6 +271,8 @@ fn bar_chart_writes_png_and_svg() {
             ],
             y_label: "IoU (%)".into(),
             log_y,
+            // Whiskers on the first series: one on the bar at category 0, none where a bar is missing.
+            errors: vec![(0..categories.len()).map(|i| Some([0.05 * (1.0 + i as f64).powi(2), 0.15 * (1.0 + i as f64).powi(2)])).collect(), vec![], vec![]],
         };
         let (png, svg) = (
             dir.path().join(format!("bars-{log_y}.png")),
@@ -300,6 +302,7 @@ fn bar_chart_writes_png_and_svg() {
         series: vec![("mIoU".into(), vec![Some(60.0), Some(65.0)])],
         y_label: String::new(),
         log_y: false,
+        errors: vec![],
     };
     let (png, svg) = (dir.path().join("few.png"), dir.path().join("few.svg"));
     bar_chart(&few, &png, &svg).unwrap();
@@ -310,9 +313,22 @@ fn bar_chart_writes_png_and_svg() {
 
     let bad = BarChart {
         series: vec![("x".into(), vec![Some(1.0)])],
-        ..few
+        ..few.clone()
     };
     assert!(bar_chart(&bad, &png, &svg).is_err());
+    // Error bars must match the series and categories, and run from low to high.
+    let whiskers = BarChart { errors: vec![vec![Some([58.0, 62.0]), None]], ..few.clone() };
+    bar_chart(&whiskers, &png, &svg).unwrap();
+    let text = fs::read_to_string(&svg).unwrap();
+    assert!(text.matches("<polyline").count() >= 3, "a whisker and its two caps");
+    for (errors, what) in [
+        (vec![vec![Some([58.0, 62.0])]], "1 error bars for 2 categories"),
+        (vec![vec![None, None], vec![None, None]], "2 error-bar series for 1 series"),
+        (vec![vec![Some([62.0, 58.0]), None]], "from 62 to 58"),
+    ] {
+        let err = bar_chart(&BarChart { errors, ..few.clone() }, &png, &svg).unwrap_err().to_string();
+        assert!(err.contains(what), "{err}");
+    }
 }
 
 #[test]
@@ -328,6 +344,8 @@ fn line_chart_draws_every_series_and_refuses_nothing_to_draw() {
             x_label: "clicks".into(),
             y_label: "mIoU %".into(),
             log_x,
+            // Whiskers on LESS's points; the top one reaches above every point, so the y axis makes room.
+            errors: vec![vec![Some([9.0, 11.0]), None, Some([18.0, 26.0])], vec![]],
         };
         let (png, svg) = (dir.path().join(format!("lines-{log_x}.png")), dir.path().join(format!("lines-{log_x}.svg")));
         line_chart(&chart, &png, &svg).unwrap();
@@ -348,10 +366,16 @@ fn line_chart_draws_every_series_and_refuses_nothing_to_draw() {
         x_label: String::new(),
         y_label: String::new(),
         log_x: false,
+        errors: vec![],
     };
     let (png, svg) = (dir.path().join("empty.png"), dir.path().join("empty.svg"));
     assert!(line_chart(&empty, &png, &svg).is_err());
     assert!(!png.exists());
+    let one = LineChart { series: vec![("x".into(), vec![(1.0, 1.0), (2.0, 2.0)])], ..empty };
+    let err = line_chart(&LineChart { errors: vec![vec![Some([1.0, 2.0])]], ..one.clone() }, &png, &svg).unwrap_err().to_string();
+    assert!(err.contains("1 error bars for 2 points"), "{err}");
+    let err = line_chart(&LineChart { errors: vec![vec![None, Some([3.0, 1.0])]], ..one }, &png, &svg).unwrap_err().to_string();
+    assert!(err.contains("from 3 to 1"), "{err}");
 }
 
 #[test]

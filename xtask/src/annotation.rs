@@ -389,7 +389,7 @@ fn chart(ctx: &Ctx, name: &str, title: &str, categories: Vec<String>, series: Ve
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     let png = format!("figures/{name}.png");
     let svg = format!("figures/{name}.svg");
-    let c = BarChart { title: title.into(), categories, series, y_label: if log_y { "x 0.1% (log)".into() } else { "%".into() }, log_y };
+    let c = BarChart { title: title.into(), categories, series, y_label: if log_y { "x 0.1% (log)".into() } else { "%".into() }, log_y, errors: vec![] };
     bar_chart(&c, &ctx.out.join(&png), &ctx.out.join(&svg))?;
     Ok(vec![Figure { caption: title.into(), png, svg: Some(svg) }])
 }

@@ -105,6 +105,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
             x_label: "clicks on the training sequences (log scale)".into(),
             y_label: "mIoU %".into(),
             log_x: true,
+            errors: curves.iter().map(|(_, ks)| ks.iter().map(|&k| learn::whisker(stat[k])).collect()).collect(),
         },
         &ctx.out.join("figures/clicks.png"),
         &ctx.out.join("figures/clicks.svg"),
@@ -138,7 +139,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         tables: vec![table],
         claims,
         figures: vec![Figure {
-            caption: "mIoU against clicks, one curve per policy; the model-in-the-loop curve starts at the model of its first round and ends at LESS's full budget.".into(),
+            caption: "mIoU against clicks, one curve per policy; the model-in-the-loop curve starts at the model of its first round and ends at LESS's full budget. Points are means over the seeds; whiskers span their 95% intervals (none for one seed).".into(),
             png: "figures/clicks.png".into(),
             svg: Some("figures/clicks.svg".into()),
         }],

@@ -105,11 +105,12 @@ pub fn run(ctx: &Ctx, target: &str) -> Result<()> {
                 ],
                 y_label: "mIoU %".into(),
                 log_y: false,
+                errors: vec![ours.iter().map(|(k, _)| learn::whisker(learn::over_seeds(&per_seed, *k, |m| 100.0 * m.scores.miou))).collect(), vec![]],
             },
             &ctx.out.join("figures").join(&name),
             &ctx.out.join(format!("figures/{target}.svg")),
         )?;
-        vec![Figure { caption: "mIoU of our rows beside the paper's number for the same setting.".into(), png: format!("figures/{name}"), svg: Some(format!("figures/{target}.svg")) }]
+        vec![Figure { caption: "mIoU of our rows beside the paper's number for the same setting. Ours is the mean over the seeds; whiskers span its 95% interval (none for one seed).".into(), png: format!("figures/{name}"), svg: Some(format!("figures/{target}.svg")) }]
     };
 
     let mut meta = learn::rows_meta(ctx, &exp, &path, &rows, &r)?;

@@ -175,7 +175,7 @@ pub fn run(ctx: &Ctx, spec: &Spec) -> Result<()> {
         let seeds = m.runs.iter().map(Vec::len).min().unwrap_or(0);
         let (mut name, mut step, mut minutes, mut mu, mut sdev, mut lo, mut hi, mut ci, mut nseeds) =
             (vec![], vec![], vec![], vec![], vec![], vec![], vec![], vec![], vec![]);
-        let mut series = Vec::new();
+        let (mut series, mut errors) = (Vec::new(), Vec::new());
         for (row, per_seed) in m.rows.iter().zip(&m.runs) {
             let pts = points(per_seed);
             for (k, (s, t, v)) in pts.iter().enumerate() {
@@ -192,6 +192,8 @@ pub fn run(ctx: &Ctx, spec: &Spec) -> Result<()> {
                 ci.push(b.map_or("-".into(), |[a, z]| format!("[{:.1}, {:.1}]", 100.0 * a, 100.0 * z)));
             }
             series.push((row.clone(), pts.iter().map(|(_, t, v)| (*t, mean(v))).collect()));
+            // The 95% interval over seeds of each point's mean (none for one seed).
+            errors.push(pts.iter().map(|(_, _, v)| less_core::verdict::MeanInterval::of(v).and_then(|m| m.interval)).collect());
         }
         tables.push(Table::new(
             format!("points-{}", m.paper),
@@ -235,11 +237,12 @@ pub fn run(ctx: &Ctx, spec: &Spec) -> Result<()> {
                 x_label: "training minutes on this host at each run's fastest pace (mean over seeds)".into(),
                 y_label: "mIoU % (mean over seeds)".into(),
                 log_x: false,
+                errors,
             },
             &ctx.out.join(&png),
             &ctx.out.join(&svg),
         )?;
-        figures.push(Figure { caption: format!("{}: one line per {}, mIoU (mean over seeds) at each evaluated step.", m.dataset, spec.row), png, svg: Some(svg) });
+        figures.push(Figure { caption: format!("{}: one line per {}, mIoU (mean over seeds) at each evaluated step; whiskers span its 95% interval over the seeds.", m.dataset, spec.row), png, svg: Some(svg) });
 
         if m.paper == "semantickitti" {
             // Decided only over three seeds or more: the best mean within the budget, and no class at 0 in

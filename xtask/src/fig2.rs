@@ -52,14 +52,12 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         cols,
     )?;
     let shown: Vec<String> = common.iter().chain(&rare).cloned().collect();
-    let series = names
-        .iter()
-        .zip(&order)
-        .map(|(a, &k)| (a.to_string(), shown.iter().map(|n| space.class_id(n).and_then(|c| mean(k, &|m| m.scores.iou[c as usize]))).collect()))
-        .collect();
+    let class_stat = |k: usize, n: &str| space.class_id(n).and_then(|c| stat(k, &|m| m.scores.iou[c as usize]));
+    let series = names.iter().zip(&order).map(|(a, &k)| (a.to_string(), shown.iter().map(|n| class_stat(k, n).map(|m| m.mean)).collect())).collect();
+    let errors = order.iter().map(|&k| shown.iter().map(|n| learn::whisker(class_stat(k, n))).collect()).collect();
     std::fs::create_dir_all(ctx.out.join("figures"))?;
     bar_chart(
-        &BarChart { title: "Fig. 2: IoU of common and rare classes (%)".into(), categories: shown.clone(), series, y_label: "IoU %".into(), log_y: false },
+        &BarChart { title: "Fig. 2: IoU of common and rare classes (%)".into(), categories: shown.clone(), series, y_label: "IoU %".into(), log_y: false, errors },
         &ctx.out.join("figures/fig2.png"),
         &ctx.out.join("figures/fig2.svg"),
     )?;
@@ -105,7 +103,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         ),
         tables: vec![table],
         claims,
-        figures: vec![Figure { caption: "IoU of common and rare classes per arm.".into(), png: "figures/fig2.png".into(), svg: Some("figures/fig2.svg".into()) }],
+        figures: vec![Figure { caption: "IoU of common and rare classes per arm, mean over the seeds; whiskers span its 95% interval (none for one seed).".into(), png: "figures/fig2.png".into(), svg: Some("figures/fig2.svg".into()) }],
         notes: {
             let mut notes = vec![scans_note];
             if ctx.profile == Profile::Quick {

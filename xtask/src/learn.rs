@@ -131,6 +131,11 @@ pub fn seed_runs_meta(meta: &mut std::collections::BTreeMap<String, String>, exp
     }
 }
 
+/// The 95% interval over seeds of a mean (none for one seed), as a chart's error bar.
+pub fn whisker(m: Option<less_core::verdict::MeanInterval>) -> Option<[f64; 2]> {
+    m.and_then(|m| m.interval)
+}
+
 /// The half-width of a 95% interval over seeds (none for one seed), for a table's `±` column.
 pub fn half_width(m: Option<less_core::verdict::MeanInterval>) -> Option<f64> {
     m.and_then(|m| m.interval).map(|[lo, hi]| (hi - lo) / 2.0)

@@ -28,11 +28,12 @@ fn chart(ctx: &Ctx, name: &str, title: &str, exp: &Experiment, miou: &[Option<le
             ],
             y_label: "mIoU %".into(),
             log_y: false,
+            errors: vec![miou.iter().map(|m| learn::whisker(*m)).collect(), vec![]],
         },
         &ctx.out.join(format!("figures/{name}.png")),
         &ctx.out.join(format!("figures/{name}.svg")),
     )?;
-    Ok(Figure { caption: "mIoU per row, ours beside the paper's.".into(), png: format!("figures/{name}.png"), svg: Some(format!("figures/{name}.svg")) })
+    Ok(Figure { caption: "mIoU per row, ours beside the paper's. Ours is the mean over the seeds; whiskers span its 95% interval (none for one seed).".into(), png: format!("figures/{name}.png"), svg: Some(format!("figures/{name}.svg")) })
 }
 
 pub fn table6(ctx: &Ctx) -> Result<()> {

@@ -299,6 +299,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         series,
         y_label: "ratio to bicycle".into(),
         log_y: true,
+        errors: vec![],
     };
     bar_chart(&chart, &ctx.out.join("figures/table1.png"), &ctx.out.join("figures/table1.svg"))?;
     let mut figures = vec![Figure {

@@ -78,6 +78,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
                 ("ours".into(), miou.iter().map(|m| m.map(|m| m.mean)).collect()),
                 ("paper".into(), specs.iter().map(|r| r.paper_miou).collect()),
             ],
+            errors: vec![miou.iter().map(|m| learn::whisker(*m)).collect(), vec![]],
             y_label: "mIoU %".into(),
             log_y: false,
         },
@@ -128,7 +129,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         ),
         tables: vec![table, per_class],
         claims,
-        figures: vec![Figure { caption: "mIoU per ablation row, ours beside the paper's.".into(), png: "figures/table4.png".into(), svg: Some("figures/table4.svg".into()) }],
+        figures: vec![Figure { caption: "mIoU per ablation row, ours beside the paper's. Ours is the mean over the seeds; whiskers span its 95% interval (none for one seed).".into(), png: "figures/table4.png".into(), svg: Some("figures/table4.svg".into()) }],
         notes,
         meta,
     }

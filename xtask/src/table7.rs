@@ -61,14 +61,15 @@ pub fn run(ctx: &Ctx, target: &str) -> Result<()> {
     };
     std::fs::create_dir_all(ctx.out.join("figures"))?;
     let shown: Vec<String> = if target == "table7" { vec!["mIoU".into(), "bicycle".into()] } else { classes.clone() };
-    let value = |k: usize, n: &str| if n == "mIoU" { mean(k, &|m| m.scores.miou) } else { space.class_id(n).and_then(|c| mean(k, &|m| m.scores.iou[c as usize])) };
+    let value = |k: usize, n: &str| if n == "mIoU" { stat(k, &|m| m.scores.miou) } else { space.class_id(n).and_then(|c| stat(k, &|m| m.scores.iou[c as usize])) };
     bar_chart(
         &BarChart {
             title: format!("{}: single-scan before, teacher, after (%)", if target == "table7" { "Table 7" } else { "Table S4" }),
             categories: shown.clone(),
-            series: names.iter().enumerate().map(|(k, n)| (n.clone(), shown.iter().map(|c| value(k, c)).collect())).collect(),
+            series: names.iter().enumerate().map(|(k, n)| (n.clone(), shown.iter().map(|c| value(k, c).map(|m| m.mean)).collect())).collect(),
             y_label: "IoU %".into(),
             log_y: false,
+            errors: (0..names.len()).map(|k| shown.iter().map(|c| learn::whisker(value(k, c))).collect()).collect(),
         },
         &ctx.out.join(format!("figures/{figure}.png")),
         &ctx.out.join(format!("figures/{figure}.svg")),
@@ -97,7 +98,7 @@ pub fn run(ctx: &Ctx, target: &str) -> Result<()> {
         summary: format!("{}. Our polar-grid backbone on the synthetic SemanticKITTI-like data; the paper's numbers are Cylinder3D on SemanticKITTI.", exp.paper_ref),
         tables: vec![table],
         claims,
-        figures: vec![Figure { caption: "Before, teacher, after.".into(), png: format!("figures/{figure}.png"), svg: Some(format!("figures/{figure}.svg")) }],
+        figures: vec![Figure { caption: "Before, teacher, after: means over the seeds, whiskers spanning their 95% intervals (none for one seed).".into(), png: format!("figures/{figure}.png"), svg: Some(format!("figures/{figure}.svg")) }],
         notes,
         meta,
     }
