@@ -169,6 +169,13 @@ impl LabelCache {
 }
 
 impl LabelCache {
+    /// Keeps `scans` under `key` and hands them out shared.
+    fn keep(&mut self, key: (LabelSource, String, String), scans: Vec<TrainScan>) -> std::rc::Rc<Vec<TrainScan>> {
+        let rc = std::rc::Rc::new(scans);
+        self.scans.insert(key, rc.clone());
+        rc
+    }
+
     /// LESS labels of every training scan, and the clicks LESS spent per sub-sequence.
     fn less(&mut self, env: &RowEnv, sp: &Splits, cfg: &CampaignConfig) -> Result<std::rc::Rc<Vec<TrainScan>>> {
         let key = (LabelSource::Less, String::new(), serde_json::to_string(cfg)?);
@@ -193,9 +200,7 @@ impl LabelCache {
         pb.finish_and_clear();
         self.less_clicks.insert(key.2.clone(), clicks);
         self.parts.insert(key.2.clone(), std::rc::Rc::new(parts));
-        let rc = std::rc::Rc::new(out);
-        self.scans.insert(key, rc.clone());
-        Ok(rc)
+        Ok(self.keep(key, out))
     }
 
     /// The clicks a budgeted policy may spend per training sequence and sub-sequence.
@@ -325,9 +330,7 @@ impl LabelCache {
             })?;
         }
         pb.finish_and_clear();
-        let rc = std::rc::Rc::new(out);
-        self.scans.insert(key, rc.clone());
-        Ok(rc)
+        Ok(self.keep(key, out))
     }
 
     /// The training scans with the labels of `source` under `budget`.
@@ -376,9 +379,7 @@ impl LabelCache {
             }
         }
         pb.finish_and_clear();
-        let rc = std::rc::Rc::new(out);
-        self.scans.insert(key, rc.clone());
-        Ok(rc)
+        Ok(self.keep(key, out))
     }
 }
 
