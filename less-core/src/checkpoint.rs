@@ -25,7 +25,7 @@ pub(crate) struct CheckpointState {
 }
 
 /// The checkpoint's file in a run folder: weights and normalisation statistics under their own names (what
-/// [`load_run`] reads), and under `less.*`/`adam.*` the prototypes, Adam's moments and the state, so that one
+/// [`crate::train::load_run`] reads), and under `less.*`/`adam.*` the prototypes, Adam's moments and the state, so that one
 /// rename replaces all of it at once.
 pub const CHECKPOINT_FILE: &str = "checkpoint.safetensors";
 const STATE_TENSOR: &str = "less.state";

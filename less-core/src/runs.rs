@@ -224,6 +224,16 @@ impl RunStore {
         RunStore { dir: dir.into() }
     }
 
+    /// Whether the run `key` has finished (its metrics are written last), without waiting on its lock.
+    pub fn is_finished(&self, key: &str) -> bool {
+        self.dir.join(key).join("metrics.json").is_file()
+    }
+
+    /// The timings of the finished run `key`; `None` when it has none or they cannot be read.
+    pub fn timings(&self, key: &str) -> Option<Timings> {
+        serde_json::from_str(&std::fs::read_to_string(self.dir.join(key).join("timings.json")).ok()?).ok()
+    }
+
     /// Return the run's metrics, computing them with `f` only if no finished run with this key exists.
     pub fn get_or_run<C, M, E>(
         &self,

@@ -90,12 +90,12 @@ fn measure(ctx: &Ctx, spec: &Spec, file: &str) -> Result<Option<Measured>> {
     if exp.target != spec.target {
         bail!("{}: target is `{}`, expected `{}`", path.display(), exp.target, spec.target);
     }
-    let seeds = exp.seeds.map_or(1, |s| s.get());
+    let seeds = learn::seed_count(ctx, &exp, learn::Seeding::Training);
     let base = exp.learning.as_ref().map_or(0, |l| l.train.seed);
     let mut runs: Vec<Vec<RowMetrics>> = vec![Vec::new(); exp.rows.len()];
     let mut missing = Vec::new();
     for s in 0..seeds as u64 {
-        let e = exp.with_overrides(&path, &[("train.seed".into(), toml::Value::Integer((base + s) as i64))])?;
+        let e = learn::at_seed(ctx, &exp, &path, s, learn::Seeding::Training)?;
         let found: Vec<Option<RowMetrics>> = if ctx.stored_only {
             learn::stored_rows(ctx, &r, &e, &path)?
         } else {

@@ -31,11 +31,15 @@ fn env(ctx: &Ctx) -> RowEnv<'static> {
     RowEnv { profile: ctx.profile, runs: ctx.out.join("runs"), stored_only: ctx.stored_only, progress: &progress, note: &note }
 }
 
-/// The rows' view of a resolved dataset; it is opened (or generated) only when a run reads a scan.
+/// The rows' view of a resolved dataset, opened with `open` when a run first reads a scan.
+fn row_data<'a>(r: &'a Resolved, open: &'a rows::Opener<'a>) -> Result<RowData<'a>> {
+    Ok(RowData { name: &r.name, identity: &r.identity, space: r.declared()?.space, campaign: r.campaign.clone().unwrap_or_default(), open })
+}
+
+/// `f` over the splits of a resolved dataset; it is opened (or generated) only when a run reads a scan.
 fn with_splits<T>(r: &Resolved, f: impl FnOnce(&Splits) -> Result<T>) -> Result<T> {
     let open = || r.open().map_err(Into::into);
-    let data = RowData { name: &r.name, identity: &r.identity, space: r.declared()?.space, campaign: r.campaign.clone().unwrap_or_default(), open: &open };
-    f(&Splits::new(data))
+    f(&Splits::new(row_data(r, &open)?))
 }
 
 /// A training target's experiment file (`FOLDER/TARGET.toml`) and the one dataset it is measured on.
@@ -107,17 +111,46 @@ pub fn seeds_for(ctx: &Ctx, exp: &Experiment) -> u32 {
     }
 }
 
-/// Every row of `exp` trained on seed offsets `0..seeds` ([`Experiment::with_seed`]: each offset moves every
-/// row's training and campaign seeds, so the clicks are drawn anew): per seed, the rows' metrics in file
-/// order. Offset 0 is the file as written, and a run of any offset is keyed like every other run, so runs
-/// are shared with other targets and with `sweep`, and reused.
+/// How a target moves its rows from one seed to the next.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Seeding {
+    /// The paper targets: seed offset `s` moves every row's training and campaign seeds
+    /// ([`Experiment::with_seed`]), so the clicks are drawn anew; `seeds_for` says how many.
+    Labels,
+    /// The learning curves: seed `s` is the file's training seed plus `s`, the labels unchanged; the file's
+    /// `seeds` says how many.
+    Training,
+}
+
+/// How many seeds a target of `seeding` trains `exp` over.
+pub fn seed_count(ctx: &Ctx, exp: &Experiment, seeding: Seeding) -> u32 {
+    match seeding {
+        Seeding::Labels => seeds_for(ctx, exp),
+        Seeding::Training => exp.seeds.map_or(1, |s| s.get()),
+    }
+}
+
+/// `exp` at seed `s` under `seeding` (seed 0 is the file as written).
+pub fn at_seed(ctx: &Ctx, exp: &Experiment, path: &Path, s: u64, seeding: Seeding) -> Result<Experiment> {
+    Ok(match seeding {
+        Seeding::Labels => exp.with_seed(path, ctx.profile, s, true)?,
+        Seeding::Training => {
+            let base = exp.learning.as_ref().map_or(0, |l| l.train.seed);
+            exp.with_overrides(path, &[("train.seed".into(), toml::Value::Integer((base + s) as i64))])?
+        }
+    })
+}
+
+/// Every row of `exp` trained on seed offsets `0..seeds` ([`Seeding::Labels`]): per seed, the rows' metrics
+/// in file order. Offset 0 is the file as written, and a run of any offset is keyed like every other run, so
+/// runs are shared with other targets and with `sweep`, and reused.
 pub fn run_seeds(ctx: &Ctx, r: &Resolved, exp: &Experiment, path: &Path, seeds: u32) -> Result<Vec<Vec<RowMetrics>>> {
     (0..seeds as u64)
         .map(|s| {
             if seeds > 1 {
                 eprintln!("{}: seed +{s} of {seeds}", exp.target);
             }
-            run_rows(ctx, r, &exp.with_seed(path, ctx.profile, s, true)?, path)
+            run_rows(ctx, r, &at_seed(ctx, exp, path, s, Seeding::Labels)?, path)
         })
         .collect()
 }
@@ -193,21 +226,21 @@ pub fn stored_rows(ctx: &Ctx, r: &Resolved, exp: &Experiment, path: &Path) -> Re
     with_splits(r, |sp| Ok(rows::stored_rows(&env(ctx), sp, exp, path, &mut LabelCache::default())?))
 }
 
-/// The experiment files a reproduce target trains from, and whether their seeds are offsets of
-/// [`Experiment::with_seed`] (the paper targets) or of the training seed alone (the learning curves); `None`
-/// for a target that trains nothing.
-pub fn training_files(target: &str) -> Option<(&'static str, &'static [&'static str], bool)> {
+/// The experiment files a reproduce target trains from (folder, file stems) and how it moves them over seeds;
+/// `None` for a target that trains nothing.
+pub fn training_files(target: &str) -> Option<(&'static str, &'static [&'static str], Seeding)> {
+    use Seeding::{Labels, Training};
     Some(match target {
-        "fig2" => ("experiments", &["fig2"], true),
-        "table2" => ("experiments", &["table2"], true),
-        "table3" | "tableS1" => ("experiments", &["table3"], true),
-        "table4" => ("ablations", &["table4"], true),
-        "table6" => ("experiments", &["table6"], true),
-        "table7" | "tableS4" => ("experiments", &["table7"], true),
-        "noise" => ("experiments", &["noise"], true),
-        "clicks" => ("experiments", &["clicks"], true),
-        "curve" => ("experiments", &["curve", "curve-nuscenes"], false),
-        "recipe" => ("experiments", &["recipe"], false),
+        "fig2" => ("experiments", &["fig2"], Labels),
+        "table2" => ("experiments", &["table2"], Labels),
+        "table3" | "tableS1" => ("experiments", &["table3"], Labels),
+        "table4" => ("ablations", &["table4"], Labels),
+        "table6" => ("experiments", &["table6"], Labels),
+        "table7" | "tableS4" => ("experiments", &["table7"], Labels),
+        "noise" => ("experiments", &["noise"], Labels),
+        "clicks" => ("experiments", &["clicks"], Labels),
+        "curve" => ("experiments", &["curve", "curve-nuscenes"], Training),
+        "recipe" => ("experiments", &["recipe"], Training),
         _ => return None,
     })
 }
@@ -220,25 +253,17 @@ pub struct TargetPlan {
     pub keys: Vec<String>,
 }
 
-/// The runs `target` trains or reuses under `ctx`, without training anything or reading any data.
+/// The runs `target` trains or reuses under `ctx`, without training anything or reading any scan.
 pub fn plan(ctx: &Ctx, target: &str) -> Result<Option<TargetPlan>> {
-    let Some((folder, files, offsets)) = training_files(target) else { return Ok(None) };
+    let Some((folder, files, seeding)) = training_files(target) else { return Ok(None) };
     let mut p = TargetPlan { target: target.to_string(), rows: 0, seeds: 0, keys: Vec::new() };
+    let open = || -> std::result::Result<less_core::dataset::Dataset, Box<dyn std::error::Error + Send + Sync>> { Err("planning reads no scan".into()) };
     for file in files {
         let (path, exp, r) = load_single(ctx, folder, file)?;
-        let seeds = if offsets { seeds_for(ctx, &exp) } else { exp.seeds.map_or(1, |s| s.get()) };
-        let base = exp.learning.as_ref().map_or(0, |l| l.train.seed);
+        let seeds = seed_count(ctx, &exp, seeding);
+        let data = row_data(&r, &open)?;
         for s in 0..seeds as u64 {
-            let e = if offsets {
-                exp.with_seed(&path, ctx.profile, s, true)?
-            } else {
-                exp.with_overrides(&path, &[("train.seed".into(), toml::Value::Integer((base + s) as i64))])?
-            };
-            let open = || -> std::result::Result<less_core::dataset::Dataset, Box<dyn std::error::Error + Send + Sync>> {
-                Err("planning reads no data".into())
-            };
-            let data = RowData { name: &r.name, identity: &r.identity, space: r.declared()?.space, campaign: r.campaign.clone().unwrap_or_default(), open: &open };
-            p.keys.extend(rows::run_keys(ctx.profile, &data, &e, &path)?);
+            p.keys.extend(rows::run_keys(ctx.profile, &data, &at_seed(ctx, &exp, &path, s, seeding)?, &path)?);
         }
         p.rows += exp.rows.len();
         p.seeds = p.seeds.max(seeds);
@@ -249,11 +274,9 @@ pub fn plan(ctx: &Ctx, target: &str) -> Result<Option<TargetPlan>> {
 /// `reproduce --plan`: per target, its runs and how many of them `OUT/runs` holds finished, then the distinct
 /// runs over all the targets (a row two targets share is one run) and the time the stored ones took.
 pub fn print_plan(ctx: &Ctx, targets: &[String]) -> Result<()> {
-    let finished = |k: &str| ctx.out.join("runs").join(k).join("metrics.json").is_file();
-    let wall = |k: &str| -> Option<f64> {
-        let text = std::fs::read_to_string(ctx.out.join("runs").join(k).join("timings.json")).ok()?;
-        serde_json::from_str::<serde_json::Value>(&text).ok()?.get("wall_s")?.as_f64()
-    };
+    let store = less_core::runs::RunStore::new(ctx.out.join("runs"));
+    let finished = |k: &str| store.is_finished(k);
+    let wall = |k: &str| store.timings(k).map(|t| t.wall_s);
     let mut all: Vec<String> = Vec::new();
     println!("{:<9} {:>5} {:>6} {:>5} {:>7} {:>9}", "target", "rows", "seeds", "runs", "stored", "to train");
     for t in targets {

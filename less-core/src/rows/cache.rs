@@ -161,11 +161,6 @@ impl LabelCache {
         self.multi.retain(|(source, budget, teacher, campaign), _| reads(*source, Some(budget), campaign, Some(teacher)));
         self.parts.retain(|campaign, _| reads(LabelSource::Less, None, campaign, None));
     }
-
-    /// How many label sets (single-scan and fused) the cache holds.
-    pub fn held(&self) -> usize {
-        self.scans.len() + self.multi.len()
-    }
 }
 
 impl LabelCache {
@@ -488,6 +483,13 @@ pub(super) fn label_quality(sp: &Splits, scans: &dyn ScanSet) -> Result<LabelQua
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    impl LabelCache {
+        /// How many label sets (single-scan and fused) the cache holds.
+        fn held(&self) -> usize {
+            self.scans.len() + self.multi.len()
+        }
+    }
 
     #[test]
     fn retain_keeps_what_a_later_row_reads_and_drops_the_rest() {

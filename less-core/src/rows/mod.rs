@@ -170,12 +170,12 @@ fn plan(profile: Profile, data: &RowData, exp: &Experiment, path: &Path, row: &R
     Ok(Plan { learning, tcfg, campaign })
 }
 
-/// The run key of an active row's contrastive pre-training, with the settings it trains with.
-fn pretrain_key<'a>(profile: Profile, data: &'a RowData, a: &'a ActiveConfig, ptrain: &'a TrainConfig, classes: usize) -> PretrainKey<'a> {
-    debug_assert_eq!(ptrain.steps, a.steps.get(profile));
+/// The run key of an active row's contrastive pre-training, trained with `ptrain` ([`pretrain_config`]).
+fn pretrain_key<'a>(data: &'a RowData, a: &'a ActiveConfig, ptrain: &'a TrainConfig, classes: usize) -> PretrainKey<'a> {
     PretrainKey { dataset: data.name, identity: data.identity, classes, train: ptrain, contrastive: &a.contrastive }
 }
 
+/// The settings an active row's pre-training trains with: the row's, for the pre-training's steps.
 fn pretrain_config(profile: Profile, a: &ActiveConfig, tcfg: &TrainConfig) -> TrainConfig {
     TrainConfig { steps: a.steps.get(profile), ..tcfg.clone() }
 }
@@ -246,7 +246,7 @@ pub fn run_keys(profile: Profile, data: &RowData, exp: &Experiment, path: &Path)
         let pretrain = match &p.learning.active {
             Some(a) => {
                 let ptrain = pretrain_config(profile, a, &p.tcfg);
-                let key = pretrain_key(profile, data, a, &ptrain, data.space.num_classes());
+                let key = pretrain_key(data, a, &ptrain, data.space.num_classes());
                 Some(crate::runs::run_key(PRETRAIN_TARGET, &key, ptrain.seed))
             }
             None => None,
@@ -290,7 +290,7 @@ pub fn run_row(
     if env.stored_only {
         // Checked before the store is asked: it would wait on the lock of a run another process trains.
         let run = crate::runs::run_key(RUN_TARGET, &key, tcfg.seed);
-        if !env.runs.join(&run).join("metrics.json").is_file() {
+        if !store.is_finished(&run) {
             return Err(NotStored { row: row.name.clone(), run }.into());
         }
     }
@@ -543,7 +543,7 @@ fn choose_components(
 fn pretrain_run(env: &RowEnv, sp: &Splits, a: &ActiveConfig, tcfg: &TrainConfig, classes: usize) -> Result<(String, PathBuf)> {
     let ptrain = pretrain_config(env.profile, a, tcfg);
     let steps = ptrain.steps;
-    let key = pretrain_key(env.profile, &sp.data, a, &ptrain, classes);
+    let key = pretrain_key(&sp.data, a, &ptrain, classes);
     let store = RunStore::new(env.runs.clone());
     let o = store.get_or_run(PRETRAIN_TARGET, &key, ptrain.seed, |dir| -> Result<PretrainMetrics> {
         let train = sp.train()?;
