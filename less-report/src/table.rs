@@ -300,9 +300,37 @@ impl Report {
             written.push(pq);
         }
         let json_path = dir.join(format!("{}.json", self.target));
+        // The report this one replaces: its tables and figures that this one lacks are removed below, so that
+        // no file of an earlier rendering stays beside the new one as if it were current.
+        let previous = Self::read_json(&json_path).ok().filter(|r| r.target == self.target);
         write_bytes_atomic(&json_path, &json)?;
         written.push(json_path);
+        if let Some(old) = previous {
+            let keep: HashSet<PathBuf> = self.outputs(dir)?.into_iter().collect();
+            for stale in old.outputs(dir)?.into_iter().filter(|p| !keep.contains(p)) {
+                match fs::remove_file(&stale) {
+                    Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(ReportError::io(&stale, e)),
+                    _ => {}
+                }
+            }
+        }
         Ok(written)
+    }
+
+    /// Every file of this report in `dir`: the markdown and JSON, each table's CSV and Parquet, and the
+    /// figures it names (which the caller draws before writing it).
+    pub fn outputs(&self, dir: &Path) -> Result<Vec<PathBuf>, ReportError> {
+        let mut out = vec![dir.join(format!("{}.md", self.target)), dir.join(format!("{}.json", self.target))];
+        for csv in self.csv_paths(dir)? {
+            out.push(csv.with_extension("parquet"));
+            out.push(csv);
+        }
+        // A figure names a file inside `dir`; one that would lie outside it is not this report's to list.
+        let inside = |p: &&String| Path::new(p.as_str()).components().all(|c| matches!(c, std::path::Component::Normal(_)));
+        for f in &self.figures {
+            out.extend(std::iter::once(&f.png).chain(&f.svg).filter(inside).map(|p| dir.join(p)));
+        }
+        Ok(out)
     }
 
     /// Reads a report written by [`Report::write`].

@@ -472,3 +472,33 @@ fn values_serialise_with_lowercase_tags() {
     let json = serde_json::to_string(&Values::F64(vec![Some(1.5), None])).unwrap();
     assert_eq!(json, r#"{"f64":[1.5,null]}"#);
 }
+
+#[test]
+fn a_rewritten_report_removes_the_tables_and_figures_it_no_longer_has() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let first = report();
+    for f in ["iou.png", "iou.svg", "unrelated.png"] {
+        fs::write(d.join(f), b"drawn").unwrap();
+    }
+    first.write(d).unwrap();
+    for f in ["table1.csv", "table1-summary.csv", "table1-summary.parquet", "iou.png", "iou.svg"] {
+        assert!(d.join(f).is_file(), "{f} written");
+    }
+    // The same target rendered again with one table and no figure: the other table's files and the figure go,
+    // what the report never named stays.
+    let mut second = report();
+    second.tables.truncate(1);
+    second.figures.clear();
+    second.write(d).unwrap();
+    for f in ["table1-summary.csv", "table1-summary.parquet", "iou.png", "iou.svg"] {
+        assert!(!d.join(f).exists(), "{f} is stale and removed");
+    }
+    for f in ["table1.md", "table1.json", "table1.csv", "table1.parquet", "unrelated.png"] {
+        assert!(d.join(f).is_file(), "{f} kept");
+    }
+    // A figure path that leaves the folder is never removed.
+    let mut outside = report();
+    outside.figures[0].png = "../iou.png".into();
+    assert!(!outside.outputs(d).unwrap().iter().any(|p| p.ends_with("../iou.png")));
+}

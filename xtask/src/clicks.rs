@@ -33,7 +33,8 @@ impl Policy {
 pub fn run(ctx: &Ctx) -> Result<()> {
     let (path, exp, r) = learn::load_single(ctx, "experiments", "clicks")?;
     let seeds = learn::seeds_for(ctx, &exp);
-    let per_seed = learn::run_seeds(ctx, &r, &exp, &path, seeds)?;
+    let seeded = learn::run_seeds(ctx, &r, &exp, &path, seeds)?;
+    let per_seed = &seeded.per_seed;
     let rows = per_seed[0].clone();
     let stat: Vec<_> = (0..rows.len()).map(|k| learn::over_seeds(&per_seed, k, |m| 100.0 * m.scores.miou)).collect();
     let mut policy = Vec::new();
@@ -116,7 +117,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
     let claims = learn::compare_claims(&exp, &per_seed, r.declared()?.space);
 
     let mut meta = learn::rows_meta(ctx, &exp, &path, &rows, &r)?;
-    learn::seed_runs_meta(&mut meta, &exp, &per_seed);
+    learn::seed_runs_meta(&mut meta, &exp, &seeded);
     for (row, m) in exp.rows.iter().zip(&rows) {
         let spath = ctx.out.join("runs").join(&m.run).join("selection.json");
         if spath.is_file() {

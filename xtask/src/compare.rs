@@ -26,7 +26,8 @@ pub fn run(ctx: &Ctx, target: &str) -> Result<()> {
     let file = if target == "table2" { "table2" } else { "table3" };
     let (path, exp, r) = learn::load_single(ctx, "experiments", file)?;
     let seeds = learn::seeds_for(ctx, &exp);
-    let per_seed = learn::run_seeds(ctx, &r, &exp, &path, seeds)?;
+    let seeded = learn::run_seeds(ctx, &r, &exp, &path, seeds)?;
+    let per_seed = &seeded.per_seed;
     let rows = per_seed[0].clone();
     // Row k's statistic over the seeds, in percent.
     let mean = |k: usize, f: &dyn Fn(&RowMetrics) -> f64| learn::over_seeds(&per_seed, k, |m| 100.0 * f(m)).map(|m| m.mean);
@@ -114,7 +115,7 @@ pub fn run(ctx: &Ctx, target: &str) -> Result<()> {
     };
 
     let mut meta = learn::rows_meta(ctx, &exp, &path, &rows, &r)?;
-    learn::seed_runs_meta(&mut meta, &exp, &per_seed);
+    learn::seed_runs_meta(&mut meta, &exp, &seeded);
     let mut notes = vec![
         "Only the rows marked \"ours\" were run here; every other row is copied from the paper (paper/tables.toml) for context.".to_string(),
         "The LESS rows are the full model: weak and propagated labels, prototypes, and the multi-scan distillation fine-tune (the auxiliary student and teacher rows are listed in the meta).".to_string(),
@@ -122,7 +123,7 @@ pub fn run(ctx: &Ctx, target: &str) -> Result<()> {
     notes.extend(learn::quick_note(ctx));
     Report {
         target: target.to_string(),
-        title: if target == "tableS1" { "Table S1: nuScenes validation per class".into() } else { exp.title.clone() },
+        title: learn::report_title(target, &exp.title),
         summary: format!("{}. Our fully supervised model and LESS at the paper's budgets, below the published methods.", exp.paper_ref),
         tables: vec![table],
         claims,

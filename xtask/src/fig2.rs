@@ -20,7 +20,8 @@ pub fn run(ctx: &Ctx) -> Result<()> {
     };
     let order = [arm(LabelSource::Dense)?, arm(LabelSource::RandomPoints)?, arm(LabelSource::RandomScans)?];
     let seeds = learn::seeds_for(ctx, &exp);
-    let per_seed = learn::run_seeds(ctx, r, &exp, &path, seeds)?;
+    let seeded = learn::run_seeds(ctx, r, &exp, &path, seeds)?;
+    let per_seed = &seeded.per_seed;
     let all = per_seed[0].clone();
     let arms: Vec<&RowMetrics> = order.iter().map(|&k| &all[k]).collect();
     // Row k's statistic over the seeds, in percent.
@@ -75,7 +76,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         rs.sparse_points
     );
     let mut meta = learn::target_meta(ctx, &exp, &path, r)?;
-    learn::seed_runs_meta(&mut meta, &exp, &per_seed);
+    learn::seed_runs_meta(&mut meta, &exp, &seeded);
     for (a, m) in names.iter().zip(&arms) {
         meta.insert(
             format!("arm: {a}"),

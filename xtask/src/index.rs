@@ -68,11 +68,30 @@ fn editions(r: &Report) -> String {
         .join(", ")
 }
 
+/// How many of `claims` got each verdict, the empty ones left out: "2 held, 1 no clear effect".
+fn verdict_counts(claims: &[less_report::Claim]) -> String {
+    let counts: Vec<String> = ["held", "did not hold", "no clear effect", "not checked"]
+        .iter()
+        .filter_map(|v| match claims.iter().filter(|c| c.verdict() == *v).count() {
+            0 => None,
+            n => Some(format!("{n} {v}")),
+        })
+        .collect();
+    if counts.is_empty() {
+        "none".into()
+    } else {
+        counts.join(", ")
+    }
+}
+
 /// The lines every front page starts with.
 pub fn preamble(ctx: &Ctx, wall: &[(String, f64)]) -> Vec<String> {
     let total: f64 = wall.iter().map(|(_, s)| s).sum();
     vec![
-        format!("Profile: {}; seeds per training row: 1 (sweeps over seeds: `cargo xtask sweep`).", ctx.profile.name()),
+        format!(
+            "Profile: {}. Each training target trains its rows over the seeds its experiment file sets (`seeds`; one on the quick profile unless `--seeds` asks), and decides a claim about them only over three or more; the seeds column says what each report rests on.",
+            ctx.profile.name()
+        ),
         format!("Commit: {}.", crate::data::commit()),
         format!(
             "Wall time of this invocation: {:.1} min ({}); finished runs found in {} were reused, not re-measured.",
@@ -122,16 +141,17 @@ pub fn write_markdown(ctx: &Ctx, wall: &[(String, f64)]) -> Result<PathBuf> {
         less_core::sim::SHAPED_EDITION,
         less_core::sim::edition_summary(less_core::sim::SHAPED_EDITION),
     ));
-    s.push_str("| target | report | benchmark | claims held |\n|---|---|---|---|\n");
+    s.push_str("| target | report | benchmark | seeds | claims |\n|---|---|---|---|---|\n");
     for r in &rs {
-        let h = r.claims.iter().filter(|c| c.held == Some(true)).count();
+        // A seeded report's seeds, up to any note on those left out; none for a target that trains nothing.
+        let seeds = r.meta.get("seeds").map_or("-", |v| v.split(';').next().unwrap_or(v));
         s.push_str(&format!(
-            "| `{}` | [{}]({}.md) | {} | {h} of {} |\n",
+            "| `{}` | [{}]({}.md) | {} | {seeds} | {} |\n",
             r.target,
             r.title.replace('|', "\\|"),
             r.target,
             editions(r),
-            r.claims.len()
+            verdict_counts(&r.claims)
         ));
     }
     for r in &rs {

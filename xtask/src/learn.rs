@@ -141,23 +141,142 @@ pub fn at_seed(ctx: &Ctx, exp: &Experiment, path: &Path, s: u64, seeding: Seedin
     })
 }
 
-/// Every row of `exp` trained on seed offsets `0..seeds` ([`Seeding::Labels`]): per seed, the rows' metrics
-/// in file order. Offset 0 is the file as written, and a run of any offset is keyed like every other run, so
-/// runs are shared with other targets and with `sweep`, and reused.
-pub fn run_seeds(ctx: &Ctx, r: &Resolved, exp: &Experiment, path: &Path, seeds: u32) -> Result<Vec<Vec<RowMetrics>>> {
-    (0..seeds as u64)
-        .map(|s| {
-            if seeds > 1 {
-                eprintln!("{}: seed +{s} of {seeds}", exp.target);
-            }
-            run_rows(ctx, r, &at_seed(ctx, exp, path, s, Seeding::Labels)?, path)
-        })
-        .collect()
+/// A target's rows over its seeds: per seed offset, every row's metrics in file order.
+pub struct Seeded {
+    pub per_seed: Vec<Vec<RowMetrics>>,
+    /// The seeds the target asked for; under `reproduce --stored`, fewer may be in `per_seed`.
+    pub asked: u32,
+    /// Under `reproduce --stored`: each seed offset left out, with how many of its rows' runs are stored.
+    pub left_out: Vec<(u64, usize)>,
 }
 
-/// A seeded target's meta: how many seeds, and per row its run of each seed (`runs: <row>`, seed order).
-pub fn seed_runs_meta(meta: &mut std::collections::BTreeMap<String, String>, exp: &Experiment, per_seed: &[Vec<RowMetrics>]) {
-    meta.insert("seeds".into(), per_seed.len().to_string());
+/// Every row of `exp` trained on seed offsets `0..seeds` ([`Seeding::Labels`]). Offset 0 is the file as
+/// written, and a run of any offset is keyed like every other run, so runs are shared with other targets and
+/// with `sweep`, and reused.
+///
+/// Under `reproduce --stored` nothing trains: a seed enters only when every row's run of it is stored (so
+/// claims still pair whole seeds), the others are named in `left_out`, and a target with no such seed fails
+/// with [`NothingStored`], which [`write_pending`] turns into its report.
+pub fn run_seeds(ctx: &Ctx, r: &Resolved, exp: &Experiment, path: &Path, seeds: u32) -> Result<Seeded> {
+    let mut out = Seeded { per_seed: Vec::new(), asked: seeds, left_out: Vec::new() };
+    let mut stored: Vec<Vec<bool>> = Vec::new();
+    for s in 0..seeds as u64 {
+        if seeds > 1 {
+            eprintln!("{}: seed +{s} of {seeds}", exp.target);
+        }
+        let at = at_seed(ctx, exp, path, s, Seeding::Labels)?;
+        if !ctx.stored_only {
+            out.per_seed.push(run_rows(ctx, r, &at, path)?);
+            continue;
+        }
+        let rows = stored_rows(ctx, r, &at, path)?;
+        stored.push(rows.iter().map(Option::is_some).collect());
+        match rows.into_iter().collect::<Option<Vec<_>>>() {
+            Some(all) => out.per_seed.push(all),
+            None => {
+                let have = stored[s as usize].iter().filter(|b| **b).count();
+                eprintln!("{}: seed +{s} left out: {have} of {} runs stored", exp.target, exp.rows.len());
+                out.left_out.push((s, have));
+            }
+        }
+    }
+    if out.per_seed.is_empty() {
+        let claims = exp.claims.iter().map(|c| (c.text.clone(), c.paper.clone())).collect();
+        let rows = exp.rows.iter().map(|r| r.name.clone()).collect();
+        return Err(NothingStored { title: exp.title.clone(), rows, claims, stored, meta: target_meta(ctx, exp, path, r)? }.into());
+    }
+    Ok(out)
+}
+
+/// Under `reproduce --stored`, a training target none of whose seeds has every run stored: what its report
+/// shows instead of numbers ([`write_pending`]).
+#[derive(Debug)]
+pub struct NothingStored {
+    /// The experiment file's title.
+    pub title: String,
+    pub rows: Vec<String>,
+    /// Each claim the file declares: its text and the paper's statement.
+    pub claims: Vec<(String, Option<String>)>,
+    /// Per seed offset, per row: whether its run is stored.
+    pub stored: Vec<Vec<bool>>,
+    pub meta: std::collections::BTreeMap<String, String>,
+}
+
+impl NothingStored {
+    fn counts(&self) -> (usize, usize) {
+        (self.stored.iter().flatten().filter(|b| **b).count(), self.stored.iter().map(Vec::len).sum())
+    }
+}
+
+impl std::fmt::Display for NothingStored {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let (have, all) = self.counts();
+        write!(f, "{}: no seed has every run stored ({have} of {all} runs), so nothing to render over seeds", self.title)
+    }
+}
+
+impl std::error::Error for NothingStored {}
+
+/// The title of `target`'s report, for a target that shares its experiment file (titled `file_title`) with
+/// another: Tables S1 and S4 show Table 3's and Table 7's rows per class.
+pub fn report_title(target: &str, file_title: &str) -> String {
+    match target {
+        "tableS1" => "Table S1: nuScenes validation per class".into(),
+        "tableS4" => "Table S4: multi-scan distillation per class".into(),
+        _ => file_title.to_string(),
+    }
+}
+
+/// `target`'s report while none of its seeds is stored in full: which runs are stored and which a plain
+/// `reproduce` would train, and every claim of its file as not checked yet. It replaces any earlier report of
+/// the target, so no verdict of an earlier benchmark or recipe stays on the front page.
+pub fn write_pending(ctx: &Ctx, target: &str, p: &NothingStored) -> Result<()> {
+    let (have, all) = p.counts();
+    let mut cols = vec![less_report::Column::str("row", p.rows.iter().cloned())];
+    for (s, stored) in p.stored.iter().enumerate() {
+        cols.push(less_report::Column::str(format!("seed +{s}"), stored.iter().map(|b| if *b { "stored" } else { "to train" })));
+    }
+    let table = less_report::Table::new("runs", "Each row's run of each seed: stored in the run folder, or not trained yet.", cols)?;
+    let claims = p
+        .claims
+        .iter()
+        .map(|(text, paper)| {
+            let paper = paper.as_ref().map(|s| format!("; paper: {s}")).unwrap_or_default();
+            less_report::Claim::new(text.clone(), None, format!("not measured yet: {have} of {all} runs stored{paper}"))
+        })
+        .collect();
+    less_report::Report {
+        target: target.to_string(),
+        title: report_title(target, &p.title),
+        summary: format!(
+            "Not measured yet on the {} profile: no seed has all its rows' runs stored ({have} of {all} runs are). \
+             `cargo xtask reproduce {target}` trains the rest and resumes where it stopped; `--plan` lists them.",
+            ctx.profile.name()
+        ),
+        tables: vec![table],
+        claims,
+        figures: vec![],
+        notes: vec![],
+        meta: {
+            let mut meta = p.meta.clone();
+            meta.insert("seeds".into(), format!("0 of {}; no seed has every run stored", p.stored.len()));
+            meta
+        },
+    }
+    .write(&ctx.out)?;
+    Ok(())
+}
+
+/// A seeded target's meta: how many seeds, any left out under `reproduce --stored`, and per row its run of
+/// each seed (`runs: <row>`, seed order).
+pub fn seed_runs_meta(meta: &mut std::collections::BTreeMap<String, String>, exp: &Experiment, seeded: &Seeded) {
+    let per_seed = &seeded.per_seed;
+    let left: Vec<String> = seeded.left_out.iter().map(|(s, have)| format!("seed +{s} ({have} of {} runs stored)", exp.rows.len())).collect();
+    let seeds = match left.as_slice() {
+        [] => per_seed.len().to_string(),
+        _ => format!("{} of {}; not stored yet, so left out: {}", per_seed.len(), seeded.asked, left.join(", ")),
+    };
+    meta.insert("seeds".into(), seeds);
     for (k, row) in exp.rows.iter().enumerate() {
         let runs: Vec<&str> = per_seed.iter().filter_map(|rows| rows.get(k)).map(|m| m.run.as_str()).collect();
         meta.insert(format!("runs: {}", row.name), runs.join(" "));

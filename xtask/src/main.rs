@@ -128,9 +128,10 @@ enum Cmd {
         /// With `all`: skip report.pdf (README.md is still written).
         #[arg(long)]
         no_pdf: bool,
-        /// Never train: render the learning-curve targets (curve, recipe) from the runs already finished in
-        /// OUT/runs, leaving out the rows and seeds not stored yet (the report names them), while a long job
-        /// still trains them elsewhere.
+        /// Never train: render the training targets from the runs already finished in OUT/runs. A paper
+        /// target keeps the seeds whose every row is stored and names the others; one with no such seed gets a
+        /// report of what is stored, its claims not checked; the learning curves leave out each missing row
+        /// and seed. With `all`, the targets that train nothing keep their reports.
         #[arg(long)]
         stored: bool,
         /// Train nothing: list each target's runs (rows x seeds) and how many OUT/runs holds finished, and the
@@ -364,9 +365,6 @@ pub fn generate(cfg: &SimConfig, cache: &Path) -> Result<PathBuf> {
 /// and join `all` when their default runs are committed.
 const NOT_IN_ALL: [&str; 2] = ["curve", "recipe"];
 
-/// Targets `reproduce --stored` can render from a partial set of runs.
-const STORED_TARGETS: [&str; 2] = ["curve", "recipe"];
-
 /// Training targets whose seeds only their experiment file sets (`seeds = N`): `--seeds` is refused for them.
 const FILE_SEEDED_TARGETS: [&str; 2] = ["curve", "recipe"];
 
@@ -441,6 +439,8 @@ fn main() -> Result<()> {
             let cache = cache.unwrap_or_else(default_cache);
             let mut list = Vec::new();
             let mut files = std::collections::BTreeMap::new();
+            // The targets named one by one (a user's file by the target it declares), not through `all`.
+            let mut named: Vec<String> = Vec::new();
             for t in &targets {
                 if t.ends_with(".toml") || Path::new(t).is_file() {
                     // A user's experiment file: it runs the target it declares, from this file.
@@ -454,6 +454,7 @@ fn main() -> Result<()> {
                         bail!("{}: give --out for your own experiment file (the default folder, reports/, holds the paper targets' reports)", path.display());
                     }
                     list.push(exp.target.clone());
+                    named.push(exp.target.clone());
                     files.insert(exp.target.clone(), path);
                     continue;
                 }
@@ -465,6 +466,7 @@ fn main() -> Result<()> {
                     list.extend(TARGETS.iter().filter(|n| **n != "all" && !NOT_IN_ALL.contains(n)).map(|n| n.to_string()));
                 } else {
                     list.push(t.clone());
+                    named.push(t.clone());
                 }
             }
             if let Some(n) = seeds {
@@ -473,9 +475,13 @@ fn main() -> Result<()> {
                 }
             }
             if stored {
-                if let Some(t) = list.iter().find(|t| !STORED_TARGETS.contains(&t.as_str())) {
-                    bail!("--stored renders {} only (targets that can leave out rows not trained yet); `{t}` trains what it lacks", STORED_TARGETS.join(" and "));
+                // `--stored` reads finished runs only; a target that trains nothing reads the data instead, so
+                // `all` leaves those reports as they are and a named one is refused.
+                let trains = |t: &String| learn::training_files(t).is_some();
+                if let Some(t) = named.iter().find(|t| !trains(t)) {
+                    bail!("--stored renders training targets from their finished runs; `{t}` trains nothing and reads the data, so run it without --stored");
                 }
+                list.retain(trains);
             }
             let out = out.unwrap_or_else(|| PathBuf::from("reports"));
             let ctx = Ctx { profile: profile.into(), seeds, out, cache, kitti_root, nuscenes_root, files, stored_only: stored };
@@ -488,20 +494,28 @@ fn main() -> Result<()> {
             for t in list {
                 let start = Instant::now();
                 less_core::runs::take_used();
-                match t.as_str() {
-                    "table1" => table1::run(&ctx)?,
-                    "fig2" => fig2::run(&ctx)?,
-                    "table4" => table4::run(&ctx)?,
-                    "table6" => policies::table6(&ctx)?,
-                    "table7" | "tableS4" => table7::run(&ctx, &t)?,
-                    "noise" => policies::noise(&ctx)?,
-                    "clicks" => clicks::run(&ctx)?,
-                    "curve" => curve::run(&ctx, &curve::CURVE)?,
-                    "recipe" => curve::run(&ctx, &curve::RECIPE)?,
-                    "table2" | "table3" | "tableS1" => compare::run(&ctx, &t)?,
-                    "table5" => annotation::table5(&ctx)?,
-                    "tableS2" | "tableS3" => annotation::per_class(&ctx, &t)?,
+                let rendered = match t.as_str() {
+                    "table1" => table1::run(&ctx),
+                    "fig2" => fig2::run(&ctx),
+                    "table4" => table4::run(&ctx),
+                    "table6" => policies::table6(&ctx),
+                    "table7" | "tableS4" => table7::run(&ctx, &t),
+                    "noise" => policies::noise(&ctx),
+                    "clicks" => clicks::run(&ctx),
+                    "curve" => curve::run(&ctx, &curve::CURVE),
+                    "recipe" => curve::run(&ctx, &curve::RECIPE),
+                    "table2" | "table3" | "tableS1" => compare::run(&ctx, &t),
+                    "table5" => annotation::table5(&ctx),
+                    "tableS2" | "tableS3" => annotation::per_class(&ctx, &t),
                     other => bail!("reproduce: target `{other}` has no runner"),
+                };
+                match rendered {
+                    Err(e) if ctx.stored_only && e.downcast_ref::<learn::NothingStored>().is_some() => {
+                        let pending = e.downcast_ref::<learn::NothingStored>().expect("matched above");
+                        eprintln!("{t}: {pending}; its report says what is stored");
+                        learn::write_pending(&ctx, &t, pending)?;
+                    }
+                    r => r?,
                 }
                 index::stamp_sources(&ctx.out, &t, &less_core::runs::take_used())?;
                 eprintln!("{t}: done in {:.1} s, written to {}", start.elapsed().as_secs_f64(), ctx.out.display());

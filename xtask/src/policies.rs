@@ -40,7 +40,8 @@ pub fn table6(ctx: &Ctx) -> Result<()> {
     let (path, exp, r) = learn::load_single(ctx, "experiments", "table6")?;
     let r = &r;
     let seeds = learn::seeds_for(ctx, &exp);
-    let per_seed = learn::run_seeds(ctx, r, &exp, &path, seeds)?;
+    let seeded = learn::run_seeds(ctx, r, &exp, &path, seeds)?;
+    let per_seed = &seeded.per_seed;
     let rows = per_seed[0].clone();
     let stat = mean_miou(&per_seed, rows.len());
     let space = LabelSpace::SemanticKitti;
@@ -89,16 +90,17 @@ pub fn table6(ctx: &Ctx) -> Result<()> {
             a - s
         ));
     }
-    write(ctx, &exp, &path, r, &per_seed, table, claims, &summary, "Table 6: mIoU per annotation policy (%)")
+    write(ctx, &exp, &path, r, &seeded, table, claims, &summary, "Table 6: mIoU per annotation policy (%)")
 }
 
 /// The report of a target with one table and one mIoU chart.
 #[allow(clippy::too_many_arguments)]
-fn write(ctx: &Ctx, exp: &Experiment, path: &std::path::Path, r: &Resolved, per_seed: &[Vec<RowMetrics>], table: Table, claims: Vec<Claim>, summary: &str, chart_title: &str) -> Result<()> {
+fn write(ctx: &Ctx, exp: &Experiment, path: &std::path::Path, r: &Resolved, seeded: &learn::Seeded, table: Table, claims: Vec<Claim>, summary: &str, chart_title: &str) -> Result<()> {
+    let per_seed = &seeded.per_seed;
     let rows = &per_seed[0];
     let figure = chart(ctx, &exp.target, chart_title, exp, &mean_miou(per_seed, rows.len()))?;
     let mut meta = learn::rows_meta(ctx, exp, path, rows, r)?;
-    learn::seed_runs_meta(&mut meta, exp, per_seed);
+    learn::seed_runs_meta(&mut meta, exp, seeded);
     Report {
         target: exp.target.clone(),
         title: exp.title.clone(),
@@ -117,7 +119,8 @@ pub fn noise(ctx: &Ctx) -> Result<()> {
     let (path, exp, r) = learn::load_single(ctx, "experiments", "noise")?;
     let r = &r;
     let seeds = learn::seeds_for(ctx, &exp);
-    let per_seed = learn::run_seeds(ctx, r, &exp, &path, seeds)?;
+    let seeded = learn::run_seeds(ctx, r, &exp, &path, seeds)?;
+    let per_seed = &seeded.per_seed;
     let n = per_seed[0].len();
     let drops: Vec<f64> = exp.paper_list(&path, "miou_drop")?;
     if n != drops.len() + 1 {
@@ -148,5 +151,5 @@ pub fn noise(ctx: &Ctx) -> Result<()> {
     // The claims of supplement S.6 as the file declares them, decided over the seeds.
     let claims = learn::compare_claims(&exp, &per_seed, LabelSpace::SemanticKitti);
     let summary = "The full LESS model trained on clicks of which a share was flipped before the weak and propagated labels were derived.";
-    write(ctx, &exp, &path, r, &per_seed, table, claims, summary, "Label noise: mIoU (%)")
+    write(ctx, &exp, &path, r, &seeded, table, claims, summary, "Label noise: mIoU (%)")
 }

@@ -23,7 +23,8 @@ pub fn run(ctx: &Ctx) -> Result<()> {
     let (path, exp, r) = learn::load_single(ctx, "ablations", "table4")?;
     let r = &r;
     let seeds = learn::seeds_for(ctx, &exp);
-    let per_seed = learn::run_seeds(ctx, r, &exp, &path, seeds)?;
+    let seeded = learn::run_seeds(ctx, r, &exp, &path, seeds)?;
+    let per_seed = &seeded.per_seed;
     let all = per_seed[0].clone();
     // The table's rows: every row but the auxiliary ones (the teacher the distillation row learns from).
     let shown: Vec<usize> = (0..exp.rows.len()).filter(|&k| !exp.rows[k].auxiliary).collect();
@@ -88,7 +89,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
     // The claims of Sec. 4.3 as the file declares them, decided over the seeds.
     let claims = learn::compare_claims(&exp, &per_seed, space);
     let mut meta = learn::target_meta(ctx, &exp, &path, r)?;
-    learn::seed_runs_meta(&mut meta, &exp, &per_seed);
+    learn::seed_runs_meta(&mut meta, &exp, &seeded);
     for (row, m) in exp.rows.iter().zip(&all) {
         meta.insert(
             format!("row: {}", row.name),

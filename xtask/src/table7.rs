@@ -15,7 +15,8 @@ pub fn run(ctx: &Ctx, target: &str) -> Result<()> {
     let (path, exp, r) = learn::load_single(ctx, "experiments", "table7")?;
     let r = &r;
     let seeds = learn::seeds_for(ctx, &exp);
-    let per_seed = learn::run_seeds(ctx, r, &exp, &path, seeds)?;
+    let seeded = learn::run_seeds(ctx, r, &exp, &path, seeds)?;
+    let per_seed = &seeded.per_seed;
     let rows = per_seed[0].clone();
     if rows.len() != 3 {
         bail!("{}: table7 needs three rows (before, teacher, after), found {}", path.display(), rows.len());
@@ -77,7 +78,7 @@ pub fn run(ctx: &Ctx, target: &str) -> Result<()> {
     // The claims of Sec. 4.5 as the file declares them, decided over the seeds.
     let claims = learn::compare_claims(&exp, &per_seed, space);
     let mut meta = learn::target_meta(ctx, &exp, &path, r)?;
-    learn::seed_runs_meta(&mut meta, &exp, &per_seed);
+    learn::seed_runs_meta(&mut meta, &exp, &seeded);
     for (name, m) in names.iter().zip(&rows) {
         meta.insert(
             format!("row: {name}"),
@@ -94,7 +95,7 @@ pub fn run(ctx: &Ctx, target: &str) -> Result<()> {
     notes.extend(crate::learn::quick_note(ctx));
     Report {
         target: target.into(),
-        title: if target == "table7" { exp.title.clone() } else { "Table S4: multi-scan distillation per class".into() },
+        title: learn::report_title(target, &exp.title),
         summary: format!("{}. Our polar-grid backbone on the synthetic SemanticKITTI-like data; the paper's numbers are Cylinder3D on SemanticKITTI.", exp.paper_ref),
         tables: vec![table],
         claims,

@@ -145,10 +145,10 @@ set = { "train.lr" = 3e-3, "train.schedule" = { kind = "cosine", warmup = 0.5 },
     assert!(!fast.is_empty() && fast.iter().all(|l| l.split('|').nth(4).unwrap().trim() == "1"), "{fast:?}");
     assert!(!slow.is_empty() && slow.iter().all(|l| l.split('|').nth(4).unwrap().trim() == "2"), "{slow:?}");
 
-    // Only the learning-curve targets can leave rows out.
-    let o = xtask().args(["reproduce", "table4", "--stored", "--out", out.to_str().unwrap()]).output().unwrap();
+    // A target that trains nothing reads the data, which --stored never does: refused, naming it.
+    let o = xtask().args(["reproduce", "table1", "--stored", "--out", out.to_str().unwrap()]).output().unwrap();
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success() && err.contains("--stored") && err.contains("table4"), "{err}");
+    assert!(!o.status.success() && err.contains("--stored") && err.contains("table1") && err.contains("trains nothing"), "{err}");
 }
 
 #[test]
@@ -221,4 +221,43 @@ fn table4_over_two_seeds_shows_their_mean_decides_nothing_and_keeps_seed_0s_runs
     assert!(!err.contains("training `") && err.matches("reusing run").count() == per_row.len(), "seed 0's runs are reused: {err}");
     assert_eq!(runs(&one).iter().map(|v| v[0].clone()).collect::<Vec<_>>(), per_row.iter().map(|v| v[0].clone()).collect::<Vec<_>>());
     assert!(one.claims.iter().all(|c| c.seeds == Some(1) && c.verdict() == "no clear effect"));
+
+    // --stored over three seeds, one run gone (seed 1's first row, which no other row starts from): seed 1
+    // lacks a row, so it is left out whole and named;
+    // seed 2 was never trained. The report rests on seed 0 alone and trains nothing.
+    let random = two.meta["runs: random points"].split(' ').nth(1).unwrap().to_string();
+    std::fs::remove_dir_all(out.join("runs").join(&random)).unwrap();
+    let stored = |out: &std::path::Path| {
+        let args = ["reproduce", file.to_str().unwrap(), "--profile", "quick", "--seeds", "3", "--stored", "--out", out.to_str().unwrap(), "--cache", "/nonexistent/less-cache"];
+        let o = xtask().args(args).output().unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        assert!(!String::from_utf8_lossy(&o.stderr).contains("training `"), "--stored trains nothing");
+        Report::read_json(&out.join("table4.json")).unwrap()
+    };
+    let partial = stored(&out);
+    let seeds = &partial.meta["seeds"];
+    let rows = per_row.len();
+    assert!(seeds.starts_with("1 of 3;") && seeds.contains(&format!("seed +1 ({} of {rows} runs stored)", rows - 1)) && seeds.contains("seed +2 (0 of"), "{seeds}");
+    assert!(partial.claims.iter().all(|c| c.seeds == Some(1) && c.verdict() == "no clear effect"));
+    assert!(!out.join("runs").join(&random).exists(), "the missing run was not trained");
+
+    // A folder with no stored run: the report says what a reproduction would train, every claim not checked,
+    // and it replaces the report that was there, figures included.
+    let empty = dir.path().join("empty");
+    std::fs::create_dir_all(empty.join("figures")).unwrap();
+    for f in ["table4.json", "figures/table4.png", "figures/table4.svg", "table4-per-class.csv"] {
+        std::fs::copy(out.join(f), empty.join(f)).unwrap();
+    }
+    let pending = stored(&empty);
+    assert_eq!(pending.claims.len(), declared);
+    for c in &pending.claims {
+        assert_eq!(c.verdict(), "not checked", "{c:?}");
+        assert!(c.evidence.contains(&format!("0 of {} runs stored", 3 * rows)) && c.evidence.contains("paper:"), "{}", c.evidence);
+    }
+    assert_eq!(pending.tables.len(), 1);
+    assert_eq!(pending.tables[0].columns.len(), 4, "a row column and one per seed");
+    assert!(pending.meta["seeds"].starts_with("0 of 3"));
+    for f in ["figures/table4.png", "figures/table4.svg", "table4-per-class.csv"] {
+        assert!(!empty.join(f).exists(), "{f} of the earlier report is removed");
+    }
 }

@@ -545,6 +545,13 @@ fn pretrain_run(env: &RowEnv, sp: &Splits, a: &ActiveConfig, tcfg: &TrainConfig,
     let steps = ptrain.steps;
     let key = pretrain_key(&sp.data, a, &ptrain, classes);
     let store = RunStore::new(env.runs.clone());
+    if env.stored_only {
+        // The rows that start from it are not stored unless it is: never pre-train to find out.
+        let run = crate::runs::run_key(PRETRAIN_TARGET, &key, ptrain.seed);
+        if !store.is_finished(&run) {
+            return Err(NotStored { row: "contrastive pre-training".into(), run }.into());
+        }
+    }
     let o = store.get_or_run(PRETRAIN_TARGET, &key, ptrain.seed, |dir| -> Result<PretrainMetrics> {
         let train = sp.train()?;
         let read = |s: usize, i: usize| -> std::result::Result<Vec<[f32; 4]>, TrainError> { Ok(train[s].read_scan(i)?.points) };
@@ -646,7 +653,14 @@ mod tests {
 
     #[test]
     fn stored_only_rows_read_no_data_and_leave_out_what_is_not_stored() {
-        let path = repo("ablations/table4.toml");
+        // Table 6 has a model in the loop, which starts from a contrastive pre-training: not trained either.
+        for file in ["ablations/table4.toml", "experiments/table6.toml"] {
+            stored_only_file(file);
+        }
+    }
+
+    fn stored_only_file(file: &str) {
+        let path = repo(file);
         let exp = Experiment::load(&path).unwrap();
         let dir = tempfile::tempdir().unwrap();
         let notes = std::cell::RefCell::new(Vec::<String>::new());
@@ -656,8 +670,9 @@ mod tests {
         let data = RowData { name: "SemanticKITTI-like", identity: "synthetic:test", space: sim.label_space(), campaign: CampaignConfig::default(), open: &no_data };
         let rows = stored_rows(&env, &Splits::new(data), &exp, &path, &mut LabelCache::default()).unwrap();
         assert_eq!(rows.len(), exp.rows.len());
-        assert!(rows.iter().all(Option::is_none));
-        assert!(notes.borrow().is_empty());
+        assert!(rows.iter().all(Option::is_none), "{file}");
+        assert!(notes.borrow().is_empty(), "{file}: {:?}", notes.borrow());
+        assert!(!dir.path().join("runs").exists() || std::fs::read_dir(dir.path().join("runs")).unwrap().next().is_none(), "{file}: a run was begun");
         // Without stored_only the same rows need the data, and say which.
         let env = RowEnv { stored_only: false, ..env };
         let data = RowData { name: "SemanticKITTI-like", identity: "synthetic:test", space: sim.label_space(), campaign: CampaignConfig::default(), open: &no_data };
