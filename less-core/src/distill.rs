@@ -93,14 +93,28 @@ pub fn neighbours(times: &[f64], t: usize, cfg: &TeacherConfig) -> Vec<usize> {
     out
 }
 
+/// The voxel of side `size` (m) that holds `p`, packed into one key (21 bits per axis, about 2 million voxels
+/// on each, centred on the origin).
+fn voxel_key(p: &[f32; 3], size: f32) -> u64 {
+    let q = |v: f32| ((v / size).floor() as i64 + (1 << 20)).clamp(0, (1 << 21) - 1) as u64;
+    (q(p[0]) << 42) | (q(p[1]) << 21) | q(p[2])
+}
+
+/// How many voxels of side `size` among `pts` hold a point. A radix sort of the bare keys: the bisection in
+/// [`subsample`] asks this ten times per teacher input, where a comparison sort of (key, index) pairs took
+/// most of the time of fusing a scan with its neighbours.
+fn voxel_count(pts: &[[f32; 3]], size: f32) -> usize {
+    let mut keys: Vec<u64> = pts.iter().map(|p| voxel_key(p, size)).collect();
+    radsort::sort(&mut keys);
+    keys.dedup();
+    keys.len()
+}
+
 /// Occupied voxels of side `size` among `pts`: one point per voxel, the first in order (sorted indices).
 fn voxel_pick(pts: &[[f32; 3]], size: f32) -> Vec<usize> {
-    let key = |p: &[f32; 3]| {
-        let q = |v: f32| ((v / size).floor() as i64 + (1 << 20)).clamp(0, (1 << 21) - 1) as u64;
-        (q(p[0]) << 42) | (q(p[1]) << 21) | q(p[2])
-    };
-    let mut keyed: Vec<(u64, u32)> = pts.iter().enumerate().map(|(i, p)| (key(p), i as u32)).collect();
-    keyed.sort_unstable();
+    let mut keyed: Vec<(u64, u32)> = pts.iter().enumerate().map(|(i, p)| (voxel_key(p, size), i as u32)).collect();
+    // Stable: within one voxel the points stay in index order, so the first kept is the voxel's first point.
+    radsort::sort_by_key(&mut keyed, |k| k.0);
     keyed.dedup_by_key(|k| k.0);
     let mut idx: Vec<usize> = keyed.into_iter().map(|(_, i)| i as usize).collect();
     idx.sort_unstable();
@@ -117,17 +131,20 @@ fn subsample(pts: &[[f32; 3]], target: usize, seed: u64) -> Vec<usize> {
     // 10 halvings of the log-interval [2 cm, 5 m] pin the size to about 0.5%; the random trim after makes
     // the count exact.
     let (mut lo, mut hi) = (0.02f32, 5.0f32);
-    let mut best = (0..pts.len()).collect::<Vec<_>>();
+    let mut found = None;
     for _ in 0..10 {
         let mid = (lo * hi).sqrt();
-        let pick = voxel_pick(pts, mid);
-        if pick.len() >= target {
-            best = pick;
+        if voxel_count(pts, mid) >= target {
+            found = Some(mid);
             lo = mid;
         } else {
             hi = mid;
         }
     }
+    let best = match found {
+        Some(size) => voxel_pick(pts, size),
+        None => (0..pts.len()).collect(),
+    };
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut keep: Vec<usize> = sample(&mut rng, best.len(), target).into_iter().map(|k| best[k]).collect();
     keep.sort_unstable();
@@ -195,6 +212,57 @@ pub fn distill_loss(student: &Tensor, teacher: &Tensor, temperature: f64) -> CRe
 mod tests {
     use super::*;
     use candle_core::{Device, Var};
+
+    /// The subsampling as first written, with a comparison sort of (key, index) pairs in every bisection step:
+    /// the reference the faster one must equal index for index, since committed teacher runs were trained on
+    /// its output.
+    fn subsample_reference(pts: &[[f32; 3]], target: usize, seed: u64) -> Vec<usize> {
+        fn pick(pts: &[[f32; 3]], size: f32) -> Vec<usize> {
+            let mut keyed: Vec<(u64, u32)> = pts.iter().enumerate().map(|(i, p)| (voxel_key(p, size), i as u32)).collect();
+            keyed.sort_unstable();
+            keyed.dedup_by_key(|k| k.0);
+            let mut idx: Vec<usize> = keyed.into_iter().map(|(_, i)| i as usize).collect();
+            idx.sort_unstable();
+            idx
+        }
+        if target == 0 || pts.len() <= target {
+            return (0..pts.len()).collect();
+        }
+        let (mut lo, mut hi) = (0.02f32, 5.0f32);
+        let mut best = (0..pts.len()).collect::<Vec<_>>();
+        for _ in 0..10 {
+            let mid = (lo * hi).sqrt();
+            let p = pick(pts, mid);
+            if p.len() >= target {
+                best = p;
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut keep: Vec<usize> = sample(&mut rng, best.len(), target).into_iter().map(|k| best[k]).collect();
+        keep.sort_unstable();
+        keep
+    }
+
+    #[test]
+    fn subsampling_equals_the_reference_index_for_index() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        use rand::Rng;
+        for (n, spread, target) in [(20_000usize, 40.0f32, 5_000usize), (20_000, 40.0, 19_999), (5_000, 0.01, 100), (3_000, 400.0, 2_000), (10, 1.0, 3)] {
+            // Clustered clouds (many points per voxel at the coarse sizes) with duplicates among them.
+            let mut pts: Vec<[f32; 3]> = (0..n).map(|_| [rng.random_range(-spread..spread), rng.random_range(-spread..spread), rng.random_range(-2.0..2.0)]).collect();
+            for i in (0..n).step_by(7) {
+                pts[i] = pts[i / 2];
+            }
+            for seed in [0u64, 11] {
+                let got = subsample(&pts, target, seed);
+                assert_eq!(got, subsample_reference(&pts, target, seed), "n {n}, spread {spread}, target {target}");
+                assert_eq!(got.len(), target.min(n));
+            }
+        }
+    }
 
     #[test]
     fn distillation_loss_matches_a_hand_computation() -> CResult<()> {

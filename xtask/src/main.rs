@@ -308,12 +308,13 @@ enum Cmd {
         edition: Option<u32>,
     },
     /// Benchmarks: `sim` (rays and points per second of the ray caster), `preseg` (pre-segmentation of one
-    /// fused sub-sequence of the default SemanticKITTI-like data, stage by stage).
+    /// fused sub-sequence of the default SemanticKITTI-like data, stage by stage), `teacher` (the multi-scan
+    /// teacher's fused input per centre scan).
     Bench {
         what: String,
         #[arg(long, value_enum, default_value = "kitti64")]
         sensor: SensorArg,
-        /// `sim`: scans to cast; `preseg`: scans to fuse.
+        /// `sim`: scans to cast; `preseg`: scans to fuse; `teacher`: centre scans.
         #[arg(long)]
         scans: Option<usize>,
         /// `preseg`: a SemanticKITTI-layout folder instead of the default synthetic data.
@@ -581,6 +582,13 @@ fn main() -> Result<()> {
                     None => synthetic(Flavour::Kitti, Profile::Default, &default_cache())?,
                 };
                 preseg::bench(&root, &sequence, scans.unwrap_or(5), repeats)?
+            }
+            "teacher" => {
+                let root = match dataset {
+                    Some(d) => d,
+                    None => synthetic(Flavour::Kitti, Profile::Default, &default_cache())?,
+                };
+                preseg::bench_teacher(&root, &sequence, scans.unwrap_or(20), repeats)?
             }
             "conv" => bench_nn::conv(repeats.max(3))?,
             "select" => bench_nn::select(repeats.max(1))?,

@@ -301,3 +301,37 @@ pub fn bench(dataset: &Path, sequence: &str, fused: usize, repeats: usize) -> Re
     }
     Ok(())
 }
+
+/// `bench teacher`: the multi-scan teacher's input (`distill::multi_scan`) for the first `centres` scans of a
+/// sequence, with the shipped teacher settings (`experiments/table7.toml`: two neighbours on each side 0.5 s
+/// apart, 40,000 of their points kept), one centre after another on one thread, the scans read beforehand.
+pub fn bench_teacher(dataset: &Path, sequence: &str, centres: usize, repeats: usize) -> Result<()> {
+    use less_core::distill::{multi_scan, neighbours, ScanRef, TeacherConfig};
+    let ds = Dataset::open(dataset).with_context(|| format!("opening {}", dataset.display()))?;
+    let seq = ds.sequence(sequence)?;
+    let cfg = TeacherConfig { half_window: 2, step_s: 0.5, other_points: 40_000, seed: 0 };
+    let centres = centres.min(seq.len()).max(1);
+    let mut held = std::collections::BTreeMap::new();
+    for t in 0..centres {
+        for k in neighbours(&seq.times, t, &cfg) {
+            if let std::collections::btree_map::Entry::Vacant(e) = held.entry(k) {
+                e.insert(seq.read_scan(k)?.points);
+            }
+        }
+    }
+    let mut best = f64::INFINITY;
+    let mut points = 0;
+    for _ in 0..repeats.max(1) {
+        let t0 = Instant::now();
+        points = 0;
+        for t in 0..centres {
+            let m = multi_scan(&seq.poses, &seq.times, t, |k| ScanRef { points: &held[&k], labels: None }, &cfg);
+            points += m.points.len();
+        }
+        best = best.min(t0.elapsed().as_secs_f64());
+    }
+    let others: usize = held.values().map(Vec::len).sum::<usize>() / held.len().max(1);
+    println!("teacher inputs of {centres} centre scans of sequence {sequence} ({others} points a scan, {points} fused points in all), best of {repeats}");
+    println!("{:.1} ms per centre scan on one thread", best * 1e3 / centres as f64);
+    Ok(())
+}
