@@ -31,7 +31,7 @@ impl Policy {
 }
 
 pub fn run(ctx: &Ctx) -> Result<()> {
-    let (path, exp, r) = learn::load_single(ctx, "experiments", "clicks")?;
+    let (path, exp, r) = learn::load_target(ctx, "clicks")?;
     let seeds = learn::seeds_for(ctx, &exp);
     let seeded = learn::run_seeds(ctx, &r, &exp, &path, seeds)?;
     let per_seed = &seeded.per_seed;

@@ -23,8 +23,7 @@ struct Literature {
 const LITERATURE: &str = "paper (literature, not run here)";
 
 pub fn run(ctx: &Ctx, target: &str) -> Result<()> {
-    let file = if target == "table2" { "table2" } else { "table3" };
-    let (path, exp, r) = learn::load_single(ctx, "experiments", file)?;
+    let (path, exp, r) = learn::load_target(ctx, target)?;
     let seeds = learn::seeds_for(ctx, &exp);
     let seeded = learn::run_seeds(ctx, &r, &exp, &path, seeds)?;
     let per_seed = &seeded.per_seed;

@@ -12,8 +12,8 @@ use crate::Ctx;
 
 /// A learning-curve target: its experiment files (one per dataset) and its words.
 pub struct Spec {
+    /// Its experiment files, one per dataset, are [`learn::training_files`]'s.
     pub target: &'static str,
-    pub files: &'static [&'static str],
     /// What a row is ("backbone", "recipe").
     pub row: &'static str,
     pub title: &'static str,
@@ -23,7 +23,6 @@ pub struct Spec {
 
 pub const CURVE: Spec = Spec {
     target: "curve",
-    files: &["curve", "curve-nuscenes"],
     row: "backbone",
     title: "Learning curves: fully supervised mIoU against training minutes, per backbone",
     summary: "Beyond the paper: how much the fully supervised model learns per CPU-minute here, for the default polar \
@@ -35,7 +34,6 @@ pub const CURVE: Spec = Spec {
 
 pub const RECIPE: Spec = Spec {
     target: "recipe",
-    files: &["recipe"],
     row: "recipe",
     title: "Training recipe: fully supervised mIoU against training minutes, one choice at a time",
     summary: "Beyond the paper: which optimiser schedule, loss and point sampling make the default backbone learn fastest in \
@@ -160,7 +158,8 @@ fn points(per_seed: &[RowMetrics]) -> Vec<(usize, f64, Vec<f64>)> {
 }
 
 pub fn run(ctx: &Ctx, spec: &Spec) -> Result<()> {
-    let found: Vec<Option<Measured>> = spec.files.iter().map(|f| measure(ctx, spec, f)).collect::<Result<_>>()?;
+    let (_, files, _) = learn::training_files(spec.target).with_context(|| format!("{} has no experiment files", spec.target))?;
+    let found: Vec<Option<Measured>> = files.iter().map(|f| measure(ctx, spec, f)).collect::<Result<_>>()?;
     let measured: Vec<Measured> = found.into_iter().flatten().collect();
     if measured.is_empty() {
         bail!("{}: no run of any row is stored yet in {} (run `cargo xtask reproduce {}` to train them)", spec.target, ctx.out.join("runs").display(), spec.target);

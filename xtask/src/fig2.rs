@@ -13,7 +13,7 @@ use crate::learn::{self, RowMetrics};
 use crate::Ctx;
 
 pub fn run(ctx: &Ctx) -> Result<()> {
-    let (path, exp, r) = learn::load_single(ctx, "experiments", "fig2")?;
+    let (path, exp, r) = learn::load_target(ctx, "fig2")?;
     let r = &r;
     let arm = |src: LabelSource| {
         exp.rows.iter().position(|row| row.labels == src).with_context(|| format!("{}: fig2 needs a row with labels {src:?}", path.display()))

@@ -42,12 +42,22 @@ fn with_splits<T>(r: &Resolved, f: impl FnOnce(&Splits) -> Result<T>) -> Result<
     f(&Splits::new(row_data(r, &open)?))
 }
 
-/// A training target's experiment file (`FOLDER/TARGET.toml`) and the one dataset it is measured on.
-pub fn load_single(ctx: &Ctx, folder: &str, target: &str) -> Result<(std::path::PathBuf, Experiment, Resolved)> {
-    let path = ctx.experiment_file(folder, target);
+/// The experiment file `stem` of `folder` (or the user's file for that target) and the one dataset it is
+/// measured on.
+pub fn load_single(ctx: &Ctx, folder: &str, stem: &str) -> Result<(std::path::PathBuf, Experiment, Resolved)> {
+    let path = ctx.experiment_file(folder, stem);
     let exp = Experiment::load(&path)?;
     let r = load_single_resolved(ctx, &exp, &path)?;
     Ok((path, exp, r))
+}
+
+/// A paper target's one experiment file ([`training_files`]) and the one dataset it is measured on.
+pub fn load_target(ctx: &Ctx, target: &str) -> Result<(std::path::PathBuf, Experiment, Resolved)> {
+    match training_files(target) {
+        Some((folder, [stem], _)) => load_single(ctx, folder, stem),
+        Some((_, stems, _)) => bail!("{target} trains from {} experiment files, not one", stems.len()),
+        None => bail!("{target} trains nothing, so it has no training experiment file"),
+    }
 }
 
 /// The one dataset a training experiment is measured on.

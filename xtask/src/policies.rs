@@ -37,7 +37,7 @@ fn chart(ctx: &Ctx, name: &str, title: &str, exp: &Experiment, miou: &[Option<le
 }
 
 pub fn table6(ctx: &Ctx) -> Result<()> {
-    let (path, exp, r) = learn::load_single(ctx, "experiments", "table6")?;
+    let (path, exp, r) = learn::load_target(ctx, "table6")?;
     let r = &r;
     let seeds = learn::seeds_for(ctx, &exp);
     let seeded = learn::run_seeds(ctx, r, &exp, &path, seeds)?;
@@ -116,7 +116,7 @@ fn write(ctx: &Ctx, exp: &Experiment, path: &std::path::Path, r: &Resolved, seed
 }
 
 pub fn noise(ctx: &Ctx) -> Result<()> {
-    let (path, exp, r) = learn::load_single(ctx, "experiments", "noise")?;
+    let (path, exp, r) = learn::load_target(ctx, "noise")?;
     let r = &r;
     let seeds = learn::seeds_for(ctx, &exp);
     let seeded = learn::run_seeds(ctx, r, &exp, &path, seeds)?;

@@ -20,7 +20,7 @@ fn mark(on: bool) -> &'static str {
 }
 
 pub fn run(ctx: &Ctx) -> Result<()> {
-    let (path, exp, r) = learn::load_single(ctx, "ablations", "table4")?;
+    let (path, exp, r) = learn::load_target(ctx, "table4")?;
     let r = &r;
     let seeds = learn::seeds_for(ctx, &exp);
     let seeded = learn::run_seeds(ctx, r, &exp, &path, seeds)?;

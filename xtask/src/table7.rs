@@ -12,7 +12,7 @@ use crate::learn::{self, RowMetrics};
 use crate::Ctx;
 
 pub fn run(ctx: &Ctx, target: &str) -> Result<()> {
-    let (path, exp, r) = learn::load_single(ctx, "experiments", "table7")?;
+    let (path, exp, r) = learn::load_target(ctx, target)?;
     let r = &r;
     let seeds = learn::seeds_for(ctx, &exp);
     let seeded = learn::run_seeds(ctx, r, &exp, &path, seeds)?;
