@@ -105,6 +105,9 @@ pub struct Experiment {
     /// absent: one.
     #[serde(default)]
     pub seeds: Option<std::num::NonZeroU32>,
+    /// A goal of a study beyond the paper (the learning curves'), decided over the seeds like a claim.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub goal: Option<crate::verdict::Goal>,
 }
 
 /// Where a row's training labels come from.

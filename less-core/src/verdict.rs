@@ -375,12 +375,97 @@ pub fn evaluate(check: &RowCheck, values: &dyn Fn(&str, &Metric) -> SeedValues) 
     Outcome { verdict: Verdict::all(comparisons.iter().map(|c| c.verdict)), comparisons }
 }
 
+/// A goal of a study beyond the paper (the learning curves': how far the fully supervised model gets per
+/// CPU-minute), declared in its experiment file as `[goal]` before the runs that decide it, and decided over
+/// seeds like a claim ([`reaches`]).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Goal {
+    /// The goal in words, as the report states it.
+    pub text: String,
+    /// The benchmark mIoU (%) some row must reach.
+    pub miou: f64,
+    /// Within this many training minutes of a row.
+    pub within_minutes: f64,
+    /// And, at that point, no class at 0 IoU in any seed.
+    #[serde(default)]
+    pub every_class: bool,
+}
+
+/// One evaluated point of a learning curve over its seeds.
+#[derive(Clone, Debug, PartialEq)]
+pub struct GoalPoint {
+    pub row: String,
+    /// Training minutes to this point (mean over seeds).
+    pub minutes: f64,
+    /// mIoU (%) per seed.
+    pub miou: Vec<f64>,
+    /// The most classes at 0 IoU in any one seed.
+    pub zero_classes: usize,
+}
+
+/// Whether some row reaches `goal`: **held** when a point within the minutes has its 95% interval over seeds
+/// above the goal's mIoU (and, with `every_class`, no class at 0 IoU in any seed); **did not hold** when every
+/// point within the minutes has its interval below it or a class at 0; **no clear effect** otherwise (fewer
+/// than three seeds, an interval across the goal, no point within the minutes). Also returns the point with
+/// the best mean mIoU within the minutes, for the evidence.
+pub fn reaches<'a>(goal: &Goal, points: &'a [GoalPoint]) -> (Verdict, Option<&'a GoalPoint>) {
+    let within: Vec<&GoalPoint> = points.iter().filter(|p| p.minutes <= goal.within_minutes && !p.miou.is_empty()).collect();
+    let judge = |p: &GoalPoint| {
+        let stat = MeanInterval::of(&p.miou).expect("a point within the minutes has values");
+        match above(&stat, goal.miou) {
+            _ if goal.every_class && p.zero_classes > 0 => Verdict::DidNotHold,
+            v => v,
+        }
+    };
+    let verdicts: Vec<Verdict> = within.iter().map(|p| judge(p)).collect();
+    let verdict = if verdicts.contains(&Verdict::Held) {
+        Verdict::Held
+    } else if !verdicts.is_empty() && verdicts.iter().all(|v| *v == Verdict::DidNotHold) && within.iter().all(|p| p.miou.len() >= MIN_SEEDS) {
+        Verdict::DidNotHold
+    } else {
+        Verdict::NoClearEffect
+    };
+    let mean = |p: &GoalPoint| p.miou.iter().sum::<f64>() / p.miou.len() as f64;
+    let best = within.into_iter().fold(None::<&GoalPoint>, |b, p| match b {
+        Some(b) if mean(b) >= mean(p) => Some(b),
+        _ => Some(p),
+    });
+    (verdict, best)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
     fn seeds(v: &[f64]) -> SeedValues {
         v.iter().enumerate().map(|(k, x)| (k as u64, *x)).collect()
+    }
+
+    #[test]
+    fn a_goal_is_reached_missed_or_unclear_over_seeds() {
+        let goal = Goal { text: "60 in 5 min".into(), miou: 60.0, within_minutes: 5.0, every_class: true };
+        let p = |row: &str, minutes: f64, miou: &[f64], zero_classes: usize| GoalPoint { row: row.into(), minutes, miou: miou.to_vec(), zero_classes };
+        // 61, 62, 63: mean 62, interval 62 -/+ 4.303 * 1 / sqrt(3) = [59.5, 64.5], across 60; 64, 65, 66 is
+        // [62.5, 67.5], above it.
+        let unclear = [p("a", 4.0, &[61.0, 62.0, 63.0], 0)];
+        assert_eq!(reaches(&goal, &unclear).0, Verdict::NoClearEffect);
+        let held = [p("a", 4.0, &[61.0, 62.0, 63.0], 0), p("b", 4.5, &[64.0, 65.0, 66.0], 0), p("b", 9.0, &[70.0, 71.0, 72.0], 0)];
+        let (v, best) = reaches(&goal, &held);
+        assert_eq!((v, best.map(|b| b.row.as_str())), (Verdict::Held, Some("b")));
+        assert_eq!(best.unwrap().minutes, 4.5, "a point beyond the minutes is not the best within them");
+        // The same numbers with a class at 0 in a seed: the point fails, and so does the goal.
+        let zeros = [p("b", 4.5, &[64.0, 65.0, 66.0], 1)];
+        assert_eq!(reaches(&goal, &zeros).0, Verdict::DidNotHold);
+        assert_eq!(reaches(&Goal { every_class: false, ..goal.clone() }, &zeros).0, Verdict::Held);
+        // Far below on every point: did not hold, but only over three seeds.
+        let low = [p("a", 2.0, &[30.0, 31.0, 32.0], 0), p("a", 4.6, &[33.0, 34.0, 35.0], 0)];
+        assert_eq!(reaches(&goal, &low).0, Verdict::DidNotHold);
+        assert_eq!(reaches(&goal, &[p("a", 4.6, &[33.0, 34.0], 0)]).0, Verdict::NoClearEffect);
+        // Only points beyond the minutes, even high ones: nothing to decide on.
+        let late = [p("a", 6.0, &[80.0, 81.0, 82.0], 0)];
+        let (v, best) = reaches(&goal, &late);
+        assert_eq!((v, best), (Verdict::NoClearEffect, None));
     }
 
     #[test]

@@ -49,11 +49,6 @@ pub const RECIPE: Spec = Spec {
            train --file experiments/recipe.toml`; the README has its figures) before trading steps for minutes.",
 };
 
-/// The goal a backbone is measured against (the network study's, not the paper's): fully supervised mIoU
-/// (%) on the SemanticKITTI-like data within this many training minutes per row, every class above 0 IoU.
-const GOAL_MIOU: f64 = 60.0;
-const GOAL_MINUTES: f64 = 5.0;
-
 /// One dataset's rows over the seeds stored: `runs[row][seed]` (every seed, unless `--stored` left some
 /// out; rows with no stored seed are dropped).
 struct Measured {
@@ -67,6 +62,8 @@ struct Measured {
     missing: Vec<String>,
     space: less_core::LabelSpace,
     meta: std::collections::BTreeMap<String, String>,
+    /// The file's `[goal]`, if it declares one.
+    goal: Option<less_core::verdict::Goal>,
 }
 
 fn mean(v: &[f64]) -> f64 {
@@ -137,6 +134,7 @@ fn measure(ctx: &Ctx, spec: &Spec, file: &str) -> Result<Option<Measured>> {
         missing,
         space: r.declared()?.space,
         meta,
+        goal: exp.goal.clone(),
     }))
 }
 
@@ -243,32 +241,38 @@ pub fn run(ctx: &Ctx, spec: &Spec) -> Result<()> {
         )?;
         figures.push(Figure { caption: format!("{}: one line per {}, mIoU (mean over seeds) at each evaluated step; whiskers span its 95% interval over the seeds.", m.dataset, spec.row), png, svg: Some(svg) });
 
-        if m.paper == "semantickitti" {
-            // Decided only over three seeds or more: the best mean within the budget, and no class at 0 in
-            // any seed of that row.
-            let mut best: Option<(String, f64, f64, usize)> = None;
-            for ((row, per_seed), (_, zeros)) in m.rows.iter().zip(&m.runs).zip(&at_zero) {
-                for (_, t, v) in points(per_seed) {
-                    if t <= GOAL_MINUTES && best.as_ref().is_none_or(|b| mean(&v) > b.1) {
-                        best = Some((row.clone(), mean(&v), t, *zeros));
-                    }
+        if let Some(goal) = &m.goal {
+            // Every evaluated point of every row, over its seeds, with the most classes at 0 IoU in one seed.
+            let mut pts = Vec::new();
+            for (row, per_seed) in m.rows.iter().zip(&m.runs) {
+                let classes = m.space.num_classes();
+                for (k, (_, minutes, miou)) in points(per_seed).into_iter().enumerate() {
+                    let zeros = |c: &learn::Curve| c.points.get(k).map_or(0, |p| (1..=classes).filter(|&j| p.scores.iou[j] <= 0.0).count());
+                    let zero_classes = per_seed.iter().filter_map(|r| r.curve.as_ref()).map(zeros).max().unwrap_or(0);
+                    pts.push(less_core::verdict::GoalPoint { row: row.clone(), minutes, miou, zero_classes });
                 }
             }
+            let (verdict, best) = less_core::verdict::reaches(goal, &pts);
+            let evidence = match best {
+                Some(p) => {
+                    let stat = less_core::verdict::MeanInterval::of(&p.miou).expect("a best point has values");
+                    let iv = stat.interval.map_or(String::new(), |[lo, hi]| format!(", 95% interval {lo:.1} to {hi:.1}"));
+                    format!(
+                        "best mean within {} min: {} at {:.1} min, {:.1}{iv} against {}, n = {}; {} class(es) at 0 IoU there in its worst seed",
+                        goal.within_minutes, p.row, p.minutes, stat.mean, goal.miou, stat.n, p.zero_classes
+                    )
+                }
+                None => format!("no evaluated step within {} minutes", goal.within_minutes),
+            };
             claims.push(Claim {
-                text: format!(
-                    "goal of the network study, not a claim of the paper: a {} reaches {GOAL_MIOU}% fully supervised mIoU \
-                     within {GOAL_MINUTES} training minutes, every class above 0 IoU (the paper's Cylinder3D: 65.9)",
-                    spec.row
-                ),
-                held: (seeds >= 3).then(|| best.as_ref().is_some_and(|b| b.1 >= GOAL_MIOU && b.3 == 0)),
-                evidence: match &best {
-                    Some((row, v, t, z)) => format!(
-                        "best within {GOAL_MINUTES} min: {row}, {v:.1} at {t:.1} min; that row's last step has {z} class(es) at 0 IoU in its worst seed; {seeds} seed(s)"
-                    ),
-                    None => format!("no evaluated step within {GOAL_MINUTES} minutes"),
+                text: goal.text.clone(),
+                held: match verdict {
+                    less_core::verdict::Verdict::Held => Some(true),
+                    less_core::verdict::Verdict::DidNotHold => Some(false),
+                    less_core::verdict::Verdict::NoClearEffect => None,
                 },
-                // A goal met or missed by the mean of three seeds or more, not a comparison of rows.
-                seeds: None,
+                evidence,
+                seeds: Some(seeds),
             });
         }
         meta.extend(m.meta.iter().map(|(k, v)| (format!("{}: {k}", m.dataset), v.clone())));
