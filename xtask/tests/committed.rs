@@ -19,7 +19,10 @@ fn committed_tables_match_their_runs() {
         let Ok(report) = Report::read_json(&path) else { continue };
         let t = &report.target;
         let sources: Vec<(&String, &String)> = report.meta.iter().filter(|(k, _)| k.starts_with("source: ")).collect();
-        assert!(!sources.is_empty(), "{t}: no run sources recorded; re-render it with `cargo xtask reproduce {t}`");
+        // A report of a target none of whose runs is stored yet (`reproduce --stored`) rests on no run, and so
+        // may decide nothing.
+        let decides = report.claims.iter().any(|c| c.verdict() != "not checked");
+        assert!(!sources.is_empty() || !decides, "{t}: no run sources recorded; re-render it with `cargo xtask reproduce {t}`");
         for (k, digest) in sources {
             let dir = reports.join(k.trim_start_matches("source: "));
             let now = less_core::runs::metrics_digest(&dir).unwrap_or_else(|e| panic!("{t}: {e}"));
