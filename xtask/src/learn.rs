@@ -380,19 +380,26 @@ pub struct TargetPlan {
     pub rows: usize,
     pub seeds: u32,
     pub keys: Vec<String>,
+    /// Per seed offset, its rows' keys: the seeds a report over whole seeds can use once all are stored
+    /// (one file's targets only; empty for the learning curves' two files).
+    pub per_seed: Vec<Vec<String>>,
 }
 
 /// The runs `target` trains or reuses under `ctx`, without training anything or reading any scan.
 pub fn plan(ctx: &Ctx, target: &str) -> Result<Option<TargetPlan>> {
     let Some((folder, files, seeding)) = training_files(target) else { return Ok(None) };
-    let mut p = TargetPlan { target: target.to_string(), rows: 0, seeds: 0, keys: Vec::new() };
+    let mut p = TargetPlan { target: target.to_string(), rows: 0, seeds: 0, keys: Vec::new(), per_seed: Vec::new() };
     let open = || -> std::result::Result<less_core::dataset::Dataset, Box<dyn std::error::Error + Send + Sync>> { Err("planning reads no scan".into()) };
     for file in files {
         let (path, exp, r) = load_single(ctx, folder, file)?;
         let seeds = seed_count(ctx, &exp, seeding);
         let data = row_data(&r, &open)?;
         for s in 0..seeds as u64 {
-            p.keys.extend(rows::run_keys(ctx.profile, &data, &at_seed(ctx, &exp, &path, s, seeding)?, &path)?);
+            let keys = rows::run_keys(ctx.profile, &data, &at_seed(ctx, &exp, &path, s, seeding)?, &path)?;
+            p.keys.extend(keys.iter().cloned());
+            if files.len() == 1 {
+                p.per_seed.push(keys);
+            }
         }
         p.rows += exp.rows.len();
         p.seeds = p.seeds.max(seeds);
@@ -407,13 +414,18 @@ pub fn print_plan(ctx: &Ctx, targets: &[String]) -> Result<()> {
     let finished = |k: &str| store.is_finished(k);
     let wall = |k: &str| store.timings(k).map(|t| t.wall_s);
     let mut all: Vec<String> = Vec::new();
-    println!("{:<9} {:>5} {:>6} {:>5} {:>7} {:>9}", "target", "rows", "seeds", "runs", "stored", "to train");
+    println!("{:<9} {:>5} {:>6} {:>5} {:>7} {:>9} {:>8}", "target", "rows", "seeds", "runs", "stored", "to train", "complete");
     for t in targets {
         match plan(ctx, t)? {
             None => println!("{t:<9} trains nothing"),
             Some(p) => {
                 let stored = p.keys.iter().filter(|k| finished(k)).count();
-                println!("{:<9} {:>5} {:>6} {:>5} {:>7} {:>9}", p.target, p.rows, p.seeds, p.keys.len(), stored, p.keys.len() - stored);
+                // Seeds with every row stored: what `reproduce --stored` renders.
+                let complete = match p.per_seed.is_empty() {
+                    true => "-".to_string(),
+                    false => p.per_seed.iter().filter(|keys| keys.iter().all(|k| finished(k))).count().to_string(),
+                };
+                println!("{:<9} {:>5} {:>6} {:>5} {:>7} {:>9} {:>8}", p.target, p.rows, p.seeds, p.keys.len(), stored, p.keys.len() - stored, complete);
                 all.extend(p.keys);
             }
         }

@@ -218,8 +218,9 @@ fn plan_lists_every_run_trains_nothing_and_counts_shared_rows_once() {
     assert!(o.status.success(), "{}", stderr(&o));
     let text = stdout(&o);
     // table4: 8 rows x 2 seeds; table7's 3 rows are table4's "+ prototypes", teacher and distillation.
-    assert_eq!(line(&text, "table4"), ["table4", "8", "2", "16", "0", "16"]);
-    assert_eq!(line(&text, "table7"), ["table7", "3", "2", "6", "0", "6"]);
+    // The last column: seeds with every row stored (none yet).
+    assert_eq!(line(&text, "table4"), ["table4", "8", "2", "16", "0", "16", "0"]);
+    assert_eq!(line(&text, "table7"), ["table7", "3", "2", "6", "0", "6", "0"]);
     assert_eq!(line(&text, "table1"), ["table1", "trains", "nothing"]);
     assert!(text.contains("distinct runs: 16, stored 0, to train 16"), "{text}");
     assert!(!out.join("runs").exists(), "planning trains nothing");
