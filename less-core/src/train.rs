@@ -244,7 +244,9 @@ impl Checked for TrainConfig {
 /// (the teacher's input) whose points also carry a time offset.
 #[derive(Clone, Debug, PartialEq)]
 pub struct TrainScan {
-    pub points: Vec<[f32; 4]>,
+    /// Shared, not copied, between the label sets of one training scan ([`crate::rows::LabelCache`] keeps
+    /// one copy of a scan's points however many label sets hold it).
+    pub points: std::sync::Arc<[[f32; 4]]>,
     /// Time offset of every point in seconds (the input's time channel); empty for a single scan (all 0).
     pub time: Vec<f32>,
     pub labels: TrainingLabels,
@@ -255,7 +257,8 @@ pub struct TrainScan {
 
 impl TrainScan {
     /// A single scan.
-    pub fn new(points: Vec<[f32; 4]>, labels: TrainingLabels) -> TrainScan {
+    pub fn new(points: impl Into<std::sync::Arc<[[f32; 4]]>>, labels: TrainingLabels) -> TrainScan {
+        let points = points.into();
         let centre = points.len();
         TrainScan { points, time: Vec::new(), labels, centre }
     }
@@ -326,7 +329,7 @@ impl ScanSet for FusedScans {
         let mut time = vec![0.0; c.points.len()];
         time.extend_from_slice(&o.time);
         std::borrow::Cow::Owned(TrainScan {
-            points: [c.points.as_slice(), o.points.as_slice()].concat(),
+            points: [&c.points[..], &o.points[..]].concat().into(),
             time,
             labels: TrainingLabels {
                 scan: c.labels.scan,

@@ -57,6 +57,43 @@ pub struct LabelCache {
     less_clicks: HashMap<String, Vec<Vec<usize>>>,
     /// LESS's pre-segmented sub-sequences of the training set (components and clicks), per campaign.
     parts: HashMap<String, std::rc::Rc<Vec<Part>>>,
+    /// The training scans' points, one copy for all the label sets that hold them.
+    shared: SharedPoints,
+}
+
+/// One copy of each training scan's points for every label set that holds the scan: a set made while another
+/// holds it takes the same `Arc`; one made after every holder is gone reads the scan again. Two label sets of
+/// the default benchmark's 2,500 scans held about 5 GB of points each before.
+#[derive(Default)]
+struct SharedPoints(HashMap<(String, String, usize), std::sync::Weak<[[f32; 4]]>>);
+
+/// A scan's points, shared.
+type Points = std::sync::Arc<[[f32; 4]]>;
+
+impl SharedPoints {
+    /// The live copy of scan `i` of sequence `seq` of the dataset `identity` names, if a label set holds it.
+    fn live(&self, identity: &str, seq: &Sequence, i: usize) -> Option<Points> {
+        self.0.get(&(identity.to_string(), seq.id.clone(), i)).and_then(std::sync::Weak::upgrade)
+    }
+
+    /// Scan `i` of `seq`: the live copy, else read.
+    fn points(&mut self, identity: &str, seq: &Sequence, i: usize) -> Result<Points> {
+        match self.live(identity, seq, i) {
+            Some(p) => Ok(p),
+            None => Ok(self.share(identity, seq, i, seq.read_scan(i)?.points)),
+        }
+    }
+
+    /// Scan `i`'s points just read as `read`, or the live copy of them (`read` is dropped then).
+    fn share(&mut self, identity: &str, seq: &Sequence, i: usize, read: Vec<[f32; 4]>) -> Points {
+        if let Some(p) = self.live(identity, seq, i) {
+            debug_assert!(*p == read[..], "a scan reads the same points each time");
+            return p;
+        }
+        let p: Points = read.into();
+        self.0.insert((identity.to_string(), seq.id.clone(), i), std::sync::Arc::downgrade(&p));
+        p
+    }
 }
 
 fn truth_of(seq: &Sequence, i: usize, lut: &[u8]) -> std::result::Result<(Vec<[f32; 4]>, Vec<u8>), DatasetError> {
@@ -114,12 +151,12 @@ impl<'a> Splits<'a> {
 /// The training scans of one annotated sub-sequence, labels derived from its clicks (and, for LESS and the
 /// partition policies, from its components: weak and propagated labels; point and scan policies have none).
 /// Returns how many scans it added.
-fn push_labelled(out: &mut Vec<TrainScan>, seq: &Sequence, a: &crate::campaign::Annotated) -> Result<usize> {
+fn push_labelled(out: &mut Vec<TrainScan>, shared: &mut SharedPoints, sp: &Splits, seq: &Sequence, a: &crate::campaign::Annotated) -> Result<usize> {
     let comp = a.components.as_ref().map(|c| (c.id.as_slice(), c.len()));
     let labels = derive(&a.cloud, comp, &a.clicks);
     let n = labels.len();
     for l in labels {
-        out.push(TrainScan::new(seq.read_scan(l.scan)?.points, l));
+        out.push(TrainScan::new(shared.points(sp.data.identity, seq, l.scan)?, l));
     }
     Ok(n)
 }
@@ -186,7 +223,7 @@ impl LabelCache {
             let mut per_seq = Vec::new();
             run_less::<RowError>(seq, space, cfg, &pb, |a| {
                 per_seq.push(a.clicks.len());
-                push_labelled(&mut out, seq, &a)?;
+                push_labelled(&mut out, &mut self.shared, sp, seq, &a)?;
                 parts.push(Part::from_annotated(si, &a).expect("LESS has components"));
                 Ok(())
             })?;
@@ -320,7 +357,7 @@ impl LabelCache {
                 Ok(Clicks::sorted(picked.iter().map(|&i| (i, truth[i as usize])).collect()))
             };
             run_selected::<RowError>(seq, space, cfg, budgets, &pb, select, |a| {
-                push_labelled(&mut out, seq, &a)?;
+                push_labelled(&mut out, &mut self.shared, sp, seq, &a)?;
                 Ok(())
             })?;
         }
@@ -354,6 +391,7 @@ impl LabelCache {
                     for i in 0..seq.len() {
                         let (points, t) = truth_of(seq, i, &lut)?;
                         let n = t.len();
+                        let points = self.shared.share(sp.data.identity, seq, i, points);
                         out.push(TrainScan::new(points, TrainingLabels { scan: i, sparse: t, weak: vec![0; n], propagated: vec![0; n] }));
                         pb.inc(1);
                     }
@@ -366,7 +404,7 @@ impl LabelCache {
                 for (seq, budgets) in sp.train()?.iter().zip(&budgets) {
                     let budget = Budget { per_subsequence: budgets, scan_plan: &plan };
                     run_policy::<RowError>(seq, space, cfg, &policy, budget, &indicatif::ProgressBar::hidden(), |a| {
-                        let n = push_labelled(&mut out, seq, &a)?;
+                        let n = push_labelled(&mut out, &mut self.shared, sp, seq, &a)?;
                         pb.inc(n as u64);
                         Ok(())
                     })?;
@@ -489,6 +527,35 @@ mod tests {
         fn held(&self) -> usize {
             self.scans.len() + self.multi.len()
         }
+    }
+
+    #[test]
+    fn label_sets_share_one_copy_of_a_scans_points_while_one_holds_it() {
+        use crate::dataset::{Calib, Dataset, SequenceWriter};
+        let dir = tempfile::tempdir().unwrap();
+        let mut w = SequenceWriter::create(dir.path(), "00", Calib { tr: nalgebra::Matrix4::identity(), projections: Vec::new() }).unwrap();
+        for k in 0..2 {
+            let points: Vec<[f32; 4]> = (0..5 + k).map(|i| [i as f32, k as f32, 0.0, 0.5]).collect();
+            w.write_scan(k, &crate::Scan { labels: Some(vec![40; points.len()]), points }).unwrap();
+        }
+        w.finish(&[nalgebra::Matrix4::identity(); 2], &[0.0, 0.1]).unwrap();
+        let seq = Dataset::open(dir.path()).unwrap().sequence("00").unwrap();
+        let mut shared = SharedPoints::default();
+        let a = shared.points("synthetic:x", &seq, 1).unwrap();
+        assert_eq!(a.len(), 6);
+        // A second label set of the same scan: the same memory, whether it reads the scan or is given it.
+        assert!(std::sync::Arc::ptr_eq(&a, &shared.points("synthetic:x", &seq, 1).unwrap()));
+        let read = seq.read_scan(1).unwrap().points;
+        assert!(std::sync::Arc::ptr_eq(&a, &shared.share("synthetic:x", &seq, 1, read)));
+        // Another scan, or the same scan of another dataset, is its own copy.
+        assert_eq!(shared.points("synthetic:x", &seq, 0).unwrap().len(), 5);
+        let other = shared.points("synthetic:y", &seq, 1).unwrap();
+        assert!(!std::sync::Arc::ptr_eq(&a, &other));
+        // Once no label set holds it, nothing keeps it: the next one reads the scan again.
+        drop(a);
+        drop(other);
+        assert!(shared.live("synthetic:x", &seq, 1).is_none());
+        assert_eq!(*shared.points("synthetic:x", &seq, 1).unwrap(), seq.read_scan(1).unwrap().points[..]);
     }
 
     #[test]
