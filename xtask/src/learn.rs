@@ -191,7 +191,8 @@ pub fn run_seeds(ctx: &Ctx, r: &Resolved, exp: &Experiment, path: &Path, seeds: 
         }
     }
     if out.per_seed.is_empty() {
-        let claims = exp.claims.iter().map(|c| (c.text.clone(), c.paper.clone())).collect();
+        // The claims about trained rows, as `compare_claims` would decide them.
+        let claims = exp.claims.iter().filter(|c| c.compare.is_some()).map(|c| (c.text.clone(), c.paper.clone())).collect();
         let rows = exp.rows.iter().map(|r| r.name.clone()).collect();
         return Err(NothingStored { title: exp.title.clone(), rows, claims, stored, meta: target_meta(ctx, exp, path, r)? }.into());
     }
