@@ -329,7 +329,8 @@ impl ScanSet for FusedScans {
         let mut time = vec![0.0; c.points.len()];
         time.extend_from_slice(&o.time);
         std::borrow::Cow::Owned(TrainScan {
-            points: [&c.points[..], &o.points[..]].concat().into(),
+            // Collected straight into the shared buffer: one allocation and one copy per sample and step.
+            points: c.points.iter().chain(o.points.iter()).copied().collect(),
             time,
             labels: TrainingLabels {
                 scan: c.labels.scan,

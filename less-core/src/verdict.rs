@@ -63,6 +63,15 @@ pub enum Verdict {
 }
 
 impl Verdict {
+    /// As a report's claim holds it: held, did not hold, or neither (`None`).
+    pub fn held(self) -> Option<bool> {
+        match self {
+            Verdict::Held => Some(true),
+            Verdict::DidNotHold => Some(false),
+            Verdict::NoClearEffect => None,
+        }
+    }
+
     pub fn label(self) -> &'static str {
         match self {
             Verdict::Held => "held",

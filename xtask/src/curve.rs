@@ -266,11 +266,7 @@ pub fn run(ctx: &Ctx, spec: &Spec) -> Result<()> {
             };
             claims.push(Claim {
                 text: goal.text.clone(),
-                held: match verdict {
-                    less_core::verdict::Verdict::Held => Some(true),
-                    less_core::verdict::Verdict::DidNotHold => Some(false),
-                    less_core::verdict::Verdict::NoClearEffect => None,
-                },
+                held: verdict.held(),
                 evidence,
                 seeds: Some(seeds),
             });

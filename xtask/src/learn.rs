@@ -308,7 +308,6 @@ pub fn half_width(m: Option<less_core::verdict::MeanInterval>) -> Option<f64> {
 /// `per_seed` (per seed offset, every row's metrics in file order) as report claims; claims with a `check`
 /// are the label targets' and are skipped here.
 pub fn compare_claims(exp: &Experiment, per_seed: &[Vec<RowMetrics>], space: less_core::LabelSpace) -> Vec<less_report::Claim> {
-    use less_core::verdict::Verdict;
     rows::claims::decide(exp, per_seed, space)
         .into_iter()
         .map(|(c, check, out)| {
@@ -321,11 +320,7 @@ pub fn compare_claims(exp: &Experiment, per_seed: &[Vec<RowMetrics>], space: les
             }
             less_report::Claim {
                 text: c.text.clone(),
-                held: match out.verdict {
-                    Verdict::Held => Some(true),
-                    Verdict::DidNotHold => Some(false),
-                    Verdict::NoClearEffect => None,
-                },
+                held: out.verdict.held(),
                 evidence,
                 seeds: Some(out.seeds()),
             }

@@ -510,13 +510,14 @@ fn main() -> Result<()> {
                     "tableS2" | "tableS3" => annotation::per_class(&ctx, &t),
                     other => bail!("reproduce: target `{other}` has no runner"),
                 };
-                match rendered {
-                    Err(e) if ctx.stored_only && e.downcast_ref::<learn::NothingStored>().is_some() => {
-                        let pending = e.downcast_ref::<learn::NothingStored>().expect("matched above");
-                        eprintln!("{t}: {pending}; its report says what is stored");
-                        learn::write_pending(&ctx, &t, pending)?;
+                if let Err(e) = rendered {
+                    match e.downcast_ref::<learn::NothingStored>() {
+                        Some(pending) if ctx.stored_only => {
+                            eprintln!("{t}: {pending}; its report says what is stored");
+                            learn::write_pending(&ctx, &t, pending)?;
+                        }
+                        _ => return Err(e),
                     }
-                    r => r?,
                 }
                 index::stamp_sources(&ctx.out, &t, &less_core::runs::take_used())?;
                 eprintln!("{t}: done in {:.1} s, written to {}", start.elapsed().as_secs_f64(), ctx.out.display());
@@ -576,20 +577,6 @@ fn main() -> Result<()> {
         }
         Cmd::Bench { what, sensor, scans, dataset, sequence, repeats, python, edition, file, profile } => match what.as_str() {
             "sim" => bench_sim(sensor, scans.unwrap_or(20), edition.unwrap_or(sim::SIM_VERSION))?,
-            "preseg" => {
-                let root = match dataset {
-                    Some(d) => d,
-                    None => synthetic(Flavour::Kitti, Profile::Default, &default_cache())?,
-                };
-                preseg::bench(&root, &sequence, scans.unwrap_or(5), repeats)?
-            }
-            "teacher" => {
-                let root = match dataset {
-                    Some(d) => d,
-                    None => synthetic(Flavour::Kitti, Profile::Default, &default_cache())?,
-                };
-                preseg::bench_teacher(&root, &sequence, scans.unwrap_or(20), repeats)?
-            }
             "conv" => bench_nn::conv(repeats.max(3))?,
             "select" => bench_nn::select(repeats.max(1))?,
             "train" if file.is_some() => {
@@ -609,14 +596,19 @@ fn main() -> Result<()> {
                 };
                 bench_nn::train_rows(&file, &ctx, &sequence, repeats.max(1), python.as_deref())?
             }
-            "train" => {
+            // The benchmarks of one sequence: of `--dataset`, else of the default synthetic data.
+            "preseg" | "teacher" | "train" => {
                 let root = match dataset {
                     Some(d) => d,
                     None => synthetic(Flavour::Kitti, Profile::Default, &default_cache())?,
                 };
-                bench_nn::train(&root, &sequence, repeats.max(3), python.as_deref().unwrap_or("python3"))?
+                match what.as_str() {
+                    "preseg" => preseg::bench(&root, &sequence, scans.unwrap_or(5), repeats)?,
+                    "teacher" => preseg::bench_teacher(&root, &sequence, scans.unwrap_or(20), repeats)?,
+                    _ => bench_nn::train(&root, &sequence, repeats.max(3), python.as_deref().unwrap_or("python3"))?,
+                }
             }
-            other => bail!("unknown benchmark `{other}`; available: sim, preseg, conv, train, select"),
+            other => bail!("unknown benchmark `{other}`; available: sim, preseg, teacher, conv, train, select"),
         },
     }
     Ok(())

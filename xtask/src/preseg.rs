@@ -303,13 +303,16 @@ pub fn bench(dataset: &Path, sequence: &str, fused: usize, repeats: usize) -> Re
 }
 
 /// `bench teacher`: the multi-scan teacher's input (`distill::multi_scan`) for the first `centres` scans of a
-/// sequence, with the shipped teacher settings (`experiments/table7.toml`: two neighbours on each side 0.5 s
-/// apart, 40,000 of their points kept), one centre after another on one thread, the scans read beforehand.
+/// sequence, with the teacher settings of the shipped Table 7 (`experiments/table7.toml`'s teacher row on the
+/// default profile), one centre after another on one thread, the scans read beforehand.
 pub fn bench_teacher(dataset: &Path, sequence: &str, centres: usize, repeats: usize) -> Result<()> {
-    use less_core::distill::{multi_scan, neighbours, ScanRef, TeacherConfig};
+    use less_core::distill::{multi_scan, neighbours, ScanRef};
+    let file = crate::workspace_root().join("experiments/table7.toml");
+    let exp = less_core::experiment::Experiment::load(&file)?;
+    let teachers = exp.rows.iter().map(|row| exp.row_learning(&file, row, less_core::sim::Profile::Default).map(|l| l.teacher));
+    let cfg = teachers.collect::<Result<Vec<_>, _>>()?.into_iter().flatten().next().with_context(|| format!("{}: no row has a teacher", file.display()))?;
     let ds = Dataset::open(dataset).with_context(|| format!("opening {}", dataset.display()))?;
     let seq = ds.sequence(sequence)?;
-    let cfg = TeacherConfig { half_window: 2, step_s: 0.5, other_points: 40_000, seed: 0 };
     let centres = centres.min(seq.len()).max(1);
     let mut held = std::collections::BTreeMap::new();
     for t in 0..centres {
@@ -331,7 +334,10 @@ pub fn bench_teacher(dataset: &Path, sequence: &str, centres: usize, repeats: us
         best = best.min(t0.elapsed().as_secs_f64());
     }
     let others: usize = held.values().map(Vec::len).sum::<usize>() / held.len().max(1);
-    println!("teacher inputs of {centres} centre scans of sequence {sequence} ({others} points a scan, {points} fused points in all), best of {repeats}");
+    println!(
+        "teacher inputs of {centres} centre scans of sequence {sequence} ({} neighbours on each side {} s apart, {} of their points kept; {others} points a scan, {points} fused points in all), best of {repeats}",
+        cfg.half_window, cfg.step_s, cfg.other_points
+    );
     println!("{:.1} ms per centre scan on one thread", best * 1e3 / centres as f64);
     Ok(())
 }

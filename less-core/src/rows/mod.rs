@@ -287,13 +287,7 @@ pub fn run_row(
     };
     let key = row_key(data, row, &plan, &|name| Ok(above(name)?.key.clone()), pretrained.as_ref().map(|(k, _)| k.clone()))?;
     let store = RunStore::new(env.runs.clone());
-    if env.stored_only {
-        // Checked before the store is asked: it would wait on the lock of a run another process trains.
-        let run = crate::runs::run_key(RUN_TARGET, &key, tcfg.seed);
-        if !store.is_finished(&run) {
-            return Err(NotStored { row: row.name.clone(), run }.into());
-        }
-    }
+    refuse_unstored(env, &store, RUN_TARGET, &key, tcfg.seed, &row.name)?;
     let outcome = store.get_or_run(RUN_TARGET, &key, tcfg.seed, |dir| -> Result<RowMetrics> {
         let scans: std::rc::Rc<dyn ScanSet> = match &learning.teacher {
             Some(t) => cache.multi_scan(env, sp, row.labels, learning.budget, t, campaign).with_context(|| format!("row `{}`", row.name))?,
@@ -511,6 +505,18 @@ pub fn stored_rows(env: &RowEnv, sp: &Splits, exp: &Experiment, path: &Path, cac
     Ok(out)
 }
 
+/// Under `env.stored_only`, [`NotStored`] for the run (`target`, `key`, `seed`) unless it has finished. Checked
+/// before the store is asked: it would wait on the lock of a run another process trains.
+fn refuse_unstored(env: &RowEnv, store: &RunStore, target: &str, key: &impl serde::Serialize, seed: u64, row: &str) -> Result<()> {
+    if env.stored_only {
+        let run = crate::runs::run_key(target, key, seed);
+        if !store.is_finished(&run) {
+            return Err(NotStored { row: row.to_string(), run }.into());
+        }
+    }
+    Ok(())
+}
+
 /// The labels of a LESS row under a share of LESS's clicks: components chosen at random, or by the model of
 /// the row its `inloop` names (that row's own chosen components kept when `keep`, read from its run folder).
 fn choose_components(
@@ -545,13 +551,8 @@ fn pretrain_run(env: &RowEnv, sp: &Splits, a: &ActiveConfig, tcfg: &TrainConfig,
     let steps = ptrain.steps;
     let key = pretrain_key(&sp.data, a, &ptrain, classes);
     let store = RunStore::new(env.runs.clone());
-    if env.stored_only {
-        // The rows that start from it are not stored unless it is: never pre-train to find out.
-        let run = crate::runs::run_key(PRETRAIN_TARGET, &key, ptrain.seed);
-        if !store.is_finished(&run) {
-            return Err(NotStored { row: "contrastive pre-training".into(), run }.into());
-        }
-    }
+    // The rows that start from it are not stored unless it is: never pre-train to find out.
+    refuse_unstored(env, &store, PRETRAIN_TARGET, &key, ptrain.seed, "contrastive pre-training")?;
     let o = store.get_or_run(PRETRAIN_TARGET, &key, ptrain.seed, |dir| -> Result<PretrainMetrics> {
         let train = sp.train()?;
         let read = |s: usize, i: usize| -> std::result::Result<Vec<[f32; 4]>, TrainError> { Ok(train[s].read_scan(i)?.points) };
