@@ -72,6 +72,23 @@ impl Confusion {
         }
     }
 
+    /// Where the errors of `class` (1..n) go: the true classes of the points predicted as it (its false
+    /// positives, the points the benchmark drops, truth ignore, left out as [`Confusion::scores`] leaves
+    /// them) and the predictions made on its own points (its false negatives, ignore included). Each list
+    /// holds the classes with a non-zero count, largest first, ties in class order.
+    pub fn errors(&self, class: usize) -> ClassErrors {
+        assert!((1..self.n).contains(&class), "class {class} outside 1..{}", self.n);
+        let ranked = |counts: Vec<(usize, u64)>| {
+            let mut v: Vec<(usize, u64)> = counts.into_iter().filter(|&(_, k)| k > 0).collect();
+            v.sort_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(&b.0)));
+            v
+        };
+        ClassErrors {
+            false_positives: ranked((1..self.n).filter(|&t| t != class).map(|t| (t, self.at(class, t))).collect()),
+            false_negatives: ranked((0..self.n).filter(|&p| p != class).map(|p| (p, self.at(p, class))).collect()),
+        }
+    }
+
     pub fn scores(&self) -> Scores {
         let n = self.n;
         let mut iou = vec![f64::NAN; n];
@@ -102,6 +119,15 @@ impl Confusion {
             support,
         }
     }
+}
+
+/// One class's errors by the other class involved, largest first (see [`Confusion::errors`]).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct ClassErrors {
+    /// (true class, points predicted as the class).
+    pub false_positives: Vec<(usize, u64)>,
+    /// (predicted class, 0 for ignore; points of the class predicted as it).
+    pub false_negatives: Vec<(usize, u64)>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -407,6 +433,27 @@ mod tests {
         // A run folder's metrics hold them as JSON (NaN as null) and must read back.
         let back: Intervals = serde_json::from_str(&serde_json::to_string(&b).unwrap()).unwrap();
         assert_eq!(format!("{back:?}"), format!("{b:?}"));
+    }
+
+    #[test]
+    fn errors_rank_a_class_false_positives_by_true_class_and_its_misses_by_prediction() {
+        let mut c = Confusion::new(3);
+        // Class 1: 5 right; predicted on 3 points of class 2, 1 of class 3 and 4 unlabelled ones (dropped).
+        c.add(&[1; 5], &[1; 5]);
+        c.add(&[1, 1, 1, 1], &[2, 2, 2, 3]);
+        c.add(&[1; 4], &[0; 4]);
+        // Its own points missed: 2 as class 3, 2 as ignore, 1 as class 2 (a tie broken in class order).
+        c.add(&[3, 3, 0, 0, 2], &[1; 5]);
+        let e = c.errors(1);
+        assert_eq!(e.false_positives, vec![(2, 3), (3, 1)]);
+        assert_eq!(e.false_negatives, vec![(0, 2), (3, 2), (2, 1)]);
+        // They add up to what the IoU counts: tp 5, fp 4, fn 5.
+        let (fp, fn_): (u64, u64) = (e.false_positives.iter().map(|x| x.1).sum(), e.false_negatives.iter().map(|x| x.1).sum());
+        assert!((c.scores().iou[1] - 5.0 / (5 + fp + fn_) as f64).abs() < 1e-12);
+        // Class 3: predicted on two points of class 1; its one point went to class 1. Class 2 was predicted
+        // on a point of class 1 only, and all three of its points went to class 1.
+        assert_eq!(c.errors(3), ClassErrors { false_positives: vec![(1, 2)], false_negatives: vec![(1, 1)] });
+        assert_eq!(c.errors(2), ClassErrors { false_positives: vec![(1, 1)], false_negatives: vec![(1, 3)] });
     }
 
     #[test]

@@ -7,6 +7,7 @@ mod clicks;
 mod compare;
 mod curve;
 mod data;
+mod errors;
 mod fig2;
 mod index;
 mod learn;
@@ -282,6 +283,21 @@ enum Cmd {
         /// it was trained with (0 keeps them all): how its score depends on the density of its context.
         #[arg(long, conflicts_with = "single_scan")]
         other_points: Option<usize>,
+    },
+    /// Where a finished run's errors go, per class, from the confusion matrix its scoring stored (no data
+    /// read, no model run): the classes its false positives come from and its false negatives go to, and
+    /// with --against a second run scored on the same validation scans beside it, classes ordered by how
+    /// much the first run loses.
+    Errors {
+        /// A finished run folder (e.g. reports/runs/<hash>).
+        #[arg(long)]
+        run: PathBuf,
+        /// A second finished run, scored on the same validation scans, to compare with.
+        #[arg(long)]
+        against: Option<PathBuf>,
+        /// Other classes listed per side of a class's errors.
+        #[arg(long, default_value_t = 3)]
+        top: usize,
     },
     /// Class mix of a city style over many independent drives, beside the real datasets' shares (for
     /// calibrating the simulator against the data, never against a method's results).
@@ -570,6 +586,7 @@ fn main() -> Result<()> {
             let _lock = less_core::runs::FolderLock::try_take(&out)?;
             predict(&run, &root, &split, &out, every, single_scan, other_points)?
         }
+        Cmd::Errors { run, against, top } => errors::run(&run, against.as_deref(), top)?,
         Cmd::Eval { dataset, predictions, split, json, every, by_raw } => eval(&dataset, &predictions, &split, json.as_deref(), every, by_raw)?,
         Cmd::Presegment { dataset, sequence, out, fused } => preseg::run(&dataset, &sequence, fused, &out)?,
         Cmd::Calibrate { flavour, worlds, drive, every, render, blocks, edition } => {

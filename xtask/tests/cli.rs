@@ -225,3 +225,56 @@ fn plan_lists_every_run_trains_nothing_and_counts_shared_rows_once() {
     assert!(text.contains("distinct runs: 16, stored 0, to train 16"), "{text}");
     assert!(!out.join("runs").exists(), "planning trains nothing");
 }
+
+/// A run folder holding only what `errors` reads: a nuScenes-sized confusion (16 classes) built from
+/// (prediction, truth, count) triples, and a config naming the scored scans.
+fn scored_run(dir: &Path, cells: &[(usize, usize, u64)], every: u64) {
+    std::fs::create_dir_all(dir).unwrap();
+    let n = 17;
+    let mut counts = vec![0u64; n * n];
+    for &(p, t, k) in cells {
+        counts[p * n + t] += k;
+    }
+    std::fs::write(dir.join("confusion.json"), serde_json::json!({ "n": n, "counts": counts }).to_string()).unwrap();
+    let config = serde_json::json!({ "config": { "identity": "synthetic:abc", "eval_every": every } });
+    std::fs::write(dir.join("config.json"), config.to_string()).unwrap();
+}
+
+#[test]
+fn errors_rank_where_one_run_loses_to_another_from_their_stored_confusions() {
+    let dir = tempfile::tempdir().unwrap();
+    let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+    // nuScenes classes: 1 barrier, 3 bus, 4 car, 11 drivable-surface. Both find 90 of 100 car points; A also
+    // calls 50 bus points car (B 5), so A's car IoU is 90/150 against 90/105. B calls 55 bus points barrier.
+    let common = [(4, 4, 90), (11, 4, 10), (11, 11, 500), (3, 3, 40), (1, 1, 20)];
+    scored_run(&a, &[&common[..], &[(4, 3, 50)]].concat(), 20);
+    scored_run(&b, &[&common[..], &[(4, 3, 5), (1, 3, 55)]].concat(), 20);
+    let o = xtask(&["errors", "--run", s(&a), "--against", s(&b), "--top", "2"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = String::from_utf8_lossy(&o.stdout).into_owned();
+    let lines: Vec<&str> = out.lines().collect();
+    // The class A loses most on comes first (car -25.7; bus and barrier gain), with its false positives by
+    // true class and its misses by prediction.
+    assert_eq!(lines[1], "mIoU 18.9 / 15.7 (+3.3)", "{out}");
+    assert_eq!(lines[2], "car: IoU 60.0 / 85.7 (-25.7), 100 points", "{out}");
+    assert_eq!(lines[3], "  predicted on other classes' points: 50 / 5: bus 50 / 5", "{out}");
+    assert_eq!(lines[4], "  its points predicted as: 10 / 10: drivable-surface 10 / 10", "{out}");
+    let car = 2;
+    let barrier = lines.iter().position(|l| l.starts_with("barrier:")).unwrap();
+    assert!(barrier > car, "barrier gains in A, so it comes after car: {out}");
+    // Alone, a run lists its own counts.
+    let o = xtask(&["errors", "--run", s(&a)]);
+    assert!(String::from_utf8_lossy(&o.stdout).contains("car: IoU 60.0, 100 points"), "{}", String::from_utf8_lossy(&o.stdout));
+
+    // Scored on other scans: refused, naming both folders.
+    let c = dir.path().join("c");
+    scored_run(&c, &common, 10);
+    fails_with(&xtask(&["errors", "--run", s(&a), "--against", s(&c)]), &[s(&a), s(&c), "different validation scans"]);
+    // A folder without a stored confusion: refused, naming the file.
+    let empty = dir.path().join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    fails_with(&xtask(&["errors", "--run", s(&empty)]), &["confusion.json", "finished training run"]);
+    // A matrix that is not n x n: refused, naming the file.
+    std::fs::write(empty.join("confusion.json"), r#"{"n": 3, "counts": [1, 2]}"#).unwrap();
+    fails_with(&xtask(&["errors", "--run", s(&empty)]), &["confusion.json", "2 counts for n = 3"]);
+}
