@@ -2,6 +2,7 @@
 //! scoring stored (`confusion.json`), optionally against a second run scored on the same validation scans.
 //! It reads no data and runs no model, so it answers "where does this row lose to that one" in an instant.
 
+use std::io::Write as _;
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
@@ -70,20 +71,23 @@ pub fn run(dir: &Path, against: Option<&Path>, top: usize) -> Result<()> {
         bail!("{}: {} classes match no label space (SemanticKITTI has 19, nuScenes 16)", a.dir.join("confusion.json").display(), n - 1);
     };
     let name = |c: usize| space.class_name(c as u8);
+    // Written, not printed: a closed pipe (`| head`) ends the command with an error instead of a panic.
+    let mut out = std::io::stdout().lock();
     let (sa, sb) = (a.confusion.scores(), b.as_ref().map(|b| b.confusion.scores()));
     let mut classes: Vec<usize> = (1..n).collect();
     if let Some(sb) = &sb {
         classes.sort_by(|&x, &y| (sa.iou[x] - sb.iou[x]).total_cmp(&(sa.iou[y] - sb.iou[y])).then(x.cmp(&y)));
     }
     match &b {
-        Some(b) => println!(
+        Some(b) => writeln!(
+            out,
             "errors of {} (A) against {} (B), per class from the confusion of their scored validation scans; classes by A's IoU minus B's, lowest first; each count A / B",
             a.dir.display(),
             b.dir.display()
         ),
-        None => println!("errors of {}, per class from the confusion of its scored validation scans", a.dir.display()),
-    }
-    println!("mIoU {:.1}{}", 100.0 * sa.miou, sb.as_ref().map_or(String::new(), |sb| format!(" / {:.1} ({:+.1})", 100.0 * sb.miou, 100.0 * (sa.miou - sb.miou))));
+        None => writeln!(out, "errors of {}, per class from the confusion of its scored validation scans", a.dir.display()),
+    }?;
+    writeln!(out, "mIoU {:.1}{}", 100.0 * sa.miou, sb.as_ref().map_or(String::new(), |sb| format!(" / {:.1} ({:+.1})", 100.0 * sb.miou, 100.0 * (sa.miou - sb.miou))))?;
     // One side of a class's errors: the `top` other classes, with B's count for the same class beside A's.
     let side = |ea: &[(usize, u64)], eb: Option<&[(usize, u64)]>| -> String {
         let count = |e: &[(usize, u64)], c: usize| e.iter().find(|x| x.0 == c).map_or(0, |x| x.1);
@@ -116,7 +120,8 @@ pub fn run(dir: &Path, against: Option<&Path>, top: usize) -> Result<()> {
         let ea = a.confusion.errors(c);
         let eb = b.as_ref().map(|b| b.confusion.errors(c));
         match &sb {
-            Some(sb) => println!(
+            Some(sb) => writeln!(
+                out,
                 "{}: IoU {:.1} / {:.1} ({:+.1}), {} points",
                 name(c),
                 100.0 * sa.iou[c],
@@ -124,10 +129,10 @@ pub fn run(dir: &Path, against: Option<&Path>, top: usize) -> Result<()> {
                 100.0 * (sa.iou[c] - sb.iou[c]),
                 thousands(sa.support[c])
             ),
-            None => println!("{}: IoU {:.1}, {} points", name(c), 100.0 * sa.iou[c], thousands(sa.support[c])),
-        }
-        println!("  predicted on other classes' points: {}", side(&ea.false_positives, eb.as_ref().map(|e| &e.false_positives[..])));
-        println!("  its points predicted as: {}", side(&ea.false_negatives, eb.as_ref().map(|e| &e.false_negatives[..])));
+            None => writeln!(out, "{}: IoU {:.1}, {} points", name(c), 100.0 * sa.iou[c], thousands(sa.support[c])),
+        }?;
+        writeln!(out, "  predicted on other classes' points: {}", side(&ea.false_positives, eb.as_ref().map(|e| &e.false_positives[..])))?;
+        writeln!(out, "  its points predicted as: {}", side(&ea.false_negatives, eb.as_ref().map(|e| &e.false_negatives[..])))?;
     }
     Ok(())
 }

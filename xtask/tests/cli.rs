@@ -266,6 +266,17 @@ fn errors_rank_where_one_run_loses_to_another_from_their_stored_confusions() {
     let o = xtask(&["errors", "--run", s(&a)]);
     assert!(String::from_utf8_lossy(&o.stdout).contains("car: IoU 60.0, 100 points"), "{}", String::from_utf8_lossy(&o.stdout));
 
+    // A reader that has gone (`| head`): an error or a clean finish, never a panic.
+    let mut child = Command::new(env!("CARGO_BIN_EXE_xtask"))
+        .args(["errors", "--run", s(&a), "--against", s(&b)])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take());
+    let o = child.wait_with_output().unwrap();
+    assert!(!stderr(&o).contains("panicked"), "{}", stderr(&o));
+
     // Scored on other scans: refused, naming both folders.
     let c = dir.path().join("c");
     scored_run(&c, &common, 10);
