@@ -584,7 +584,22 @@ pub struct Trainer {
     w_sparse: Tensor,
     w_prop: Tensor,
     w_proto: Tensor,
+    /// The scans a step draws from when some scans hold no label at all (random scans labels 0.1% of the
+    /// scans, so drawing from every scan would leave nearly every step without a label); `None` when every
+    /// scan holds one, and a step then draws from all of them exactly as before this list existed.
+    labelled: Option<Vec<usize>>,
     device: Device,
+}
+
+/// The scans of `scans` that hold at least one sparse, propagated or weak label.
+fn labelled_scans<S: ScanSet + ?Sized>(scans: &S) -> Vec<usize> {
+    (0..scans.len())
+        .filter(|&k| {
+            let s = scans.scan(k);
+            let l = &s.labels;
+            l.sparse.iter().any(|&v| v > 0) || l.propagated.iter().any(|&v| v > 0) || l.weak.iter().any(|&v| v != 0)
+        })
+        .collect()
 }
 
 impl Trainer {
@@ -595,8 +610,13 @@ impl Trainer {
         let w_sparse = w(counts(scans, num_classes, |l, i| l.sparse[i]))?;
         let w_prop = w(counts(scans, num_classes, |l, i| l.propagated[i]))?;
         let w_proto = w(counts(scans, num_classes, |l, i| if l.sparse[i] != 0 { l.sparse[i] } else { l.propagated[i] }))?;
+        let labelled = labelled_scans(scans);
+        if labelled.is_empty() {
+            return Err(TrainError::Invalid(format!("none of the {} training scans holds a label", scans.len())));
+        }
+        let labelled = (labelled.len() < scans.len()).then_some(labelled);
         let opt = Adam::new(params.trainable(), ParamsAdamW { lr: cfg.lr, weight_decay: cfg.weight_decay, ..Default::default() })?;
-        Ok(Trainer { cfg: cfg.clone(), num_classes, params, model, protos, opt, w_sparse, w_prop, w_proto, device: device.clone() })
+        Ok(Trainer { cfg: cfg.clone(), num_classes, params, model, protos, opt, w_sparse, w_prop, w_proto, labelled, device: device.clone() })
     }
 
     /// The learning rate of step `step` (see [`TrainConfig::lr_at`]).
@@ -604,12 +624,17 @@ impl Trainer {
         self.cfg.lr_at(step)
     }
 
-    /// The samples of step `step`: scans drawn and subsampled by an RNG that depends only on (seed, step), so
-    /// a resumed run draws the same batches.
+    /// The samples of step `step`: labelled scans drawn and subsampled by an RNG that depends only on (seed,
+    /// step), so a resumed run draws the same batches.
     fn samples<S: ScanSet + ?Sized>(&self, step: usize, scans: &S) -> Vec<Sample> {
         let mut rng = ChaCha8Rng::seed_from_u64(self.cfg.seed ^ 0x7EA1_5EED_0000);
         rng.set_stream(step as u64);
-        let picks: Vec<usize> = (0..self.cfg.batch).map(|_| rng.random_range(0..scans.len())).collect();
+        let picks: Vec<usize> = (0..self.cfg.batch)
+            .map(|_| match &self.labelled {
+                None => rng.random_range(0..scans.len()),
+                Some(l) => l[rng.random_range(0..l.len())],
+            })
+            .collect();
         picks.iter().map(|&k| make_sample(k, &scans.scan(k), &self.cfg, &mut rng)).collect()
     }
 
@@ -1068,6 +1093,42 @@ mod recipe_tests {
             bad.check_ranges(&mut r);
             assert!(r.violations.iter().any(|v| v.key == "centre_share"), "{bad:?}");
         }
+    }
+
+    #[test]
+    fn steps_draw_only_scans_that_hold_a_label() {
+        use rand::SeedableRng;
+        // Twenty scans of 50 points, labelled as random scans label them: every point of scans 3 and 17, none
+        // of the others.
+        let set = |labelled: &dyn Fn(usize) -> bool| -> Vec<TrainScan> {
+            (0..20)
+                .map(|k| {
+                    let sparse = vec![if labelled(k) { 1 + (k % 3) as u8 } else { 0 }; 50];
+                    let labels = TrainingLabels { scan: k, sparse, weak: vec![0; 50], propagated: vec![0; 50] };
+                    TrainScan::new((0..50).map(|i| [i as f32, k as f32, 0.0, 0.5]).collect::<Vec<_>>(), labels)
+                })
+                .collect()
+        };
+        let cfg = TrainConfig { batch: 2, max_points: 20, ..Default::default() };
+        let few = set(&|k| k == 3 || k == 17);
+        let t = Trainer::new(&few, 3, &cfg, &Device::Cpu).unwrap();
+        let drawn: Vec<usize> = (0..100).flat_map(|step| t.samples(step, &few)).map(|s| s.scan).collect();
+        assert!(drawn.iter().all(|&k| k == 3 || k == 17), "{drawn:?}");
+        assert!(drawn.contains(&3) && drawn.contains(&17), "both labelled scans are drawn: {drawn:?}");
+        // Every scan labelled: the draws are those of a uniform pick over all scans, as before the filter
+        // (the committed runs of such sets stand bit for bit).
+        let all = set(&|_| true);
+        let t = Trainer::new(&all, 3, &cfg, &Device::Cpu).unwrap();
+        for step in [0usize, 1, 57] {
+            let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x7EA1_5EED_0000);
+            rng.set_stream(step as u64);
+            let first = rng.random_range(0..all.len());
+            assert_eq!(t.samples(step, &all)[0].scan, first, "step {step}");
+        }
+        // No label anywhere: refused, not 600 steps of nothing.
+        let none = set(&|_| false);
+        let e = Trainer::new(&none, 3, &cfg, &Device::Cpu).err().expect("refused");
+        assert!(e.to_string().contains("none of the 20 training scans holds a label"), "{e}");
     }
 
     #[test]
