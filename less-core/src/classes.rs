@@ -74,6 +74,15 @@ const NUSC_LEARNING_MAP: [u8; 32] = [
 const NUSC_LEARNING_MAP_INV: [u16; 17] = [0, 9, 14, 16, 17, 18, 21, 2, 12, 22, 23, 24, 25, 26, 27, 28, 30];
 
 impl LabelSpace {
+    /// Every label space, in declaration order.
+    pub const ALL: [LabelSpace; 2] = [LabelSpace::SemanticKitti, LabelSpace::Nuscenes];
+
+    /// The label space with `n` real classes: the two spaces differ in size (19 and 16), so a classifier's or a
+    /// confusion matrix's width names its space.
+    pub fn with_classes(n: usize) -> Option<LabelSpace> {
+        LabelSpace::ALL.into_iter().find(|s| s.num_classes() == n)
+    }
+
     /// Number of real classes (ignore excluded).
     pub fn num_classes(self) -> usize {
         self.class_names().len()
@@ -245,8 +254,15 @@ mod tests {
     }
 
     #[test]
+    fn a_class_count_names_its_label_space() {
+        assert_eq!(LabelSpace::with_classes(19), Some(LabelSpace::SemanticKitti));
+        assert_eq!(LabelSpace::with_classes(16), Some(LabelSpace::Nuscenes));
+        assert_eq!(LabelSpace::with_classes(20), None);
+    }
+
+    #[test]
     fn tables_agree_with_the_maps() {
-        for space in [LabelSpace::SemanticKitti, LabelSpace::Nuscenes] {
+        for space in LabelSpace::ALL {
             let (lut, known) = (space.lut(), space.known_raw_ids());
             for r in 0..=u16::MAX {
                 assert_eq!(lut[r as usize], space.learning_map(r), "{space:?} {r}");

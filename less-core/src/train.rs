@@ -877,10 +877,7 @@ pub fn load_run(dir: &Path, num_classes: usize) -> Result<(TrainConfig, Segmente
         Ok(v.pointer("/classifier.bias/shape/0").and_then(|n| n.as_u64()).map(|n| n as usize))
     }
     let space_of = |n: usize| {
-        [crate::LabelSpace::SemanticKitti, crate::LabelSpace::Nuscenes]
-            .into_iter()
-            .find(|s| s.num_classes() == n)
-            .map_or_else(|| "no known label space".to_string(), |s| format!("{s:?}"))
+        crate::LabelSpace::with_classes(n).map_or_else(|| "no known label space".to_string(), |s| format!("{s:?}"))
     };
     if let Some(trained) = trained_classes(&ckpt)? {
         if trained != num_classes {

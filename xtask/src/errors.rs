@@ -67,7 +67,7 @@ pub fn run(dir: &Path, against: Option<&Path>, top: usize) -> Result<()> {
         }
     }
     let n = a.confusion.n;
-    let Some(space) = [LabelSpace::SemanticKitti, LabelSpace::Nuscenes].into_iter().find(|s| s.num_classes() == n - 1) else {
+    let Some(space) = LabelSpace::with_classes(n - 1) else {
         bail!("{}: {} classes match no label space (SemanticKITTI has 19, nuScenes 16)", a.dir.join("confusion.json").display(), n - 1);
     };
     let name = |c: usize| space.class_name(c as u8);
