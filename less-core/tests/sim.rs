@@ -300,6 +300,46 @@ fn the_shaped_edition_writes_the_bytes_it_always_wrote() {
     );
 }
 
+/// Edition 6 is frozen too: Table 2 and the studies of its time were first made on it. The digests were
+/// taken from this generator after its edition-6 quick presets (both flavours) were checked to write, byte
+/// for byte, what the generator before edition 7 wrote.
+#[test]
+fn the_moving_edition_writes_the_bytes_it_always_wrote() {
+    assert_frozen(
+        sim::MOVING_EDITION,
+        Some(2),
+        [(Flavour::Kitti, "47e2de96566cbb3a19fa3bfef972bdf0e9bac2c944616679f75539e1626231fb"), (Flavour::Nuscenes, "bbed03a0fc00e348a8a726500c7267072fb0692f59a17e1da5a1bef625ec71f6")],
+        [
+            (Flavour::Kitti, Profile::Quick, "acd56172fd1a94a6"),
+            (Flavour::Kitti, Profile::Default, "cae91ad221757f63"),
+            (Flavour::Nuscenes, Profile::Quick, "1625232d3218bfc3"),
+            (Flavour::Nuscenes, Profile::Default, "9e66bd11d4d7004b"),
+        ],
+    );
+}
+
+/// Edition 7 moves only the validation floor's large vehicles: its training drives are edition 6's byte for
+/// byte (what lets a row on edition 7 score the weights trained on edition 6), its validation drive is not,
+/// and a config whose training drives have a floor of their own names no edition of the same training.
+#[test]
+fn edition_7_keeps_edition_6s_training_drives_and_changes_only_validation() {
+    for flavour in [Flavour::Kitti, Flavour::Nuscenes] {
+        let now = SimConfig::preset(flavour, Profile::Quick);
+        let earlier = now.same_training().expect("edition 7 trains on edition 6's drives");
+        assert_eq!(earlier, SimConfig::preset_edition(flavour, Profile::Quick, sim::MOVING_EDITION).unwrap());
+        let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+        sim::simulate(&now, a.path(), &ProgressBar::hidden()).unwrap();
+        sim::simulate(&earlier, b.path(), &ProgressBar::hidden()).unwrap();
+        let seq = |root: &Path, id: &str| digest(&root.join("sequences").join(id));
+        assert_eq!(seq(a.path(), "00"), seq(b.path(), "00"), "{flavour:?}: training drive");
+        assert_ne!(seq(a.path(), "08"), seq(b.path(), "08"), "{flavour:?}: validation drive");
+        let mut floored = now.clone();
+        floored.train[0].min_instances = Some(2);
+        assert!(floored.same_training().is_none());
+        assert!(earlier.same_training().is_none(), "edition 6 is its own training");
+    }
+}
+
 /// Edition 6 parks most of the validation floor's vehicles, as SemanticKITTI's are (4.7% of its truck points
 /// and 8.7% of its other-vehicle points are on moving ones); edition 5 drove every floor vehicle, so most of
 /// its validation trucks and buses moved. Measured on the quick profile's validation drive (3 floor objects
@@ -319,7 +359,7 @@ fn the_validation_floor_parks_most_vehicles_from_edition_6() {
         assert!(all > 0, "edition {edition}: no truck or other-vehicle points");
         moving as f64 / all as f64
     };
-    let (before, now) = (moving_share(sim::SHAPED_EDITION), moving_share(sim::SIM_VERSION));
+    let (before, now) = (moving_share(sim::SHAPED_EDITION), moving_share(sim::MOVING_EDITION));
     eprintln!("moving share of truck and other-vehicle points: edition 5 {before:.3}, edition 6 {now:.3}");
     assert!(before > 0.5, "{before}");
     assert!(now < 0.5, "{now}");

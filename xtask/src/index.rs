@@ -133,13 +133,15 @@ pub fn write_markdown(ctx: &Ctx, wall: &[(String, f64)]) -> Result<PathBuf> {
         count("did not hold"),
         count("not checked")
     ));
+    let earlier: Vec<String> = less_core::sim::EDITIONS
+        .iter()
+        .filter(|e| **e != less_core::sim::SIM_VERSION)
+        .map(|e| format!("{e} ({})", less_core::sim::edition_summary(*e)))
+        .collect();
     s.push_str(&format!(
-        "The benchmark column names the synthetic benchmark's edition each target was run on: the current one is {}; a target marked previous was run on edition {} ({}) or {} ({}) and is re-run on the current edition with the work that follows.\n\n",
+        "The benchmark column names the synthetic benchmark's edition each target was run on: the current one is {}; a target marked previous was run on an earlier edition, {}, and is re-run on the current edition with the work that follows.\n\n",
         less_core::sim::SIM_VERSION,
-        less_core::sim::LEGACY_EDITION,
-        less_core::sim::edition_summary(less_core::sim::LEGACY_EDITION),
-        less_core::sim::SHAPED_EDITION,
-        less_core::sim::edition_summary(less_core::sim::SHAPED_EDITION),
+        earlier.join("; "),
     ));
     s.push_str("| target | report | benchmark | seeds | claims |\n|---|---|---|---|---|\n");
     for r in &rs {

@@ -193,6 +193,9 @@ enum Cmd {
         /// nuScenes-like: also write the unlabelled 20 Hz sweeps between key frames under OUT/sweeps/.
         #[arg(long)]
         sweeps: bool,
+        /// The benchmark edition to write (default: the current one), to compare editions byte for byte.
+        #[arg(long)]
+        edition: Option<u32>,
     },
     /// Draw a bird's-eye view of one scan in the dataset's palette (PNG).
     Render {
@@ -546,8 +549,11 @@ fn main() -> Result<()> {
                 }
             }
         }
-        Cmd::Simulate { profile, flavour, out, seed, sweeps } => {
-            let mut cfg = SimConfig::preset(flavour.into(), profile.into());
+        Cmd::Simulate { profile, flavour, out, seed, sweeps, edition } => {
+            let edition = edition.unwrap_or(sim::SIM_VERSION);
+            let Some(mut cfg) = SimConfig::preset_edition(flavour.into(), profile.into(), edition) else {
+                bail!("--edition {edition}: this build generates editions {:?}", sim::EDITIONS);
+            };
             cfg.sweeps = sweeps;
             if let Some(s) = seed {
                 cfg.seed = s;

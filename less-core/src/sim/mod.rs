@@ -32,7 +32,12 @@ pub use world::{Drive, Style, World};
 
 /// The current edition of the benchmark: bump when the simulator's output changes, so cached datasets are
 /// regenerated (the edition is part of every dataset's cache key, and so of every run key).
-pub const SIM_VERSION: u32 = 6;
+pub const SIM_VERSION: u32 = 7;
+
+/// The edition that moved the traffic towards SemanticKITTI's moving shares (see [`Style::karlsruhe_moving`])
+/// and parked most of the validation floor's vehicles at the route's curb; kept bit for bit, since the
+/// committed runs of the paper's tables were first made on it. Edition 7 changes only its validation drive.
+pub const MOVING_EDITION: u32 = 6;
 
 /// The first edition with shaped objects, ten training drives and a validation floor; kept bit for bit, since
 /// the learning curves and the teacher study were made on it and their experiment files name it. Edition 6
@@ -50,13 +55,26 @@ pub fn edition_summary(edition: u32) -> &'static str {
     match edition {
         LEGACY_EDITION => "box-shaped objects, six short training drives, a validation drive missing classes",
         SHAPED_EDITION => "shaped objects and ten training drives, but traffic far from SemanticKITTI's moving shares and a validation floor whose vehicles all drive",
+        MOVING_EDITION => "traffic at SemanticKITTI's moving shares, but a validation floor whose trucks and other-vehicles, parked along the route, are 3.8% and 7.9% of the scored points (real: 0.22% and 0.18%)",
         SIM_VERSION => "the current benchmark",
         _ => "an edition this build does not know",
     }
 }
 
 /// The editions this build can generate.
-pub const EDITIONS: [u32; 3] = [LEGACY_EDITION, SHAPED_EDITION, SIM_VERSION];
+pub const EDITIONS: [u32; 4] = [LEGACY_EDITION, SHAPED_EDITION, MOVING_EDITION, SIM_VERSION];
+
+/// The edition whose training drives `edition`'s are, byte for byte: itself, or an earlier edition when this
+/// one changed only the validation drive. A model trained on one is the model trained on the other, so a
+/// run on the later edition may score the earlier run's weights instead of training them again.
+pub fn training_edition(edition: u32) -> u32 {
+    match edition {
+        // Edition 7 moves the validation floor's large vehicles off the route; the training drives, which
+        // have no floor, are edition 6's (`tests/sim.rs` compares their bytes).
+        SIM_VERSION => MOVING_EDITION,
+        e => e,
+    }
+}
 
 /// Which real dataset the synthetic one imitates: its city style and its label vocabulary.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -210,7 +228,7 @@ impl SimConfig {
                     (SensorProfile::Nusc32, seqs(&KITTI_TRAIN_IDS, 2800), seqs(&["08"], 6000))
                 }
             },
-            SHAPED_EDITION | SIM_VERSION => {
+            SHAPED_EDITION | MOVING_EDITION | SIM_VERSION => {
                 let floor = |mut v: Vec<SequenceSpec>, n: u32| {
                     v.iter_mut().for_each(|s| s.min_instances = Some(n));
                     v
@@ -286,6 +304,16 @@ impl SimConfig {
 
     pub fn label_space(&self) -> LabelSpace {
         self.flavour.label_space()
+    }
+
+    /// This config under the earlier edition whose training drives are this one's byte for byte
+    /// ([`training_edition`]), when this edition changed only the validation floor and no training drive has
+    /// a floor; `None` otherwise. Its hash is the identity of the data whose trained weights this one's
+    /// rows may score.
+    pub fn same_training(&self) -> Option<SimConfig> {
+        let edition = training_edition(self.edition);
+        let floored = self.train.iter().any(|s| s.min_instances.is_some());
+        (edition != self.edition && !floored).then(|| SimConfig { edition, ..self.clone() })
     }
 
     /// Seconds between labelled scans (KITTI: every turn at 10 Hz; nuScenes: key frames at 2 Hz).
@@ -577,7 +605,7 @@ pub fn simulate(cfg: &SimConfig, root: &Path, progress: &indicatif::ProgressBar)
             duration_s: spec.scans as f64 * period + 1.0,
             showcase: cfg.showcase,
             edition: cfg.edition,
-            min_instances: spec.min_instances.map(|n| (n, thing_sems(cfg.flavour))),
+            min_instances: spec.min_instances.map(|n| world::Floor { n, sems: thing_sems(cfg.flavour) }),
         };
         let mut world = World::generate(seed, &cfg.style, &drive);
         let statics = Scene::new(std::mem::take(&mut world.statics));

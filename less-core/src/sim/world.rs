@@ -98,7 +98,14 @@ pub struct Drive {
     /// The benchmark edition ([`super::EDITIONS`]): which object models and street details the world has.
     pub edition: u32,
     /// At least this many distinct objects of each of these classes along the drive.
-    pub min_instances: Option<(u32, Vec<Sem>)>,
+    pub min_instances: Option<Floor>,
+}
+
+/// A validation floor: at least `n` distinct objects of each class in `sems` along the drive.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Floor {
+    pub n: u32,
+    pub sems: Vec<Sem>,
 }
 
 /// How a city looks: the mix of blocks and how dense its objects and traffic are. Calibrated against what the
@@ -581,10 +588,10 @@ impl World {
         if showcase {
             world.showcase_things(&mut rng);
         }
-        if let Some((n, sems)) = &drive.min_instances {
+        if let Some(floor) = &drive.min_instances {
             // Its own stream: the floor adds objects without moving anything the style placed.
             let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xf100_0003);
-            world.floor_things(&mut rng, *n, sems, duration_s);
+            world.floor_things(&mut rng, floor, duration_s);
         }
         world
     }
@@ -1070,9 +1077,12 @@ impl World {
     /// two-wheelers parked on a sidewalk, people standing there or walking, riders and vehicles meeting the
     /// ego in traffic, trailers and construction vehicles at construction sites, rows of barriers and cones at
     /// the road edge, pairs of traffic signs.
-    fn floor_things(&mut self, rng: &mut ChaCha8Rng, n: u32, sems: &[Sem], duration_s: f64) {
+    fn floor_things(&mut self, rng: &mut ChaCha8Rng, floor: &Floor, duration_s: f64) {
+        let (n, sems) = (floor.n, &floor.sems);
         let route_len = self.route.s.last().copied().unwrap_or(0.0);
         let s_end = self.route.s_at_time(duration_s);
+        // The crossings the drive reaches (or nearly: one just ahead is in sight at its end).
+        let mut crossings: Vec<Crossing> = self.crossings().into_iter().filter(|x| x.s <= s_end + 20.0).collect();
         for (ci, &sem) in sems.iter().enumerate() {
             // Signs and cones, the smallest, get twice the slots: each returns a few dozen points per scan at
             // most, so `n` of them fall short of the points the other classes reach.
@@ -1085,12 +1095,95 @@ impl World {
                 // Evenly spread, each class shifted so that classes do not stack at one spot.
                 let u = (k as f64 + (ci as f64 + rng.random_range(0.0..1.0)) / sems.len() as f64) / slots as f64;
                 let s = (u * s_end).min(route_len - 1.0);
-                self.floor_thing(rng, sem, s, k);
+                self.floor_thing(rng, sem, s, k, &mut crossings);
             }
         }
     }
 
-    fn floor_thing(&mut self, rng: &mut ChaCha8Rng, sem: Sem, s: f64, k: u32) {
+    /// The grid nodes the route crosses, in the order it meets them, with the arms of each that the route
+    /// never drives (a random walk on a grid comes back: an arm it leaves alone at one crossing it may take
+    /// later, and a vehicle parked there would be passed at the curb after all).
+    fn crossings(&self) -> Vec<Crossing> {
+        let nodes = &self.route.nodes;
+        // A street segment between neighbouring nodes, named by its lower node and its axis.
+        let segment = |ij: [i32; 2], dir: usize| {
+            let d = route::DIRS[dir];
+            let other = [ij[0] + d[0] as i32, ij[1] + d[1] as i32];
+            (ij.min(other), dir % 2)
+        };
+        let driven: std::collections::BTreeSet<([i32; 2], usize)> = nodes.iter().map(|&(ij, dir)| segment(ij, dir)).collect();
+        let mut out = Vec::new();
+        let mut from = 0usize;
+        for k in 0..nodes.len() {
+            let (ij, _) = nodes[k];
+            let c = route::Grid::node(&self.grid, ij);
+            // The route sample nearest the node, searched from the previous node's on (the route may pass a
+            // node twice): its rounded turns pass within a lane or two of the centre.
+            let d2 = |q: [f64; 2]| (q[0] - c[0]).powi(2) + (q[1] - c[1]).powi(2);
+            let Some(first) = (from..self.route.xy.len()).find(|&i| d2(self.route.xy[i]) < 12.0 * 12.0) else { break };
+            let mut best = first;
+            while best + 1 < self.route.xy.len() && d2(self.route.xy[best + 1]) <= d2(self.route.xy[best]) {
+                best += 1;
+            }
+            from = best + 1;
+            let arms: Vec<usize> = (0..4).filter(|&a| !driven.contains(&segment(ij, a))).collect();
+            if !arms.is_empty() {
+                out.push(Crossing { s: self.route.s[best], ij, arms, used: 0 });
+            }
+        }
+        out
+    }
+
+    /// A large vehicle parked on a side street, a few tens of metres down an arm of the crossing nearest `s`
+    /// that the route does not take: seen through the crossing for a few seconds and from a distance, as
+    /// the real drives see most trucks and buses, rather than passed at the curb for a whole block.
+    fn park_off_route(&mut self, rng: &mut ChaCha8Rng, sem: Sem, s: f64, crossings: &mut [Crossing]) -> bool {
+        let Some(x) = crossings.iter_mut().min_by(|a, b| (a.s - s).abs().total_cmp(&(b.s - s).abs())) else { return false };
+        // Slots fill arm by arm, side by side, then further down: no two vehicles share one.
+        let q = x.used as usize;
+        x.used += 1;
+        let arm = x.arms[q % x.arms.len()];
+        let side = if (q / x.arms.len()) % 2 == 0 { 1.0 } else { -1.0 };
+        let depth = (q / (2 * x.arms.len())) as f64;
+        let (i, j) = (x.ij[0] as usize, x.ij[1] as usize);
+        // The arm runs along x on street line y = ys[j] (cross-section py[j]), the street it leaves along y.
+        let (arm_p, across) = if arm % 2 == 0 { (self.grid.py[j], self.grid.px[i]) } else { (self.grid.px[i], self.grid.py[j]) };
+        let d = route::DIRS[arm];
+        let right = [d[1], -d[0]];
+        let centre = route::Grid::node(&self.grid, x.ij);
+        // Beyond the crossing's edge (the street across ends at its block edge), then a vehicle length and a
+        // gap further per slot.
+        let along = across.edge + SIDE_STREET_M + 14.0 * depth + rng.random_range(0.0..6.0);
+        let curb = self.grid.curb;
+        let (lat, z) = if arm_p.park > 0.0 { (arm_p.hw + arm_p.park / 2.0, 0.0) } else { (arm_p.hw + 1.25, curb) };
+        let xy = [centre[0] + d[0] * along + right[0] * side * lat, centre[1] + d[1] * along + right[1] * side * lat];
+        let yaw = d[1].atan2(d[0]) + if side < 0.0 { std::f64::consts::PI } else { 0.0 };
+        let inst = self.instance();
+        let models = self.models;
+        let model = match sem {
+            Sem::Truck => models.truck,
+            Sem::Bus => models.bus,
+            _ => models.van,
+        };
+        let parts = model(rng, &mut self.surfaces, sem, inst);
+        self.place(&parts, xy, z, yaw as f32);
+        true
+    }
+
+    fn floor_thing(&mut self, rng: &mut ChaCha8Rng, sem: Sem, s: f64, k: u32, crossings: &mut [Crossing]) {
+        if self.edition >= OFF_ROUTE_FLOOR_EDITION {
+            // Every truck, bus and van parks: one that drives meets the ego in the next lane and returns
+            // ten times the points of one parked down a side street, so the few that edition 6 drives (at
+            // SemanticKITTI's moving shares of points) held 43% of the other-vehicle points here, against
+            // the real 8.7%. Moving ones come from the style's traffic, as in training. Trailers and
+            // construction vehicles stay at their construction sites by the route: down a side street the
+            // nuScenes-like key frames see them in a few hundred points each, short of the floor's points
+            // (11,985 over 23 trailers with them 10 m round the corner).
+            if matches!(sem, Sem::Truck | Sem::Bus | Sem::OtherVehicle) && self.park_off_route(rng, sem, s, crossings) {
+                return;
+            }
+            // Without a crossing in sight, as edition 6 does, below.
+        }
         let (p, yaw, profile, ego_right) = self.route_street(s);
         let (c, sn) = (yaw.cos(), yaw.sin());
         let right = [sn, -c];
@@ -1331,6 +1424,29 @@ impl World {
 /// The first edition whose validation floor parks most of its vehicles, as SemanticKITTI's are (earlier
 /// editions drive every floor vehicle, so their validation drive is mostly moving trucks and buses).
 const PARKED_FLOOR_EDITION: u32 = 6;
+
+/// The first edition whose validation floor parks its trucks, buses and vans down side streets instead of
+/// along the route (edition 6 parks them at the route's curb, where each
+/// returns as many points as a vehicle the ego follows for a block: its 26 trucks and 54 other-vehicles were
+/// 3.8% and 7.9% of the scored validation points, against SemanticKITTI's 0.22% and 0.18%).
+pub const OFF_ROUTE_FLOOR_EDITION: u32 = 7;
+
+/// How far beyond a crossing's edge (m) the validation floor parks its first large vehicle down a side street
+/// (from edition 7). The ego sees down a side street from the crossing, where it brakes and at times stops,
+/// so a truck parked just round the corner returns many points: 9 m on (and on arms the route drove later),
+/// the SemanticKITTI-like drive's 26 trucks and 54 other-vehicles were 1.9% and 2.6% of its points; 30 m on,
+/// and on arms it never drives, 0.17% and 0.70% (SemanticKITTI: 0.22% and 0.18%), each class still above the
+/// floor's points.
+const SIDE_STREET_M: f64 = 30.0;
+
+/// A crossing of the route: where the ego meets it, the node, the arms it leaves alone, and how many floor
+/// vehicles are parked down them so far.
+struct Crossing {
+    s: f64,
+    ij: [i32; 2],
+    arms: Vec<usize>,
+    used: u32,
+}
 
 /// SemanticKITTI's share of a vehicle class's points on moving objects (`semantic-kitti.yaml`'s moving-car,
 /// moving-truck and moving-other-vehicle content over the class's; paper/semantickitti-facts.toml): the
