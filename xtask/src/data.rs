@@ -27,6 +27,9 @@ pub struct Resolved {
     pub campaign: Option<CampaignConfig>,
     /// The simulator config, when the data is the synthetic benchmark.
     pub sim: Option<SimConfig>,
+    /// The identity of the earlier benchmark edition whose training drives these are, byte for byte
+    /// (`SimConfig::same_training`): rows stored with their weights on it are scored, not trained again.
+    pub same_training: Option<String>,
     location: Location,
 }
 
@@ -125,7 +128,8 @@ pub fn resolve(exp: &Experiment, ctx: &Ctx) -> Result<Vec<Resolved>> {
             }
             DataSource::Disk { root } => (Location::Disk(root.clone()), format!("disk:{}", root.display()), None),
         };
-        out.push(Resolved { name: d.name.clone(), paper: d.paper.clone(), identity, campaign: d.campaign.clone(), sim, location });
+        let same_training = sim.as_ref().and_then(SimConfig::same_training).map(|e| format!("synthetic:{}", e.hash()));
+        out.push(Resolved { name: d.name.clone(), paper: d.paper.clone(), identity, campaign: d.campaign.clone(), sim, same_training, location });
     }
     Ok(out)
 }

@@ -33,7 +33,14 @@ fn env(ctx: &Ctx) -> RowEnv<'static> {
 
 /// The rows' view of a resolved dataset, opened with `open` when a run first reads a scan.
 fn row_data<'a>(r: &'a Resolved, open: &'a rows::Opener<'a>) -> Result<RowData<'a>> {
-    Ok(RowData { name: &r.name, identity: &r.identity, space: r.declared()?.space, campaign: r.campaign.clone().unwrap_or_default(), open })
+    Ok(RowData {
+        name: &r.name,
+        identity: &r.identity,
+        space: r.declared()?.space,
+        campaign: r.campaign.clone().unwrap_or_default(),
+        open,
+        same_training: r.same_training.as_deref(),
+    })
 }
 
 /// `f` over the splits of a resolved dataset; it is opened (or generated) only when a run reads a scan.
@@ -379,19 +386,33 @@ pub struct TargetPlan {
     /// Per seed offset, its rows' keys: the seeds a report over whole seeds can use once all are stored
     /// (one file's targets only; empty for the learning curves' two files).
     pub per_seed: Vec<Vec<String>>,
+    /// Per key, the same row's run on the same training data under an earlier validation split, whose
+    /// weights it scores when they are stored (`rows::same_training_keys`).
+    pub earlier: Vec<Option<String>>,
 }
 
 /// The runs `target` trains or reuses under `ctx`, without training anything or reading any scan.
 pub fn plan(ctx: &Ctx, target: &str) -> Result<Option<TargetPlan>> {
     let Some((folder, files, seeding)) = training_files(target) else { return Ok(None) };
-    let mut p = TargetPlan { target: target.to_string(), rows: 0, seeds: 0, keys: Vec::new(), per_seed: Vec::new() };
+    let mut p = TargetPlan { target: target.to_string(), rows: 0, seeds: 0, keys: Vec::new(), per_seed: Vec::new(), earlier: Vec::new() };
     let open = || -> std::result::Result<less_core::dataset::Dataset, Box<dyn std::error::Error + Send + Sync>> { Err("planning reads no scan".into()) };
     for file in files {
         let (path, exp, r) = load_single(ctx, folder, file)?;
         let seeds = seed_count(ctx, &exp, seeding);
         let data = row_data(&r, &open)?;
         for s in 0..seeds as u64 {
-            let keys = rows::run_keys(ctx.profile, &data, &at_seed(ctx, &exp, &path, s, seeding)?, &path)?;
+            let seeded = at_seed(ctx, &exp, &path, s, seeding)?;
+            let keys = rows::run_keys(ctx.profile, &data, &seeded, &path)?;
+            // A learning curve's rows always train: their points were scored at steps whose checkpoints are gone.
+            let curve = |i: usize| seeded.row_learning(&path, &seeded.rows[i], ctx.profile).map(|l| l.eval_at.is_some());
+            match rows::same_training_keys(ctx.profile, &data, &seeded, &path)? {
+                Some(earlier) => {
+                    for (i, k) in earlier.into_iter().enumerate() {
+                        p.earlier.push(if curve(i)? { None } else { Some(k) });
+                    }
+                }
+                None => p.earlier.extend(keys.iter().map(|_| None)),
+            }
             p.keys.extend(keys.iter().cloned());
             if files.len() == 1 {
                 p.per_seed.push(keys);
@@ -410,7 +431,9 @@ pub fn print_plan(ctx: &Ctx, targets: &[String]) -> Result<()> {
     let finished = |k: &str| store.is_finished(k);
     let wall = |k: &str| store.timings(k).map(|t| t.wall_s);
     let mut all: Vec<String> = Vec::new();
-    println!("{:<9} {:>5} {:>6} {:>5} {:>7} {:>9} {:>8}", "target", "rows", "seeds", "runs", "stored", "to train", "complete");
+    // Runs whose weights a stored run on the same training data already holds: scored, not trained.
+    let mut scored: std::collections::BTreeSet<String> = Default::default();
+    println!("{:<9} {:>5} {:>6} {:>5} {:>7} {:>8} {:>9} {:>8}", "target", "rows", "seeds", "runs", "stored", "to score", "to train", "complete");
     for t in targets {
         match plan(ctx, t)? {
             None => println!("{t:<9} trains nothing"),
@@ -421,7 +444,15 @@ pub fn print_plan(ctx: &Ctx, targets: &[String]) -> Result<()> {
                     true => "-".to_string(),
                     false => p.per_seed.iter().filter(|keys| keys.iter().all(|k| finished(k))).count().to_string(),
                 };
-                println!("{:<9} {:>5} {:>6} {:>5} {:>7} {:>9} {:>8}", p.target, p.rows, p.seeds, p.keys.len(), stored, p.keys.len() - stored, complete);
+                let mut to_score = 0;
+                for (k, e) in p.keys.iter().zip(&p.earlier) {
+                    if !finished(k) && e.as_ref().is_some_and(|e| rows::has_weights(&ctx.out.join("runs").join(e))) {
+                        scored.insert(k.clone());
+                        to_score += 1;
+                    }
+                }
+                let to_train = p.keys.len() - stored - to_score;
+                println!("{:<9} {:>5} {:>6} {:>5} {:>7} {:>8} {:>9} {:>8}", p.target, p.rows, p.seeds, p.keys.len(), stored, to_score, to_train, complete);
                 all.extend(p.keys);
             }
         }
@@ -429,10 +460,13 @@ pub fn print_plan(ctx: &Ctx, targets: &[String]) -> Result<()> {
     all.sort();
     all.dedup();
     let stored: Vec<&String> = all.iter().filter(|k| finished(k)).collect();
-    let mut secs: Vec<f64> = stored.iter().filter_map(|k| wall(k)).collect();
+    // Runs that trained: a run that scored another's weights took the scoring time only.
+    let trained = |k: &str| !ctx.out.join("runs").join(k).join(rows::WEIGHTS_FROM_FILE).is_file();
+    let mut secs: Vec<f64> = stored.iter().filter(|k| trained(k)).filter_map(|k| wall(k)).collect();
     secs.sort_by(f64::total_cmp);
-    let todo = all.len() - stored.len();
-    print!("distinct runs: {}, stored {}, to train {todo}", all.len(), stored.len());
+    let to_score = all.iter().filter(|k| scored.contains(*k)).count();
+    let todo = all.len() - stored.len() - to_score;
+    print!("distinct runs: {}, stored {}, to score from stored weights {to_score}, to train {todo}", all.len(), stored.len());
     match secs.get(secs.len() / 2) {
         // The median, since a run trained beside other work, or resumed, takes longer than its own cost.
         Some(m) => println!("; a stored run took {:.1} min (median of {}), so about {:.1} h to go", m / 60.0, secs.len(), todo as f64 * m / 3600.0),

@@ -219,10 +219,10 @@ fn plan_lists_every_run_trains_nothing_and_counts_shared_rows_once() {
     let text = stdout(&o);
     // table4: 8 rows x 2 seeds; table7's 3 rows are table4's "+ prototypes", teacher and distillation.
     // The last column: seeds with every row stored (none yet).
-    assert_eq!(line(&text, "table4"), ["table4", "8", "2", "16", "0", "16", "0"]);
-    assert_eq!(line(&text, "table7"), ["table7", "3", "2", "6", "0", "6", "0"]);
+    assert_eq!(line(&text, "table4"), ["table4", "8", "2", "16", "0", "0", "16", "0"]);
+    assert_eq!(line(&text, "table7"), ["table7", "3", "2", "6", "0", "0", "6", "0"]);
     assert_eq!(line(&text, "table1"), ["table1", "trains", "nothing"]);
-    assert!(text.contains("distinct runs: 16, stored 0, to train 16"), "{text}");
+    assert!(text.contains("distinct runs: 16, stored 0, to score from stored weights 0, to train 16"), "{text}");
     assert!(!out.join("runs").exists(), "planning trains nothing");
 }
 

@@ -261,3 +261,77 @@ fn table4_over_two_seeds_shows_their_mean_decides_nothing_and_keeps_seed_0s_runs
         assert!(!empty.join(f).exists(), "{f} of the earlier report is removed");
     }
 }
+
+#[test]
+fn a_new_validation_split_scores_the_stored_weights_of_the_same_training_as_training_would() {
+    // Table 7's three rows on dense labels, one or two steps each. Edition 7 changed only the validation
+    // drive: its rows score the weights stored on edition 6 instead of training, and must give what training
+    // them on edition 7 gives. The edition-6 distillation run is removed first, so that row trains on
+    // edition 7 from the student and teacher whose weights were copied.
+    let dir = tempfile::tempdir().unwrap();
+    let shipped = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../experiments/table7.toml")).unwrap();
+    let dense = quick_steps(&shipped, 2).replace("labels = \"less\"", "labels = \"dense\"").replace("\"steps.quick\" = 5", "\"steps.quick\" = 1");
+    let file = dir.path().join("table7.toml");
+    std::fs::write(&file, dense).unwrap();
+    copy_bases(&dir.path().join("_base_"));
+    let base = dir.path().join("_base_/semantickitti.toml");
+    let shipped_base = std::fs::read_to_string(&base).unwrap();
+    let on_edition = |edition: u32| {
+        let text = shipped_base.replacen(&format!("edition = {}", less_core::sim::SIM_VERSION), &format!("edition = {edition}"), 1);
+        assert!(text.contains(&format!("edition = {edition}")), "the base names the current edition");
+        std::fs::write(&base, text).unwrap();
+    };
+    let cache = dir.path().join("cache");
+    let run = |out: &std::path::Path| -> (Vec<String>, String) {
+        let args = ["reproduce", file.to_str().unwrap(), "--profile", "quick", "--no-pdf", "--out", out.to_str().unwrap(), "--cache", cache.to_str().unwrap()];
+        let o = xtask().args(args).output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr).into_owned();
+        assert!(o.status.success(), "{err}");
+        let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("table7.json")).unwrap()).unwrap();
+        let meta = report["meta"].as_object().unwrap();
+        let mut keys: Vec<String> = Vec::new();
+        for (k, v) in meta {
+            if k.starts_with("runs: ") {
+                keys.extend(v.as_str().unwrap().split(' ').map(String::from));
+            }
+        }
+        assert_eq!(keys.len(), 3, "{meta:?}");
+        (keys, err)
+    };
+    let (reused, fresh) = (dir.path().join("reused"), dir.path().join("fresh"));
+    on_edition(less_core::sim::MOVING_EDITION);
+    let (old, _) = run(&reused);
+    // The distillation run: the one whose config names a student.
+    let config = |runs: &std::path::Path, k: &str| std::fs::read_to_string(runs.join(k).join("config.json")).unwrap();
+    let distill = old.iter().find(|k| config(&reused.join("runs"), k).contains("\"student\"")).unwrap().clone();
+    std::fs::remove_dir_all(reused.join("runs").join(&distill)).unwrap();
+
+    on_edition(less_core::sim::SIM_VERSION);
+    let (new, err) = run(&reused);
+    assert!(new.iter().all(|k| !old.contains(k)), "the runs on edition 7 have keys of their own");
+    assert_eq!(err.matches("scored the weights of run").count(), 2, "student and teacher scored, distillation trained: {err}");
+    let runs = reused.join("runs");
+    let from: Vec<String> = new
+        .iter()
+        .filter_map(|k| std::fs::read_to_string(runs.join(k).join("weights.json")).ok())
+        .map(|t| serde_json::from_str::<serde_json::Value>(&t).unwrap()["run"].as_str().unwrap().to_string())
+        .collect();
+    assert_eq!(from.len(), 2);
+    assert!(from.iter().all(|k| old.contains(k) && *k != distill), "{from:?}");
+
+    // Trained on edition 7 from scratch, into an empty store: the same numbers, bit for bit.
+    let (again, _) = run(&fresh);
+    assert_eq!(again, new);
+    for k in &new {
+        for f in ["metrics.json", "confusion.json"] {
+            let a = std::fs::read_to_string(runs.join(k).join(f)).unwrap();
+            let b = std::fs::read_to_string(fresh.join("runs").join(k).join(f)).unwrap();
+            assert_eq!(a, b, "{k}/{f}");
+        }
+    }
+    // And the validation split did change what was measured.
+    let student = &from[0];
+    let twin = new.iter().find(|k| std::fs::read_to_string(runs.join(k).join("weights.json")).is_ok_and(|t| t.contains(student.as_str()))).unwrap();
+    let conf = |p: std::path::PathBuf| std::fs::read_to_string(p).unwrap();
+    assert_ne!(conf(runs.join(student).join("confusion.json")), conf(runs.join(twin).join("confusion.json")));
+}

@@ -140,7 +140,28 @@ pub struct RowData<'a> {
     /// How the experiment pre-segments and annotates it; each row's `campaign` is laid over it.
     pub campaign: CampaignConfig,
     pub open: &'a Opener<'a>,
+    /// The identity of a dataset whose training split is this one's byte for byte and whose validation
+    /// split differs (an earlier edition of the synthetic benchmark that changed only its validation drive):
+    /// a row whose run on it is stored with its checkpoint is scored from those weights rather than trained
+    /// again, since training never reads a validation scan. `None`: every row trains.
+    pub same_training: Option<&'a str>,
 }
+
+/// The files of a finished run a row that scores its weights takes with them: the weights (and the legacy
+/// prototypes file), for the rows that start from it, and a LESS row's chosen components.
+const WEIGHT_FILES: [&str; 3] = [crate::checkpoint::CHECKPOINT_FILE, "checkpoint.json", "selection.json"];
+
+/// Where a row's weights came from when it scored another run's instead of training (`weights.json`).
+#[derive(serde::Serialize, serde::Deserialize)]
+pub struct WeightsFrom {
+    /// The run folder (key) that trained them, on the same training data.
+    pub run: String,
+    /// That run's wall time, seconds: what training this row cost.
+    pub trained_wall_s: Option<f64>,
+}
+
+/// The file that records [`WeightsFrom`] in a run folder.
+pub const WEIGHTS_FROM_FILE: &str = "weights.json";
 
 /// A finished row: its metrics and its run folder.
 pub struct RowOutcome {
@@ -258,7 +279,25 @@ pub fn run_keys(profile: Profile, data: &RowData, exp: &Experiment, path: &Path)
     Ok(out)
 }
 
+/// Every row's run key on the dataset of the same training data ([`RowData::same_training`]), in file order:
+/// the runs whose weights the rows may score instead of training. `None` when there is no such dataset.
+pub fn same_training_keys(profile: Profile, data: &RowData, exp: &Experiment, path: &Path) -> Result<Option<Vec<String>>> {
+    let Some(identity) = data.same_training else { return Ok(None) };
+    let earlier = RowData { identity, same_training: None, campaign: data.campaign.clone(), ..*data };
+    Ok(Some(run_keys(profile, &earlier, exp, path)?))
+}
+
+/// Whether the run folder `dir` holds weights a row on the same training data may score: finished, with its
+/// checkpoint.
+pub fn has_weights(dir: &Path) -> bool {
+    dir.join("metrics.json").is_file() && dir.join(crate::checkpoint::CHECKPOINT_FILE).is_file()
+}
+
 /// Train and score one row (reusing its finished run when there is one); `done` holds the rows above it.
+/// `earlier` is the row's run on the same training data under another validation split
+/// ([`same_training_keys`]): when it is stored with its weights, and the row has no learning curve (whose
+/// points were scored at steps whose checkpoints are gone), the row scores those weights instead of training.
+#[allow(clippy::too_many_arguments)]
 pub fn run_row(
     env: &RowEnv,
     sp: &Splits,
@@ -267,6 +306,7 @@ pub fn run_row(
     row: &RowSpec,
     cache: &mut LabelCache,
     done: &HashMap<String, RowOutcome>,
+    earlier: Option<&str>,
 ) -> Result<RowOutcome> {
     let data = &sp.data;
     let plan = plan(env.profile, data, exp, path, row)?;
@@ -288,7 +328,43 @@ pub fn run_row(
     let key = row_key(data, row, &plan, &|name| Ok(above(name)?.key.clone()), pretrained.as_ref().map(|(k, _)| k.clone()))?;
     let store = RunStore::new(env.runs.clone());
     refuse_unstored(env, &store, RUN_TARGET, &key, tcfg.seed, &row.name)?;
+    // Each scored validation scan's confusion, then their sum, and the intervals over the scans.
+    let every = learning.eval_every.map_or(1, |k| k.get());
+    let score = |model: &Segmenter<PolarNet>| -> Result<(crate::eval::Confusion, crate::eval::Intervals)> {
+        let mut per_scan: Vec<crate::eval::Confusion> = Vec::new();
+        match &learning.teacher {
+            None => for_validation(sp, every, |pts, truth| {
+                let mut c = crate::eval::Confusion::new(classes);
+                c.add(&predict_points(model, &tcfg.net, pts)?, truth);
+                per_scan.push(c);
+                Ok(())
+            })?,
+            Some(t) => for_validation_multi(sp, t, every, |pts, center, truth| {
+                let batch = tcfg.net.batch(&[pts], &candle_core::Device::Cpu)?;
+                let pred = model.predict(&batch)?;
+                let mut c = crate::eval::Confusion::new(classes);
+                c.add(&pred[..center], truth);
+                per_scan.push(c);
+                Ok(())
+            })?,
+        }
+        let mut conf = crate::eval::Confusion::new(classes);
+        per_scan.iter().for_each(|c| conf.merge(c));
+        let counts: Vec<crate::eval::ScanCounts> = per_scan.iter().map(crate::eval::ScanCounts::of).collect();
+        Ok((conf, crate::eval::bootstrap_iou(&counts, crate::eval::BOOTSTRAP_RESAMPLES, 0, 0.95)))
+    };
+    let reusable = earlier.filter(|_| learning.eval_at.is_none()).map(|k| env.runs.join(k)).filter(|d| has_weights(d));
     let outcome = store.get_or_run(RUN_TARGET, &key, tcfg.seed, |dir| -> Result<RowMetrics> {
+        if let Some(from) = &reusable {
+            let m = score_weights_of(from, dir, tcfg, classes, &score)?;
+            (env.note)(&format!(
+                "{}: row `{}`: scored the weights of run {} (the same training data; only the validation split differs)",
+                exp.target,
+                row.name,
+                from.file_name().map_or(String::new(), |n| n.to_string_lossy().into_owned())
+            ));
+            return Ok(m);
+        }
         let scans: std::rc::Rc<dyn ScanSet> = match &learning.teacher {
             Some(t) => cache.multi_scan(env, sp, row.labels, learning.budget, t, campaign).with_context(|| format!("row `{}`", row.name))?,
             None => match (&learning.active, &pretrained) {
@@ -357,31 +433,6 @@ pub fn run_row(
             _ => None,
         };
         let start = Start { init, teacher: teacher.as_ref() };
-        // Each scored validation scan's confusion, then their sum, and the intervals over the scans.
-        let every = learning.eval_every.map_or(1, |k| k.get());
-        let score = |model: &Segmenter<PolarNet>| -> Result<(crate::eval::Confusion, crate::eval::Intervals)> {
-            let mut per_scan: Vec<crate::eval::Confusion> = Vec::new();
-            match &learning.teacher {
-                None => for_validation(sp, every, |pts, truth| {
-                    let mut c = crate::eval::Confusion::new(classes);
-                    c.add(&predict_points(model, &tcfg.net, pts)?, truth);
-                    per_scan.push(c);
-                    Ok(())
-                })?,
-                Some(t) => for_validation_multi(sp, t, every, |pts, center, truth| {
-                    let batch = tcfg.net.batch(&[pts], &candle_core::Device::Cpu)?;
-                    let pred = model.predict(&batch)?;
-                    let mut c = crate::eval::Confusion::new(classes);
-                    c.add(&pred[..center], truth);
-                    per_scan.push(c);
-                    Ok(())
-                })?,
-            }
-            let mut conf = crate::eval::Confusion::new(classes);
-            per_scan.iter().for_each(|c| conf.merge(c));
-            let counts: Vec<crate::eval::ScanCounts> = per_scan.iter().map(crate::eval::ScanCounts::of).collect();
-            Ok((conf, crate::eval::bootstrap_iou(&counts, crate::eval::BOOTSTRAP_RESAMPLES, 0, 0.95)))
-        };
         // Trained in segments that end at the curve's evaluation steps (one segment without a curve); each
         // segment resumes from the checkpoint the one before it left, so the run is the same as one trained
         // straight through. A curve row keeps its points and segment times in `curve.json` as they come, so a
@@ -462,6 +513,43 @@ pub fn run_row(
     Ok(RowOutcome { metrics, key: outcome.key, dir: outcome.dir })
 }
 
+/// A row's metrics from the finished run `from` on the same training data, its weights scored on this
+/// validation split: the weights (and a LESS row's chosen components) copied into `dir`, everything measured
+/// on the training labels taken from `from`, the scores and intervals new, `weights.json` saying where the
+/// weights came from.
+fn score_weights_of(
+    from: &Path,
+    dir: &Path,
+    tcfg: &TrainConfig,
+    classes: usize,
+    score: &dyn Fn(&Segmenter<PolarNet>) -> Result<(crate::eval::Confusion, crate::eval::Intervals)>,
+) -> Result<RowMetrics> {
+    let read = |p: PathBuf| std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()));
+    let mpath = from.join("metrics.json");
+    let earlier: RowMetrics = serde_json::from_str(&read(mpath.clone())?).with_context(|| format!("{}", mpath.display()))?;
+    let (cfg, model) = load_run(from, classes)?;
+    // The keys match but for the data's identity; a config that differs would be a key that does not hold.
+    if cfg != *tcfg {
+        bail!("{}: its training settings are not this row's; remove it or retrain", from.display());
+    }
+    for name in WEIGHT_FILES {
+        let src = from.join(name);
+        if src.is_file() {
+            let tmp = dir.join(format!(".{name}.tmp"));
+            std::fs::copy(&src, &tmp).with_context(|| format!("copying {} into {}", src.display(), dir.display()))?;
+            std::fs::rename(&tmp, dir.join(name)).with_context(|| format!("writing {}", dir.join(name).display()))?;
+        }
+    }
+    let (conf, intervals) = score(&model)?;
+    let cpath = dir.join("confusion.json");
+    std::fs::write(&cpath, serde_json::to_string(&conf)?).with_context(|| format!("writing {}", cpath.display()))?;
+    let run = from.file_name().map_or(String::new(), |n| n.to_string_lossy().into_owned());
+    let trained_wall_s = RunStore::new(from.parent().unwrap_or(from).to_path_buf()).timings(&run).map(|t| t.wall_s);
+    let wpath = dir.join(WEIGHTS_FROM_FILE);
+    std::fs::write(&wpath, serde_json::to_string_pretty(&WeightsFrom { run, trained_wall_s })?).with_context(|| format!("writing {}", wpath.display()))?;
+    Ok(RowMetrics { scores: conf.scores(), intervals: Some(intervals), curve: None, run: String::new(), ..earlier })
+}
+
 /// Every row of a training experiment, in file order, with the labels (and a teacher's fused clouds) of
 /// `cache`, filled as rows need them: a sweep keeps one across the seeds of its tasks, whose labels do not
 /// change with the training seed.
@@ -471,9 +559,10 @@ pub fn run_rows(env: &RowEnv, sp: &Splits, exp: &Experiment, path: &Path, cache:
     }
     let mut done: HashMap<String, RowOutcome> = HashMap::new();
     let mut out = Vec::new();
+    let earlier = same_training_keys(env.profile, &sp.data, exp, path)?;
     for (i, row) in exp.rows.iter().enumerate() {
         cache.retain(&needs(env.profile, &sp.data, exp, path, &exp.rows[i..])?);
-        let o = run_row(env, sp, exp, path, row, cache, &done)?;
+        let o = run_row(env, sp, exp, path, row, cache, &done, earlier.as_ref().map(|k| k[i].as_str()))?;
         out.push(o.metrics.clone());
         done.insert(row.name.clone(), o);
     }
@@ -493,7 +582,7 @@ pub fn stored_rows(env: &RowEnv, sp: &Splits, exp: &Experiment, path: &Path, cac
             out.push(None);
             continue;
         }
-        match run_row(env, sp, exp, path, row, cache, &done) {
+        match run_row(env, sp, exp, path, row, cache, &done, None) {
             Ok(o) => {
                 out.push(Some(o.metrics.clone()));
                 done.insert(row.name.clone(), o);
@@ -598,7 +687,7 @@ mod tests {
         let DataSource::Synthetic { flavour, edition } = d.data else { panic!("{rel}: synthetic data") };
         let sim = SimConfig::preset_edition(flavour, profile, edition.unwrap_or(crate::sim::SIM_VERSION)).unwrap();
         let identity = format!("synthetic:{}", sim.hash());
-        let data = RowData { name: &d.name, identity: &identity, space: sim.label_space(), campaign: d.campaign.clone().unwrap_or_default(), open: &no_data };
+        let data = RowData { name: &d.name, identity: &identity, space: sim.label_space(), campaign: d.campaign.clone().unwrap_or_default(), open: &no_data, same_training: None };
         let k = run_keys(profile, &data, &exp, &path).unwrap();
         exp.rows.iter().map(|r| r.name.clone()).zip(k).collect()
     }
@@ -668,7 +757,7 @@ mod tests {
         let note = |l: &str| notes.borrow_mut().push(l.to_string());
         let env = RowEnv { profile: Profile::Quick, runs: dir.path().join("runs"), stored_only: true, progress: &|_, _| indicatif::ProgressBar::hidden(), note: &note };
         let sim = SimConfig::preset_edition(crate::sim::Flavour::Kitti, Profile::Quick, crate::sim::SIM_VERSION).unwrap();
-        let data = RowData { name: "SemanticKITTI-like", identity: "synthetic:test", space: sim.label_space(), campaign: CampaignConfig::default(), open: &no_data };
+        let data = RowData { name: "SemanticKITTI-like", identity: "synthetic:test", space: sim.label_space(), campaign: CampaignConfig::default(), open: &no_data, same_training: None };
         let rows = stored_rows(&env, &Splits::new(data), &exp, &path, &mut LabelCache::default()).unwrap();
         assert_eq!(rows.len(), exp.rows.len());
         assert!(rows.iter().all(Option::is_none), "{file}");
@@ -676,7 +765,7 @@ mod tests {
         assert!(!dir.path().join("runs").exists() || std::fs::read_dir(dir.path().join("runs")).unwrap().next().is_none(), "{file}: a run was begun");
         // Without stored_only the same rows need the data, and say which.
         let env = RowEnv { stored_only: false, ..env };
-        let data = RowData { name: "SemanticKITTI-like", identity: "synthetic:test", space: sim.label_space(), campaign: CampaignConfig::default(), open: &no_data };
+        let data = RowData { name: "SemanticKITTI-like", identity: "synthetic:test", space: sim.label_space(), campaign: CampaignConfig::default(), open: &no_data, same_training: None };
         let err = run_rows(&env, &Splits::new(data), &exp, &path, &mut LabelCache::default()).unwrap_err();
         assert!(format!("{err}").contains("must not read the data"), "{err}");
     }
@@ -686,7 +775,7 @@ mod tests {
         let path = repo("ablations/table4.toml");
         let exp = Experiment::load(&path).unwrap();
         let sim = SimConfig::preset_edition(crate::sim::Flavour::Kitti, Profile::Default, crate::sim::SIM_VERSION).unwrap();
-        let data = RowData { name: "SemanticKITTI-like", identity: "synthetic:test", space: sim.label_space(), campaign: exp.datasets[0].campaign.clone().unwrap(), open: &no_data };
+        let data = RowData { name: "SemanticKITTI-like", identity: "synthetic:test", space: sim.label_space(), campaign: exp.datasets[0].campaign.clone().unwrap(), open: &no_data, same_training: None };
         let sources = |from: usize| -> Vec<(LabelSource, bool)> {
             let mut v: Vec<_> = needs(Profile::Default, &data, &exp, &path, &exp.rows[from..]).unwrap().into_iter().map(|n| (n.source, n.teacher.is_some())).collect();
             v.dedup();
