@@ -1173,7 +1173,7 @@ impl World {
     fn floor_thing(&mut self, rng: &mut ChaCha8Rng, sem: Sem, s: f64, k: u32, crossings: &mut [Crossing]) {
         if self.edition >= OFF_ROUTE_FLOOR_EDITION {
             // Every truck, bus and van parks: one that drives meets the ego in the next lane and returns
-            // ten times the points of one parked down a side street, so the few that edition 6 drives (at
+            // several times the points of one parked down a side street, so the few that edition 6 drives (at
             // SemanticKITTI's moving shares of points) held 43% of the other-vehicle points here, against
             // the real 8.7%. Moving ones come from the style's traffic, as in training. Trailers and
             // construction vehicles stay at their construction sites by the route: down a side street the
