@@ -335,3 +335,83 @@ fn a_new_validation_split_scores_the_stored_weights_of_the_same_training_as_trai
     let conf = |p: std::path::PathBuf| std::fs::read_to_string(p).unwrap();
     assert_ne!(conf(runs.join(student).join("confusion.json")), conf(runs.join(twin).join("confusion.json")));
 }
+
+#[test]
+fn an_active_row_on_a_new_validation_split_takes_the_stored_pre_training_and_weights() {
+    // Table 6's active-labeling row on the quick data, swept once on edition 6 and then on edition 7 into the
+    // same folder: the contrastive pre-training (training scans only) and the row's weights are taken from
+    // edition 6's runs, nothing trains, and the row scores what training it from scratch on edition 7 gives.
+    let dir = tempfile::tempdir().unwrap();
+    copy_bases(&dir.path().join("_base_"));
+    let file = dir.path().join("active.toml");
+    let write = |edition: u32| {
+        let text = format!(
+            r#"base = ["_base_/recipe.toml"]
+target = "active-test"
+title = "t"
+paper_ref = "none"
+[[datasets]]
+name = "SemanticKITTI-like"
+paper = "semantickitti"
+data = {{ source = "synthetic", flavour = "kitti", edition = {edition} }}
+[learning]
+budget = "less-clicks"
+steps = {{ quick = 2, default = 2, full = 2 }}
+train = {{ terms = {{ sparse = true, propagated = false, weak = false, proto = false }} }}
+[[rows]]
+name = "active labeling"
+labels = "active"
+set = {{ active = {{ steps = {{ quick = 2, default = 2, full = 2 }} }} }}
+"#
+        );
+        std::fs::write(&file, text).unwrap();
+    };
+    let cache = dir.path().join("cache");
+    let sweep = |out: &std::path::Path| -> String {
+        let args = ["sweep", file.to_str().unwrap(), "--profile", "quick", "--out", out.to_str().unwrap(), "--cache", cache.to_str().unwrap()];
+        let o = xtask().args(args).output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr).into_owned();
+        assert!(o.status.success(), "{err}");
+        err
+    };
+    // Each run folder's name and metrics, by the run store's target.
+    let runs = |out: &std::path::Path| -> Vec<(String, String, String)> {
+        let mut v: Vec<_> = std::fs::read_dir(out.join("runs"))
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| p.join("metrics.json").is_file())
+            .map(|p| {
+                let config: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(p.join("config.json")).unwrap()).unwrap();
+                let name = p.file_name().unwrap().to_string_lossy().into_owned();
+                (config["target"].as_str().unwrap().to_string(), name, std::fs::read_to_string(p.join("metrics.json")).unwrap())
+            })
+            .collect();
+        v.sort();
+        v
+    };
+    let (reused, fresh) = (dir.path().join("reused"), dir.path().join("fresh"));
+    write(less_core::sim::MOVING_EDITION);
+    sweep(&reused);
+    let old = runs(&reused);
+    assert_eq!(old.iter().map(|r| r.0.as_str()).collect::<Vec<_>>(), ["pretrain", "train"], "{old:?}");
+
+    write(less_core::sim::SIM_VERSION);
+    let err = sweep(&reused);
+    assert!(err.contains("pre-training: took the weights of run"), "{err}");
+    assert!(err.contains("scored the weights of run"), "{err}");
+    assert!(!err.contains("contrastive pre-training:") && !err.contains("training `"), "nothing trains: {err}");
+    let new: Vec<_> = runs(&reused).into_iter().filter(|r| !old.contains(r)).collect();
+    assert_eq!(new.len(), 2, "{new:?}");
+    for (target, key, metrics) in &new {
+        let from: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(reused.join("runs").join(key).join("weights.json")).unwrap()).unwrap();
+        let earlier = old.iter().find(|r| r.1 == from["run"].as_str().unwrap()).unwrap();
+        assert_eq!(&earlier.0, target);
+        if target == "pretrain" {
+            assert_eq!(&earlier.2, metrics, "a pre-training's metrics are all on training data");
+        }
+    }
+
+    // From scratch on edition 7 into an empty folder: the same runs and metrics, bit for bit.
+    sweep(&fresh);
+    assert_eq!(runs(&fresh), new);
+}

@@ -532,6 +532,16 @@ fn score_weights_of(
     if cfg != *tcfg {
         bail!("{}: its training settings are not this row's; remove it or retrain", from.display());
     }
+    take_weights(from, dir)?;
+    let (conf, intervals) = score(&model)?;
+    let cpath = dir.join("confusion.json");
+    std::fs::write(&cpath, serde_json::to_string(&conf)?).with_context(|| format!("writing {}", cpath.display()))?;
+    Ok(RowMetrics { scores: conf.scores(), intervals: Some(intervals), curve: None, run: String::new(), ..earlier })
+}
+
+/// The weights of the finished run `from` copied into the run folder `dir` ([`WEIGHT_FILES`], each under a
+/// temporary name first), with `weights.json` saying where they came from.
+fn take_weights(from: &Path, dir: &Path) -> Result<()> {
     for name in WEIGHT_FILES {
         let src = from.join(name);
         if src.is_file() {
@@ -540,14 +550,11 @@ fn score_weights_of(
             std::fs::rename(&tmp, dir.join(name)).with_context(|| format!("writing {}", dir.join(name).display()))?;
         }
     }
-    let (conf, intervals) = score(&model)?;
-    let cpath = dir.join("confusion.json");
-    std::fs::write(&cpath, serde_json::to_string(&conf)?).with_context(|| format!("writing {}", cpath.display()))?;
     let run = from.file_name().map_or(String::new(), |n| n.to_string_lossy().into_owned());
     let trained_wall_s = RunStore::new(from.parent().unwrap_or(from).to_path_buf()).timings(&run).map(|t| t.wall_s);
     let wpath = dir.join(WEIGHTS_FROM_FILE);
     std::fs::write(&wpath, serde_json::to_string_pretty(&WeightsFrom { run, trained_wall_s })?).with_context(|| format!("writing {}", wpath.display()))?;
-    Ok(RowMetrics { scores: conf.scores(), intervals: Some(intervals), curve: None, run: String::new(), ..earlier })
+    Ok(())
 }
 
 /// Every row of a training experiment, in file order, with the labels (and a teacher's fused clouds) of
@@ -642,7 +649,25 @@ fn pretrain_run(env: &RowEnv, sp: &Splits, a: &ActiveConfig, tcfg: &TrainConfig,
     let store = RunStore::new(env.runs.clone());
     // The rows that start from it are not stored unless it is: never pre-train to find out.
     refuse_unstored(env, &store, PRETRAIN_TARGET, &key, ptrain.seed, "contrastive pre-training")?;
+    // It reads training scans only: on data whose validation split alone changed, the stored pre-training of
+    // the same training data is the one this would train (see `RowData::same_training`).
+    let earlier = sp.data.same_training.map(|identity| {
+        let data = RowData { identity, same_training: None, campaign: sp.data.campaign.clone(), ..sp.data };
+        env.runs.join(crate::runs::run_key(PRETRAIN_TARGET, &pretrain_key(&data, a, &ptrain, classes), ptrain.seed))
+    });
+    let earlier = earlier.filter(|d| has_weights(d));
     let o = store.get_or_run(PRETRAIN_TARGET, &key, ptrain.seed, |dir| -> Result<PretrainMetrics> {
+        if let Some(from) = &earlier {
+            let mpath = from.join("metrics.json");
+            let text = std::fs::read_to_string(&mpath).with_context(|| format!("reading {}", mpath.display()))?;
+            let m: PretrainMetrics = serde_json::from_str(&text).with_context(|| format!("{}", mpath.display()))?;
+            take_weights(from, dir)?;
+            (env.note)(&format!(
+                "pre-training: took the weights of run {} (the same training data)",
+                from.file_name().map_or(String::new(), |n| n.to_string_lossy().into_owned())
+            ));
+            return Ok(m);
+        }
         let train = sp.train()?;
         let read = |s: usize, i: usize| -> std::result::Result<Vec<[f32; 4]>, TrainError> { Ok(train[s].read_scan(i)?.points) };
         let src = PairSource { poses: train.iter().map(|s| s.poses.as_slice()).collect(), read: &read };
