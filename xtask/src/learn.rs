@@ -403,16 +403,7 @@ pub fn plan(ctx: &Ctx, target: &str) -> Result<Option<TargetPlan>> {
         for s in 0..seeds as u64 {
             let seeded = at_seed(ctx, &exp, &path, s, seeding)?;
             let keys = rows::run_keys(ctx.profile, &data, &seeded, &path)?;
-            // A learning curve's rows always train: their points were scored at steps whose checkpoints are gone.
-            let curve = |i: usize| seeded.row_learning(&path, &seeded.rows[i], ctx.profile).map(|l| l.eval_at.is_some());
-            match rows::same_training_keys(ctx.profile, &data, &seeded, &path)? {
-                Some(earlier) => {
-                    for (i, k) in earlier.into_iter().enumerate() {
-                        p.earlier.push(if curve(i)? { None } else { Some(k) });
-                    }
-                }
-                None => p.earlier.extend(keys.iter().map(|_| None)),
-            }
+            p.earlier.extend(rows::same_training_keys(ctx.profile, &data, &seeded, &path)?);
             p.keys.extend(keys.iter().cloned());
             if files.len() == 1 {
                 p.per_seed.push(keys);

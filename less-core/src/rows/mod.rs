@@ -279,12 +279,19 @@ pub fn run_keys(profile: Profile, data: &RowData, exp: &Experiment, path: &Path)
     Ok(out)
 }
 
-/// Every row's run key on the dataset of the same training data ([`RowData::same_training`]), in file order:
-/// the runs whose weights the rows may score instead of training. `None` when there is no such dataset.
-pub fn same_training_keys(profile: Profile, data: &RowData, exp: &Experiment, path: &Path) -> Result<Option<Vec<String>>> {
-    let Some(identity) = data.same_training else { return Ok(None) };
+/// Per row, in file order, its run key on the dataset of the same training data ([`RowData::same_training`]):
+/// the run whose weights it may score instead of training. `None` for every row when there is no such
+/// dataset, and for a learning-curve row, whose points were scored at steps whose checkpoints are gone.
+pub fn same_training_keys(profile: Profile, data: &RowData, exp: &Experiment, path: &Path) -> Result<Vec<Option<String>>> {
+    let Some(identity) = data.same_training else { return Ok(vec![None; exp.rows.len()]) };
     let earlier = RowData { identity, same_training: None, campaign: data.campaign.clone(), ..*data };
-    Ok(Some(run_keys(profile, &earlier, exp, path)?))
+    let keys = run_keys(profile, &earlier, exp, path)?;
+    let mut out = Vec::with_capacity(keys.len());
+    for (row, key) in exp.rows.iter().zip(keys) {
+        let curve = exp.row_learning(path, row, profile)?.eval_at.is_some();
+        out.push((!curve).then_some(key));
+    }
+    Ok(out)
 }
 
 /// Whether the run folder `dir` holds weights a row on the same training data may score: finished, with its
@@ -295,8 +302,8 @@ pub fn has_weights(dir: &Path) -> bool {
 
 /// Train and score one row (reusing its finished run when there is one); `done` holds the rows above it.
 /// `earlier` is the row's run on the same training data under another validation split
-/// ([`same_training_keys`]): when it is stored with its weights, and the row has no learning curve (whose
-/// points were scored at steps whose checkpoints are gone), the row scores those weights instead of training.
+/// ([`same_training_keys`], which leaves learning-curve rows out): when it is stored with its weights, the
+/// row scores those weights instead of training.
 #[allow(clippy::too_many_arguments)]
 pub fn run_row(
     env: &RowEnv,
@@ -353,15 +360,13 @@ pub fn run_row(
         let counts: Vec<crate::eval::ScanCounts> = per_scan.iter().map(crate::eval::ScanCounts::of).collect();
         Ok((conf, crate::eval::bootstrap_iou(&counts, crate::eval::BOOTSTRAP_RESAMPLES, 0, 0.95)))
     };
-    let reusable = earlier.filter(|_| learning.eval_at.is_none()).map(|k| env.runs.join(k)).filter(|d| has_weights(d));
+    let reusable = earlier.map(|k| env.runs.join(k)).filter(|d| has_weights(d));
     let outcome = store.get_or_run(RUN_TARGET, &key, tcfg.seed, |dir| -> Result<RowMetrics> {
         if let Some(from) = &reusable {
-            let m = score_weights_of(from, dir, tcfg, classes, &score)?;
+            let (m, run) = score_weights_of(from, dir, tcfg, classes, &score)?;
             (env.note)(&format!(
-                "{}: row `{}`: scored the weights of run {} (the same training data; only the validation split differs)",
-                exp.target,
-                row.name,
-                from.file_name().map_or(String::new(), |n| n.to_string_lossy().into_owned())
+                "{}: row `{}`: scored the weights of run {run} (the same training data; only the validation split differs)",
+                exp.target, row.name
             ));
             return Ok(m);
         }
@@ -516,32 +521,37 @@ pub fn run_row(
 /// A row's metrics from the finished run `from` on the same training data, its weights scored on this
 /// validation split: the weights (and a LESS row's chosen components) copied into `dir`, everything measured
 /// on the training labels taken from `from`, the scores and intervals new, `weights.json` saying where the
-/// weights came from.
+/// weights came from; with the name of the run they came from.
 fn score_weights_of(
     from: &Path,
     dir: &Path,
     tcfg: &TrainConfig,
     classes: usize,
     score: &dyn Fn(&Segmenter<PolarNet>) -> Result<(crate::eval::Confusion, crate::eval::Intervals)>,
-) -> Result<RowMetrics> {
-    let read = |p: PathBuf| std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()));
-    let mpath = from.join("metrics.json");
-    let earlier: RowMetrics = serde_json::from_str(&read(mpath.clone())?).with_context(|| format!("{}", mpath.display()))?;
+) -> Result<(RowMetrics, String)> {
+    let earlier: RowMetrics = finished_metrics(from)?;
     let (cfg, model) = load_run(from, classes)?;
     // The keys match but for the data's identity; a config that differs would be a key that does not hold.
     if cfg != *tcfg {
         bail!("{}: its training settings are not this row's; remove it or retrain", from.display());
     }
-    take_weights(from, dir)?;
+    let run = take_weights(from, dir)?;
     let (conf, intervals) = score(&model)?;
     let cpath = dir.join("confusion.json");
     std::fs::write(&cpath, serde_json::to_string(&conf)?).with_context(|| format!("writing {}", cpath.display()))?;
-    Ok(RowMetrics { scores: conf.scores(), intervals: Some(intervals), curve: None, run: String::new(), ..earlier })
+    Ok((RowMetrics { scores: conf.scores(), intervals: Some(intervals), curve: None, run: String::new(), ..earlier }, run))
+}
+
+/// The metrics of the finished run folder `from`.
+fn finished_metrics<M: serde::de::DeserializeOwned>(from: &Path) -> Result<M> {
+    let path = from.join("metrics.json");
+    let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{}", path.display()))
 }
 
 /// The weights of the finished run `from` copied into the run folder `dir` ([`WEIGHT_FILES`], each under a
-/// temporary name first), with `weights.json` saying where they came from.
-fn take_weights(from: &Path, dir: &Path) -> Result<()> {
+/// temporary name first), with `weights.json` saying where they came from; returns the name of that run.
+fn take_weights(from: &Path, dir: &Path) -> Result<String> {
     for name in WEIGHT_FILES {
         let src = from.join(name);
         if src.is_file() {
@@ -553,8 +563,9 @@ fn take_weights(from: &Path, dir: &Path) -> Result<()> {
     let run = from.file_name().map_or(String::new(), |n| n.to_string_lossy().into_owned());
     let trained_wall_s = RunStore::new(from.parent().unwrap_or(from).to_path_buf()).timings(&run).map(|t| t.wall_s);
     let wpath = dir.join(WEIGHTS_FROM_FILE);
-    std::fs::write(&wpath, serde_json::to_string_pretty(&WeightsFrom { run, trained_wall_s })?).with_context(|| format!("writing {}", wpath.display()))?;
-    Ok(())
+    std::fs::write(&wpath, serde_json::to_string_pretty(&WeightsFrom { run: run.clone(), trained_wall_s })?)
+        .with_context(|| format!("writing {}", wpath.display()))?;
+    Ok(run)
 }
 
 /// Every row of a training experiment, in file order, with the labels (and a teacher's fused clouds) of
@@ -569,7 +580,7 @@ pub fn run_rows(env: &RowEnv, sp: &Splits, exp: &Experiment, path: &Path, cache:
     let earlier = same_training_keys(env.profile, &sp.data, exp, path)?;
     for (i, row) in exp.rows.iter().enumerate() {
         cache.retain(&needs(env.profile, &sp.data, exp, path, &exp.rows[i..])?);
-        let o = run_row(env, sp, exp, path, row, cache, &done, earlier.as_ref().map(|k| k[i].as_str()))?;
+        let o = run_row(env, sp, exp, path, row, cache, &done, earlier[i].as_deref())?;
         out.push(o.metrics.clone());
         done.insert(row.name.clone(), o);
     }
@@ -658,14 +669,9 @@ fn pretrain_run(env: &RowEnv, sp: &Splits, a: &ActiveConfig, tcfg: &TrainConfig,
     let earlier = earlier.filter(|d| has_weights(d));
     let o = store.get_or_run(PRETRAIN_TARGET, &key, ptrain.seed, |dir| -> Result<PretrainMetrics> {
         if let Some(from) = &earlier {
-            let mpath = from.join("metrics.json");
-            let text = std::fs::read_to_string(&mpath).with_context(|| format!("reading {}", mpath.display()))?;
-            let m: PretrainMetrics = serde_json::from_str(&text).with_context(|| format!("{}", mpath.display()))?;
-            take_weights(from, dir)?;
-            (env.note)(&format!(
-                "pre-training: took the weights of run {} (the same training data)",
-                from.file_name().map_or(String::new(), |n| n.to_string_lossy().into_owned())
-            ));
+            let m: PretrainMetrics = finished_metrics(from)?;
+            let run = take_weights(from, dir)?;
+            (env.note)(&format!("pre-training: took the weights of run {run} (the same training data)"));
             return Ok(m);
         }
         let train = sp.train()?;

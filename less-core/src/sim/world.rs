@@ -1081,8 +1081,13 @@ impl World {
         let (n, sems) = (floor.n, &floor.sems);
         let route_len = self.route.s.last().copied().unwrap_or(0.0);
         let s_end = self.route.s_at_time(duration_s);
-        // The crossings the drive reaches (or nearly: one just ahead is in sight at its end).
-        let mut crossings: Vec<Crossing> = self.crossings().into_iter().filter(|x| x.s <= s_end + 20.0).collect();
+        // The crossings the drive reaches (or nearly: one just ahead is in sight at its end), where the editions
+        // that park large vehicles off the route put them.
+        let mut crossings: Vec<Crossing> = if self.edition >= OFF_ROUTE_FLOOR_EDITION {
+            self.crossings().into_iter().filter(|x| x.s <= s_end + 20.0).collect()
+        } else {
+            Vec::new()
+        };
         for (ci, &sem) in sems.iter().enumerate() {
             // Signs and cones, the smallest, get twice the slots: each returns a few dozen points per scan at
             // most, so `n` of them fall short of the points the other classes reach.
@@ -1114,8 +1119,7 @@ impl World {
         let driven: std::collections::BTreeSet<([i32; 2], usize)> = nodes.iter().map(|&(ij, dir)| segment(ij, dir)).collect();
         let mut out = Vec::new();
         let mut from = 0usize;
-        for k in 0..nodes.len() {
-            let (ij, _) = nodes[k];
+        for &(ij, _) in nodes {
             let c = route::Grid::node(&self.grid, ij);
             // The route sample nearest the node, searched from the previous node's on (the route may pass a
             // node twice): its rounded turns pass within a lane or two of the centre.
