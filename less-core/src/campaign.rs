@@ -172,7 +172,7 @@ pub fn less_budgets(seq: &Sequence, space: LabelSpace, cfg: &CampaignConfig) -> 
 
 /// Points of every scan of `seq`, from the file sizes (no scan is read).
 pub fn scan_sizes(seq: &Sequence) -> Result<Vec<usize>, DatasetError> {
-    seq.scan_files.iter().map(|f| crate::dataset::kitti::read_bin_len(f)).collect()
+    (0..seq.len()).map(|i| seq.scan_len(i)).collect()
 }
 
 /// Scans of the whole training set drawn by the random-scans policy: (sequence, scan, points to label).

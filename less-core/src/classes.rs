@@ -70,6 +70,21 @@ const NUSC_LEARNING_MAP: [u8; 32] = [
     0, 0, 7, 7, 7, 0, 7, 0, 0, 1, 0, 0, 8, 0, 2, 3, 3, 4, 5, 0, 0, 6, 9, 10, 11, 12, 13, 14, 15, 0, 16, 0,
 ];
 
+/// nuScenes-lidarseg fine category names in the order of their `index` in the lidarseg `category.json`: the
+/// raw ids of [`LabelSpace::Nuscenes`]. The devkit's annotator instructions number the stuff classes
+/// differently (sidewalk 25, ...); `category.json` is what the label files use, and a reader of real data maps
+/// by name ([`LabelSpace::raw_id`]) so that a file with its own numbering still lands on these ids.
+const NUSC_RAW_NAMES: [&str; 32] = [
+    "noise", "animal", "human.pedestrian.adult", "human.pedestrian.child", "human.pedestrian.construction_worker",
+    "human.pedestrian.personal_mobility", "human.pedestrian.police_officer", "human.pedestrian.stroller",
+    "human.pedestrian.wheelchair", "movable_object.barrier", "movable_object.debris",
+    "movable_object.pushable_pullable", "movable_object.trafficcone", "static_object.bicycle_rack", "vehicle.bicycle",
+    "vehicle.bus.bendy", "vehicle.bus.rigid", "vehicle.car", "vehicle.construction", "vehicle.emergency.ambulance",
+    "vehicle.emergency.police", "vehicle.motorcycle", "vehicle.trailer", "vehicle.truck", "flat.driveable_surface",
+    "flat.other", "flat.sidewalk", "flat.terrain", "static.manmade", "static.other", "static.vegetation",
+    "vehicle.ego",
+];
+
 /// A representative raw id per nuScenes training class (for writing predictions).
 const NUSC_LEARNING_MAP_INV: [u16; 17] = [0, 9, 14, 16, 17, 18, 21, 2, 12, 22, 23, 24, 25, 26, 27, 28, 30];
 
@@ -105,12 +120,20 @@ impl LabelSpace {
         (1..=things).contains(&id)
     }
 
-    /// The dataset's own name of raw label id `raw` (SemanticKITTI's `moving-car`, ...), where this build
-    /// knows it; `None` for nuScenes ids and ids outside the learning map.
+    /// The dataset's own name of raw label id `raw` (SemanticKITTI's `moving-car`, nuScenes' `vehicle.car`);
+    /// `None` for ids outside the learning map.
     pub fn raw_name(self, raw: u16) -> Option<&'static str> {
         match self {
             LabelSpace::SemanticKitti => KITTI_LEARNING_MAP.iter().position(|&(r, _)| r == raw).map(|i| KITTI_RAW_NAMES[i]),
-            LabelSpace::Nuscenes => None,
+            LabelSpace::Nuscenes => NUSC_RAW_NAMES.get(raw as usize).copied(),
+        }
+    }
+
+    /// The raw id of the dataset's label named `name` (the inverse of [`LabelSpace::raw_name`]).
+    pub fn raw_id(self, name: &str) -> Option<u16> {
+        match self {
+            LabelSpace::SemanticKitti => KITTI_RAW_NAMES.iter().position(|&n| n == name).map(|i| KITTI_LEARNING_MAP[i].0),
+            LabelSpace::Nuscenes => NUSC_RAW_NAMES.iter().position(|&n| n == name).map(|i| i as u16),
         }
     }
 
@@ -227,7 +250,8 @@ mod tests {
         assert_eq!(s.learning_map(10), s.class_id("car").unwrap());
         assert_eq!(s.learning_map(252), s.class_id("car").unwrap());
         assert_eq!((s.raw_name(252), s.raw_name(10), s.raw_name(259), s.raw_name(60)), (Some("moving-car"), Some("car"), Some("moving-other-vehicle"), Some("lane-marking")));
-        assert_eq!((s.raw_name(2), LabelSpace::Nuscenes.raw_name(17)), (None, None));
+        assert_eq!((s.raw_name(2), LabelSpace::Nuscenes.raw_name(17), LabelSpace::Nuscenes.raw_name(32)), (None, Some("vehicle.car"), None));
+        assert_eq!((s.raw_id("moving-car"), s.raw_id("lane-marking"), s.raw_id("vehicle.car")), (Some(252), Some(60), None));
         assert!(s.is_moving_raw(252) && s.is_moving_raw(259) && !s.is_moving_raw(10) && !s.is_moving_raw(260));
         assert!((0..32).all(|r| !LabelSpace::Nuscenes.is_moving_raw(r)));
         assert_eq!(s.learning_map(60), s.class_id("road").unwrap()); // lane-marking is road
@@ -250,6 +274,27 @@ mod tests {
         assert_eq!(s.learning_map(31), IGNORE); // ego vehicle
         for id in 1..=16u8 {
             assert_eq!(s.learning_map(s.learning_map_inv(id)), id);
+        }
+        // The devkit's LidarsegClassMapper, fine name -> coarse class (None: ignore), keyed by name as it is.
+        let devkit: [(&str, Option<&str>); 32] = [
+            ("noise", None), ("human.pedestrian.adult", Some("pedestrian")), ("human.pedestrian.child", Some("pedestrian")),
+            ("human.pedestrian.wheelchair", None), ("human.pedestrian.stroller", None),
+            ("human.pedestrian.personal_mobility", None), ("human.pedestrian.police_officer", Some("pedestrian")),
+            ("human.pedestrian.construction_worker", Some("pedestrian")), ("animal", None), ("vehicle.car", Some("car")),
+            ("vehicle.motorcycle", Some("motorcycle")), ("vehicle.bicycle", Some("bicycle")), ("vehicle.bus.bendy", Some("bus")),
+            ("vehicle.bus.rigid", Some("bus")), ("vehicle.truck", Some("truck")),
+            ("vehicle.construction", Some("construction-vehicle")), ("vehicle.emergency.ambulance", None),
+            ("vehicle.emergency.police", None), ("vehicle.trailer", Some("trailer")), ("movable_object.barrier", Some("barrier")),
+            ("movable_object.trafficcone", Some("traffic-cone")), ("movable_object.pushable_pullable", None),
+            ("movable_object.debris", None), ("static_object.bicycle_rack", None),
+            ("flat.driveable_surface", Some("drivable-surface")), ("flat.sidewalk", Some("sidewalk")),
+            ("flat.terrain", Some("terrain")), ("flat.other", Some("other-flat")), ("static.manmade", Some("manmade")),
+            ("static.vegetation", Some("vegetation")), ("static.other", None), ("vehicle.ego", None),
+        ];
+        for (fine, coarse) in devkit {
+            let raw = s.raw_id(fine).unwrap_or_else(|| panic!("{fine} has no raw id"));
+            assert_eq!(s.raw_name(raw), Some(fine));
+            assert_eq!(s.learning_map(raw), coarse.map_or(IGNORE, |c| s.class_id(c).unwrap()), "{fine}");
         }
     }
 

@@ -968,8 +968,7 @@ pub fn write_predictions(
                 }
             };
             let raw: Vec<u32> = pred.iter().map(|&k| space.learning_map_inv(k) as u32).collect();
-            let name = seq.scan_files[i].file_stem().and_then(|s| s.to_str()).unwrap_or("scan").to_string();
-            let path = dir.join(format!("{name}.label"));
+            let path = dir.join(format!("{}.label", seq.scan_name(i)));
             crate::dataset::kitti::write_labels(&path, &raw)?;
             written += 1;
             progress.inc(1);

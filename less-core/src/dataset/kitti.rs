@@ -72,7 +72,7 @@ fn file_kind(t: &fs::FileType) -> &'static str {
 
 /// Reads exactly `len` bytes of `path` (its size checked just before), so that what is allocated is what the
 /// size check allowed even if the file grows meanwhile.
-fn read_len(path: &Path, len: u64) -> Result<Vec<u8>> {
+pub(crate) fn read_len(path: &Path, len: u64) -> Result<Vec<u8>> {
     use std::io::Read as _;
     let file = fs::File::open(path).map_err(DatasetError::io(path))?;
     let mut bytes = Vec::with_capacity(len as usize);
@@ -132,7 +132,7 @@ pub fn write_bin(path: &Path, points: &[[f32; 4]]) -> Result<()> {
     write_atomic(path, &bytes)
 }
 
-fn check_point(path: &Path, point: usize, p: &[f32; 4]) -> Result<()> {
+pub(crate) fn check_point(path: &Path, point: usize, p: &[f32; 4]) -> Result<()> {
     match p.iter().position(|v| !v.is_finite()) {
         None => Ok(()),
         Some(k) => {

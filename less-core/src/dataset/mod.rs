@@ -1,8 +1,13 @@
-//! Datasets in the SemanticKITTI layout, synthetic or real, read through one code path.
+//! Datasets, synthetic or real, read through one code path: a [`Dataset`] of [`Sequence`]s of scans.
 //!
-//! Layout: `ROOT/sequences/NN/{velodyne/*.bin, labels/*.label, poses.txt, calib.txt, times.txt}`, plus an
-//! optional `ROOT/less-dataset.toml` ([`DatasetInfo`]) that the simulator writes; a root without it is read
-//! as real SemanticKITTI (19-class label space, official train/val split).
+//! Two layouts:
+//! - SemanticKITTI: `ROOT/sequences/NN/{velodyne/*.bin, labels/*.label, poses.txt, calib.txt, times.txt}`, plus
+//!   an optional `ROOT/less-dataset.toml` ([`DatasetInfo`]) that the simulator writes; a root without it is read
+//!   as real SemanticKITTI (19-class label space, official train/val split).
+//! - The nuScenes devkit's ([`nuscenes`]): `ROOT/v1.0-*/` tables, `samples/`, `sweeps/`, `lidarseg/`; each
+//!   scene is a sequence of its LiDAR key frames.
+//!
+//! Stages see only [`Sequence`]: poses, times and scans, read by [`Sequence::read_scan`] whatever the layout.
 //!
 //! Pose convention (SemanticKITTI devkit): `poses.txt` holds camera-0 poses P_i; the LiDAR pose of scan i is
 //! `inv(Tr) * P_i * Tr` with `Tr` (velodyne -> camera) from `calib.txt`. It maps points of scan i (its own sensor
@@ -10,6 +15,7 @@
 
 mod error;
 pub mod kitti;
+pub mod nuscenes;
 
 use std::collections::BTreeMap;
 use std::ffi::OsString;
@@ -72,21 +78,38 @@ pub struct Calib {
     pub projections: Vec<[f64; 12]>,
 }
 
+/// How a sequence's scan and label files are encoded.
+#[derive(Clone, Debug, PartialEq)]
+pub enum ScanFormat {
+    /// `.bin` (f32 x, y, z, remission) and `.label` (u32 words: semantic id, instance id).
+    Kitti,
+    /// `.pcd.bin` (f32 x, y, z, intensity, ring) and `_lidarseg.bin` (u8 category index per point).
+    Nuscenes(std::sync::Arc<nuscenes::FineMap>),
+}
+
 /// One sequence opened from disk: its metadata; scans are read on demand.
 #[derive(Clone, Debug)]
 pub struct Sequence {
-    /// Two-digit id, e.g. "08".
+    /// Two-digit id, e.g. "08", or a nuScenes scene name, e.g. "scene-0061".
     pub id: String,
+    /// The sequence's folder (the devkit root for a nuScenes scene).
     pub dir: PathBuf,
+    /// SemanticKITTI's calibration; the identity without projections for a nuScenes scene, whose poses are
+    /// the sensor's already.
     pub calib: Calib,
     /// LiDAR-frame pose of each scan (scan i sensor frame -> scan 0 sensor frame).
     pub poses: Vec<Matrix4<f64>>,
     /// Timestamp of each scan in seconds.
     pub times: Vec<f64>,
-    /// `velodyne/*.bin` files, sorted by name; same length as `poses`.
+    /// `velodyne/*.bin` files, sorted by name, or a scene's `.pcd.bin` files in time order; same length as
+    /// `poses`.
     pub scan_files: Vec<PathBuf>,
-    /// `labels/*.label` files (same stems as `scan_files`), if the sequence has a `labels/` folder.
+    /// `labels/*.label` files (same stems as `scan_files`), if the sequence has a `labels/` folder; a
+    /// nuScenes scene's `_lidarseg.bin` files, if its version is labelled.
     pub label_files: Option<Vec<PathBuf>>,
+    pub format: ScanFormat,
+    /// nuScenes: each scan's sample_data token (the name of its submission file); empty otherwise.
+    pub tokens: Vec<String>,
 }
 
 impl Sequence {
@@ -117,27 +140,81 @@ impl Sequence {
         let out_of_range =
             || DatasetError::mismatch(&self.dir, format!("scan index {i} out of range ({} scans)", self.len()));
         let bin = self.scan_files.get(i).ok_or_else(out_of_range)?;
-        let points = kitti::read_bin(bin)?;
+        let points = match &self.format {
+            ScanFormat::Kitti => kitti::read_bin(bin)?,
+            ScanFormat::Nuscenes(_) => nuscenes::read_pcd(bin)?,
+        };
         let labels = match &self.label_files {
-            Some(files) => Some(kitti::read_labels(files.get(i).ok_or_else(out_of_range)?, points.len())?),
+            Some(files) => Some(self.read_labels_of(files.get(i).ok_or_else(out_of_range)?, points.len())?),
             None => None,
         };
         Ok(Scan { points, labels })
     }
+
+    /// Reads a label file of this sequence's format that must cover `points` points, as raw label words.
+    pub fn read_labels_of(&self, path: &Path, points: usize) -> Result<Vec<u32>, DatasetError> {
+        match &self.format {
+            ScanFormat::Kitti => kitti::read_labels(path, points),
+            ScanFormat::Nuscenes(fine) => nuscenes::read_lidarseg(path, points, fine),
+        }
+    }
+
+    /// Points of scan `i`, from its file's size (nothing is read).
+    pub fn scan_len(&self, i: usize) -> Result<usize, DatasetError> {
+        let bin = self.scan_files.get(i).ok_or_else(|| {
+            DatasetError::mismatch(&self.dir, format!("scan index {i} out of range ({} scans)", self.len()))
+        })?;
+        match &self.format {
+            ScanFormat::Kitti => kitti::read_bin_len(bin),
+            ScanFormat::Nuscenes(_) => nuscenes::read_pcd_len(bin),
+        }
+    }
+
+    /// Scan `i`'s name in the layout's output files: its `.bin` file's stem (`000123`), or its sample_data
+    /// token for a nuScenes scan.
+    pub fn scan_name(&self, i: usize) -> String {
+        match self.tokens.get(i) {
+            Some(t) => t.clone(),
+            None => self.scan_files[i].file_stem().and_then(|s| s.to_str()).unwrap_or("scan").to_string(),
+        }
+    }
 }
 
-/// A dataset root in the SemanticKITTI layout.
+/// Which layout a dataset root is in.
+#[derive(Clone, Debug)]
+pub enum Layout {
+    /// `ROOT/sequences/NN/...`.
+    Kitti,
+    /// The nuScenes devkit's, its tables read once.
+    Nuscenes(std::sync::Arc<nuscenes::Index>),
+}
+
+/// A dataset root.
 #[derive(Clone, Debug)]
 pub struct Dataset {
     pub root: PathBuf,
     pub info: DatasetInfo,
+    pub layout: Layout,
 }
 
 impl Dataset {
-    /// Opens `root`; without a `less-dataset.toml` the root is taken to be real SemanticKITTI.
+    /// Opens `root`: the nuScenes devkit layout when it holds a `v1.0-*` folder and no `sequences/`, else the
+    /// SemanticKITTI layout, taken to be real SemanticKITTI without a `less-dataset.toml`.
     pub fn open(root: impl AsRef<Path>) -> Result<Dataset, DatasetError> {
         let root = root.as_ref().to_path_buf();
         let seqs = root.join("sequences");
+        if !seqs.exists() && nuscenes::is_devkit_root(&root) {
+            let index = nuscenes::Index::open(&root)?;
+            let info = DatasetInfo {
+                label_space: LabelSpace::Nuscenes,
+                train: index.train.clone(),
+                val: index.val.clone(),
+                capture_hz: nuscenes::CAPTURE_HZ,
+                label_hz: nuscenes::LABEL_HZ,
+                source: format!("nuScenes ({}, devkit layout)", index.versions.join(" + ")),
+            };
+            return Ok(Dataset { root, info, layout: Layout::Nuscenes(std::sync::Arc::new(index)) });
+        }
         let meta = fs::metadata(&seqs).map_err(DatasetError::io(&seqs))?;
         if !meta.is_dir() {
             return Err(DatasetError::mismatch(&seqs, "is not a folder (expected ROOT/sequences/NN/...)"));
@@ -151,11 +228,15 @@ impl Dataset {
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => DatasetInfo::default(),
             Err(e) => return Err(DatasetError::Io { path: info_path, source: e }),
         };
-        Ok(Dataset { root, info })
+        Ok(Dataset { root, info, layout: Layout::Kitti })
     }
 
-    /// Folders under `sequences/`, sorted. Hidden folders (a [`SequenceWriter`]'s unfinished output) are skipped.
+    /// Folders under `sequences/`, sorted (hidden folders, a [`SequenceWriter`]'s unfinished output, are
+    /// skipped), or the scenes of a nuScenes root.
     pub fn sequence_ids(&self) -> Vec<String> {
+        if let Layout::Nuscenes(index) = &self.layout {
+            return index.scene_names();
+        }
         let Ok(entries) = fs::read_dir(self.root.join("sequences")) else { return Vec::new() };
         let mut ids: Vec<String> = entries
             .flatten()
@@ -193,6 +274,9 @@ impl Dataset {
         let available = self.sequence_ids();
         if !available.iter().any(|s| s == id) {
             return Err(DatasetError::MissingSequence { root: self.root.clone(), id: id.into(), available });
+        }
+        if let Layout::Nuscenes(index) = &self.layout {
+            return self.scene(index, id, false);
         }
         let dir = self.root.join("sequences").join(id);
         let calib = kitti::read_calib(&dir.join("calib.txt"))?;
@@ -240,7 +324,46 @@ impl Dataset {
         let tr_inv = affine_inverse(&calib.tr)
             .ok_or_else(|| DatasetError::mismatch(&dir.join("calib.txt"), "Tr is not invertible"))?;
         let poses = camera_poses.iter().map(|p| tr_inv * p * calib.tr).collect();
-        Ok(Sequence { id: id.into(), dir, calib, poses, times, scan_files, label_files })
+        Ok(Sequence { id: id.into(), dir, calib, poses, times, scan_files, label_files, format: ScanFormat::Kitti, tokens: Vec::new() })
+    }
+
+    /// Every LiDAR frame of sequence `id`, unlabelled, in the frame of its first labelled scan: the 20 Hz
+    /// sweeps between nuScenes key frames (and the key frames), or a synthetic dataset's `sweeps/` sequence of
+    /// the same id; `None` where the dataset has no sweeps.
+    pub fn sweeps(&self, id: &str) -> Result<Option<Sequence>, DatasetError> {
+        match &self.layout {
+            Layout::Nuscenes(index) => self.scene(index, id, true).map(Some),
+            Layout::Kitti => {
+                let root = self.root.join("sweeps");
+                if !root.join("sequences").is_dir() {
+                    return Ok(None);
+                }
+                let mut seq = Dataset::open(&root)?.sequence(id)?;
+                seq.label_files = None;
+                Ok(Some(seq))
+            }
+        }
+    }
+
+    /// A nuScenes scene as a sequence; its files are checked to be there (each scan's and label's size).
+    fn scene(&self, index: &nuscenes::Index, id: &str, sweeps: bool) -> Result<Sequence, DatasetError> {
+        let cut = index
+            .frames(id, sweeps)
+            .ok_or_else(|| DatasetError::MissingSequence { root: self.root.clone(), id: id.into(), available: index.scene_names() })?;
+        for f in cut.files.iter().chain(cut.labels.iter().flatten()) {
+            kitti::regular_file_len(f)?;
+        }
+        Ok(Sequence {
+            id: id.into(),
+            dir: self.root.clone(),
+            calib: Calib { tr: Matrix4::identity(), projections: Vec::new() },
+            poses: cut.poses,
+            times: cut.times,
+            scan_files: cut.files,
+            label_files: cut.labels,
+            format: ScanFormat::Nuscenes(cut.fine),
+            tokens: cut.tokens,
+        })
     }
 
     /// Writes `ROOT/less-dataset.toml`.
