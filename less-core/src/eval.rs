@@ -35,6 +35,17 @@ pub struct Scores {
     pub support: Vec<u64>,
 }
 
+/// The nuScenes devkit's lidarseg scores ([`Confusion::devkit_scores`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct DevkitScores {
+    /// IoU of classes `1..n`; NaN where the class is neither in the ground truth nor predicted (index 0 NaN).
+    pub iou: Vec<f64>,
+    /// Mean IoU over the classes that are not NaN (the challenge's ranking metric).
+    pub miou: f64,
+    /// Frequency-weighted IoU (reported by the devkit, not ranked).
+    pub fw_iou: f64,
+}
+
 /// Reads back what serde_json wrote for NaN (null).
 fn null_as_nan<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Vec<f64>, D::Error> {
     let v: Vec<Option<f64>> = Vec::deserialize(d)?;
@@ -87,6 +98,30 @@ impl Confusion {
             false_positives: ranked((1..self.n).filter(|&t| t != class).map(|t| (t, self.at(class, t))).collect()),
             false_negatives: ranked((0..self.n).filter(|&p| p != class).map(|p| (p, self.at(p, class))).collect()),
         }
+    }
+
+    /// Scores as the nuScenes devkit's lidarseg evaluation computes them (`eval/lidarseg/utils.py`,
+    /// `ConfusionMatrix`): the ignore row and column zeroed, IoU = TP / (TP + FP + FN) with the union cast to
+    /// float32 first, NaN for a class neither in the ground truth nor predicted, mIoU the mean over the
+    /// classes that are not NaN, and the frequency-weighted IoU.
+    pub fn devkit_scores(&self) -> DevkitScores {
+        let n = self.n;
+        let mut iou = vec![f64::NAN; n];
+        let (mut weighted, mut total) = (0.0f64, 0u64);
+        for c in 1..n {
+            let tp = self.at(c, c);
+            let truth: u64 = (1..n).map(|p| self.at(p, c)).sum();
+            let pred: u64 = (1..n).map(|t| self.at(c, t)).sum();
+            let union = truth + pred - tp;
+            if union > 0 {
+                iou[c] = tp as f64 / (union as f32) as f64;
+                weighted += truth as f64 * iou[c];
+            }
+            total += truth;
+        }
+        let valid: Vec<f64> = iou[1..].iter().copied().filter(|v| !v.is_nan()).collect();
+        let miou = if valid.is_empty() { f64::NAN } else { valid.iter().sum::<f64>() / valid.len() as f64 };
+        DevkitScores { iou, miou, fw_iou: weighted / total as f64 }
     }
 
     pub fn scores(&self) -> Scores {
@@ -183,22 +218,42 @@ pub fn evaluate_split(ds: &Dataset, predictions: &Path, sequences: &[String], ev
     let mut per_scan = Vec::new();
     let mut by_raw = std::collections::BTreeMap::new();
     let mut scans = 0usize;
+    // The nuScenes devkit layout: a submission folder of the eval set the scenes make up.
+    let eval_set = match &ds.layout {
+        crate::dataset::Layout::Nuscenes(index) => Some(index.eval_set(sequences).ok_or_else(|| EvalError::Predictions {
+            path: predictions.to_path_buf(),
+            message: format!("scenes [{}] are not all of one eval set (train, val or test)", sequences.join(", ")),
+        })?),
+        crate::dataset::Layout::Kitti => None,
+    };
     for id in sequences {
         let seq = ds.sequence(id)?;
         let label_files = seq.labels()?;
-        let dir = predictions.join("sequences").join(id).join("predictions");
+        let dir = match eval_set {
+            Some(set) => predictions.join("lidarseg").join(set),
+            None => predictions.join("sequences").join(id).join("predictions"),
+        };
         if !dir.is_dir() {
             return Err(EvalError::Predictions { path: dir, message: "missing predictions folder".into() });
         }
         for (i, lf) in label_files.iter().enumerate().step_by(every.get()) {
-            let name = lf.file_name().expect("label files have names");
-            let pf = dir.join(name);
+            let pf = match eval_set {
+                Some(set) => crate::dataset::nuscenes::submission_scan_path(predictions, set, &seq.tokens[i]),
+                None => dir.join(lf.file_name().expect("label files have names")),
+            };
             if !pf.is_file() {
                 return Err(EvalError::Predictions { path: pf, message: format!("no prediction for scan {i}") });
             }
-            let n = kitti::read_bin_len(&seq.scan_files[i])?;
-            let truth = kitti::read_labels(lf, n)?;
-            let pred = kitti::read_labels(&pf, n)?;
+            let n = seq.scan_len(i)?;
+            let truth = seq.read_labels_of(lf, n)?;
+            let pred = match eval_set {
+                // Classes 1..=16 as written, as the raw ids the rest of the scoring maps back to them.
+                Some(_) => crate::dataset::nuscenes::read_submission_scan(&pf, n)?
+                    .into_iter()
+                    .map(|c| space.learning_map_inv(c) as u32)
+                    .collect(),
+                None => kitti::read_labels(&pf, n)?,
+            };
             if let Some((point, raw, count)) = unknown_ids(&known, &pred) {
                 return Err(EvalError::Predictions {
                     path: pf,
@@ -365,6 +420,32 @@ pub fn bootstrap_iou(scans: &[ScanCounts], resamples: usize, seed: u64, level: f
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The devkit's rule on four classes: class 1 is scored, class 2 is predicted but never labelled (IoU 0,
+    /// counted), class 3 is neither (NaN, skipped), class 4 is labelled but never predicted (IoU 0); ignore
+    /// truth is dropped.
+    #[test]
+    fn devkit_scores_skip_only_classes_neither_labelled_nor_predicted() {
+        let truth = [1, 1, 1, 1, 4, 4, 0, 0];
+        let pred = [1, 1, 1, 2, 1, 1, 2, 3];
+        let mut c = Confusion::new(4);
+        c.add(&pred, &truth);
+        let d = c.devkit_scores();
+        // Class 1: tp 3, labelled 4, predicted 5 -> 3 / 6. Class 2: 0 / 1. Class 4: 0 / 2.
+        assert_eq!(d.iou[1], 0.5);
+        assert_eq!((d.iou[2], d.iou[4]), (0.0, 0.0));
+        assert!(d.iou[0].is_nan() && d.iou[3].is_nan());
+        assert_eq!(d.miou, 0.5 / 3.0);
+        // Frequency-weighted: (4 * 0.5 + 2 * 0) / 6 labelled points.
+        assert_eq!(d.fw_iou, 2.0 / 6.0);
+        // The benchmark's own mean counts class 3 as 0 over all four classes.
+        assert_eq!(c.scores().miou, 0.5 / 4.0);
+        // The union is rounded to float32 first, as numpy's `union.astype(np.float32)`: 2^24 + 1 is not a
+        // float32, so a class of 2^24 + 1 points all predicted right scores (2^24 + 1) / 2^24.
+        let mut big = Confusion::new(1);
+        big.counts[3] = (1 << 24) + 1;
+        assert_eq!(big.devkit_scores().iou[1], ((1u64 << 24) + 1) as f64 / (1u64 << 24) as f64);
+    }
 
     /// Two classes plus ignore. Truth / prediction pairs:
     ///   class 1: 6 points, 4 predicted 1, 1 predicted 2, 1 predicted ignore (a false negative)

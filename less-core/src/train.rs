@@ -920,9 +920,12 @@ pub enum Inference<'a> {
 }
 
 /// Write the model's predictions for every `every`-th scan of `sequences` (scans 0, k, 2k, ...; 1 writes
-/// all, the benchmark's protocol) in the benchmark's submission layout:
+/// all, the benchmark's protocol) in the benchmark's submission layout: for the SemanticKITTI layout
 /// `out/sequences/NN/predictions/XXXXXX.label`, one u32 per point holding the raw label id (the inverse
-/// learning map of the predicted class). Returns the number of scans written.
+/// learning map of the predicted class); for the nuScenes devkit layout
+/// `out/lidarseg/<eval_set>/<token>_lidarseg.bin`, one u8 class (1..=16) per point, every point predicted
+/// (the caller writes `submission.json`, [`crate::dataset::nuscenes::write_submission_meta`]). Returns the
+/// number of scans written.
 pub fn write_predictions(
     ds: &crate::dataset::Dataset,
     model: &Segmenter<PolarNet>,
@@ -934,11 +937,20 @@ pub fn write_predictions(
     progress: &indicatif::ProgressBar,
 ) -> Result<usize, TrainError> {
     let space = ds.info.label_space;
+    // The nuScenes devkit layout's submission names the eval set its scenes make up.
+    let eval_set = match &ds.layout {
+        crate::dataset::Layout::Nuscenes(index) => Some(index.eval_set(sequences).ok_or_else(|| {
+            TrainError::Invalid(format!("{}: scenes [{}] are not all of one eval set (train, val or test): one submission holds one", ds.root.display(), sequences.join(", ")))
+        })?),
+        crate::dataset::Layout::Kitti => None,
+    };
     let mut written = 0;
     for id in sequences {
         let seq = ds.sequence(id)?;
         let dir = out.join("sequences").join(id).join("predictions");
-        std::fs::create_dir_all(&dir).map_err(io(&dir))?;
+        if eval_set.is_none() {
+            std::fs::create_dir_all(&dir).map_err(io(&dir))?;
+        }
         let scored: Vec<usize> = (0..seq.len()).step_by(every.get()).collect();
         progress.inc_length(scored.len() as u64);
         // The scans a teacher fuses, read once each and dropped once no later scored scan needs them.
@@ -967,9 +979,14 @@ pub fn write_predictions(
                     p
                 }
             };
-            let raw: Vec<u32> = pred.iter().map(|&k| space.learning_map_inv(k) as u32).collect();
-            let path = dir.join(format!("{}.label", seq.scan_name(i)));
-            crate::dataset::kitti::write_labels(&path, &raw)?;
+            if let Some(set) = eval_set {
+                let path = crate::dataset::nuscenes::submission_scan_path(out, set, &seq.tokens[i]);
+                crate::dataset::nuscenes::write_submission_scan(&path, &pred)?;
+            } else {
+                let raw: Vec<u32> = pred.iter().map(|&k| space.learning_map_inv(k) as u32).collect();
+                let path = dir.join(format!("{}.label", seq.scan_name(i)));
+                crate::dataset::kitti::write_labels(&path, &raw)?;
+            }
             written += 1;
             progress.inc(1);
         }

@@ -93,7 +93,8 @@ struct DataArgs {
     /// Use a real SemanticKITTI root (the folder holding `sequences/`) instead of the SemanticKITTI-like data.
     #[arg(long)]
     kitti_root: Option<PathBuf>,
-    /// Use a nuScenes dataset converted to the SemanticKITTI layout instead of the nuScenes-like data.
+    /// Use a real nuScenes root (the devkit's folder holding `v1.0-trainval` or `v1.0-mini`, `samples/`,
+    /// `sweeps/` and `lidarseg/`) instead of the nuScenes-like data.
     #[arg(long)]
     nuscenes_root: Option<PathBuf>,
     /// Where generated datasets are cached (default: .cache/datasets in the workspace).
@@ -842,6 +843,19 @@ fn predict(
     let pb = progress(0, "predicting");
     let n = less_core::train::write_predictions(&ds, &model, &cfg.net, input, &seqs, every, out, &pb)?;
     pb.finish_and_clear();
+    if let less_core::dataset::Layout::Nuscenes(index) = &ds.layout {
+        let set = index.eval_set(&seqs).context("the split's scenes make up one eval set")?;
+        let meta = less_core::dataset::nuscenes::SubmissionMeta {
+            use_camera: false,
+            use_lidar: true,
+            use_radar: false,
+            use_map: false,
+            use_external: !trained_on(run, dataset)?,
+        };
+        let path = less_core::dataset::nuscenes::write_submission_meta(out, set, &meta)?;
+        let external = if meta.use_external { "true: the run was trained on other data" } else { "false" };
+        eprintln!("wrote {} (use_external {external})", path.display());
+    }
     let fed = match (&teacher, single_scan) {
         (Some(t), false) => format!(
             ", each fused with its neighbours (a multi-scan teacher: {} on each side, {} s apart, {} of their points)",
@@ -854,6 +868,22 @@ fn predict(
     };
     eprintln!("wrote predictions for {n} scans of sequences {}{fed} to {}", seqs.join(" "), out.display());
     Ok(())
+}
+
+/// Whether the run in `run` was trained on the dataset at `root` (its `config.json` names the data as
+/// `disk:PATH`; the synthetic benchmark and other folders are not it).
+fn trained_on(run: &Path, root: &Path) -> Result<bool> {
+    let path = run.join("config.json");
+    let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+    let v: serde_json::Value = serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))?;
+    let Some(disk) = v.pointer("/config/identity").and_then(|i| i.as_str()).and_then(|i| i.strip_prefix("disk:")) else {
+        return Ok(false);
+    };
+    let same = |a: &Path, b: &Path| match (a.canonicalize(), b.canonicalize()) {
+        (Ok(a), Ok(b)) => a == b,
+        _ => a == b,
+    };
+    Ok(same(Path::new(disk), root))
 }
 
 fn eval(dataset: &Path, predictions: &Path, split: &str, json: Option<&Path>, every: std::num::NonZeroUsize, by_raw: bool) -> Result<()> {
@@ -883,6 +913,11 @@ fn eval(dataset: &Path, predictions: &Path, split: &str, json: Option<&Path>, ev
     for c in 1..=space.num_classes() {
         let [lo, hi] = ci.iou[c];
         println!("IoU class {c:>2} [{}] = {:.3} [{lo:.3}, {hi:.3}] ({} points)", space.class_name(c as u8), s.iou[c], s.support[c]);
+    }
+    // nuScenes ranks by the devkit's mean, which skips a class neither labelled nor predicted.
+    let devkit = (space == less_core::LabelSpace::Nuscenes).then(|| conf.devkit_scores());
+    if let Some(d) = &devkit {
+        println!("nuScenes-lidarseg devkit metric: mIoU {:.6}, frequency-weighted IoU {:.6}", d.miou, d.fw_iou);
     }
     // Per raw id: its points by predicted class, the share taken for its own class and the commonest other.
     let raw_rows: Vec<serde_json::Value> = ev
@@ -924,6 +959,7 @@ fn eval(dataset: &Path, predictions: &Path, split: &str, json: Option<&Path>, ev
     if let Some(path) = json {
         let text = serde_json::to_string_pretty(&serde_json::json!({
             "split": split, "sequences": seqs, "every": every, "scores": s, "intervals": ci, "confusion": conf, "by_raw": raw_rows,
+            "devkit": devkit.as_ref().map(|d| serde_json::json!({ "iou": d.iou[1..], "miou": d.miou, "fw_iou": d.fw_iou })),
         }))?;
         std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
     }

@@ -85,12 +85,8 @@ pub fn run(dataset: &Path, sequence: &str, fused: Option<usize>, out: &Path) -> 
                     label_word(sem, if c == IGNORED { 0 } else { (c + 1) as u16 })
                 })
                 .collect();
-            // Named after the scan's own file, not its index: real folders may skip numbers.
-            let scan_file = &seq.scan_files[cloud.scan_ids[k]];
-            let stem = scan_file.file_stem().with_context(|| format!("{}: no file name", scan_file.display()))?;
-            let mut name = stem.to_os_string();
-            name.push(".label");
-            let path = dir.join(name);
+            // Named after the scan's own file (or nuScenes token), not its index: real folders may skip numbers.
+            let path = dir.join(format!("{}.label", seq.scan_name(cloud.scan_ids[k])));
             kitti::write_labels(&path, &words)?;
         }
         let (p, rc) = match cloud.labels.as_deref() {

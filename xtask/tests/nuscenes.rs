@@ -1,0 +1,154 @@
+//! Real nuScenes in the devkit layout through the command line: Table 1 counts what a fixture wrote,
+//! `presegment`, `predict` and `eval` run on it, and the submission passes the devkit's own checks.
+
+#[path = "../../less-core/tests/common/nuscenes_fixture.rs"]
+mod fixture;
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+use indicatif::ProgressBar;
+use less_core::campaign::{run_less, CampaignConfig};
+use less_core::dataset::{Dataset, DatasetError};
+use less_core::labels::derive;
+use less_core::nn::model::PolarNetConfig;
+use less_core::sim::{self, Flavour, Profile, SequenceSpec, SimConfig};
+use less_core::train::{train, TrainConfig, TrainScan};
+use less_core::LabelSpace;
+
+fn xtask(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_xtask")).args(args).output().expect("xtask runs")
+}
+
+fn ok(o: &Output) -> String {
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(o.status.success(), "{err}");
+    err
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+fn json(path: &Path) -> serde_json::Value {
+    serde_json::from_slice(&std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))).unwrap()
+}
+
+#[test]
+fn table1_on_a_devkit_root_counts_what_the_fixture_wrote() {
+    let d = tempfile::tempdir().unwrap();
+    let (nus, kitti, out) = (d.path().join("nuscenes"), d.path().join("kitti"), d.path().join("reports"));
+    let w = fixture::write(&nus);
+    let mut cfg = SimConfig::preset(Flavour::Kitti, Profile::Quick);
+    cfg.train = vec![SequenceSpec::new("00", 2)];
+    cfg.val = vec![SequenceSpec::new("08", 2)];
+    sim::simulate(&cfg, &kitti, &ProgressBar::hidden()).unwrap();
+    ok(&xtask(&["reproduce", "table1", "--kitti-root", s(&kitti), "--nuscenes-root", s(&nus), "--out", s(&out), "--no-pdf"]));
+    let space = LabelSpace::Nuscenes;
+    let mut want = vec![0u64; space.num_classes() + 1];
+    for (name, n) in &w.class_points {
+        want[if *name == "ignore" { 0 } else { space.class_id(name).unwrap() as usize }] = *n;
+    }
+    let mut seen = Vec::new();
+    for e in std::fs::read_dir(out.join("runs")).unwrap() {
+        let dir = e.unwrap().path();
+        let c = json(&dir.join("config.json"));
+        if c["target"] != "table1" || c["config"]["identity"] != format!("disk:{}", nus.display()).as_str() {
+            continue;
+        }
+        let scene = c["config"]["sequences"][0].as_str().unwrap().to_string();
+        let m = json(&dir.join("metrics.json"));
+        let got: Vec<u64> = m["per_class"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap()).collect();
+        // Both scenes see the same world from the same drive.
+        assert_eq!(got, want, "{scene}");
+        assert_eq!(m["scans"], fixture::KEY_FRAMES as u64);
+        seen.push(scene);
+    }
+    seen.sort();
+    assert_eq!(seen, fixture::SCENES);
+}
+
+/// A tiny model trained on LESS labels of the fixture's training scene, stored as a run folder.
+fn tiny_run(ds: &Dataset, runs: &Path) -> std::path::PathBuf {
+    let seq = ds.sequence("scene-0061").unwrap();
+    let mut scans = Vec::new();
+    run_less::<DatasetError>(&seq, LabelSpace::Nuscenes, &CampaignConfig::default(), &ProgressBar::hidden(), |a| {
+        let comp = a.components.as_ref().unwrap();
+        for l in derive(&a.cloud, Some((&comp.id, comp.len())), &a.clicks) {
+            scans.push(TrainScan::new(seq.read_scan(l.scan)?.points, l));
+        }
+        Ok(())
+    })
+    .unwrap();
+    assert!(!scans.is_empty());
+    #[derive(serde::Serialize)]
+    struct Key {
+        identity: String,
+        train: TrainConfig,
+    }
+    let net = PolarNetConfig { range_bins: 32, azimuth_bins: 64, max_range_m: 40.0, width: 8, depth: 2, embedding: 16, projection: 8, ..Default::default() };
+    let key = Key {
+        identity: format!("disk:{}", ds.root.display()),
+        train: TrainConfig { steps: 4, batch: 1, max_points: 0, checkpoint_every: 10, lr: 3e-3, net, ..Default::default() },
+    };
+    let store = less_core::runs::RunStore::new(runs);
+    let done = store
+        .get_or_run("train", &key, 0, |dir| -> Result<f64, Box<dyn std::error::Error>> {
+            train(&scans, 16, &key.train, dir, &ProgressBar::hidden())?;
+            Ok(0.0)
+        })
+        .unwrap();
+    done.dir
+}
+
+#[test]
+fn presegment_predict_and_eval_run_on_a_devkit_root() {
+    let d = tempfile::tempdir().unwrap();
+    let nus = d.path().join("nuscenes");
+    let w = fixture::write(&nus);
+    let ds = Dataset::open(&nus).unwrap();
+
+    // Pre-segmentation labels are named after each key frame's token.
+    let pre = d.path().join("preseg");
+    ok(&xtask(&["presegment", "--dataset", s(&nus), "--sequence", "scene-0061", "--out", s(&pre)]));
+    for t in &w.key_tokens[0] {
+        let f = pre.join(format!("sequences/scene-0061/labels/{t}.label"));
+        assert_eq!(std::fs::metadata(&f).unwrap().len(), 4 * w.points_per_frame as u64, "{}", f.display());
+    }
+
+    // A submission: one u8 per point in 1..=16 for every validation key frame, and the meta block.
+    let run = tiny_run(&ds, &d.path().join("runs"));
+    let sub = d.path().join("submission");
+    let err = ok(&xtask(&["predict", "--run", s(&run), "--dataset", s(&nus), "--split", "valid", "--out", s(&sub)]));
+    assert!(err.contains("submission.json"), "{err}");
+    let meta = json(&sub.join("mini_val/submission.json"));
+    assert_eq!(meta, serde_json::json!({"meta": {"use_camera": false, "use_lidar": true, "use_radar": false, "use_map": false, "use_external": false}}));
+    let seq = ds.sequence("scene-0103").unwrap();
+    let lut = LabelSpace::Nuscenes.lut();
+    let mut conf = less_core::eval::Confusion::new(16);
+    for (i, t) in w.key_tokens[1].iter().enumerate() {
+        let pred = std::fs::read(sub.join(format!("lidarseg/mini_val/{t}_lidarseg.bin"))).unwrap();
+        assert_eq!(pred.len(), w.points_per_frame);
+        assert!(pred.iter().all(|c| (1..=16).contains(c)));
+        let truth: Vec<u8> = seq.read_scan(i).unwrap().labels.unwrap().iter().map(|&l| lut[(l & 0xFFFF) as usize]).collect();
+        conf.add(&pred, &truth);
+    }
+    assert_eq!(std::fs::read_dir(sub.join("lidarseg/mini_val")).unwrap().count(), fixture::KEY_FRAMES);
+
+    // eval reads the submission back and reports the devkit's metric on it.
+    let report = d.path().join("eval.json");
+    ok(&xtask(&["eval", "--dataset", s(&nus), "--predictions", s(&sub), "--split", "valid", "--json", s(&report)]));
+    let e = json(&report);
+    let want = conf.devkit_scores();
+    assert_eq!(e["devkit"]["miou"].as_f64().unwrap(), want.miou);
+    assert_eq!(e["scores"]["miou"].as_f64().unwrap(), conf.scores().miou);
+
+    // A prediction of 0 (ignore) is a malformed submission, named.
+    let bad = sub.join(format!("lidarseg/mini_val/{}_lidarseg.bin", w.key_tokens[1][2]));
+    let mut bytes = std::fs::read(&bad).unwrap();
+    bytes[7] = 0;
+    std::fs::write(&bad, bytes).unwrap();
+    let o = xtask(&["eval", "--dataset", s(&nus), "--predictions", s(&sub), "--split", "valid"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains(s(&bad)) && err.contains("1..=16") && !err.contains("panicked"), "{err}");
+}
