@@ -36,7 +36,8 @@ fn scenes_open_as_sequences_of_key_frames_with_the_official_split() {
     let ds = Dataset::open(d.path()).unwrap();
     assert_eq!(ds.info.label_space, LabelSpace::Nuscenes);
     assert_eq!(ds.sequence_ids(), fixture::SCENES);
-    assert_eq!((ds.info.train.as_slice(), ds.info.val.as_slice()), (&["scene-0061".to_string()][..], &["scene-0103".to_string()][..]));
+    assert_eq!(ds.info.train, ["scene-0061"]);
+    assert_eq!(ds.info.val, ["scene-0103", "scene-0916"]);
     assert_eq!((ds.info.capture_hz, ds.info.label_hz), (20.0, 2.0));
     for (s, name) in fixture::SCENES.iter().enumerate() {
         let seq = ds.sequence(name).unwrap();

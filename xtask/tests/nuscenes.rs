@@ -56,16 +56,17 @@ fn table1_on_a_devkit_root_counts_what_the_fixture_wrote() {
         if c["target"] != "table1" || c["config"]["identity"] != format!("disk:{}", nus.display()).as_str() {
             continue;
         }
-        let scene = c["config"]["sequences"][0].as_str().unwrap().to_string();
+        let scenes: Vec<String> = c["config"]["sequences"].as_array().unwrap().iter().map(|v| v.as_str().unwrap().to_string()).collect();
         let m = json(&dir.join("metrics.json"));
         let got: Vec<u64> = m["per_class"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap()).collect();
-        // Both scenes see the same world from the same drive.
-        assert_eq!(got, want, "{scene}");
-        assert_eq!(m["scans"], fixture::KEY_FRAMES as u64);
-        seen.push(scene);
+        // Every scene sees the same world from the same drive.
+        let n = scenes.len() as u64;
+        assert_eq!(got, want.iter().map(|w| w * n).collect::<Vec<_>>(), "{scenes:?}");
+        assert_eq!(m["scans"], n * fixture::KEY_FRAMES as u64);
+        seen.extend(scenes);
     }
     seen.sort();
-    assert_eq!(seen, fixture::SCENES);
+    assert_eq!(seen, fixture::SCENES, "one run for the training split, one for validation");
 }
 
 /// A tiny model trained on LESS labels of the fixture's training scene, stored as a run folder.
@@ -123,17 +124,17 @@ fn presegment_predict_and_eval_run_on_a_devkit_root() {
     assert!(err.contains("submission.json"), "{err}");
     let meta = json(&sub.join("mini_val/submission.json"));
     assert_eq!(meta, serde_json::json!({"meta": {"use_camera": false, "use_lidar": true, "use_radar": false, "use_map": false, "use_external": false}}));
-    let seq = ds.sequence("scene-0103").unwrap();
     let lut = LabelSpace::Nuscenes.lut();
     let mut conf = less_core::eval::Confusion::new(16);
-    for (i, t) in w.key_tokens[1].iter().enumerate() {
+    for (scene, i, t) in (1..3).flat_map(|k| w.key_tokens[k].iter().enumerate().map(move |(i, t)| (k, i, t))) {
+        let seq = ds.sequence(fixture::SCENES[scene]).unwrap();
         let pred = std::fs::read(sub.join(format!("lidarseg/mini_val/{t}_lidarseg.bin"))).unwrap();
         assert_eq!(pred.len(), w.points_per_frame);
         assert!(pred.iter().all(|c| (1..=16).contains(c)));
         let truth: Vec<u8> = seq.read_scan(i).unwrap().labels.unwrap().iter().map(|&l| lut[(l & 0xFFFF) as usize]).collect();
         conf.add(&pred, &truth);
     }
-    assert_eq!(std::fs::read_dir(sub.join("lidarseg/mini_val")).unwrap().count(), fixture::KEY_FRAMES);
+    assert_eq!(std::fs::read_dir(sub.join("lidarseg/mini_val")).unwrap().count(), 2 * fixture::KEY_FRAMES);
 
     // eval reads the submission back and reports the devkit's metric on it.
     let report = d.path().join("eval.json");
@@ -151,4 +152,75 @@ fn presegment_predict_and_eval_run_on_a_devkit_root() {
     let o = xtask(&["eval", "--dataset", s(&nus), "--predictions", s(&sub), "--split", "valid"]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && err.contains(s(&bad)) && err.contains("1..=16") && !err.contains("panicked"), "{err}");
+}
+
+/// Python with the nuScenes devkit, or why the comparison with it is skipped.
+fn devkit_python() -> Result<&'static str, String> {
+    match Command::new("python3").args(["-c", "import nuscenes.eval.lidarseg.evaluate"]).output() {
+        Err(e) => Err(format!("no python3 ({e})")),
+        Ok(o) if !o.status.success() => Err(format!("python3 has no nuScenes devkit (pip install nuscenes-devkit): {}", String::from_utf8_lossy(&o.stderr).lines().last().unwrap_or(""))),
+        Ok(_) => Ok("python3"),
+    }
+}
+
+/// The devkit's coarse class names in its index order (LidarsegClassMapper.get_coarse2idx), 1..=16.
+const DEVKIT_CLASSES: [&str; 16] = [
+    "barrier", "bicycle", "bus", "car", "construction_vehicle", "motorcycle", "pedestrian", "traffic_cone", "trailer",
+    "truck", "driveable_surface", "other_flat", "sidewalk", "terrain", "manmade", "vegetation",
+];
+
+#[test]
+fn the_devkit_validates_our_submission_and_scores_it_as_eval_does() {
+    let python = match devkit_python() {
+        Ok(p) => p,
+        Err(why) => {
+            eprintln!("skipped: the comparison with the nuScenes devkit needs it: {why}");
+            return;
+        }
+    };
+    let d = tempfile::tempdir().unwrap();
+    let nus = d.path().join("nuscenes");
+    fixture::write(&nus);
+    let ds = Dataset::open(&nus).unwrap();
+    let run = tiny_run(&ds, &d.path().join("runs"));
+    // The fixture holds all of mini_val (the devkit evaluates only whole eval sets).
+    for (split, set) in [("valid", "mini_val")] {
+        let sub = d.path().join(format!("submission-{split}"));
+        ok(&xtask(&["predict", "--run", s(&run), "--dataset", s(&nus), "--split", split, "--out", s(&sub)]));
+        // A 4-step model predicts nearly one class; every third point takes its true class instead (or the
+        // next class, every ninth), so that most classes have true and false positives and negatives.
+        let lut = LabelSpace::Nuscenes.lut();
+        for scene in &ds.info.val {
+            let seq = ds.sequence(scene).unwrap();
+            for i in 0..seq.len() {
+                let path = sub.join(format!("lidarseg/{set}/{}_lidarseg.bin", seq.tokens[i]));
+                let mut pred = std::fs::read(&path).unwrap();
+                for (k, l) in seq.read_scan(i).unwrap().labels.unwrap().iter().enumerate() {
+                    let t = lut[(l & 0xFFFF) as usize];
+                    if k % 3 == 0 && t != 0 {
+                        pred[k] = if k % 9 == 0 { t % 16 + 1 } else { t };
+                    }
+                }
+                std::fs::write(&path, pred).unwrap();
+            }
+        }
+        let report = d.path().join(format!("eval-{split}.json"));
+        ok(&xtask(&["eval", "--dataset", s(&nus), "--predictions", s(&sub), "--split", split, "--json", s(&report)]));
+        let ours = json(&report);
+        let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/parity/nuscenes_lidarseg.py");
+        let o = Command::new(python).arg(&script).args([s(&nus), fixture::VERSION, s(&sub), set]).output().unwrap();
+        assert!(o.status.success(), "the devkit refused the submission: {}", String::from_utf8_lossy(&o.stderr));
+        let theirs: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        // The same confusion matrix; only the order of summing 16 numbers may differ.
+        let close = |a: &serde_json::Value, b: &serde_json::Value, what: &str| match (a.as_f64(), b.as_f64()) {
+            (Some(x), Some(y)) => assert!((x - y).abs() < 1e-12, "{split} {what}: ours {x} vs the devkit's {y}"),
+            _ => assert!(a.is_null() && b.is_null(), "{split} {what}: ours {a} vs the devkit's {b}"),
+        };
+        close(&ours["devkit"]["miou"], &theirs["miou"], "mIoU");
+        close(&ours["devkit"]["fw_iou"], &theirs["freq_weighted_iou"], "FW-IoU");
+        for (k, name) in DEVKIT_CLASSES.iter().enumerate() {
+            close(&ours["devkit"]["iou"][k], &theirs["iou_per_class"][*name], name);
+        }
+        eprintln!("{split}: the devkit's mIoU {} equals ours", theirs["miou"]);
+    }
 }

@@ -2,7 +2,8 @@
 //! (`docs/schema_nuscenes.md`) with its own pose and class arithmetic, so that it tests the reader instead of
 //! repeating it.
 //!
-//! Two scenes, `scene-0061` (in the official `mini_train`) and `scene-0103` (`mini_val`), of
+//! Three scenes, `scene-0061` (in the official `mini_train`) and `scene-0103` and `scene-0916` (the whole of
+//! `mini_val`, so the devkit can evaluate that set), each of
 //! [`KEY_FRAMES`] key frames 0.5 s apart with [`SWEEPS_BETWEEN`] unlabelled sweeps between neighbours. The
 //! world holds a road plane, a building wall, a parked car, a pedestrian, a tree and a traffic cone; each
 //! frame sees them from the pose of a car driving along x, through a LIDAR_TOP mount rotated by about -90
@@ -18,7 +19,7 @@ use std::path::Path;
 use serde_json::{json, Value};
 
 pub const VERSION: &str = "v1.0-mini";
-pub const SCENES: [&str; 2] = ["scene-0061", "scene-0103"];
+pub const SCENES: [&str; 3] = ["scene-0061", "scene-0103", "scene-0916"];
 pub const KEY_FRAMES: usize = 4;
 pub const SWEEPS_BETWEEN: usize = 9;
 
@@ -57,7 +58,6 @@ pub const T_SCENE: u32 = 1;
 pub const T_SAMPLE: u32 = 2;
 pub const T_DATA: u32 = 3;
 pub const T_EGO: u32 = 4;
-pub const T_LIDARSEG: u32 = 5;
 
 /// w, x, y, z quaternion -> row-major 3x3 rotation (the textbook formula).
 pub fn rotation(q: [f64; 4]) -> [[f64; 3]; 3] {
@@ -183,6 +183,15 @@ pub fn world(scene: usize) -> Vec<([f64; 3], usize)> {
     pts
 }
 
+/// A 1 x 1 grey PNG: the map mask the devkit's loader requires to exist (it opens it only when a map is
+/// drawn).
+const PNG_1X1: [u8; 67] = [
+    0x89, 0x50, 0x4e, 0x47, 0x0d, 0x0a, 0x1a, 0x0a, 0x00, 0x00, 0x00, 0x0d, 0x49, 0x48, 0x44, 0x52, 0x00, 0x00, 0x00,
+    0x01, 0x00, 0x00, 0x00, 0x01, 0x08, 0x00, 0x00, 0x00, 0x00, 0x3a, 0x7e, 0x9b, 0x55, 0x00, 0x00, 0x00, 0x0a, 0x49,
+    0x44, 0x41, 0x54, 0x78, 0x9c, 0x63, 0x60, 0x00, 0x00, 0x00, 0x02, 0x00, 0x01, 0x48, 0xaf, 0xa4, 0x71, 0x00, 0x00,
+    0x00, 0x00, 0x49, 0x45, 0x4e, 0x44, 0xae, 0x42, 0x60, 0x82,
+];
+
 /// What the fixture wrote, for the tests to compare with.
 pub struct Written {
     /// Per scene: the sample_data tokens of its key frames, then of all its LiDAR frames, in time order.
@@ -260,7 +269,8 @@ pub fn write(root: &Path) -> Written {
                 let labels: Vec<u8> = world.iter().map(|(_, c)| index_of(*c)).collect();
                 let file = format!("lidarseg/{VERSION}/{sd}_lidarseg.bin");
                 fs::write(root.join(&file), labels).unwrap();
-                lidarseg.push(json!({"token": token(T_LIDARSEG, s, f), "sample_data_token": sd, "filename": file}));
+                // A lidarseg record's token is its sample_data's (the devkit looks labels up by it).
+                lidarseg.push(json!({"token": sd, "sample_data_token": sd, "filename": file}));
                 if s == 0 {
                     for (_, c) in &world {
                         *class_points.entry(CATEGORIES[*c].1.unwrap_or("ignore")).or_insert(0u64) += 1;
@@ -309,5 +319,6 @@ pub fn write(root: &Path) -> Written {
     }
     write_json(&tables, "log", json!([{"token": log_token, "logfile": "fixture", "vehicle": "n015", "date_captured": "2018-07-24", "location": "singapore-onenorth"}]));
     write_json(&tables, "map", json!([{"token": token(14, 0, 0), "log_tokens": [log_token], "category": "semantic_prior", "filename": "maps/fixture.png"}]));
+    fs::write(root.join("maps/fixture.png"), PNG_1X1).unwrap();
     Written { key_tokens, all_tokens, points_per_frame, class_points }
 }
