@@ -197,6 +197,10 @@ enum Cmd {
         /// The benchmark edition to write (default: the current one), to compare editions byte for byte.
         #[arg(long)]
         edition: Option<u32>,
+        /// The folder layout: SemanticKITTI's, or (nuScenes-like only) the nuScenes devkit's, which the reader
+        /// of real nuScenes opens (`--nuscenes-root`).
+        #[arg(long, value_enum, default_value = "kitti")]
+        layout: FlavourArg,
     },
     /// Draw a bird's-eye view of one scan in the dataset's palette (PNG).
     Render {
@@ -550,7 +554,7 @@ fn main() -> Result<()> {
                 }
             }
         }
-        Cmd::Simulate { profile, flavour, out, seed, sweeps, edition } => {
+        Cmd::Simulate { profile, flavour, out, seed, sweeps, edition, layout } => {
             let edition = edition.unwrap_or(sim::SIM_VERSION);
             let Some(mut cfg) = SimConfig::preset_edition(flavour.into(), profile.into(), edition) else {
                 bail!("--edition {edition}: this build generates editions {:?}", sim::EDITIONS);
@@ -569,7 +573,33 @@ fn main() -> Result<()> {
             }
             let pb = progress(0, "simulating");
             let start = Instant::now();
-            sim::simulate(&cfg, &out, &pb).with_context(|| format!("writing the dataset to {}", out.display()))?;
+            match layout {
+                FlavourArg::Kitti => {
+                    sim::simulate(&cfg, &out, &pb).with_context(|| format!("writing the dataset to {}", out.display()))?;
+                }
+                FlavourArg::Nuscenes => {
+                    if !matches!(flavour, FlavourArg::Nuscenes) {
+                        bail!("--layout nuscenes writes the nuScenes-like flavour only (add --flavour nuscenes)");
+                    }
+                    let version = less_core::dataset::nuscenes::WRITTEN_VERSION;
+                    if out.join(version).exists() {
+                        bail!("{} already holds {version}/; choose an empty folder", out.display());
+                    }
+                    // Simulated in the SemanticKITTI layout beside OUT, then written in the devkit's.
+                    let name = out.file_name().map_or("dataset".into(), |n| n.to_string_lossy().into_owned());
+                    let staging = out.with_file_name(format!(".{name}.kitti-layout"));
+                    if staging.exists() {
+                        std::fs::remove_dir_all(&staging).with_context(|| format!("removing the leftover {}", staging.display()))?;
+                    }
+                    sim::simulate(&cfg, &staging, &pb).with_context(|| format!("writing the dataset to {}", staging.display()))?;
+                    pb.finish_and_clear();
+                    let src = Dataset::open(&staging)?;
+                    let pb = progress(0, "writing the devkit layout");
+                    let w = less_core::dataset::nuscenes::write_devkit(&src, &out, &pb)?;
+                    std::fs::remove_dir_all(&staging).with_context(|| format!("removing {}", staging.display()))?;
+                    eprintln!("{} scenes, {} key frames, {} sweeps in the nuScenes devkit layout ({})", w.scenes.len(), w.key_frames, w.sweeps, less_core::dataset::nuscenes::WRITTEN_VERSION);
+                }
+            }
             pb.finish_and_clear();
             eprintln!("wrote {} in {:.1} s", out.display(), start.elapsed().as_secs_f64());
         }

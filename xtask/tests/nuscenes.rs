@@ -224,3 +224,43 @@ fn the_devkit_validates_our_submission_and_scores_it_as_eval_does() {
         eprintln!("{split}: the devkit's mIoU {} equals ours", theirs["miou"]);
     }
 }
+
+/// `simulate --layout nuscenes` writes the nuScenes-like benchmark in the devkit layout: opened by the reader
+/// of real nuScenes it holds the scans, labels, poses, times and sweeps of the same benchmark in the
+/// SemanticKITTI layout.
+#[test]
+fn simulate_writes_the_nuscenes_like_benchmark_in_the_devkit_layout() {
+    let d = tempfile::tempdir().unwrap();
+    let (kitti_layout, devkit) = (d.path().join("kitti-layout"), d.path().join("devkit"));
+    let args = ["simulate", "--profile", "quick", "--flavour", "nuscenes", "--sweeps", "--out"];
+    ok(&xtask(&[&args[..], &[s(&kitti_layout)]].concat()));
+    ok(&xtask(&[&args[..], &[s(&devkit), "--layout", "nuscenes"]].concat()));
+    let (a, b) = (Dataset::open(&kitti_layout).unwrap(), Dataset::open(&devkit).unwrap());
+    assert!(matches!(b.layout, less_core::dataset::Layout::Nuscenes(_)));
+    assert_eq!((a.info.train.len(), a.info.val.len()), (b.info.train.len(), b.info.val.len()));
+    assert_eq!(b.info.train[0], "scene-0001", "the first scene of the official train list");
+    let pairs = a.info.train.iter().zip(&b.info.train).chain(a.info.val.iter().zip(&b.info.val));
+    for (id, scene) in pairs {
+        for (x, y) in [(a.sequence(id).unwrap(), b.sequence(scene).unwrap()), (a.sweeps(id).unwrap().unwrap(), b.sweeps(scene).unwrap().unwrap())] {
+            assert_eq!(x.len(), y.len(), "{id} / {scene}");
+            assert!(x.times.iter().zip(&y.times).all(|(p, q)| (p - q).abs() < 1e-6), "{id}: times");
+            assert!(x.poses.iter().zip(&y.poses).all(|(p, q)| (p - q).abs().max() < 1e-9), "{id}: poses");
+            for i in [0, x.len() / 2, x.len() - 1] {
+                let (p, q) = (x.read_scan(i).unwrap(), y.read_scan(i).unwrap());
+                assert_eq!(p.labels.map(|l| l.iter().map(|w| w & 0xFFFF).collect::<Vec<_>>()), q.labels, "{id} scan {i}: labels");
+                assert_eq!(p.points.len(), q.points.len());
+                for (u, v) in p.points.iter().zip(&q.points) {
+                    assert_eq!(u[..3], v[..3], "{id} scan {i}: coordinates");
+                    assert!((u[3] - v[3]).abs() < 1e-6, "{id} scan {i}: remission {} vs {}", u[3], v[3]);
+                }
+            }
+        }
+    }
+    // Table 1's counts agree (instance ids aside: lidarseg files hold none).
+    let pb = ProgressBar::hidden();
+    let (sa, sb) = (less_core::stats::class_stats(&a, &a.info.val, &pb).unwrap(), less_core::stats::class_stats(&b, &b.info.val, &pb).unwrap());
+    assert_eq!((sa.scans, sa.points, &sa.per_class), (sb.scans, sb.points, &sb.per_class));
+    // A second write into the same folder is refused.
+    let o = xtask(&[&args[..], &[s(&devkit), "--layout", "nuscenes"]].concat());
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("already holds"), "{}", String::from_utf8_lossy(&o.stderr));
+}

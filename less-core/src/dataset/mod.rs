@@ -203,6 +203,9 @@ impl Dataset {
     pub fn open(root: impl AsRef<Path>) -> Result<Dataset, DatasetError> {
         let root = root.as_ref().to_path_buf();
         let seqs = root.join("sequences");
+        if fs::symlink_metadata(root.join(INCOMPLETE_FILE)).is_ok() {
+            return Err(DatasetError::Incomplete { root, marker: INCOMPLETE_FILE });
+        }
         if !seqs.exists() && nuscenes::is_devkit_root(&root) {
             let index = nuscenes::Index::open(&root)?;
             let info = DatasetInfo {
@@ -218,9 +221,6 @@ impl Dataset {
         let meta = fs::metadata(&seqs).map_err(DatasetError::io(&seqs))?;
         if !meta.is_dir() {
             return Err(DatasetError::mismatch(&seqs, "is not a folder (expected ROOT/sequences/NN/...)"));
-        }
-        if fs::symlink_metadata(root.join(INCOMPLETE_FILE)).is_ok() {
-            return Err(DatasetError::Incomplete { root, marker: INCOMPLETE_FILE });
         }
         let info_path = root.join(INFO_FILE);
         let info = match fs::read_to_string(&info_path) {

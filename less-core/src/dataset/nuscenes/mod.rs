@@ -30,6 +30,12 @@ use serde::Deserialize;
 use super::{kitti, DatasetError};
 use crate::classes::LabelSpace;
 
+mod write;
+pub use write::{
+    read_submission_scan, submission_scan_path, write_devkit, write_submission_meta, write_submission_scan, SubmissionMeta, Written,
+    SUBMISSION_CLASSES, WRITTEN_VERSION,
+};
+
 type Result<T> = std::result::Result<T, DatasetError>;
 
 /// The devkit's dataset versions this reader opens, in the order it looks for them.
@@ -107,7 +113,7 @@ struct Splits {
 }
 
 /// The devkit's official scene split, transcribed (its source is named in the file).
-pub const SPLITS_FILE: &str = include_str!("nuscenes-splits.toml");
+pub const SPLITS_FILE: &str = include_str!("splits.toml");
 
 fn splits() -> Splits {
     toml::from_str(SPLITS_FILE).expect("the embedded nuScenes split parses (checked by a test)")
@@ -450,69 +456,6 @@ impl Index {
         let first = set_of(scenes.first()?);
         scenes.iter().all(|s| set_of(s) == first).then_some(first)
     }
-}
-
-/// Where the prediction of key frame `token` goes in a nuScenes-lidarseg submission under `out`:
-/// `out/lidarseg/<eval_set>/<token>_lidarseg.bin` (devkit `eval/lidarseg/README.md`).
-pub fn submission_scan_path(out: &Path, eval_set: &str, token: &str) -> PathBuf {
-    out.join("lidarseg").join(eval_set).join(format!("{token}_lidarseg.bin"))
-}
-
-/// The 16 classes of the challenge; a submission holds 1..=16 only, 0 (ignore) being refused by the devkit.
-pub const SUBMISSION_CLASSES: u8 = 16;
-
-/// Writes one key frame's predicted classes (1..=16, one byte per point, the point file's order). A 0 or a
-/// class above 16 is refused here, where the bug is, instead of failing the devkit's check later.
-pub fn write_submission_scan(path: &Path, classes: &[u8]) -> Result<()> {
-    if let Some(i) = classes.iter().position(|&c| c == 0 || c > SUBMISSION_CLASSES) {
-        return Err(DatasetError::invalid(path, format!("point {i} has class {}: a submission holds 1..=16 only", classes[i])));
-    }
-    if let Some(dir) = path.parent() {
-        fs::create_dir_all(dir).map_err(DatasetError::io(dir))?;
-    }
-    kitti::write_atomic(path, classes)
-}
-
-/// Reads one key frame's predicted classes, which must cover `expected_points` points with values 1..=16.
-pub fn read_submission_scan(path: &Path, expected_points: usize) -> Result<Vec<u8>> {
-    let len = kitti::regular_file_len(path)?;
-    if len != expected_points as u64 {
-        let labels = usize::try_from(len).unwrap_or(usize::MAX);
-        return Err(DatasetError::LabelLength { path: path.to_path_buf(), labels, points: expected_points });
-    }
-    let bytes = kitti::read_len(path, len)?;
-    if let Some(i) = bytes.iter().position(|&c| c == 0 || c > SUBMISSION_CLASSES) {
-        let bad = bytes.iter().filter(|&&c| c == 0 || c > SUBMISSION_CLASSES).count();
-        return Err(DatasetError::mismatch(
-            path,
-            format!("point {i} is predicted as {} ({bad} of {len} points outside 1..=16): the devkit refuses such a submission", bytes[i]),
-        ));
-    }
-    Ok(bytes)
-}
-
-/// `submission.json`'s `meta` block: what the method used (devkit `validate_submission.py` checks these five
-/// booleans and nothing else).
-#[derive(Clone, Debug, PartialEq, serde::Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct SubmissionMeta {
-    pub use_camera: bool,
-    pub use_lidar: bool,
-    pub use_radar: bool,
-    pub use_map: bool,
-    /// Whether the model saw data other than the dataset's own training split (here: trained elsewhere, such
-    /// as on the synthetic benchmark).
-    pub use_external: bool,
-}
-
-/// Writes `out/<eval_set>/submission.json` and returns its path.
-pub fn write_submission_meta(out: &Path, eval_set: &str, meta: &SubmissionMeta) -> Result<PathBuf> {
-    let dir = out.join(eval_set);
-    fs::create_dir_all(&dir).map_err(DatasetError::io(&dir))?;
-    let path = dir.join("submission.json");
-    let text = serde_json::to_string_pretty(&serde_json::json!({ "meta": meta })).expect("plain booleans serialise");
-    kitti::write_atomic(&path, text.as_bytes())?;
-    Ok(path)
 }
 
 /// What a sequence is cut from: one scene's frames.
