@@ -193,3 +193,37 @@ fn a_root_in_neither_layout_says_what_it_looked_for() {
     let e = Dataset::open(d.path()).unwrap_err();
     contains(&e, "sequences");
 }
+
+/// `v1.0-test` beside a labelled version: its scenes open unlabelled, in neither split, as the test eval set.
+#[test]
+fn a_test_version_beside_opens_unlabelled_as_the_test_set() {
+    let (d, w) = fixture();
+    let (mini, test) = (d.path().join(fixture::VERSION), d.path().join("v1.0-test"));
+    fs::create_dir_all(&test).unwrap();
+    for e in fs::read_dir(&mini).unwrap() {
+        let p = e.unwrap().path();
+        if p.file_name().unwrap() != "lidarseg.json" {
+            fs::copy(&p, test.join(p.file_name().unwrap())).unwrap();
+        }
+    }
+    // The test version holds one scene, renamed to the first of the official test list.
+    let path = test.join("scene.json");
+    let mut scenes: Vec<Value> = serde_json::from_slice(&fs::read(&path).unwrap()).unwrap();
+    scenes.truncate(1);
+    scenes[0]["name"] = "scene-0077".into();
+    fs::write(&path, serde_json::to_vec(&scenes).unwrap()).unwrap();
+    let ds = Dataset::open(d.path()).unwrap();
+    assert_eq!(ds.sequence_ids(), ["scene-0061", "scene-0077", "scene-0103", "scene-0916"]);
+    assert_eq!((ds.info.train.len(), ds.info.val.len()), (1, 2));
+    let seq = ds.sequence("scene-0077").unwrap();
+    assert!(seq.label_files.is_none());
+    assert_eq!(seq.tokens, w.key_tokens[0]);
+    let less_core::dataset::Layout::Nuscenes(index) = &ds.layout else { panic!("a devkit root") };
+    assert_eq!(index.versions, ["v1.0-mini", "v1.0-test"]);
+    assert_eq!(index.eval_set(&["scene-0077".into()]), Some("test"));
+    assert_eq!(index.eval_set(&["scene-0103".into(), "scene-0916".into()]), Some("mini_val"));
+    assert_eq!(index.eval_set(&["scene-0061".into(), "scene-0103".into()]), None, "two eval sets");
+    // A test version with labels is not the official test split.
+    fs::copy(mini.join("lidarseg.json"), test.join("lidarseg.json")).unwrap();
+    contains(&Dataset::open(d.path()).unwrap_err(), "v1.0-test has labels");
+}
