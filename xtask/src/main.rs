@@ -333,7 +333,8 @@ enum Cmd {
     },
     /// Benchmarks: `sim` (rays and points per second of the ray caster), `preseg` (pre-segmentation of one
     /// fused sub-sequence of the default SemanticKITTI-like data, stage by stage), `teacher` (the multi-scan
-    /// teacher's fused input per centre scan).
+    /// teacher's fused input per centre scan), `open` (opening `--dataset` and cutting its sequences: for a
+    /// nuScenes devkit root, parsing its tables).
     Bench {
         what: String,
         #[arg(long, value_enum, default_value = "kitti64")]
@@ -662,7 +663,11 @@ fn main() -> Result<()> {
                     _ => bench_nn::train(&root, &sequence, repeats.max(3), python.as_deref().unwrap_or("python3"))?,
                 }
             }
-            other => bail!("unknown benchmark `{other}`; available: sim, preseg, teacher, conv, train, select"),
+            "open" => {
+                let root = dataset.context("bench open needs --dataset (a SemanticKITTI or nuScenes devkit root)")?;
+                bench_open(&root, repeats.max(1))?
+            }
+            other => bail!("unknown benchmark `{other}`; available: sim, preseg, teacher, conv, train, select, open"),
         },
     }
     Ok(())
@@ -756,6 +761,22 @@ fn bench_sim(sensor: SensorArg, scans: usize, edition: u32) -> Result<()> {
     );
     println!("world: {} static primitives, {} agents, built in {:.2} s", statics.len(), world.agents.len(), build);
     println!("{scans} scans in {el:.2} s: {:.2} M rays/s, {:.2} M points/s, {:.0} points per scan", rays / el / 1e6, points as f64 / el / 1e6, points as f64 / scans as f64);
+    Ok(())
+}
+
+/// `bench open`: how long opening a dataset root takes (for a nuScenes devkit root: parsing its tables and
+/// resolving every scene's frames), then cutting every sequence from it.
+fn bench_open(root: &Path, repeats: usize) -> Result<()> {
+    for r in 0..repeats {
+        let t0 = Instant::now();
+        let ds = Dataset::open(root).with_context(|| format!("opening {}", root.display()))?;
+        let open = t0.elapsed().as_secs_f64();
+        let t1 = Instant::now();
+        let ids = ds.sequence_ids();
+        let scans: usize = ids.iter().map(|id| ds.sequence(id).map(|s| s.len())).sum::<Result<usize, _>>()?;
+        let cut = t1.elapsed().as_secs_f64();
+        println!("repeat {r}: opened in {open:.2} s ({}); {} sequences, {scans} scans, cut in {cut:.2} s", ds.info.source, ids.len());
+    }
     Ok(())
 }
 
