@@ -15,7 +15,8 @@ use less_report::{bar_chart, BarChart, Claim, Column, Figure, Report, Table};
 use serde::{Deserialize, Serialize};
 
 use crate::data::{commit, resolve, Resolved};
-use crate::{progress, Ctx};
+use crate::ctx::Ctx;
+use crate::progress::progress;
 
 /// What one campaign over a dataset's training sequences measured.
 #[derive(Clone, Debug, Serialize, Deserialize)]

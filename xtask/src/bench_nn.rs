@@ -193,7 +193,7 @@ struct TorchTiming {
 /// Times the PyTorch twin of `cfg`'s network and loss terms on `points` random points in `cfg.batch`
 /// samples, with as many threads as rayon has; the error says why it could not (in words, for the report).
 fn torch_step(python: &str, cfg: &less_core::train::TrainConfig, points: usize, reps: usize) -> Result<TorchTiming, String> {
-    let script = crate::workspace_root().join("xtask/bench/polarnet_torch.py");
+    let script = crate::ctx::workspace_root().join("xtask/bench/polarnet_torch.py");
     let net = &cfg.net;
     // The twin's cross-entropy stands for every weighted cross-entropy term: a fully supervised scan labels
     // every point sparse, so the propagated and weak terms select no point and cost nothing.

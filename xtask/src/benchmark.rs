@@ -10,7 +10,7 @@ use less_core::{LabelSpace, Scan};
 use less_report::Figure;
 
 use crate::data::Resolved;
-use crate::Ctx;
+use crate::ctx::Ctx;
 
 /// Half the side of the bird's-eye view, metres, and its size in pixels.
 const BEV_EXTENT_M: f32 = 50.0;
@@ -184,7 +184,7 @@ fn draw(r: &Resolved, dir: &std::path::Path) -> Result<Vec<Figure>> {
     let scan = seq.read_scan(index)?;
     let mut out = Vec::new();
 
-    let (xy, colors) = crate::semantic_view(&scan, space);
+    let (xy, colors) = crate::tools::semantic_view(&scan, space);
     let title = format!("{}, sequence {val}, scan {index}: {} points", r.name, scan.len());
     let bev = format!("{stem}-bev.png");
     less_report::bev_image(&xy, &colors, BEV_EXTENT_M, BEV_PX, &title, &dir.join(&bev))?;

@@ -10,7 +10,7 @@ use less_core::rows::Selection;
 use less_report::{line_chart, Column, Figure, LineChart, Report, Table};
 
 use crate::learn;
-use crate::Ctx;
+use crate::ctx::Ctx;
 
 /// The three curves.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

@@ -8,7 +8,7 @@ use less_report::{bar_chart, BarChart, Column, Figure, Report, Table};
 use serde::Deserialize;
 
 use crate::learn::{self, RowMetrics};
-use crate::Ctx;
+use crate::ctx::Ctx;
 
 /// A published row of the paper's table.
 #[derive(Deserialize)]

@@ -8,7 +8,7 @@ use anyhow::{bail, Context, Result};
 use less_report::{line_chart, Claim, Column, Figure, LineChart, Report, Table};
 
 use crate::learn::{self, RowMetrics};
-use crate::Ctx;
+use crate::ctx::Ctx;
 
 /// A learning-curve target: its experiment files (one per dataset) and its words.
 pub struct Spec {

@@ -11,7 +11,7 @@ use less_core::experiment::{DataSource, Experiment};
 use less_core::sim::{Flavour, SimConfig};
 use less_core::LabelSpace;
 
-use crate::{generate, workspace_root, Ctx};
+use crate::ctx::{generate, workspace_root, Ctx};
 
 /// A dataset as resolved for this run: its name, what the paper calls it, and where it lies.
 ///

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use less_report::Report;
 
-use crate::{workspace_root, Ctx};
+use crate::ctx::{workspace_root, Ctx};
 
 use less_report::ORDER;
 

@@ -10,7 +10,8 @@ use less_core::rows::{self, RowData, RowEnv, Splits};
 pub use less_core::rows::{Curve, LabelCache, RowMetrics};
 
 use crate::data::Resolved;
-use crate::{progress, Ctx};
+use crate::ctx::Ctx;
+use crate::progress::progress;
 
 /// The note every report over trained rows carries on the quick profile.
 pub fn quick_note(ctx: &Ctx) -> Vec<String> {

@@ -9,7 +9,7 @@ use less_report::{bar_chart, BarChart, Claim, Column, Figure, Report, Table};
 
 use crate::data::Resolved;
 use crate::learn::{self, RowMetrics};
-use crate::Ctx;
+use crate::ctx::Ctx;
 
 /// Each row's mean mIoU (%) over the seeds of `per_seed`.
 fn mean_miou(per_seed: &[Vec<RowMetrics>], n: usize) -> Vec<Option<less_core::verdict::MeanInterval>> {

@@ -16,7 +16,7 @@ use less_core::presegment::{precision_recall, presegment, Components, PresegConf
 use less_core::LabelSpace;
 use serde::Serialize;
 
-use crate::progress;
+use crate::progress::progress;
 
 /// The paper's defaults for a label space: fused scans of the 0.1% (nuScenes 0.2%) setting, pre-segmentation
 /// and labeling rule (supplement S.1).
@@ -303,7 +303,7 @@ pub fn bench(dataset: &Path, sequence: &str, fused: usize, repeats: usize) -> Re
 /// default profile), one centre after another on one thread, the scans read beforehand.
 pub fn bench_teacher(dataset: &Path, sequence: &str, centres: usize, repeats: usize) -> Result<()> {
     use less_core::distill::{multi_scan, neighbours, ScanRef};
-    let file = crate::workspace_root().join("experiments/table7.toml");
+    let file = crate::ctx::workspace_root().join("experiments/table7.toml");
     let exp = less_core::experiment::Experiment::load(&file)?;
     let teachers = exp.rows.iter().map(|row| exp.row_learning(&file, row, less_core::sim::Profile::Default).map(|l| l.teacher));
     let cfg = teachers.collect::<Result<Vec<_>, _>>()?.into_iter().flatten().next().with_context(|| format!("{}: no row has a teacher", file.display()))?;

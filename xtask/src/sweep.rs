@@ -15,7 +15,8 @@ use less_report::aggregate;
 use less_report::{Column, Report, Table};
 use serde::{Deserialize, Serialize};
 
-use crate::{learn, Ctx};
+use crate::ctx::Ctx;
+use crate::learn;
 
 /// What the sweep command was asked.
 pub struct Args {
@@ -82,7 +83,7 @@ fn task_experiment(ctx: &Ctx, exp: &Experiment, path: &Path, point: &[(String, t
 }
 
 pub fn run(ctx: &Ctx, a: &Args) -> Result<()> {
-    let path = if a.file.is_file() { a.file.clone() } else { crate::workspace_root().join(&a.file) };
+    let path = if a.file.is_file() { a.file.clone() } else { crate::ctx::workspace_root().join(&a.file) };
     let exp = Experiment::load(&path)?;
     if exp.rows.is_empty() {
         bail!("{}: a sweep needs a training experiment file (with [[rows]])", path.display());
@@ -103,7 +104,7 @@ pub fn run(ctx: &Ctx, a: &Args) -> Result<()> {
         let script = ctx.out.join("sweep.slurm.sh");
         let logs = ctx.out.join("logs");
         std::fs::create_dir_all(&logs)?;
-        let text = sweep::slurm_script(&a.command, &crate::workspace_root().display().to_string(), n, &logs.display().to_string());
+        let text = sweep::slurm_script(&a.command, &crate::ctx::workspace_root().display().to_string(), n, &logs.display().to_string());
         std::fs::write(&script, text).with_context(|| format!("writing {}", script.display()))?;
         eprintln!("sweep: {} tasks in {n} array tasks; submit with `sbatch {}`", all.len(), script.display());
         return Ok(());

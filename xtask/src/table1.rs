@@ -13,7 +13,8 @@ use less_report::{bar_chart, BarChart, Claim, Column, Figure, Report, Table};
 use serde::Serialize;
 
 use crate::data::{commit, resolve, Resolved};
-use crate::{progress, Ctx};
+use crate::ctx::Ctx;
+use crate::progress::progress;
 
 #[derive(Serialize)]
 struct RunConfig<'a> {

@@ -9,7 +9,7 @@ use less_core::sim::Profile;
 use less_report::{bar_chart, BarChart, Column, Figure, Report, Table};
 
 use crate::learn;
-use crate::Ctx;
+use crate::ctx::Ctx;
 
 fn mark(on: bool) -> &'static str {
     if on {

@@ -9,7 +9,7 @@ use less_core::LabelSpace;
 use less_report::{bar_chart, BarChart, Column, Figure, Report, Table};
 
 use crate::learn::{self, RowMetrics};
-use crate::Ctx;
+use crate::ctx::Ctx;
 
 pub fn run(ctx: &Ctx, target: &str) -> Result<()> {
     let (path, exp, r) = learn::load_target(ctx, target)?;
