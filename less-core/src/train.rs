@@ -979,6 +979,11 @@ pub fn write_predictions(
                     p
                 }
             };
+            // A submission holds a class for every point of the scan, those the grid clamps included.
+            let n = seq.scan_len(i)?;
+            if pred.len() != n {
+                return Err(TrainError::Invalid(format!("sequence {id} scan {i}: {} predictions for {n} points", pred.len())));
+            }
             if let Some(set) = eval_set {
                 let path = crate::dataset::nuscenes::submission_scan_path(out, set, &seq.tokens[i]);
                 crate::dataset::nuscenes::write_submission_scan(&path, &pred)?;
