@@ -83,6 +83,34 @@ fn every_source_opens_with_its_module_doc_and_no_comment_names_an_issue_or_sessi
     assert!(problems.is_empty(), "{}", problems.join("\n"));
 }
 
+/// Every experiment file (`experiments/`, `ablations/`; the shared `_base_` settings aside) names the target it
+/// declares: a file without one is never run by `reproduce`, and its runs would land in no report.
+#[test]
+fn every_experiment_file_names_its_target() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let mut files = Vec::new();
+    for dir in ["experiments", "ablations"] {
+        for e in std::fs::read_dir(root.join(dir)).unwrap() {
+            let p = e.unwrap().path();
+            if p.extension().is_some_and(|x| x == "toml") {
+                files.push(p);
+            }
+        }
+    }
+    assert!(files.len() >= 15, "found only {} experiment files", files.len());
+    let problems: Vec<String> = files
+        .iter()
+        .filter_map(|f| {
+            let table: toml::Table = std::fs::read_to_string(f).unwrap().parse().unwrap_or_else(|e| panic!("{}: {e}", f.display()));
+            match table.get("target") {
+                Some(toml::Value::String(t)) if !t.is_empty() => None,
+                _ => Some(format!("{}: no `target = \"...\"`", f.display())),
+            }
+        })
+        .collect();
+    assert!(problems.is_empty(), "{}", problems.join("\n"));
+}
+
 #[test]
 fn the_checks_find_what_they_look_for() {
     assert_eq!(comment("let u = \"http://x\"; // why"), Some("// why"));
