@@ -102,6 +102,35 @@ pub fn run_less<E: From<DatasetError>>(
     Ok(())
 }
 
+/// The LESS campaign with a person's clicks (`dataset::clicks`) in place of the simulated annotator: the same
+/// sub-sequences, fused clouds and components as [`run_less`] (each pre-segmentation seeded alike), the clicks
+/// read from the log's `records` (`log` names it in errors). Needs no ground truth and adds no simulated
+/// noise; where the sequence has labels, the ground components are measured against them as in
+/// [`run_less`].
+pub fn run_human<E: From<DatasetError>>(
+    seq: &Sequence,
+    space: LabelSpace,
+    cfg: &CampaignConfig,
+    records: &[crate::dataset::clicks::ClickRecord],
+    log: &std::path::Path,
+    progress: &indicatif::ProgressBar,
+    mut f: impl FnMut(Annotated) -> Result<(), E>,
+) -> Result<(), E> {
+    let parts = subsequences(seq.len(), cfg.fused_scans.max(1));
+    progress.inc_length(parts.len() as u64);
+    for (j, scans) in parts.into_iter().enumerate() {
+        let cloud = fuse_sequence(seq, scans.clone(), space)?;
+        let key = subsequence_seed(cfg.seed, &seq.id, j);
+        let pcfg = PresegConfig { seed: key, ..cfg.preseg.clone() };
+        let components = presegment(&cloud, &pcfg);
+        let clicks = crate::dataset::clicks::clicks_for(records, &seq.id, j, &cloud, space.num_classes(), log)?;
+        let ground_counts = cloud.labels.as_deref().map_or((0, 0, 0), |l| ground_counts(l, &components, space));
+        f(Annotated { sequence: seq.id.clone(), scans, cloud, components: Some(components), clicks, flipped: 0, ground_counts })?;
+        progress.inc(1);
+    }
+    Ok(())
+}
+
 /// Seed of sub-sequence `j` of sequence `id` under a campaign seed.
 pub fn subsequence_seed(seed: u64, id: &str, j: usize) -> u64 {
     use sha2::{Digest, Sha256};

@@ -140,3 +140,63 @@ fn chosen_components_keep_less_labels_within_the_budget() {
     let other = choose(&costs, &random_worths(&parts, 8), None, total / 3);
     assert_ne!(other.chosen, third.chosen);
 }
+
+/// A person's clicks, logged as the annotation tool writes them, give the labels the simulated annotator's
+/// clicks give: the log records the simulated campaign's choices (with a mistaken click taken back and one
+/// corrected), and the campaign read from it yields the same clicks and derived labels sub-sequence by
+/// sub-sequence.
+#[test]
+fn a_click_log_of_the_simulated_choices_gives_the_simulated_labels() {
+    use less_core::campaign::{run_human, run_less};
+    use less_core::dataset::clicks::{ClickLog, ClickRecord};
+    use less_core::labels::derive;
+    let (_d, seqs) = dataset();
+    let space = less_core::LabelSpace::SemanticKitti;
+    let cfg = CampaignConfig::default();
+    let labels_dir = tempfile::tempdir().unwrap();
+    let mut log = ClickLog::open(labels_dir.path()).unwrap().log;
+    let mut simulated = Vec::new();
+    let mut t = 0;
+    for seq in &seqs {
+        let mut j = 0;
+        run_less::<less_core::dataset::DatasetError>(seq, space, &cfg, &ProgressBar::hidden(), |a| {
+            let comp = a.components.as_ref().unwrap();
+            for (k, (&p, &class)) in a.clicks.point.iter().zip(&a.clicks.class).enumerate() {
+                let p = p as usize;
+                let scan = a.cloud.scan_ids[a.cloud.scan[p] as usize];
+                let point = a.cloud.index[p];
+                let mut rec = ClickRecord { sequence: seq.id.clone(), subsequence: j, scan, point, class, time_ms: t, component: Some(comp.id[p]), undo: false };
+                t += 1700;
+                if k == 0 {
+                    // A wrong class first, taken back, then the right one.
+                    log.append(&ClickRecord { class: class % 19 + 1, ..rec.clone() }).unwrap();
+                    log.append(&ClickRecord { class: class % 19 + 1, undo: true, ..rec.clone() }).unwrap();
+                } else if k == 1 {
+                    // A wrong class corrected by clicking the point again.
+                    log.append(&ClickRecord { class: class % 19 + 1, ..rec.clone() }).unwrap();
+                }
+                rec.time_ms = t;
+                log.append(&rec).unwrap();
+            }
+            simulated.push((seq.id.clone(), j, a.clicks.clone(), derive(&a.cloud, Some((&comp.id, comp.len())), &a.clicks)));
+            j += 1;
+            Ok(())
+        })
+        .unwrap();
+    }
+    let opened = ClickLog::open(labels_dir.path()).unwrap();
+    assert!(opened.warning.is_none());
+    let mut human = Vec::new();
+    for seq in &seqs {
+        let mut j = 0;
+        run_human::<less_core::dataset::DatasetError>(seq, space, &cfg, &opened.records, opened.log.path(), &ProgressBar::hidden(), |a| {
+            let comp = a.components.as_ref().unwrap();
+            human.push((seq.id.clone(), j, a.clicks.clone(), derive(&a.cloud, Some((&comp.id, comp.len())), &a.clicks)));
+            j += 1;
+            Ok(())
+        })
+        .unwrap();
+    }
+    assert!(simulated.len() >= 2 && simulated.iter().all(|s| s.2.len() >= 2), "every sub-sequence has clicks to replay");
+    assert_eq!(human, simulated);
+}

@@ -14,6 +14,7 @@
 //! frame) into the frame of scan 0's sensor; its translation is scan i's sensor origin.
 
 mod error;
+pub mod clicks;
 pub mod kitti;
 pub mod nuscenes;
 

@@ -1,0 +1,233 @@
+//! A person's clicks on disk: the LESS labelling rule (paper Sec. 3.4, supplement S.1) applied by a human
+//! annotator instead of simulated from the ground truth.
+//!
+//! `LABELS/clicks.jsonl` holds one JSON object per click ([`ClickRecord`]): the sequence, the sub-sequence
+//! (its index among the campaign's `fuse::subsequences`), the scan and the point's index within that scan
+//! (so a record does not depend on how a cloud was fused), the class (training id, 1..=classes) and the
+//! milliseconds since the annotation began. A record with `undo` takes back the click on the same point.
+//! [`ClickLog::append`] writes a line and syncs it to disk before returning, so a click the tool reported
+//! saved survives a kill; [`ClickLog::open`] resumes a log whose last line was torn by one, dropping that line
+//! with a warning. [`clicks_for`] turns the records of a sub-sequence into the [`Clicks`] of its fused cloud,
+//! which the labels are derived from exactly as for the simulated annotator.
+
+use std::fs::{self, File, OpenOptions};
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use super::DatasetError;
+use crate::annotate::Clicks;
+use crate::fuse::FusedCloud;
+
+/// The log's file name in a labels folder.
+pub const LOG_FILE: &str = "clicks.jsonl";
+
+/// One click, as the tool showed the point.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ClickRecord {
+    pub sequence: String,
+    /// Index of the sub-sequence among the campaign's (`fuse::subsequences(len, fused_scans)`).
+    pub subsequence: usize,
+    /// Scan index in the sequence.
+    pub scan: usize,
+    /// Point index within the scan (the order of its file).
+    pub point: u32,
+    /// Training id, 1..=classes of the label space.
+    pub class: u8,
+    /// Milliseconds since the annotation began, as the tool measured them.
+    pub time_ms: u64,
+    /// The component the tool showed, for the time spent per component; absent where unknown.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub component: Option<u32>,
+    /// Takes back the earlier click on the same point (its class is the one taken back).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub undo: bool,
+}
+
+/// An open click log, appended to.
+#[derive(Debug)]
+pub struct ClickLog {
+    path: PathBuf,
+    file: File,
+}
+
+/// What [`ClickLog::open`] found.
+#[derive(Debug)]
+pub struct Opened {
+    pub log: ClickLog,
+    /// Every record already in the log, in order.
+    pub records: Vec<ClickRecord>,
+    /// Set when a torn last line was dropped: what and where.
+    pub warning: Option<String>,
+}
+
+/// The records of the log at `path`, and a warning when its last line was torn (and left out). A line that
+/// does not parse before the last one is an error: that is damage, not an interrupted write.
+pub fn read_log(path: &Path) -> Result<(Vec<ClickRecord>, Option<String>, u64), DatasetError> {
+    let text = match fs::read(path) {
+        Ok(bytes) => bytes,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok((Vec::new(), None, 0)),
+        Err(e) => return Err(DatasetError::Io { path: path.to_path_buf(), source: e }),
+    };
+    let mut records = Vec::new();
+    let mut good_end = 0u64;
+    let mut start = 0usize;
+    let mut line_no = 0usize;
+    while start < text.len() {
+        line_no += 1;
+        let end = text[start..].iter().position(|&b| b == b'\n').map(|k| start + k);
+        let line = &text[start..end.unwrap_or(text.len())];
+        let parsed = std::str::from_utf8(line).ok().and_then(|l| serde_json::from_str::<ClickRecord>(l).ok());
+        match (parsed, end) {
+            (Some(r), Some(e)) => {
+                records.push(r);
+                good_end = e as u64 + 1;
+                start = e + 1;
+            }
+            // The last line, cut before its newline or unparsable: a write the kill interrupted.
+            (_, None) => {
+                let warning = format!("{}: line {line_no} is incomplete ({} bytes, no newline); it is ignored and will be overwritten", path.display(), line.len());
+                return Ok((records, Some(warning), good_end));
+            }
+            (None, Some(e)) if e + 1 == text.len() => {
+                let warning = format!("{}: line {line_no}, the last, does not parse as a click; it is ignored and will be overwritten", path.display());
+                return Ok((records, Some(warning), good_end));
+            }
+            (None, Some(_)) => {
+                let shown: String = String::from_utf8_lossy(line).chars().take(120).collect();
+                return Err(DatasetError::parse(path, line_no, format!("not a click record (sequence, subsequence, scan, point, class, time_ms): {shown}")));
+            }
+        }
+    }
+    Ok((records, None, good_end))
+}
+
+impl ClickLog {
+    /// Opens (creating) `dir/clicks.jsonl` for appending and reads what it holds; a torn last line is cut off
+    /// the file, so the next click starts on a line of its own.
+    pub fn open(dir: &Path) -> Result<Opened, DatasetError> {
+        fs::create_dir_all(dir).map_err(DatasetError::io(dir))?;
+        let path = dir.join(LOG_FILE);
+        let (records, warning, good_end) = read_log(&path)?;
+        let file = OpenOptions::new().create(true).append(true).open(&path).map_err(DatasetError::io(&path))?;
+        if warning.is_some() {
+            file.set_len(good_end).map_err(DatasetError::io(&path))?;
+            file.sync_all().map_err(DatasetError::io(&path))?;
+        }
+        Ok(Opened { log: ClickLog { path, file }, records, warning })
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Appends one record and syncs it to disk; only then may the tool tell the annotator it is saved.
+    pub fn append(&mut self, record: &ClickRecord) -> Result<(), DatasetError> {
+        let mut line = serde_json::to_string(record).expect("a click record serialises");
+        line.push('\n');
+        self.file.write_all(line.as_bytes()).map_err(DatasetError::io(&self.path))?;
+        self.file.sync_data().map_err(DatasetError::io(&self.path))
+    }
+}
+
+/// The clicks of sub-sequence `subsequence` of `sequence` as indices into its fused cloud `cloud`: its
+/// records replayed in order (an `undo` removes the point's click; a later click on a point replaces the
+/// earlier one), each (scan, point) mapped to the fused point. A class outside 1..=`classes`, a scan not in
+/// this sub-sequence or a point index past its scan's end is an error naming the log and the record; nothing
+/// is dropped silently.
+pub fn clicks_for(
+    records: &[ClickRecord],
+    sequence: &str,
+    subsequence: usize,
+    cloud: &FusedCloud,
+    classes: usize,
+    log: &Path,
+) -> Result<Clicks, DatasetError> {
+    let mut chosen: std::collections::BTreeMap<u32, u8> = std::collections::BTreeMap::new();
+    for (k, r) in records.iter().enumerate() {
+        if r.sequence != sequence || r.subsequence != subsequence {
+            continue;
+        }
+        let bad = |what: String| DatasetError::mismatch(log, format!("record {} (sequence {sequence}, sub-sequence {subsequence}): {what}", k + 1));
+        if r.class == 0 || r.class as usize > classes {
+            return Err(bad(format!("class {} is not a class of this label space (1..={classes})", r.class)));
+        }
+        let Some(f) = cloud.scan_ids.iter().position(|&s| s == r.scan) else {
+            return Err(bad(format!("scan {} is not in this sub-sequence (scans {:?})", r.scan, cloud.scan_ids)));
+        };
+        let (start, end) = (cloud.scan_offsets[f], cloud.scan_offsets[f + 1]);
+        if r.point as usize >= end - start {
+            return Err(bad(format!("point {} is past the end of scan {} ({} points)", r.point, r.scan, end - start)));
+        }
+        // Fused points of a scan keep the scan's order (`fuse` keeps every point), so the offset is the index.
+        let p = (start + r.point as usize) as u32;
+        debug_assert_eq!(cloud.index[p as usize], r.point);
+        if r.undo {
+            chosen.remove(&p);
+        } else {
+            chosen.insert(p, r.class);
+        }
+    }
+    Ok(Clicks::sorted(chosen.into_iter().collect()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rec(point: u32, class: u8, t: u64) -> ClickRecord {
+        ClickRecord { sequence: "00".into(), subsequence: 0, scan: 3, point, class, time_ms: t, component: Some(7), undo: false }
+    }
+
+    #[test]
+    fn a_log_appends_resumes_and_drops_only_a_torn_last_line() {
+        let d = tempfile::tempdir().unwrap();
+        let mut o = ClickLog::open(d.path()).unwrap();
+        assert!(o.records.is_empty() && o.warning.is_none());
+        o.log.append(&rec(10, 2, 1500)).unwrap();
+        o.log.append(&ClickRecord { undo: true, ..rec(10, 2, 2100) }).unwrap();
+        drop(o);
+        let path = d.path().join(LOG_FILE);
+        // A kill half-way through a write leaves a partial line.
+        let mut f = OpenOptions::new().append(true).open(&path).unwrap();
+        f.write_all(br#"{"sequence":"00","subseq"#).unwrap();
+        drop(f);
+        let mut o = ClickLog::open(d.path()).unwrap();
+        assert_eq!(o.records, vec![rec(10, 2, 1500), ClickRecord { undo: true, ..rec(10, 2, 2100) }]);
+        let w = o.warning.unwrap();
+        assert!(w.contains("line 3") && w.contains(LOG_FILE), "{w}");
+        o.log.append(&rec(11, 4, 3000)).unwrap();
+        let (again, warning, _) = read_log(&path).unwrap();
+        assert!(warning.is_none(), "the torn line was cut off before appending");
+        assert_eq!(again.len(), 3);
+        assert_eq!(again[2], rec(11, 4, 3000));
+        // Damage before the last line is an error with its line, not a silent skip.
+        let text = fs::read_to_string(&path).unwrap();
+        fs::write(&path, format!("{}garbage\n{text}", "")).unwrap();
+        let e = read_log(&path).unwrap_err();
+        assert!(matches!(e, DatasetError::Parse { line: 1, .. }), "{e:?}");
+    }
+
+    #[test]
+    fn undo_and_replace_replay_in_order() {
+        let cloud = FusedCloud {
+            scan_ids: vec![2, 3],
+            scan_offsets: vec![0, 5, 9],
+            index: vec![0, 1, 2, 3, 4, 0, 1, 2, 3],
+            ..Default::default()
+        };
+        let log = Path::new("LABELS/clicks.jsonl");
+        let records = vec![rec(1, 5, 0), rec(2, 6, 1), ClickRecord { undo: true, ..rec(1, 5, 2) }, rec(2, 7, 3), rec(0, 1, 4)];
+        let c = clicks_for(&records, "00", 0, &cloud, 19, log).unwrap();
+        // Scan 3 starts at fused point 5: point 0 -> 5, point 2 -> 7 (class replaced by 7); point 1 undone.
+        assert_eq!(c, Clicks { point: vec![5, 7], class: vec![1, 7] });
+        // Another sub-sequence's records are not this one's.
+        assert!(clicks_for(&records, "00", 1, &cloud, 19, log).unwrap().is_empty());
+        for (bad, says) in [(rec(4, 2, 0), "past the end"), (rec(1, 0, 0), "not a class"), (rec(1, 20, 0), "not a class"), (ClickRecord { scan: 9, ..rec(1, 2, 0) }, "not in this sub-sequence")] {
+            let e = clicks_for(&[bad], "00", 0, &cloud, 19, log).unwrap_err().to_string();
+            assert!(e.contains(says) && e.contains("LABELS/clicks.jsonl") && e.contains("record 1"), "{e}");
+        }
+    }
+}
