@@ -82,7 +82,7 @@ pub fn neighbours(times: &[f64], t: usize, cfg: &TeacherConfig) -> Vec<usize> {
         }
         let k = match times.binary_search_by(|x| x.total_cmp(&want)) {
             Ok(k) => k,
-            Err(k) if k == 0 => 0,
+            Err(0) => 0,
             Err(k) if k >= times.len() => times.len() - 1,
             Err(k) => if (times[k] - want).abs() < (want - times[k - 1]).abs() { k } else { k - 1 },
         };

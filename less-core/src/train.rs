@@ -963,8 +963,8 @@ pub fn write_predictions(
                     let first = need.iter().copied().min().unwrap_or(i);
                     held.retain(|&k, _| k >= first);
                     for &k in &need {
-                        if !held.contains_key(&k) {
-                            held.insert(k, seq.read_scan(k)?.points);
+                        if let std::collections::btree_map::Entry::Vacant(e) = held.entry(k) {
+                            e.insert(seq.read_scan(k)?.points);
                         }
                     }
                     let m = crate::distill::multi_scan(

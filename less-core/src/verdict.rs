@@ -245,19 +245,15 @@ impl RowCheck {
             RowCheck::Beats { better, worse, .. } => {
                 if worse.is_empty() || better.list().is_empty() {
                     Some("`beats` needs at least one row in `better` and in `worse`".into())
-                } else if let Some(b) = better.list().into_iter().find(|b| worse.iter().any(|w| w == b)) {
-                    Some(format!("`beats`: row `{b}` is compared with itself"))
                 } else {
-                    None
+                    better.list().into_iter().find(|b| worse.iter().any(|w| w == b)).map(|b| format!("`beats`: row `{b}` is compared with itself"))
                 }
             }
             RowCheck::BeatsEach { better, worse, .. } => {
                 if better.is_empty() || better.len() != worse.len() {
                     Some(format!("`beats-each` pairs rows by position: `better` has {} and `worse` {}", better.len(), worse.len()))
-                } else if let Some(b) = better.iter().zip(worse).find(|(b, w)| b == w).map(|(b, _)| b) {
-                    Some(format!("`beats-each`: row `{b}` is compared with itself"))
                 } else {
-                    None
+                    better.iter().zip(worse).find(|(b, w)| b == w).map(|(b, _)| format!("`beats-each`: row `{b}` is compared with itself"))
                 }
             }
             RowCheck::GainsMore { from, to, metric, than } => {

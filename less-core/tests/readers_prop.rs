@@ -158,7 +158,7 @@ fn bin_property(bytes: Vec<u8>) -> Result<(), TestCaseError> {
             prop_assert_eq!(points.len() * 16, bytes.len());
             prop_assert!(points.iter().flatten().all(|v| v.is_finite()));
         }
-        Err(DatasetError::BinSize { bytes: b, .. }) => prop_assert!(b as usize == bytes.len() && bytes.len() % 16 != 0),
+        Err(DatasetError::BinSize { bytes: b, .. }) => prop_assert!(b as usize == bytes.len() && !bytes.len().is_multiple_of(16)),
         Err(DatasetError::NonFinite { point, .. }) => prop_assert!(point < bytes.len() / 16),
         Err(e) => return Err(TestCaseError::fail(format!("unexpected error {e:?}"))),
     }

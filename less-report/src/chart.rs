@@ -95,7 +95,7 @@ fn check_errors<'a>(path: &Path, series: impl ExactSizeIterator<Item = (&'a str,
         if !e.is_empty() && e.len() != n {
             return Err(ReportError::input(path, format!("series `{name}` has {} error bars for {n} {of}", e.len())));
         }
-        if let Some([lo, hi]) = e.iter().flatten().find(|[lo, hi]| !(lo <= hi)) {
+        if let Some([lo, hi]) = e.iter().flatten().find(|[lo, hi]| !matches!(lo.partial_cmp(hi), Some(std::cmp::Ordering::Less | std::cmp::Ordering::Equal))) {
             return Err(ReportError::input(path, format!("series `{name}` has an error bar from {lo} to {hi}")));
         }
     }

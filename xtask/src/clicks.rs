@@ -36,7 +36,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
     let seeded = learn::run_seeds(ctx, &r, &exp, &path, seeds)?;
     let per_seed = &seeded.per_seed;
     let rows = per_seed[0].clone();
-    let stat: Vec<_> = (0..rows.len()).map(|k| learn::over_seeds(&per_seed, k, |m| 100.0 * m.scores.miou)).collect();
+    let stat: Vec<_> = (0..rows.len()).map(|k| learn::over_seeds(per_seed, k, |m| 100.0 * m.scores.miou)).collect();
     let mut policy = Vec::new();
     let mut share = Vec::new();
     for row in &exp.rows {
@@ -114,7 +114,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
 
     // The claims as the file declares them (rows compared at the same share of LESS's clicks), decided over the
     // seeds.
-    let claims = learn::compare_claims(&exp, &per_seed, r.declared()?.space);
+    let claims = learn::compare_claims(&exp, per_seed, r.declared()?.space);
 
     let mut meta = learn::rows_meta(ctx, &exp, &path, &rows, &r)?;
     learn::seed_runs_meta(&mut meta, &exp, &seeded);

@@ -29,7 +29,7 @@ pub fn run(ctx: &Ctx, target: &str) -> Result<()> {
     let per_seed = &seeded.per_seed;
     let rows = per_seed[0].clone();
     // Row k's statistic over the seeds, in percent.
-    let mean = |k: usize, f: &dyn Fn(&RowMetrics) -> f64| learn::over_seeds(&per_seed, k, |m| 100.0 * f(m)).map(|m| m.mean);
+    let mean = |k: usize, f: &dyn Fn(&RowMetrics) -> f64| learn::over_seeds(per_seed, k, |m| 100.0 * f(m)).map(|m| m.mean);
     let space = r.declared()?.space;
     let classes = space.class_names();
     let annotation: Vec<String> = exp.paper_list(&path, "annotation")?;
@@ -58,7 +58,7 @@ pub fn run(ctx: &Ctx, target: &str) -> Result<()> {
         source.push(format!("ours, run here ({})", r.name));
         share.push(Some(100.0 * m.sparse_share()));
         miou.push(mean(k, &|m| m.scores.miou));
-        half.push(learn::half_width(learn::over_seeds(&per_seed, k, |m| 100.0 * m.scores.miou)));
+        half.push(learn::half_width(learn::over_seeds(per_seed, k, |m| 100.0 * m.scores.miou)));
         for (c, col) in iou.iter_mut().enumerate() {
             col.push(mean(k, &|m| m.scores.iou[c + 1]));
         }
@@ -88,7 +88,7 @@ pub fn run(ctx: &Ctx, target: &str) -> Result<()> {
     let table = Table::new(target, caption, cols)?;
 
     // The claims of Sec. 4.2 as the file declares them, decided over the seeds.
-    let claims = learn::compare_claims(&exp, &per_seed, space);
+    let claims = learn::compare_claims(&exp, per_seed, space);
 
     std::fs::create_dir_all(ctx.out.join("figures"))?;
     let figure = if target == "tableS1" {
@@ -105,7 +105,7 @@ pub fn run(ctx: &Ctx, target: &str) -> Result<()> {
                 ],
                 y_label: "mIoU %".into(),
                 log_y: false,
-                errors: vec![ours.iter().map(|(k, _)| learn::whisker(learn::over_seeds(&per_seed, *k, |m| 100.0 * m.scores.miou))).collect(), vec![]],
+                errors: vec![ours.iter().map(|(k, _)| learn::whisker(learn::over_seeds(per_seed, *k, |m| 100.0 * m.scores.miou))).collect(), vec![]],
             },
             &ctx.out.join("figures").join(&name),
             &ctx.out.join(format!("figures/{target}.svg")),

@@ -25,7 +25,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
     let all = per_seed[0].clone();
     let arms: Vec<&RowMetrics> = order.iter().map(|&k| &all[k]).collect();
     // Row k's statistic over the seeds, in percent.
-    let stat = |k: usize, f: &dyn Fn(&RowMetrics) -> f64| learn::over_seeds(&per_seed, k, |m| 100.0 * f(m));
+    let stat = |k: usize, f: &dyn Fn(&RowMetrics) -> f64| learn::over_seeds(per_seed, k, |m| 100.0 * f(m));
     let mean = |k: usize, f: &dyn Fn(&RowMetrics) -> f64| stat(k, f).map(|m| m.mean);
     let names: Vec<&str> = order.iter().map(|&k| exp.rows[k].name.as_str()).collect();
     let common: Vec<String> = exp.paper_list(&path, "common")?;
@@ -45,7 +45,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
     }
     let table = Table::new(
         "fig2",
-        &format!(
+        format!(
             "Per-class IoU (%) on the validation sequence, mean over {seeds} seed(s) (each draws the clicks and the training \
              anew; ± is the half-width of the 95% interval of the mean mIoU, none for one seed); the paper states only the \
              mIoUs."
@@ -63,7 +63,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         &ctx.out.join("figures/fig2.svg"),
     )?;
     // The claims of Sec. 3.1 as the file declares them, decided over the seeds.
-    let claims = learn::compare_claims(&exp, &per_seed, space);
+    let claims = learn::compare_claims(&exp, per_seed, space);
     // How many whole scans the random-scans budget buys here (SemanticKITTI's 19,130 training scans give 19).
     let n_scans = r.train_scans()?;
     let rs = arms[2];

@@ -43,7 +43,7 @@ pub fn table6(ctx: &Ctx) -> Result<()> {
     let seeded = learn::run_seeds(ctx, r, &exp, &path, seeds)?;
     let per_seed = &seeded.per_seed;
     let rows = per_seed[0].clone();
-    let stat = mean_miou(&per_seed, rows.len());
+    let stat = mean_miou(per_seed, rows.len());
     let space = LabelSpace::SemanticKitti;
     let moto = space.class_id("motorcycle").expect("a SemanticKITTI class") as usize;
     let p_sparse: Vec<f64> = exp.paper_list(&path, "motorcycle_sparse")?;
@@ -68,7 +68,7 @@ pub fn table6(ctx: &Ctx) -> Result<()> {
             Column::f64("motorcycle sparse (paper)", p_sparse.iter().map(|&v| v.is_finite().then_some(v)), 0),
             Column::f64("motorcycle propagated (ours)", rows.iter().map(|m| count(&m.propagated_per_class)), 0),
             Column::f64("motorcycle propagated (paper)", p_prop.iter().map(|&v| v.is_finite().then_some(v)), 0),
-            Column::f64("motorcycle IoU % (ours)", (0..rows.len()).map(|k| learn::over_seeds(&per_seed, k, |m| 100.0 * m.scores.iou[moto]).map(|m| m.mean)), 1),
+            Column::f64("motorcycle IoU % (ours)", (0..rows.len()).map(|k| learn::over_seeds(per_seed, k, |m| 100.0 * m.scores.iou[moto]).map(|m| m.mean)), 1),
             Column::f64("motorcycle IoU % (paper)", p_iou.iter().map(|&v| v.is_finite().then_some(v)), 1),
             Column::f64("propagated correct % (ours)", rows.iter().map(|m| m.quality_percent(|q| LabelQuality::share(q.propagated_correct, q.propagated))), 1),
             Column::f64("weak holding the truth % (ours)", rows.iter().map(|m| m.quality_percent(|q| LabelQuality::share(q.weak_holding_truth, q.weak))), 1),
@@ -79,7 +79,7 @@ pub fn table6(ctx: &Ctx) -> Result<()> {
     let names: Vec<&str> = exp.rows.iter().map(|r| r.name.as_str()).collect();
     let at = |n: &str| names.iter().position(|x| *x == n).map(|k| miou[k]);
     // The claims of Sec. 4.4 as the file declares them, decided over the seeds.
-    let claims = learn::compare_claims(&exp, &per_seed, space);
+    let claims = learn::compare_claims(&exp, per_seed, space);
     let mut summary = "The same backbone, steps and seeds for every policy; only the labels differ (active labeling \
                        also starts from its contrastively pre-trained weights, as CSC does)."
         .to_string();
@@ -126,7 +126,7 @@ pub fn noise(ctx: &Ctx) -> Result<()> {
     if n != drops.len() + 1 {
         bail!("{}: a noise-free row and one row per paper drop ({}) are needed", path.display(), drops.len());
     }
-    let stat = mean_miou(&per_seed, n);
+    let stat = mean_miou(per_seed, n);
     let miou: Vec<f64> = stat.iter().map(|m| m.map_or(f64::NAN, |m| m.mean)).collect();
     // Each row's loss against the noise-free row, paired by seed.
     let loss: Vec<Option<less_core::verdict::MeanInterval>> = (0..n)
@@ -149,7 +149,7 @@ pub fn noise(ctx: &Ctx) -> Result<()> {
         ],
     )?;
     // The claims of supplement S.6 as the file declares them, decided over the seeds.
-    let claims = learn::compare_claims(&exp, &per_seed, LabelSpace::SemanticKitti);
+    let claims = learn::compare_claims(&exp, per_seed, LabelSpace::SemanticKitti);
     let summary = "The full LESS model trained on clicks of which a share was flipped before the weak and propagated labels were derived.";
     write(ctx, &exp, &path, r, &seeded, table, claims, summary, "Label noise: mIoU (%)")
 }

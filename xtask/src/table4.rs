@@ -32,7 +32,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
     let rows: Vec<&learn::RowMetrics> = shown.iter().map(|&k| &all[k]).collect();
     // Each shown row's statistic over the seeds, in percent.
     let stat = |f: &dyn Fn(&learn::RowMetrics) -> f64| -> Vec<Option<less_core::verdict::MeanInterval>> {
-        shown.iter().map(|&k| learn::over_seeds(&per_seed, k, |m| 100.0 * f(m))).collect()
+        shown.iter().map(|&k| learn::over_seeds(per_seed, k, |m| 100.0 * f(m))).collect()
     };
     let miou = stat(&|m| m.scores.miou);
     let learnings: Vec<_> = specs.iter().map(|row| exp.row_learning(&path, row, ctx.profile)).collect::<Result<_, _>>()?;
@@ -66,7 +66,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
     let classes: Vec<String> = space.class_names().iter().map(|s| s.to_string()).collect();
     let mut per_class = vec![Column::str("class", classes.iter().cloned())];
     for (row, &k) in specs.iter().zip(&shown) {
-        let iou = (1..=classes.len()).map(|c| learn::over_seeds(&per_seed, k, |m| 100.0 * m.scores.iou[c]).map(|m| m.mean));
+        let iou = (1..=classes.len()).map(|c| learn::over_seeds(per_seed, k, |m| 100.0 * m.scores.iou[c]).map(|m| m.mean));
         per_class.push(Column::f64(row.name.clone(), iou, 1));
     }
     let per_class = Table::new("per-class", "Per-class IoU (%) of each row on the validation sequence, mean over the seeds.", per_class)?;
@@ -87,7 +87,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         &ctx.out.join("figures/table4.svg"),
     )?;
     // The claims of Sec. 4.3 as the file declares them, decided over the seeds.
-    let claims = learn::compare_claims(&exp, &per_seed, space);
+    let claims = learn::compare_claims(&exp, per_seed, space);
     let mut meta = learn::target_meta(ctx, &exp, &path, r)?;
     learn::seed_runs_meta(&mut meta, &exp, &seeded);
     for (row, m) in exp.rows.iter().zip(&all) {

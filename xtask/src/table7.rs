@@ -24,7 +24,7 @@ pub fn run(ctx: &Ctx, target: &str) -> Result<()> {
     let space = LabelSpace::SemanticKitti;
     let classes: Vec<String> = space.class_names().iter().map(|s| s.to_string()).collect();
     // Row k's statistic over the seeds, in percent.
-    let stat = |k: usize, f: &dyn Fn(&RowMetrics) -> f64| learn::over_seeds(&per_seed, k, |m| 100.0 * f(m));
+    let stat = |k: usize, f: &dyn Fn(&RowMetrics) -> f64| learn::over_seeds(per_seed, k, |m| 100.0 * f(m));
     let mean = |k: usize, f: &dyn Fn(&RowMetrics) -> f64| stat(k, f).map(|m| m.mean);
     let names: Vec<String> = exp.rows.iter().map(|r| r.name.clone()).collect();
     let bicycle = space.class_id("bicycle").expect("a SemanticKITTI class") as usize;
@@ -76,7 +76,7 @@ pub fn run(ctx: &Ctx, target: &str) -> Result<()> {
         &ctx.out.join(format!("figures/{figure}.svg")),
     )?;
     // The claims of Sec. 4.5 as the file declares them, decided over the seeds.
-    let claims = learn::compare_claims(&exp, &per_seed, space);
+    let claims = learn::compare_claims(&exp, per_seed, space);
     let mut meta = learn::target_meta(ctx, &exp, &path, r)?;
     learn::seed_runs_meta(&mut meta, &exp, &seeded);
     for (name, m) in names.iter().zip(&rows) {

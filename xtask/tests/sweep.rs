@@ -66,8 +66,8 @@ fn a_killed_sweep_resumes_exactly_and_runs_everything_once() {
     let killed_at = loop {
         let r = runs(&out);
         let partial = r.iter().find(|(p, done)| !done && logged_steps(p).is_some_and(|s| s.len() >= at));
-        if r.iter().any(|(_, d)| *d) && partial.is_some() {
-            break partial.unwrap().0.clone();
+        if let Some(p) = partial.filter(|_| r.iter().any(|(_, d)| *d)) {
+            break p.0.clone();
         }
         if let Some(st) = child.try_wait().unwrap() {
             panic!("the sweep ended ({st}) before it could be interrupted");

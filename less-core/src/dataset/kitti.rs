@@ -85,7 +85,7 @@ pub(crate) fn read_len(path: &Path, len: u64) -> Result<Vec<u8>> {
 
 /// Points of a `.bin` scan of `bytes` bytes: a multiple of 16 and at most [`MAX_POINTS_PER_SCAN`].
 fn bin_points(path: &Path, bytes: u64) -> Result<usize> {
-    if bytes % BIN_POINT_BYTES != 0 {
+    if !bytes.is_multiple_of(BIN_POINT_BYTES) {
         return Err(DatasetError::BinSize { path: path.to_path_buf(), bytes });
     }
     let max = MAX_POINTS_PER_SCAN * BIN_POINT_BYTES;
@@ -143,7 +143,7 @@ pub(crate) fn check_point(path: &Path, point: usize, p: &[f32; 4]) -> Result<()>
 
 /// Labels in a `.label` file of `bytes` bytes that must cover `expected_points` points.
 fn label_count(path: &Path, bytes: u64, expected_points: usize) -> Result<usize> {
-    if bytes % 4 != 0 {
+    if !bytes.is_multiple_of(4) {
         return Err(DatasetError::LabelSize { path: path.to_path_buf(), bytes });
     }
     let labels = bytes / 4;

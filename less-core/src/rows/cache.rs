@@ -472,8 +472,8 @@ pub(super) fn for_validation_multi(
             let needed = crate::distill::neighbours(&seq.times, t, tcfg);
             held.retain(|k, _| needed.contains(k));
             for &k in &needed {
-                if !held.contains_key(&k) {
-                    held.insert(k, truth_of(seq, k, &lut)?);
+                if let std::collections::hash_map::Entry::Vacant(e) = held.entry(k) {
+                    e.insert(truth_of(seq, k, &lut)?);
                 }
             }
             let m = multi_scan(&seq.poses, &seq.times, t, |k| ScanRef { points: &held[&k].0, labels: None }, tcfg);

@@ -1147,7 +1147,7 @@ impl World {
         let q = x.used as usize;
         x.used += 1;
         let arm = x.arms[q % x.arms.len()];
-        let side = if (q / x.arms.len()) % 2 == 0 { 1.0 } else { -1.0 };
+        let side = if (q / x.arms.len()).is_multiple_of(2) { 1.0 } else { -1.0 };
         let depth = (q / (2 * x.arms.len())) as f64;
         let (i, j) = (x.ij[0] as usize, x.ij[1] as usize);
         // The arm runs along x on street line y = ys[j] (cross-section py[j]), the street it leaves along y.
@@ -1208,7 +1208,7 @@ impl World {
                 let parts = model(rng, &mut self.surfaces, sem, inst);
                 self.place(&parts, at(0.0, side * walk), curb, face);
             }
-            Sem::Person if k % 2 == 0 => {
+            Sem::Person if k.is_multiple_of(2) => {
                 let inst = self.instance();
                 let parts = (models.person)(rng, &mut self.surfaces, sem, inst);
                 self.place(&parts, at(0.0, side * walk), curb, rng.random_range(0.0..std::f32::consts::TAU));

@@ -593,7 +593,7 @@ mod tests {
         }
         assert_eq!(cell_text(&table.columns[0].values, 1, 2), "—");
         assert_eq!(fmt_fixed(-0.0001, 2), "0.00");
-        assert_eq!(fmt_fixed(3.14159, 0), "3");
+        assert_eq!(fmt_fixed(2.5001, 0), "3");
         // Out of range rows never panic.
         assert_eq!(cell_text(&table.columns[0].values, 99, 2), "—");
     }

@@ -470,7 +470,7 @@ pub(super) struct SceneCut {
 
 /// Points of a `.pcd.bin` of `bytes` bytes.
 fn pcd_points(path: &Path, bytes: u64) -> Result<usize> {
-    if bytes % PCD_POINT_BYTES != 0 {
+    if !bytes.is_multiple_of(PCD_POINT_BYTES) {
         return Err(DatasetError::mismatch(path, format!("is {bytes} bytes, not a multiple of 20 (x, y, z, intensity, ring as f32)")));
     }
     let max = kitti::MAX_POINTS_PER_SCAN * PCD_POINT_BYTES;
