@@ -111,7 +111,7 @@ pub struct Experiment {
 }
 
 /// Where a row's training labels come from.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum LabelSource {
     /// Every point's ground truth (the 100% arm).
@@ -129,15 +129,20 @@ pub enum LabelSource {
     /// Active labeling (ContrastiveSceneContext): points chosen from contrastively pre-trained features at the
     /// budget ([`crate::active`]); needs an `active` section in the row's `[learning]`.
     Active,
+    /// A person's clicks: the click log in this folder (`dataset::clicks`), turned into sparse, weak and
+    /// propagated labels exactly as the LESS campaign turns the simulated annotator's
+    /// ([`crate::campaign::run_human`]). In an experiment file `labels = { clicks = "FOLDER" }`, a relative
+    /// folder taken from the file's own.
+    Clicks(std::path::PathBuf),
 }
 
 impl LabelSource {
     /// The annotation policy behind the labels: none for dense labels, and none for active labeling, whose
     /// clicks come from a pre-trained model ([`crate::campaign::run_selected`]).
-    pub fn policy(self) -> Option<crate::campaign::Policy> {
+    pub fn policy(&self) -> Option<crate::campaign::Policy> {
         use crate::campaign::Policy;
         match self {
-            LabelSource::Dense | LabelSource::Active => None,
+            LabelSource::Dense | LabelSource::Active | LabelSource::Clicks(_) => None,
             LabelSource::RandomPoints => Some(Policy::RandomPoints),
             LabelSource::RandomScans => Some(Policy::RandomScans),
             LabelSource::Less => Some(Policy::Less),
@@ -369,7 +374,7 @@ fn with_base(path: &Path, text: &str) -> Result<Option<toml::Table>, ExperimentE
 impl Experiment {
     /// An experiment file's settings, laid over the file its `base` key names, if any.
     pub fn parse(path: &Path, text: &str) -> Result<Experiment, ExperimentError> {
-        let exp: Experiment = match with_base(path, text)? {
+        let mut exp: Experiment = match with_base(path, text)? {
             // Straight from the text, so toml's messages keep their lines and columns.
             None => toml::from_str(text).map_err(|e| ExperimentError::Parse { path: path.to_path_buf(), message: e.to_string() })?,
             Some(merged) => toml::Value::Table(merged).try_into().map_err(|e: toml::de::Error| ExperimentError::Parse {
@@ -377,6 +382,15 @@ impl Experiment {
                 message: format!("{} (with the settings of its {BASE_KEY})", e.message()),
             })?,
         };
+        // A click log's folder is named from the file's own folder, wherever the runner is started.
+        let folder = path.parent().unwrap_or(Path::new(""));
+        for row in &mut exp.rows {
+            if let LabelSource::Clicks(dir) = &mut row.labels {
+                if dir.is_relative() {
+                    *dir = folder.join(&*dir);
+                }
+            }
+        }
         exp.check_names(path, text)?;
         exp.check(path).map_err(|e| locate(e, text))?;
         exp.check_claims(path, text)?;

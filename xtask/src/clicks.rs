@@ -41,7 +41,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
     let mut share = Vec::new();
     for row in &exp.rows {
         let budget = exp.row_learning(&path, row, ctx.profile)?.budget.normalized();
-        policy.push(match (row.labels, &row.inloop) {
+        policy.push(match (&row.labels, &row.inloop) {
             (LabelSource::Less, None) => Policy::Less,
             (LabelSource::Less, Some(_)) => Policy::InLoop,
             (LabelSource::RandomPoints, None) => Policy::RandomPoints,

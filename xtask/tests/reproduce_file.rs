@@ -415,3 +415,74 @@ set = {{ active = {{ steps = {{ quick = 2, default = 2, full = 2 }} }} }}
     sweep(&fresh);
     assert_eq!(runs(&fresh), new);
 }
+
+/// Rows trained from a person's click log (`labels = { clicks = "FOLDER" }`) go through the simulated
+/// campaign's path: with a log that records the simulated annotator's choices, every LESS row of Table 4
+/// (teacher and distillation included) scores exactly as the row trained on the simulated clicks, under its
+/// own run key.
+#[test]
+fn rows_on_a_click_log_of_the_simulated_choices_score_as_the_simulated_rows() {
+    use indicatif::ProgressBar;
+    use less_core::campaign::run_less;
+    use less_core::dataset::clicks::{ClickLog, ClickRecord};
+    use less_core::dataset::{Dataset, DatasetError};
+    use less_core::experiment::{Experiment, LabelSource};
+    use less_core::sim::{self, Flavour, Profile, SimConfig};
+    let dir = tempfile::tempdir().unwrap();
+    let shipped = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../ablations/table4.toml")).unwrap();
+    let short = quick_steps(&shipped, 1).replace("\"steps.quick\" = 5", "\"steps.quick\" = 1");
+    std::fs::create_dir_all(dir.path().join("ablations")).unwrap();
+    copy_bases(&dir.path().join("experiments/_base_"));
+    let simulated = dir.path().join("ablations/table4.toml");
+    std::fs::write(&simulated, &short).unwrap();
+    let human = dir.path().join("ablations/table4-human.toml");
+    let by_hand = short.replace("labels = \"less\"", "labels = { clicks = \"annotator\" }");
+    assert_eq!(by_hand.matches("clicks = \"annotator\"").count(), 7, "every LESS row reads the log");
+    std::fs::write(&human, by_hand).unwrap();
+
+    // The log: the simulated annotator's clicks on the quick training data under the LESS rows' campaign.
+    let cache = dir.path().join("cache");
+    let root = sim::ensure_dataset(&SimConfig::preset(Flavour::Kitti, Profile::Quick), &cache, &ProgressBar::hidden()).unwrap();
+    let ds = Dataset::open(&root).unwrap();
+    let exp = Experiment::load(&simulated).unwrap();
+    let base = exp.datasets[0].campaign.clone().unwrap();
+    let campaigns: Vec<_> = exp.rows.iter().filter(|r| r.labels == LabelSource::Less).map(|r| exp.row_campaign(&simulated, r, &base).unwrap()).collect();
+    assert!(campaigns.windows(2).all(|w| w[0] == w[1]), "one campaign for every LESS row");
+    let mut log = ClickLog::open(&dir.path().join("ablations/annotator")).unwrap().log;
+    for id in &ds.info.train {
+        let seq = ds.sequence(id).unwrap();
+        let mut j = 0;
+        run_less::<DatasetError>(&seq, ds.info.label_space, &campaigns[0], &ProgressBar::hidden(), |a| {
+            for (&p, &class) in a.clicks.point.iter().zip(&a.clicks.class) {
+                let p = p as usize;
+                let (scan, point) = (a.cloud.scan_ids[a.cloud.scan[p] as usize], a.cloud.index[p]);
+                log.append(&ClickRecord { sequence: id.clone(), subsequence: j, scan, point, class, time_ms: 0, component: None, undo: false }).unwrap();
+            }
+            j += 1;
+            Ok(())
+        })
+        .unwrap();
+    }
+
+    let run = |file: &std::path::Path, out: &str| {
+        let out = dir.path().join(out);
+        let args = ["reproduce", file.to_str().unwrap(), "--profile", "quick", "--no-pdf", "--out", out.to_str().unwrap(), "--cache", cache.to_str().unwrap()];
+        let o = xtask().args(args).output().unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        (Report::read_json(&out.join("table4.json")).unwrap(), out, String::from_utf8_lossy(&o.stderr).into_owned())
+    };
+    let ((a, out_a, _), (b, out_b, err)) = (run(&simulated, "simulated"), run(&human, "human"));
+    assert!(err.contains("labelling (a person's clicks)"), "the LESS rows read the log: {err}");
+    let scores = |out: &std::path::Path, key: &str| -> serde_json::Value {
+        let m: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("runs").join(key).join("metrics.json")).unwrap()).unwrap();
+        m["scores"].clone()
+    };
+    let mut compared = 0;
+    for row in exp.rows.iter().filter(|r| r.labels == LabelSource::Less) {
+        let (ka, kb) = (&a.meta[&format!("runs: {}", row.name)], &b.meta[&format!("runs: {}", row.name)]);
+        assert_ne!(ka, kb, "row `{}`: the log's digest keys its runs", row.name);
+        assert_eq!(scores(&out_a, ka), scores(&out_b, kb), "row `{}`", row.name);
+        compared += 1;
+    }
+    assert_eq!(compared, 7);
+}

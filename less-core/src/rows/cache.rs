@@ -183,9 +183,9 @@ impl LabelCache {
     /// every budget (its rows on a share of its clicks choose among them), and an active set's key also names
     /// its pre-training, which a row's needs do not know.
     pub fn retain(&mut self, needs: &[Need]) {
-        let reads = |source: LabelSource, budget: Option<&str>, campaign: &str, teacher: Option<&str>| {
+        let reads = |source: &LabelSource, budget: Option<&str>, campaign: &str, teacher: Option<&str>| {
             needs.iter().any(|n| {
-                n.source == source
+                n.source == *source
                     && n.campaign == campaign
                     && budget.is_none_or(|b| n.budget == b)
                     && teacher.is_none_or(|t| n.teacher.as_deref() == Some(t))
@@ -193,10 +193,10 @@ impl LabelCache {
         };
         self.scans.retain(|(source, budget, campaign), _| {
             let by_budget = !matches!(source, LabelSource::Less | LabelSource::Active);
-            reads(*source, by_budget.then_some(budget.as_str()), campaign, None)
+            reads(source, by_budget.then_some(budget.as_str()), campaign, None)
         });
-        self.multi.retain(|(source, budget, teacher, campaign), _| reads(*source, Some(budget), campaign, Some(teacher)));
-        self.parts.retain(|campaign, _| reads(LabelSource::Less, None, campaign, None));
+        self.multi.retain(|(source, budget, teacher, campaign), _| reads(source, Some(budget), campaign, Some(teacher)));
+        self.parts.retain(|campaign, _| reads(&LabelSource::Less, None, campaign, None));
     }
 }
 
@@ -232,6 +232,41 @@ impl LabelCache {
         pb.finish_and_clear();
         self.less_clicks.insert(key.2.clone(), clicks);
         self.parts.insert(key.2.clone(), std::rc::Rc::new(parts));
+        Ok(self.keep(key, out))
+    }
+
+    /// The labels of a person's clicks (the click log in `dir`) on every training scan: the LESS campaign run
+    /// from the log ([`crate::campaign::run_human`]). A torn last line of the log is left out (the tool never
+    /// acknowledged that click); a record of a sequence outside the training split or of a sub-sequence the
+    /// campaign does not make is an error, since it would otherwise be dropped unseen.
+    fn human(&mut self, env: &RowEnv, sp: &Splits, dir: &std::path::Path, cfg: &CampaignConfig, key: (LabelSource, String, String)) -> Result<std::rc::Rc<Vec<TrainScan>>> {
+        if let Some(s) = self.scans.get(&key) {
+            return Ok(s.clone());
+        }
+        let path = dir.join(crate::dataset::clicks::LOG_FILE);
+        let (records, _torn, _) = crate::dataset::clicks::read_log(&path)?;
+        if records.is_empty() {
+            bail!("{}: the click log holds no clicks", path.display());
+        }
+        let train = sp.train()?;
+        for r in &records {
+            let Some(seq) = train.iter().find(|s| s.id == r.sequence) else {
+                bail!("{}: a click on sequence {}, which is not in the training split ({})", path.display(), r.sequence, train.iter().map(|s| s.id.as_str()).collect::<Vec<_>>().join(", "));
+            };
+            let parts = crate::fuse::subsequences(seq.len(), cfg.fused_scans.max(1)).len();
+            if r.subsequence >= parts {
+                bail!("{}: a click on sub-sequence {} of sequence {}, which the campaign cuts into {parts}", path.display(), r.subsequence, r.sequence);
+            }
+        }
+        let pb = (env.progress)(0, "labelling (a person's clicks)");
+        let mut out = Vec::new();
+        for seq in train {
+            crate::campaign::run_human::<RowError>(seq, sp.space, cfg, &records, &path, &pb, |a| {
+                push_labelled(&mut out, &mut self.shared, sp, seq, &a)?;
+                Ok(())
+            })?;
+        }
+        pb.finish_and_clear();
         Ok(self.keep(key, out))
     }
 
@@ -366,16 +401,19 @@ impl LabelCache {
     }
 
     /// The training scans with the labels of `source` under `budget`.
-    pub fn get(&mut self, env: &RowEnv, sp: &Splits, source: LabelSource, budget: LabelBudget, cfg: &CampaignConfig) -> Result<std::rc::Rc<Vec<TrainScan>>> {
-        let key = (source, format!("{budget:?}"), serde_json::to_string(cfg)?);
-        if source == LabelSource::Less {
+    pub fn get(&mut self, env: &RowEnv, sp: &Splits, source: &LabelSource, budget: LabelBudget, cfg: &CampaignConfig) -> Result<std::rc::Rc<Vec<TrainScan>>> {
+        let key = (source.clone(), format!("{budget:?}"), serde_json::to_string(cfg)?);
+        if *source == LabelSource::Less {
             if let LabelBudget::LessShare(_) = budget.normalized() {
                 bail!("LESS under a share of its clicks labels chosen components: LabelCache::components");
             }
             return self.less(env, sp, cfg);
         }
-        if source == LabelSource::Active {
+        if *source == LabelSource::Active {
             bail!("active labels need a pre-trained model: LabelCache::active");
+        }
+        if let LabelSource::Clicks(dir) = source {
+            return self.human(env, sp, dir, cfg, key);
         }
         if let Some(s) = self.scans.get(&key) {
             return Ok(s.clone());
@@ -420,11 +458,11 @@ impl LabelCache {
     /// The teacher's training clouds: every labelled training scan (LESS or dense labels) fused with its
     /// neighbours in time, labels travelling with their points, in the order of [`LabelCache::get`]'s scans
     /// (each cloud keeps only the other scans' points beside the shared single scans: [`FusedScans`]).
-    pub fn multi_scan(&mut self, env: &RowEnv, sp: &Splits, source: LabelSource, budget: LabelBudget, tcfg: &TeacherConfig, cfg: &CampaignConfig) -> Result<std::rc::Rc<FusedScans>> {
-        if !matches!(source, LabelSource::Less | LabelSource::Dense) {
-            bail!("multi-scan (teacher) rows need labels = \"less\" or \"dense\" (every training scan labelled), not {source:?}");
+    pub fn multi_scan(&mut self, env: &RowEnv, sp: &Splits, source: &LabelSource, budget: LabelBudget, tcfg: &TeacherConfig, cfg: &CampaignConfig) -> Result<std::rc::Rc<FusedScans>> {
+        if !matches!(source, LabelSource::Less | LabelSource::Dense | LabelSource::Clicks(_)) {
+            bail!("multi-scan (teacher) rows need labels = \"less\", \"dense\" or a click log (every training scan labelled), not {source:?}");
         }
-        let key = (source, format!("{budget:?}"), serde_json::to_string(tcfg)?, serde_json::to_string(cfg)?);
+        let key = (source.clone(), format!("{budget:?}"), serde_json::to_string(tcfg)?, serde_json::to_string(cfg)?);
         if let Some(m) = self.multi.get(&key) {
             return Ok(m.clone());
         }

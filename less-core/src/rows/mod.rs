@@ -201,6 +201,21 @@ fn pretrain_config(profile: Profile, a: &ActiveConfig, tcfg: &TrainConfig) -> Tr
     TrainConfig { steps: a.steps.get(profile), ..tcfg.clone() }
 }
 
+/// The labels as a run key names them: a click log by the digest of its content, which is what the labels
+/// depend on wherever its folder lies; every other source as it is (so no earlier key changes).
+fn key_labels(labels: &LabelSource) -> Result<LabelSource> {
+    Ok(match labels {
+        LabelSource::Clicks(dir) => {
+            use sha2::{Digest, Sha256};
+            let path = dir.join(crate::dataset::clicks::LOG_FILE);
+            let bytes = std::fs::read(&path).with_context(|| format!("reading the click log {}", path.display()))?;
+            let hex: String = Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect();
+            LabelSource::Clicks(PathBuf::from(format!("sha256:{hex}")))
+        }
+        other => other.clone(),
+    })
+}
+
 /// The key of `row` under `plan`; `above` gives the run keys of the rows it starts from or is chosen by.
 fn row_key<'a>(
     data: &'a RowData,
@@ -215,11 +230,11 @@ fn row_key<'a>(
             Some(m) => Some(InLoopKey { model: above(&m.model)?, keep: m.keep, score: &m.score }),
             None => None,
         },
-        partition_trim: matches!(row.labels, LabelSource::UniformGrid | LabelSource::Geometric).then_some("whole-components"),
+        partition_trim: matches!(&row.labels, LabelSource::UniformGrid | LabelSource::Geometric).then_some("whole-components"),
         active: learning.active.as_ref().zip(pretrain).map(|(a, k)| ActiveKey { pretrain: k, selection: &a.selection, fine_tune: a.fine_tune }),
         dataset: data.name,
         identity: data.identity,
-        labels: row.labels,
+        labels: key_labels(&row.labels)?,
         budget: learning.budget,
         campaign: &plan.campaign,
         train: &plan.tcfg,
@@ -241,15 +256,15 @@ pub fn needs(profile: Profile, data: &RowData, exp: &Experiment, path: &Path, ro
         let campaign = serde_json::to_string(&p.campaign)?;
         let budget = format!("{:?}", p.learning.budget);
         let need = |source, budget: &str, teacher: Option<String>| Need { source, budget: budget.to_string(), campaign: campaign.clone(), teacher };
-        out.push(need(row.labels, &budget, None));
+        out.push(need(row.labels.clone(), &budget, None));
         if let Some(t) = &p.learning.teacher {
-            out.push(need(row.labels, &budget, Some(serde_json::to_string(t)?)));
+            out.push(need(row.labels.clone(), &budget, Some(serde_json::to_string(t)?)));
         }
         if let Some(d) = &row.distill {
             let teacher_row = exp.rows.iter().find(|r| r.name == d.teacher).expect("checked at parse");
             let tl = exp.row_learning(path, teacher_row, profile)?;
             if let Some(t) = &tl.teacher {
-                out.push(need(teacher_row.labels, &format!("{:?}", tl.budget.normalized()), Some(serde_json::to_string(t)?)));
+                out.push(need(teacher_row.labels.clone(), &format!("{:?}", tl.budget.normalized()), Some(serde_json::to_string(t)?)));
             }
         }
     }
@@ -371,13 +386,13 @@ pub fn run_row(
             return Ok(m);
         }
         let scans: std::rc::Rc<dyn ScanSet> = match &learning.teacher {
-            Some(t) => cache.multi_scan(env, sp, row.labels, learning.budget, t, campaign).with_context(|| format!("row `{}`", row.name))?,
+            Some(t) => cache.multi_scan(env, sp, &row.labels, learning.budget, t, campaign).with_context(|| format!("row `{}`", row.name))?,
             None => match (&learning.active, &pretrained) {
                 (Some(a), Some((pkey, pdir))) => {
                     let (pcfg, model) = load_run(pdir, classes)?;
                     cache.active(env, sp, learning.budget, campaign, (pkey, &model, &pcfg.net), &a.selection)?
                 }
-                _ => match (row.labels, learning.budget) {
+                _ => match (&row.labels, learning.budget) {
                     (LabelSource::Less, LabelBudget::LessShare(share)) => {
                         let (scans, selection) = choose_components(env, sp, cache, campaign, share, inloop_model, classes)?;
                         let spath = dir.join("selection.json");
@@ -388,7 +403,7 @@ pub fn run_row(
                         ));
                         std::rc::Rc::new(scans)
                     }
-                    _ => cache.get(env, sp, row.labels, learning.budget, campaign)?,
+                    _ => cache.get(env, sp, &row.labels, learning.budget, campaign)?,
                 },
             },
         };
@@ -423,7 +438,7 @@ pub fn run_row(
                 if row.labels != teacher_row.labels {
                     bail!("row `{}`: a distillation row needs the teacher's labels ({:?}), not {:?}", row.name, teacher_row.labels, row.labels);
                 }
-                let fused = cache.multi_scan(env, sp, teacher_row.labels, tl.budget.normalized(), tc, campaign)?;
+                let fused = cache.multi_scan(env, sp, &teacher_row.labels, tl.budget.normalized(), tc, campaign)?;
                 let student = fused.centres();
                 if student.len() != scans.len() || (0..scans.len()).any(|j| student[j] != *scans.scan(j)) {
                     bail!("row `{}`: the student's training scans are not the teacher's centre scans", row.name);
@@ -500,12 +515,12 @@ pub fn run_row(
     if needs_counts || needs_quality {
         // Runs finished before these were recorded: count them once from the same (deterministic) labels
         // and add them to the run's metrics. (Rows on chosen components are newer than both records.)
-        if matches!((row.labels, learning.budget), (LabelSource::Less, LabelBudget::LessShare(_))) {
+        if matches!((&row.labels, learning.budget), (LabelSource::Less, LabelBudget::LessShare(_))) {
             bail!("run {} of row `{}` has no label counts or quality; remove it to retrain", outcome.key, row.name);
         }
         let scans: std::rc::Rc<dyn ScanSet> = match &learning.teacher {
-            Some(t) => cache.multi_scan(env, sp, row.labels, learning.budget, t, campaign)?,
-            None => cache.get(env, sp, row.labels, learning.budget, campaign)?,
+            Some(t) => cache.multi_scan(env, sp, &row.labels, learning.budget, t, campaign)?,
+            None => cache.get(env, sp, &row.labels, learning.budget, campaign)?,
         };
         if needs_counts {
             (metrics.sparse_per_class, metrics.propagated_per_class) = per_class_counts(&*scans, classes);
