@@ -22,6 +22,7 @@ mod benchmark;
 mod table1;
 mod table4;
 mod table7;
+mod targets;
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -35,19 +36,6 @@ use crate::ctx::{default_cache, synthetic, Ctx};
 use crate::flags::{Cli, Cmd, ColorArg, DataArgs, FlavourArg};
 use crate::progress::progress;
 use crate::tools::{bench_open, bench_sim, calibrate, eval, predict, render};
-
-/// Targets `all` leaves out: `curve` and `recipe` train 18 and 27 rows for hours on the default profile,
-/// and join `all` when their default runs are committed.
-const NOT_IN_ALL: [&str; 2] = ["curve", "recipe"];
-
-/// Training targets whose seeds only their experiment file sets (`seeds = N`): `--seeds` is refused for them.
-const FILE_SEEDED_TARGETS: [&str; 2] = ["curve", "recipe"];
-
-/// Every `reproduce` target, `all` last.
-const TARGETS: [&str; 17] = [
-    "table1", "fig2", "table2", "table3", "table4", "table5", "table6", "table7", "tableS1", "tableS2", "tableS3", "tableS4",
-    "noise", "clicks", "curve", "recipe", "all",
-];
 
 // Training allocates and frees tensors of tens of megabytes every step; glibc returns such blocks to the
 // kernel, so each new one costs a page fault per 4 KiB. mimalloc keeps and reuses them.
@@ -121,8 +109,8 @@ fn main() -> Result<()> {
                     // A user's experiment file: it runs the target it declares, from this file.
                     let path = PathBuf::from(t);
                     let exp = less_core::experiment::Experiment::load(&path)?;
-                    if !TARGETS.iter().any(|n| *n == exp.target && *n != "all") {
-                        let names: Vec<&str> = TARGETS.iter().copied().filter(|n| *n != "all").collect();
+                    if targets::find(&exp.target).is_none() {
+                        let names: Vec<&str> = targets::TARGETS.iter().map(|t| t.name).collect();
                         bail!("{}: target = \"{}\" is no reproduce target; targets are: {}", path.display(), exp.target, names.join(", "));
                     }
                     if out.is_none() {
@@ -133,19 +121,18 @@ fn main() -> Result<()> {
                     files.insert(exp.target.clone(), path);
                     continue;
                 }
-                if !TARGETS.iter().any(|n| n == t) {
-                    let names: Vec<&str> = TARGETS.to_vec();
-                    bail!("unknown target `{t}`; targets are: {}", names.join(", "));
+                if t != "all" && targets::find(t).is_none() {
+                    bail!("unknown target `{t}`; targets are: {}", targets::names());
                 }
                 if t == "all" {
-                    list.extend(TARGETS.iter().filter(|n| **n != "all" && !NOT_IN_ALL.contains(n)).map(|n| n.to_string()));
+                    list.extend(targets::TARGETS.iter().filter(|t| t.in_all).map(|t| t.name.to_string()));
                 } else {
                     list.push(t.clone());
                     named.push(t.clone());
                 }
             }
             if let Some(n) = seeds {
-                if let Some(t) = list.iter().find(|t| FILE_SEEDED_TARGETS.contains(&t.as_str())) {
+                if let Some(t) = list.iter().find(|t| targets::find(t).is_some_and(|t| t.file_seeded)) {
                     bail!("--seeds {n}: `{t}` takes its seeds from its experiment file (`seeds = N`, or `cargo xtask sweep <file> --seeds {n}`)");
                 }
             }
@@ -169,21 +156,8 @@ fn main() -> Result<()> {
             for t in list {
                 let start = Instant::now();
                 less_core::runs::take_used();
-                let rendered = match t.as_str() {
-                    "table1" => table1::run(&ctx),
-                    "fig2" => fig2::run(&ctx),
-                    "table4" => table4::run(&ctx),
-                    "table6" => policies::table6(&ctx),
-                    "table7" | "tableS4" => table7::run(&ctx, &t),
-                    "noise" => policies::noise(&ctx),
-                    "clicks" => clicks::run(&ctx),
-                    "curve" => curve::run(&ctx, &curve::CURVE),
-                    "recipe" => curve::run(&ctx, &curve::RECIPE),
-                    "table2" | "table3" | "tableS1" => compare::run(&ctx, &t),
-                    "table5" => annotation::table5(&ctx),
-                    "tableS2" | "tableS3" => annotation::per_class(&ctx, &t),
-                    other => bail!("reproduce: target `{other}` has no runner"),
-                };
+                let target = targets::find(&t).expect("every listed target is in the registry");
+                let rendered = (target.run)(&ctx);
                 if let Err(e) = rendered {
                     match e.downcast_ref::<learn::NothingStored>() {
                         Some(pending) if ctx.stored_only => {
