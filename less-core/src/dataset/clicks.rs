@@ -123,6 +123,13 @@ impl ClickLog {
         &self.path
     }
 
+    /// Appends one record for the sub-sequence whose fused cloud is `cloud`, after checking it as
+    /// [`clicks_for`] will read it (class, scan, point): a bad click is refused and nothing is written.
+    pub fn append_checked(&mut self, record: &ClickRecord, cloud: &FusedCloud, classes: usize) -> Result<(), DatasetError> {
+        fused_point(record, cloud, classes, &self.path, 0)?;
+        self.append(record)
+    }
+
     /// Appends one record and syncs it to disk; only then may the tool tell the annotator it is saved.
     pub fn append(&mut self, record: &ClickRecord) -> Result<(), DatasetError> {
         let mut line = serde_json::to_string(record).expect("a click record serialises");
@@ -150,20 +157,7 @@ pub fn clicks_for(
         if r.sequence != sequence || r.subsequence != subsequence {
             continue;
         }
-        let bad = |what: String| DatasetError::mismatch(log, format!("record {} (sequence {sequence}, sub-sequence {subsequence}): {what}", k + 1));
-        if r.class == 0 || r.class as usize > classes {
-            return Err(bad(format!("class {} is not a class of this label space (1..={classes})", r.class)));
-        }
-        let Some(f) = cloud.scan_ids.iter().position(|&s| s == r.scan) else {
-            return Err(bad(format!("scan {} is not in this sub-sequence (scans {:?})", r.scan, cloud.scan_ids)));
-        };
-        let (start, end) = (cloud.scan_offsets[f], cloud.scan_offsets[f + 1]);
-        if r.point as usize >= end - start {
-            return Err(bad(format!("point {} is past the end of scan {} ({} points)", r.point, r.scan, end - start)));
-        }
-        // Fused points of a scan keep the scan's order (`fuse` keeps every point), so the offset is the index.
-        let p = (start + r.point as usize) as u32;
-        debug_assert_eq!(cloud.index[p as usize], r.point);
+        let p = fused_point(r, cloud, classes, log, k + 1)?;
         if r.undo {
             chosen.remove(&p);
         } else {
@@ -171,6 +165,27 @@ pub fn clicks_for(
         }
     }
     Ok(Clicks::sorted(chosen.into_iter().collect()))
+}
+
+/// The fused point a record names in `cloud`, its sub-sequence's cloud; `n` numbers the record in errors
+/// (0: a record not yet in the log).
+fn fused_point(r: &ClickRecord, cloud: &FusedCloud, classes: usize, log: &Path, n: usize) -> Result<u32, DatasetError> {
+    let which = if n == 0 { "the click".to_string() } else { format!("record {n}") };
+    let bad = |what: String| DatasetError::mismatch(log, format!("{which} (sequence {}, sub-sequence {}): {what}", r.sequence, r.subsequence));
+    if r.class == 0 || r.class as usize > classes {
+        return Err(bad(format!("class {} is not a class of this label space (1..={classes})", r.class)));
+    }
+    let Some(f) = cloud.scan_ids.iter().position(|&s| s == r.scan) else {
+        return Err(bad(format!("scan {} is not in this sub-sequence (scans {:?})", r.scan, cloud.scan_ids)));
+    };
+    let (start, end) = (cloud.scan_offsets[f], cloud.scan_offsets[f + 1]);
+    if r.point as usize >= end - start {
+        return Err(bad(format!("point {} is past the end of scan {} ({} points)", r.point, r.scan, end - start)));
+    }
+    // Fused points of a scan keep the scan's order (`fuse` keeps every point), so the offset is the index.
+    let p = (start + r.point as usize) as u32;
+    debug_assert_eq!(cloud.index[p as usize], r.point);
+    Ok(p)
 }
 
 #[cfg(test)]
@@ -225,9 +240,17 @@ mod tests {
         assert_eq!(c, Clicks { point: vec![5, 7], class: vec![1, 7] });
         // Another sub-sequence's records are not this one's.
         assert!(clicks_for(&records, "00", 1, &cloud, 19, log).unwrap().is_empty());
+        let d = tempfile::tempdir().unwrap();
+        let mut open = ClickLog::open(d.path()).unwrap().log;
         for (bad, says) in [(rec(4, 2, 0), "past the end"), (rec(1, 0, 0), "not a class"), (rec(1, 20, 0), "not a class"), (ClickRecord { scan: 9, ..rec(1, 2, 0) }, "not in this sub-sequence")] {
-            let e = clicks_for(&[bad], "00", 0, &cloud, 19, log).unwrap_err().to_string();
+            let e = clicks_for(std::slice::from_ref(&bad), "00", 0, &cloud, 19, log).unwrap_err().to_string();
             assert!(e.contains(says) && e.contains("LABELS/clicks.jsonl") && e.contains("record 1"), "{e}");
+            // The tool checks a click before it writes it: refused, the log untouched.
+            let e = open.append_checked(&bad, &cloud, 19).unwrap_err().to_string();
+            assert!(e.contains(says) && e.contains("the click"), "{e}");
+            assert_eq!(fs::metadata(open.path()).unwrap().len(), 0);
         }
+        open.append_checked(&rec(0, 3, 9), &cloud, 19).unwrap();
+        assert_eq!(read_log(open.path()).unwrap().0, vec![rec(0, 3, 9)]);
     }
 }
