@@ -81,25 +81,15 @@ pub fn run_less<E: From<DatasetError>>(
     space: LabelSpace,
     cfg: &CampaignConfig,
     progress: &indicatif::ProgressBar,
-    mut f: impl FnMut(Annotated) -> Result<(), E>,
+    f: impl FnMut(Annotated) -> Result<(), E>,
 ) -> Result<(), E> {
-    let parts = subsequences(seq.len(), cfg.fused_scans.max(1));
-    progress.inc_length(parts.len() as u64);
-    for (j, scans) in parts.into_iter().enumerate() {
-        let cloud = fuse_sequence(seq, scans.clone(), space)?;
-        let labels = truth(&cloud, seq)?;
-        // One seed per (campaign seed, sequence, sub-sequence): stable when other sequences are added.
-        let key = subsequence_seed(cfg.seed, &seq.id, j);
-        let pcfg = PresegConfig { seed: key, ..cfg.preseg.clone() };
-        let components = presegment(&cloud, &pcfg);
-        let mut clicks =
-            annotate::label_components(labels, &components.id, components.len(), space.num_classes(), &cfg.rule, key);
+    let click = |_: usize, cloud: &FusedCloud, components: &Components, key: u64| -> Result<(Clicks, usize), E> {
+        let labels = truth(cloud, seq)?;
+        let mut clicks = annotate::label_components(labels, &components.id, components.len(), space.num_classes(), &cfg.rule, key);
         let flipped = annotate::flip_noise(&mut clicks, cfg.noise, space.num_classes(), key);
-        let ground_counts = ground_counts(labels, &components, space);
-        f(Annotated { sequence: seq.id.clone(), scans, cloud, components: Some(components), clicks, flipped, ground_counts })?;
-        progress.inc(1);
-    }
-    Ok(())
+        Ok((clicks, flipped))
+    };
+    run_components(seq, space, cfg, progress, click, f)
 }
 
 /// The LESS campaign with a person's clicks (`dataset::clicks`) in place of the simulated annotator: the same
@@ -114,6 +104,24 @@ pub fn run_human<E: From<DatasetError>>(
     records: &[crate::dataset::clicks::ClickRecord],
     log: &std::path::Path,
     progress: &indicatif::ProgressBar,
+    f: impl FnMut(Annotated) -> Result<(), E>,
+) -> Result<(), E> {
+    let click = |j: usize, cloud: &FusedCloud, _: &Components, _: u64| -> Result<(Clicks, usize), E> {
+        Ok((crate::dataset::clicks::clicks_for(records, &seq.id, j, cloud, space.num_classes(), log)?, 0))
+    };
+    run_components(seq, space, cfg, progress, click, f)
+}
+
+/// The LESS campaign's loop: each sub-sequence of `seq` fused and pre-segmented (one seed per campaign seed,
+/// sequence and sub-sequence, stable when other sequences are added), clicked by `click` (given the
+/// sub-sequence's index, cloud, components and seed; it returns the clicks and how many noise flipped), its
+/// ground components measured where the sequence has labels, and handed to `f`.
+fn run_components<E: From<DatasetError>>(
+    seq: &Sequence,
+    space: LabelSpace,
+    cfg: &CampaignConfig,
+    progress: &indicatif::ProgressBar,
+    mut click: impl FnMut(usize, &FusedCloud, &Components, u64) -> Result<(Clicks, usize), E>,
     mut f: impl FnMut(Annotated) -> Result<(), E>,
 ) -> Result<(), E> {
     let parts = subsequences(seq.len(), cfg.fused_scans.max(1));
@@ -123,9 +131,9 @@ pub fn run_human<E: From<DatasetError>>(
         let key = subsequence_seed(cfg.seed, &seq.id, j);
         let pcfg = PresegConfig { seed: key, ..cfg.preseg.clone() };
         let components = presegment(&cloud, &pcfg);
-        let clicks = crate::dataset::clicks::clicks_for(records, &seq.id, j, &cloud, space.num_classes(), log)?;
+        let (clicks, flipped) = click(j, &cloud, &components, key)?;
         let ground_counts = cloud.labels.as_deref().map_or((0, 0, 0), |l| ground_counts(l, &components, space));
-        f(Annotated { sequence: seq.id.clone(), scans, cloud, components: Some(components), clicks, flipped: 0, ground_counts })?;
+        f(Annotated { sequence: seq.id.clone(), scans, cloud, components: Some(components), clicks, flipped, ground_counts })?;
         progress.inc(1);
     }
     Ok(())
