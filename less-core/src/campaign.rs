@@ -127,16 +127,23 @@ fn run_components<E: From<DatasetError>>(
     let parts = subsequences(seq.len(), cfg.fused_scans.max(1));
     progress.inc_length(parts.len() as u64);
     for (j, scans) in parts.into_iter().enumerate() {
-        let cloud = fuse_sequence(seq, scans.clone(), space)?;
-        let key = subsequence_seed(cfg.seed, &seq.id, j);
-        let pcfg = PresegConfig { seed: key, ..cfg.preseg.clone() };
-        let components = presegment(&cloud, &pcfg);
+        let (cloud, components, key) = prepare(seq, space, cfg, j, scans.clone())?;
         let (clicks, flipped) = click(j, &cloud, &components, key)?;
         let ground_counts = cloud.labels.as_deref().map_or((0, 0, 0), |l| ground_counts(l, &components, space));
         f(Annotated { sequence: seq.id.clone(), scans, cloud, components: Some(components), clicks, flipped, ground_counts })?;
         progress.inc(1);
     }
     Ok(())
+}
+
+/// Sub-sequence `j` of `seq` (its `scans`) as the LESS campaign sees it: fused, and pre-segmented under its own
+/// seed (returned, for the annotator's draws). The annotation tool shows a person exactly these components.
+pub fn prepare(seq: &Sequence, space: LabelSpace, cfg: &CampaignConfig, j: usize, scans: Range<usize>) -> Result<(FusedCloud, Components, u64), DatasetError> {
+    let cloud = fuse_sequence(seq, scans, space)?;
+    let key = subsequence_seed(cfg.seed, &seq.id, j);
+    let pcfg = PresegConfig { seed: key, ..cfg.preseg.clone() };
+    let components = presegment(&cloud, &pcfg);
+    Ok((cloud, components, key))
 }
 
 /// Seed of sub-sequence `j` of sequence `id` under a campaign seed.

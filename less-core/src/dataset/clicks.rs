@@ -8,7 +8,9 @@
 //! [`ClickLog::append`] writes a line and syncs it to disk before returning, so a click the tool reported
 //! saved survives a kill; [`ClickLog::open`] resumes a log whose last line was torn by one, dropping that line
 //! with a warning. [`clicks_for`] turns the records of a sub-sequence into the [`Clicks`] of its fused cloud,
-//! which the labels are derived from exactly as for the simulated annotator.
+//! which the labels are derived from exactly as for the simulated annotator. `LABELS/campaign.json` holds the
+//! campaign the components were cut by ([`write_campaign`]): the clicks only mean something on those
+//! components, so training from the log uses it ([`read_campaign`]).
 
 use std::fs::{self, File, OpenOptions};
 use std::io::Write as _;
@@ -22,6 +24,50 @@ use crate::fuse::FusedCloud;
 
 /// The log's file name in a labels folder.
 pub const LOG_FILE: &str = "clicks.jsonl";
+
+/// The campaign's file name in a labels folder.
+pub const CAMPAIGN_FILE: &str = "campaign.json";
+
+/// The campaign a labels folder's clicks were made on, if it names one (a log written by other means may not).
+pub fn read_campaign(dir: &Path) -> Result<Option<crate::campaign::CampaignConfig>, DatasetError> {
+    let path = dir.join(CAMPAIGN_FILE);
+    let text = match fs::read_to_string(&path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(DatasetError::Io { path, source: e }),
+    };
+    serde_json::from_str(&text).map(Some).map_err(|e| DatasetError::parse(&path, e.line(), format!("not a campaign (fused_scans, preseg, rule, noise, seed): {e}")))
+}
+
+/// Writes the campaign of a labels folder, or checks it against the one already there: clicks made on one
+/// pre-segmentation must not be mixed with clicks on another. Only the fields that shape the components
+/// (scans per sub-sequence, pre-segmentation, seed) must agree.
+pub fn write_campaign(dir: &Path, cfg: &crate::campaign::CampaignConfig) -> Result<(), DatasetError> {
+    let path = dir.join(CAMPAIGN_FILE);
+    if let Some(old) = read_campaign(dir)? {
+        if let Some(what) = components_differ(&old, cfg) {
+            return Err(DatasetError::mismatch(&path, format!("these labels were made on other components ({what}); use another folder, or the settings it names")));
+        }
+        return Ok(());
+    }
+    fs::create_dir_all(dir).map_err(DatasetError::io(dir))?;
+    let text = serde_json::to_string_pretty(cfg).expect("a campaign serialises");
+    fs::write(&path, text + "\n").map_err(DatasetError::io(&path))
+}
+
+/// What differs between two campaigns in the fields that shape the components, if anything.
+pub fn components_differ(a: &crate::campaign::CampaignConfig, b: &crate::campaign::CampaignConfig) -> Option<String> {
+    if a.fused_scans != b.fused_scans {
+        return Some(format!("{} scans per sub-sequence, not {}", a.fused_scans, b.fused_scans));
+    }
+    if a.seed != b.seed {
+        return Some(format!("campaign seed {}, not {}", a.seed, b.seed));
+    }
+    if a.preseg != b.preseg {
+        return Some(format!("pre-segmentation {}, not {}", serde_json::to_string(&a.preseg).unwrap_or_default(), serde_json::to_string(&b.preseg).unwrap_or_default()));
+    }
+    None
+}
 
 /// One click, as the tool showed the point.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -252,5 +298,29 @@ mod tests {
         }
         open.append_checked(&rec(0, 3, 9), &cloud, 19).unwrap();
         assert_eq!(read_log(open.path()).unwrap().0, vec![rec(0, 3, 9)]);
+    }
+
+    #[test]
+    fn a_labels_folder_keeps_the_campaign_its_components_were_cut_by() {
+        use crate::campaign::CampaignConfig;
+        let d = tempfile::tempdir().unwrap();
+        assert_eq!(read_campaign(d.path()).unwrap(), None);
+        let cfg = CampaignConfig { fused_scans: 3, seed: 4, ..Default::default() };
+        write_campaign(d.path(), &cfg).unwrap();
+        assert_eq!(read_campaign(d.path()).unwrap(), Some(cfg.clone()));
+        // The noise and the rule do not shape the components: the same folder accepts them.
+        write_campaign(d.path(), &CampaignConfig { noise: 0.1, ..cfg.clone() }).unwrap();
+        assert_eq!(read_campaign(d.path()).unwrap(), Some(cfg.clone()), "the first campaign stays");
+        for (other, says) in [
+            (CampaignConfig { seed: 5, ..cfg.clone() }, "campaign seed 4, not 5"),
+            (CampaignConfig { fused_scans: 5, ..cfg.clone() }, "3 scans per sub-sequence, not 5"),
+            (CampaignConfig { preseg: crate::presegment::PresegConfig { min_points: cfg.preseg.min_points + 1, ..cfg.preseg.clone() }, ..cfg.clone() }, "pre-segmentation"),
+        ] {
+            let e = write_campaign(d.path(), &other).unwrap_err().to_string();
+            assert!(e.contains(says) && e.contains(CAMPAIGN_FILE), "{e}");
+        }
+        fs::write(d.path().join(CAMPAIGN_FILE), "{\"fused\": 3}").unwrap();
+        let e = read_campaign(d.path()).unwrap_err().to_string();
+        assert!(e.contains(CAMPAIGN_FILE) && e.contains("not a campaign"), "{e}");
     }
 }

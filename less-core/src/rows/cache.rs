@@ -244,6 +244,21 @@ impl LabelCache {
             return Ok(s.clone());
         }
         let path = dir.join(crate::dataset::clicks::LOG_FILE);
+        // The clicks were made on the components of the campaign the tool wrote beside them: its seed, not the
+        // row's (a row's seeds move the training, not a person's clicks), and its other settings must agree
+        // with the row's, or the labels would be derived from components nobody looked at.
+        let from_file;
+        let cfg = match crate::dataset::clicks::read_campaign(dir)? {
+            Some(file) => {
+                let row = CampaignConfig { seed: file.seed, ..cfg.clone() };
+                if let Some(what) = crate::dataset::clicks::components_differ(&file, &row) {
+                    bail!("{}: the clicks were made on other components than this row's campaign cuts ({what})", dir.join(crate::dataset::clicks::CAMPAIGN_FILE).display());
+                }
+                from_file = row;
+                &from_file
+            }
+            None => cfg,
+        };
         let (records, _torn, _) = crate::dataset::clicks::read_log(&path)?;
         if records.is_empty() {
             bail!("{}: the click log holds no clicks", path.display());

@@ -208,7 +208,15 @@ fn key_labels(labels: &LabelSource) -> Result<LabelSource> {
         LabelSource::Clicks(dir) => {
             use sha2::{Digest, Sha256};
             let path = dir.join(crate::dataset::clicks::LOG_FILE);
-            let bytes = std::fs::read(&path).with_context(|| format!("reading the click log {}", path.display()))?;
+            let mut bytes = std::fs::read(&path).with_context(|| format!("reading the click log {}", path.display()))?;
+            // The campaign beside the log decides the components the clicks mean (its absence keeps the digest
+            // of the log alone).
+            let campaign = dir.join(crate::dataset::clicks::CAMPAIGN_FILE);
+            match std::fs::read(&campaign) {
+                Ok(c) => bytes.extend_from_slice(&c),
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+                Err(e) => return Err(e).with_context(|| format!("reading {}", campaign.display())),
+            }
             let hex: String = Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect();
             LabelSource::Clicks(PathBuf::from(format!("sha256:{hex}")))
         }
