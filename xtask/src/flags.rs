@@ -205,6 +205,33 @@ pub(crate) enum Cmd {
         #[arg(long)]
         fused: Option<usize>,
     },
+    /// Label a sequence by hand: a local web page shows each pre-segmented sub-sequence and takes one click per
+    /// class present in each component (the LESS rule); the clicks go to LABELS/clicks.jsonl, synced click by
+    /// click, and the sparse, weak and propagated labels derived from them to LABELS/sequences/NN/. Train on
+    /// them with `labels = { clicks = "LABELS" }` in an experiment file. Restarting resumes the log.
+    Annotate {
+        /// The dataset (SemanticKITTI or nuScenes devkit layout); default: the synthetic benchmark of --profile.
+        #[arg(long)]
+        dataset: Option<PathBuf>,
+        #[arg(long, value_enum, default_value = "default")]
+        profile: ProfileArg,
+        #[arg(long)]
+        sequence: String,
+        /// The labels folder.
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value = "8000")]
+        port: u16,
+        /// Address to listen on; any other than loopback requires the random token printed at start.
+        #[arg(long, default_value = "127.0.0.1")]
+        host: std::net::IpAddr,
+        /// Scans per fused sub-sequence (default: 5 for SemanticKITTI, 40 for nuScenes).
+        #[arg(long)]
+        fused: Option<usize>,
+        /// The campaign seed (the pre-segmentation's RANSAC draws); training from the labels uses it.
+        #[arg(long, default_value = "0")]
+        seed: u64,
+    },
     /// Pre-segment one sequence of any SemanticKITTI-layout folder and write its components as instance ids in
     /// `.label` files (OUT/sequences/NN/labels), plus a JSON summary.
     Presegment {

@@ -249,6 +249,13 @@ fn main() -> Result<()> {
         }
         Cmd::Errors { run, against, top } => errors::run(&run, against.as_deref(), top)?,
         Cmd::Eval { dataset, predictions, split, json, every, by_raw } => eval(&dataset, &predictions, &split, json.as_deref(), every, by_raw)?,
+        Cmd::Annotate { dataset, profile, sequence, out, port, host, fused, seed } => {
+            let root = match dataset {
+                Some(d) => d,
+                None => synthetic(Flavour::Kitti, profile.into(), &default_cache())?,
+            };
+            tools::annotate(&root, &sequence, &out, host, port, fused, seed)?
+        }
         Cmd::Presegment { dataset, sequence, out, fused } => preseg::run(&dataset, &sequence, fused, &out)?,
         Cmd::Calibrate { flavour, worlds, drive, every, render, blocks, edition } => {
             calibrate(flavour.into(), worlds, drive, every, render, blocks, edition.unwrap_or(sim::SIM_VERSION))?

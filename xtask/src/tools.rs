@@ -1,5 +1,5 @@
-//! The tools beside the reproduce targets: `render`, `bench sim` and `bench open`, `calibrate`, `predict`
-//! and `eval`.
+//! The tools beside the reproduce targets: `render`, `bench sim` and `bench open`, `calibrate`, `predict`,
+//! `eval`, and `annotate` (which only opens the campaign and hands it to `less-annotate`'s server).
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -329,5 +329,25 @@ pub(crate) fn eval(dataset: &Path, predictions: &Path, split: &str, json: Option
         }))?;
         std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
     }
+    Ok(())
+}
+
+/// `cargo xtask annotate`: the annotation tool on one sequence, with the paper's campaign for its label space.
+pub fn annotate(root: &Path, sequence: &str, out: &Path, host: std::net::IpAddr, port: u16, fused: Option<usize>, seed: u64) -> Result<()> {
+    let dataset = Dataset::open(root).with_context(|| format!("opening {}", root.display()))?;
+    let (fused_default, preseg, rule) = crate::preseg::defaults(dataset.info.label_space);
+    let campaign = less_core::campaign::CampaignConfig { fused_scans: fused.unwrap_or(fused_default), preseg, rule, noise: 0.0, seed };
+    if campaign.fused_scans == 0 {
+        bail!("--fused must be at least 1");
+    }
+    let session = less_annotate::SessionConfig { dataset, sequence: sequence.to_string(), out: out.to_path_buf(), campaign };
+    let server = less_annotate::bind(less_annotate::Options { session, host, port })?;
+    if let Some(w) = &server.warning {
+        eprintln!("warning: {w}");
+    }
+    println!("annotating sequence {sequence} of {} into {}", root.display(), out.display());
+    println!("open {}", server.url);
+    println!("(every click is saved to {} before the page shows it saved; stop with Ctrl-C, restart to resume)", out.join(less_core::dataset::clicks::LOG_FILE).display());
+    server.run()?;
     Ok(())
 }

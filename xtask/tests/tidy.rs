@@ -18,7 +18,11 @@ fn sources(dir: &Path, out: &mut Vec<PathBuf>) {
 fn workspace_sources() -> Vec<PathBuf> {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let mut out = Vec::new();
-    for krate in ["less-core", "less-report", "xtask"] {
+    // Every workspace member, read from the workspace manifest, so a new crate is covered without a change here.
+    let manifest: toml::Value = toml::from_str(&std::fs::read_to_string(root.join("Cargo.toml")).unwrap()).unwrap();
+    let members: Vec<&str> = manifest["workspace"]["members"].as_array().unwrap().iter().map(|m| m.as_str().unwrap()).collect();
+    assert!(members.contains(&"less-core") && members.len() >= 4, "{members:?}");
+    for krate in members {
         for sub in ["src", "tests", "benches"] {
             let d = root.join(krate).join(sub);
             if d.is_dir() {
