@@ -134,6 +134,10 @@ pub enum LabelSource {
     /// ([`crate::campaign::run_human`]). In an experiment file `labels = { clicks = "FOLDER" }`, a relative
     /// folder taken from the file's own.
     Clicks(std::path::PathBuf),
+    /// The part of a person's click log made within `seconds` of annotation time (`dataset::clicks::within`):
+    /// what the labels would have been had the person stopped then, for mIoU against annotator minutes. In an
+    /// experiment file `labels = { clicks-within = { clicks = "FOLDER", seconds = 600 } }`.
+    ClicksWithin { clicks: std::path::PathBuf, seconds: u64 },
 }
 
 impl LabelSource {
@@ -142,7 +146,7 @@ impl LabelSource {
     pub fn policy(&self) -> Option<crate::campaign::Policy> {
         use crate::campaign::Policy;
         match self {
-            LabelSource::Dense | LabelSource::Active | LabelSource::Clicks(_) => None,
+            LabelSource::Dense | LabelSource::Active | LabelSource::Clicks(_) | LabelSource::ClicksWithin { .. } => None,
             LabelSource::RandomPoints => Some(Policy::RandomPoints),
             LabelSource::RandomScans => Some(Policy::RandomScans),
             LabelSource::Less => Some(Policy::Less),
@@ -385,7 +389,7 @@ impl Experiment {
         // A click log's folder is named from the file's own folder, wherever the runner is started.
         let folder = path.parent().unwrap_or(Path::new(""));
         for row in &mut exp.rows {
-            if let LabelSource::Clicks(dir) = &mut row.labels {
+            if let LabelSource::Clicks(dir) | LabelSource::ClicksWithin { clicks: dir, .. } = &mut row.labels {
                 if dir.is_relative() {
                     *dir = folder.join(&*dir);
                 }
@@ -1179,6 +1183,18 @@ paper_miou = 61.6
         assert_eq!(e.datasets[0].data, DataSource::Synthetic { flavour: Flavour::Kitti, edition: None });
         let classes: Vec<String> = e.paper_list(Path::new("x.toml"), "classes").unwrap();
         assert_eq!(classes, vec!["road"]);
+    }
+
+    #[test]
+    fn a_click_log_row_names_its_folder_from_the_file_and_may_cut_it_by_time() {
+        let p = Path::new("experiments/mine/x.toml");
+        let text = ROWS.replacen("labels = \"less\"", "labels = { clicks = \"annotator\" }", 1).replacen("labels = \"less\"", "labels = { clicks-within = { clicks = \"/data/labels\", seconds = 600 } }", 1);
+        let e = Experiment::parse(p, &text).unwrap();
+        assert_eq!(e.rows[0].labels, LabelSource::Clicks(PathBuf::from("experiments/mine/annotator")));
+        assert_eq!(e.rows[1].labels, LabelSource::ClicksWithin { clicks: PathBuf::from("/data/labels"), seconds: 600 });
+        let bad = ROWS.replacen("labels = \"less\"", "labels = { clicks-within = { clicks = \"a\", minutes = 10 } }", 1);
+        let err = Experiment::parse(p, &bad).unwrap_err().to_string();
+        assert!(err.contains("minutes") && err.contains("seconds"), "{err}");
     }
 
     #[test]

@@ -1,8 +1,11 @@
 //! The clicks curve (beyond the paper, its future work of Sec. 5): mIoU against the clicks spent, for LESS
 //! (random whole components below its full budget, by a random worth per click), random points and the model-in-the-loop
-//! policy ([`less_core::inloop`]), from the rows of `experiments/clicks.toml` trained by [`crate::learn`].
+//! policy ([`less_core::inloop`]), from the rows of `experiments/clicks.toml` trained by [`crate::learn`]. With
+//! `--clicks-log`, a person's log too: the full LESS model trained on the part of the log made within each
+//! quarter of its annotation time (`labels = { clicks-within = ... }`), against annotator minutes.
 
 use anyhow::{bail, Context, Result};
+use less_core::dataset::clicks::{self, AnnotationCost};
 use less_core::experiment::LabelSource;
 use less_core::labels::LabelQuality;
 use less_core::learning::LabelBudget;
@@ -18,6 +21,8 @@ enum Policy {
     Less,
     RandomPoints,
     InLoop,
+    /// A person's clicks (`--clicks-log`), cut by annotation time.
+    Human,
 }
 
 impl Policy {
@@ -26,12 +31,45 @@ impl Policy {
             Policy::Less => "LESS (random components below all)",
             Policy::RandomPoints => "random points",
             Policy::InLoop => "model in the loop",
+            Policy::Human => "a person's clicks",
         }
     }
 }
 
+/// The rows of a person's log: the file's full LESS row (its settings) on the clicks made within 1/4, 1/2, 3/4
+/// and all of the log's annotation time, and what the log cost.
+fn human_rows(exp: &less_core::experiment::Experiment, path: &std::path::Path, dir: &std::path::Path) -> Result<(Vec<less_core::experiment::RowSpec>, AnnotationCost)> {
+    let log = dir.join(clicks::LOG_FILE);
+    let (records, _, _) = clicks::read_log(&log).with_context(|| format!("--clicks-log {}", dir.display()))?;
+    let cost = clicks::annotation_cost(&records).with_context(|| format!("{}: the click log holds no clicks", log.display()))?;
+    let Some(full) = exp.rows.iter().find(|r| r.labels == LabelSource::Less && r.inloop.is_none() && !r.set.contains_key("budget")) else {
+        bail!("{}: --clicks-log trains like the full LESS row (labels = \"less\" at its own budget), and the file has none", path.display());
+    };
+    let total = (cost.seconds.ceil() as u64).max(1);
+    let rows = (1..=4u64)
+        .map(|q| {
+            let seconds = (total * q).div_ceil(4);
+            less_core::experiment::RowSpec {
+                name: format!("a person's clicks, first {:.1} of {:.1} min", seconds as f64 / 60.0, total as f64 / 60.0),
+                labels: LabelSource::ClicksWithin { clicks: dir.to_path_buf(), seconds },
+                paper_miou: None,
+                ..full.clone()
+            }
+        })
+        .collect();
+    Ok((rows, cost))
+}
+
 pub fn run(ctx: &Ctx) -> Result<()> {
-    let (path, exp, r) = learn::load_target(ctx, "clicks")?;
+    let (path, mut exp, r) = learn::load_target(ctx, "clicks")?;
+    let human = match &ctx.clicks_log {
+        Some(dir) => {
+            let (rows, cost) = human_rows(&exp, &path, dir)?;
+            exp.rows.extend(rows);
+            Some((dir.clone(), cost))
+        }
+        None => None,
+    };
     let seeds = learn::seeds_for(ctx, &exp);
     let seeded = learn::run_seeds(ctx, &r, &exp, &path, seeds)?;
     let per_seed = &seeded.per_seed;
@@ -45,14 +83,22 @@ pub fn run(ctx: &Ctx) -> Result<()> {
             (LabelSource::Less, None) => Policy::Less,
             (LabelSource::Less, Some(_)) => Policy::InLoop,
             (LabelSource::RandomPoints, None) => Policy::RandomPoints,
+            (LabelSource::ClicksWithin { .. }, None) => Policy::Human,
             _ => bail!("{}: row `{}`: the clicks curve has LESS, random-points and model-in-the-loop rows only", path.display(), row.name),
         });
         share.push(match budget {
+            // A person's clicks are not a share of the simulated annotator's.
+            _ if *policy.last().expect("pushed above") == Policy::Human => f64::NAN,
             LabelBudget::LessClicks => 1.0,
             LabelBudget::LessShare(f) => f,
             LabelBudget::Share(_) => bail!("{}: row `{}`: the clicks curve's budgets are shares of LESS's clicks", path.display(), row.name),
         });
     }
+    // A person's rows by the annotation time they train on.
+    let minutes: Vec<Option<f64>> = exp.rows.iter().map(|r| match r.labels {
+        LabelSource::ClicksWithin { seconds, .. } => Some(seconds as f64 / 60.0),
+        _ => None,
+    }).collect();
     let miou: Vec<f64> = stat.iter().map(|m| m.map_or(f64::NAN, |m| m.mean)).collect();
     let clicks: Vec<f64> = rows.iter().map(|m| m.sparse_points as f64).collect();
     let table = Table::new(
@@ -67,7 +113,8 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         vec![
             Column::str("row", exp.rows.iter().map(|r| r.name.clone())),
             Column::str("policy", policy.iter().map(|p| p.name().to_string())),
-            Column::f64("share of LESS's clicks", share.iter().map(|&s| Some(s)), 3),
+            Column::f64("share of LESS's clicks", share.iter().map(|&s| s.is_finite().then_some(s)), 3),
+            Column::f64("annotator minutes", minutes.iter().copied(), 1),
             Column::f64("clicks", clicks.iter().map(|&c| Some(c)), 0),
             Column::f64("weak labels", rows.iter().map(|m| Some(m.weak_points as f64)), 0),
             Column::f64("propagated labels", rows.iter().map(|m| Some(m.propagated_points as f64)), 0),
@@ -112,6 +159,43 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         &ctx.out.join("figures/clicks.svg"),
     )?;
 
+    let mut figures = vec![Figure {
+        caption: "mIoU against clicks, one curve per policy; the model-in-the-loop curve starts at the model of its first round and ends at LESS's full budget. Points are means over the seeds; whiskers span their 95% intervals (none for one seed).".into(),
+        png: "figures/clicks.png".into(),
+        svg: Some("figures/clicks.svg".into()),
+    }];
+    let mut notes = learn::quick_note(ctx);
+    if let Some((dir, cost)) = &human {
+        let ks: Vec<(usize, f64)> = minutes.iter().enumerate().filter_map(|(k, m)| m.map(|m| (k, m))).collect();
+        line_chart(
+            &LineChart {
+                title: "mIoU against annotator minutes".into(),
+                series: vec![(Policy::Human.name().to_string(), ks.iter().map(|&(k, m)| (m, miou[k])).collect())],
+                x_label: "annotation time, minutes (the tool's wall time)".into(),
+                y_label: "mIoU %".into(),
+                log_x: false,
+                errors: vec![ks.iter().map(|&(k, _)| learn::whisker(stat[k])).collect()],
+            },
+            &ctx.out.join("figures/clicks-minutes.png"),
+            &ctx.out.join("figures/clicks-minutes.svg"),
+        )?;
+        figures.push(Figure {
+            caption: "mIoU against annotator minutes: the full LESS model trained on the clicks a person had made after each quarter of the log's time (means over the seeds, which move the training only: the clicks and their components are the log's).".into(),
+            png: "figures/clicks-minutes.png".into(),
+            svg: Some("figures/clicks-minutes.svg".into()),
+        });
+        notes.push(format!(
+            "A person's log, {}: {:.1} min of annotation, {} records ({} clicks standing after the undos) on {} components; a median {:.1} s per click and {:.1} s per component. The time is the tool's wall time while it ran, idle time included.",
+            dir.display(),
+            cost.seconds / 60.0,
+            cost.records,
+            cost.effective_clicks,
+            cost.components,
+            cost.median_seconds_per_click,
+            cost.median_seconds_per_component
+        ));
+    }
+
     // The claims as the file declares them (rows compared at the same share of LESS's clicks), decided over the
     // seeds.
     let claims = learn::compare_claims(&exp, per_seed, r.declared()?.space);
@@ -139,12 +223,8 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         ),
         tables: vec![table],
         claims,
-        figures: vec![Figure {
-            caption: "mIoU against clicks, one curve per policy; the model-in-the-loop curve starts at the model of its first round and ends at LESS's full budget. Points are means over the seeds; whiskers span their 95% intervals (none for one seed).".into(),
-            png: "figures/clicks.png".into(),
-            svg: Some("figures/clicks.svg".into()),
-        }],
-        notes: learn::quick_note(ctx),
+        figures,
+        notes,
         meta,
     }
     .write(&ctx.out)?;

@@ -44,6 +44,9 @@ pub struct Ctx {
     /// Use finished runs only: a row whose run is not stored fails with [`less_core::rows::NotStored`] instead of
     /// training (`reproduce --stored`).
     pub stored_only: bool,
+    /// `reproduce --clicks-log`: a person's labels folder, whose log the clicks curve also trains on by
+    /// annotation time ([`crate::clicks`]).
+    pub clicks_log: Option<PathBuf>,
 }
 
 impl Ctx {

@@ -117,6 +117,11 @@ pub(crate) enum Cmd {
         /// distinct runs over all the targets, which a later `reproduce` trains or reuses.
         #[arg(long)]
         plan: bool,
+        /// A person's labels folder (`cargo xtask annotate --out`): the clicks curve also trains the full LESS
+        /// model on the part of its log made within each quarter of the annotation time, and plots mIoU against
+        /// annotator minutes. The log must be of the target's training sequences.
+        #[arg(long)]
+        clicks_log: Option<PathBuf>,
     },
     /// Train every row of a training experiment file over a grid of `[learning]` overrides and seeds, in
     /// shards, parallel jobs or a Slurm job array; finished runs are reused, interrupted ones resume, and

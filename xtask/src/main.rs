@@ -5,6 +5,7 @@ mod annotation;
 mod ctx;
 mod flags;
 mod tools;
+mod bench_annotate;
 mod bench_nn;
 mod clicks;
 mod compare;
@@ -93,11 +94,11 @@ fn main() -> Result<()> {
             if jobs == 0 {
                 bail!("--jobs needs at least 1");
             }
-            let ctx = Ctx { profile: profile.into(), seeds: None, out, cache: cache.unwrap_or_else(default_cache), kitti_root, nuscenes_root, files: Default::default(), stored_only: false };
+            let ctx = Ctx { profile: profile.into(), seeds: None, out, cache: cache.unwrap_or_else(default_cache), kitti_root, nuscenes_root, files: Default::default(), stored_only: false, clicks_log: None };
             let args = sweep::Args { file, set, seeds, shard, jobs, slurm: emit.is_some(), array, aggregate_only: aggregate, vary_labels, command };
             sweep::run(&ctx, &args)?;
         }
-        Cmd::Reproduce { targets, profile, seeds, out, data: DataArgs { kitti_root, nuscenes_root, cache }, pdf, no_pdf, stored, plan } => {
+        Cmd::Reproduce { targets, profile, seeds, out, data: DataArgs { kitti_root, nuscenes_root, cache }, pdf, no_pdf, stored, plan, clicks_log } => {
             let front_page = targets.iter().any(|t| t == "all") || pdf;
             let cache = cache.unwrap_or_else(default_cache);
             let mut list = Vec::new();
@@ -146,7 +147,7 @@ fn main() -> Result<()> {
                 list.retain(trains);
             }
             let out = out.unwrap_or_else(|| PathBuf::from("reports"));
-            let ctx = Ctx { profile: profile.into(), seeds, out, cache, kitti_root, nuscenes_root, files, stored_only: stored };
+            let ctx = Ctx { profile: profile.into(), seeds, out, cache, kitti_root, nuscenes_root, files, stored_only: stored, clicks_log };
             if plan {
                 return learn::print_plan(&ctx, &list);
             }
@@ -278,11 +279,12 @@ fn main() -> Result<()> {
                     nuscenes_root: None,
                     files: Default::default(),
                     stored_only: false,
+                    clicks_log: None,
                 };
                 bench_nn::train_rows(&file, &ctx, &sequence, repeats.max(1), python.as_deref())?
             }
             // The benchmarks of one sequence: of `--dataset`, else of the default synthetic data.
-            "preseg" | "teacher" | "train" => {
+            "preseg" | "teacher" | "train" | "annotate" => {
                 let root = match dataset {
                     Some(d) => d,
                     None => synthetic(Flavour::Kitti, Profile::Default, &default_cache())?,
@@ -290,6 +292,7 @@ fn main() -> Result<()> {
                 match what.as_str() {
                     "preseg" => preseg::bench(&root, &sequence, scans.unwrap_or(5), repeats)?,
                     "teacher" => preseg::bench_teacher(&root, &sequence, scans.unwrap_or(20), repeats)?,
+                    "annotate" => bench_annotate::run(&root, &sequence, scans.unwrap_or(5), repeats)?,
                     _ => bench_nn::train(&root, &sequence, repeats.max(3), python.as_deref().unwrap_or("python3"))?,
                 }
             }
@@ -297,7 +300,7 @@ fn main() -> Result<()> {
                 let root = dataset.context("bench open needs --dataset (a SemanticKITTI or nuScenes devkit root)")?;
                 bench_open(&root, repeats.max(1))?
             }
-            other => bail!("unknown benchmark `{other}`; available: sim, preseg, teacher, conv, train, select, open"),
+            other => bail!("unknown benchmark `{other}`; available: sim, preseg, teacher, annotate, conv, train, select, open"),
         },
     }
     Ok(())

@@ -486,3 +486,90 @@ fn rows_on_a_click_log_of_the_simulated_choices_score_as_the_simulated_rows() {
     }
     assert_eq!(compared, 7);
 }
+
+/// `reproduce clicks --clicks-log`: a person's log trained by annotation time. With a log of the simulated
+/// annotator's clicks, two seconds apart, the row on the whole log's time scores exactly as the full LESS row
+/// (same clicks, same components), the shorter rows train on fewer clicks, and the report plots mIoU against
+/// annotator minutes and says what the log cost.
+#[test]
+fn the_clicks_curve_trains_a_persons_log_by_annotation_time() {
+    use indicatif::ProgressBar;
+    use less_core::campaign::run_less;
+    use less_core::dataset::clicks::{write_campaign, ClickLog, ClickRecord};
+    use less_core::dataset::{Dataset, DatasetError};
+    use less_core::experiment::{Experiment, LabelSource};
+    use less_core::sim::{self, Flavour, Profile, SimConfig};
+    let dir = tempfile::tempdir().unwrap();
+    copy_bases(&dir.path().join("_base_"));
+    let shipped = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../experiments/clicks.toml")).unwrap();
+    // The shipped file's settings with its full LESS row and its full random-points row, no claims.
+    let head = &shipped[..shipped.find("[[rows]]").unwrap()];
+    let rows = r#"[[rows]]
+name = "LESS, all its clicks"
+labels = "less"
+set = { "train.terms.weak" = true, "train.terms.propagated" = true, "train.terms.proto" = true }
+
+[[rows]]
+name = "random points, all"
+labels = "random-points"
+"#;
+    let file = dir.path().join("clicks.toml");
+    std::fs::write(&file, quick_steps(&format!("{head}{rows}"), 1)).unwrap();
+
+    let cache = dir.path().join("cache");
+    let root = sim::ensure_dataset(&SimConfig::preset(Flavour::Kitti, Profile::Quick), &cache, &ProgressBar::hidden()).unwrap();
+    let ds = Dataset::open(&root).unwrap();
+    let exp = Experiment::load(&file).unwrap();
+    let less = exp.rows.iter().find(|r| r.labels == LabelSource::Less).unwrap();
+    let campaign = exp.row_campaign(&file, less, exp.datasets[0].campaign.as_ref().unwrap()).unwrap();
+    let labels = dir.path().join("annotator");
+    write_campaign(&labels, &campaign).unwrap();
+    let mut log = ClickLog::open(&labels).unwrap().log;
+    let mut n = 0u64;
+    for id in &ds.info.train {
+        let seq = ds.sequence(id).unwrap();
+        let mut j = 0;
+        run_less::<DatasetError>(&seq, ds.info.label_space, &campaign, &ProgressBar::hidden(), |a| {
+            let comps = a.components.as_ref().unwrap();
+            for (&p, &class) in a.clicks.point.iter().zip(&a.clicks.class) {
+                let p = p as usize;
+                let (scan, point) = (a.cloud.scan_ids[a.cloud.scan[p] as usize], a.cloud.index[p]);
+                n += 1;
+                let component = Some(comps.id[p]).filter(|&c| c != less_core::presegment::IGNORED);
+                log.append(&ClickRecord { sequence: id.clone(), subsequence: j, scan, point, class, time_ms: 2000 * n, component, undo: false }).unwrap();
+            }
+            j += 1;
+            Ok(())
+        })
+        .unwrap();
+    }
+    assert!(n >= 8, "enough clicks to cut in quarters: {n}");
+
+    let out = dir.path().join("out");
+    let args = ["reproduce", file.to_str().unwrap(), "--profile", "quick", "--no-pdf", "--out", out.to_str().unwrap(), "--cache", cache.to_str().unwrap(), "--clicks-log", labels.to_str().unwrap()];
+    let o = xtask().args(args).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let report = Report::read_json(&out.join("clicks.json")).unwrap();
+    let table = &report.tables[0];
+    let col = |name: &str| match &table.columns.iter().find(|c| c.name == name).unwrap_or_else(|| panic!("no column {name}")).values {
+        Values::F64(v) => v.clone(),
+        Values::Str(_) => panic!("{name} is text"),
+    };
+    let names = match &table.columns[0].values {
+        Values::Str(v) => v.clone(),
+        Values::F64(_) => panic!("the row names are text"),
+    };
+    assert_eq!(names.len(), 6, "{names:?}");
+    let (minutes, clicks, miou) = (col("annotator minutes"), col("clicks"), col("mIoU %"));
+    let total = (2 * n) as f64 / 60.0;
+    assert_eq!(&minutes[..2], &[None, None]);
+    let cut: Vec<f64> = minutes[2..].iter().map(|m| m.unwrap()).collect();
+    assert!(cut.windows(2).all(|w| w[0] < w[1]) && (cut[3] - total).abs() < 1.0 / 60.0, "{cut:?} of {total}");
+    let person: Vec<f64> = clicks[2..].iter().map(|c| c.unwrap()).collect();
+    assert!(person.windows(2).all(|w| w[0] <= w[1]) && person[0] < person[3], "fewer clicks in less time: {person:?}");
+    assert_eq!(clicks[5], clicks[0], "the whole log is LESS's clicks");
+    assert_eq!(miou[5], miou[0], "and trains as the full LESS row");
+    assert!(out.join("figures/clicks-minutes.png").is_file());
+    let notes = report.notes.join("\n");
+    assert!(notes.contains(&format!("{n} records ({n} clicks standing")) && notes.contains("a median 2.0 s per click"), "{notes}");
+}

@@ -332,6 +332,7 @@ async function load(j) {
     gl.finish();
     S.loadMs = performance.now() - t0;
     window.lessLoadMs = S.loadMs;
+    S.readyAt = performance.now(); // milliseconds since the page's navigation began
     status(`loaded in ${(S.loadMs / 1000).toFixed(2)} s: pick a component (click, or n)`);
     window.lessReady = true;
   } catch (e) {
@@ -357,7 +358,8 @@ async function start() {
 // What a test (or a curious person) can read and drive without pixels.
 window.lessState = () => ({
   j: S.j, points: S.n, components: S.nComp, selected: S.selected, pending: S.pending,
-  clicks: S.clicks.length, saving: S.saving, error: S.error, loadMs: S.loadMs,
+  clicks: S.clicks.length, saving: S.saving, error: S.error, loadMs: S.loadMs, prepareS: S.sub ? S.sub.prepare_s : null, readyAt: S.readyAt,
+  subsequences: S.session ? S.session.subsequences.length : 0,
   pendingAt: S.pending >= 0 ? scanOf(S.pending) : null,
 });
 // Brings fused point i to the middle of the view, from `dist` metres when given (a click at the canvas

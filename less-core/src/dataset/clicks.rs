@@ -10,7 +10,8 @@
 //! with a warning. [`clicks_for`] turns the records of a sub-sequence into the [`Clicks`] of its fused cloud,
 //! which the labels are derived from exactly as for the simulated annotator. `LABELS/campaign.json` holds the
 //! campaign the components were cut by ([`write_campaign`]): the clicks only mean something on those
-//! components, so training from the log uses it ([`read_campaign`]).
+//! components, so training from the log uses it ([`read_campaign`]). [`annotation_cost`] divides the tool's time among
+//! the clicks and the components they fell in; [`within`] is the part of a log made within a given time.
 
 use std::fs::{self, File, OpenOptions};
 use std::io::Write as _;
@@ -90,6 +91,74 @@ pub struct ClickRecord {
     /// Takes back the earlier click on the same point (its class is the one taken back).
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub undo: bool,
+}
+
+/// What a log's annotation cost: the time the tool ran, and that time divided among the clicks and the
+/// components they fell in. A click's time is the gap since the record before it (the first click's, since the
+/// start); an undo's gap counts for the component it undoes in, so a correction costs what it took.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct AnnotationCost {
+    /// The last record's time, seconds.
+    pub seconds: f64,
+    /// Records (clicks and undos).
+    pub records: usize,
+    /// Clicks still standing once the undos are replayed.
+    pub effective_clicks: usize,
+    /// Components with at least one record, over the sub-sequences.
+    pub components: usize,
+    /// Median gap per record, seconds.
+    pub median_seconds_per_click: f64,
+    /// Median time per component (the sum of its records' gaps), seconds.
+    pub median_seconds_per_component: f64,
+}
+
+/// The cost of `records`, in the log's order (empty: `None`).
+pub fn annotation_cost(records: &[ClickRecord]) -> Option<AnnotationCost> {
+    let last = records.last()?;
+    let mut gaps = Vec::with_capacity(records.len());
+    let mut per_component: std::collections::BTreeMap<(&str, usize, u32), u64> = Default::default();
+    let mut standing = std::collections::BTreeSet::new();
+    let mut before = 0u64;
+    for r in records {
+        // The tool's clock only moves forward; a log written otherwise must not give negative gaps.
+        let gap = r.time_ms.saturating_sub(before);
+        before = before.max(r.time_ms);
+        gaps.push(gap);
+        if let Some(c) = r.component {
+            *per_component.entry((r.sequence.as_str(), r.subsequence, c)).or_default() += gap;
+        }
+        let at = (r.sequence.as_str(), r.subsequence, r.scan, r.point);
+        if r.undo {
+            standing.remove(&at);
+        } else {
+            standing.insert(at);
+        }
+    }
+    let median = |mut v: Vec<u64>| -> f64 {
+        if v.is_empty() {
+            return 0.0;
+        }
+        v.sort_unstable();
+        let n = v.len();
+        let m = if n % 2 == 1 { v[n / 2] as f64 } else { (v[n / 2 - 1] + v[n / 2]) as f64 / 2.0 };
+        m / 1000.0
+    };
+    Some(AnnotationCost {
+        seconds: last.time_ms.max(before) as f64 / 1000.0,
+        records: records.len(),
+        effective_clicks: standing.len(),
+        components: per_component.len(),
+        median_seconds_per_click: median(gaps),
+        median_seconds_per_component: median(per_component.into_values().collect()),
+    })
+}
+
+/// The records a person had made within `seconds` of annotation time (the log's prefix up to that time; a log
+/// is in time order, as the tool writes it).
+pub fn within(records: &[ClickRecord], seconds: u64) -> &[ClickRecord] {
+    let limit = seconds.saturating_mul(1000);
+    let n = records.iter().position(|r| r.time_ms > limit).unwrap_or(records.len());
+    &records[..n]
 }
 
 /// An open click log, appended to.
@@ -322,5 +391,23 @@ mod tests {
         fs::write(d.path().join(CAMPAIGN_FILE), "{\"fused\": 3}").unwrap();
         let e = read_campaign(d.path()).unwrap_err().to_string();
         assert!(e.contains(CAMPAIGN_FILE) && e.contains("not a campaign"), "{e}");
+    }
+
+    #[test]
+    fn the_cost_divides_the_time_among_clicks_and_components_and_a_prefix_is_cut_by_time() {
+        assert_eq!(annotation_cost(&[]), None);
+        let at = |point: u32, t: u64, component: Option<u32>, undo: bool| ClickRecord { component, undo, ..rec(point, 2, t) };
+        // Component 7: 4 s, then 2 s; component 8: 3 s, an undo in it after 5 s; a click without a component.
+        let records = vec![at(1, 4000, Some(7), false), at(2, 6000, Some(7), false), at(3, 9000, Some(8), false), at(3, 14000, Some(8), true), at(4, 15000, None, false)];
+        let c = annotation_cost(&records).unwrap();
+        assert_eq!(c.seconds, 15.0);
+        assert_eq!((c.records, c.effective_clicks, c.components), (5, 3, 2));
+        // Gaps 4, 2, 3, 5, 1 s: median 3; components 7 (6 s) and 8 (8 s): median 7.
+        assert_eq!(c.median_seconds_per_click, 3.0);
+        assert_eq!(c.median_seconds_per_component, 7.0);
+        assert_eq!(within(&records, 3).len(), 0);
+        assert_eq!(within(&records, 9).len(), 3, "a click at exactly the limit counts");
+        assert_eq!(within(&records, 13).len(), 3);
+        assert_eq!(within(&records, 60).len(), 5);
     }
 }

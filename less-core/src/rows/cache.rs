@@ -239,7 +239,8 @@ impl LabelCache {
     /// from the log ([`crate::campaign::run_human`]). A torn last line of the log is left out (the tool never
     /// acknowledged that click); a record of a sequence outside the training split or of a sub-sequence the
     /// campaign does not make is an error, since it would otherwise be dropped unseen.
-    fn human(&mut self, env: &RowEnv, sp: &Splits, dir: &std::path::Path, cfg: &CampaignConfig, key: (LabelSource, String, String)) -> Result<std::rc::Rc<Vec<TrainScan>>> {
+    /// With `seconds`, only the records made within that annotation time count ([`crate::dataset::clicks::within`]).
+    fn human(&mut self, env: &RowEnv, sp: &Splits, dir: &std::path::Path, seconds: Option<u64>, cfg: &CampaignConfig, key: (LabelSource, String, String)) -> Result<std::rc::Rc<Vec<TrainScan>>> {
         if let Some(s) = self.scans.get(&key) {
             return Ok(s.clone());
         }
@@ -259,9 +260,16 @@ impl LabelCache {
             }
             None => cfg,
         };
-        let (records, _torn, _) = crate::dataset::clicks::read_log(&path)?;
+        let (mut records, _torn, _) = crate::dataset::clicks::read_log(&path)?;
         if records.is_empty() {
             bail!("{}: the click log holds no clicks", path.display());
+        }
+        if let Some(s) = seconds {
+            let n = crate::dataset::clicks::within(&records, s).len();
+            if n == 0 {
+                bail!("{}: no click was made within the first {s} s of annotation (the first at {:.1} s)", path.display(), records[0].time_ms as f64 / 1000.0);
+            }
+            records.truncate(n);
         }
         let train = sp.train()?;
         for r in &records {
@@ -427,8 +435,10 @@ impl LabelCache {
         if *source == LabelSource::Active {
             bail!("active labels need a pre-trained model: LabelCache::active");
         }
-        if let LabelSource::Clicks(dir) = source {
-            return self.human(env, sp, dir, cfg, key);
+        match source {
+            LabelSource::Clicks(dir) => return self.human(env, sp, dir, None, cfg, key),
+            LabelSource::ClicksWithin { clicks, seconds } => return self.human(env, sp, clicks, Some(*seconds), cfg, key),
+            _ => {}
         }
         if let Some(s) = self.scans.get(&key) {
             return Ok(s.clone());
@@ -474,7 +484,7 @@ impl LabelCache {
     /// neighbours in time, labels travelling with their points, in the order of [`LabelCache::get`]'s scans
     /// (each cloud keeps only the other scans' points beside the shared single scans: [`FusedScans`]).
     pub fn multi_scan(&mut self, env: &RowEnv, sp: &Splits, source: &LabelSource, budget: LabelBudget, tcfg: &TeacherConfig, cfg: &CampaignConfig) -> Result<std::rc::Rc<FusedScans>> {
-        if !matches!(source, LabelSource::Less | LabelSource::Dense | LabelSource::Clicks(_)) {
+        if !matches!(source, LabelSource::Less | LabelSource::Dense | LabelSource::Clicks(_) | LabelSource::ClicksWithin { .. }) {
             bail!("multi-scan (teacher) rows need labels = \"less\", \"dense\" or a click log (every training scan labelled), not {source:?}");
         }
         let key = (source.clone(), format!("{budget:?}"), serde_json::to_string(tcfg)?, serde_json::to_string(cfg)?);

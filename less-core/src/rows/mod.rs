@@ -205,23 +205,26 @@ fn pretrain_config(profile: Profile, a: &ActiveConfig, tcfg: &TrainConfig) -> Tr
 /// depend on wherever its folder lies; every other source as it is (so no earlier key changes).
 fn key_labels(labels: &LabelSource) -> Result<LabelSource> {
     Ok(match labels {
-        LabelSource::Clicks(dir) => {
-            use sha2::{Digest, Sha256};
-            let path = dir.join(crate::dataset::clicks::LOG_FILE);
-            let mut bytes = std::fs::read(&path).with_context(|| format!("reading the click log {}", path.display()))?;
-            // The campaign beside the log decides the components the clicks mean (its absence keeps the digest
-            // of the log alone).
-            let campaign = dir.join(crate::dataset::clicks::CAMPAIGN_FILE);
-            match std::fs::read(&campaign) {
-                Ok(c) => bytes.extend_from_slice(&c),
-                Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
-                Err(e) => return Err(e).with_context(|| format!("reading {}", campaign.display())),
-            }
-            let hex: String = Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect();
-            LabelSource::Clicks(PathBuf::from(format!("sha256:{hex}")))
-        }
+        LabelSource::Clicks(dir) => LabelSource::Clicks(log_digest(dir)?),
+        LabelSource::ClicksWithin { clicks, seconds } => LabelSource::ClicksWithin { clicks: log_digest(clicks)?, seconds: *seconds },
         other => other.clone(),
     })
+}
+
+/// `sha256:<hex>` of a labels folder's click log and, where there is one, the campaign beside it, which
+/// decides the components the clicks mean (its absence keeps the digest of the log alone).
+fn log_digest(dir: &Path) -> Result<PathBuf> {
+    use sha2::{Digest, Sha256};
+    let path = dir.join(crate::dataset::clicks::LOG_FILE);
+    let mut bytes = std::fs::read(&path).with_context(|| format!("reading the click log {}", path.display()))?;
+    let campaign = dir.join(crate::dataset::clicks::CAMPAIGN_FILE);
+    match std::fs::read(&campaign) {
+        Ok(c) => bytes.extend_from_slice(&c),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+        Err(e) => return Err(e).with_context(|| format!("reading {}", campaign.display())),
+    }
+    let hex: String = Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect();
+    Ok(PathBuf::from(format!("sha256:{hex}")))
 }
 
 /// The key of `row` under `plan`; `above` gives the run keys of the rows it starts from or is chosen by.
