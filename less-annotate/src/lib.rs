@@ -43,7 +43,9 @@ pub struct Server {
 fn new_token() -> Result<String, AnnotateError> {
     use rand::TryRngCore as _;
     let mut bytes = [0u8; 16];
-    rand::rngs::OsRng.try_fill_bytes(&mut bytes).map_err(|e| AnnotateError::Refused(format!("no random token: {e}")))?;
+    rand::rngs::OsRng
+        .try_fill_bytes(&mut bytes)
+        .map_err(|e| AnnotateError::Refused(format!("no random token: {e}")))?;
     Ok(bytes.iter().map(|b| format!("{b:02x}")).collect())
 }
 
@@ -51,7 +53,8 @@ fn new_token() -> Result<String, AnnotateError> {
 /// taken.
 pub fn bind(opts: Options) -> Result<Server, AnnotateError> {
     let addr = SocketAddr::new(opts.host, opts.port);
-    let listener = std::net::TcpListener::bind(addr).map_err(|source| AnnotateError::Bind { addr: addr.to_string(), source })?;
+    let listener =
+        std::net::TcpListener::bind(addr).map_err(|source| AnnotateError::Bind { addr: addr.to_string(), source })?;
     listener.set_nonblocking(true).map_err(|source| AnnotateError::Bind { addr: addr.to_string(), source })?;
     let addr = listener.local_addr().map_err(|source| AnnotateError::Bind { addr: addr.to_string(), source })?;
     let token = if opts.host.is_loopback() { None } else { Some(new_token()?) };
@@ -118,7 +121,8 @@ impl Server {
             .map_err(|e| AnnotateError::Refused(format!("no async runtime: {e}")))?;
         let addr = self.addr;
         rt.block_on(async move {
-            let listener = tokio::net::TcpListener::from_std(self.listener).map_err(|source| AnnotateError::Bind { addr: addr.to_string(), source })?;
+            let listener = tokio::net::TcpListener::from_std(self.listener)
+                .map_err(|source| AnnotateError::Bind { addr: addr.to_string(), source })?;
             // The first sub-sequence to show, prepared while the person opens the page.
             let first = self.app.resume_at();
             self.app.prefetch(first);

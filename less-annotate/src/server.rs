@@ -120,7 +120,11 @@ async fn guard(State(app): State<Arc<App>>, req: Request, next: Next) -> Respons
     if let Some(token) = &app.token {
         let header = req.headers().get(TOKEN_HEADER).and_then(|v| v.to_str().ok());
         if header != Some(token.as_str()) && query_token(&req) != Some(token.as_str()) {
-            return (StatusCode::UNAUTHORIZED, "this server needs the token it printed at start: open the address it printed").into_response();
+            return (
+                StatusCode::UNAUTHORIZED,
+                "this server needs the token it printed at start: open the address it printed",
+            )
+                .into_response();
         }
     }
     let mut res = next.run(req).await;
@@ -174,7 +178,9 @@ struct SessionInfo {
 
 async fn session(State(app): State<Arc<App>>) -> Json<SessionInfo> {
     let s = app.session.lock().expect("session lock");
-    let classes = (1..=s.space.num_classes() as u8).map(|id| ClassInfo { id, name: s.space.class_name(id), rgb: s.space.rgb(id) }).collect();
+    let classes = (1..=s.space.num_classes() as u8)
+        .map(|id| ClassInfo { id, name: s.space.class_name(id), rgb: s.space.rgb(id) })
+        .collect();
     let subsequences = s.summary();
     Json(SessionInfo {
         sequence: s.seq.id.clone(),
@@ -232,7 +238,11 @@ struct Saved {
     time_ms: u64,
 }
 
-async fn click(State(app): State<Arc<App>>, UrlPath(j): UrlPath<usize>, Json(req): Json<ClickRequest>) -> Result<Json<Saved>, Failure> {
+async fn click(
+    State(app): State<Arc<App>>,
+    UrlPath(j): UrlPath<usize>,
+    Json(req): Json<ClickRequest>,
+) -> Result<Json<Saved>, Failure> {
     let part = app.part(j).await?;
     let app2 = app.clone();
     // The log's sync and the label files are blocking work: off the async workers.

@@ -74,7 +74,13 @@ pub struct Part {
 
 impl Part {
     /// Fuses and pre-segments sub-sequence `index` of `seq` (covering `scans`), as the campaign does.
-    pub fn prepare(seq: &Sequence, space: LabelSpace, cfg: &CampaignConfig, index: usize, scans: Range<usize>) -> Result<Part, AnnotateError> {
+    pub fn prepare(
+        seq: &Sequence,
+        space: LabelSpace,
+        cfg: &CampaignConfig,
+        index: usize,
+        scans: Range<usize>,
+    ) -> Result<Part, AnnotateError> {
         let t = Instant::now();
         let (cloud, components, _) = campaign::prepare(seq, space, cfg, index, scans)?;
         Ok(Part { index, cloud, components, seconds: t.elapsed().as_secs_f64() })
@@ -210,12 +216,22 @@ impl Session {
 
     /// Scans of sub-sequence `j`, or a refusal naming the valid range.
     pub fn scans_of(&self, j: usize) -> Result<Range<usize>, AnnotateError> {
-        self.parts.get(j).cloned().ok_or_else(|| AnnotateError::Refused(format!("sub-sequence {j} does not exist (sequence {} has {})", self.seq.id, self.parts.len())))
+        self.parts.get(j).cloned().ok_or_else(|| {
+            AnnotateError::Refused(format!(
+                "sub-sequence {j} does not exist (sequence {} has {})",
+                self.seq.id,
+                self.parts.len()
+            ))
+        })
     }
 
     /// The sub-sequence to show first: the one clicked last, else the first.
     pub fn resume_at(&self) -> usize {
-        self.records.iter().rev().find(|r| r.sequence == self.seq.id).map_or(0, |r| r.subsequence.min(self.parts.len() - 1))
+        self.records
+            .iter()
+            .rev()
+            .find(|r| r.sequence == self.seq.id)
+            .map_or(0, |r| r.subsequence.min(self.parts.len() - 1))
     }
 
     /// Every sub-sequence with its effective clicks.
@@ -229,12 +245,24 @@ impl Session {
                 set.insert((r.scan, r.point));
             }
         }
-        self.parts.iter().zip(counts).enumerate().map(|(index, (s, c))| PartSummary { index, scans: [s.start, s.end], clicks: c.len() }).collect()
+        self.parts
+            .iter()
+            .zip(counts)
+            .enumerate()
+            .map(|(index, (s, c))| PartSummary { index, scans: [s.start, s.end], clicks: c.len() })
+            .collect()
     }
 
     /// The effective clicks of `part`, from the log.
     pub fn clicks(&self, part: &Part) -> Result<Clicks, AnnotateError> {
-        Ok(clicks::clicks_for(&self.records, &self.seq.id, part.index, &part.cloud, self.space.num_classes(), self.log.path())?)
+        Ok(clicks::clicks_for(
+            &self.records,
+            &self.seq.id,
+            part.index,
+            &part.cloud,
+            self.space.num_classes(),
+            self.log.path(),
+        )?)
     }
 
     /// The effective clicks of `part` as the page shows them.
@@ -278,14 +306,30 @@ impl Session {
         Ok(Some(record))
     }
 
-    fn record(&self, part: &Part, scan: usize, point: u32, class: u8, undo: bool) -> Result<ClickRecord, AnnotateError> {
+    fn record(
+        &self,
+        part: &Part,
+        scan: usize,
+        point: u32,
+        class: u8,
+        undo: bool,
+    ) -> Result<ClickRecord, AnnotateError> {
         // The component the point lies in (the log keeps it for the time per component); a scan or point
         // outside this sub-sequence gets none here and is refused by the log's check.
         let component = part.cloud.scan_ids.iter().position(|&s| s == scan).and_then(|k| {
             let i = part.cloud.scan_offsets[k] + point as usize;
             (i < part.cloud.scan_offsets[k + 1]).then(|| part.components.id[i]).filter(|&c| c != IGNORED)
         });
-        Ok(ClickRecord { sequence: self.seq.id.clone(), subsequence: part.index, scan, point, class, time_ms: self.time_ms(), component, undo })
+        Ok(ClickRecord {
+            sequence: self.seq.id.clone(),
+            subsequence: part.index,
+            scan,
+            point,
+            class,
+            time_ms: self.time_ms(),
+            component,
+            undo,
+        })
     }
 
     /// Rewrites the sparse, weak and propagated label files of `part`'s scans from the log, each file written
@@ -296,7 +340,9 @@ impl Session {
         let base = self.out.join("sequences").join(&self.seq.id);
         for t in derived {
             let name = self.seq.scan_name(t.scan);
-            let words = |ids: &[u8]| -> Vec<u8> { ids.iter().flat_map(|&k| (self.space.learning_map_inv(k) as u32).to_le_bytes()).collect() };
+            let words = |ids: &[u8]| -> Vec<u8> {
+                ids.iter().flat_map(|&k| (self.space.learning_map_inv(k) as u32).to_le_bytes()).collect()
+            };
             write_atomic(&base.join("labels"), &format!("{name}.label"), &words(&t.propagated))?;
             write_atomic(&base.join("sparse"), &format!("{name}.label"), &words(&t.sparse))?;
             let weak: Vec<u8> = t.weak.iter().flat_map(|m| m.to_le_bytes()).collect();

@@ -34,7 +34,8 @@ impl Drop for Driver {
 
 fn start_driver(bin: &Path) -> Driver {
     let port = TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
-    let child = Command::new(bin).arg(format!("--port={port}")).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
+    let child =
+        Command::new(bin).arg(format!("--port={port}")).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
     let t = Instant::now();
     while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
         assert!(t.elapsed() < Duration::from_secs(20), "chromedriver did not listen on {port}");
@@ -74,22 +75,44 @@ async fn ready(c: &fantoccini::Client) -> Value {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_page_labels_a_component_by_key_and_by_click_and_keeps_it_across_a_reload() {
-    let (Some(chromium), Some(chromedriver)) = (which(&["chromium", "chromium-browser", "google-chrome"]), which(&["chromedriver"])) else {
+    let (Some(chromium), Some(chromedriver)) =
+        (which(&["chromium", "chromium-browser", "google-chrome"]), which(&["chromedriver"]))
+    else {
         // CI installs both and sets LESS_REQUIRE_BROWSER, so there a missing browser fails rather than skips.
-        assert!(std::env::var_os("LESS_REQUIRE_BROWSER").is_none(), "LESS_REQUIRE_BROWSER is set but chromium or chromedriver is not on PATH");
+        assert!(
+            std::env::var_os("LESS_REQUIRE_BROWSER").is_none(),
+            "LESS_REQUIRE_BROWSER is set but chromium or chromedriver is not on PATH"
+        );
         eprintln!("SKIPPED: no chromium and chromedriver on PATH (Debian: apt-get install chromium chromium-driver; .ci/run installs them)");
         return;
     };
     let (_d, ds) = dataset();
     let labels = tempfile::tempdir().unwrap();
     let out = labels.path().to_path_buf();
-    let server = less_annotate::bind(less_annotate::Options { session: session(&ds, &out, 0), host: [127, 0, 0, 1].into(), port: 0 }).unwrap();
+    let server = less_annotate::bind(less_annotate::Options {
+        session: session(&ds, &out, 0),
+        host: [127, 0, 0, 1].into(),
+        port: 0,
+    })
+    .unwrap();
     let url = server.url.clone();
     let running = server.spawn();
     let driver = start_driver(&chromedriver);
 
     let mut caps = serde_json::Map::new();
-    let args = ["--headless=new", "--no-sandbox", "--disable-gpu", "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--disable-dev-shm-usage", "--disable-background-networking", "--disable-component-update", "--disable-sync", "--no-first-run", "--window-size=1400,900"];
+    let args = [
+        "--headless=new",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--use-angle=swiftshader",
+        "--enable-unsafe-swiftshader",
+        "--disable-dev-shm-usage",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        "--no-first-run",
+        "--window-size=1400,900",
+    ];
     caps.insert("goog:chromeOptions".into(), json!({ "binary": chromium.display().to_string(), "args": args }));
     let c = ClientBuilder::new(hyper_util::client::legacy::connect::HttpConnector::new())
         .capabilities(caps)
@@ -111,11 +134,15 @@ async fn the_page_labels_a_component_by_key_and_by_click_and_keeps_it_across_a_r
 
     // Click the middle of the view after bringing a point of a non-ground object into it from 4 m: the page
     // picks that point (or one in front of it) and its component.
-    let target = c.execute("const s = window.lessState(); let c = s.components - 1; return window.lessFirstPointOf(c);", vec![]).await.unwrap();
+    let target = c
+        .execute("const s = window.lessState(); let c = s.components - 1; return window.lessFirstPointOf(c);", vec![])
+        .await
+        .unwrap();
     c.execute("window.lessLookAt(arguments[0], 4);", vec![target]).await.unwrap();
     canvas.click().await.unwrap();
     let picked = until(&c, "a point picked", |s| s["pending"].as_i64().unwrap_or(-1) >= 0).await;
-    let (scan1, point1) = (picked["pendingAt"][0].as_u64().unwrap() as usize, picked["pendingAt"][1].as_u64().unwrap() as u32);
+    let (scan1, point1) =
+        (picked["pendingAt"][0].as_u64().unwrap() as usize, picked["pendingAt"][1].as_u64().unwrap() as u32);
     let comp1 = picked["selected"].as_i64().unwrap();
     assert!(comp1 >= 0, "the centre click picks a point of a component: {picked}");
     // Its class by keyboard: "1" is class 1 (car).
@@ -130,7 +157,8 @@ async fn the_page_labels_a_component_by_key_and_by_click_and_keeps_it_across_a_r
     c.execute("window.lessLookAt(arguments[0], 4);", vec![target]).await.unwrap();
     canvas.click().await.unwrap();
     let picked = until(&c, "a second point picked", |s| s["pending"].as_i64().unwrap_or(-1) >= 0).await;
-    let (scan2, point2) = (picked["pendingAt"][0].as_u64().unwrap() as usize, picked["pendingAt"][1].as_u64().unwrap() as u32);
+    let (scan2, point2) =
+        (picked["pendingAt"][0].as_u64().unwrap() as usize, picked["pendingAt"][1].as_u64().unwrap() as u32);
     c.find(Locator::Css("#class-9")).await.unwrap().click().await.unwrap();
     until(&c, "the second click saved", |s| s["clicks"] == 2 && s["saving"] == false).await;
 
@@ -169,9 +197,15 @@ async fn the_page_labels_a_component_by_key_and_by_click_and_keeps_it_across_a_r
     let prop = words(&out.join("sequences/00/labels").join(format!("{name}.label")));
     assert_eq!(prop[point1 as usize], car);
     let name2 = seq.scan_name(scan2);
-    assert_eq!(words(&out.join("sequences/00/sparse").join(format!("{name2}.label")))[point2 as usize], 0, "the undone click is gone");
+    assert_eq!(
+        words(&out.join("sequences/00/sparse").join(format!("{name2}.label")))[point2 as usize],
+        0,
+        "the undone click is gone"
+    );
 
-    let shot_path = std::env::var_os("LESS_SCREENSHOT").map(PathBuf::from).unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../target/artefacts/annotate.png"));
+    let shot_path = std::env::var_os("LESS_SCREENSHOT")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../target/artefacts/annotate.png"));
     std::fs::create_dir_all(shot_path.parent().unwrap()).unwrap();
     std::fs::write(&shot_path, &shot).unwrap();
     assert!(shot.starts_with(b"\x89PNG"), "a PNG screenshot");

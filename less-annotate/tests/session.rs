@@ -61,7 +61,8 @@ fn clicks_are_synced_derived_into_label_files_undone_and_resumed() {
                 let want = if inside { expect_prop.map_or(0, |k| KITTI.learning_map_inv(k) as u32) } else { 0 };
                 assert_eq!(prop[q], want, "propagated, scan {name} point {q}");
                 assert_eq!(weak[q], if inside { expect_mask } else { 0 }, "weak, scan {name} point {q}");
-                let want_sparse = sparse.iter().find(|&&(p, _)| p == i).map_or(0, |&(_, k)| KITTI.learning_map_inv(k) as u32);
+                let want_sparse =
+                    sparse.iter().find(|&&(p, _)| p == i).map_or(0, |&(_, k)| KITTI.learning_map_inv(k) as u32);
                 assert_eq!(sp[q], want_sparse, "sparse, scan {name} point {q}");
             }
         }
@@ -152,9 +153,20 @@ fn one_session_per_labels_folder_and_one_set_of_components() {
 fn a_second_server_on_the_same_port_is_refused_before_writing() {
     let (_d, ds) = dataset();
     let labels = tempfile::tempdir().unwrap();
-    let first = less_annotate::bind(less_annotate::Options { session: session(&ds, &labels.path().join("a"), 0), host: [127, 0, 0, 1].into(), port: 0 }).unwrap();
+    let first = less_annotate::bind(less_annotate::Options {
+        session: session(&ds, &labels.path().join("a"), 0),
+        host: [127, 0, 0, 1].into(),
+        port: 0,
+    })
+    .unwrap();
     let out = labels.path().join("b");
-    let e = less_annotate::bind(less_annotate::Options { session: session(&ds, &out, 0), host: [127, 0, 0, 1].into(), port: first.addr.port() }).err().unwrap();
+    let e = less_annotate::bind(less_annotate::Options {
+        session: session(&ds, &out, 0),
+        host: [127, 0, 0, 1].into(),
+        port: first.addr.port(),
+    })
+    .err()
+    .unwrap();
     assert!(matches!(e, AnnotateError::Bind { .. }), "{e}");
     assert!(e.to_string().contains(&first.addr.to_string()) && e.to_string().contains("--port"), "{e}");
     assert!(!out.exists(), "the second server wrote nothing");
@@ -177,7 +189,12 @@ fn get(addr: std::net::SocketAddr, path: &str, header: Option<(&str, &str)>) -> 
 fn beyond_loopback_every_request_needs_the_token() {
     let (_d, ds) = dataset();
     let labels = tempfile::tempdir().unwrap();
-    let server = less_annotate::bind(less_annotate::Options { session: session(&ds, labels.path(), 0), host: [0, 0, 0, 0].into(), port: 0 }).unwrap();
+    let server = less_annotate::bind(less_annotate::Options {
+        session: session(&ds, labels.path(), 0),
+        host: [0, 0, 0, 0].into(),
+        port: 0,
+    })
+    .unwrap();
     let token = server.token.clone().expect("a token beyond loopback");
     assert_eq!(token.len(), 32);
     assert!(server.url.ends_with(&format!("?token={token}")), "{}", server.url);
@@ -221,15 +238,31 @@ fn the_simulated_annotators_clicks_through_the_tool_give_the_simulated_campaigns
     let pb = indicatif::ProgressBar::hidden();
     let mut simulated = Vec::new();
     campaign::run_less::<less_core::dataset::DatasetError>(&seq, KITTI, &cfg, &pb, |a| {
-        simulated.push(less_core::labels::derive(&a.cloud, a.components.as_ref().map(|c| (&c.id[..], c.len())), &a.clicks));
+        simulated.push(less_core::labels::derive(
+            &a.cloud,
+            a.components.as_ref().map(|c| (&c.id[..], c.len())),
+            &a.clicks,
+        ));
         Ok(())
     })
     .unwrap();
     let mut human = Vec::new();
-    campaign::run_human::<less_core::dataset::DatasetError>(&seq, KITTI, &cfg, &records, &out.join(LOG_FILE), &pb, |a| {
-        human.push(less_core::labels::derive(&a.cloud, a.components.as_ref().map(|c| (&c.id[..], c.len())), &a.clicks));
-        Ok(())
-    })
+    campaign::run_human::<less_core::dataset::DatasetError>(
+        &seq,
+        KITTI,
+        &cfg,
+        &records,
+        &out.join(LOG_FILE),
+        &pb,
+        |a| {
+            human.push(less_core::labels::derive(
+                &a.cloud,
+                a.components.as_ref().map(|c| (&c.id[..], c.len())),
+                &a.clicks,
+            ));
+            Ok(())
+        },
+    )
     .unwrap();
     assert_eq!(human, simulated);
     let base = out.join("sequences").join("00");

@@ -16,11 +16,11 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::nn::loss::l2_normalize;
-use crate::nn::model::{PolarNet, PolarNetConfig, Segmenter};
-use crate::nn::adam::{Adam, ParamsAdamW};
 use crate::checkpoint::{load_checkpoint, save_checkpoint, Resumable};
 use crate::learning::ProfileSteps;
+use crate::nn::adam::{Adam, ParamsAdamW};
+use crate::nn::loss::l2_normalize;
+use crate::nn::model::{PolarNet, PolarNetConfig, Segmenter};
 use crate::train::{build, io, Augment, StepLog, TrainConfig, TrainError, Transform};
 
 /// The unsupervised pre-training.
@@ -136,7 +136,9 @@ fn yes() -> bool {
 /// For every point of `a` (one frame), the index of its nearest point of `b` (same frame) within `radius`.
 /// Ties go to the lower index of `b`; the result does not depend on the thread count.
 pub fn match_points(a: &[[f32; 3]], b: &[[f32; 3]], radius: f32) -> Vec<Option<u32>> {
-    let cell = |p: &[f32; 3]| -> [i32; 3] { [(p[0] / radius).floor() as i32, (p[1] / radius).floor() as i32, (p[2] / radius).floor() as i32] };
+    let cell = |p: &[f32; 3]| -> [i32; 3] {
+        [(p[0] / radius).floor() as i32, (p[1] / radius).floor() as i32, (p[2] / radius).floor() as i32]
+    };
     let mut grid: Vec<([i32; 3], u32)> = b.iter().enumerate().map(|(j, p)| (cell(p), j as u32)).collect();
     grid.sort_unstable();
     let r2 = radius * radius;
@@ -227,7 +229,9 @@ pub fn pretrain(
 ) -> Result<Pretrained, TrainError> {
     let lens: Vec<usize> = src.poses.iter().map(|p| p.len()).collect();
     if steps == 0 || lens.iter().all(|&n| n < 2) {
-        return Err(TrainError::Invalid("contrastive pre-training needs sequences of at least two scans and at least one step".into()));
+        return Err(TrainError::Invalid(
+            "contrastive pre-training needs sequences of at least two scans and at least one step".into(),
+        ));
     }
     // A sequence of one scan has no pair: it is never drawn.
     let lens: Vec<usize> = lens.iter().map(|&n| if n < 2 { 0 } else { n }).collect();
@@ -245,7 +249,11 @@ pub fn pretrain(
         let mut rng = ChaCha8Rng::seed_from_u64(train.seed ^ 0xC5C0_0000_0000);
         rng.set_stream(step as u64);
         let keep = |n: usize, rng: &mut ChaCha8Rng| -> Vec<usize> {
-            let mut k = if cfg.max_points > 0 && n > cfg.max_points { sample(rng, n, cfg.max_points).into_vec() } else { (0..n).collect() };
+            let mut k = if cfg.max_points > 0 && n > cfg.max_points {
+                sample(rng, n, cfg.max_points).into_vec()
+            } else {
+                (0..n).collect()
+            };
             k.sort_unstable();
             k
         };
@@ -259,8 +267,11 @@ pub fn pretrain(
             let (ka, kb) = (keep(pa.len(), &mut rng), keep(pb.len(), &mut rng));
             let wa: Vec<[f32; 3]> = ka.iter().map(|&i| to_frame(&src.poses[s][ia], pa[i])).collect();
             let wb: Vec<[f32; 3]> = kb.iter().map(|&i| to_frame(&src.poses[s][ib], pb[i])).collect();
-            let matched: Vec<(u32, u32)> =
-                match_points(&wa, &wb, cfg.match_radius_m).into_iter().enumerate().filter_map(|(i, j)| j.map(|j| (i as u32, j))).collect();
+            let matched: Vec<(u32, u32)> = match_points(&wa, &wb, cfg.match_radius_m)
+                .into_iter()
+                .enumerate()
+                .filter_map(|(i, j)| j.map(|j| (i as u32, j)))
+                .collect();
             let overlap = matched.len() as f64 / ka.len().max(1) as f64;
             if best.as_ref().is_none_or(|b| overlap > b.0) {
                 best = Some((overlap, s, [pa, pb], [ka, kb], matched));
@@ -287,7 +298,11 @@ pub fn pretrain(
             let n = picked.len();
             let ra = Tensor::from_vec(picked.iter().map(|p| p.0).collect::<Vec<u32>>(), n, &dev)?;
             let rb = Tensor::from_vec(picked.iter().map(|p| p.1 + ca.len() as u32).collect::<Vec<u32>>(), n, &dev)?;
-            let loss = info_nce(&out.projection.index_select(&ra, 0)?, &out.projection.index_select(&rb, 0)?, cfg.temperature)?;
+            let loss = info_nce(
+                &out.projection.index_select(&ra, 0)?,
+                &out.projection.index_select(&rb, 0)?,
+                cfg.temperature,
+            )?;
             entry.loss = loss.to_scalar::<f32>()? as f64;
             if !entry.loss.is_finite() {
                 return Err(TrainError::Invalid(format!("pre-training loss became {} at step {step}", entry.loss)));
@@ -306,7 +321,11 @@ pub fn pretrain(
 
 /// The unit-length projection-head features of every point of one scan (`[n * dim]`, row-major), the
 /// space the pre-training shaped.
-pub fn features(model: &Segmenter<PolarNet>, net: &PolarNetConfig, points: &[[f32; 4]]) -> Result<Vec<f32>, TrainError> {
+pub fn features(
+    model: &Segmenter<PolarNet>,
+    net: &PolarNetConfig,
+    points: &[[f32; 4]],
+) -> Result<Vec<f32>, TrainError> {
     let p5: Vec<[f32; 5]> = points.iter().map(|p| [p[0], p[1], p[2], p[3], 0.0]).collect();
     let batch = net.batch(&[&p5], &Device::Cpu)?;
     let z = l2_normalize(&model.forward(&batch, false)?.projection)?;
@@ -371,7 +390,9 @@ pub fn kmeans(x: &[f32], d: usize, k: usize, iterations: usize, seed: u64) -> ca
             .into_par_iter()
             .map(|i| {
                 let r = &dp[i * k..(i + 1) * k];
-                (0..k).min_by(|&a, &b| (norms[a] - 2.0 * r[a]).total_cmp(&(norms[b] - 2.0 * r[b])).then(a.cmp(&b))).expect("k >= 1")
+                (0..k)
+                    .min_by(|&a, &b| (norms[a] - 2.0 * r[a]).total_cmp(&(norms[b] - 2.0 * r[b])).then(a.cmp(&b)))
+                    .expect("k >= 1")
             })
             .collect();
         let mut sum = vec![0f64; k * d];
@@ -408,12 +429,15 @@ pub fn nearest_distinct(x: &[f32], d: usize, candidates: &[u32], centres: &[f32]
     const GROUP: usize = 32;
     let mut tops: Vec<Vec<(f32, usize)>> = vec![Vec::with_capacity(TOP + 1); k];
     for (b, rows) in candidates.chunks(DOT_BLOCK).enumerate() {
-        let sub: Vec<f32> = rows.iter().flat_map(|&i| x[i as usize * d..(i as usize + 1) * d].iter().copied()).collect();
+        let sub: Vec<f32> =
+            rows.iter().flat_map(|&i| x[i as usize * d..(i as usize + 1) * d].iter().copied()).collect();
         let dp = dots(&sub, d, centres)?;
         tops.par_chunks_mut(GROUP).enumerate().for_each(|(g, group)| {
             let c0 = g * GROUP;
-            let mut worst: Vec<(f32, usize)> =
-                group.iter().map(|t| if t.len() < TOP { (f32::NEG_INFINITY, usize::MAX) } else { t[TOP - 1] }).collect();
+            let mut worst: Vec<(f32, usize)> = group
+                .iter()
+                .map(|t| if t.len() < TOP { (f32::NEG_INFINITY, usize::MAX) } else { t[TOP - 1] })
+                .collect();
             for r in 0..rows.len() {
                 let vals = &dp[r * k + c0..r * k + c0 + group.len()];
                 for (j, &v) in vals.iter().enumerate() {
@@ -442,13 +466,17 @@ pub fn nearest_distinct(x: &[f32], d: usize, candidates: &[u32], centres: &[f32]
         }
         let pick = tops[c].iter().copied().find(|&r| !taken[r]).unwrap_or_else(|| {
             // All of its best rows went to earlier centres (rare): the best free row, by a direct dot product.
-            (0..m).filter(|&r| !taken[r]).fold(None, |acc: Option<(f32, usize)>, r| {
-                let v = (row_dot(r, c), r);
-                match acc {
-                    Some(a) if !better(v, a) => Some(a),
-                    _ => Some(v),
-                }
-            }).expect("a free row remains").1
+            (0..m)
+                .filter(|&r| !taken[r])
+                .fold(None, |acc: Option<(f32, usize)>, r| {
+                    let v = (row_dot(r, c), r);
+                    match acc {
+                        Some(a) if !better(v, a) => Some(a),
+                        _ => Some(v),
+                    }
+                })
+                .expect("a free row remains")
+                .1
         });
         taken[pick] = true;
         out.push(candidates[pick]);
@@ -458,7 +486,14 @@ pub fn nearest_distinct(x: &[f32], d: usize, candidates: &[u32], centres: &[f32]
 
 /// The active selection of one sub-sequence: `budget` distinct points (all of them when fewer are eligible)
 /// among the `eligible` rows of the features `x` (`[n, d]`, unit rows).
-pub fn select(x: &[f32], d: usize, eligible: &[u32], budget: usize, cfg: &SelectionConfig, seed: u64) -> candle_core::Result<Vec<u32>> {
+pub fn select(
+    x: &[f32],
+    d: usize,
+    eligible: &[u32],
+    budget: usize,
+    cfg: &SelectionConfig,
+    seed: u64,
+) -> candle_core::Result<Vec<u32>> {
     let k = budget.min(eligible.len());
     if k == 0 {
         return Ok(Vec::new());
@@ -467,7 +502,13 @@ pub fn select(x: &[f32], d: usize, eligible: &[u32], budget: usize, cfg: &Select
     let s = eligible.len().min(cfg.sample_points.max(4 * k));
     let mut pool = sample(&mut rng, eligible.len(), s).into_vec();
     pool.sort_unstable();
-    let sx: Vec<f32> = pool.iter().flat_map(|&j| { let i = eligible[j] as usize; x[i * d..(i + 1) * d].iter().copied() }).collect();
+    let sx: Vec<f32> = pool
+        .iter()
+        .flat_map(|&j| {
+            let i = eligible[j] as usize;
+            x[i * d..(i + 1) * d].iter().copied()
+        })
+        .collect();
     let centres = kmeans(&sx, d, k, cfg.iterations, rng.random())?;
     nearest_distinct(x, d, eligible, &centres)
 }
@@ -484,7 +525,11 @@ mod tests {
         assert_eq!(m, vec![Some(1), Some(2), None, Some(0)]);
         // Brute force agrees on a random cloud.
         let mut rng = ChaCha8Rng::seed_from_u64(3);
-        let pts = |rng: &mut ChaCha8Rng, n| -> Vec<[f32; 3]> { (0..n).map(|_| [rng.random_range(-3.0..3.0), rng.random_range(-3.0..3.0), rng.random_range(-1.0..1.0)]).collect() };
+        let pts = |rng: &mut ChaCha8Rng, n| -> Vec<[f32; 3]> {
+            (0..n)
+                .map(|_| [rng.random_range(-3.0..3.0), rng.random_range(-3.0..3.0), rng.random_range(-1.0..1.0)])
+                .collect()
+        };
         let (a, b) = (pts(&mut rng, 500), pts(&mut rng, 700));
         let m = match_points(&a, &b, 0.25);
         for (i, p) in a.iter().enumerate() {
@@ -505,7 +550,8 @@ mod tests {
         let za = Tensor::new(&[[2.0f64, 0.0], [0.0, 3.0]], &dev)?;
         let zb = Tensor::new(&[[1.0f64, 0.0], [0.6, 0.8]], &dev)?;
         let l = info_nce(&za, &zb, 0.5)?.to_scalar::<f64>()?;
-        let row = |s: [f64; 2], i: usize| -> f64 { -(s[i] / 0.5 - (s.iter().map(|v| (v / 0.5).exp()).sum::<f64>()).ln()) };
+        let row =
+            |s: [f64; 2], i: usize| -> f64 { -(s[i] / 0.5 - (s.iter().map(|v| (v / 0.5).exp()).sum::<f64>()).ln()) };
         let want = (row([1.0, 0.6], 0) + row([0.0, 0.8], 1)) / 2.0;
         assert!((l - want).abs() < 1e-12, "{l} vs {want}");
         // Perfectly separated positives drive the loss towards 0.
@@ -590,8 +636,14 @@ mod tests {
         let mut taken = std::collections::HashSet::new();
         let want: Vec<u32> = (0..k)
             .map(|c| {
-                let dot = |i: u32| -> f64 { (0..d).map(|j| x[i as usize * d + j] as f64 * centres[c * d + j] as f64).sum() };
-                let best = candidates.iter().copied().filter(|i| !taken.contains(i)).max_by(|a, b| dot(*a).total_cmp(&dot(*b))).unwrap();
+                let dot =
+                    |i: u32| -> f64 { (0..d).map(|j| x[i as usize * d + j] as f64 * centres[c * d + j] as f64).sum() };
+                let best = candidates
+                    .iter()
+                    .copied()
+                    .filter(|i| !taken.contains(i))
+                    .max_by(|a, b| dot(*a).total_cmp(&dot(*b)))
+                    .unwrap();
                 taken.insert(best);
                 best
             })

@@ -115,7 +115,14 @@ pub fn clicked_classes<'a>(hist: &'a [u32], size: u32, rule: &LessRule) -> impl 
 /// The LESS policy over components `ids` (dense `0..n`, or [`IGNORED`]) of a cloud with ground-truth classes
 /// `labels` (0 = ignore, never clicked). Component c draws from its own stream, so the result does not depend
 /// on the thread count.
-pub fn label_components(labels: &[u8], ids: &[u32], n: usize, num_classes: usize, rule: &LessRule, seed: u64) -> Clicks {
+pub fn label_components(
+    labels: &[u8],
+    ids: &[u32],
+    n: usize,
+    num_classes: usize,
+    rule: &LessRule,
+    seed: u64,
+) -> Clicks {
     let (start, order) = members(ids, n);
     let pairs: Vec<(u32, u8)> = (0..n)
         .into_par_iter()
@@ -211,7 +218,12 @@ pub fn scan_clicks(labels: &[u8], range: std::ops::Range<usize>, take: usize, se
         return Clicks::sorted(eligible.iter().map(|&i| (i, labels[i as usize])).collect());
     }
     let mut rng = stream(seed, key);
-    Clicks::sorted(sample(&mut rng, eligible.len(), take).into_iter().map(|j| (eligible[j], labels[eligible[j] as usize])).collect())
+    Clicks::sorted(
+        sample(&mut rng, eligible.len(), take)
+            .into_iter()
+            .map(|j| (eligible[j], labels[eligible[j] as usize]))
+            .collect(),
+    )
 }
 
 /// Uniform grid partition of the fused cloud: square xy cells of side `cell_m` as components (every point,
@@ -439,9 +451,10 @@ mod tests {
         let xyz: Vec<[f32; 3]> = (0..20_000).map(|i| [i as f32 * 0.005, 0.0, 0.0]).collect();
         let labels: Vec<u8> = xyz.iter().map(|p| 1 + ((p[0] / 3.0) as u8 % 5)).collect();
         for budget in [40, 77, 130] {
-            let (c, x, _, _) = matched_partition_clicks(&labels, 19, &LessRule::default(), budget, (0.5, 50.0), 12, 5, |cell| {
-                grid_partition(&xyz, cell)
-            });
+            let (c, x, _, _) =
+                matched_partition_clicks(&labels, 19, &LessRule::default(), budget, (0.5, 50.0), 12, 5, |cell| {
+                    grid_partition(&xyz, cell)
+                });
             assert_eq!(c.len(), budget, "grid side {x} m");
         }
     }
@@ -451,7 +464,9 @@ mod tests {
         let labels: Vec<u8> = (0..1000).map(|i| 1 + (i % 19) as u8).collect();
         let ids = vec![0u32; 1000];
         let mut clicks = Clicks { point: (0..1000).collect(), class: labels.clone() };
-        assert!(label_components(&labels, &ids, 1, 19, &LessRule { class_share: 0.0, points_per_class: 1 }, 0).len() == 19);
+        assert!(
+            label_components(&labels, &ids, 1, 19, &LessRule { class_share: 0.0, points_per_class: 1 }, 0).len() == 19
+        );
         let n = flip_noise(&mut clicks, 0.1, 19, 3);
         assert_eq!(n, 100);
         let changed = clicks.class.iter().zip(&labels).filter(|(a, b)| a != b).count();

@@ -30,7 +30,13 @@ pub struct CampaignConfig {
 
 impl Default for CampaignConfig {
     fn default() -> Self {
-        CampaignConfig { fused_scans: 5, preseg: PresegConfig::default(), rule: LessRule::default(), noise: 0.0, seed: 0 }
+        CampaignConfig {
+            fused_scans: 5,
+            preseg: PresegConfig::default(),
+            rule: LessRule::default(),
+            noise: 0.0,
+            seed: 0,
+        }
     }
 }
 
@@ -62,7 +68,10 @@ pub struct Annotated {
 /// Ground-truth class of every point; a cloud without labels cannot be annotated by the simulated annotator.
 pub fn truth<'a>(cloud: &'a FusedCloud, seq: &Sequence) -> Result<&'a [u8], DatasetError> {
     cloud.labels.as_deref().ok_or_else(|| {
-        DatasetError::mismatch(&seq.dir, "the simulated annotator needs ground-truth labels, and this sequence has none".to_string())
+        DatasetError::mismatch(
+            &seq.dir,
+            "the simulated annotator needs ground-truth labels, and this sequence has none".to_string(),
+        )
     })
 }
 
@@ -85,7 +94,8 @@ pub fn run_less<E: From<DatasetError>>(
 ) -> Result<(), E> {
     let click = |_: usize, cloud: &FusedCloud, components: &Components, key: u64| -> Result<(Clicks, usize), E> {
         let labels = truth(cloud, seq)?;
-        let mut clicks = annotate::label_components(labels, &components.id, components.len(), space.num_classes(), &cfg.rule, key);
+        let mut clicks =
+            annotate::label_components(labels, &components.id, components.len(), space.num_classes(), &cfg.rule, key);
         let flipped = annotate::flip_noise(&mut clicks, cfg.noise, space.num_classes(), key);
         Ok((clicks, flipped))
     };
@@ -130,7 +140,15 @@ fn run_components<E: From<DatasetError>>(
         let (cloud, components, key) = prepare(seq, space, cfg, j, scans.clone())?;
         let (clicks, flipped) = click(j, &cloud, &components, key)?;
         let ground_counts = cloud.labels.as_deref().map_or((0, 0, 0), |l| ground_counts(l, &components, space));
-        f(Annotated { sequence: seq.id.clone(), scans, cloud, components: Some(components), clicks, flipped, ground_counts })?;
+        f(Annotated {
+            sequence: seq.id.clone(),
+            scans,
+            cloud,
+            components: Some(components),
+            clicks,
+            flipped,
+            ground_counts,
+        })?;
         progress.inc(1);
     }
     Ok(())
@@ -138,7 +156,13 @@ fn run_components<E: From<DatasetError>>(
 
 /// Sub-sequence `j` of `seq` (its `scans`) as the LESS campaign sees it: fused, and pre-segmented under its own
 /// seed (returned, for the annotator's draws). The annotation tool shows a person exactly these components.
-pub fn prepare(seq: &Sequence, space: LabelSpace, cfg: &CampaignConfig, j: usize, scans: Range<usize>) -> Result<(FusedCloud, Components, u64), DatasetError> {
+pub fn prepare(
+    seq: &Sequence,
+    space: LabelSpace,
+    cfg: &CampaignConfig,
+    j: usize,
+    scans: Range<usize>,
+) -> Result<(FusedCloud, Components, u64), DatasetError> {
     let cloud = fuse_sequence(seq, scans, space)?;
     let key = subsequence_seed(cfg.seed, &seq.id, j);
     let pcfg = PresegConfig { seed: key, ..cfg.preseg.clone() };
@@ -220,7 +244,11 @@ pub fn scan_sizes(seq: &Sequence) -> Result<Vec<usize>, DatasetError> {
 }
 
 /// Scans of the whole training set drawn by the random-scans policy: (sequence, scan, points to label).
-pub fn random_scan_plan(seqs: &[Sequence], budget: usize, seed: u64) -> Result<Vec<(String, usize, usize)>, DatasetError> {
+pub fn random_scan_plan(
+    seqs: &[Sequence],
+    budget: usize,
+    seed: u64,
+) -> Result<Vec<(String, usize, usize)>, DatasetError> {
     let mut index = Vec::new();
     let mut sizes = Vec::new();
     for s in seqs {
@@ -229,7 +257,10 @@ pub fn random_scan_plan(seqs: &[Sequence], budget: usize, seed: u64) -> Result<V
             sizes.push(n);
         }
     }
-    Ok(annotate::random_scans(&sizes, budget, seed).into_iter().map(|(k, take)| (index[k].0.clone(), index[k].1, take)).collect())
+    Ok(annotate::random_scans(&sizes, budget, seed)
+        .into_iter()
+        .map(|(k, take)| (index[k].0.clone(), index[k].1, take))
+        .collect())
 }
 
 /// The clicks a baseline may spend on one sequence.
@@ -257,7 +288,11 @@ pub fn run_policy<E: From<DatasetError>>(
     }
     let parts = subsequences(seq.len(), cfg.fused_scans.max(1));
     if budgets.len() != parts.len() && *policy != Policy::RandomScans {
-        return Err(DatasetError::mismatch(&seq.dir, format!("{} budgets for {} sub-sequences", budgets.len(), parts.len())).into());
+        return Err(DatasetError::mismatch(
+            &seq.dir,
+            format!("{} budgets for {} sub-sequences", budgets.len(), parts.len()),
+        )
+        .into());
     }
     progress.inc_length(parts.len() as u64);
     let nc = space.num_classes();
@@ -331,7 +366,11 @@ pub fn run_selected<E: From<DatasetError>>(
 ) -> Result<(), E> {
     let parts = subsequences(seq.len(), cfg.fused_scans.max(1));
     if budgets.len() != parts.len() {
-        return Err(DatasetError::mismatch(&seq.dir, format!("{} budgets for {} sub-sequences", budgets.len(), parts.len())).into());
+        return Err(DatasetError::mismatch(
+            &seq.dir,
+            format!("{} budgets for {} sub-sequences", budgets.len(), parts.len()),
+        )
+        .into());
     }
     progress.inc_length(parts.len() as u64);
     for (j, scans) in parts.into_iter().enumerate() {
@@ -340,7 +379,15 @@ pub fn run_selected<E: From<DatasetError>>(
         let key = subsequence_seed(cfg.seed, &seq.id, j);
         let mut clicks = select(&cloud, labels, budgets[j], key)?;
         let flipped = annotate::flip_noise(&mut clicks, cfg.noise, space.num_classes(), key);
-        f(Annotated { sequence: seq.id.clone(), scans, cloud, components: None, clicks, flipped, ground_counts: (0, 0, 0) })?;
+        f(Annotated {
+            sequence: seq.id.clone(),
+            scans,
+            cloud,
+            components: None,
+            clicks,
+            flipped,
+            ground_counts: (0, 0, 0),
+        })?;
         progress.inc(1);
     }
     Ok(())

@@ -50,16 +50,20 @@ pub(crate) fn load_checkpoint(r: Resumable<'_>, dir: &Path) -> Result<Option<Che
     let bad = |m: String| TrainError::Invalid(format!("{}: {m}", ckpt.display()));
     let tensors = candle_core::safetensors::load(&ckpt, &Device::Cpu).map_err(|e| bad(e.to_string()))?;
     for (name, var) in r.params.varmap.data().lock().expect("var map lock").iter() {
-        let t = tensors.get(name).ok_or_else(|| bad(format!("no tensor `{name}`; is this a checkpoint of this network?")))?;
+        let t = tensors
+            .get(name)
+            .ok_or_else(|| bad(format!("no tensor `{name}`; is this a checkpoint of this network?")))?;
         if t.shape() != var.shape() {
-            return Err(bad(format!("tensor `{name}` has shape {:?}, the network's {:?}; was it trained with other settings?", t.shape(), var.shape())));
+            return Err(bad(format!(
+                "tensor `{name}` has shape {:?}, the network's {:?}; was it trained with other settings?",
+                t.shape(),
+                var.shape()
+            )));
         }
         var.set(t)?;
     }
     let (state, prototypes) = match (tensors.get(STATE_TENSOR), tensors.get(PROTOTYPES_TENSOR)) {
-        (Some(s), Some(p)) => {
-            (decode_state(s).map_err(bad)?, p.clone())
-        }
+        (Some(s), Some(p)) => (decode_state(s).map_err(bad)?, p.clone()),
         _ => {
             // Checkpoints written before the optimiser state was kept: the state and prototypes sit in
             // checkpoint.json beside the weights. They can start another run, not resume their own.
@@ -74,13 +78,21 @@ pub(crate) fn load_checkpoint(r: Resumable<'_>, dir: &Path) -> Result<Option<Che
                 log: Vec<StepLog>,
             }
             let text = std::fs::read_to_string(&state_path).map_err(io(&state_path))?;
-            let l: Legacy = serde_json::from_str(&text).map_err(|e| TrainError::Invalid(format!("{}: {e}", state_path.display())))?;
+            let l: Legacy = serde_json::from_str(&text)
+                .map_err(|e| TrainError::Invalid(format!("{}: {e}", state_path.display())))?;
             let n = l.prototypes.len();
-            (CheckpointState { step: l.step, adam_steps: 0, log: l.log }, Tensor::from_vec(l.prototypes, n, &Device::Cpu)?)
+            (
+                CheckpointState { step: l.step, adam_steps: 0, log: l.log },
+                Tensor::from_vec(l.prototypes, n, &Device::Cpu)?,
+            )
         }
     };
     if prototypes.elem_count() != r.protos.p.elem_count() {
-        return Err(bad(format!("{} prototype values for a network with {}", prototypes.elem_count(), r.protos.p.elem_count())));
+        return Err(bad(format!(
+            "{} prototype values for a network with {}",
+            prototypes.elem_count(),
+            r.protos.p.elem_count()
+        )));
     }
     r.protos.p = prototypes.reshape(r.protos.p.shape())?;
     if let Some(opt) = r.opt {
@@ -110,10 +122,23 @@ fn decode_state(t: &Tensor) -> Result<CheckpointState, String> {
 }
 
 /// Write the checkpoint of `r` after `step` steps into `dir` as one file, renamed into place when complete.
-pub(crate) fn save_checkpoint(params: &Params, protos: &Prototypes, opt: &Adam, step: usize, log: &[StepLog], dir: &Path) -> Result<(), TrainError> {
+pub(crate) fn save_checkpoint(
+    params: &Params,
+    protos: &Prototypes,
+    opt: &Adam,
+    step: usize,
+    log: &[StepLog],
+    dir: &Path,
+) -> Result<(), TrainError> {
     let ckpt = dir.join(CHECKPOINT_FILE);
-    let mut tensors: std::collections::HashMap<String, Tensor> =
-        params.varmap.data().lock().expect("var map lock").iter().map(|(n, v)| (n.clone(), v.as_tensor().clone())).collect();
+    let mut tensors: std::collections::HashMap<String, Tensor> = params
+        .varmap
+        .data()
+        .lock()
+        .expect("var map lock")
+        .iter()
+        .map(|(n, v)| (n.clone(), v.as_tensor().clone()))
+        .collect();
     let (moments, adam_steps) = opt.state();
     tensors.extend(moments);
     let state = serde_json::to_vec(&CheckpointState { step, adam_steps, log: log.to_vec() }).expect("state serialises");
@@ -121,7 +146,8 @@ pub(crate) fn save_checkpoint(params: &Params, protos: &Prototypes, opt: &Adam, 
     tensors.insert(STATE_TENSOR.into(), Tensor::from_vec(state, n, &Device::Cpu)?);
     tensors.insert(PROTOTYPES_TENSOR.into(), protos.p.flatten_all()?);
     let tmp = crate::runs::temp_path(&ckpt);
-    candle_core::safetensors::save(&tensors, &tmp).map_err(|e| TrainError::Invalid(format!("{}: {e}", tmp.display())))?;
+    candle_core::safetensors::save(&tensors, &tmp)
+        .map_err(|e| TrainError::Invalid(format!("{}: {e}", tmp.display())))?;
     std::fs::rename(&tmp, &ckpt).map_err(io(&ckpt))?;
     // The run store counts a killed segment until its last checkpoint.
     crate::runs::heartbeat(dir).map_err(|e| TrainError::Invalid(e.to_string()))

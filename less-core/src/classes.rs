@@ -20,45 +20,164 @@ pub enum LabelSpace {
 pub const IGNORE: u8 = 0;
 
 pub const KITTI_CLASSES: [&str; 19] = [
-    "car", "bicycle", "motorcycle", "truck", "other-vehicle", "person", "bicyclist", "motorcyclist", "road",
-    "parking", "sidewalk", "other-ground", "building", "fence", "vegetation", "trunk", "terrain", "pole",
+    "car",
+    "bicycle",
+    "motorcycle",
+    "truck",
+    "other-vehicle",
+    "person",
+    "bicyclist",
+    "motorcyclist",
+    "road",
+    "parking",
+    "sidewalk",
+    "other-ground",
+    "building",
+    "fence",
+    "vegetation",
+    "trunk",
+    "terrain",
+    "pole",
     "traffic-sign",
 ];
 
 pub const NUSC_CLASSES: [&str; 16] = [
-    "barrier", "bicycle", "bus", "car", "construction-vehicle", "motorcycle", "pedestrian", "traffic-cone",
-    "trailer", "truck", "drivable-surface", "other-flat", "sidewalk", "terrain", "manmade", "vegetation",
+    "barrier",
+    "bicycle",
+    "bus",
+    "car",
+    "construction-vehicle",
+    "motorcycle",
+    "pedestrian",
+    "traffic-cone",
+    "trailer",
+    "truck",
+    "drivable-surface",
+    "other-flat",
+    "sidewalk",
+    "terrain",
+    "manmade",
+    "vegetation",
 ];
 
 // Official palette (semantic-kitti.yaml color_map, BGR converted to RGB), per training class.
 const KITTI_RGB: [[u8; 3]; 19] = [
-    [100, 150, 245], [100, 230, 245], [30, 60, 150], [80, 30, 180], [0, 0, 255], [255, 30, 30], [255, 40, 200],
-    [150, 30, 90], [255, 0, 255], [255, 150, 255], [75, 0, 75], [175, 0, 75], [255, 200, 0], [255, 120, 50],
-    [0, 175, 0], [135, 60, 0], [150, 240, 80], [255, 240, 150], [255, 0, 0],
+    [100, 150, 245],
+    [100, 230, 245],
+    [30, 60, 150],
+    [80, 30, 180],
+    [0, 0, 255],
+    [255, 30, 30],
+    [255, 40, 200],
+    [150, 30, 90],
+    [255, 0, 255],
+    [255, 150, 255],
+    [75, 0, 75],
+    [175, 0, 75],
+    [255, 200, 0],
+    [255, 120, 50],
+    [0, 175, 0],
+    [135, 60, 0],
+    [150, 240, 80],
+    [255, 240, 150],
+    [255, 0, 0],
 ];
 
 // The nuScenes devkit's lidarseg colours for the 16 classes.
 const NUSC_RGB: [[u8; 3]; 16] = [
-    [112, 128, 144], [220, 20, 60], [255, 127, 80], [255, 158, 0], [233, 150, 70], [255, 61, 99], [0, 0, 230],
-    [47, 79, 79], [255, 140, 0], [255, 99, 71], [0, 207, 191], [175, 0, 75], [75, 0, 75], [112, 180, 60],
-    [222, 184, 135], [0, 175, 0],
+    [112, 128, 144],
+    [220, 20, 60],
+    [255, 127, 80],
+    [255, 158, 0],
+    [233, 150, 70],
+    [255, 61, 99],
+    [0, 0, 230],
+    [47, 79, 79],
+    [255, 140, 0],
+    [255, 99, 71],
+    [0, 207, 191],
+    [175, 0, 75],
+    [75, 0, 75],
+    [112, 180, 60],
+    [222, 184, 135],
+    [0, 175, 0],
 ];
 
 /// SemanticKITTI learning_map: raw id -> training id; every id not listed maps to 0.
 const KITTI_LEARNING_MAP: [(u16, u8); 34] = [
-    (0, 0), (1, 0), (10, 1), (11, 2), (13, 5), (15, 3), (16, 5), (18, 4), (20, 5), (30, 6), (31, 7), (32, 8),
-    (40, 9), (44, 10), (48, 11), (49, 12), (50, 13), (51, 14), (52, 0), (60, 9), (70, 15), (71, 16), (72, 17),
-    (80, 18), (81, 19), (99, 0), (252, 1), (253, 7), (254, 6), (255, 8), (256, 5), (257, 5), (258, 4), (259, 5),
+    (0, 0),
+    (1, 0),
+    (10, 1),
+    (11, 2),
+    (13, 5),
+    (15, 3),
+    (16, 5),
+    (18, 4),
+    (20, 5),
+    (30, 6),
+    (31, 7),
+    (32, 8),
+    (40, 9),
+    (44, 10),
+    (48, 11),
+    (49, 12),
+    (50, 13),
+    (51, 14),
+    (52, 0),
+    (60, 9),
+    (70, 15),
+    (71, 16),
+    (72, 17),
+    (80, 18),
+    (81, 19),
+    (99, 0),
+    (252, 1),
+    (253, 7),
+    (254, 6),
+    (255, 8),
+    (256, 5),
+    (257, 5),
+    (258, 4),
+    (259, 5),
 ];
 
 /// SemanticKITTI raw label names (the `labels` of the development kit's semantic-kitti.yaml), in the order of
 /// [`KITTI_LEARNING_MAP`].
 const KITTI_RAW_NAMES: [&str; 34] = [
-    "unlabeled", "outlier", "car", "bicycle", "bus", "motorcycle", "on-rails", "truck", "other-vehicle", "person",
-    "bicyclist", "motorcyclist", "road", "parking", "sidewalk", "other-ground", "building", "fence",
-    "other-structure", "lane-marking", "vegetation", "trunk", "terrain", "pole", "traffic-sign", "other-object",
-    "moving-car", "moving-bicyclist", "moving-person", "moving-motorcyclist", "moving-on-rails", "moving-bus",
-    "moving-truck", "moving-other-vehicle",
+    "unlabeled",
+    "outlier",
+    "car",
+    "bicycle",
+    "bus",
+    "motorcycle",
+    "on-rails",
+    "truck",
+    "other-vehicle",
+    "person",
+    "bicyclist",
+    "motorcyclist",
+    "road",
+    "parking",
+    "sidewalk",
+    "other-ground",
+    "building",
+    "fence",
+    "other-structure",
+    "lane-marking",
+    "vegetation",
+    "trunk",
+    "terrain",
+    "pole",
+    "traffic-sign",
+    "other-object",
+    "moving-car",
+    "moving-bicyclist",
+    "moving-person",
+    "moving-motorcyclist",
+    "moving-on-rails",
+    "moving-bus",
+    "moving-truck",
+    "moving-other-vehicle",
 ];
 
 /// SemanticKITTI learning_map_inv: training id -> the raw id written in submissions.
@@ -66,22 +185,45 @@ const KITTI_LEARNING_MAP_INV: [u16; 20] =
     [0, 10, 11, 15, 18, 20, 30, 31, 32, 40, 44, 48, 49, 50, 51, 70, 71, 72, 80, 81];
 
 /// nuScenes lidarseg raw ids 0..=31 -> 16 training classes (0 = ignore).
-const NUSC_LEARNING_MAP: [u8; 32] = [
-    0, 0, 7, 7, 7, 0, 7, 0, 0, 1, 0, 0, 8, 0, 2, 3, 3, 4, 5, 0, 0, 6, 9, 10, 11, 12, 13, 14, 15, 0, 16, 0,
-];
+const NUSC_LEARNING_MAP: [u8; 32] =
+    [0, 0, 7, 7, 7, 0, 7, 0, 0, 1, 0, 0, 8, 0, 2, 3, 3, 4, 5, 0, 0, 6, 9, 10, 11, 12, 13, 14, 15, 0, 16, 0];
 
 /// nuScenes-lidarseg fine category names in the order of their `index` in the lidarseg `category.json`: the
 /// raw ids of [`LabelSpace::Nuscenes`]. The devkit's annotator instructions number the stuff classes
 /// differently (sidewalk 25, ...); `category.json` is what the label files use, and a reader of real data maps
 /// by name ([`LabelSpace::raw_id`]) so that a file with its own numbering still lands on these ids.
 const NUSC_RAW_NAMES: [&str; 32] = [
-    "noise", "animal", "human.pedestrian.adult", "human.pedestrian.child", "human.pedestrian.construction_worker",
-    "human.pedestrian.personal_mobility", "human.pedestrian.police_officer", "human.pedestrian.stroller",
-    "human.pedestrian.wheelchair", "movable_object.barrier", "movable_object.debris",
-    "movable_object.pushable_pullable", "movable_object.trafficcone", "static_object.bicycle_rack", "vehicle.bicycle",
-    "vehicle.bus.bendy", "vehicle.bus.rigid", "vehicle.car", "vehicle.construction", "vehicle.emergency.ambulance",
-    "vehicle.emergency.police", "vehicle.motorcycle", "vehicle.trailer", "vehicle.truck", "flat.driveable_surface",
-    "flat.other", "flat.sidewalk", "flat.terrain", "static.manmade", "static.other", "static.vegetation",
+    "noise",
+    "animal",
+    "human.pedestrian.adult",
+    "human.pedestrian.child",
+    "human.pedestrian.construction_worker",
+    "human.pedestrian.personal_mobility",
+    "human.pedestrian.police_officer",
+    "human.pedestrian.stroller",
+    "human.pedestrian.wheelchair",
+    "movable_object.barrier",
+    "movable_object.debris",
+    "movable_object.pushable_pullable",
+    "movable_object.trafficcone",
+    "static_object.bicycle_rack",
+    "vehicle.bicycle",
+    "vehicle.bus.bendy",
+    "vehicle.bus.rigid",
+    "vehicle.car",
+    "vehicle.construction",
+    "vehicle.emergency.ambulance",
+    "vehicle.emergency.police",
+    "vehicle.motorcycle",
+    "vehicle.trailer",
+    "vehicle.truck",
+    "flat.driveable_surface",
+    "flat.other",
+    "flat.sidewalk",
+    "flat.terrain",
+    "static.manmade",
+    "static.other",
+    "static.vegetation",
     "vehicle.ego",
 ];
 
@@ -124,7 +266,9 @@ impl LabelSpace {
     /// `None` for ids outside the learning map.
     pub fn raw_name(self, raw: u16) -> Option<&'static str> {
         match self {
-            LabelSpace::SemanticKitti => KITTI_LEARNING_MAP.iter().position(|&(r, _)| r == raw).map(|i| KITTI_RAW_NAMES[i]),
+            LabelSpace::SemanticKitti => {
+                KITTI_LEARNING_MAP.iter().position(|&(r, _)| r == raw).map(|i| KITTI_RAW_NAMES[i])
+            }
             LabelSpace::Nuscenes => NUSC_RAW_NAMES.get(raw as usize).copied(),
         }
     }
@@ -132,7 +276,9 @@ impl LabelSpace {
     /// The raw id of the dataset's label named `name` (the inverse of [`LabelSpace::raw_name`]).
     pub fn raw_id(self, name: &str) -> Option<u16> {
         match self {
-            LabelSpace::SemanticKitti => KITTI_RAW_NAMES.iter().position(|&n| n == name).map(|i| KITTI_LEARNING_MAP[i].0),
+            LabelSpace::SemanticKitti => {
+                KITTI_RAW_NAMES.iter().position(|&n| n == name).map(|i| KITTI_LEARNING_MAP[i].0)
+            }
             LabelSpace::Nuscenes => NUSC_RAW_NAMES.iter().position(|&n| n == name).map(|i| i as u16),
         }
     }
@@ -175,10 +321,7 @@ impl LabelSpace {
     /// Training id of a raw semantic id (the low 16 bits of a label word).
     pub fn learning_map(self, raw: u16) -> u8 {
         match self {
-            LabelSpace::SemanticKitti => KITTI_LEARNING_MAP
-                .iter()
-                .find(|(r, _)| *r == raw)
-                .map_or(IGNORE, |(_, t)| *t),
+            LabelSpace::SemanticKitti => KITTI_LEARNING_MAP.iter().find(|(r, _)| *r == raw).map_or(IGNORE, |(_, t)| *t),
             LabelSpace::Nuscenes => NUSC_LEARNING_MAP.get(raw as usize).copied().unwrap_or(IGNORE),
         }
     }
@@ -249,9 +392,18 @@ mod tests {
         let s = LabelSpace::SemanticKitti;
         assert_eq!(s.learning_map(10), s.class_id("car").unwrap());
         assert_eq!(s.learning_map(252), s.class_id("car").unwrap());
-        assert_eq!((s.raw_name(252), s.raw_name(10), s.raw_name(259), s.raw_name(60)), (Some("moving-car"), Some("car"), Some("moving-other-vehicle"), Some("lane-marking")));
-        assert_eq!((s.raw_name(2), LabelSpace::Nuscenes.raw_name(17), LabelSpace::Nuscenes.raw_name(32)), (None, Some("vehicle.car"), None));
-        assert_eq!((s.raw_id("moving-car"), s.raw_id("lane-marking"), s.raw_id("vehicle.car")), (Some(252), Some(60), None));
+        assert_eq!(
+            (s.raw_name(252), s.raw_name(10), s.raw_name(259), s.raw_name(60)),
+            (Some("moving-car"), Some("car"), Some("moving-other-vehicle"), Some("lane-marking"))
+        );
+        assert_eq!(
+            (s.raw_name(2), LabelSpace::Nuscenes.raw_name(17), LabelSpace::Nuscenes.raw_name(32)),
+            (None, Some("vehicle.car"), None)
+        );
+        assert_eq!(
+            (s.raw_id("moving-car"), s.raw_id("lane-marking"), s.raw_id("vehicle.car")),
+            (Some(252), Some(60), None)
+        );
         assert!(s.is_moving_raw(252) && s.is_moving_raw(259) && !s.is_moving_raw(10) && !s.is_moving_raw(260));
         assert!((0..32).all(|r| !LabelSpace::Nuscenes.is_moving_raw(r)));
         assert_eq!(s.learning_map(60), s.class_id("road").unwrap()); // lane-marking is road
@@ -277,19 +429,38 @@ mod tests {
         }
         // The devkit's LidarsegClassMapper, fine name -> coarse class (None: ignore), keyed by name as it is.
         let devkit: [(&str, Option<&str>); 32] = [
-            ("noise", None), ("human.pedestrian.adult", Some("pedestrian")), ("human.pedestrian.child", Some("pedestrian")),
-            ("human.pedestrian.wheelchair", None), ("human.pedestrian.stroller", None),
-            ("human.pedestrian.personal_mobility", None), ("human.pedestrian.police_officer", Some("pedestrian")),
-            ("human.pedestrian.construction_worker", Some("pedestrian")), ("animal", None), ("vehicle.car", Some("car")),
-            ("vehicle.motorcycle", Some("motorcycle")), ("vehicle.bicycle", Some("bicycle")), ("vehicle.bus.bendy", Some("bus")),
-            ("vehicle.bus.rigid", Some("bus")), ("vehicle.truck", Some("truck")),
-            ("vehicle.construction", Some("construction-vehicle")), ("vehicle.emergency.ambulance", None),
-            ("vehicle.emergency.police", None), ("vehicle.trailer", Some("trailer")), ("movable_object.barrier", Some("barrier")),
-            ("movable_object.trafficcone", Some("traffic-cone")), ("movable_object.pushable_pullable", None),
-            ("movable_object.debris", None), ("static_object.bicycle_rack", None),
-            ("flat.driveable_surface", Some("drivable-surface")), ("flat.sidewalk", Some("sidewalk")),
-            ("flat.terrain", Some("terrain")), ("flat.other", Some("other-flat")), ("static.manmade", Some("manmade")),
-            ("static.vegetation", Some("vegetation")), ("static.other", None), ("vehicle.ego", None),
+            ("noise", None),
+            ("human.pedestrian.adult", Some("pedestrian")),
+            ("human.pedestrian.child", Some("pedestrian")),
+            ("human.pedestrian.wheelchair", None),
+            ("human.pedestrian.stroller", None),
+            ("human.pedestrian.personal_mobility", None),
+            ("human.pedestrian.police_officer", Some("pedestrian")),
+            ("human.pedestrian.construction_worker", Some("pedestrian")),
+            ("animal", None),
+            ("vehicle.car", Some("car")),
+            ("vehicle.motorcycle", Some("motorcycle")),
+            ("vehicle.bicycle", Some("bicycle")),
+            ("vehicle.bus.bendy", Some("bus")),
+            ("vehicle.bus.rigid", Some("bus")),
+            ("vehicle.truck", Some("truck")),
+            ("vehicle.construction", Some("construction-vehicle")),
+            ("vehicle.emergency.ambulance", None),
+            ("vehicle.emergency.police", None),
+            ("vehicle.trailer", Some("trailer")),
+            ("movable_object.barrier", Some("barrier")),
+            ("movable_object.trafficcone", Some("traffic-cone")),
+            ("movable_object.pushable_pullable", None),
+            ("movable_object.debris", None),
+            ("static_object.bicycle_rack", None),
+            ("flat.driveable_surface", Some("drivable-surface")),
+            ("flat.sidewalk", Some("sidewalk")),
+            ("flat.terrain", Some("terrain")),
+            ("flat.other", Some("other-flat")),
+            ("static.manmade", Some("manmade")),
+            ("static.vegetation", Some("vegetation")),
+            ("static.other", None),
+            ("vehicle.ego", None),
         ];
         for (fine, coarse) in devkit {
             let raw = s.raw_id(fine).unwrap_or_else(|| panic!("{fine} has no raw id"));

@@ -84,7 +84,13 @@ pub fn neighbours(times: &[f64], t: usize, cfg: &TeacherConfig) -> Vec<usize> {
             Ok(k) => k,
             Err(0) => 0,
             Err(k) if k >= times.len() => times.len() - 1,
-            Err(k) => if (times[k] - want).abs() < (want - times[k - 1]).abs() { k } else { k - 1 },
+            Err(k) => {
+                if (times[k] - want).abs() < (want - times[k - 1]).abs() {
+                    k
+                } else {
+                    k - 1
+                }
+            }
         };
         if !out.contains(&k) {
             out.push(k);
@@ -162,7 +168,8 @@ pub fn multi_scan<'a>(
 ) -> MultiScan {
     let ids = neighbours(times, t, cfg);
     let to_center = poses[t].try_inverse().unwrap_or_else(Matrix4::identity);
-    let mut out = MultiScan { points: vec![], center: 0, sparse: vec![], weak: vec![], propagated: vec![], scans: ids.clone() };
+    let mut out =
+        MultiScan { points: vec![], center: 0, sparse: vec![], weak: vec![], propagated: vec![], scans: ids.clone() };
     let push_labels = |out: &mut MultiScan, l: Option<&TrainingLabels>, i: usize| {
         out.sparse.push(l.map_or(0, |l| l.sparse[i]));
         out.weak.push(l.map_or(0, |l| l.weak[i]));
@@ -218,7 +225,8 @@ mod tests {
     /// its output.
     fn subsample_reference(pts: &[[f32; 3]], target: usize, seed: u64) -> Vec<usize> {
         fn pick(pts: &[[f32; 3]], size: f32) -> Vec<usize> {
-            let mut keyed: Vec<(u64, u32)> = pts.iter().enumerate().map(|(i, p)| (voxel_key(p, size), i as u32)).collect();
+            let mut keyed: Vec<(u64, u32)> =
+                pts.iter().enumerate().map(|(i, p)| (voxel_key(p, size), i as u32)).collect();
             keyed.sort_unstable();
             keyed.dedup_by_key(|k| k.0);
             let mut idx: Vec<usize> = keyed.into_iter().map(|(_, i)| i as usize).collect();
@@ -250,9 +258,19 @@ mod tests {
     fn subsampling_equals_the_reference_index_for_index() {
         let mut rng = ChaCha8Rng::seed_from_u64(3);
         use rand::Rng;
-        for (n, spread, target) in [(20_000usize, 40.0f32, 5_000usize), (20_000, 40.0, 19_999), (5_000, 0.01, 100), (3_000, 400.0, 2_000), (10, 1.0, 3)] {
+        for (n, spread, target) in [
+            (20_000usize, 40.0f32, 5_000usize),
+            (20_000, 40.0, 19_999),
+            (5_000, 0.01, 100),
+            (3_000, 400.0, 2_000),
+            (10, 1.0, 3),
+        ] {
             // Clustered clouds (many points per voxel at the coarse sizes) with duplicates among them.
-            let mut pts: Vec<[f32; 3]> = (0..n).map(|_| [rng.random_range(-spread..spread), rng.random_range(-spread..spread), rng.random_range(-2.0..2.0)]).collect();
+            let mut pts: Vec<[f32; 3]> = (0..n)
+                .map(|_| {
+                    [rng.random_range(-spread..spread), rng.random_range(-spread..spread), rng.random_range(-2.0..2.0)]
+                })
+                .collect();
             for i in (0..n).step_by(7) {
                 pts[i] = pts[i / 2];
             }
@@ -318,10 +336,19 @@ mod tests {
         let times: Vec<f64> = (0..11).map(|k| k as f64 * 0.1).collect();
         let poses: Vec<Matrix4<f64>> = (0..11).map(|k| translation(k as f64)).collect();
         let scans: Vec<Vec<[f32; 4]>> = (0..11)
-            .map(|k| (0..1600).map(|j| [(j % 40) as f32 * 0.5 - k as f32, (j / 40) as f32 * 0.5, -1.7, k as f32 / 10.0]).collect())
+            .map(|k| {
+                (0..1600)
+                    .map(|j| [(j % 40) as f32 * 0.5 - k as f32, (j / 40) as f32 * 0.5, -1.7, k as f32 / 10.0])
+                    .collect()
+            })
             .collect();
         let labels: Vec<TrainingLabels> = (0..11)
-            .map(|k| TrainingLabels { scan: k, sparse: vec![k as u8 + 1; 1600], weak: vec![1 << (k + 1); 1600], propagated: vec![0; 1600] })
+            .map(|k| TrainingLabels {
+                scan: k,
+                sparse: vec![k as u8 + 1; 1600],
+                weak: vec![1 << (k + 1); 1600],
+                propagated: vec![0; 1600],
+            })
             .collect();
         let cfg = TeacherConfig { half_window: 2, step_s: 0.5, other_points: 1000, seed: 3 };
         let m = multi_scan(&poses, &times, 5, |k| ScanRef { points: &scans[k], labels: Some(&labels[k]) }, &cfg);
@@ -337,7 +364,10 @@ mod tests {
         assert_eq!(m.points.len(), 1600 + 1000);
         for (p, &s) in m.points[1600..].iter().zip(&m.sparse[1600..]) {
             let dt = p[4];
-            assert!((dt + 0.5).abs() < 1e-6 && s == 1 || (dt - 0.5).abs() < 1e-6 && s == 11, "time {dt} with label {s}");
+            assert!(
+                (dt + 0.5).abs() < 1e-6 && s == 1 || (dt - 0.5).abs() < 1e-6 && s == 11,
+                "time {dt} with label {s}"
+            );
         }
         // Moved into the centre frame: the world grid again (x in the centre frame is world x - 5).
         for p in &m.points[1600..] {

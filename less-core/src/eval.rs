@@ -210,7 +210,12 @@ pub const EVERY_SCAN: std::num::NonZeroUsize = std::num::NonZeroUsize::MIN;
 /// protocol), keeping each scan's counts too (for [`bootstrap_iou`]). A long validation drive read every k-th
 /// scan covers as many places and objects at a k-th of the cost, since neighbouring scans at 10 Hz are
 /// nearly the same; predictions of the scans in between are not needed.
-pub fn evaluate_split(ds: &Dataset, predictions: &Path, sequences: &[String], every: std::num::NonZeroUsize) -> Result<Evaluation, EvalError> {
+pub fn evaluate_split(
+    ds: &Dataset,
+    predictions: &Path,
+    sequences: &[String],
+    every: std::num::NonZeroUsize,
+) -> Result<Evaluation, EvalError> {
     let space: LabelSpace = ds.info.label_space;
     let lut = space.lut();
     let known = space.known_raw_ids();
@@ -220,10 +225,12 @@ pub fn evaluate_split(ds: &Dataset, predictions: &Path, sequences: &[String], ev
     let mut scans = 0usize;
     // The nuScenes devkit layout: a submission folder of the eval set the scenes make up.
     let eval_set = match &ds.layout {
-        crate::dataset::Layout::Nuscenes(index) => Some(index.eval_set(sequences).ok_or_else(|| EvalError::Predictions {
-            path: predictions.to_path_buf(),
-            message: format!("scenes [{}] are not all of one eval set (train, val or test)", sequences.join(", ")),
-        })?),
+        crate::dataset::Layout::Nuscenes(index) => {
+            Some(index.eval_set(sequences).ok_or_else(|| EvalError::Predictions {
+                path: predictions.to_path_buf(),
+                message: format!("scenes [{}] are not all of one eval set (train, val or test)", sequences.join(", ")),
+            })?)
+        }
         crate::dataset::Layout::Kitti => None,
     };
     for id in sequences {
@@ -289,7 +296,8 @@ pub fn evaluate_split(ds: &Dataset, predictions: &Path, sequences: &[String], ev
         return Err(EvalError::Empty { path: ds.root.clone(), message });
     }
     if conf.scores().support.iter().sum::<u64>() == 0 {
-        let message = format!("the {scans} scans of sequences [{names}] have no labelled (non-ignore) point to evaluate");
+        let message =
+            format!("the {scans} scans of sequences [{names}] have no labelled (non-ignore) point to evaluate");
         return Err(EvalError::Empty { path: ds.root.clone(), message });
     }
     Ok(Evaluation { confusion: conf, per_scan, by_raw })
@@ -391,7 +399,11 @@ pub fn bootstrap_iou(scans: &[ScanCounts], resamples: usize, seed: u64, level: f
             let iou: Vec<f64> = (0..n)
                 .map(|k| {
                     let union = pred[k] + truth[k] - tp[k];
-                    if k == 0 || union == 0 { 0.0 } else { tp[k] as f64 / union as f64 }
+                    if k == 0 || union == 0 {
+                        0.0
+                    } else {
+                        tp[k] as f64 / union as f64
+                    }
                 })
                 .collect();
             let miou = iou[1..].iter().sum::<f64>() / (n - 1).max(1) as f64;
@@ -406,7 +418,11 @@ pub fn bootstrap_iou(scans: &[ScanCounts], resamples: usize, seed: u64, level: f
         let at = |q: f64| {
             let x = q * (v.len() - 1) as f64;
             let (i, f) = (x.floor() as usize, x - x.floor());
-            if i + 1 < v.len() { v[i] + f * (v[i + 1] - v[i]) } else { v[i] }
+            if i + 1 < v.len() {
+                v[i] + f * (v[i + 1] - v[i])
+            } else {
+                v[i]
+            }
         };
         [at((1.0 - level) / 2.0), at((1.0 + level) / 2.0)]
     };
@@ -508,7 +524,11 @@ mod tests {
         let pooled = 3400.0 / 4010.0;
         assert!(b.iou[1][0] < pooled && pooled < b.iou[1][1], "{:?} around {pooled}", b.iou[1]);
         assert!(w1 < 0.05 && w2 > 0.5, "class 1 width {w1}, class 2 width {w2}");
-        let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap().install(|| bootstrap_iou(&scans, 1000, 7, 0.95));
+        let one = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap()
+            .install(|| bootstrap_iou(&scans, 1000, 7, 0.95));
         // (Debug, not ==: the unused slot 0 is NaN.)
         assert_eq!(format!("{one:?}"), format!("{b:?}"), "one thread and many give the same intervals");
         // A run folder's metrics hold them as JSON (NaN as null) and must read back.
@@ -529,7 +549,8 @@ mod tests {
         assert_eq!(e.false_positives, vec![(2, 3), (3, 1)]);
         assert_eq!(e.false_negatives, vec![(0, 2), (3, 2), (2, 1)]);
         // They add up to what the IoU counts: tp 5, fp 4, fn 5.
-        let (fp, fn_): (u64, u64) = (e.false_positives.iter().map(|x| x.1).sum(), e.false_negatives.iter().map(|x| x.1).sum());
+        let (fp, fn_): (u64, u64) =
+            (e.false_positives.iter().map(|x| x.1).sum(), e.false_negatives.iter().map(|x| x.1).sum());
         assert!((c.scores().iou[1] - 5.0 / (5 + fp + fn_) as f64).abs() < 1e-12);
         // Class 3: predicted on two points of class 1; its one point went to class 1. Class 2 was predicted
         // on a point of class 1 only, and all three of its points went to class 1.

@@ -31,7 +31,9 @@ pub enum DataSource {
         #[serde(default, skip_serializing_if = "Option::is_none")]
         edition: Option<u32>,
     },
-    Disk { root: PathBuf },
+    Disk {
+        root: PathBuf,
+    },
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -146,11 +148,16 @@ impl LabelSource {
     pub fn policy(&self) -> Option<crate::campaign::Policy> {
         use crate::campaign::Policy;
         match self {
-            LabelSource::Dense | LabelSource::Active | LabelSource::Clicks(_) | LabelSource::ClicksWithin { .. } => None,
+            LabelSource::Dense | LabelSource::Active | LabelSource::Clicks(_) | LabelSource::ClicksWithin { .. } => {
+                None
+            }
             LabelSource::RandomPoints => Some(Policy::RandomPoints),
             LabelSource::RandomScans => Some(Policy::RandomScans),
             LabelSource::Less => Some(Policy::Less),
-            LabelSource::UniformGrid => Some(Policy::UniformGrid { min_cell_m: crate::campaign::default_min_cell(), max_cell_m: crate::campaign::default_max_cell() }),
+            LabelSource::UniformGrid => Some(Policy::UniformGrid {
+                min_cell_m: crate::campaign::default_min_cell(),
+                max_cell_m: crate::campaign::default_max_cell(),
+            }),
             LabelSource::Geometric => Some(Policy::Geometric { config: Default::default() }),
         }
     }
@@ -234,10 +241,7 @@ fn locate(e: ExperimentError, text: &str) -> ExperimentError {
     let name_at = text.find(&format!("name = \"{row}\"")).unwrap_or(0);
     // The offending word: the first backticked word after the row's name (toml names the bad key or variant
     // first, then the allowed ones), searched from the row on; the row's own line when it is not found.
-    let at = ticked[1..]
-        .iter()
-        .find_map(|w| text[name_at..].find(*w).map(|k| name_at + k))
-        .unwrap_or(name_at);
+    let at = ticked[1..].iter().find_map(|w| text[name_at..].find(*w).map(|k| name_at + k)).unwrap_or(name_at);
     let line = text[..at].matches('\n').count() + 1;
     let column = at - text[..at].rfind('\n').map_or(0, |k| k + 1) + 1;
     ExperimentError::Invalid { path, message: format!("line {line}, column {column}: {message}") }
@@ -290,13 +294,20 @@ fn locate_key(text: &str, v: &Violation) -> String {
             let before = hay[..i].chars().next_back();
             let after = hay[i + word.len()..].trim_start();
             let boundary = before.is_none_or(|c| !(c.is_alphanumeric() || c == '_' || c == '-'));
-            (boundary && (after.starts_with('=') || after.starts_with('"') && after[1..].trim_start().starts_with('='))).then_some(from + i)
+            (boundary && (after.starts_with('=') || after.starts_with('"') && after[1..].trim_start().starts_with('=')))
+                .then_some(from + i)
         })
     };
     let row_at = v.row.as_ref().and_then(|r| text.find(&format!("name = \"{r}\"")));
     let row_end = row_at.map(|a| text[a..].find("[[rows]]").map_or(text.len(), |k| a + k));
     let quoted = row_at.zip(row_end).and_then(|(a, e)| text[a..e].find(&format!("\"{key}\"")).map(|k| a + k + 1));
-    let in_row = row_at.zip(row_end).and_then(|(a, e)| if v.section == Section::Row || quoted.is_none() { find_word(a, e) } else { None });
+    let in_row = row_at.zip(row_end).and_then(|(a, e)| {
+        if v.section == Section::Row || quoted.is_none() {
+            find_word(a, e)
+        } else {
+            None
+        }
+    });
     let section_start = match v.section {
         Section::Learning => text.find("[learning]"),
         Section::LearningOn(_) => text.find("[learning.profile.").or_else(|| text.find("[learning]")),
@@ -350,24 +361,36 @@ fn lay_over(base: &mut toml::Table, over: toml::Table) {
 
 /// The experiment table of `text`, laid over its base files when it names any.
 fn with_base(path: &Path, text: &str) -> Result<Option<toml::Table>, ExperimentError> {
-    let parse = |p: &Path, t: &str| t.parse::<toml::Table>().map_err(|e| ExperimentError::Parse { path: p.to_path_buf(), message: e.to_string() });
+    let parse = |p: &Path, t: &str| {
+        t.parse::<toml::Table>().map_err(|e| ExperimentError::Parse { path: p.to_path_buf(), message: e.to_string() })
+    };
     let mut table = parse(path, text)?;
     let Some(base) = table.remove(BASE_KEY) else { return Ok(None) };
     let invalid = |message: String| ExperimentError::Invalid { path: path.to_path_buf(), message };
-    let not_a_path = || invalid(format!("`{BASE_KEY}` must be the path of a settings file or a list of them, not {base}"));
+    let not_a_path =
+        || invalid(format!("`{BASE_KEY}` must be the path of a settings file or a list of them, not {base}"));
     let rels: Vec<&str> = match &base {
         toml::Value::String(s) => vec![s.as_str()],
-        toml::Value::Array(a) if !a.is_empty() => a.iter().map(|v| v.as_str().ok_or_else(not_a_path)).collect::<Result<_, _>>()?,
+        toml::Value::Array(a) if !a.is_empty() => {
+            a.iter().map(|v| v.as_str().ok_or_else(not_a_path)).collect::<Result<_, _>>()?
+        }
         _ => return Err(not_a_path()),
     };
     let mut merged = toml::Table::new();
     for rel in rels {
         let bpath = path.parent().unwrap_or(Path::new("")).join(rel);
-        let btext = std::fs::read_to_string(&bpath)
-            .map_err(|e| invalid(format!("{BASE_KEY} = \"{rel}\": cannot read {}: {e} (the path is relative to this file)", bpath.display())))?;
+        let btext = std::fs::read_to_string(&bpath).map_err(|e| {
+            invalid(format!(
+                "{BASE_KEY} = \"{rel}\": cannot read {}: {e} (the path is relative to this file)",
+                bpath.display()
+            ))
+        })?;
         let b = parse(&bpath, &btext)?;
         if b.contains_key(BASE_KEY) {
-            return Err(ExperimentError::Invalid { path: bpath, message: format!("a base file cannot name a `{BASE_KEY}` of its own") });
+            return Err(ExperimentError::Invalid {
+                path: bpath,
+                message: format!("a base file cannot name a `{BASE_KEY}` of its own"),
+            });
         }
         lay_over(&mut merged, b);
     }
@@ -380,11 +403,14 @@ impl Experiment {
     pub fn parse(path: &Path, text: &str) -> Result<Experiment, ExperimentError> {
         let mut exp: Experiment = match with_base(path, text)? {
             // Straight from the text, so toml's messages keep their lines and columns.
-            None => toml::from_str(text).map_err(|e| ExperimentError::Parse { path: path.to_path_buf(), message: e.to_string() })?,
-            Some(merged) => toml::Value::Table(merged).try_into().map_err(|e: toml::de::Error| ExperimentError::Parse {
-                path: path.to_path_buf(),
-                message: format!("{} (with the settings of its {BASE_KEY})", e.message()),
-            })?,
+            None => toml::from_str(text)
+                .map_err(|e| ExperimentError::Parse { path: path.to_path_buf(), message: e.to_string() })?,
+            Some(merged) => {
+                toml::Value::Table(merged).try_into().map_err(|e: toml::de::Error| ExperimentError::Parse {
+                    path: path.to_path_buf(),
+                    message: format!("{} (with the settings of its {BASE_KEY})", e.message()),
+                })?
+            }
         };
         // A click log's folder is named from the file's own folder, wherever the runner is started.
         let folder = path.parent().unwrap_or(Path::new(""));
@@ -421,7 +447,10 @@ impl Experiment {
                 };
                 return Err(ExperimentError::Invalid {
                     path: path.to_path_buf(),
-                    message: format!("{lines}: two rows are named `{}`; row names must be unique within a file", row.name),
+                    message: format!(
+                        "{lines}: two rows are named `{}`; row names must be unique within a file",
+                        row.name
+                    ),
                 });
             }
         }
@@ -444,11 +473,14 @@ impl Experiment {
             // Each profile's settings: a profile's overrides may move a value out of its range there only.
             let everywhere = self.row_learning(path, row, crate::sim::Profile::Default)?.violations();
             for profile in crate::sim::Profile::ALL.into_iter().filter(|&p| p != crate::sim::Profile::Default) {
-                let own = self.row_learning(path, row, profile)?.violations().into_iter().filter(|v| !everywhere.contains(v));
+                let own =
+                    self.row_learning(path, row, profile)?.violations().into_iter().filter(|v| !everywhere.contains(v));
                 out.extend(own.map(at(Section::LearningOn(profile))));
             }
             out.extend(everywhere.into_iter().map(at(Section::Learning)));
-            out.extend(self.row_campaign(path, row, &base_campaign)?.violations().into_iter().map(at(Section::Campaign)));
+            out.extend(
+                self.row_campaign(path, row, &base_campaign)?.violations().into_iter().map(at(Section::Campaign)),
+            );
             let mut r = crate::settings::Ranges::new();
             if let Some(d) = &row.distill {
                 r.within("distill", |r| r.positive("temperature", d.temperature, "a softening temperature"));
@@ -466,7 +498,11 @@ impl Experiment {
 
     /// This experiment with `overrides` (dotted keys of `[learning]`, as in a row's `set`) applied to every
     /// row on top of the row's own overrides (a sweep point: the point wins), checked like a parsed file.
-    pub fn with_overrides(&self, path: &Path, overrides: &[(String, toml::Value)]) -> Result<Experiment, ExperimentError> {
+    pub fn with_overrides(
+        &self,
+        path: &Path,
+        overrides: &[(String, toml::Value)],
+    ) -> Result<Experiment, ExperimentError> {
         let mut exp = self.clone();
         for row in &mut exp.rows {
             for (k, v) in overrides {
@@ -484,7 +520,13 @@ impl Experiment {
     /// `profile`), and with `vary_labels` its campaign seed too (the annotator's draws, the random policies'
     /// and the pre-segmentation's RANSAC), so that each seed labels the data anew. Offset 0 is the file as
     /// written, so its runs keep their keys.
-    pub fn with_seed(&self, path: &Path, profile: crate::sim::Profile, seed: u64, vary_labels: bool) -> Result<Experiment, ExperimentError> {
+    pub fn with_seed(
+        &self,
+        path: &Path,
+        profile: crate::sim::Profile,
+        seed: u64,
+        vary_labels: bool,
+    ) -> Result<Experiment, ExperimentError> {
         if seed == 0 {
             return Ok(self.clone());
         }
@@ -494,11 +536,14 @@ impl Experiment {
         let mut e = self.clone();
         for (row, orig) in e.rows.iter_mut().zip(&self.rows) {
             let base = self.row_learning(path, orig, profile)?.train.seed;
-            let moved = int(base).ok_or_else(|| invalid(format!("row `{}`: train.seed {base} + {seed} is out of range", orig.name)))?;
+            let moved = int(base)
+                .ok_or_else(|| invalid(format!("row `{}`: train.seed {base} + {seed} is out of range", orig.name)))?;
             row.set.insert("train.seed".into(), moved);
             if vary_labels {
                 let c = self.row_campaign(path, orig, &base_campaign)?.seed;
-                let moved = int(c).ok_or_else(|| invalid(format!("row `{}`: campaign seed {c} + {seed} is out of range", orig.name)))?;
+                let moved = int(c).ok_or_else(|| {
+                    invalid(format!("row `{}`: campaign seed {c} + {seed} is out of range", orig.name))
+                })?;
                 row.campaign.insert("seed".into(), moved);
             }
         }
@@ -551,7 +596,8 @@ impl Experiment {
                     });
                 }
             }
-            let share_of_less = row.labels == LabelSource::Less && matches!(learning.budget.normalized(), crate::learning::LabelBudget::LessShare(_));
+            let share_of_less = row.labels == LabelSource::Less
+                && matches!(learning.budget.normalized(), crate::learning::LabelBudget::LessShare(_));
             if share_of_less && (learning.teacher.is_some() || row.distill.is_some()) {
                 return Err(ExperimentError::Invalid {
                     path: path.to_path_buf(),
@@ -560,7 +606,10 @@ impl Experiment {
             }
             if let Some(m) = &row.inloop {
                 let invalid = |message: String| ExperimentError::Invalid { path: path.to_path_buf(), message };
-                if row.labels != LabelSource::Less || !matches!(learning.budget, crate::learning::LabelBudget::LessShare(_)) || row.distill.is_some() {
+                if row.labels != LabelSource::Less
+                    || !matches!(learning.budget, crate::learning::LabelBudget::LessShare(_))
+                    || row.distill.is_some()
+                {
                     return Err(invalid(format!(
                         "row `{}`: a model-in-the-loop row labels LESS components under a share of LESS's clicks: labels = \"less\", budget = {{ less-share = ... }}, no distill",
                         row.name
@@ -572,10 +621,14 @@ impl Experiment {
                 let model = &exp.rows[j];
                 let ml = exp.row_learning(path, model, crate::sim::Profile::Default)?;
                 if ml.teacher.is_some() {
-                    return Err(invalid(format!("row `{}`: inloop.model `{}` is a multi-scan row; it predicts single scans", row.name, m.model)));
+                    return Err(invalid(format!(
+                        "row `{}`: inloop.model `{}` is a multi-scan row; it predicts single scans",
+                        row.name, m.model
+                    )));
                 }
                 if m.keep {
-                    let subset = model.labels == LabelSource::Less && matches!(ml.budget, crate::learning::LabelBudget::LessShare(f) if f < 1.0);
+                    let subset = model.labels == LabelSource::Less
+                        && matches!(ml.budget, crate::learning::LabelBudget::LessShare(f) if f < 1.0);
                     if !subset || model.campaign != row.campaign || model.noise != row.noise {
                         return Err(invalid(format!(
                             "row `{}`: inloop.keep needs `{}` to label a share of the same LESS components (labels = \"less\", budget = {{ less-share = f }} with f < 1, the same campaign and noise)",
@@ -596,7 +649,8 @@ impl Experiment {
                             row.name
                         )));
                     }
-                    let is_teacher = exp.row_learning(path, &exp.rows[j], crate::sim::Profile::Default)?.teacher.is_some();
+                    let is_teacher =
+                        exp.row_learning(path, &exp.rows[j], crate::sim::Profile::Default)?.teacher.is_some();
                     if is_teacher != (role == "teacher") {
                         return Err(invalid(format!(
                             "row `{}`: distill.{role} `{name}` {} a multi-scan row",
@@ -675,15 +729,22 @@ impl Experiment {
 
     /// The campaign a row annotates with: `base` (its dataset's) with the row's `campaign` overrides and its
     /// `noise`.
-    pub fn row_campaign(&self, path: &Path, row: &RowSpec, base: &crate::campaign::CampaignConfig) -> Result<crate::campaign::CampaignConfig, ExperimentError> {
+    pub fn row_campaign(
+        &self,
+        path: &Path,
+        row: &RowSpec,
+        base: &crate::campaign::CampaignConfig,
+    ) -> Result<crate::campaign::CampaignConfig, ExperimentError> {
         let invalid = |message: String| ExperimentError::Invalid { path: path.to_path_buf(), message };
         let mut table = toml::Table::try_from(base).map_err(|e| invalid(format!("campaign: {e}")))?;
         for (key, value) in &row.campaign {
-            set_dotted(&mut table, key, value.clone()).map_err(|e| invalid(format!("row `{}`: campaign: {e}", row.name)))?;
+            set_dotted(&mut table, key, value.clone())
+                .map_err(|e| invalid(format!("row `{}`: campaign: {e}", row.name)))?;
         }
-        let mut c: crate::campaign::CampaignConfig = toml::Value::Table(table)
-            .try_into()
-            .map_err(|e: toml::de::Error| invalid(format!("row `{}`: campaign after its overrides: {}", row.name, e.message())))?;
+        let mut c: crate::campaign::CampaignConfig =
+            toml::Value::Table(table).try_into().map_err(|e: toml::de::Error| {
+                invalid(format!("row `{}`: campaign after its overrides: {}", row.name, e.message()))
+            })?;
         if let Some(noise) = row.noise {
             c.noise = noise;
         }
@@ -692,13 +753,22 @@ impl Experiment {
 
     /// The base `[learning]` on a dataset profile, with that profile's `[learning.profile.*]` overrides and
     /// then the row's own applied.
-    pub fn row_learning(&self, path: &Path, row: &RowSpec, profile: crate::sim::Profile) -> Result<crate::learning::Learning, ExperimentError> {
+    pub fn row_learning(
+        &self,
+        path: &Path,
+        row: &RowSpec,
+        profile: crate::sim::Profile,
+    ) -> Result<crate::learning::Learning, ExperimentError> {
         self.resolve_learning(path, profile, &row.set, &format!("row `{}`", row.name))
     }
 
     /// The `[learning]` every row starts from on a dataset profile (the base with that profile's overrides,
     /// before any row's `set`): the recipe a report states; `None` for a file without a `[learning]` section.
-    pub fn base_learning(&self, path: &Path, profile: crate::sim::Profile) -> Result<Option<crate::learning::Learning>, ExperimentError> {
+    pub fn base_learning(
+        &self,
+        path: &Path,
+        profile: crate::sim::Profile,
+    ) -> Result<Option<crate::learning::Learning>, ExperimentError> {
         if self.learning.is_none() {
             return Ok(None);
         }
@@ -714,7 +784,8 @@ impl Experiment {
         who: &str,
     ) -> Result<crate::learning::Learning, ExperimentError> {
         let invalid = |message: String| ExperimentError::Invalid { path: path.to_path_buf(), message };
-        let mut base = self.learning.clone().ok_or_else(|| invalid(format!("{who} needs a [learning] section to override")))?;
+        let mut base =
+            self.learning.clone().ok_or_else(|| invalid(format!("{who} needs a [learning] section to override")))?;
         let on_profile = std::mem::take(&mut base.profile);
         let mut table = toml::Table::try_from(&base).map_err(|e| invalid(format!("[learning]: {e}")))?;
         let name = format!("{profile:?}").to_lowercase();
@@ -722,7 +793,8 @@ impl Experiment {
             if !(key.starts_with("train.") || key == "eval_every") {
                 return Err(invalid(format!("[learning.profile.{name}]: `{key}`: a profile overrides keys of `train` (`train.lr`, ...) and `eval_every` only")));
             }
-            set_dotted(&mut table, key, value.clone()).map_err(|e| invalid(format!("[learning.profile.{name}]: {e}")))?;
+            set_dotted(&mut table, key, value.clone())
+                .map_err(|e| invalid(format!("[learning.profile.{name}]: {e}")))?;
         }
         for (key, value) in set {
             set_dotted(&mut table, key, value.clone()).map_err(|e| invalid(format!("{who}: set: {e}")))?;
@@ -765,7 +837,11 @@ pub(crate) mod tests {
     fn a_file_is_laid_over_its_base_key_by_key() {
         let dir = tempfile::tempdir().unwrap();
         std::fs::create_dir(dir.path().join("_base_")).unwrap();
-        std::fs::write(dir.path().join("_base_/recipe.toml"), "[learning.train]\nbatch = 3\nlr = 5e-4\nmax_points = 1234\n").unwrap();
+        std::fs::write(
+            dir.path().join("_base_/recipe.toml"),
+            "[learning.train]\nbatch = 3\nlr = 5e-4\nmax_points = 1234\n",
+        )
+        .unwrap();
         let file = dir.path().join("t.toml");
         let text = ROWS.replacen("target = \"table4\"", "base = \"_base_/recipe.toml\"\ntarget = \"table4\"", 1);
         assert_ne!(text, ROWS);
@@ -775,7 +851,11 @@ pub(crate) mod tests {
         let e = Experiment::load(&file).unwrap();
         let plain = Experiment::parse(Path::new("x.toml"), ROWS).unwrap();
         let (t, p) = (&e.learning.as_ref().unwrap().train, &plain.learning.as_ref().unwrap().train);
-        assert_eq!((t.batch, t.lr, t.max_points), (1, 2e-3, 1234), "batch and lr from the file, max_points from the base");
+        assert_eq!(
+            (t.batch, t.lr, t.max_points),
+            (1, 2e-3, 1234),
+            "batch and lr from the file, max_points from the base"
+        );
         assert_eq!((t.seed, &t.terms, t.steps), (p.seed, &p.terms, p.steps));
         assert_eq!(e.rows, plain.rows);
 
@@ -801,14 +881,17 @@ pub(crate) mod tests {
         let dir = tempfile::tempdir().unwrap();
         std::fs::create_dir(dir.path().join("_base_")).unwrap();
         std::fs::write(dir.path().join("_base_/recipe.toml"), "[learning.train]\nbatch = 3\nlr = 5e-4\n").unwrap();
-        let datasets = ROWS[ROWS.find("[[datasets]]").unwrap()..ROWS.find("[learning]").unwrap()].replace(
-            "flavour = \"kitti\" }",
-            "flavour = \"kitti\", edition = 5 }\ncampaign = { fused_scans = 7 }",
-        );
-        std::fs::write(dir.path().join("_base_/data.toml"), format!("{datasets}[learning.train]\nlr = 1e-3\n")).unwrap();
+        let datasets = ROWS[ROWS.find("[[datasets]]").unwrap()..ROWS.find("[learning]").unwrap()]
+            .replace("flavour = \"kitti\" }", "flavour = \"kitti\", edition = 5 }\ncampaign = { fused_scans = 7 }");
+        std::fs::write(dir.path().join("_base_/data.toml"), format!("{datasets}[learning.train]\nlr = 1e-3\n"))
+            .unwrap();
         // The file without its [[datasets]]: they come from the second base, whose lr wins over the first's.
         let own = ROWS.replacen(&ROWS[ROWS.find("[[datasets]]").unwrap()..ROWS.find("[learning]").unwrap()], "", 1);
-        let text = own.replacen("target = \"table4\"", "base = [\"_base_/recipe.toml\", \"_base_/data.toml\"]\ntarget = \"table4\"", 1);
+        let text = own.replacen(
+            "target = \"table4\"",
+            "base = [\"_base_/recipe.toml\", \"_base_/data.toml\"]\ntarget = \"table4\"",
+            1,
+        );
         let file = dir.path().join("t.toml");
         std::fs::write(&file, &text).unwrap();
         let e = Experiment::load(&file).unwrap();
@@ -824,7 +907,8 @@ pub(crate) mod tests {
         assert_eq!(e.datasets.iter().map(|d| d.name.as_str()).collect::<Vec<_>>(), ["mine"]);
         // An empty list, or a list with a number in it, is refused.
         for bad in ["base = []", "base = [\"_base_/recipe.toml\", 3]"] {
-            std::fs::write(&file, text.replacen("base = [\"_base_/recipe.toml\", \"_base_/data.toml\"]", bad, 1)).unwrap();
+            std::fs::write(&file, text.replacen("base = [\"_base_/recipe.toml\", \"_base_/data.toml\"]", bad, 1))
+                .unwrap();
             let err = Experiment::load(&file).unwrap_err().to_string();
             assert!(err.contains("t.toml") && err.contains("list of them"), "{bad}: {err}");
         }
@@ -844,12 +928,20 @@ pub(crate) mod tests {
         )
         .unwrap();
         let file = dir.path().join("t.toml");
-        std::fs::write(&file, ROWS.replacen("target = \"table4\"", "base = \"_base_/recipe.toml\"\ntarget = \"table4\"", 1)).unwrap();
+        std::fs::write(
+            &file,
+            ROWS.replacen("target = \"table4\"", "base = \"_base_/recipe.toml\"\ntarget = \"table4\"", 1),
+        )
+        .unwrap();
         let e = Experiment::load(&file).unwrap();
         let sparse = &e.rows[0];
         for p in [Profile::Quick, Profile::Default] {
             let t = e.row_learning(&file, sparse, p).unwrap().train;
-            assert_eq!((t.lr, t.schedule, t.batch), (1e-2, Schedule::Cosine { warmup: 0.05 }, 1), "{p:?}: the file's batch, the base's recipe");
+            assert_eq!(
+                (t.lr, t.schedule, t.batch),
+                (1e-2, Schedule::Cosine { warmup: 0.05 }, 1),
+                "{p:?}: the file's batch, the base's recipe"
+            );
         }
         // A profile may also thin the validation scans a row is scored on.
         let thin = std::fs::read_to_string(&base).unwrap() + "[learning.profile.default]\neval_every = 20\n";
@@ -859,17 +951,30 @@ pub(crate) mod tests {
         assert_eq!((every(Profile::Quick), every(Profile::Default), every(Profile::Full)), (None, Some(20), None));
         let (sparse, weak) = (&e.rows[0], &e.rows[1]);
         let full = e.row_learning(&file, sparse, Profile::Full).unwrap();
-        assert_eq!((full.train.lr, full.train.schedule, full.train.batch), (1e-3, Schedule::Step, 4), "the profile's keys win over the file's");
+        assert_eq!(
+            (full.train.lr, full.train.schedule, full.train.batch),
+            (1e-3, Schedule::Step, 4),
+            "the profile's keys win over the file's"
+        );
         assert!(full.profile.is_empty(), "a resolved row carries no profile overrides");
         // The `+ weak` row sets its own lr: it wins on every profile; the profile's other keys still apply.
         let t = e.row_learning(&file, weak, Profile::Full).unwrap().train;
         assert_eq!((t.lr, t.schedule, t.terms.weak), (0.01, Schedule::Step, true));
         // The recipe a report states: the base on each profile, before any row's own keys.
         let b = |p| e.base_learning(&file, p).unwrap().unwrap().train;
-        assert_eq!((b(Profile::Default).lr, b(Profile::Default).schedule, b(Profile::Full).lr, b(Profile::Full).batch), (1e-2, Schedule::Cosine { warmup: 0.05 }, 1e-3, 4));
+        assert_eq!(
+            (b(Profile::Default).lr, b(Profile::Default).schedule, b(Profile::Full).lr, b(Profile::Full).batch),
+            (1e-2, Schedule::Cosine { warmup: 0.05 }, 1e-3, 4)
+        );
         assert!(!b(Profile::Full).terms.weak, "the `+ weak` row's own key is not the base's");
         let stats = ROWS.split("[learning]").next().unwrap().replace("table4", "table1");
-        assert_eq!(Experiment::parse(Path::new("x.toml"), &stats).unwrap().base_learning(Path::new("x.toml"), Profile::Full).unwrap(), None);
+        assert_eq!(
+            Experiment::parse(Path::new("x.toml"), &stats)
+                .unwrap()
+                .base_learning(Path::new("x.toml"), Profile::Full)
+                .unwrap(),
+            None
+        );
         // Without overrides the resolved section serialises as before (run keys of files without profiles stand).
         let plain = Experiment::parse(Path::new("x.toml"), ROWS).unwrap();
         let l = plain.row_learning(Path::new("x.toml"), &plain.rows[0], Profile::Full).unwrap();
@@ -878,10 +983,16 @@ pub(crate) mod tests {
         // A key outside `train`, and a value out of its range on one profile, are errors naming the section.
         std::fs::write(&base, "[learning.profile.full]\n\"steps.full\" = 3\n").unwrap();
         let err = Experiment::load(&file).unwrap_err().to_string();
-        assert!(err.contains("t.toml") && err.contains("[learning.profile.full]") && err.contains("steps.full"), "{err}");
+        assert!(
+            err.contains("t.toml") && err.contains("[learning.profile.full]") && err.contains("steps.full"),
+            "{err}"
+        );
         std::fs::write(&base, "[learning.profile.full]\n\"train.lr\" = -1.0\n").unwrap();
         let err = Experiment::load(&file).unwrap_err().to_string();
-        assert!(err.contains("t.toml") && err.contains("lr") && err.contains("-1") && err.contains("on the full profile"), "{err}");
+        assert!(
+            err.contains("t.toml") && err.contains("lr") && err.contains("-1") && err.contains("on the full profile"),
+            "{err}"
+        );
         std::fs::write(&base, "[learning.profile.fulll]\n\"train.lr\" = 1e-3\n").unwrap();
         let err = Experiment::load(&file).unwrap_err().to_string();
         assert!(err.contains("fulll"), "{err}");
@@ -892,17 +1003,25 @@ pub(crate) mod tests {
         use crate::train::{Sampling, Schedule};
         let (rp, recipe) = committed("recipe.toml");
         let (cp, curve) = committed("curve.toml");
-        let rows: Vec<crate::learning::Learning> = recipe.rows.iter().map(|r| recipe.row_learning(&rp, r, crate::sim::Profile::Default).unwrap()).collect();
-        let at = |name: &str| recipe.rows.iter().position(|r| r.name == name).unwrap_or_else(|| panic!("no row `{name}`"));
+        let rows: Vec<crate::learning::Learning> =
+            recipe.rows.iter().map(|r| recipe.row_learning(&rp, r, crate::sim::Profile::Default).unwrap()).collect();
+        let at =
+            |name: &str| recipe.rows.iter().position(|r| r.name == name).unwrap_or_else(|| panic!("no row `{name}`"));
         // The shared recipe is the study's pick: the curve's default-backbone row, trained with the shared
         // base, is that row of the study, so both targets share its runs.
         let pick = &rows[at("cosine, peak 1e-2 + Lovász-softmax")];
         assert_eq!(pick, &curve.row_learning(&cp, &curve.rows[0], crate::sim::Profile::Default).unwrap());
         // The paper row keeps supplement S.1's settings, and so does the shared base on the full profile.
         let paper = &rows[0].train;
-        assert_eq!((paper.schedule, paper.lr, paper.lr_final, paper.decay_at, paper.terms.lovasz), (Schedule::Step, 1e-3, 1e-4, 0.7, false));
+        assert_eq!(
+            (paper.schedule, paper.lr, paper.lr_final, paper.decay_at, paper.terms.lovasz),
+            (Schedule::Step, 1e-3, 1e-4, 0.7, false)
+        );
         let full = curve.row_learning(&cp, &curve.rows[0], crate::sim::Profile::Full).unwrap().train;
-        assert_eq!((full.schedule, full.lr, full.lr_final, full.decay_at, full.terms.lovasz), (Schedule::Step, 1e-3, 1e-4, 0.7, false));
+        assert_eq!(
+            (full.schedule, full.lr, full.lr_final, full.decay_at, full.terms.lovasz),
+            (Schedule::Step, 1e-3, 1e-4, 0.7, false)
+        );
         let row = |name: &str| &rows[at(name)].train;
         let base = row("base: cosine, peak 3e-3");
         assert_eq!((base.schedule, base.lr), (Schedule::Cosine { warmup: 0.05 }, 3e-3));
@@ -910,7 +1029,8 @@ pub(crate) mod tests {
         let changed = |t: &crate::train::TrainConfig| {
             let (a, b) = (serde_json::to_value(t).unwrap(), serde_json::to_value(base).unwrap());
             let (a, b) = (a.as_object().unwrap(), b.as_object().unwrap());
-            let keys: std::collections::BTreeSet<String> = a.keys().chain(b.keys()).filter(|k| a.get(*k) != b.get(*k)).cloned().collect();
+            let keys: std::collections::BTreeSet<String> =
+                a.keys().chain(b.keys()).filter(|k| a.get(*k) != b.get(*k)).cloned().collect();
             keys.into_iter().collect::<Vec<_>>()
         };
         for (name, lr) in [("cosine, peak 1e-3", 1e-3), ("cosine, peak 1e-2", 1e-2), ("cosine, peak 3e-2", 3e-2)] {
@@ -922,15 +1042,29 @@ pub(crate) mod tests {
         assert_eq!(row("base + class-balanced points").sampling, Sampling::ClassBalanced);
         assert_eq!(changed(row("base + width 32")), ["net"]);
         assert_eq!(row("base + width 32").net.width, 32);
-        assert_eq!((changed(row("base + 20,000 points per scan")), row("base + 20,000 points per scan").max_points), (vec!["max_points".to_string()], 20000));
+        assert_eq!(
+            (changed(row("base + 20,000 points per scan")), row("base + 20,000 points per scan").max_points),
+            (vec!["max_points".to_string()], 20000)
+        );
         assert_eq!((changed(row("base + batch 4")), row("base + batch 4").batch), (vec!["batch".to_string()], 4));
         let lovasz = row("cosine, peak 1e-2 + Lovász-softmax");
-        assert_eq!((changed(lovasz), lovasz.lr, lovasz.terms.lovasz), (vec!["lr".to_string(), "terms".to_string()], 1e-2, true));
+        assert_eq!(
+            (changed(lovasz), lovasz.lr, lovasz.terms.lovasz),
+            (vec!["lr".to_string(), "terms".to_string()], 1e-2, true)
+        );
         let balanced = row("cosine, peak 1e-2 + class-balanced points");
-        assert_eq!((changed(balanced), balanced.lr, balanced.sampling), (vec!["lr".to_string(), "sampling".to_string()], 1e-2, Sampling::ClassBalanced));
+        assert_eq!(
+            (changed(balanced), balanced.lr, balanced.sampling),
+            (vec!["lr".to_string(), "sampling".to_string()], 1e-2, Sampling::ClassBalanced)
+        );
         assert_eq!(rows.len(), 12);
         for (row, l) in recipe.rows.iter().zip(&rows) {
-            assert_eq!((l.budget, l.eval_every, &l.eval_at), (rows[0].budget, rows[0].eval_every, &rows[0].eval_at), "{}", row.name);
+            assert_eq!(
+                (l.budget, l.eval_every, &l.eval_at),
+                (rows[0].budget, rows[0].eval_every, &rows[0].eval_at),
+                "{}",
+                row.name
+            );
         }
     }
 
@@ -995,7 +1129,12 @@ paper_miou = 61.6
             "{ROWS}[[claims]]\ntext = \"weak labels add\"\npaper = \"59.3 -> 61.6\"\ncompare = {{ kind = \"beats\", better = \"+ weak\", worse = [\"sparse only\"] }}\n"
         );
         let e = Experiment::parse(p, &good).unwrap();
-        let want = crate::verdict::RowCheck::Beats { better: crate::verdict::Names::One("+ weak".into()), worse: vec!["sparse only".into()], metric: crate::verdict::Metric::Miou, by: 0.0 };
+        let want = crate::verdict::RowCheck::Beats {
+            better: crate::verdict::Names::One("+ weak".into()),
+            worse: vec!["sparse only".into()],
+            metric: crate::verdict::Metric::Miou,
+            by: 0.0,
+        };
         assert_eq!(e.claims[0].compare.as_ref(), Some(&want));
         assert_eq!(e.claims[0].paper.as_deref(), Some("59.3 -> 61.6"));
         let line_of = |text: &str, needle: &str| text[..text.find(needle).unwrap()].matches('\n').count() + 1;
@@ -1006,16 +1145,27 @@ paper_miou = 61.6
         assert!(err.starts_with(&format!("ablations/t.toml: line {line}, column ")), "{err}");
         assert!(err.contains("`sparse-only` is not a row of this file (rows: `sparse only`, `+ weak`)"), "{err}");
         // A class metric must be a class of the dataset's label space.
-        let class = good.replace("worse = [\"sparse only\"]", "worse = [\"sparse only\"], metric = { class = \"pedestrian\" }");
+        let class =
+            good.replace("worse = [\"sparse only\"]", "worse = [\"sparse only\"], metric = { class = \"pedestrian\" }");
         let err = Experiment::parse(p, &class).unwrap_err().to_string();
         assert!(err.contains("`pedestrian` is not a class of dataset `SemanticKITTI-like`"), "{err}");
-        let person = good.replace("worse = [\"sparse only\"]", "worse = [\"sparse only\"], metric = { class = \"person\" }");
+        let person =
+            good.replace("worse = [\"sparse only\"]", "worse = [\"sparse only\"], metric = { class = \"person\" }");
         let e = Experiment::parse(p, &person).unwrap();
-        assert_eq!(e.claims[0].compare.as_ref().unwrap().metrics(), vec![&crate::verdict::Metric::Class("person".into())]);
+        assert_eq!(
+            e.claims[0].compare.as_ref().unwrap().metrics(),
+            vec![&crate::verdict::Metric::Class("person".into())]
+        );
         // One rule per claim, and a well-formed one.
         let none = good.replace("compare = ", "# compare = ");
         let err = Experiment::parse(p, &none).unwrap_err().to_string();
-        assert!(err.contains(&format!("line {}, column 8: claim `weak labels add`: give one rule", line_of(&none, "text = \"weak"))), "{err}");
+        assert!(
+            err.contains(&format!(
+                "line {}, column 8: claim `weak labels add`: give one rule",
+                line_of(&none, "text = \"weak")
+            )),
+            "{err}"
+        );
         let itself = good.replace("worse = [\"sparse only\"]", "worse = [\"+ weak\"]");
         assert!(Experiment::parse(p, &itself).unwrap_err().to_string().contains("compared with itself"));
         // An unknown kind of comparison is refused by the parser, with its position.
@@ -1026,18 +1176,31 @@ paper_miou = 61.6
     #[test]
     fn a_seed_offset_moves_each_rows_own_training_and_campaign_seeds() {
         let p = Path::new("ablations/t.toml");
-        let text = ROWS.replacen("set = { \"train.terms.weak\" = true", "campaign = { seed = 7 }\nset = { \"train.seed\" = 40, \"train.terms.weak\" = true", 1);
+        let text = ROWS.replacen(
+            "set = { \"train.terms.weak\" = true",
+            "campaign = { seed = 7 }\nset = { \"train.seed\" = 40, \"train.terms.weak\" = true",
+            1,
+        );
         let e = Experiment::parse(p, &text).unwrap();
         let base_campaign = crate::campaign::CampaignConfig::default();
         let seeds = |e: &Experiment| -> Vec<(u64, u64)> {
             e.rows
                 .iter()
-                .map(|r| (e.row_learning(p, r, crate::sim::Profile::Default).unwrap().train.seed, e.row_campaign(p, r, &base_campaign).unwrap().seed))
+                .map(|r| {
+                    (
+                        e.row_learning(p, r, crate::sim::Profile::Default).unwrap().train.seed,
+                        e.row_campaign(p, r, &base_campaign).unwrap().seed,
+                    )
+                })
                 .collect()
         };
         let (s0, c0) = seeds(&e)[0];
         assert_eq!(seeds(&e)[1], (40, 7));
-        assert_eq!(e.with_seed(p, crate::sim::Profile::Default, 0, true).unwrap(), e, "offset 0 is the file as written");
+        assert_eq!(
+            e.with_seed(p, crate::sim::Profile::Default, 0, true).unwrap(),
+            e,
+            "offset 0 is the file as written"
+        );
         let moved = e.with_seed(p, crate::sim::Profile::Default, 2, true).unwrap();
         assert_eq!(seeds(&moved), vec![(s0 + 2, c0 + 2), (42, 9)]);
         // Without vary_labels the labels stay those of the file.
@@ -1073,7 +1236,8 @@ paper_miou = 61.6
     #[test]
     fn a_distillation_row_must_name_a_student_and_a_teacher_above_it() {
         let p = Path::new("t.toml");
-        let teacher = "\n[[rows]]\nname = \"teacher\"\nlabels = \"less\"\nset = { \"teacher\" = { other_points = 10 } }\n";
+        let teacher =
+            "\n[[rows]]\nname = \"teacher\"\nlabels = \"less\"\nset = { \"teacher\" = { other_points = 10 } }\n";
         let distill = |student: &str, t: &str| {
             format!("\n[[rows]]\nname = \"after\"\nlabels = \"less\"\ndistill = {{ student = \"{student}\", teacher = \"{t}\" }}\n")
         };
@@ -1138,11 +1302,35 @@ paper_miou = 61.6
             ("budget = \"less-clicks\"", "budget = { share = 1.5 }", "budget.share", "budget = {", "(0, 1]"),
             ("batch = 1,", "batch = 0,", "train.batch", "train = {", "1..=1024"),
             ("quick = 2,", "quick = 0,", "steps.quick", "steps = {", "1..="),
-            ("paper_miou = 61.6", "paper_miou = 61.6\ncampaign = { fused_scans = 0 }", "fused_scans", "fused_scans = 0", "1..="),
-            ("paper_miou = 61.6", "paper_miou = 61.6\ncampaign = { \"rule.class_share\" = -0.1 }", "rule.class_share", "class_share", "[0, 1)"),
+            (
+                "paper_miou = 61.6",
+                "paper_miou = 61.6\ncampaign = { fused_scans = 0 }",
+                "fused_scans",
+                "fused_scans = 0",
+                "1..=",
+            ),
+            (
+                "paper_miou = 61.6",
+                "paper_miou = 61.6\ncampaign = { \"rule.class_share\" = -0.1 }",
+                "rule.class_share",
+                "class_share",
+                "[0, 1)",
+            ),
             ("paper_miou = 61.6", "paper_miou = 61.6\nnoise = 1.5", "noise", "noise = 1.5", "[0, 1)"),
-            ("terms = {", "proto_temperature = -1.0, terms = {", "train.proto_temperature", "proto_temperature", "(0, inf)"),
-            ("\"train.lr\" = 0.01", "\"train.net.depth\" = 4, \"train.net.range_bins\" = 60", "train.net.range_bins", "range_bins", "multiple of"),
+            (
+                "terms = {",
+                "proto_temperature = -1.0, terms = {",
+                "train.proto_temperature",
+                "proto_temperature",
+                "(0, inf)",
+            ),
+            (
+                "\"train.lr\" = 0.01",
+                "\"train.net.depth\" = 4, \"train.net.range_bins\" = 60",
+                "train.net.range_bins",
+                "range_bins",
+                "multiple of",
+            ),
         ];
         for (from, to, key, line_text, range) in cases {
             let bad = ROWS.replace(from, to);
@@ -1155,7 +1343,12 @@ paper_miou = 61.6
         // A dataset's own campaign is checked too.
         let bad = ROWS.replace("flavour = \"kitti\" }", "flavour = \"kitti\" }\ncampaign = { noise = -0.5 }");
         let err = Experiment::parse(p, &bad).unwrap_err().to_string();
-        assert!(err.contains("dataset campaign") && err.contains("noise") && err.contains(&format!("line {},", line_of(&bad, "noise = -0.5"))), "{err}");
+        assert!(
+            err.contains("dataset campaign")
+                && err.contains("noise")
+                && err.contains(&format!("line {},", line_of(&bad, "noise = -0.5"))),
+            "{err}"
+        );
         // A sweep point out of range fails before anything runs.
         let e = Experiment::parse(p, ROWS).unwrap();
         let err = e.with_overrides(p, &[("train.batch".into(), toml::Value::Integer(0))]).unwrap_err().to_string();
@@ -1173,8 +1366,14 @@ paper_miou = 61.6
         let bad = ROWS.replace("name = \"+ weak\"", "name = \"sparse only\"");
         let err = Experiment::parse(p, &bad).unwrap_err().to_string();
         let first = line_of(&bad, "name = \"sparse only\"");
-        let second = bad.lines().enumerate().filter(|(_, l)| l.contains("name = \"sparse only\"")).nth(1).unwrap().0 + 1;
-        assert!(err.contains(&format!("lines {first} and {second}")) && err.contains("sparse only") && err.contains("unique"), "{err}");
+        let second =
+            bad.lines().enumerate().filter(|(_, l)| l.contains("name = \"sparse only\"")).nth(1).unwrap().0 + 1;
+        assert!(
+            err.contains(&format!("lines {first} and {second}"))
+                && err.contains("sparse only")
+                && err.contains("unique"),
+            "{err}"
+        );
     }
 
     #[test]
@@ -1188,11 +1387,16 @@ paper_miou = 61.6
     #[test]
     fn a_click_log_row_names_its_folder_from_the_file_and_may_cut_it_by_time() {
         let p = Path::new("experiments/mine/x.toml");
-        let text = ROWS.replacen("labels = \"less\"", "labels = { clicks = \"annotator\" }", 1).replacen("labels = \"less\"", "labels = { clicks-within = { clicks = \"/data/labels\", seconds = 600 } }", 1);
+        let text = ROWS.replacen("labels = \"less\"", "labels = { clicks = \"annotator\" }", 1).replacen(
+            "labels = \"less\"",
+            "labels = { clicks-within = { clicks = \"/data/labels\", seconds = 600 } }",
+            1,
+        );
         let e = Experiment::parse(p, &text).unwrap();
         assert_eq!(e.rows[0].labels, LabelSource::Clicks(PathBuf::from("experiments/mine/annotator")));
         assert_eq!(e.rows[1].labels, LabelSource::ClicksWithin { clicks: PathBuf::from("/data/labels"), seconds: 600 });
-        let bad = ROWS.replacen("labels = \"less\"", "labels = { clicks-within = { clicks = \"a\", minutes = 10 } }", 1);
+        let bad =
+            ROWS.replacen("labels = \"less\"", "labels = { clicks-within = { clicks = \"a\", minutes = 10 } }", 1);
         let err = Experiment::parse(p, &bad).unwrap_err().to_string();
         assert!(err.contains("minutes") && err.contains("seconds"), "{err}");
     }
@@ -1201,7 +1405,10 @@ paper_miou = 61.6
     fn a_benchmark_edition_is_one_this_build_generates() {
         let p = Path::new("experiments/x.toml");
         let old = GOOD.replace("flavour = \"kitti\" }", "flavour = \"kitti\", edition = 4 }");
-        assert_eq!(Experiment::parse(p, &old).unwrap().datasets[0].data, DataSource::Synthetic { flavour: Flavour::Kitti, edition: Some(4) });
+        assert_eq!(
+            Experiment::parse(p, &old).unwrap().datasets[0].data,
+            DataSource::Synthetic { flavour: Flavour::Kitti, edition: Some(4) }
+        );
         let bad = GOOD.replace("flavour = \"kitti\" }", "flavour = \"kitti\", edition = 3 }");
         let err = Experiment::parse(p, &bad).unwrap_err().to_string();
         assert!(err.contains("experiments/x.toml") && err.contains("edition 3"), "{err}");
@@ -1237,7 +1444,10 @@ paper_miou = 61.6
         let m = e.rows[3].inloop.as_ref().unwrap();
         assert!(m.keep);
         assert_eq!(m.score, crate::inloop::ScoreConfig { entropy: 1.0, rarity: 1.0 });
-        assert_eq!(e.row_learning(p, &e.rows[3], crate::sim::Profile::Default).unwrap().budget, crate::learning::LabelBudget::LessShare(0.25));
+        assert_eq!(
+            e.row_learning(p, &e.rows[3], crate::sim::Profile::Default).unwrap().budget,
+            crate::learning::LabelBudget::LessShare(0.25)
+        );
         // The model must be a row above.
         let err = Experiment::parse(p, &format!("{ROWS}{}{subset}", looped("eighth", ""))).unwrap_err().to_string();
         assert!(err.contains("round 1") && err.contains("not a row above"), "{err}");
@@ -1247,7 +1457,9 @@ paper_miou = 61.6
         // ...and without keeping, any single-scan row may choose.
         Experiment::parse(p, &format!("{ROWS}{}", looped("sparse only", ", keep = false"))).unwrap();
         // A typo in the score is a parse error with its line.
-        let err = Experiment::parse(p, &format!("{ROWS}{subset}{}", looped("eighth", ", score = { entropi = 1.0 }"))).unwrap_err().to_string();
+        let err = Experiment::parse(p, &format!("{ROWS}{subset}{}", looped("eighth", ", score = { entropi = 1.0 }")))
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("entropi") && err.contains("rarity") && err.contains("line"), "{err}");
         // An in-loop row labels LESS components under a share of LESS's clicks.
         let wrong = format!("{ROWS}{subset}{}", looped("eighth", "")).replace("less-share = 0.25", "share = 0.001");
@@ -1268,6 +1480,9 @@ paper_miou = 61.6
         assert!(err.contains("single-scan rows"), "{err}");
         // `less-share = 1` is LESS's own budget.
         assert_eq!(crate::learning::LabelBudget::LessShare(1.0).normalized(), crate::learning::LabelBudget::LessClicks);
-        assert_eq!(crate::learning::LabelBudget::LessShare(0.5).normalized(), crate::learning::LabelBudget::LessShare(0.5));
+        assert_eq!(
+            crate::learning::LabelBudget::LessShare(0.5).normalized(),
+            crate::learning::LabelBudget::LessShare(0.5)
+        );
     }
 }

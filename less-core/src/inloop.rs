@@ -36,7 +36,12 @@ impl crate::settings::Checked for ScoreConfig {
     fn check_ranges(&self, r: &mut crate::settings::Ranges) {
         r.real("entropy", self.entropy, (0.0, false), (f64::INFINITY, true), "a weight");
         r.real("rarity", self.rarity, (0.0, false), (f64::INFINITY, true), "a weight");
-        r.require("entropy", self.entropy + self.rarity > 0.0, self.entropy, "entropy and rarity weights must not both be 0 (every component would be worth the same)");
+        r.require(
+            "entropy",
+            self.entropy + self.rarity > 0.0,
+            self.entropy,
+            "entropy and rarity weights must not both be 0 (every component would be worth the same)",
+        );
     }
 }
 
@@ -97,13 +102,21 @@ impl Part {
                 k != IGNORED && chosen[k as usize]
             })
             .collect();
-        Clicks { point: keep.iter().map(|&j| self.clicks.point[j]).collect(), class: keep.iter().map(|&j| self.clicks.class[j]).collect() }
+        Clicks {
+            point: keep.iter().map(|&j| self.clicks.point[j]).collect(),
+            class: keep.iter().map(|&j| self.clicks.class[j]).collect(),
+        }
     }
 
     /// Training labels of every scan of the part from the chosen components' clicks: sparse, weak and
     /// propagated labels exactly as LESS derives them, none on components not chosen.
     pub fn labels(&self, chosen: &[bool]) -> Vec<TrainingLabels> {
-        derive_scans(&self.scan_ids, &self.scan_offsets, Some((&self.ids, self.components)), &self.chosen_clicks(chosen))
+        derive_scans(
+            &self.scan_ids,
+            &self.scan_offsets,
+            Some((&self.ids, self.components)),
+            &self.chosen_clicks(chosen),
+        )
     }
 }
 
@@ -264,7 +277,8 @@ pub fn from_lists(lists: &[Vec<u32>], parts: &[Part]) -> Result<Vec<Vec<bool>>, 
         .map(|(j, (l, p))| {
             let mut f = vec![false; p.components];
             for &k in l {
-                *f.get_mut(k as usize).ok_or_else(|| format!("sub-sequence {j}: component {k} of {}", p.components))? = true;
+                *f.get_mut(k as usize)
+                    .ok_or_else(|| format!("sub-sequence {j}: component {k} of {}", p.components))? = true;
             }
             Ok(f)
         })

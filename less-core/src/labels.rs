@@ -40,7 +40,12 @@ pub fn derive(cloud: &FusedCloud, components: Option<(&[u32], usize)>, clicks: &
 
 /// [`derive`] from a fused cloud's scan layout only (`scan_ids`, and `scan_offsets` into the fused points):
 /// what a kept pre-segmentation needs without its points.
-pub fn derive_scans(scan_ids: &[usize], scan_offsets: &[usize], components: Option<(&[u32], usize)>, clicks: &Clicks) -> Vec<TrainingLabels> {
+pub fn derive_scans(
+    scan_ids: &[usize],
+    scan_offsets: &[usize],
+    components: Option<(&[u32], usize)>,
+    clicks: &Clicks,
+) -> Vec<TrainingLabels> {
     let n = scan_offsets.last().copied().unwrap_or(0);
     let mut sparse = vec![0u8; n];
     for (&p, &k) in clicks.point.iter().zip(&clicks.class) {
@@ -50,7 +55,8 @@ pub fn derive_scans(scan_ids: &[usize], scan_offsets: &[usize], components: Opti
         Some((ids, nc)) => {
             let mask = component_masks(clicks, ids, nc);
             let weak: Vec<u32> = ids.iter().map(|&c| if c == IGNORED { 0 } else { mask[c as usize] }).collect();
-            let propagated = weak.iter().map(|&m| if m.count_ones() == 1 { m.trailing_zeros() as u8 } else { 0 }).collect();
+            let propagated =
+                weak.iter().map(|&m| if m.count_ones() == 1 { m.trailing_zeros() as u8 } else { 0 }).collect();
             (weak, propagated)
         }
         None => (vec![0u32; n], vec![0u8; n]),
@@ -187,7 +193,11 @@ impl LabelCounts {
         self.weak += o.weak;
         self.propagated += o.propagated;
         self.propagated_correct += o.propagated_correct;
-        for (a, b) in [(&mut self.class_points, &o.class_points), (&mut self.class_sparse, &o.class_sparse), (&mut self.class_propagated, &o.class_propagated)] {
+        for (a, b) in [
+            (&mut self.class_points, &o.class_points),
+            (&mut self.class_sparse, &o.class_sparse),
+            (&mut self.class_propagated, &o.class_propagated),
+        ] {
             if a.len() < b.len() {
                 a.resize(b.len(), 0);
             }
@@ -252,7 +262,10 @@ mod tests {
         let truth = [1, 1, 1, 3, 2, 2, 5, 5, 4, 4];
         let mut counts = LabelCounts::new(19);
         counts.add(&truth, Some((&ids, 2)), &clicks);
-        assert_eq!((counts.points, counts.sparse, counts.weak, counts.propagated, counts.propagated_correct), (10, 3, 8, 4, 3));
+        assert_eq!(
+            (counts.points, counts.sparse, counts.weak, counts.propagated, counts.propagated_correct),
+            (10, 3, 8, 4, 3)
+        );
         // The same numbers from the per-scan training labels, plus the weak labels that hold the truth.
         let mut q = LabelQuality::default();
         for s in &l {

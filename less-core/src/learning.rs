@@ -45,7 +45,12 @@ impl Checked for Learning {
                 r.share(&format!("eval_at[{k}]"), f, true, false, "a share of the steps");
             }
             let ascending = at.windows(2).all(|w| w[0] < w[1]);
-            r.require("eval_at", !at.is_empty() && ascending, format!("{at:?}"), "must be a non-empty list of shares in ascending order");
+            r.require(
+                "eval_at",
+                !at.is_empty() && ascending,
+                format!("{at:?}"),
+                "must be a non-empty list of shares in ascending order",
+            );
         }
     }
 }
@@ -178,7 +183,8 @@ mod tests {
     use super::*;
 
     fn learning(eval_at: Option<Vec<f64>>) -> Learning {
-        let mut l: Learning = toml::from_str("budget = { share = 1.0 }\nsteps = { quick = 2, default = 600, full = 60000 }").unwrap();
+        let mut l: Learning =
+            toml::from_str("budget = { share = 1.0 }\nsteps = { quick = 2, default = 600, full = 60000 }").unwrap();
         l.eval_at = eval_at;
         l
     }
@@ -194,7 +200,12 @@ mod tests {
 
     #[test]
     fn curve_shares_must_be_ascending_shares() {
-        for (bad, key) in [(vec![0.5, 0.25], "eval_at"), (vec![0.0, 0.5], "eval_at[0]"), (vec![0.5, 1.5], "eval_at[1]"), (vec![], "eval_at")] {
+        for (bad, key) in [
+            (vec![0.5, 0.25], "eval_at"),
+            (vec![0.0, 0.5], "eval_at[0]"),
+            (vec![0.5, 1.5], "eval_at[1]"),
+            (vec![], "eval_at"),
+        ] {
             let v = learning(Some(bad.clone())).violations();
             assert!(v.iter().any(|o| o.key == key), "{bad:?}: {v:?}");
         }

@@ -74,7 +74,13 @@ impl crate::settings::Checked for PresegConfig {
         r.positive("cell_m", self.cell_m as f64, "a cell side in metres");
         r.positive("ransac_threshold_m", self.ransac_threshold_m as f64, "a distance in metres");
         r.int("ransac_iterations", self.ransac_iterations as usize, 1, 1_000_000, "plane hypotheses per cell");
-        r.real("max_tilt_deg", self.max_tilt_deg as f64, (0.0, true), (90.0, false), "an angle from vertical in degrees");
+        r.real(
+            "max_tilt_deg",
+            self.max_tilt_deg as f64,
+            (0.0, true),
+            (90.0, false),
+            "an angle from vertical in degrees",
+        );
         // Three points always span a plane: fewer than three cannot support one.
         r.int("min_ground_points", self.min_ground_points as usize, 3, MAX_COUNT, "points");
         r.positive("d", self.d as f64, "the adaptive connectivity factor");
@@ -1740,14 +1746,18 @@ mod tests {
         // about 40% of the fence (800 points), more than the ground's 300 plus the fence's foot; a plane
         // tilted across the cell does better still, cutting the fence's band and a strip of the ground.
         let mut rng = ChaCha8Rng::seed_from_u64(11);
-        let mut xyz: Vec<[f32; 3]> =
-            (0..300).map(|_| [rng.random_range(0.1..4.9), rng.random_range(0.1..4.9), -1.6 + rng.random_range(-0.02..0.02)]).collect();
-        xyz.extend((0..2000).map(|_| [rng.random_range(0.1..4.9), 2.5 + rng.random_range(-0.02..0.02), rng.random_range(-1.6..-0.6)]));
+        let mut xyz: Vec<[f32; 3]> = (0..300)
+            .map(|_| [rng.random_range(0.1..4.9), rng.random_range(0.1..4.9), -1.6 + rng.random_range(-0.02..0.02)])
+            .collect();
+        xyz.extend(
+            (0..2000).map(|_| {
+                [rng.random_range(0.1..4.9), 2.5 + rng.random_range(-0.02..0.02), rng.random_range(-1.6..-0.6)]
+            }),
+        );
         let cloud = cloud_of(xyz);
         let ground_share = |g: &Ground| g.is_ground[..300].iter().filter(|&&x| x).count() as f64 / 300.0;
-        let fence_mid = |g: &Ground| {
-            (300..2300).filter(|&i| g.is_ground[i] && cloud.xyz[i][2] > -1.2).count() as f64 / 2000.0
-        };
+        let fence_mid =
+            |g: &Ground| (300..2300).filter(|&i| g.is_ground[i] && cloud.xyz[i][2] > -1.2).count() as f64 / 2000.0;
         let paper = detect_ground(&cloud, &PresegConfig::default());
         assert!(ground_share(&paper) < 0.5, "the paper's RANSAC keeps {} of the ground", ground_share(&paper));
         assert!(fence_mid(&paper) > 0.2, "and takes {} of the fence as ground", fence_mid(&paper));

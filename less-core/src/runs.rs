@@ -53,7 +53,11 @@ impl FolderLock {
     }
 
     fn holder(path: &Path) -> String {
-        std::fs::read_to_string(path).ok().map(|s| s.trim().to_string()).filter(|s| !s.is_empty()).unwrap_or_else(|| "unknown".into())
+        std::fs::read_to_string(path)
+            .ok()
+            .map(|s| s.trim().to_string())
+            .filter(|s| !s.is_empty())
+            .unwrap_or_else(|| "unknown".into())
     }
 
     fn claim(file: std::fs::File, path: PathBuf) -> Result<FolderLock, RunError> {
@@ -95,7 +99,9 @@ impl FolderLock {
         let (file, path) = Self::open(dir)?;
         match file.try_lock() {
             Ok(()) => Self::claim(file, path),
-            Err(std::fs::TryLockError::WouldBlock) => Err(RunError::Busy { path: dir.to_path_buf(), holder: Self::holder(&path) }),
+            Err(std::fs::TryLockError::WouldBlock) => {
+                Err(RunError::Busy { path: dir.to_path_buf(), holder: Self::holder(&path) })
+            }
             Err(std::fs::TryLockError::Error(source)) => Err(RunError::Io { path, source }),
         }
     }
@@ -212,7 +218,8 @@ const SEGMENTS: &str = "segments.json";
 pub fn heartbeat(dir: &Path) -> Result<(), RunError> {
     let path = dir.join(SEGMENTS);
     let Ok(text) = std::fs::read_to_string(&path) else { return Ok(()) };
-    let mut segments: Vec<Segment> = serde_json::from_str(&text).map_err(|e| RunError::Corrupt { path: path.clone(), message: e.to_string() })?;
+    let mut segments: Vec<Segment> =
+        serde_json::from_str(&text).map_err(|e| RunError::Corrupt { path: path.clone(), message: e.to_string() })?;
     if let Some(last) = segments.last_mut() {
         last.last_write = Some(now_s());
     }
@@ -254,8 +261,10 @@ impl RunStore {
             if !metrics_path.is_file() {
                 return Ok(None);
             }
-            let text = std::fs::read_to_string(&metrics_path).map_err(|source| RunError::Io { path: metrics_path.clone(), source })?;
-            let metrics = serde_json::from_str(&text).map_err(|e| RunError::Corrupt { path: metrics_path.clone(), message: e.to_string() })?;
+            let text = std::fs::read_to_string(&metrics_path)
+                .map_err(|source| RunError::Io { path: metrics_path.clone(), source })?;
+            let metrics = serde_json::from_str(&text)
+                .map_err(|e| RunError::Corrupt { path: metrics_path.clone(), message: e.to_string() })?;
             note_used(dir);
             Ok(Some(metrics))
         };
@@ -270,7 +279,8 @@ impl RunStore {
         // Earlier segments of this run (killed before they finished): each counts until its last write,
         // read before this segment writes anything.
         let seg_path = dir.join(SEGMENTS);
-        let mut segments: Vec<Segment> = std::fs::read_to_string(&seg_path).ok().and_then(|t| serde_json::from_str(&t).ok()).unwrap_or_default();
+        let mut segments: Vec<Segment> =
+            std::fs::read_to_string(&seg_path).ok().and_then(|t| serde_json::from_str(&t).ok()).unwrap_or_default();
         if let Some(last) = segments.last_mut() {
             if last.last_write.is_none() {
                 last.last_write = last_write(&dir).map(|t| t.max(last.start));
@@ -303,7 +313,10 @@ impl RunStore {
 pub fn upgrade_metrics<M: Serialize>(dir: &Path, metrics: &M) -> Result<(), RunError> {
     let path = dir.join("metrics.json");
     if !path.is_file() {
-        return Err(RunError::Io { path, source: std::io::Error::new(std::io::ErrorKind::NotFound, "not a finished run") });
+        return Err(RunError::Io {
+            path,
+            source: std::io::Error::new(std::io::ErrorKind::NotFound, "not a finished run"),
+        });
     }
     write_atomic(&path, serde_json::to_string_pretty(metrics).expect("metrics serialise").as_bytes())
 }
@@ -401,7 +414,8 @@ mod tests {
         let copied = tmp.path().join(run_key("t", &2, 0)).join("checkpoint.safetensors");
         std::fs::write(&copied, b"x").unwrap();
         let resumed = store.get_or_run("t", &2, 0, |_| Ok::<_, RunError>(2u32)).unwrap();
-        let t2: Timings = serde_json::from_str(&std::fs::read_to_string(resumed.dir.join("timings.json")).unwrap()).unwrap();
+        let t2: Timings =
+            serde_json::from_str(&std::fs::read_to_string(resumed.dir.join("timings.json")).unwrap()).unwrap();
         assert!(t2.wall_s >= 0.19 && t2.wall_s < 0.45, "counted until the heartbeat, not the copy: {}", t2.wall_s);
         let done = store
             .get_or_run("t", &1, 0, |_| {
@@ -409,7 +423,8 @@ mod tests {
                 Ok::<_, RunError>(1u32)
             })
             .unwrap();
-        let t: Timings = serde_json::from_str(&std::fs::read_to_string(done.dir.join("timings.json")).unwrap()).unwrap();
+        let t: Timings =
+            serde_json::from_str(&std::fs::read_to_string(done.dir.join("timings.json")).unwrap()).unwrap();
         assert_eq!((t.resumes, t.segments.len()), (1, 2));
         assert!(t.segments[0].end.is_none() && t.segments[0].last_write.is_some() && t.segments[1].end.is_some());
         // 0.2 s until the first segment's last write plus 0.1 s of the second; not the 0.3 s pause between.

@@ -113,9 +113,15 @@ mod tests {
         let v = r.violations;
         assert_eq!(v.len(), 4, "{v:?}");
         assert_eq!(v[0].key, "train.lr");
-        assert_eq!(v[0].to_string(), "`train.lr` = -0.001 is out of range: a learning rate must be finite and in (0, inf)");
+        assert_eq!(
+            v[0].to_string(),
+            "`train.lr` = -0.001 is out of range: a learning rate must be finite and in (0, inf)"
+        );
         assert_eq!(v[1].to_string(), "`train.batch` = 0 is out of range: scans per batch must be in 1..=64");
-        assert_eq!(v[2].to_string(), "`train.decay_at` = 7 is out of range: a share of the steps must be finite and in [0, 1]");
+        assert_eq!(
+            v[2].to_string(),
+            "`train.decay_at` = 7 is out of range: a share of the steps must be finite and in [0, 1]"
+        );
         assert!(v[3].to_string().contains("NaN") && v[3].range.contains("[0, 1)"), "{}", v[3]);
     }
 }

@@ -132,7 +132,12 @@ mod tests {
     fn shortfalls_name_each_class_short_of_points_or_instances() {
         let space = LabelSpace::SemanticKitti;
         let n = space.num_classes() + 1;
-        let mut s = ClassStats { label_space: Some(space), per_class: vec![100; n], instances: vec![3; n], ..Default::default() };
+        let mut s = ClassStats {
+            label_space: Some(space),
+            per_class: vec![100; n],
+            instances: vec![3; n],
+            ..Default::default()
+        };
         assert!(s.shortfalls(space, 3, 100).is_empty());
         // Stuff classes have no instances and need none.
         let road = space.class_id("road").unwrap() as usize;

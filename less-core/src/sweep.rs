@@ -31,7 +31,10 @@ pub fn parse_axis(arg: &str) -> Result<Axis, String> {
                 return Err(format!("`{arg}`: an empty value"));
             }
             // Parse as the right-hand side of a TOML assignment; fall back to a plain string.
-            Ok(toml::from_str::<toml::Table>(&format!("v = {v}")).ok().and_then(|mut t| t.remove("v")).unwrap_or_else(|| toml::Value::String(v.to_string())))
+            Ok(toml::from_str::<toml::Table>(&format!("v = {v}"))
+                .ok()
+                .and_then(|mut t| t.remove("v"))
+                .unwrap_or_else(|| toml::Value::String(v.to_string())))
         })
         .collect::<Result<Vec<_>, _>>()?;
     Ok(Axis { key: key.to_string(), values })
@@ -81,8 +84,10 @@ impl Shard {
 
     pub fn parse(s: &str) -> Result<Shard, String> {
         let (i, n) = s.split_once('/').ok_or_else(|| format!("shard `{s}`: expected i/N, e.g. 2/8"))?;
-        let (index, count): (usize, usize) =
-            (i.trim().parse().map_err(|_| format!("shard `{s}`: `{i}` is not a number"))?, n.trim().parse().map_err(|_| format!("shard `{s}`: `{n}` is not a number"))?);
+        let (index, count): (usize, usize) = (
+            i.trim().parse().map_err(|_| format!("shard `{s}`: `{i}` is not a number"))?,
+            n.trim().parse().map_err(|_| format!("shard `{s}`: `{n}` is not a number"))?,
+        );
         if count == 0 || index == 0 || index > count {
             return Err(format!("shard `{s}`: needs 1 <= i <= N"));
         }
@@ -115,7 +120,10 @@ pub fn slurm_script(command: &[String], workdir: &str, tasks: usize, log_dir: &s
     let mut s = String::new();
     let _ = writeln!(s, "#!/usr/bin/env bash");
     let _ = writeln!(s, "# A Slurm job array over the shards of a less sweep; submit with `sbatch sweep.slurm.sh`.");
-    let _ = writeln!(s, "# Every task runs one shard; finished runs are never recomputed, so a failed task can simply be resubmitted,");
+    let _ = writeln!(
+        s,
+        "# Every task runs one shard; finished runs are never recomputed, so a failed task can simply be resubmitted,"
+    );
     let _ = writeln!(s, "# and the sweep folder merges whatever shards have finished.");
     let _ = writeln!(s, "#SBATCH --job-name=less-sweep");
     let _ = writeln!(s, "#SBATCH --array=1-{tasks}");
@@ -158,7 +166,8 @@ mod tests {
         let axes = vec![parse_axis("a=1,2").unwrap(), parse_axis("b=x,y,z").unwrap()];
         let p = points(&axes);
         assert_eq!(p.len(), 6);
-        let flat: Vec<String> = p.iter().map(|q| q.iter().map(|(k, v)| format!("{k}={v}")).collect::<Vec<_>>().join(" ")).collect();
+        let flat: Vec<String> =
+            p.iter().map(|q| q.iter().map(|(k, v)| format!("{k}={v}")).collect::<Vec<_>>().join(" ")).collect();
         assert_eq!(flat[0], "a=1 b=\"x\"");
         assert_eq!(flat[2], "a=1 b=\"z\"");
         assert_eq!(flat[3], "a=2 b=\"x\"");
@@ -195,7 +204,11 @@ mod tests {
 
     #[test]
     fn the_slurm_script_is_valid_bash_and_runs_the_shards() {
-        let cmd: Vec<String> = ["cargo", "xtask", "sweep", "ablations/table4.toml", "--set", "train.lr=1e-3,1e-4", "--out", "my sweeps/x"].iter().map(|s| s.to_string()).collect();
+        let cmd: Vec<String> =
+            ["cargo", "xtask", "sweep", "ablations/table4.toml", "--set", "train.lr=1e-3,1e-4", "--out", "my sweeps/x"]
+                .iter()
+                .map(|s| s.to_string())
+                .collect();
         let s = slurm_script(&cmd, "/work/less", 6, "my sweeps/x/logs");
         assert!(s.contains("#SBATCH --array=1-6"));
         assert!(s.contains("#SBATCH --chdir=/work/less\n"), "{s}");
@@ -224,6 +237,9 @@ mod tests {
             .unwrap();
         assert!(st.success());
         let got = std::fs::read_to_string(&record).unwrap();
-        assert_eq!(got.trim(), "xtask sweep ablations/table4.toml --set train.lr=1e-3,1e-4 --out my sweeps/x --shard 4/6");
+        assert_eq!(
+            got.trim(),
+            "xtask sweep ablations/table4.toml --set train.lr=1e-3,1e-4 --out my sweeps/x --shard 4/6"
+        );
     }
 }

@@ -13,13 +13,13 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
+use crate::checkpoint::{load_checkpoint, save_checkpoint, Resumable};
 use crate::eval::Confusion;
 use crate::labels::TrainingLabels;
+use crate::nn::adam::{Adam, ParamsAdamW};
 use crate::nn::loss::{class_weights, lovasz_softmax, weak_loss, weighted_ce, LossTerms, Prototypes};
 use crate::nn::model::{Batch, PolarNet, PolarNetConfig, Segmenter};
-use crate::nn::adam::{Adam, ParamsAdamW};
 use crate::nn::Params;
-use crate::checkpoint::{load_checkpoint, save_checkpoint, Resumable};
 use crate::settings::{Checked, Ranges, MAX_COUNT};
 
 #[derive(Debug, thiserror::Error)]
@@ -160,7 +160,12 @@ impl TrainConfig {
     /// supplement S.1's settings); the network is described by its own config.
     pub fn recipe_summary(&self) -> String {
         let schedule = match self.schedule {
-            Schedule::Step => format!("lr {:e} stepped to {:e} after {}% of the steps", self.lr, self.lr_final, (100.0 * self.decay_at).round()),
+            Schedule::Step => format!(
+                "lr {:e} stepped to {:e} after {}% of the steps",
+                self.lr,
+                self.lr_final,
+                (100.0 * self.decay_at).round()
+            ),
             Schedule::Cosine { warmup } => format!(
                 "one-cycle cosine: {}% linear warm-up to lr {:e}, a half cosine down to {:e} at the last step",
                 (100.0 * warmup).round(),
@@ -168,8 +173,13 @@ impl TrainConfig {
                 self.lr_final
             ),
         };
-        let optimiser = if self.weight_decay > 0.0 { format!("AdamW (weight decay {:e})", self.weight_decay) } else { "Adam".to_string() };
-        let loss = if self.terms.lovasz { "weighted cross-entropy with Lovász-softmax" } else { "weighted cross-entropy" };
+        let optimiser = if self.weight_decay > 0.0 {
+            format!("AdamW (weight decay {:e})", self.weight_decay)
+        } else {
+            "Adam".to_string()
+        };
+        let loss =
+            if self.terms.lovasz { "weighted cross-entropy with Lovász-softmax" } else { "weighted cross-entropy" };
         let points = match (self.max_points, self.sampling) {
             (0, _) => "every point of each scan".to_string(),
             (n, Sampling::Uniform) => format!("{n} points per scan drawn uniformly"),
@@ -210,7 +220,12 @@ impl Checked for Augment {
     fn check_ranges(&self, r: &mut Ranges) {
         r.positive("scale[0]", self.scale[0] as f64, "a scaling factor");
         r.positive("scale[1]", self.scale[1] as f64, "a scaling factor");
-        r.require("scale", self.scale[0] <= self.scale[1], format!("{:?}", self.scale), "must be [low, high] with low <= high");
+        r.require(
+            "scale",
+            self.scale[0] <= self.scale[1],
+            format!("{:?}", self.scale),
+            "must be [low, high] with low <= high",
+        );
     }
 }
 
@@ -226,11 +241,28 @@ impl Checked for TrainConfig {
             r.within("schedule", |r| r.share("warmup", warmup, false, true, "the share of the steps spent warming up"));
         }
         r.require("lr_final", self.lr_final <= self.lr, self.lr_final, &format!("must not exceed lr = {}", self.lr));
-        r.real("weight_decay", self.weight_decay, (0.0, false), (1.0, true), "a decoupled weight decay per unit of learning rate");
+        r.real(
+            "weight_decay",
+            self.weight_decay,
+            (0.0, false),
+            (1.0, true),
+            "a decoupled weight decay per unit of learning rate",
+        );
         r.int("max_points", self.max_points, 0, MAX_COUNT, "points per scan and step (0 = all)");
         if let Some(c) = self.centre_share {
-            r.share("centre_share", c, true, true, "the share of a multi-scan cloud's kept points from its centre scan");
-            r.require("centre_share", self.sampling == Sampling::Uniform, c, "applies to uniform point sampling only (sampling = \"class-balanced\" is set)");
+            r.share(
+                "centre_share",
+                c,
+                true,
+                true,
+                "the share of a multi-scan cloud's kept points from its centre scan",
+            );
+            r.require(
+                "centre_share",
+                self.sampling == Sampling::Uniform,
+                c,
+                "applies to uniform point sampling only (sampling = \"class-balanced\" is set)",
+            );
         }
         r.within("augment", |r| self.augment.check_ranges(r));
         r.within("net", |r| self.net.check_ranges(r));
@@ -267,7 +299,12 @@ impl TrainScan {
     pub fn fused(m: crate::distill::MultiScan, scan: usize) -> TrainScan {
         let points = m.points.iter().map(|p| [p[0], p[1], p[2], p[3]]).collect();
         let time = m.points.iter().map(|p| p[4]).collect();
-        TrainScan { points, time, labels: TrainingLabels { scan, sparse: m.sparse, weak: m.weak, propagated: m.propagated }, centre: m.center }
+        TrainScan {
+            points,
+            time,
+            labels: TrainingLabels { scan, sparse: m.sparse, weak: m.weak, propagated: m.propagated },
+            centre: m.center,
+        }
     }
 
     fn time_of(&self, i: usize) -> f32 {
@@ -280,7 +317,12 @@ impl TrainScan {
         let c = m.center;
         let points = m.points[c..].iter().map(|p| [p[0], p[1], p[2], p[3]]).collect();
         let time = m.points[c..].iter().map(|p| p[4]).collect();
-        let labels = TrainingLabels { scan, sparse: m.sparse[c..].to_vec(), weak: m.weak[c..].to_vec(), propagated: m.propagated[c..].to_vec() };
+        let labels = TrainingLabels {
+            scan,
+            sparse: m.sparse[c..].to_vec(),
+            weak: m.weak[c..].to_vec(),
+            propagated: m.propagated[c..].to_vec(),
+        };
         TrainScan { points, time, labels, centre: 0 }
     }
 }
@@ -299,17 +341,28 @@ impl FusedScans {
     /// `others[t]` must hold the other scans' points of centre scan `centres[t]`'s cloud.
     pub fn new(centres: std::rc::Rc<Vec<TrainScan>>, others: Vec<TrainScan>) -> Result<FusedScans, TrainError> {
         if centres.len() != others.len() {
-            return Err(TrainError::Invalid(format!("{} fused clouds for {} centre scans", others.len(), centres.len())));
+            return Err(TrainError::Invalid(format!(
+                "{} fused clouds for {} centre scans",
+                others.len(),
+                centres.len()
+            )));
         }
-        if let Some(t) = (0..others.len()).find(|&t| others[t].labels.scan != centres[t].labels.scan || centres[t].centre != centres[t].points.len()) {
-            return Err(TrainError::Invalid(format!("fused cloud {t} does not belong to centre scan {t} (a single scan)")));
+        if let Some(t) = (0..others.len())
+            .find(|&t| others[t].labels.scan != centres[t].labels.scan || centres[t].centre != centres[t].points.len())
+        {
+            return Err(TrainError::Invalid(format!(
+                "fused cloud {t} does not belong to centre scan {t} (a single scan)"
+            )));
         }
         Ok(FusedScans { centres, others })
     }
 
     /// Per centre scan, the points the teacher sees beside it: `(x, y, z, remission, time offset)`.
     pub fn other_points(&self) -> Vec<Vec<[f32; 5]>> {
-        self.others.iter().map(|o| o.points.iter().zip(&o.time).map(|(p, &t)| [p[0], p[1], p[2], p[3], t]).collect()).collect()
+        self.others
+            .iter()
+            .map(|o| o.points.iter().zip(&o.time).map(|(p, &t)| [p[0], p[1], p[2], p[3], t]).collect())
+            .collect()
     }
 
     /// The single-scan set the clouds are centred on.
@@ -409,7 +462,14 @@ impl Teacher {
         let mut off = 0u32;
         for s in samples {
             let scan = scans.scan(s.scan);
-            let mut c: Vec<[f32; 5]> = s.keep.iter().map(|&i| { let p = scan.points[i]; [p[0], p[1], p[2], p[3], 0.0] }).collect();
+            let mut c: Vec<[f32; 5]> = s
+                .keep
+                .iter()
+                .map(|&i| {
+                    let p = scan.points[i];
+                    [p[0], p[1], p[2], p[3], 0.0]
+                })
+                .collect();
             rows.extend(off..off + c.len() as u32);
             c.extend_from_slice(self.others.get(s.scan).map_or(&[][..], |v| v.as_slice()));
             off += c.len() as u32;
@@ -435,11 +495,16 @@ pub(crate) fn io(path: &Path) -> impl FnOnce(std::io::Error) -> TrainError + '_ 
 }
 
 /// Build the network for `num_classes` under `cfg` (weights from `cfg.seed`).
-pub fn build(cfg: &TrainConfig, num_classes: usize, device: &Device) -> Result<(Params, Segmenter<PolarNet>, Prototypes), TrainError> {
+pub fn build(
+    cfg: &TrainConfig,
+    num_classes: usize,
+    device: &Device,
+) -> Result<(Params, Segmenter<PolarNet>, Prototypes), TrainError> {
     let mut p = Params::new(cfg.seed, device.clone(), DType::F32);
     let backbone = PolarNet::new(&mut p, cfg.net.clone())?;
     let model = Segmenter::new(&mut p, backbone, num_classes, cfg.net.projection)?;
-    let protos = Prototypes::new(p.normal_state((num_classes, cfg.net.projection))?, cfg.proto_momentum, cfg.proto_temperature);
+    let protos =
+        Prototypes::new(p.normal_state((num_classes, cfg.net.projection))?, cfg.proto_momentum, cfg.proto_temperature);
     Ok((p, model, protos))
 }
 
@@ -546,7 +611,9 @@ fn make_sample(index: usize, scan: &TrainScan, cfg: &TrainConfig, rng: &mut ChaC
             // Sparse labels are a tiny share (0.1%): keep them all, fill up with random points.
             let rest = cfg.max_points - sparse.len();
             let mut k = sparse;
-            k.extend(uniform_pick(rng, scan, rest, cfg.centre_share).into_iter().filter(|&i| scan.labels.sparse[i] == 0));
+            k.extend(
+                uniform_pick(rng, scan, rest, cfg.centre_share).into_iter().filter(|&i| scan.labels.sparse[i] == 0),
+            );
             k
         } else if cfg.sampling == Sampling::ClassBalanced {
             class_balanced(rng, &scan.labels.sparse, cfg.max_points)
@@ -604,19 +671,40 @@ fn labelled_scans<S: ScanSet + ?Sized>(scans: &S) -> Vec<usize> {
 
 impl Trainer {
     /// A fresh network (weights from `cfg.seed`); the loss weights come from the label counts of `scans`.
-    pub fn new<S: ScanSet + ?Sized>(scans: &S, num_classes: usize, cfg: &TrainConfig, device: &Device) -> Result<Trainer, TrainError> {
+    pub fn new<S: ScanSet + ?Sized>(
+        scans: &S,
+        num_classes: usize,
+        cfg: &TrainConfig,
+        device: &Device,
+    ) -> Result<Trainer, TrainError> {
         let (params, model, protos) = build(cfg, num_classes, device)?;
         let w = |v: Vec<u64>| Tensor::new(class_weights(&v).as_slice(), device);
         let w_sparse = w(counts(scans, num_classes, |l, i| l.sparse[i]))?;
         let w_prop = w(counts(scans, num_classes, |l, i| l.propagated[i]))?;
-        let w_proto = w(counts(scans, num_classes, |l, i| if l.sparse[i] != 0 { l.sparse[i] } else { l.propagated[i] }))?;
+        let w_proto =
+            w(counts(scans, num_classes, |l, i| if l.sparse[i] != 0 { l.sparse[i] } else { l.propagated[i] }))?;
         let labelled = labelled_scans(scans);
         if labelled.is_empty() {
             return Err(TrainError::Invalid(format!("none of the {} training scans holds a label", scans.len())));
         }
         let labelled = (labelled.len() < scans.len()).then_some(labelled);
-        let opt = Adam::new(params.trainable(), ParamsAdamW { lr: cfg.lr, weight_decay: cfg.weight_decay, ..Default::default() })?;
-        Ok(Trainer { cfg: cfg.clone(), num_classes, params, model, protos, opt, w_sparse, w_prop, w_proto, labelled, device: device.clone() })
+        let opt = Adam::new(
+            params.trainable(),
+            ParamsAdamW { lr: cfg.lr, weight_decay: cfg.weight_decay, ..Default::default() },
+        )?;
+        Ok(Trainer {
+            cfg: cfg.clone(),
+            num_classes,
+            params,
+            model,
+            protos,
+            opt,
+            w_sparse,
+            w_prop,
+            w_proto,
+            labelled,
+            device: device.clone(),
+        })
     }
 
     /// The learning rate of step `step` (see [`TrainConfig::lr_at`]).
@@ -646,7 +734,12 @@ impl Trainer {
     /// [`Trainer::step`] with the distillation term L_dis against `teacher` (paper Sec. 3.6): the teacher sees
     /// each sample's kept points, unaugmented, followed by the other scans around it, and its logits at the
     /// kept points are the targets of the student's.
-    pub fn step_with<S: ScanSet + ?Sized>(&mut self, step: usize, scans: &S, teacher: Option<&Teacher>) -> Result<StepLog, TrainError> {
+    pub fn step_with<S: ScanSet + ?Sized>(
+        &mut self,
+        step: usize,
+        scans: &S,
+        teacher: Option<&Teacher>,
+    ) -> Result<StepLog, TrainError> {
         let (cfg, dev, num_classes) = (&self.cfg, &self.device, self.num_classes);
         self.opt.set_learning_rate(self.lr_at(step));
         let samples = self.samples(step, scans);
@@ -779,7 +872,9 @@ pub fn train_with<S: ScanSet + ?Sized>(
     std::fs::create_dir_all(dir).map_err(io(dir))?;
     let mut start = 0;
     let mut log = Vec::new();
-    if let Some(st) = load_checkpoint(Resumable { params: &tr.params, protos: &mut tr.protos, opt: Some(&mut tr.opt) }, dir)? {
+    if let Some(st) =
+        load_checkpoint(Resumable { params: &tr.params, protos: &mut tr.protos, opt: Some(&mut tr.opt) }, dir)?
+    {
         start = st.step;
         log = st.log;
     } else if let Some(init) = from.init {
@@ -820,17 +915,30 @@ fn scan_batch(cfg: &PolarNetConfig, points: &[[f32; 4]]) -> Result<crate::nn::mo
 }
 
 /// Predicted training class (1-based) of every point of one scan (all points, no augmentation).
-pub fn predict_points(model: &Segmenter<PolarNet>, cfg: &PolarNetConfig, points: &[[f32; 4]]) -> Result<Vec<u8>, TrainError> {
+pub fn predict_points(
+    model: &Segmenter<PolarNet>,
+    cfg: &PolarNetConfig,
+    points: &[[f32; 4]],
+) -> Result<Vec<u8>, TrainError> {
     Ok(model.predict(&scan_batch(cfg, points)?)?)
 }
 
 /// `[n, C]` log-probabilities (row-major; column k - 1 = class k) of every point of one scan.
-pub fn log_probs_points(model: &Segmenter<PolarNet>, cfg: &PolarNetConfig, points: &[[f32; 4]]) -> Result<Vec<f32>, TrainError> {
+pub fn log_probs_points(
+    model: &Segmenter<PolarNet>,
+    cfg: &PolarNetConfig,
+    points: &[[f32; 4]],
+) -> Result<Vec<f32>, TrainError> {
     Ok(model.forward(&scan_batch(cfg, points)?, false)?.log_probs.flatten_all()?.to_vec1::<f32>()?)
 }
 
 /// Predictions for scans, accumulated into a confusion matrix against `truth`.
-pub fn evaluate(model: &Segmenter<PolarNet>, cfg: &PolarNetConfig, scans: &[(Vec<[f32; 4]>, Vec<u8>)], num_classes: usize) -> Result<Confusion, TrainError> {
+pub fn evaluate(
+    model: &Segmenter<PolarNet>,
+    cfg: &PolarNetConfig,
+    scans: &[(Vec<[f32; 4]>, Vec<u8>)],
+    num_classes: usize,
+) -> Result<Confusion, TrainError> {
     let mut conf = Confusion::new(num_classes);
     for (pts, truth) in scans {
         conf.add(&predict_points(model, cfg, pts)?, truth);
@@ -844,14 +952,21 @@ pub fn evaluate(model: &Segmenter<PolarNet>, cfg: &PolarNetConfig, scans: &[(Vec
 pub fn load_run(dir: &Path, num_classes: usize) -> Result<(TrainConfig, Segmenter<PolarNet>), TrainError> {
     let cfg_path = dir.join("config.json");
     let text = std::fs::read_to_string(&cfg_path).map_err(io(&cfg_path))?;
-    let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| TrainError::Invalid(format!("{}: {e}", cfg_path.display())))?;
+    let v: serde_json::Value =
+        serde_json::from_str(&text).map_err(|e| TrainError::Invalid(format!("{}: {e}", cfg_path.display())))?;
     let train = v.pointer("/config/train").ok_or_else(|| {
-        TrainError::Invalid(format!("{}: no `config.train`; is this the run folder of a trained row?", cfg_path.display()))
+        TrainError::Invalid(format!(
+            "{}: no `config.train`; is this the run folder of a trained row?",
+            cfg_path.display()
+        ))
     })?;
-    let cfg: TrainConfig =
-        serde_json::from_value(train.clone()).map_err(|e| TrainError::Invalid(format!("{}: config.train: {e}", cfg_path.display())))?;
+    let cfg: TrainConfig = serde_json::from_value(train.clone())
+        .map_err(|e| TrainError::Invalid(format!("{}: config.train: {e}", cfg_path.display())))?;
     if !dir.join("metrics.json").is_file() {
-        return Err(TrainError::Invalid(format!("{}: the run has not finished (no metrics.json); resume it first", dir.display())));
+        return Err(TrainError::Invalid(format!(
+            "{}: the run has not finished (no metrics.json); resume it first",
+            dir.display()
+        )));
     }
     let ckpt = dir.join("checkpoint.safetensors");
     if !ckpt.is_file() {
@@ -873,7 +988,8 @@ pub fn load_run(dir: &Path, num_classes: usize) -> Result<(TrainConfig, Segmente
         }
         let mut header = Vec::with_capacity(len as usize);
         f.take(len).read_to_end(&mut header).map_err(io(ckpt))?;
-        let v: serde_json::Value = serde_json::from_slice(&header).map_err(|e| bad(format!("safetensors header: {e}")))?;
+        let v: serde_json::Value =
+            serde_json::from_slice(&header).map_err(|e| bad(format!("safetensors header: {e}")))?;
         Ok(v.pointer("/classifier.bias/shape/0").and_then(|n| n.as_u64()).map(|n| n as usize))
     }
     let space_of = |n: usize| {
@@ -900,7 +1016,8 @@ pub fn load_run(dir: &Path, num_classes: usize) -> Result<(TrainConfig, Segmente
 pub fn run_teacher(dir: &Path) -> Result<Option<crate::distill::TeacherConfig>, TrainError> {
     let cfg_path = dir.join("config.json");
     let text = std::fs::read_to_string(&cfg_path).map_err(io(&cfg_path))?;
-    let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| TrainError::Invalid(format!("{}: {e}", cfg_path.display())))?;
+    let v: serde_json::Value =
+        serde_json::from_str(&text).map_err(|e| TrainError::Invalid(format!("{}: {e}", cfg_path.display())))?;
     match v.pointer("/config/teacher") {
         None | Some(serde_json::Value::Null) => Ok(None),
         Some(t) => serde_json::from_value(t.clone())
@@ -940,7 +1057,11 @@ pub fn write_predictions(
     // The nuScenes devkit layout's submission names the eval set its scenes make up.
     let eval_set = match &ds.layout {
         crate::dataset::Layout::Nuscenes(index) => Some(index.eval_set(sequences).ok_or_else(|| {
-            TrainError::Invalid(format!("{}: scenes [{}] are not all of one eval set (train, val or test): one submission holds one", ds.root.display(), sequences.join(", ")))
+            TrainError::Invalid(format!(
+                "{}: scenes [{}] are not all of one eval set (train, val or test): one submission holds one",
+                ds.root.display(),
+                sequences.join(", ")
+            ))
         })?),
         crate::dataset::Layout::Kitti => None,
     };
@@ -982,7 +1103,10 @@ pub fn write_predictions(
             // A submission holds a class for every point of the scan, those the grid clamps included.
             let n = seq.scan_len(i)?;
             if pred.len() != n {
-                return Err(TrainError::Invalid(format!("sequence {id} scan {i}: {} predictions for {n} points", pred.len())));
+                return Err(TrainError::Invalid(format!(
+                    "sequence {id} scan {i}: {} predictions for {n} points",
+                    pred.len()
+                )));
             }
             if let Some(set) = eval_set {
                 let path = crate::dataset::nuscenes::submission_scan_path(out, set, &seq.tokens[i]);
@@ -1013,7 +1137,13 @@ mod recipe_tests {
 
     #[test]
     fn the_cosine_schedule_warms_up_peaks_and_ends_at_its_floor() {
-        let cfg = TrainConfig { steps: 101, lr: 1e-2, lr_final: 1e-4, schedule: Schedule::Cosine { warmup: 0.1 }, ..Default::default() };
+        let cfg = TrainConfig {
+            steps: 101,
+            lr: 1e-2,
+            lr_final: 1e-4,
+            schedule: Schedule::Cosine { warmup: 0.1 },
+            ..Default::default()
+        };
         // 10 warm-up steps rise linearly to the peak at step 9.
         assert!((cfg.lr_at(0) - (1e-4 + (1e-2 - 1e-4) * 0.1)).abs() < 1e-15);
         assert!((cfg.lr_at(9) - 1e-2).abs() < 1e-15);
@@ -1033,7 +1163,12 @@ mod recipe_tests {
             assert!(v.get(key).is_none(), "{key} is serialised at its default");
         }
         assert!(v["terms"].get("lovasz").is_none());
-        let set = TrainConfig { schedule: Schedule::Cosine { warmup: 0.05 }, weight_decay: 0.01, sampling: Sampling::ClassBalanced, ..Default::default() };
+        let set = TrainConfig {
+            schedule: Schedule::Cosine { warmup: 0.05 },
+            weight_decay: 0.01,
+            sampling: Sampling::ClassBalanced,
+            ..Default::default()
+        };
         let v = serde_json::to_value(&set).unwrap();
         assert_eq!(v["schedule"], serde_json::json!({ "kind": "cosine", "warmup": 0.05 }));
         assert_eq!(v["sampling"], "class-balanced");
@@ -1047,7 +1182,13 @@ mod recipe_tests {
             TrainConfig::default().recipe_summary(),
             "Adam, lr 1e-3 stepped to 1e-4 after 70% of the steps; weighted cross-entropy; batch 2, 40000 points per scan drawn uniformly"
         );
-        let mut cfg = TrainConfig { lr: 1e-2, lr_final: 1e-5, schedule: Schedule::Cosine { warmup: 0.05 }, weight_decay: 0.01, ..Default::default() };
+        let mut cfg = TrainConfig {
+            lr: 1e-2,
+            lr_final: 1e-5,
+            schedule: Schedule::Cosine { warmup: 0.05 },
+            weight_decay: 0.01,
+            ..Default::default()
+        };
         cfg.terms.lovasz = true;
         cfg.sampling = Sampling::ClassBalanced;
         assert_eq!(
@@ -1061,7 +1202,13 @@ mod recipe_tests {
 
     #[test]
     fn bad_recipe_settings_are_named() {
-        let cfg = TrainConfig { lr: 1e-3, lr_final: 1e-2, weight_decay: 1.5, schedule: Schedule::Cosine { warmup: 1.0 }, ..Default::default() };
+        let cfg = TrainConfig {
+            lr: 1e-3,
+            lr_final: 1e-2,
+            weight_decay: 1.5,
+            schedule: Schedule::Cosine { warmup: 1.0 },
+            ..Default::default()
+        };
         let mut r = Ranges::new();
         cfg.check_ranges(&mut r);
         let keys: Vec<String> = r.violations.iter().map(|v| v.key.clone()).collect();
@@ -1106,7 +1253,10 @@ mod recipe_tests {
         assert_eq!(a, make_sample(0, &single, &split, &mut ChaCha8Rng::seed_from_u64(3)).keep);
         // Absent, it is not serialised (run keys stand); out of (0, 1) or with class-balanced sampling, refused.
         assert!(serde_json::to_value(&uniform).unwrap().get("centre_share").is_none());
-        for bad in [TrainConfig { centre_share: Some(1.0), ..Default::default() }, TrainConfig { centre_share: Some(0.5), sampling: Sampling::ClassBalanced, ..Default::default() }] {
+        for bad in [
+            TrainConfig { centre_share: Some(1.0), ..Default::default() },
+            TrainConfig { centre_share: Some(0.5), sampling: Sampling::ClassBalanced, ..Default::default() },
+        ] {
             let mut r = Ranges::new();
             bad.check_ranges(&mut r);
             assert!(r.violations.iter().any(|v| v.key == "centre_share"), "{bad:?}");
@@ -1185,7 +1335,8 @@ mod fused_tests {
         let scans = (0..5)
             .map(|k| {
                 let n = 20 + k;
-                let points: Vec<[f32; 4]> = (0..n).map(|i| [i as f32 * 0.7, k as f32 * 3.1, 0.5 * i as f32, 0.1 * k as f32]).collect();
+                let points: Vec<[f32; 4]> =
+                    (0..n).map(|i| [i as f32 * 0.7, k as f32 * 3.1, 0.5 * i as f32, 0.1 * k as f32]).collect();
                 let labels = TrainingLabels {
                     scan: k,
                     sparse: (0..n).map(|i| (i % 3) as u8).collect(),
@@ -1202,7 +1353,15 @@ mod fused_tests {
     fn a_lean_fused_cloud_is_the_fused_cloud() {
         let (poses, times, scans) = sequence();
         let cfg = TeacherConfig { half_window: 2, step_s: 0.5, other_points: 30, seed: 3 };
-        let fuse = |t: usize| multi_scan(&poses, &times, t, |k| ScanRef { points: &scans[k].points, labels: Some(&scans[k].labels) }, &cfg);
+        let fuse = |t: usize| {
+            multi_scan(
+                &poses,
+                &times,
+                t,
+                |k| ScanRef { points: &scans[k].points, labels: Some(&scans[k].labels) },
+                &cfg,
+            )
+        };
         let others: Vec<TrainScan> = (0..5).map(|t| TrainScan::others_of(fuse(t), t)).collect();
         let lean = FusedScans::new(std::rc::Rc::new(scans.clone()), others).unwrap();
         assert_eq!(ScanSet::len(&lean), 5);
@@ -1211,7 +1370,12 @@ mod fused_tests {
             assert!(want.points.len() > scans[t].points.len(), "scan {t} has neighbours");
             assert_eq!(*lean.scan(t), want, "cloud {t}");
             // What the distillation teacher adds to the student's scan: the same points with their times.
-            let extra: Vec<[f32; 5]> = (want.centre..want.points.len()).map(|i| { let p = want.points[i]; [p[0], p[1], p[2], p[3], want.time[i]] }).collect();
+            let extra: Vec<[f32; 5]> = (want.centre..want.points.len())
+                .map(|i| {
+                    let p = want.points[i];
+                    [p[0], p[1], p[2], p[3], want.time[i]]
+                })
+                .collect();
             assert_eq!(lean.other_points()[t], extra);
         }
         // A trainer draws the same samples from either: the first step's loss is the same, bit for bit.
@@ -1227,7 +1391,14 @@ mod fused_tests {
     fn clouds_that_do_not_match_their_centre_scans_are_refused() {
         let (poses, times, scans) = sequence();
         let cfg = TeacherConfig { half_window: 1, step_s: 0.5, other_points: 0, seed: 0 };
-        let others: Vec<TrainScan> = (0..5).map(|t| TrainScan::others_of(multi_scan(&poses, &times, t, |k| ScanRef { points: &scans[k].points, labels: None }, &cfg), t)).collect();
+        let others: Vec<TrainScan> = (0..5)
+            .map(|t| {
+                TrainScan::others_of(
+                    multi_scan(&poses, &times, t, |k| ScanRef { points: &scans[k].points, labels: None }, &cfg),
+                    t,
+                )
+            })
+            .collect();
         assert!(FusedScans::new(std::rc::Rc::new(scans[..4].to_vec()), others.clone()).is_err());
         let mut shuffled = others;
         shuffled.swap(1, 2);

@@ -212,7 +212,9 @@ impl RowCheck {
     /// Every row name the check reads, in the order written.
     pub fn rows(&self) -> Vec<&str> {
         match self {
-            RowCheck::Beats { better, worse, .. } => better.list().into_iter().chain(worse.iter().map(String::as_str)).collect(),
+            RowCheck::Beats { better, worse, .. } => {
+                better.list().into_iter().chain(worse.iter().map(String::as_str)).collect()
+            }
             RowCheck::GainsMore { from, to, .. } => vec![from.as_str(), to.as_str()],
             RowCheck::BeatsEach { better, worse, .. } => better.iter().chain(worse).map(String::as_str).collect(),
             RowCheck::RatioAtLeast { num, den, .. } => vec![num.as_str(), den.as_str()],
@@ -223,7 +225,10 @@ impl RowCheck {
     /// Every metric the check reads.
     pub fn metrics(&self) -> Vec<&Metric> {
         match self {
-            RowCheck::Beats { metric, .. } | RowCheck::BeatsEach { metric, .. } | RowCheck::RatioAtLeast { metric, .. } | RowCheck::Rises { metric, .. } => {
+            RowCheck::Beats { metric, .. }
+            | RowCheck::BeatsEach { metric, .. }
+            | RowCheck::RatioAtLeast { metric, .. }
+            | RowCheck::Rises { metric, .. } => {
                 vec![metric]
             }
             RowCheck::GainsMore { metric, than, .. } => vec![metric, than],
@@ -246,14 +251,26 @@ impl RowCheck {
                 if worse.is_empty() || better.list().is_empty() {
                     Some("`beats` needs at least one row in `better` and in `worse`".into())
                 } else {
-                    better.list().into_iter().find(|b| worse.iter().any(|w| w == b)).map(|b| format!("`beats`: row `{b}` is compared with itself"))
+                    better
+                        .list()
+                        .into_iter()
+                        .find(|b| worse.iter().any(|w| w == b))
+                        .map(|b| format!("`beats`: row `{b}` is compared with itself"))
                 }
             }
             RowCheck::BeatsEach { better, worse, .. } => {
                 if better.is_empty() || better.len() != worse.len() {
-                    Some(format!("`beats-each` pairs rows by position: `better` has {} and `worse` {}", better.len(), worse.len()))
+                    Some(format!(
+                        "`beats-each` pairs rows by position: `better` has {} and `worse` {}",
+                        better.len(),
+                        worse.len()
+                    ))
                 } else {
-                    better.iter().zip(worse).find(|(b, w)| b == w).map(|(b, _)| format!("`beats-each`: row `{b}` is compared with itself"))
+                    better
+                        .iter()
+                        .zip(worse)
+                        .find(|(b, w)| b == w)
+                        .map(|(b, _)| format!("`beats-each`: row `{b}` is compared with itself"))
                 }
             }
             RowCheck::GainsMore { from, to, metric, than } => {
@@ -327,7 +344,11 @@ impl Outcome {
                         Some([lo, hi]) => format!(", 95% interval {} to {}", v(lo), v(hi)),
                         None => String::new(),
                     };
-                    let vs = if c.threshold == 0.0 && !c.ratio { String::new() } else { format!(" against {}", c.threshold) };
+                    let vs = if c.threshold == 0.0 && !c.ratio {
+                        String::new()
+                    } else {
+                        format!(" against {}", c.threshold)
+                    };
                     let unit = if c.ratio { "" } else { unit };
                     format!("{}: {}{unit}{iv}{vs}, n = {}", c.what, v(s.mean), s.n)
                 }
@@ -360,13 +381,22 @@ pub fn evaluate(check: &RowCheck, values: &dyn Fn(&str, &Metric) -> SeedValues) 
         decide(format!("{better} - {worse}"), by, paired(&values(better, m), &values(worse, m), |x, y| x - y))
     };
     let comparisons: Vec<Comparison> = match check {
-        RowCheck::Beats { better, worse, metric, by } => {
-            better.list().into_iter().flat_map(|b| worse.iter().map(move |w| (b, w.as_str()))).map(|(b, w)| diff(b, w, metric, *by)).collect()
-        }
+        RowCheck::Beats { better, worse, metric, by } => better
+            .list()
+            .into_iter()
+            .flat_map(|b| worse.iter().map(move |w| (b, w.as_str())))
+            .map(|(b, w)| diff(b, w, metric, *by))
+            .collect(),
         RowCheck::Rises { rows, metric } => rows.windows(2).map(|w| diff(&w[1], &w[0], metric, 0.0)).collect(),
-        RowCheck::BeatsEach { better, worse, metric } => better.iter().zip(worse).map(|(b, w)| diff(b, w, metric, 0.0)).collect(),
+        RowCheck::BeatsEach { better, worse, metric } => {
+            better.iter().zip(worse).map(|(b, w)| diff(b, w, metric, 0.0)).collect()
+        }
         RowCheck::RatioAtLeast { num, den, min, metric } => {
-            vec![decide(format!("{num} / {den}"), *min, paired(&values(num, metric), &values(den, metric), |x, y| x / y))]
+            vec![decide(
+                format!("{num} / {den}"),
+                *min,
+                paired(&values(num, metric), &values(den, metric), |x, y| x / y),
+            )]
         }
         RowCheck::GainsMore { from, to, metric, than } => {
             let gain = |m: &Metric| -> SeedValues {
@@ -415,7 +445,8 @@ pub struct GoalPoint {
 /// than three seeds, an interval across the goal, no point within the minutes). Also returns the point with
 /// the best mean mIoU within the minutes, for the evidence.
 pub fn reaches<'a>(goal: &Goal, points: &'a [GoalPoint]) -> (Verdict, Option<&'a GoalPoint>) {
-    let within: Vec<&GoalPoint> = points.iter().filter(|p| p.minutes <= goal.within_minutes && !p.miou.is_empty()).collect();
+    let within: Vec<&GoalPoint> =
+        points.iter().filter(|p| p.minutes <= goal.within_minutes && !p.miou.is_empty()).collect();
     let judge = |p: &GoalPoint| {
         let stat = MeanInterval::of(&p.miou).expect("a point within the minutes has values");
         match above(&stat, goal.miou) {
@@ -426,7 +457,10 @@ pub fn reaches<'a>(goal: &Goal, points: &'a [GoalPoint]) -> (Verdict, Option<&'a
     let verdicts: Vec<Verdict> = within.iter().map(|p| judge(p)).collect();
     let verdict = if verdicts.contains(&Verdict::Held) {
         Verdict::Held
-    } else if !verdicts.is_empty() && verdicts.iter().all(|v| *v == Verdict::DidNotHold) && within.iter().all(|p| p.miou.len() >= MIN_SEEDS) {
+    } else if !verdicts.is_empty()
+        && verdicts.iter().all(|v| *v == Verdict::DidNotHold)
+        && within.iter().all(|p| p.miou.len() >= MIN_SEEDS)
+    {
         Verdict::DidNotHold
     } else {
         Verdict::NoClearEffect
@@ -450,12 +484,21 @@ mod tests {
     #[test]
     fn a_goal_is_reached_missed_or_unclear_over_seeds() {
         let goal = Goal { text: "60 in 5 min".into(), miou: 60.0, within_minutes: 5.0, every_class: true };
-        let p = |row: &str, minutes: f64, miou: &[f64], zero_classes: usize| GoalPoint { row: row.into(), minutes, miou: miou.to_vec(), zero_classes };
+        let p = |row: &str, minutes: f64, miou: &[f64], zero_classes: usize| GoalPoint {
+            row: row.into(),
+            minutes,
+            miou: miou.to_vec(),
+            zero_classes,
+        };
         // 61, 62, 63: mean 62, interval 62 -/+ 4.303 * 1 / sqrt(3) = [59.5, 64.5], across 60; 64, 65, 66 is
         // [62.5, 67.5], above it.
         let unclear = [p("a", 4.0, &[61.0, 62.0, 63.0], 0)];
         assert_eq!(reaches(&goal, &unclear).0, Verdict::NoClearEffect);
-        let held = [p("a", 4.0, &[61.0, 62.0, 63.0], 0), p("b", 4.5, &[64.0, 65.0, 66.0], 0), p("b", 9.0, &[70.0, 71.0, 72.0], 0)];
+        let held = [
+            p("a", 4.0, &[61.0, 62.0, 63.0], 0),
+            p("b", 4.5, &[64.0, 65.0, 66.0], 0),
+            p("b", 9.0, &[70.0, 71.0, 72.0], 0),
+        ];
         let (v, best) = reaches(&goal, &held);
         assert_eq!((v, best.map(|b| b.row.as_str())), (Verdict::Held, Some("b")));
         assert_eq!(best.unwrap().minutes, 4.5, "a point beyond the minutes is not the best within them");
@@ -499,7 +542,8 @@ mod tests {
 
     #[test]
     fn a_paired_difference_decides_beats_three_ways() {
-        let check = RowCheck::Beats { better: Names::One("b".into()), worse: vec!["a".into()], metric: Metric::Miou, by: 0.0 };
+        let check =
+            RowCheck::Beats { better: Names::One("b".into()), worse: vec!["a".into()], metric: Metric::Miou, by: 0.0 };
         let rows = |a: &[f64], b: &[f64]| {
             let (a, b) = (seeds(a), seeds(b));
             move |name: &str, _: &Metric| if name == "a" { a.clone() } else { b.clone() }
@@ -521,7 +565,8 @@ mod tests {
 
     #[test]
     fn fewer_than_three_seeds_never_decide() {
-        let check = RowCheck::Beats { better: Names::One("b".into()), worse: vec!["a".into()], metric: Metric::Miou, by: 0.0 };
+        let check =
+            RowCheck::Beats { better: Names::One("b".into()), worse: vec!["a".into()], metric: Metric::Miou, by: 0.0 };
         for n in 1..MIN_SEEDS {
             let a = seeds(&vec![10.0; n]);
             let b = seeds(&(0..n).map(|k| 30.0 + k as f64).collect::<Vec<_>>());
@@ -546,13 +591,24 @@ mod tests {
         ]
         .into();
         let get = |r: &str, _: &Metric| vals[r].clone();
-        let rises = |rows: &[&str]| RowCheck::Rises { rows: rows.iter().map(|s| s.to_string()).collect(), metric: Metric::Miou };
+        let rises = |rows: &[&str]| RowCheck::Rises {
+            rows: rows.iter().map(|s| s.to_string()).collect(),
+            metric: Metric::Miou,
+        };
         assert_eq!(evaluate(&rises(&["low", "mid", "high"]), &get).verdict, Verdict::Held);
         assert_eq!(evaluate(&rises(&["low", "high", "mid"]), &get).verdict, Verdict::DidNotHold);
         // mid against tie is unclear, so "beats both" is unclear although it beats low.
-        let beats = RowCheck::Beats { better: Names::One("mid".into()), worse: vec!["low".into(), "tie".into()], metric: Metric::Miou, by: 0.0 };
+        let beats = RowCheck::Beats {
+            better: Names::One("mid".into()),
+            worse: vec!["low".into(), "tie".into()],
+            metric: Metric::Miou,
+            by: 0.0,
+        };
         let out = evaluate(&beats, &get);
-        assert_eq!(out.comparisons.iter().map(|c| c.verdict).collect::<Vec<_>>(), vec![Verdict::Held, Verdict::NoClearEffect]);
+        assert_eq!(
+            out.comparisons.iter().map(|c| c.verdict).collect::<Vec<_>>(),
+            vec![Verdict::Held, Verdict::NoClearEffect]
+        );
         assert_eq!(out.verdict, Verdict::NoClearEffect);
     }
 
@@ -561,7 +617,8 @@ mod tests {
         let full = seeds(&[40.0, 42.0, 44.0]);
         let few = seeds(&[37.0, 38.9, 40.6]);
         let get = |r: &str, _: &Metric| if r == "full" { full.clone() } else { few.clone() };
-        let check = |min: f64| RowCheck::RatioAtLeast { num: "few".into(), den: "full".into(), min, metric: Metric::Miou };
+        let check =
+            |min: f64| RowCheck::RatioAtLeast { num: "few".into(), den: "full".into(), min, metric: Metric::Miou };
         // Ratios 0.925, 0.926, 0.923: above 0.9, below 0.95, and not clearly either side of 0.925.
         assert_eq!(evaluate(&check(0.90), &get).verdict, Verdict::Held);
         assert_eq!(evaluate(&check(0.95), &get).verdict, Verdict::DidNotHold);
@@ -572,10 +629,19 @@ mod tests {
 
     #[test]
     fn several_better_rows_are_paired_with_every_worse_row() {
-        let vals: BTreeMap<&str, SeedValues> =
-            [("a", seeds(&[30.0, 31.0, 32.0])), ("b", seeds(&[29.0, 30.2, 31.0])), ("last", seeds(&[20.0, 20.5, 22.0]))].into();
+        let vals: BTreeMap<&str, SeedValues> = [
+            ("a", seeds(&[30.0, 31.0, 32.0])),
+            ("b", seeds(&[29.0, 30.2, 31.0])),
+            ("last", seeds(&[20.0, 20.5, 22.0])),
+        ]
+        .into();
         let get = |r: &str, _: &Metric| vals[r].clone();
-        let check = RowCheck::Beats { better: Names::Many(vec!["a".into(), "b".into()]), worse: vec!["last".into()], metric: Metric::Miou, by: 0.0 };
+        let check = RowCheck::Beats {
+            better: Names::Many(vec!["a".into(), "b".into()]),
+            worse: vec!["last".into()],
+            metric: Metric::Miou,
+            by: 0.0,
+        };
         let out = evaluate(&check, &get);
         assert_eq!(out.comparisons.iter().map(|c| c.what.as_str()).collect::<Vec<_>>(), vec!["a - last", "b - last"]);
         assert_eq!(out.verdict, Verdict::Held);
@@ -597,7 +663,10 @@ mod tests {
             metric: Metric::Miou,
         };
         let out = evaluate(&each(&["less 1/4", "less 1/2"], &["points 1/4", "points 1/2"]), &get);
-        assert_eq!(out.comparisons.iter().map(|c| c.what.as_str()).collect::<Vec<_>>(), vec!["less 1/4 - points 1/4", "less 1/2 - points 1/2"]);
+        assert_eq!(
+            out.comparisons.iter().map(|c| c.what.as_str()).collect::<Vec<_>>(),
+            vec!["less 1/4 - points 1/4", "less 1/2 - points 1/2"]
+        );
         assert_eq!(out.verdict, Verdict::Held);
         assert!(each(&["less 1/4"], &["points 1/4", "points 1/2"]).malformed().unwrap().contains("by position"));
     }
@@ -607,7 +676,12 @@ mod tests {
         // Noise costs 1.5, 2.0, 1.0 points: within the paper's 2.1, and not within 0.5.
         let (clean, noisy) = (seeds(&[40.0, 42.0, 41.0]), seeds(&[38.5, 40.0, 40.0]));
         let get = |r: &str, _: &Metric| if r == "clean" { clean.clone() } else { noisy.clone() };
-        let costs_at_most = |by: f64| RowCheck::Beats { better: Names::One("noisy".into()), worse: vec!["clean".into()], metric: Metric::Miou, by };
+        let costs_at_most = |by: f64| RowCheck::Beats {
+            better: Names::One("noisy".into()),
+            worse: vec!["clean".into()],
+            metric: Metric::Miou,
+            by,
+        };
         let out = evaluate(&costs_at_most(-2.1), &get);
         // Mean -1.5, sd 0.5, half-width 4.303 * 0.5 / sqrt(3) = 1.24: from -2.74 to -0.26, not above -2.1.
         assert_eq!(out.verdict, Verdict::NoClearEffect);
@@ -629,13 +703,15 @@ mod tests {
         ]
         .into();
         let get = |r: &str, m: &Metric| table[&(r, *m != Metric::Miou)].clone();
-        let check = RowCheck::GainsMore { from: "before".into(), to: "after".into(), metric: rare.clone(), than: Metric::Miou };
+        let check =
+            RowCheck::GainsMore { from: "before".into(), to: "after".into(), metric: rare.clone(), than: Metric::Miou };
         let out = evaluate(&check, &get);
         let s = out.comparisons[0].stat.unwrap();
         assert!((s.mean - 3.5).abs() < 1e-9, "{s:?}");
         assert_eq!(out.verdict, Verdict::Held);
         // The other way round the same numbers fail.
-        let reversed = RowCheck::GainsMore { from: "before".into(), to: "after".into(), metric: Metric::Miou, than: rare.clone() };
+        let reversed =
+            RowCheck::GainsMore { from: "before".into(), to: "after".into(), metric: Metric::Miou, than: rare.clone() };
         assert_eq!(evaluate(&reversed, &get).verdict, Verdict::DidNotHold);
         let same = RowCheck::GainsMore { from: "before".into(), to: "after".into(), metric: rare.clone(), than: rare };
         assert!(same.malformed().unwrap().contains("same"));
@@ -643,7 +719,12 @@ mod tests {
 
     #[test]
     fn malformed_checks_are_named() {
-        let b = |better: &str, worse: &[&str]| RowCheck::Beats { better: Names::One(better.into()), worse: worse.iter().map(|s| s.to_string()).collect(), metric: Metric::Miou, by: 0.0 };
+        let b = |better: &str, worse: &[&str]| RowCheck::Beats {
+            better: Names::One(better.into()),
+            worse: worse.iter().map(|s| s.to_string()).collect(),
+            metric: Metric::Miou,
+            by: 0.0,
+        };
         assert!(b("a", &[]).malformed().unwrap().contains("worse"));
         assert!(b("a", &["a"]).malformed().unwrap().contains("itself"));
         assert_eq!(b("a", &["b"]).malformed(), None);

@@ -81,10 +81,14 @@ fn a_seed_fixes_the_clicks_and_noise_flips_the_asked_share() {
     assert_ne!(a, c);
     let (n, _) = run(&seqs, &CampaignConfig { noise: 0.1, ..cfg.clone() }, &Policy::Less);
     let total: usize = a.iter().map(Clicks::len).sum();
-    let flipped: usize = a.iter().zip(&n).map(|(x, y)| {
-        assert_eq!(x.point, y.point, "noise changes classes, not points");
-        x.class.iter().zip(&y.class).filter(|(p, q)| p != q).count()
-    }).sum();
+    let flipped: usize = a
+        .iter()
+        .zip(&n)
+        .map(|(x, y)| {
+            assert_eq!(x.point, y.point, "noise changes classes, not points");
+            x.class.iter().zip(&y.class).filter(|(p, q)| p != q).count()
+        })
+        .sum();
     let expected: usize = a.iter().map(|x| (0.1 * x.len() as f64).round() as usize).sum();
     assert_eq!(flipped, expected, "of {total} clicks");
 }
@@ -100,12 +104,18 @@ fn chosen_components_keep_less_labels_within_the_budget() {
     let mut parts = Vec::new();
     let mut less = Vec::new();
     for (si, s) in seqs.iter().enumerate() {
-        less_core::campaign::run_less::<less_core::dataset::DatasetError>(s, space, &cfg, &ProgressBar::hidden(), |a| {
-            let comp = a.components.as_ref().unwrap();
-            less.push(less_core::labels::derive(&a.cloud, Some((&comp.id, comp.len())), &a.clicks));
-            parts.push(Part::from_annotated(si, &a).unwrap());
-            Ok(())
-        })
+        less_core::campaign::run_less::<less_core::dataset::DatasetError>(
+            s,
+            space,
+            &cfg,
+            &ProgressBar::hidden(),
+            |a| {
+                let comp = a.components.as_ref().unwrap();
+                less.push(less_core::labels::derive(&a.cloud, Some((&comp.id, comp.len())), &a.clicks));
+                parts.push(Part::from_annotated(si, &a).unwrap());
+                Ok(())
+            },
+        )
         .unwrap();
     }
     let costs: Vec<Vec<u32>> = parts.iter().map(Part::costs).collect();
@@ -165,7 +175,16 @@ fn a_click_log_of_the_simulated_choices_gives_the_simulated_labels() {
                 let p = p as usize;
                 let scan = a.cloud.scan_ids[a.cloud.scan[p] as usize];
                 let point = a.cloud.index[p];
-                let mut rec = ClickRecord { sequence: seq.id.clone(), subsequence: j, scan, point, class, time_ms: t, component: Some(comp.id[p]), undo: false };
+                let mut rec = ClickRecord {
+                    sequence: seq.id.clone(),
+                    subsequence: j,
+                    scan,
+                    point,
+                    class,
+                    time_ms: t,
+                    component: Some(comp.id[p]),
+                    undo: false,
+                };
                 t += 1700;
                 if k == 0 {
                     // A wrong class first, taken back, then the right one.
@@ -178,7 +197,12 @@ fn a_click_log_of_the_simulated_choices_gives_the_simulated_labels() {
                 rec.time_ms = t;
                 log.append(&rec).unwrap();
             }
-            simulated.push((seq.id.clone(), j, a.clicks.clone(), derive(&a.cloud, Some((&comp.id, comp.len())), &a.clicks)));
+            simulated.push((
+                seq.id.clone(),
+                j,
+                a.clicks.clone(),
+                derive(&a.cloud, Some((&comp.id, comp.len())), &a.clicks),
+            ));
             j += 1;
             Ok(())
         })
@@ -189,14 +213,30 @@ fn a_click_log_of_the_simulated_choices_gives_the_simulated_labels() {
     let mut human = Vec::new();
     for seq in &seqs {
         let mut j = 0;
-        run_human::<less_core::dataset::DatasetError>(seq, space, &cfg, &opened.records, opened.log.path(), &ProgressBar::hidden(), |a| {
-            let comp = a.components.as_ref().unwrap();
-            human.push((seq.id.clone(), j, a.clicks.clone(), derive(&a.cloud, Some((&comp.id, comp.len())), &a.clicks)));
-            j += 1;
-            Ok(())
-        })
+        run_human::<less_core::dataset::DatasetError>(
+            seq,
+            space,
+            &cfg,
+            &opened.records,
+            opened.log.path(),
+            &ProgressBar::hidden(),
+            |a| {
+                let comp = a.components.as_ref().unwrap();
+                human.push((
+                    seq.id.clone(),
+                    j,
+                    a.clicks.clone(),
+                    derive(&a.cloud, Some((&comp.id, comp.len())), &a.clicks),
+                ));
+                j += 1;
+                Ok(())
+            },
+        )
         .unwrap();
     }
-    assert!(simulated.len() >= 2 && simulated.iter().all(|s| s.2.len() >= 2), "every sub-sequence has clicks to replay");
+    assert!(
+        simulated.len() >= 2 && simulated.iter().all(|s| s.2.len() >= 2),
+        "every sub-sequence has clicks to replay"
+    );
     assert_eq!(human, simulated);
 }

@@ -20,7 +20,16 @@ fn cfg(steps: usize) -> TrainConfig {
         max_points: 0,
         checkpoint_every: 5,
         lr: 3e-3,
-        net: PolarNetConfig { range_bins: 32, azimuth_bins: 64, max_range_m: 40.0, width: 8, depth: 2, embedding: 16, projection: 8, ..Default::default() },
+        net: PolarNetConfig {
+            range_bins: 32,
+            azimuth_bins: 64,
+            max_range_m: 40.0,
+            width: 8,
+            depth: 2,
+            embedding: 16,
+            projection: 8,
+            ..Default::default()
+        },
         ..Default::default()
     }
 }
@@ -30,20 +39,32 @@ fn a_teacher_trains_on_fused_clouds_and_the_student_distils_from_it() {
     let (_d, ds) = common::quick_kitti(&[("00", 12)], &[("08", 1)]);
     let seq = ds.sequence("00").unwrap();
     let mut student = Vec::new();
-    run_less::<DatasetError>(&seq, LabelSpace::SemanticKitti, &CampaignConfig::default(), &ProgressBar::hidden(), |a| {
-        let comp = a.components.as_ref().unwrap();
-        for l in derive(&a.cloud, Some((&comp.id, comp.len())), &a.clicks) {
-            student.push(TrainScan::new(seq.read_scan(l.scan)?.points, l));
-        }
-        Ok(())
-    })
+    run_less::<DatasetError>(
+        &seq,
+        LabelSpace::SemanticKitti,
+        &CampaignConfig::default(),
+        &ProgressBar::hidden(),
+        |a| {
+            let comp = a.components.as_ref().unwrap();
+            for l in derive(&a.cloud, Some((&comp.id, comp.len())), &a.clicks) {
+                student.push(TrainScan::new(seq.read_scan(l.scan)?.points, l));
+            }
+            Ok(())
+        },
+    )
     .unwrap();
     student.sort_by_key(|s| s.labels.scan);
     // The teacher's inputs: every scan with its neighbours 0.5 s away (10 Hz: 5 scans), 2000 other points.
     let tcfg = TeacherConfig { other_points: 2000, ..Default::default() };
     let fused: Vec<TrainScan> = (0..seq.len())
         .map(|t| {
-            let m = multi_scan(&seq.poses, &seq.times, t, |k| ScanRef { points: &student[k].points, labels: Some(&student[k].labels) }, &tcfg);
+            let m = multi_scan(
+                &seq.poses,
+                &seq.times,
+                t,
+                |k| ScanRef { points: &student[k].points, labels: Some(&student[k].labels) },
+                &tcfg,
+            );
             assert_eq!(m.center, student[t].points.len());
             TrainScan::fused(m, t)
         })
@@ -65,25 +86,56 @@ fn a_teacher_trains_on_fused_clouds_and_the_student_distils_from_it() {
         .iter()
         .zip(&student)
         .map(|(f, s)| {
-            (s.points.len()..f.points.len()).map(|i| {
-                let p = f.points[i];
-                [p[0], p[1], p[2], p[3], f.time[i]]
-            }).collect()
+            (s.points.len()..f.points.len())
+                .map(|i| {
+                    let p = f.points[i];
+                    [p[0], p[1], p[2], p[3], f.time[i]]
+                })
+                .collect()
         })
         .collect();
     let teacher = Teacher { model: teacher_run.model, net: cfg(10).net, others, temperature: 4.0 };
     let mut fine = cfg(4);
     fine.lr = 1e-4;
     fine.lr_final = 1e-4;
-    let after = train_with(&student, 19, &fine, &runs.path().join("after"), 4, &Start { init: Some(&before_dir), teacher: Some(&teacher) }, &ProgressBar::hidden()).unwrap();
+    let after = train_with(
+        &student,
+        19,
+        &fine,
+        &runs.path().join("after"),
+        4,
+        &Start { init: Some(&before_dir), teacher: Some(&teacher) },
+        &ProgressBar::hidden(),
+    )
+    .unwrap();
     assert!(after.log.iter().all(|l| l.distill > 0.0), "the distillation term is on: {:?}", after.log);
     // It starts from the trained student, not from scratch: its first losses are the trained student's level.
     let fresh = train(&student, 19, &cfg(1), &runs.path().join("fresh"), &ProgressBar::hidden()).unwrap();
     let trained_sparse = before.log[5..].iter().map(|l| l.sparse).sum::<f64>() / 5.0;
-    assert!(after.log[0].sparse < fresh.log[0].sparse, "fine-tune {:.3} vs fresh {:.3}", after.log[0].sparse, fresh.log[0].sparse);
-    assert!(after.log[0].sparse < 1.5 * trained_sparse + 0.5, "{:.3} vs trained {:.3}", after.log[0].sparse, trained_sparse);
+    assert!(
+        after.log[0].sparse < fresh.log[0].sparse,
+        "fine-tune {:.3} vs fresh {:.3}",
+        after.log[0].sparse,
+        fresh.log[0].sparse
+    );
+    assert!(
+        after.log[0].sparse < 1.5 * trained_sparse + 0.5,
+        "{:.3} vs trained {:.3}",
+        after.log[0].sparse,
+        trained_sparse
+    );
     // A start from an unfinished run is refused.
     std::fs::remove_file(before_dir.join("metrics.json")).unwrap();
-    let err = train_with(&student, 19, &fine, &runs.path().join("again"), 1, &Start { init: Some(&before_dir), teacher: None }, &ProgressBar::hidden()).err().unwrap();
+    let err = train_with(
+        &student,
+        19,
+        &fine,
+        &runs.path().join("again"),
+        1,
+        &Start { init: Some(&before_dir), teacher: None },
+        &ProgressBar::hidden(),
+    )
+    .err()
+    .unwrap();
     assert!(err.to_string().contains("not finished"), "{err}");
 }

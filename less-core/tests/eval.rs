@@ -18,7 +18,12 @@ fn perfect_predictions_score_one_and_bad_files_are_named() {
     // Predictions as a network writes them: training ids mapped back to raw ids, no instances.
     for i in 0..seq.len() {
         let scan = seq.read_scan(i).unwrap();
-        let words: Vec<u32> = scan.labels.unwrap().iter().map(|&w| label_word(space.learning_map_inv(lut[semantic(w) as usize]), 0)).collect();
+        let words: Vec<u32> = scan
+            .labels
+            .unwrap()
+            .iter()
+            .map(|&w| label_word(space.learning_map_inv(lut[semantic(w) as usize]), 0))
+            .collect();
         kitti::write_labels(&pdir.join(format!("{i:06}.label")), &words).unwrap();
     }
     let s = evaluate_predictions(&ds, pred_root.path(), &["08".to_string()]).unwrap().scores();
@@ -28,7 +33,8 @@ fn perfect_predictions_score_one_and_bad_files_are_named() {
     let road = space.class_id("road").unwrap();
     for i in 0..seq.len() {
         let n = seq.read_scan(i).unwrap().len();
-        kitti::write_labels(&pdir.join(format!("{i:06}.label")), &vec![label_word(space.learning_map_inv(road), 0); n]).unwrap();
+        kitti::write_labels(&pdir.join(format!("{i:06}.label")), &vec![label_word(space.learning_map_inv(road), 0); n])
+            .unwrap();
     }
     let ev = evaluate_split(&ds, pred_root.path(), &["08".to_string()], EVERY_SCAN).unwrap();
     let s = ev.confusion.scores();
@@ -78,7 +84,8 @@ fn hand_made(labels: &[Vec<u32>]) -> (tempfile::TempDir, less_core::dataset::Dat
         let scan = less_core::Scan { points: vec![[1.0, 0.0, 0.0, 0.5]; l.len()], labels: Some(l.clone()) };
         w.write_scan(i, &scan).unwrap();
     }
-    w.finish(&vec![Matrix4::identity(); labels.len()], &(0..labels.len()).map(|i| i as f64 * 0.1).collect::<Vec<_>>()).unwrap();
+    w.finish(&vec![Matrix4::identity(); labels.len()], &(0..labels.len()).map(|i| i as f64 * 0.1).collect::<Vec<_>>())
+        .unwrap();
     let ds = Dataset::open(dir.path()).unwrap();
     (dir, ds)
 }
@@ -123,7 +130,10 @@ fn counts_per_raw_id_split_a_class_into_the_labels_it_merges() {
     let (car, road, ov) = ["car", "road", "other-vehicle"].map(|c| space.class_id(c).unwrap() as usize).into();
     let at = |raw: u16, k: usize| ev.by_raw[&raw][k];
     assert_eq!(ev.by_raw.keys().copied().collect::<Vec<_>>(), vec![10, 40, 99, 252, 257]);
-    assert_eq!((at(10, car), at(252, car), at(252, road), at(257, car), at(257, ov), at(40, road), at(99, car)), (2, 2, 1, 1, 1, 2, 1));
+    assert_eq!(
+        (at(10, car), at(252, car), at(252, road), at(257, car), at(257, ov), at(40, road), at(99, car)),
+        (2, 2, 1, 1, 1, 2, 1)
+    );
     // Each raw id's counts sum to its points; the merged class's truth is the sum over its raw ids.
     assert_eq!(ev.by_raw.values().map(|v| v.iter().sum::<u64>()).sum::<u64>(), 10);
     assert_eq!(ev.confusion.scores().support[car], 5);

@@ -91,11 +91,14 @@ fn quoted_figures(text: &str) -> Vec<f64> {
     while i < b.len() {
         if b[i].is_ascii_digit() {
             let start = i;
-            while i < b.len() && (b[i].is_ascii_digit() || (b[i] == b'.' && i + 1 < b.len() && b[i + 1].is_ascii_digit())) {
+            while i < b.len()
+                && (b[i].is_ascii_digit() || (b[i] == b'.' && i + 1 < b.len() && b[i + 1].is_ascii_digit()))
+            {
                 i += 1;
             }
             let before = text[..start].trim_end();
-            let names_a_part = ["Sec.", "Section", "Table", "Tables", "Fig.", "Figure", "S."].iter().any(|w| before.ends_with(w));
+            let names_a_part =
+                ["Sec.", "Section", "Table", "Tables", "Fig.", "Figure", "S."].iter().any(|w| before.ends_with(w));
             // Digits inside a word ("Cylinder3D", "S3Net") are part of a name.
             let in_word = start > 0 && b[start - 1].is_ascii_alphabetic() || i < b.len() && b[i].is_ascii_alphabetic();
             if !names_a_part && !in_word {
@@ -142,7 +145,10 @@ fn problems(file: &Path, exp: &toml::Table, tables: &toml::Table, facts: &toml::
         let official = facts.get("point_share").and_then(Value::as_table).expect("facts: [point_share]");
         for (class, v) in shares.as_table().into_iter().flatten() {
             if !same_numbers(Some(v), official.get(class)) {
-                bad.push(format!("{name}: [paper.semantickitti_point_share] {class} = {v}, facts file: {:?}", official.get(class)));
+                bad.push(format!(
+                    "{name}: [paper.semantickitti_point_share] {class} = {v}, facts file: {:?}",
+                    official.get(class)
+                ));
             }
             checked += 1;
         }
@@ -161,7 +167,10 @@ fn problems(file: &Path, exp: &toml::Table, tables: &toml::Table, facts: &toml::
                     && (row.get("iou").is_none() || same_numbers(r.get("iou"), row.get("iou")))
             });
             if !found {
-                bad.push(format!("{name}: [paper] {key}: no row of {:?} in paper/tables.toml matches {row}", sections(target)));
+                bad.push(format!(
+                    "{name}: [paper] {key}: no row of {:?} in paper/tables.toml matches {row}",
+                    sections(target)
+                ));
             }
             checked += 1;
         }
@@ -173,7 +182,10 @@ fn problems(file: &Path, exp: &toml::Table, tables: &toml::Table, facts: &toml::
         let figures = quoted_figures(text);
         if !figures.is_empty() {
             let claim = c.get("text").and_then(Value::as_str).unwrap_or("?");
-            copies.push((format!("claim `{claim}`: paper"), Value::Array(figures.into_iter().map(Value::Float).collect())));
+            copies.push((
+                format!("claim `{claim}`: paper"),
+                Value::Array(figures.into_iter().map(Value::Float).collect()),
+            ));
         }
     }
     let mut pool = Vec::new();
@@ -199,7 +211,10 @@ fn problems(file: &Path, exp: &toml::Table, tables: &toml::Table, facts: &toml::
         arrays(v, &mut own);
         for a in own.iter().filter(|a| a.len() >= 7 && a.iter().all(|x| !x.is_nan())) {
             if !pool_arrays.iter().any(|p| p.len() == a.len() && p.iter().zip(a).all(|(x, y)| same(*x, *y))) {
-                bad.push(format!("{name}: {what}: the array {a:?} is not one of {:?} of paper/tables.toml", sections(target)));
+                bad.push(format!(
+                    "{name}: {what}: the array {a:?} is not one of {:?} of paper/tables.toml",
+                    sections(target)
+                ));
             }
         }
     }
@@ -250,19 +265,30 @@ fn a_wrong_copy_is_caught() {
         problems(&file, &edited.parse().unwrap(), &tables, &facts).1
     };
     assert_eq!(problems_after("table7.toml", "", ""), Vec::<String>::new());
-    assert_eq!(quoted_figures("Sec. 4.3: \"from 48.1% to 59.3%\" (Table 4: 63.5 against 61.6, Cylinder3D)"), vec![48.1, 59.3, 63.5, 61.6]);
+    assert_eq!(
+        quoted_figures("Sec. 4.3: \"from 48.1% to 59.3%\" (Table 4: 63.5 against 61.6, Cylinder3D)"),
+        vec![48.1, 59.3, 63.5, 61.6]
+    );
     let table4 = root.join("ablations/table4.toml");
     let shipped = std::fs::read_to_string(&table4).unwrap();
     let edited = shipped.replacen("paper = \"Table 4: 59.3 -> 61.6\"", "paper = \"Table 4: 59.3 -> 61.9\"", 1);
     assert_ne!(edited, shipped);
     let bad = problems(&table4, &edited.parse().unwrap(), &tables, &facts).1;
-    assert!(bad.iter().any(|b| b.contains("claim `weak labels add to sparse labels`") && b.contains("61.9")), "{bad:?}");
+    assert!(
+        bad.iter().any(|b| b.contains("claim `weak labels add to sparse labels`") && b.contains("61.9")),
+        "{bad:?}"
+    );
     // A typo'd mIoU, a per-class row with two figures swapped, a literature row with a wrong figure, a
     // point share off by ten.
     for (name, from, to, says) in [
         ("table7.toml", "paper_miou = 66.8", "paper_miou = 68.6", "68.6 is in none"),
         ("table7.toml", "iou_after = [97, 50, 73", "iou_after = [97, 73, 50", "is not one of"),
-        ("table2.toml", "method = \"PolarNet\", annotation = \"100%\", miou = 53.6", "method = \"PolarNet\", annotation = \"100%\", miou = 57.0", "literature"),
+        (
+            "table2.toml",
+            "method = \"PolarNet\", annotation = \"100%\", miou = 53.6",
+            "method = \"PolarNet\", annotation = \"100%\", miou = 57.0",
+            "literature",
+        ),
         ("table1.toml", "bicycle = 0.000166095", "bicycle = 0.00166095", "point_share] bicycle"),
     ] {
         let bad = problems_after(name, from, to);

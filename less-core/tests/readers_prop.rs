@@ -110,8 +110,35 @@ fn mutated(seed: Vec<u8>) -> impl Strategy<Value = Vec<u8>> {
 /// Text of the numbers and separators the KITTI text files are made of, in random order.
 fn token_soup() -> impl Strategy<Value = Vec<u8>> {
     let tokens = prop::sample::select(vec![
-        "0", "1", "-2.5", "1e-3", "6.02e23", "1e308", "1e999", "nan", "inf", "-0", " ", " ", "\t", "\n", "\n", "\r\n",
-        ":", "P0", "P1", "P2", "P3", "Tr", "Tr_velo_to_cam", "R0_rect", "abc", "\u{feff}", "é", "0x1", "+",
+        "0",
+        "1",
+        "-2.5",
+        "1e-3",
+        "6.02e23",
+        "1e308",
+        "1e999",
+        "nan",
+        "inf",
+        "-0",
+        " ",
+        " ",
+        "\t",
+        "\n",
+        "\n",
+        "\r\n",
+        ":",
+        "P0",
+        "P1",
+        "P2",
+        "P3",
+        "Tr",
+        "Tr_velo_to_cam",
+        "R0_rect",
+        "abc",
+        "\u{feff}",
+        "é",
+        "0x1",
+        "+",
     ]);
     proptest::collection::vec(tokens, 0..64).prop_map(|t| t.concat().into_bytes())
 }
@@ -139,7 +166,8 @@ fn poses_seed() -> String {
 
 fn calib_seed() -> String {
     let p = "7.18856e2 0 6.071928e2 0 0 7.18856e2 1.852157e2 0 0 0 1 0";
-    let tr = "4.276e-4 -9.9996e-1 -8.08e-3 -1.19e-2 -7.21e-3 8.08e-3 -9.9994e-1 -5.4e-2 9.9997e-1 4.86e-4 -7.2e-3 -2.92e-1";
+    let tr =
+        "4.276e-4 -9.9996e-1 -8.08e-3 -1.19e-2 -7.21e-3 8.08e-3 -9.9994e-1 -5.4e-2 9.9997e-1 4.86e-4 -7.2e-3 -2.92e-1";
     format!("P0: {p}\nP1: {p}\nP2: {p}\nP3: {p}\nTr: {tr}\n")
 }
 
@@ -158,7 +186,9 @@ fn bin_property(bytes: Vec<u8>) -> Result<(), TestCaseError> {
             prop_assert_eq!(points.len() * 16, bytes.len());
             prop_assert!(points.iter().flatten().all(|v| v.is_finite()));
         }
-        Err(DatasetError::BinSize { bytes: b, .. }) => prop_assert!(b as usize == bytes.len() && !bytes.len().is_multiple_of(16)),
+        Err(DatasetError::BinSize { bytes: b, .. }) => {
+            prop_assert!(b as usize == bytes.len() && !bytes.len().is_multiple_of(16))
+        }
         Err(DatasetError::NonFinite { point, .. }) => prop_assert!(point < bytes.len() / 16),
         Err(e) => return Err(TestCaseError::fail(format!("unexpected error {e:?}"))),
     }
@@ -336,7 +366,8 @@ fn size_input() -> impl Strategy<Value = (u64, usize)> {
     let len = prop_oneof![2 => 0u64..2048, 1 => max - 64..max + 64, 3 => max + 1..1u64 << 40];
     let points = prop_oneof![2 => 0usize..512, 1 => any::<usize>(), 1 => (1usize << 20)..(1usize << 38)];
     // A large scan of allowed size would be read whole (zeros); one byte more keeps every case quick.
-    (len, points).prop_map(move |(len, p)| if len > 2048 && len <= max && len % 16 == 0 { (len + 1, p) } else { (len, p) })
+    (len, points)
+        .prop_map(move |(len, p)| if len > 2048 && len <= max && len % 16 == 0 { (len + 1, p) } else { (len, p) })
 }
 
 fn prediction_seed() -> Vec<u8> {

@@ -55,7 +55,8 @@ fn same_config_and_seed_give_the_same_bytes() {
     other.seed += 1;
     sim::simulate(&other, c.path(), &ProgressBar::hidden()).unwrap();
     let fc = files(c.path());
-    let bin = |f: &[(String, Vec<u8>)]| f.iter().find(|(n, _)| n.ends_with("00/velodyne/000000.bin")).unwrap().1.clone();
+    let bin =
+        |f: &[(String, Vec<u8>)]| f.iter().find(|(n, _)| n.ends_with("00/velodyne/000000.bin")).unwrap().1.clone();
     assert_ne!(bin(&fa), bin(&fc));
 }
 
@@ -114,7 +115,8 @@ fn every_class_occurs_in_the_quick_profile() {
         }
         // Moving objects are counted within their class (SemanticKITTI's moving-* ids; nuScenes has none).
         let car = space.class_id("car").unwrap() as usize;
-        let road = space.class_id(if flavour == Flavour::Kitti { "road" } else { "drivable-surface" }).unwrap() as usize;
+        let road =
+            space.class_id(if flavour == Flavour::Kitti { "road" } else { "drivable-surface" }).unwrap() as usize;
         assert_eq!(stats.moving[road], 0);
         match flavour {
             Flavour::Kitti => {
@@ -139,8 +141,8 @@ fn every_class_occurs_in_the_quick_profile() {
 /// drove 7 m or more).
 #[test]
 fn fusion_blurs_movers_and_keeps_statics_fixed() {
-    use std::collections::BTreeMap;
     use less_core::classes::{instance, semantic};
+    use std::collections::BTreeMap;
     let (_dir, ds) = common::quick_kitti(&[("00", 21)], &[]);
     let seq = ds.sequence("00").unwrap();
     // (raw id, instance) -> world points in scan 0 and in scan 20
@@ -266,7 +268,10 @@ fn the_legacy_edition_writes_the_bytes_it_always_wrote() {
     assert_frozen(
         sim::LEGACY_EDITION,
         None,
-        [(Flavour::Kitti, "be5e4cc139a5d95c6c3c7dfed5207b0d1c6c181c8810a6c6154d1e083bb721c8"), (Flavour::Nuscenes, "fcb729696b405b0ea5aa965cec5aef696bb9c75da3f772a2bd65bdfa5934aa94")],
+        [
+            (Flavour::Kitti, "be5e4cc139a5d95c6c3c7dfed5207b0d1c6c181c8810a6c6154d1e083bb721c8"),
+            (Flavour::Nuscenes, "fcb729696b405b0ea5aa965cec5aef696bb9c75da3f772a2bd65bdfa5934aa94"),
+        ],
         [
             (Flavour::Kitti, Profile::Quick, "ef1fa608f45d251b"),
             (Flavour::Kitti, Profile::Default, "f8d5804461300251"),
@@ -290,7 +295,10 @@ fn the_shaped_edition_writes_the_bytes_it_always_wrote() {
     assert_frozen(
         sim::SHAPED_EDITION,
         Some(2),
-        [(Flavour::Kitti, "d2c4d959ae4629467af395e2dbdb6150a6f2a5b4801a7fe7be4c791b89250032"), (Flavour::Nuscenes, "f4ce1d5157353ddc1bc83c1d05a1fe7340b0021233f59523c6be314b1bdeba22")],
+        [
+            (Flavour::Kitti, "d2c4d959ae4629467af395e2dbdb6150a6f2a5b4801a7fe7be4c791b89250032"),
+            (Flavour::Nuscenes, "f4ce1d5157353ddc1bc83c1d05a1fe7340b0021233f59523c6be314b1bdeba22"),
+        ],
         [
             (Flavour::Kitti, Profile::Quick, "ae881bf7dc89f43b"),
             (Flavour::Kitti, Profile::Default, "860265e99a7a0990"),
@@ -308,7 +316,10 @@ fn the_moving_edition_writes_the_bytes_it_always_wrote() {
     assert_frozen(
         sim::MOVING_EDITION,
         Some(2),
-        [(Flavour::Kitti, "47e2de96566cbb3a19fa3bfef972bdf0e9bac2c944616679f75539e1626231fb"), (Flavour::Nuscenes, "bbed03a0fc00e348a8a726500c7267072fb0692f59a17e1da5a1bef625ec71f6")],
+        [
+            (Flavour::Kitti, "47e2de96566cbb3a19fa3bfef972bdf0e9bac2c944616679f75539e1626231fb"),
+            (Flavour::Nuscenes, "bbed03a0fc00e348a8a726500c7267072fb0692f59a17e1da5a1bef625ec71f6"),
+        ],
         [
             (Flavour::Kitti, Profile::Quick, "acd56172fd1a94a6"),
             (Flavour::Kitti, Profile::Default, "cae91ad221757f63"),
@@ -381,7 +392,12 @@ fn the_quick_validation_drive_measures_every_class() {
         let space = ds.info.label_space;
         eprintln!("{flavour:?} validation: {} scans, {} points", stats.scans, stats.points);
         for id in 1..=space.num_classes() as u8 {
-            eprintln!("  {:<22} {:>9} points {:>4} instances", space.class_name(id), stats.per_class[id as usize], stats.instances[id as usize]);
+            eprintln!(
+                "  {:<22} {:>9} points {:>4} instances",
+                space.class_name(id),
+                stats.per_class[id as usize],
+                stats.instances[id as usize]
+            );
         }
         let short = stats.shortfalls(space, floor, sim::QUICK_VAL_MIN_POINTS);
         assert!(short.is_empty(), "{flavour:?}: {short:?}");

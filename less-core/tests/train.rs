@@ -53,7 +53,16 @@ fn cfg(steps: usize) -> TrainConfig {
         checkpoint_every: 10,
         lr: 3e-3,
         decay_at: 0.8,
-        net: PolarNetConfig { range_bins: 32, azimuth_bins: 64, max_range_m: 40.0, width: 8, depth: 2, embedding: 16, projection: 8, ..Default::default() },
+        net: PolarNetConfig {
+            range_bins: 32,
+            azimuth_bins: 64,
+            max_range_m: 40.0,
+            width: 8,
+            depth: 2,
+            embedding: 16,
+            projection: 8,
+            ..Default::default()
+        },
         ..Default::default()
     }
 }
@@ -81,7 +90,10 @@ fn training_learns_is_seeded_and_resumes() {
     assert_eq!(c.log, a.log);
     let weights = |t: &less_core::train::Trained| -> Vec<(String, Vec<f32>)> {
         let data = t.params.varmap.data().lock().unwrap();
-        let mut v: Vec<_> = data.iter().map(|(n, var)| (n.clone(), var.as_tensor().flatten_all().unwrap().to_vec1::<f32>().unwrap())).collect();
+        let mut v: Vec<_> = data
+            .iter()
+            .map(|(n, var)| (n.clone(), var.as_tensor().flatten_all().unwrap().to_vec1::<f32>().unwrap()))
+            .collect();
         v.sort_by(|x, y| x.0.cmp(&y.0));
         v
     };
@@ -102,9 +114,13 @@ fn training_learns_is_seeded_and_resumes() {
         baseline.add(&vec![major; t.len()], t);
     }
     let b = baseline.scores();
-    assert!(s.miou_present > 1.5 * b.miou_present, "mIoU {:.3} vs majority-class baseline {:.3}", s.miou_present, b.miou_present);
+    assert!(
+        s.miou_present > 1.5 * b.miou_present,
+        "mIoU {:.3} vs majority-class baseline {:.3}",
+        s.miou_present,
+        b.miou_present
+    );
 }
-
 
 /// A run folder's model writes predictions in the submission layout; scoring them from disk gives the same
 /// confusion matrix as scoring the model in memory, and an unfinished run is refused.
@@ -132,7 +148,17 @@ fn predictions_round_trip_through_the_submission_layout() {
     let in_memory = evaluate(&model, &loaded_cfg.net, &val, 19).unwrap();
     assert_eq!(in_memory.scores().miou, done.metrics, "the loaded weights are the trained ones");
     let out = tempfile::tempdir().unwrap();
-    let n = write_predictions(&ds, &model, &loaded_cfg.net, Inference::SingleScan, &["08".to_string()], NonZeroUsize::MIN, out.path(), &ProgressBar::hidden()).unwrap();
+    let n = write_predictions(
+        &ds,
+        &model,
+        &loaded_cfg.net,
+        Inference::SingleScan,
+        &["08".to_string()],
+        NonZeroUsize::MIN,
+        out.path(),
+        &ProgressBar::hidden(),
+    )
+    .unwrap();
     assert_eq!(n, val.len());
     let first = out.path().join("sequences/08/predictions/000000.label");
     let raw = std::fs::read(&first).unwrap();
@@ -147,18 +173,37 @@ fn predictions_round_trip_through_the_submission_layout() {
     let seq = ds.sequence("08").unwrap();
     let tcfg = less_core::distill::TeacherConfig { half_window: 1, step_s: 0.1, other_points: 500, seed: 3 };
     let read: Vec<Vec<[f32; 4]>> = (0..seq.len()).map(|i| seq.read_scan(i).unwrap().points).collect();
-    let m = less_core::distill::multi_scan(&seq.poses, &seq.times, 0, |k| less_core::distill::ScanRef { points: &read[k], labels: None }, &tcfg);
+    let m = less_core::distill::multi_scan(
+        &seq.poses,
+        &seq.times,
+        0,
+        |k| less_core::distill::ScanRef { points: &read[k], labels: None },
+        &tcfg,
+    );
     assert!(m.points.len() > m.center && m.scans == vec![0, 1], "scan 0 fuses scan 1: {:?}", m.scans);
     let mut want = model.predict(&loaded_cfg.net.batch(&[&m.points], &candle_core::Device::Cpu).unwrap()).unwrap();
     want.truncate(m.center);
     let fused_out = tempfile::tempdir().unwrap();
     let every = NonZeroUsize::new(2).unwrap();
-    let n = write_predictions(&ds, &model, &loaded_cfg.net, Inference::MultiScan(&tcfg), &["08".to_string()], every, fused_out.path(), &ProgressBar::hidden()).unwrap();
+    let n = write_predictions(
+        &ds,
+        &model,
+        &loaded_cfg.net,
+        Inference::MultiScan(&tcfg),
+        &["08".to_string()],
+        every,
+        fused_out.path(),
+        &ProgressBar::hidden(),
+    )
+    .unwrap();
     assert_eq!(n, 1);
     let dir = fused_out.path().join("sequences/08/predictions");
     assert!(!dir.join("000001.label").exists(), "every 2nd scan only");
     let raw = std::fs::read(dir.join("000000.label")).unwrap();
-    let got: Vec<u8> = raw.chunks(4).map(|b| LabelSpace::SemanticKitti.lut()[u32::from_le_bytes(b.try_into().unwrap()) as usize]).collect();
+    let got: Vec<u8> = raw
+        .chunks(4)
+        .map(|b| LabelSpace::SemanticKitti.lut()[u32::from_le_bytes(b.try_into().unwrap()) as usize])
+        .collect();
     assert_eq!(got, want, "the centre scan's points, predicted from the fused cloud");
     // The teacher settings are read back from a run's config.json; a malformed one is named.
     let fake = tempfile::tempdir().unwrap();

@@ -70,21 +70,25 @@ pub fn bar_chart(chart: &BarChart, png: &Path, svg: &Path) -> Result<(), ReportE
         if values.len() != chart.categories.len() {
             return Err(ReportError::input(
                 png,
-                format!(
-                    "series `{name}` has {} values for {} categories",
-                    values.len(),
-                    chart.categories.len()
-                ),
+                format!("series `{name}` has {} values for {} categories", values.len(), chart.categories.len()),
             ));
         }
     }
-    check_errors(png, chart.series.iter().map(|(n, _)| (n.as_str(), chart.categories.len(), "categories")), &chart.errors)?;
+    check_errors(
+        png,
+        chart.series.iter().map(|(n, _)| (n.as_str(), chart.categories.len(), "categories")),
+        &chart.errors,
+    )?;
     write_png_and_svg(chart, png, svg)
 }
 
 /// Error bars fit their chart: none at all, or one list per series, each empty or one entry per value
 /// (`of` names the values), every interval from low to high.
-fn check_errors<'a>(path: &Path, series: impl ExactSizeIterator<Item = (&'a str, usize, &'a str)>, errors: &[Vec<Option<[f64; 2]>>]) -> Result<(), ReportError> {
+fn check_errors<'a>(
+    path: &Path,
+    series: impl ExactSizeIterator<Item = (&'a str, usize, &'a str)>,
+    errors: &[Vec<Option<[f64; 2]>>],
+) -> Result<(), ReportError> {
     if errors.is_empty() {
         return Ok(());
     }
@@ -95,7 +99,11 @@ fn check_errors<'a>(path: &Path, series: impl ExactSizeIterator<Item = (&'a str,
         if !e.is_empty() && e.len() != n {
             return Err(ReportError::input(path, format!("series `{name}` has {} error bars for {n} {of}", e.len())));
         }
-        if let Some([lo, hi]) = e.iter().flatten().find(|[lo, hi]| !matches!(lo.partial_cmp(hi), Some(std::cmp::Ordering::Less | std::cmp::Ordering::Equal))) {
+        if let Some([lo, hi]) = e
+            .iter()
+            .flatten()
+            .find(|[lo, hi]| !matches!(lo.partial_cmp(hi), Some(std::cmp::Ordering::Less | std::cmp::Ordering::Equal)))
+        {
             return Err(ReportError::input(path, format!("series `{name}` has an error bar from {lo} to {hi}")));
         }
     }
@@ -148,9 +156,7 @@ fn draw_header<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, title: &str, n
 fn write_png(
     path: &Path,
     size: (u32, u32),
-    draw: impl for<'a> FnOnce(
-        &DrawingArea<BitMapBackend<'a>, Shift>,
-    ) -> DrawResult<(), BitMapBackend<'a>>,
+    draw: impl for<'a> FnOnce(&DrawingArea<BitMapBackend<'a>, Shift>) -> DrawResult<(), BitMapBackend<'a>>,
 ) -> Result<(), ReportError> {
     write_png_with(path, size, |_| Ok(()), draw)
 }
@@ -160,9 +166,7 @@ pub(crate) fn write_png_with(
     path: &Path,
     size: (u32, u32),
     prepare: impl for<'a> FnOnce(&mut BitMapBackend<'a>) -> Result<(), String>,
-    draw: impl for<'a> FnOnce(
-        &DrawingArea<BitMapBackend<'a>, Shift>,
-    ) -> DrawResult<(), BitMapBackend<'a>>,
+    draw: impl for<'a> FnOnce(&DrawingArea<BitMapBackend<'a>, Shift>) -> DrawResult<(), BitMapBackend<'a>>,
 ) -> Result<(), ReportError> {
     // The temporary name keeps the extension: the bitmap backend picks the encoder from it.
     let tmp = tmp_path_keep_ext(path);
@@ -197,14 +201,9 @@ const Y_LABEL_AREA_PX: u32 = 75;
 const SIDE_MARGIN_PX: u32 = 20;
 
 impl LabelLayout {
-    fn new<DB: DrawingBackend>(
-        root: &DrawingArea<DB, Shift>,
-        categories: &[String],
-    ) -> DrawResult<Self, DB> {
+    fn new<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, categories: &[String]) -> DrawResult<Self, DB> {
         let (w, h) = root.dim_in_pixel();
-        let plot_w = w
-            .saturating_sub(Y_LABEL_AREA_PX + 2 * SIDE_MARGIN_PX)
-            .max(1) as f64;
+        let plot_w = w.saturating_sub(Y_LABEL_AREA_PX + 2 * SIDE_MARGIN_PX).max(1) as f64;
         let slot = plot_w / categories.len().max(1) as f64;
         let widest = |font_px: f64| -> DrawResult<f64, DB> {
             let mut max = 0u32;
@@ -216,11 +215,7 @@ impl LabelLayout {
         let mut font_px = 14.0;
         let max_w = widest(font_px)?;
         if max_w + 8.0 <= slot {
-            return Ok(Self {
-                font_px,
-                rotated: false,
-                area_px: (font_px * 1.5) as u32 + 12,
-            });
+            return Ok(Self { font_px, rotated: false, area_px: (font_px * 1.5) as u32 + 12 });
         }
         // Rotated, the line height must fit the slot and the length the label area.
         let max_len = h as f64 * MAX_LABEL_SHARE;
@@ -230,18 +225,11 @@ impl LabelLayout {
         }
         font_px = font_px.max(7.0);
         let len = widest(font_px)?;
-        Ok(Self {
-            font_px,
-            rotated: true,
-            area_px: len as u32 + 16,
-        })
+        Ok(Self { font_px, rotated: true, area_px: len as u32 + 16 })
     }
 }
 
-fn draw_bar_chart<DB: DrawingBackend>(
-    root: &DrawingArea<DB, Shift>,
-    c: &BarChart,
-) -> DrawResult<(), DB> {
+fn draw_bar_chart<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, c: &BarChart) -> DrawResult<(), DB> {
     root.fill(&WHITE)?;
     let names: Vec<&str> = c.series.iter().map(|(n, _)| n.as_str()).collect();
     let top = draw_header(root, &c.title, &names)?;
@@ -256,29 +244,17 @@ fn draw_bar_chart<DB: DrawingBackend>(
         .chain(c.errors.iter().flatten().flatten().map(|[_, hi]| *hi))
         .filter(|v| v.is_finite() && (!c.log_y || *v > 0.0))
         .collect();
-    let (min, max) = values
-        .iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &v| {
-            (lo.min(v), hi.max(v))
-        });
+    let (min, max) = values.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &v| (lo.min(v), hi.max(v)));
 
     if c.log_y {
         // The base is the decade strictly below the smallest value, so that value still shows as
         // a bar (a minimum of exactly 0.1 would otherwise get a zero-height bar at a base of 0.1).
         // The top gets a fifth of a decade of headroom rather than a whole decade.
-        let (lo, hi) = if values.is_empty() {
-            (1.0, 10.0)
-        } else {
-            (10f64.powf(min.log10().ceil() - 1.0), max * 1.6)
-        };
+        let (lo, hi) = if values.is_empty() { (1.0, 10.0) } else { (10f64.powf(min.log10().ceil() - 1.0), max * 1.6) };
         draw_bars(&area, c, &labels, (lo..hi).log_scale(), lo)
     } else {
         // Bars grow from zero, so zero is always in range; 5% headroom keeps the top bar off the frame.
-        let (lo, hi) = if values.is_empty() {
-            (0.0, 1.0)
-        } else {
-            (min.min(0.0), max.max(0.0))
-        };
+        let (lo, hi) = if values.is_empty() { (0.0, 1.0) } else { (min.min(0.0), max.max(0.0)) };
         let pad = if hi > lo { 0.05 * (hi - lo) } else { 1.0 };
         let lo = if lo < 0.0 { lo - pad } else { lo };
         draw_bars(&area, c, &labels, lo..hi + pad, 0.0)
@@ -351,15 +327,11 @@ where
     if !c.y_label.is_empty() {
         // Drawn here rather than with the mesh's `y_desc`, which plotters 0.3.7 leaves unrotated
         // in bitmaps (the SVG is fine).
-        let style = text_style(15.0)
-            .transform(FontTransform::Rotate270)
-            .pos(Pos::new(HPos::Center, VPos::Top));
+        let style = text_style(15.0).transform(FontTransform::Rotate270).pos(Pos::new(HPos::Center, VPos::Top));
         area.draw_text(&c.y_label, &style, (2, (y_px.start + y_px.end) / 2 - oy))?;
     }
     let style = if labels.rotated {
-        text_style(labels.font_px)
-            .transform(FontTransform::Rotate270)
-            .pos(Pos::new(HPos::Right, VPos::Center))
+        text_style(labels.font_px).transform(FontTransform::Rotate270).pos(Pos::new(HPos::Right, VPos::Center))
     } else {
         text_style(labels.font_px).pos(Pos::new(HPos::Center, VPos::Top))
     };
@@ -403,15 +375,8 @@ fn draw_legend_rows<DB: DrawingBackend>(
         let mut x = (w as i32 - total) / 2;
         let y = top + r as i32 * ROW_PX;
         for &(i, item) in row {
-            root.draw(&Rectangle::new(
-                [(x, y + 2), (x + SWATCH_PX, y + 2 + SWATCH_PX)],
-                series_color(i).filled(),
-            ))?;
-            root.draw_text(
-                series[i],
-                &label_style,
-                (x + SWATCH_PX + 6, y + 2 + SWATCH_PX / 2),
-            )?;
+            root.draw(&Rectangle::new([(x, y + 2), (x + SWATCH_PX, y + 2 + SWATCH_PX)], series_color(i).filled()))?;
+            root.draw_text(series[i], &label_style, (x + SWATCH_PX + 6, y + 2 + SWATCH_PX / 2))?;
             x += item;
         }
     }
@@ -459,7 +424,9 @@ fn draw_line_chart<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, c: &LineCh
         .chain(whisker_ends)
         .filter(|&(x, y)| x.is_finite() && y.is_finite() && (!c.log_x || x > 0.0))
         .collect();
-    let fold = |f: fn(&(f64, f64)) -> f64| pts.iter().map(f).fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)));
+    let fold = |f: fn(&(f64, f64)) -> f64| {
+        pts.iter().map(f).fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)))
+    };
     let ((x0, x1), (y0, y1)) = (fold(|p| p.0), fold(|p| p.1));
     // mIoU-like values start at zero; 8% headroom keeps the top marker off the frame.
     let (y0, y1) = (y0.min(0.0), if y1 > y0.min(0.0) { y1 * 1.08 } else { y0.min(0.0) + 1.0 });
@@ -480,13 +447,21 @@ fn draw_line_chart<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, c: &LineCh
     }
 }
 
-fn draw_lines<DB, X>(area: &DrawingArea<DB, Shift>, c: &LineChart, x_spec: X, y: std::ops::Range<f64>) -> DrawResult<(), DB>
+fn draw_lines<DB, X>(
+    area: &DrawingArea<DB, Shift>,
+    c: &LineChart,
+    x_spec: X,
+    y: std::ops::Range<f64>,
+) -> DrawResult<(), DB>
 where
     DB: DrawingBackend,
     X: AsRangedCoord<Value = f64>,
     X::CoordDescType: ValueFormatter<f64>,
 {
-    let mut ctx = ChartBuilder::on(area).x_label_area_size(50).y_label_area_size(Y_LABEL_AREA_PX).build_cartesian_2d(x_spec, y)?;
+    let mut ctx = ChartBuilder::on(area)
+        .x_label_area_size(50)
+        .y_label_area_size(Y_LABEL_AREA_PX)
+        .build_cartesian_2d(x_spec, y)?;
     ctx.configure_mesh()
         .x_label_formatter(&|v| fmt_tick(*v))
         .y_label_formatter(&|v| fmt_tick(*v))
@@ -498,7 +473,8 @@ where
         .draw()?;
     for (j, (_, points)) in c.series.iter().enumerate() {
         let color = series_color(j);
-        let p: Vec<(f64, f64)> = points.iter().copied().filter(|&(x, y)| x.is_finite() && y.is_finite() && (!c.log_x || x > 0.0)).collect();
+        let p: Vec<(f64, f64)> =
+            points.iter().copied().filter(|&(x, y)| x.is_finite() && y.is_finite() && (!c.log_x || x > 0.0)).collect();
         ctx.draw_series(LineSeries::new(p.clone(), color.stroke_width(2)))?;
         ctx.draw_series(p.into_iter().map(|q| Circle::new(q, 4, color.filled())))?;
         // Its whiskers: a vertical line from low to high with 5-pixel caps.
@@ -554,10 +530,7 @@ pub fn bev_image(
     png: &Path,
 ) -> Result<(), ReportError> {
     if points_xy.len() != colors.len() {
-        return Err(ReportError::input(
-            png,
-            format!("{} points but {} colours", points_xy.len(), colors.len()),
-        ));
+        return Err(ReportError::input(png, format!("{} points but {} colours", points_xy.len(), colors.len())));
     }
     // Checked first: the encoder is chosen from the extension, and without `.png` it fails only after
     // drawing, naming the temporary file's extension instead of the one given.
@@ -569,16 +542,10 @@ pub fn bev_image(
         ));
     }
     if !(extent_m.is_finite() && extent_m > 0.0) {
-        return Err(ReportError::input(
-            png,
-            format!("extent must be positive, got {extent_m} m"),
-        ));
+        return Err(ReportError::input(png, format!("extent must be positive, got {extent_m} m")));
     }
     if !(16..=16384).contains(&size_px) {
-        return Err(ReportError::input(
-            png,
-            format!("size must be 16..=16384 px, got {size_px}"),
-        ));
+        return Err(ReportError::input(png, format!("size must be 16..=16384 px, got {size_px}")));
     }
     register_fonts();
 
@@ -606,11 +573,7 @@ pub fn bev_image(
     write_png_with(
         png,
         (size_px, size_px),
-        |backend| {
-            backend
-                .blit_bitmap((0, 0), (size_px, size_px), &buf)
-                .map_err(|e| e.to_string())
-        },
+        |backend| backend.blit_bitmap((0, 0), (size_px, size_px), &buf).map_err(|e| e.to_string()),
         |root| draw_bev_overlay(root, title, extent_m, px_per_m),
     )
 }
@@ -627,45 +590,25 @@ fn draw_bev_overlay<DB: DrawingBackend>(
     let margin = (size as i32 / 40).max(4);
     let white = text_style(font_px).color(&WHITE);
     if !title.is_empty() {
-        root.draw_text(
-            title,
-            &white.pos(Pos::new(HPos::Left, VPos::Top)),
-            (margin, margin),
-        )?;
+        root.draw_text(title, &white.pos(Pos::new(HPos::Left, VPos::Top)), (margin, margin))?;
     }
     // The longest 1-2-5 length that fits a fifth of the image width (e.g. 20 m at 50 m extent).
     let target = 0.4 * extent_m;
-    let bar_m = [
-        0.1f32, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0, 1000.0,
-    ]
-    .into_iter()
-    .rev()
-    .find(|&m| m <= target)
-    .unwrap_or(0.1);
+    let bar_m = [0.1f32, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0, 1000.0]
+        .into_iter()
+        .rev()
+        .find(|&m| m <= target)
+        .unwrap_or(0.1);
     let bar_px = (bar_m * px_per_m).round() as i32;
     let thick = (size as i32 / 250).max(2);
     let (x0, y1) = (margin, size as i32 - margin);
-    root.draw(&Rectangle::new(
-        [(x0, y1 - thick), (x0 + bar_px, y1)],
-        WHITE.filled(),
-    ))?;
+    root.draw(&Rectangle::new([(x0, y1 - thick), (x0 + bar_px, y1)], WHITE.filled()))?;
     // End ticks make the bar read as a measured length, not a decoration.
     for x in [x0, x0 + bar_px - thick] {
-        root.draw(&Rectangle::new(
-            [(x, y1 - 3 * thick), (x + thick, y1)],
-            WHITE.filled(),
-        ))?;
+        root.draw(&Rectangle::new([(x, y1 - 3 * thick), (x + thick, y1)], WHITE.filled()))?;
     }
-    let label = if bar_m >= 1.0 {
-        format!("{bar_m} m")
-    } else {
-        format!("{} cm", bar_m * 100.0)
-    };
-    root.draw_text(
-        &label,
-        &white.pos(Pos::new(HPos::Center, VPos::Bottom)),
-        (x0 + bar_px / 2, y1 - 3 * thick - 4),
-    )?;
+    let label = if bar_m >= 1.0 { format!("{bar_m} m") } else { format!("{} cm", bar_m * 100.0) };
+    root.draw_text(&label, &white.pos(Pos::new(HPos::Center, VPos::Bottom)), (x0 + bar_px / 2, y1 - 3 * thick - 4))?;
     Ok(())
 }
 
@@ -678,16 +621,10 @@ pub fn legend_image(entries: &[(String, [u8; 3])], png: &Path) -> Result<(), Rep
     let style = text_style(15.0);
     let mut text_w = 0;
     for (name, _) in entries {
-        let (w, _) = style
-            .font
-            .box_size(name)
-            .map_err(|e| ReportError::draw(png, e))?;
+        let (w, _) = style.font.box_size(name).map_err(|e| ReportError::draw(png, e))?;
         text_w = text_w.max(w);
     }
-    let size = (
-        2 * PAD + SWATCH_PX as u32 + 8 + text_w,
-        2 * PAD + ROW_PX * entries.len().max(1) as u32,
-    );
+    let size = (2 * PAD + SWATCH_PX as u32 + 8 + text_w, 2 * PAD + ROW_PX * entries.len().max(1) as u32);
     write_png(png, size, |root| {
         root.fill(&WHITE)?;
         let label_style = style.pos(Pos::new(HPos::Left, VPos::Center));

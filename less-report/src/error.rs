@@ -43,30 +43,18 @@ pub enum ReportError {
 
 impl ReportError {
     pub(crate) fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
-        Self::Io {
-            path: path.into(),
-            source,
-        }
+        Self::Io { path: path.into(), source }
     }
 
     pub(crate) fn draw(path: impl Into<PathBuf>, message: impl ToString) -> Self {
-        Self::Draw {
-            path: path.into(),
-            message: message.to_string(),
-        }
+        Self::Draw { path: path.into(), message: message.to_string() }
     }
 
     pub(crate) fn typst_setup(path: impl Into<PathBuf>, reason: impl Into<String>) -> Self {
-        Self::TypstSetup {
-            path: path.into(),
-            reason: reason.into(),
-        }
+        Self::TypstSetup { path: path.into(), reason: reason.into() }
     }
 
     pub(crate) fn input(path: impl Into<PathBuf>, reason: impl Into<String>) -> Self {
-        Self::InvalidInput {
-            path: path.into(),
-            reason: reason.into(),
-        }
+        Self::InvalidInput { path: path.into(), reason: reason.into() }
     }
 }

@@ -41,10 +41,7 @@ pub(crate) fn write_atomic<E>(
     let file = File::create(&tmp).map_err(|e| ReportError::io(&tmp, e))?;
     let mut w = BufWriter::new(file);
     let filled = fill(&mut w);
-    let flushed = w
-        .into_inner()
-        .map_err(|e| e.into_error())
-        .and_then(|f| f.sync_all());
+    let flushed = w.into_inner().map_err(|e| e.into_error()).and_then(|f| f.sync_all());
     let result = match (filled, flushed) {
         (Err(e), _) => Err(on_err(e)),
         (Ok(()), Err(e)) => Err(ReportError::io(&tmp, e)),

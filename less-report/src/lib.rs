@@ -21,6 +21,6 @@ pub use views::{closeup_views, range_image};
 /// Report targets in the order of the paper (the front page and the PDF use it; other targets follow, by
 /// name).
 pub const ORDER: &[&str] = &[
-    "table1", "fig2", "table2", "table3", "tableS1", "table4", "table5", "tableS2", "tableS3", "table6", "table7", "tableS4", "noise",
-    "clicks",
+    "table1", "fig2", "table2", "table3", "tableS1", "table4", "table5", "tableS2", "tableS3", "table6", "table7",
+    "tableS4", "noise", "clicks",
 ];

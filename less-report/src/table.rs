@@ -43,29 +43,14 @@ pub struct Column {
 
 impl Column {
     /// A text column.
-    pub fn str<S: Into<String>>(
-        name: impl Into<String>,
-        values: impl IntoIterator<Item = S>,
-    ) -> Self {
+    pub fn str<S: Into<String>>(name: impl Into<String>, values: impl IntoIterator<Item = S>) -> Self {
         let values = values.into_iter().map(Into::into).collect();
-        Self {
-            name: name.into(),
-            values: Values::Str(values),
-            decimals: 0,
-        }
+        Self { name: name.into(), values: Values::Str(values), decimals: 0 }
     }
 
     /// A numeric column shown with `decimals` digits in markdown.
-    pub fn f64(
-        name: impl Into<String>,
-        values: impl IntoIterator<Item = Option<f64>>,
-        decimals: usize,
-    ) -> Self {
-        Self {
-            name: name.into(),
-            values: Values::F64(values.into_iter().collect()),
-            decimals,
-        }
+    pub fn f64(name: impl Into<String>, values: impl IntoIterator<Item = Option<f64>>, decimals: usize) -> Self {
+        Self { name: name.into(), values: Values::F64(values.into_iter().collect()), decimals }
     }
 }
 
@@ -79,16 +64,8 @@ pub struct Table {
 
 impl Table {
     /// Builds a table and validates it.
-    pub fn new(
-        name: impl Into<String>,
-        caption: impl Into<String>,
-        columns: Vec<Column>,
-    ) -> Result<Self, ReportError> {
-        let table = Self {
-            name: name.into(),
-            caption: caption.into(),
-            columns,
-        };
+    pub fn new(name: impl Into<String>, caption: impl Into<String>, columns: Vec<Column>) -> Result<Self, ReportError> {
+        let table = Self { name: name.into(), caption: caption.into(), columns };
         table.validate()?;
         Ok(table)
     }
@@ -103,10 +80,7 @@ impl Table {
     /// refused rather than passed on because JSON has no NaN: serde_json would write `null` and the
     /// value would come back as "not available", silently changing the result. Use `None`.
     pub fn validate(&self) -> Result<(), ReportError> {
-        let fail = |reason: String| ReportError::InvalidTable {
-            table: self.name.clone(),
-            reason,
-        };
+        let fail = |reason: String| ReportError::InvalidTable { table: self.name.clone(), reason };
         let rows = self.n_rows();
         let mut seen = HashSet::new();
         for col in &self.columns {
@@ -151,10 +125,8 @@ impl Table {
                 }
             })
             .collect();
-        DataFrame::new(self.n_rows(), columns).map_err(|e| ReportError::InvalidTable {
-            table: self.name.clone(),
-            reason: e.to_string(),
-        })
+        DataFrame::new(self.n_rows(), columns)
+            .map_err(|e| ReportError::InvalidTable { table: self.name.clone(), reason: e.to_string() })
     }
 
     /// A GitHub markdown table (header, alignment row, rows); numbers right-aligned.
@@ -180,9 +152,7 @@ impl Table {
                 .iter()
                 .map(|c| match &c.values {
                     Values::Str(v) => md_cell(&v[row]),
-                    Values::F64(v) => {
-                        v[row].map_or_else(|| "—".to_string(), |x| fmt_fixed(x, c.decimals))
-                    }
+                    Values::F64(v) => v[row].map_or_else(|| "—".to_string(), |x| fmt_fixed(x, c.decimals)),
                 })
                 .collect();
             md_row(&mut out, &cells);
@@ -196,10 +166,7 @@ impl Table {
         write_atomic(
             path,
             |w| ParquetWriter::new(w).finish(&mut df).map(|_| ()),
-            |source| ReportError::Polars {
-                path: path.to_path_buf(),
-                source,
-            },
+            |source| ReportError::Polars { path: path.to_path_buf(), source },
         )
     }
 
@@ -208,10 +175,7 @@ impl Table {
         write_atomic(
             path,
             |w| CsvWriter::new(w).finish(&mut df),
-            |source| ReportError::Polars {
-                path: path.to_path_buf(),
-                source,
-            },
+            |source| ReportError::Polars { path: path.to_path_buf(), source },
         )
     }
 }
@@ -282,10 +246,8 @@ impl Report {
         for table in &self.tables {
             table.validate()?;
         }
-        let json = serde_json::to_vec_pretty(self).map_err(|source| ReportError::Json {
-            path: dir.join(format!("{}.json", self.target)),
-            source,
-        })?;
+        let json = serde_json::to_vec_pretty(self)
+            .map_err(|source| ReportError::Json { path: dir.join(format!("{}.json", self.target)), source })?;
 
         fs::create_dir_all(dir).map_err(|e| ReportError::io(dir, e))?;
         let mut written = Vec::with_capacity(2 + csvs.len());
@@ -326,7 +288,8 @@ impl Report {
             out.push(csv);
         }
         // A figure names a file inside `dir`; one that would lie outside it is not this report's to list.
-        let inside = |p: &&String| Path::new(p.as_str()).components().all(|c| matches!(c, std::path::Component::Normal(_)));
+        let inside =
+            |p: &&String| Path::new(p.as_str()).components().all(|c| matches!(c, std::path::Component::Normal(_)));
         for f in &self.figures {
             out.extend(std::iter::once(&f.png).chain(&f.svg).filter(inside).map(|p| dir.join(p)));
         }
@@ -336,10 +299,7 @@ impl Report {
     /// Reads a report written by [`Report::write`].
     pub fn read_json(path: &Path) -> Result<Self, ReportError> {
         let bytes = fs::read(path).map_err(|e| ReportError::io(path, e))?;
-        serde_json::from_slice(&bytes).map_err(|source| ReportError::Json {
-            path: path.to_path_buf(),
-            source,
-        })
+        serde_json::from_slice(&bytes).map_err(|source| ReportError::Json { path: path.to_path_buf(), source })
     }
 
     /// CSV file for each table, in order; refuses table names that would collide on disk.
@@ -356,10 +316,7 @@ impl Report {
             if !seen.insert(name) {
                 return Err(ReportError::input(
                     path,
-                    format!(
-                        "table `{}` maps to the same CSV file as an earlier table",
-                        table.name
-                    ),
+                    format!("table `{}` maps to the same CSV file as an earlier table", table.name),
                 ));
             }
             paths.push(path);
@@ -468,32 +425,18 @@ fn md_cell(s: &str) -> String {
 }
 
 fn one_line(s: &str) -> String {
-    s.split(['\n', '\r'])
-        .filter(|p| !p.is_empty())
-        .collect::<Vec<_>>()
-        .join(" ")
+    s.split(['\n', '\r']).filter(|p| !p.is_empty()).collect::<Vec<_>>().join(" ")
 }
 
 /// Table names become part of a file name: keep `[A-Za-z0-9._-]`, replace the rest by `_`.
 fn file_safe(name: &str) -> String {
-    name.chars()
-        .map(|c| {
-            if c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.') {
-                c
-            } else {
-                '_'
-            }
-        })
-        .collect()
+    name.chars().map(|c| if c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.') { c } else { '_' }).collect()
 }
 
 /// The target is used as a file stem in `dir`; refuse anything that would escape it.
 fn check_stem(stem: &str, path: &Path) -> Result<(), ReportError> {
     if stem.is_empty() || stem == "." || stem == ".." || stem.contains(['/', '\\', '\0']) {
-        return Err(ReportError::input(
-            path,
-            format!("target `{stem}` is not a plain file name"),
-        ));
+        return Err(ReportError::input(path, format!("target `{stem}` is not a plain file name")));
     }
     Ok(())
 }

@@ -25,7 +25,14 @@ fn check_png(png: &Path) -> Result<(), ReportError> {
 /// Writes a range image: `rows` beams (top beam first) x `cols` azimuth columns, row-major `cells`, each the
 /// colour of the return in that cell or `None` where none came back (drawn black). Each beam is `row_px`
 /// pixels high, so 64 beams stay readable beside 2000 columns.
-pub fn range_image(rows: usize, cols: usize, cells: &[Option<[u8; 3]>], row_px: u32, title: &str, png: &Path) -> Result<(), ReportError> {
+pub fn range_image(
+    rows: usize,
+    cols: usize,
+    cells: &[Option<[u8; 3]>],
+    row_px: u32,
+    title: &str,
+    png: &Path,
+) -> Result<(), ReportError> {
     check_png(png)?;
     if rows == 0 || cols == 0 || cells.len() != rows * cols {
         return Err(ReportError::input(png, format!("{} cells for {rows} beams x {cols} columns", cells.len())));
@@ -51,7 +58,11 @@ pub fn range_image(rows: usize, cols: usize, cells: &[Option<[u8; 3]>], row_px: 
         (w, h),
         |backend| backend.blit_bitmap((0, 0), (w, h), &buf).map_err(|e| e.to_string()),
         |root| {
-            root.draw_text(title, &text_style(16.0).color(&WHITE).pos(Pos::new(HPos::Left, VPos::Center)), (8, TITLE_PX as i32 / 2))?;
+            root.draw_text(
+                title,
+                &text_style(16.0).color(&WHITE).pos(Pos::new(HPos::Left, VPos::Center)),
+                (8, TITLE_PX as i32 / 2),
+            )?;
             Ok(())
         },
     )
@@ -60,10 +71,19 @@ pub fn range_image(rows: usize, cols: usize, cells: &[Option<[u8; 3]>], row_px: 
 /// Writes a close-up of one object: its points (metres, any frame with z up) seen from the side (x right,
 /// z up) and from above (x right, y up), in two square panels of `panel_px` at one common scale, with a 1 m
 /// bar. The views are centred on the points' bounding box.
-pub fn closeup_views(points: &[[f32; 3]], colors: &[[u8; 3]], panel_px: u32, title: &str, png: &Path) -> Result<(), ReportError> {
+pub fn closeup_views(
+    points: &[[f32; 3]],
+    colors: &[[u8; 3]],
+    panel_px: u32,
+    title: &str,
+    png: &Path,
+) -> Result<(), ReportError> {
     check_png(png)?;
     if points.is_empty() || points.len() != colors.len() {
-        return Err(ReportError::input(png, format!("{} points and {} colours: a close-up needs points, one colour each", points.len(), colors.len())));
+        return Err(ReportError::input(
+            png,
+            format!("{} points and {} colours: a close-up needs points, one colour each", points.len(), colors.len()),
+        ));
     }
     if !(64..=4096).contains(&panel_px) {
         return Err(ReportError::input(png, format!("panel size must be 64..=4096 px, got {panel_px}")));
@@ -91,10 +111,16 @@ pub fn closeup_views(points: &[[f32; 3]], colors: &[[u8; 3]], panel_px: u32, tit
     // Points nearer the viewer are drawn last, so they cover the ones behind (side view: smaller y is
     // nearer; top view: larger z).
     let mut order: Vec<usize> = (0..points.len()).collect();
-    for (panel, (ax_u, ax_v, depth, nearer_larger)) in [(0usize, 2usize, 1usize, false), (0, 1, 2, true)].into_iter().enumerate() {
+    for (panel, (ax_u, ax_v, depth, nearer_larger)) in
+        [(0usize, 2usize, 1usize, false), (0, 1, 2, true)].into_iter().enumerate()
+    {
         order.sort_by(|&a, &b| {
             let (da, db) = (points[a][depth], points[b][depth]);
-            if nearer_larger { da.total_cmp(&db) } else { db.total_cmp(&da) }
+            if nearer_larger {
+                da.total_cmp(&db)
+            } else {
+                db.total_cmp(&da)
+            }
         });
         for &i in &order {
             let p = points[i];
@@ -122,15 +148,26 @@ pub fn closeup_views(points: &[[f32; 3]], colors: &[[u8; 3]], panel_px: u32, tit
             root.draw_text(title, &white.pos(Pos::new(HPos::Left, VPos::Center)), (8, TITLE_PX as i32 / 2))?;
             for (panel, name) in ["side", "top"].into_iter().enumerate() {
                 let x0 = (panel as u32 * panel_px) as i32 + 8;
-                root.draw_text(name, &text_style(14.0).color(&WHITE).pos(Pos::new(HPos::Left, VPos::Top)), (x0, TITLE_PX as i32 + 6))?;
+                root.draw_text(
+                    name,
+                    &text_style(14.0).color(&WHITE).pos(Pos::new(HPos::Left, VPos::Top)),
+                    (x0, TITLE_PX as i32 + 6),
+                )?;
                 // 1 m scale bar at the panel's bottom left.
                 let y = h as i32 - 12;
                 let len = px_per_m.round() as i32;
                 root.draw(&Rectangle::new([(x0, y - 3), (x0 + len, y)], WHITE.filled()))?;
-                root.draw_text("1 m", &text_style(13.0).color(&WHITE).pos(Pos::new(HPos::Left, VPos::Bottom)), (x0, y - 6))?;
+                root.draw_text(
+                    "1 m",
+                    &text_style(13.0).color(&WHITE).pos(Pos::new(HPos::Left, VPos::Bottom)),
+                    (x0, y - 6),
+                )?;
             }
             // A thin divider between the panels.
-            root.draw(&Rectangle::new([(panel_px as i32, TITLE_PX as i32), (panel_px as i32 + 1, h as i32)], RGBColor(90, 90, 90).filled()))?;
+            root.draw(&Rectangle::new(
+                [(panel_px as i32, TITLE_PX as i32), (panel_px as i32 + 1, h as i32)],
+                RGBColor(90, 90, 90).filled(),
+            ))?;
             Ok(())
         },
     )

@@ -6,8 +6,8 @@ use std::path::Path;
 use std::time::Instant;
 
 use less_report::{
-    bar_chart, bev_image, legend_image, line_chart, BarChart, Claim, Column, Figure, LineChart,
-    Report, ReportError, Table, Values, BAR_CHART_SIZE,
+    bar_chart, bev_image, legend_image, line_chart, BarChart, Claim, Column, Figure, LineChart, Report, ReportError,
+    Table, Values, BAR_CHART_SIZE,
 };
 use polars::prelude::{CsvReadOptions, ParquetReader, SerReader};
 
@@ -28,10 +28,7 @@ fn report() -> Report {
     let summary = Table::new(
         "summary",
         "Mean IoU by labelling budget.",
-        vec![
-            Column::str("budget", ["0.1%", "1%"]),
-            Column::f64("miou", [Some(61.0), Some(66.04)], 1),
-        ],
+        vec![Column::str("budget", ["0.1%", "1%"]), Column::f64("miou", [Some(61.0), Some(66.04)], 1)],
     )
     .unwrap();
     Report {
@@ -52,12 +49,7 @@ fn report() -> Report {
                 evidence: "gap 8.2".into(),
                 seeds: None,
             },
-            Claim {
-                text: "runs in 2 h".into(),
-                held: None,
-                evidence: String::new(),
-                seeds: None,
-            },
+            Claim { text: "runs in 2 h".into(), held: None, evidence: String::new(), seeds: None },
             Claim {
                 text: "weak labels add".into(),
                 held: None,
@@ -65,16 +57,9 @@ fn report() -> Report {
                 seeds: Some(3),
             },
         ],
-        figures: vec![Figure {
-            caption: "IoU per class".into(),
-            png: "iou.png".into(),
-            svg: Some("iou.svg".into()),
-        }],
+        figures: vec![Figure { caption: "IoU per class".into(), png: "iou.png".into(), svg: Some("iou.svg".into()) }],
         notes: vec!["Synthetic data; numbers are not comparable to the paper.".into()],
-        meta: BTreeMap::from([
-            ("commit".to_string(), "abc123".to_string()),
-            ("seed".to_string(), "7".to_string()),
-        ]),
+        meta: BTreeMap::from([("commit".to_string(), "abc123".to_string()), ("seed".to_string(), "7".to_string())]),
     }
 }
 
@@ -82,28 +67,15 @@ fn report() -> Report {
 fn markdown_has_header_fixed_decimals_and_dash_for_missing() {
     let dir = tempfile::tempdir().unwrap();
     let written = report().write(dir.path()).unwrap();
-    let names: Vec<_> = written
-        .iter()
-        .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
-        .collect();
+    let names: Vec<_> = written.iter().map(|p| p.file_name().unwrap().to_string_lossy().into_owned()).collect();
     assert_eq!(
         names,
-        [
-            "table1.md",
-            "table1.csv",
-            "table1.parquet",
-            "table1-summary.csv",
-            "table1-summary.parquet",
-            "table1.json"
-        ]
+        ["table1.md", "table1.csv", "table1.parquet", "table1-summary.csv", "table1-summary.parquet", "table1.json"]
     );
 
     let md = fs::read_to_string(dir.path().join("table1.md")).unwrap();
     assert!(md.starts_with("# Table 1: SemanticKITTI\n"), "{md}");
-    assert!(
-        md.contains("| class | iou | points |\n| :--- | ---: | ---: |\n"),
-        "{md}"
-    );
+    assert!(md.contains("| class | iou | points |\n| :--- | ---: | ---: |\n"), "{md}");
     assert!(md.contains("| car | 91.23 | 1000000 |"), "{md}");
     assert!(md.contains("| bicycle | — | 12 |"), "{md}");
     // Rounds to zero: shown without a sign.
@@ -139,14 +111,7 @@ fn csv_round_trips_through_polars() {
         .finish()
         .unwrap();
     assert_eq!(df.shape(), (3, 3));
-    let class: Vec<_> = df
-        .column("class")
-        .unwrap()
-        .str()
-        .unwrap()
-        .iter()
-        .map(|s| s.unwrap().to_string())
-        .collect();
+    let class: Vec<_> = df.column("class").unwrap().str().unwrap().iter().map(|s| s.unwrap().to_string()).collect();
     assert_eq!(class, ["car", "bicycle", "road"]);
     let iou: Vec<_> = df.column("iou").unwrap().f64().unwrap().iter().collect();
     assert_eq!(iou, [Some(91.234), None, Some(-0.001)]);
@@ -177,10 +142,7 @@ fn mismatched_columns_are_refused_before_writing() {
     let bad = Table {
         name: "bad".into(),
         caption: String::new(),
-        columns: vec![
-            Column::str("a", ["x", "y"]),
-            Column::f64("b", [Some(1.0)], 1),
-        ],
+        columns: vec![Column::str("a", ["x", "y"]), Column::f64("b", [Some(1.0)], 1)],
     };
     let err = bad.validate().unwrap_err();
     assert!(matches!(err, ReportError::InvalidTable { .. }));
@@ -192,10 +154,7 @@ fn mismatched_columns_are_refused_before_writing() {
     let mut r = report();
     r.tables.push(bad);
     assert!(r.write(&out).is_err());
-    assert!(
-        !out.exists(),
-        "nothing may be written for an invalid report"
-    );
+    assert!(!out.exists(), "nothing may be written for an invalid report");
 
     let nan = Table::new("nan", "", vec![Column::f64("v", [Some(f64::NAN)], 1)]);
     assert!(nan.unwrap_err().to_string().contains("use None"));
@@ -205,10 +164,7 @@ fn mismatched_columns_are_refused_before_writing() {
 fn errors_name_the_path() {
     let missing = Path::new("/nonexistent/less/report.json");
     let err = Report::read_json(missing).unwrap_err();
-    assert!(
-        err.to_string().contains("/nonexistent/less/report.json"),
-        "{err}"
-    );
+    assert!(err.to_string().contains("/nonexistent/less/report.json"), "{err}");
 }
 
 fn png_size(path: &Path) -> (u32, u32) {
@@ -246,15 +202,7 @@ fn bar_chart_writes_png_and_svg() {
     let dir = tempfile::tempdir().unwrap();
     let categories: Vec<String> = KITTI.iter().map(|s| s.to_string()).collect();
     let series = |scale: f64| -> Vec<Option<f64>> {
-        (0..19)
-            .map(|i| {
-                if i == 3 {
-                    None
-                } else {
-                    Some(scale * (1.0 + i as f64).powi(2))
-                }
-            })
-            .collect()
+        (0..19).map(|i| if i == 3 { None } else { Some(scale * (1.0 + i as f64).powi(2)) }).collect()
     };
     for log_y in [false, true] {
         let chart = BarChart {
@@ -272,22 +220,22 @@ fn bar_chart_writes_png_and_svg() {
             y_label: "IoU (%)".into(),
             log_y,
             // Whiskers on the first series: one on the bar at category 0, none where a bar is missing.
-            errors: vec![(0..categories.len()).map(|i| Some([0.05 * (1.0 + i as f64).powi(2), 0.15 * (1.0 + i as f64).powi(2)])).collect(), vec![], vec![]],
+            errors: vec![
+                (0..categories.len())
+                    .map(|i| Some([0.05 * (1.0 + i as f64).powi(2), 0.15 * (1.0 + i as f64).powi(2)]))
+                    .collect(),
+                vec![],
+                vec![],
+            ],
         };
-        let (png, svg) = (
-            dir.path().join(format!("bars-{log_y}.png")),
-            dir.path().join(format!("bars-{log_y}.svg")),
-        );
+        let (png, svg) = (dir.path().join(format!("bars-{log_y}.png")), dir.path().join(format!("bars-{log_y}.svg")));
         bar_chart(&chart, &png, &svg).unwrap();
         assert_eq!(png_size(&png), BAR_CHART_SIZE);
         let text = fs::read_to_string(&svg).unwrap();
         assert!(text.starts_with("<svg"));
         for c in KITTI {
             // plotters writes each label as its own `<text>` element: the name on a line of its own.
-            assert!(
-                text.contains(&format!("\n{c}\n</text>")),
-                "{c} missing from SVG"
-            );
+            assert!(text.contains(&format!("\n{c}\n</text>")), "{c} missing from SVG");
         }
         assert!(text.contains("Per-class IoU &amp; friends"));
         if let Ok(keep) = std::env::var("LESS_REPORT_KEEP") {
@@ -311,10 +259,7 @@ fn bar_chart_writes_png_and_svg() {
         fs::copy(&png, Path::new(&keep).join("few.png")).unwrap();
     }
 
-    let bad = BarChart {
-        series: vec![("x".into(), vec![Some(1.0)])],
-        ..few.clone()
-    };
+    let bad = BarChart { series: vec![("x".into(), vec![Some(1.0)])], ..few.clone() };
     assert!(bar_chart(&bad, &png, &svg).is_err());
     // Error bars must match the series and categories, and run from low to high.
     let whiskers = BarChart { errors: vec![vec![Some([58.0, 62.0]), None]], ..few.clone() };
@@ -372,9 +317,13 @@ fn line_chart_draws_every_series_and_refuses_nothing_to_draw() {
     assert!(line_chart(&empty, &png, &svg).is_err());
     assert!(!png.exists());
     let one = LineChart { series: vec![("x".into(), vec![(1.0, 1.0), (2.0, 2.0)])], ..empty };
-    let err = line_chart(&LineChart { errors: vec![vec![Some([1.0, 2.0])]], ..one.clone() }, &png, &svg).unwrap_err().to_string();
+    let err = line_chart(&LineChart { errors: vec![vec![Some([1.0, 2.0])]], ..one.clone() }, &png, &svg)
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("1 error bars for 2 points"), "{err}");
-    let err = line_chart(&LineChart { errors: vec![vec![None, Some([3.0, 1.0])]], ..one }, &png, &svg).unwrap_err().to_string();
+    let err = line_chart(&LineChart { errors: vec![vec![None, Some([3.0, 1.0])]], ..one }, &png, &svg)
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("from 3 to 1"), "{err}");
 }
 
@@ -389,16 +338,8 @@ fn bev_puts_forward_up_and_left_left() {
     bev_image(&points, &colors, 20.0, 400, "scan 0", &png).unwrap();
     assert_eq!(png_size(&png), (400, 400));
     let img = image::open(&png).unwrap().to_rgb8();
-    assert_eq!(
-        img.get_pixel(200, 100).0,
-        red,
-        "10 m forward is 100 px above the centre"
-    );
-    assert_eq!(
-        img.get_pixel(100, 200).0,
-        green,
-        "10 m left is 100 px left of the centre"
-    );
+    assert_eq!(img.get_pixel(200, 100).0, red, "10 m forward is 100 px above the centre");
+    assert_eq!(img.get_pixel(100, 200).0, green, "10 m left is 100 px left of the centre");
     assert_eq!(img.get_pixel(200, 300).0, [0, 0, 0], "background is black");
     // Title and scale bar are drawn in white somewhere.
     assert!(img.pixels().any(|p| p.0 == [255, 255, 255]));
@@ -429,9 +370,7 @@ fn bev_handles_a_full_scan_with_big_dots() {
             [r * a.cos(), r * a.sin()]
         })
         .collect();
-    let colors: Vec<[u8; 3]> = (0..n)
-        .map(|i| [(i % 256) as u8, 128, 255 - (i % 256) as u8])
-        .collect();
+    let colors: Vec<[u8; 3]> = (0..n).map(|i| [(i % 256) as u8, 128, 255 - (i % 256) as u8]).collect();
     let start = Instant::now();
     bev_image(&points, &colors, 50.0, 1600, "600k points", &png).unwrap();
     eprintln!("bev 600k points at 1600 px: {:?}", start.elapsed());
@@ -454,11 +393,8 @@ fn bev_handles_a_full_scan_with_big_dots() {
 fn legend_lists_entries() {
     let dir = tempfile::tempdir().unwrap();
     let png = dir.path().join("legend.png");
-    let entries: Vec<(String, [u8; 3])> = KITTI
-        .iter()
-        .enumerate()
-        .map(|(i, s)| (s.to_string(), [(i * 13) as u8, 100, 200]))
-        .collect();
+    let entries: Vec<(String, [u8; 3])> =
+        KITTI.iter().enumerate().map(|(i, s)| (s.to_string(), [(i * 13) as u8, 100, 200])).collect();
     legend_image(&entries, &png).unwrap();
     let (w, h) = png_size(&png);
     assert!(w > 100 && h == 20 + 24 * 19, "{w}x{h}");

@@ -59,16 +59,31 @@ fn full_report() -> Report {
     Report {
         target: "table6".into(),
         title: "Table 6: annotation policies # at the same budget".into(),
-        summary: "First paragraph with `backticks`, a \\ backslash and 50% ~ tildes.\n\nSecond paragraph:\n- not a list".into(),
+        summary:
+            "First paragraph with `backticks`, a \\ backslash and 50% ~ tildes.\n\nSecond paragraph:\n- not a list"
+                .into(),
         tables: vec![table],
         claims: vec![
-            Claim { text: "LESS is first (paper: 64.9)".into(), held: Some(true), evidence: "LESS 24.2, best other 23.3".into(), seeds: None },
+            Claim {
+                text: "LESS is first (paper: 64.9)".into(),
+                held: Some(true),
+                evidence: "LESS 24.2, best other 23.3".into(),
+                seeds: None,
+            },
             Claim { text: "random scans are last".into(), held: Some(false), evidence: String::new(), seeds: None },
             Claim { text: "an unchecked claim".into(), held: None, evidence: "no data".into(), seeds: None },
         ],
         figures: vec![
-            Figure { caption: "mIoU per policy (SVG)".into(), png: "figures/table6.png".into(), svg: Some("figures/table6.svg".into()) },
-            Figure { caption: "a figure whose files are gone".into(), png: "figures/gone.png".into(), svg: Some("figures/gone.svg".into()) },
+            Figure {
+                caption: "mIoU per policy (SVG)".into(),
+                png: "figures/table6.png".into(),
+                svg: Some("figures/table6.svg".into()),
+            },
+            Figure {
+                caption: "a figure whose files are gone".into(),
+                png: "figures/gone.png".into(),
+                svg: Some("figures/gone.svg".into()),
+            },
         ],
         notes: vec!["a note with _underscores_ and *stars*".into()],
         meta,
@@ -96,10 +111,7 @@ fn renders_a_report_folder_to_pdf_with_embedded_font() {
     fs::write(dir.path().join("runs/abc/metrics.json"), "{}").unwrap();
 
     let out = dir.path().join("out/report.pdf");
-    let preamble = vec![
-        "profile: default; seeds 0, 1, 2".to_string(),
-        "commit 6d57c9f, wall time 12 min".to_string(),
-    ];
+    let preamble = vec!["profile: default; seeds 0, 1, 2".to_string(), "commit 6d57c9f, wall time 12 min".to_string()];
     let r = pdf::render(typst(), dir.path(), &out, "less: reproduction #1", &preamble).unwrap();
     assert_eq!(r.sections, 1);
     assert_eq!(r.pages, 2, "the title page and the section");
@@ -107,10 +119,7 @@ fn renders_a_report_folder_to_pdf_with_embedded_font() {
     let pdf = fs::read(&out).unwrap();
     assert!(pdf.starts_with(b"%PDF"), "not a PDF");
     assert!(pdf.len() > 5_000, "only {} bytes", pdf.len());
-    assert!(
-        contains(&pdf, b"FontFile") || contains(&pdf, b"/FontDescriptor"),
-        "no embedded font"
-    );
+    assert!(contains(&pdf, b"FontFile") || contains(&pdf, b"/FontDescriptor"), "no embedded font");
     let left: Vec<_> = fs::read_dir(dir.path().join("out")).unwrap().map(|e| e.unwrap().file_name()).collect();
     assert_eq!(left, vec![std::ffi::OsString::from("report.pdf")], "temporary file left behind");
     // The same folder gives the same bytes: no date in the file, no machine font in the layout.
@@ -140,46 +149,27 @@ fn markup_escapes_report_text_and_notes_missing_figures() {
 #[test]
 fn reports_are_ordered_like_the_paper_then_alphabetically() {
     let dir = tempfile::tempdir().unwrap();
-    for target in [
-        "zeta", "noise", "table6", "alpha", "table1", "tableS2", "fig2",
-    ] {
+    for target in ["zeta", "noise", "table6", "alpha", "table1", "tableS2", "fig2"] {
         report(target, target).write(dir.path()).unwrap();
     }
-    let order: Vec<String> = pdf::load_reports(dir.path())
-        .unwrap()
-        .into_iter()
-        .map(|(_, r)| r.target)
-        .collect();
-    assert_eq!(
-        order,
-        ["table1", "fig2", "tableS2", "table6", "noise", "alpha", "zeta"]
-    );
+    let order: Vec<String> = pdf::load_reports(dir.path()).unwrap().into_iter().map(|(_, r)| r.target).collect();
+    assert_eq!(order, ["table1", "fig2", "tableS2", "table6", "noise", "alpha", "zeta"]);
 }
 
 #[test]
 fn wide_long_tables_and_a_broken_figure_still_render() {
     let dir = tempfile::tempdir().unwrap();
-    let columns: Vec<Column> = std::iter::once(Column::str(
-        "class",
-        (0..80).map(|i| format!("class number {i}")),
-    ))
-    .chain((0..13).map(|c| {
-        Column::f64(
-            format!("a long column name {c}"),
-            (0..80).map(|i| {
-                if i % 7 == c % 7 {
-                    None
-                } else {
-                    Some(123456.789 * (i as f64 + 1.0))
-                }
-            }),
-            3,
-        )
-    }))
-    .collect();
+    let columns: Vec<Column> = std::iter::once(Column::str("class", (0..80).map(|i| format!("class number {i}"))))
+        .chain((0..13).map(|c| {
+            Column::f64(
+                format!("a long column name {c}"),
+                (0..80).map(|i| if i % 7 == c % 7 { None } else { Some(123456.789 * (i as f64 + 1.0)) }),
+                3,
+            )
+        }))
+        .collect();
     let mut r = report("wide", "A wide, long table");
-    r.tables
-        .push(Table::new("wide", "14 columns, 80 rows", columns).unwrap());
+    r.tables.push(Table::new("wide", "14 columns, 80 rows", columns).unwrap());
     r.figures.push(Figure {
         caption: "not an SVG".into(),
         png: "figures/bad.png".into(),
@@ -198,18 +188,8 @@ fn wide_long_tables_and_a_broken_figure_still_render() {
 
 #[test]
 fn a_missing_folder_is_an_error_that_names_it() {
-    let err = pdf::render(
-        typst(),
-        Path::new("/nonexistent/reports"),
-        Path::new("/tmp/x.pdf"),
-        "t",
-        &[],
-    )
-    .unwrap_err();
-    assert!(
-        format!("{err}").contains("/nonexistent/reports"),
-        "{err}"
-    );
+    let err = pdf::render(typst(), Path::new("/nonexistent/reports"), Path::new("/tmp/x.pdf"), "t", &[]).unwrap_err();
+    assert!(format!("{err}").contains("/nonexistent/reports"), "{err}");
 }
 
 #[test]
@@ -227,25 +207,15 @@ fn a_report_with_an_invalid_table_still_renders() {
     fs::write(dir.path().join("odd.json"), json).unwrap();
     let markup = pdf::to_markup(
         dir.path(),
-        &pdf::load_reports(dir.path())
-            .unwrap()
-            .into_iter()
-            .map(|(_, r)| r)
-            .collect::<Vec<_>>(),
+        &pdf::load_reports(dir.path()).unwrap().into_iter().map(|(_, r)| r).collect::<Vec<_>>(),
         "t",
         &[],
     );
-    assert!(
-        markup.contains("= odd\n"),
-        "an empty title falls back to the target"
-    );
+    assert!(markup.contains("= odd\n"), "an empty title falls back to the target");
     assert!(markup.contains("table not shown"));
     assert!(markup.contains("figure missing: \\.\\.\\/secret\\.png"));
     let out = dir.path().join("odd.pdf");
     let rendered = pdf::render(typst(), dir.path(), &out, "t", &[]).unwrap();
     assert_eq!(rendered.sections, 1);
-    assert_eq!(
-        rendered.pages, 2,
-        "the summary's `#set page` is text, not a rule"
-    );
+    assert_eq!(rendered.pages, 2, "the summary's `#set page` is text, not a rule");
 }

@@ -14,8 +14,8 @@ use less_core::LabelSpace;
 use less_report::{bar_chart, BarChart, Claim, Column, Figure, Report, Table};
 use serde::{Deserialize, Serialize};
 
-use crate::data::{commit, resolve, Resolved};
 use crate::ctx::Ctx;
+use crate::data::{commit, resolve, Resolved};
 use crate::progress::progress;
 
 /// What one campaign over a dataset's training sequences measured.
@@ -87,10 +87,21 @@ pub fn campaign(ctx: &Ctx, r: &Resolved) -> Result<CampaignMetrics> {
     }
     let seqs = r.present_train()?;
     if seqs.is_empty() {
-        bail!("{}: none of the training sequences ({:?}) is under {}/sequences", r.name, r.declared()?.train, r.root()?.display());
+        bail!(
+            "{}: none of the training sequences ({:?}) is under {}/sequences",
+            r.name,
+            r.declared()?.train,
+            r.root()?.display()
+        );
     }
     let store = RunStore::new(ctx.out.join("runs"));
-    let key = RunConfig { metrics_version: METRICS_VERSION, dataset: &r.name, identity: &r.identity, sequences: &seqs, campaign: &cfg };
+    let key = RunConfig {
+        metrics_version: METRICS_VERSION,
+        dataset: &r.name,
+        identity: &r.identity,
+        sequences: &seqs,
+        campaign: &cfg,
+    };
     let outcome = store.get_or_run("less-campaign", &key, cfg.seed, |_| -> Result<CampaignMetrics> {
         let ds = r.open()?;
         let space = ds.info.label_space;
@@ -187,7 +198,12 @@ fn stat_claims(exp: &Experiment, resolved: &[Resolved], stats: &[Vec<(String, f6
         .iter()
         .map(|c| {
             let Some(Check::StatRange { stat, min, max }) = &c.check else {
-                return Claim { text: c.text.clone(), held: None, evidence: "this target checks statistics only".into(), seeds: None };
+                return Claim {
+                    text: c.text.clone(),
+                    held: None,
+                    evidence: "this target checks statistics only".into(),
+                    seeds: None,
+                };
             };
             let mut held = true;
             let mut ev = Vec::new();
@@ -219,7 +235,11 @@ pub fn table5(ctx: &Ctx) -> Result<()> {
     for (r, m) in resolved.iter().zip(&metrics) {
         let ours: Vec<(String, f64)> = m.table5().into_iter().map(|(n, v)| (n.to_string(), v)).collect();
         if ours.iter().map(|(n, _)| n).ne(rows.iter()) {
-            bail!("{}: [paper] statistics must list, in order: {:?}", path.display(), ours.iter().map(|(n, _)| n).collect::<Vec<_>>());
+            bail!(
+                "{}: [paper] statistics must list, in order: {:?}",
+                path.display(),
+                ours.iter().map(|(n, _)| n).collect::<Vec<_>>()
+            );
         }
         let paper: Vec<f64> = exp.paper_list(&path, &r.paper)?;
         if paper.len() != rows.len() {
@@ -228,11 +248,21 @@ pub fn table5(ctx: &Ctx) -> Result<()> {
         columns.push(Column::f64(format!("{} (ours)", r.name), ours.iter().map(|(_, v)| Some(*v)), 2));
         columns.push(Column::f64(format!("{} (paper)", r.paper), paper.iter().map(|v| Some(*v)), 2));
         // The chart shows the percentages (all rows but the mean).
-        series.push((format!("{} (ours)", r.name), ours.iter().filter(|(n, _)| !n.starts_with("average")).map(|(_, v)| Some(*v)).collect()));
-        series.push((format!("{} (paper)", r.paper), rows.iter().zip(&paper).filter(|(n, _)| !n.starts_with("average")).map(|(_, v)| Some(*v)).collect()));
+        series.push((
+            format!("{} (ours)", r.name),
+            ours.iter().filter(|(n, _)| !n.starts_with("average")).map(|(_, v)| Some(*v)).collect(),
+        ));
+        series.push((
+            format!("{} (paper)", r.paper),
+            rows.iter().zip(&paper).filter(|(n, _)| !n.starts_with("average")).map(|(_, v)| Some(*v)).collect(),
+        ));
         stats.push(ours);
     }
-    let table = Table::new("table5", "Pre-segmentation and label statistics (paper: Table 5), in % except the average.", columns)?;
+    let table = Table::new(
+        "table5",
+        "Pre-segmentation and label statistics (paper: Table 5), in % except the average.",
+        columns,
+    )?;
     // Not in the paper: how the pre-segmentation itself did, per dataset.
     let stat_names = [
         "sub-sequences",
@@ -265,8 +295,19 @@ pub fn table5(ctx: &Ctx) -> Result<()> {
             3,
         ));
     }
-    let pre = Table::new("presegmentation", "The pre-segmentation itself (not in the paper): sizes, coverage, ground quality, speed on this machine.", pre_cols)?;
-    let figures = chart(ctx, "table5", "Table 5: components and label coverage (%)", rows.iter().filter(|n| !n.starts_with("average")).cloned().collect(), series, false)?;
+    let pre = Table::new(
+        "presegmentation",
+        "The pre-segmentation itself (not in the paper): sizes, coverage, ground quality, speed on this machine.",
+        pre_cols,
+    )?;
+    let figures = chart(
+        ctx,
+        "table5",
+        "Table 5: components and label coverage (%)",
+        rows.iter().filter(|n| !n.starts_with("average")).cloned().collect(),
+        series,
+        false,
+    )?;
     let claims = stat_claims(&exp, &resolved, &stats);
     let report = Report {
         target: "table5".into(),
@@ -314,7 +355,10 @@ pub fn per_class(ctx: &Ctx, target: &str) -> Result<()> {
     let prop: Vec<Option<f64>> = (0..names.len()).map(|k| per(&c.class_propagated, k, 100.0)).collect();
     let table = Table::new(
         target,
-        format!("{}: per class, sparse labels per point of the class (x 0.1%) and propagated labels (% of the class).", r.name),
+        format!(
+            "{}: per class, sparse labels per point of the class (x 0.1%) and propagated labels (% of the class).",
+            r.name
+        ),
         vec![
             Column::str("class", names.iter().cloned()),
             Column::f64("sparse x0.1% (ours)", sparse.clone(), 2),
@@ -385,12 +429,26 @@ pub fn per_class(ctx: &Ctx, target: &str) -> Result<()> {
     Ok(())
 }
 
-fn chart(ctx: &Ctx, name: &str, title: &str, categories: Vec<String>, series: Vec<(String, Vec<Option<f64>>)>, log_y: bool) -> Result<Vec<Figure>> {
+fn chart(
+    ctx: &Ctx,
+    name: &str,
+    title: &str,
+    categories: Vec<String>,
+    series: Vec<(String, Vec<Option<f64>>)>,
+    log_y: bool,
+) -> Result<Vec<Figure>> {
     let dir = ctx.out.join("figures");
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     let png = format!("figures/{name}.png");
     let svg = format!("figures/{name}.svg");
-    let c = BarChart { title: title.into(), categories, series, y_label: if log_y { "x 0.1% (log)".into() } else { "%".into() }, log_y, errors: vec![] };
+    let c = BarChart {
+        title: title.into(),
+        categories,
+        series,
+        y_label: if log_y { "x 0.1% (log)".into() } else { "%".into() },
+        log_y,
+        errors: vec![],
+    };
     bar_chart(&c, &ctx.out.join(&png), &ctx.out.join(&svg))?;
     Ok(vec![Figure { caption: title.into(), png, svg: Some(svg) }])
 }

@@ -30,7 +30,12 @@ impl Drop for Driver {
 
 fn start_driver(bin: &Path) -> Result<Driver> {
     let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
-    let child = Command::new(bin).arg(format!("--port={port}")).stdout(Stdio::null()).stderr(Stdio::null()).spawn().with_context(|| format!("starting {}", bin.display()))?;
+    let child = Command::new(bin)
+        .arg(format!("--port={port}"))
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .with_context(|| format!("starting {}", bin.display()))?;
     let driver = Driver(child, port);
     let t = Instant::now();
     while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
@@ -73,14 +78,23 @@ fn line(what: &str, s: &Value) -> String {
 /// Opens the page on sub-sequence 0 of `sequence` (fused `scans` at a time), then moves `repeats` times to the
 /// next sub-sequence after a pause an annotator would spend on it (the server prepares the next one meanwhile).
 pub fn run(root: &Path, sequence: &str, scans: usize, repeats: usize) -> Result<()> {
-    let (Some(chromium), Some(chromedriver)) = (which(&["chromium", "chromium-browser", "google-chrome"]), which(&["chromedriver"])) else {
-        bail!("bench annotate needs chromium and chromedriver on PATH (Debian: apt-get install chromium chromium-driver)");
+    let (Some(chromium), Some(chromedriver)) =
+        (which(&["chromium", "chromium-browser", "google-chrome"]), which(&["chromedriver"]))
+    else {
+        bail!(
+            "bench annotate needs chromium and chromedriver on PATH (Debian: apt-get install chromium chromium-driver)"
+        );
     };
     let dataset = Dataset::open(root).with_context(|| format!("opening {}", root.display()))?;
     let (_, preseg, rule) = crate::preseg::defaults(dataset.info.label_space);
     let campaign = less_core::campaign::CampaignConfig { fused_scans: scans.max(1), preseg, rule, noise: 0.0, seed: 0 };
     let labels = tempfile::tempdir()?;
-    let session = less_annotate::SessionConfig { dataset, sequence: sequence.to_string(), out: labels.path().to_path_buf(), campaign };
+    let session = less_annotate::SessionConfig {
+        dataset,
+        sequence: sequence.to_string(),
+        out: labels.path().to_path_buf(),
+        campaign,
+    };
     let server = less_annotate::bind(less_annotate::Options { session, host: [127, 0, 0, 1].into(), port: 0 })?;
     let url = server.url.clone();
     let running = server.spawn();

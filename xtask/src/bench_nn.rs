@@ -31,7 +31,8 @@ pub fn conv(reps: usize) -> Result<()> {
     let flops = 2.0 * (b * h * w * 9 * c * o) as f64;
     let x_nhwc = Var::from_tensor(&Tensor::randn(0f32, 1.0, (b, h, w, c), &dev)?)?;
     let wt = Var::from_tensor(&(Tensor::randn(0f32, 1.0, (9 * c, o), &dev)? * 0.05)?)?;
-    let ours = Conv { weight: wt.as_tensor().clone(), bias: None, op: Im2Col { k: 3, stride: 1, pad: 1, wrap_w: false } };
+    let ours =
+        Conv { weight: wt.as_tensor().clone(), bias: None, op: Im2Col { k: 3, stride: 1, pad: 1, wrap_w: false } };
     let x_nchw = Var::from_tensor(&Tensor::randn(0f32, 1.0, (b, c, h, w), &dev)?)?;
     let wc = Var::from_tensor(&(Tensor::randn(0f32, 1.0, (o, c, 3, 3), &dev)? * 0.05)?)?;
     let f_ours = time(reps, || {
@@ -65,15 +66,40 @@ pub fn conv(reps: usize) -> Result<()> {
         cols.t()?.matmul(&cols.matmul(wt.as_tensor())?)?;
         Ok(())
     })?;
-    println!("pieces: im2col {:.1} ms, matmul [{}x{}]x[{}x{o}] {:.1} ms, + weight-gradient matmul {:.1} ms", t_im2col * 1e3, b * h * w, 9 * c, 9 * c, t_mm * 1e3, t_mm_t * 1e3);
-    println!("3x3 conv [{b}, {c}, {h}, {w}] -> {o} channels, f32, {} threads, median of {reps}", rayon::current_num_threads());
+    println!(
+        "pieces: im2col {:.1} ms, matmul [{}x{}]x[{}x{o}] {:.1} ms, + weight-gradient matmul {:.1} ms",
+        t_im2col * 1e3,
+        b * h * w,
+        9 * c,
+        9 * c,
+        t_mm * 1e3,
+        t_mm_t * 1e3
+    );
+    println!(
+        "3x3 conv [{b}, {c}, {h}, {w}] -> {o} channels, f32, {} threads, median of {reps}",
+        rayon::current_num_threads()
+    );
     let row = |name: &str, f: f64, fb: f64| {
-        println!("{name:<28} forward {:>7.1} ms ({:>5.1} GFLOP/s)   forward+backward {:>7.1} ms ({:>5.1} GFLOP/s)", f * 1e3, flops / f / 1e9, fb * 1e3, 3.0 * flops / fb / 1e9)
+        println!(
+            "{name:<28} forward {:>7.1} ms ({:>5.1} GFLOP/s)   forward+backward {:>7.1} ms ({:>5.1} GFLOP/s)",
+            f * 1e3,
+            flops / f / 1e9,
+            fb * 1e3,
+            3.0 * flops / fb / 1e9
+        )
     };
     row("im2col + matmul (less)", f_ours, fb_ours);
     row("candle conv2d", f_candle, fb_candle);
-    println!("speed-up over candle conv2d: forward {:.1}x, forward+backward {:.1}x", f_candle / f_ours, fb_candle / fb_ours);
-    println!("vs PyTorch 2.15 CPU as measured once on this shape (4.9 ms / 10.2 ms): {:.1}x / {:.1}x slower", f_ours / 4.9e-3, fb_ours / 10.2e-3);
+    println!(
+        "speed-up over candle conv2d: forward {:.1}x, forward+backward {:.1}x",
+        f_candle / f_ours,
+        fb_candle / fb_ours
+    );
+    println!(
+        "vs PyTorch 2.15 CPU as measured once on this shape (4.9 ms / 10.2 ms): {:.1}x / {:.1}x slower",
+        f_ours / 4.9e-3,
+        fb_ours / 10.2e-3
+    );
     Ok(())
 }
 
@@ -97,7 +123,12 @@ struct StepTiming {
     first_loss: f64,
 }
 
-fn time_trainer(scans: &[less_core::train::TrainScan], cfg: &less_core::train::TrainConfig, classes: usize, reps: usize) -> Result<StepTiming> {
+fn time_trainer(
+    scans: &[less_core::train::TrainScan],
+    cfg: &less_core::train::TrainConfig,
+    classes: usize,
+    reps: usize,
+) -> Result<StepTiming> {
     use less_core::train::Trainer;
     let dev = Device::Cpu;
     reset_peak();
@@ -149,7 +180,13 @@ pub fn train(root: &std::path::Path, sequence: &str, reps: usize, python: &str) 
     let net = &cfg.net;
     println!(
         "default backbone: {}x{} polar grid, width {}, depth {}, batch {} x {} points, {} threads, median of {reps}",
-        net.range_bins, net.azimuth_bins, net.width, net.depth, cfg.batch, cfg.max_points, rayon::current_num_threads()
+        net.range_bins,
+        net.azimuth_bins,
+        net.width,
+        net.depth,
+        cfg.batch,
+        cfg.max_points,
+        rayon::current_num_threads()
     );
     println!("same weights, first-step loss: im2col {:.6}, candle conv2d {:.6}", ours.first_loss, candle.first_loss);
     let mib = |b: Option<u64>| b.map_or("n/a".to_string(), |b| format!("{:.0} MiB", b as f64 / 1048576.0));
@@ -165,7 +202,10 @@ pub fn train(root: &std::path::Path, sequence: &str, reps: usize, python: &str) 
     };
     row("im2col + matmul (less)", &ours);
     row("candle conv2d", &candle);
-    println!("training step: {:.2}x faster than the same network on candle conv2d (target: at least 3x)", candle.step / ours.step);
+    println!(
+        "training step: {:.2}x faster than the same network on candle conv2d (target: at least 3x)",
+        candle.step / ours.step
+    );
     match torch_step(python, &cfg, ours.points, reps) {
         Ok(t) => {
             println!(
@@ -175,7 +215,11 @@ pub fn train(root: &std::path::Path, sequence: &str, reps: usize, python: &str) 
                 t.step * 1e3,
                 t.forward * 1e3
             );
-            println!("training step vs PyTorch: {:.2}x its time (target: within 4x); inference {:.2}x", ours.step / t.step, ours.forward / t.forward);
+            println!(
+                "training step vs PyTorch: {:.2}x its time (target: within 4x); inference {:.2}x",
+                ours.step / t.step,
+                ours.forward / t.forward
+            );
         }
         Err(why) => println!("PyTorch: {why}"),
     }
@@ -192,7 +236,12 @@ struct TorchTiming {
 
 /// Times the PyTorch twin of `cfg`'s network and loss terms on `points` random points in `cfg.batch`
 /// samples, with as many threads as rayon has; the error says why it could not (in words, for the report).
-fn torch_step(python: &str, cfg: &less_core::train::TrainConfig, points: usize, reps: usize) -> Result<TorchTiming, String> {
+fn torch_step(
+    python: &str,
+    cfg: &less_core::train::TrainConfig,
+    points: usize,
+    reps: usize,
+) -> Result<TorchTiming, String> {
     let script = crate::ctx::workspace_root().join("xtask/bench/polarnet_torch.py");
     let net = &cfg.net;
     // The twin's cross-entropy stands for every weighted cross-entropy term: a fully supervised scan labels
@@ -215,11 +264,16 @@ fn torch_step(python: &str, cfg: &less_core::train::TrainConfig, points: usize, 
     if !net.circular_azimuth {
         cmd.arg("--no-circular");
     }
-    let out = cmd.output().map_err(|e| format!("could not start `{python}` ({e}); pass --python with an interpreter that has torch to compare"))?;
+    let out = cmd.output().map_err(|e| {
+        format!("could not start `{python}` ({e}); pass --python with an interpreter that has torch to compare")
+    })?;
     if !out.status.success() {
         let err = String::from_utf8_lossy(&out.stderr);
         let last = err.lines().last().unwrap_or("no message");
-        return Err(format!("`{python}` could not run {} ({last}); pass --python with an interpreter that has torch to compare", script.display()));
+        return Err(format!(
+            "`{python}` could not run {} ({last}); pass --python with an interpreter that has torch to compare",
+            script.display()
+        ));
     }
     let text = String::from_utf8_lossy(&out.stdout).to_string();
     let v = text
@@ -228,7 +282,12 @@ fn torch_step(python: &str, cfg: &less_core::train::TrainConfig, points: usize, 
         .find_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
         .ok_or_else(|| format!("{} printed no JSON line", script.display()))?;
     let num = |k: &str| v[k].as_f64().ok_or_else(|| format!("{}: no number `{k}` in its output", script.display()));
-    Ok(TorchTiming { version: v["torch"].as_str().unwrap_or("?").to_string(), threads: v["threads"].as_u64().unwrap_or(0), step: num("step_s")?, forward: num("forward_s")? })
+    Ok(TorchTiming {
+        version: v["torch"].as_str().unwrap_or("?").to_string(),
+        threads: v["threads"].as_u64().unwrap_or(0),
+        step: num("step_s")?,
+        forward: num("forward_s")?,
+    })
 }
 
 /// Scan `i` of `seq` as a fully supervised training scan (every point's class as its label), and whether it
@@ -249,7 +308,13 @@ fn dense_scan(seq: &less_core::dataset::Sequence, lut: &[u8], i: usize) -> Resul
 /// per scan, loss terms), on the same scans of the file's first dataset, timed one row after another in one
 /// process. The runs' own timings carry whatever else shared the cores while they trained; this puts the rows
 /// side by side on one machine at one moment, and gives each row's minutes at its step count.
-pub fn train_rows(file: &std::path::Path, ctx: &crate::Ctx, sequence: &str, reps: usize, python: Option<&str>) -> Result<()> {
+pub fn train_rows(
+    file: &std::path::Path,
+    ctx: &crate::Ctx,
+    sequence: &str,
+    reps: usize,
+    python: Option<&str>,
+) -> Result<()> {
     use anyhow::{bail, Context};
     use less_core::experiment::{Experiment, LabelSource};
     let exp = Experiment::load(file)?;
@@ -296,8 +361,12 @@ pub fn train_rows(file: &std::path::Path, ctx: &crate::Ctx, sequence: &str, reps
         ctx.profile,
         rayon::current_num_threads()
     );
-    let torch_head = if python.is_some() { format!(" {:>11} {:>10}", "PyTorch ms", "x PyTorch") } else { String::new() };
-    println!("{:<48} {:>9} {:>10} {:>6} {:>8} {:>8}{torch_head}", "row", "ms/step", "points/s", "steps", "minutes", "peak MiB");
+    let torch_head =
+        if python.is_some() { format!(" {:>11} {:>10}", "PyTorch ms", "x PyTorch") } else { String::new() };
+    println!(
+        "{:<48} {:>9} {:>10} {:>6} {:>8} {:>8}{torch_head}",
+        "row", "ms/step", "points/s", "steps", "minutes", "peak MiB"
+    );
     let mut versions = std::collections::BTreeSet::new();
     let mut failures = Vec::new();
     for (name, learning) in &rows {

@@ -9,8 +9,8 @@ use less_core::sim::SensorProfile;
 use less_core::{LabelSpace, Scan};
 use less_report::Figure;
 
-use crate::data::Resolved;
 use crate::ctx::Ctx;
+use crate::data::Resolved;
 
 /// Half the side of the bird's-eye view, metres, and its size in pixels.
 const BEV_EXTENT_M: f32 = 50.0;
@@ -72,7 +72,11 @@ fn range_cells(scan: &Scan, space: LabelSpace, sensor: &less_core::sim::Sensor) 
 
 /// The object of class `id` with the most points in `CLOSEUP_RANGE_M` in any searched scan: its points, its
 /// scan index and its distance.
-fn closeup_object(seq: &less_core::dataset::Sequence, space: LabelSpace, id: u8) -> Result<Option<(Vec<[f32; 4]>, usize, f32)>> {
+fn closeup_object(
+    seq: &less_core::dataset::Sequence,
+    space: LabelSpace,
+    id: u8,
+) -> Result<Option<(Vec<[f32; 4]>, usize, f32)>> {
     let lut = space.lut();
     let mut best: Option<(Vec<[f32; 4]>, usize, f32)> = None;
     for i in (0..seq.len()).step_by(CLOSEUP_EVERY) {
@@ -194,7 +198,11 @@ fn draw(r: &Resolved, dir: &std::path::Path) -> Result<Vec<Figure>> {
     let entries: Vec<(String, [u8; 3])> =
         (1..=space.num_classes() as u8).map(|id| (space.class_name(id).to_string(), space.rgb(id))).collect();
     less_report::legend_image(&entries, &dir.join(&legend))?;
-    out.push(Figure { caption: format!("{}: the class colours (the official palette).", r.name), png: legend, svg: None });
+    out.push(Figure {
+        caption: format!("{}: the class colours (the official palette).", r.name),
+        png: legend,
+        svg: None,
+    });
 
     let sensor = sensor_of(r, space);
     let cells = range_cells(&scan, space, &sensor);
@@ -206,7 +214,11 @@ fn draw(r: &Resolved, dir: &std::path::Path) -> Result<Vec<Figure>> {
         sensor.columns
     );
     less_report::range_image(sensor.elevations.len(), sensor.columns, &cells, RANGE_ROW_PX, &title, &dir.join(&range))?;
-    out.push(Figure { caption: format!("{}: range image of the scan above, coloured by class (black: no return).", r.name), png: range, svg: None });
+    out.push(Figure {
+        caption: format!("{}: range image of the scan above, coloured by class (black: no return).", r.name),
+        png: range,
+        svg: None,
+    });
 
     for class in closeup_classes(space) {
         let Some(id) = space.class_id(class) else { continue };

@@ -12,8 +12,8 @@ use less_core::learning::LabelBudget;
 use less_core::rows::Selection;
 use less_report::{line_chart, Column, Figure, LineChart, Report, Table};
 
-use crate::learn;
 use crate::ctx::Ctx;
+use crate::learn;
 
 /// The three curves.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -38,11 +38,18 @@ impl Policy {
 
 /// The rows of a person's log: the file's full LESS row (its settings) on the clicks made within 1/4, 1/2, 3/4
 /// and all of the log's annotation time, and what the log cost.
-fn human_rows(exp: &less_core::experiment::Experiment, path: &std::path::Path, dir: &std::path::Path) -> Result<(Vec<less_core::experiment::RowSpec>, AnnotationCost)> {
+fn human_rows(
+    exp: &less_core::experiment::Experiment,
+    path: &std::path::Path,
+    dir: &std::path::Path,
+) -> Result<(Vec<less_core::experiment::RowSpec>, AnnotationCost)> {
     let log = dir.join(clicks::LOG_FILE);
     let (records, _, _) = clicks::read_log(&log).with_context(|| format!("--clicks-log {}", dir.display()))?;
-    let cost = clicks::annotation_cost(&records).with_context(|| format!("{}: the click log holds no clicks", log.display()))?;
-    let Some(full) = exp.rows.iter().find(|r| r.labels == LabelSource::Less && r.inloop.is_none() && !r.set.contains_key("budget")) else {
+    let cost = clicks::annotation_cost(&records)
+        .with_context(|| format!("{}: the click log holds no clicks", log.display()))?;
+    let Some(full) =
+        exp.rows.iter().find(|r| r.labels == LabelSource::Less && r.inloop.is_none() && !r.set.contains_key("budget"))
+    else {
         bail!("{}: --clicks-log trains like the full LESS row (labels = \"less\" at its own budget), and the file has none", path.display());
     };
     let total = (cost.seconds.ceil() as u64).max(1);
@@ -50,7 +57,11 @@ fn human_rows(exp: &less_core::experiment::Experiment, path: &std::path::Path, d
         .map(|q| {
             let seconds = (total * q).div_ceil(4);
             less_core::experiment::RowSpec {
-                name: format!("a person's clicks, first {:.1} of {:.1} min", seconds as f64 / 60.0, total as f64 / 60.0),
+                name: format!(
+                    "a person's clicks, first {:.1} of {:.1} min",
+                    seconds as f64 / 60.0,
+                    total as f64 / 60.0
+                ),
                 labels: LabelSource::ClicksWithin { clicks: dir.to_path_buf(), seconds },
                 paper_miou: None,
                 ..full.clone()
@@ -84,21 +95,31 @@ pub fn run(ctx: &Ctx) -> Result<()> {
             (LabelSource::Less, Some(_)) => Policy::InLoop,
             (LabelSource::RandomPoints, None) => Policy::RandomPoints,
             (LabelSource::ClicksWithin { .. }, None) => Policy::Human,
-            _ => bail!("{}: row `{}`: the clicks curve has LESS, random-points and model-in-the-loop rows only", path.display(), row.name),
+            _ => bail!(
+                "{}: row `{}`: the clicks curve has LESS, random-points and model-in-the-loop rows only",
+                path.display(),
+                row.name
+            ),
         });
         share.push(match budget {
             // A person's clicks are not a share of the simulated annotator's.
             _ if *policy.last().expect("pushed above") == Policy::Human => f64::NAN,
             LabelBudget::LessClicks => 1.0,
             LabelBudget::LessShare(f) => f,
-            LabelBudget::Share(_) => bail!("{}: row `{}`: the clicks curve's budgets are shares of LESS's clicks", path.display(), row.name),
+            LabelBudget::Share(_) => {
+                bail!("{}: row `{}`: the clicks curve's budgets are shares of LESS's clicks", path.display(), row.name)
+            }
         });
     }
     // A person's rows by the annotation time they train on.
-    let minutes: Vec<Option<f64>> = exp.rows.iter().map(|r| match r.labels {
-        LabelSource::ClicksWithin { seconds, .. } => Some(seconds as f64 / 60.0),
-        _ => None,
-    }).collect();
+    let minutes: Vec<Option<f64>> = exp
+        .rows
+        .iter()
+        .map(|r| match r.labels {
+            LabelSource::ClicksWithin { seconds, .. } => Some(seconds as f64 / 60.0),
+            _ => None,
+        })
+        .collect();
     let miou: Vec<f64> = stat.iter().map(|m| m.map_or(f64::NAN, |m| m.mean)).collect();
     let clicks: Vec<f64> = rows.iter().map(|m| m.sparse_points as f64).collect();
     let table = Table::new(
@@ -144,12 +165,19 @@ pub fn run(ctx: &Ctx) -> Result<()> {
             loop_rows.push(full);
         }
     }
-    let curves = [(Policy::Less, less_rows.clone()), (Policy::RandomPoints, series_of(Policy::RandomPoints)), (Policy::InLoop, loop_rows)];
+    let curves = [
+        (Policy::Less, less_rows.clone()),
+        (Policy::RandomPoints, series_of(Policy::RandomPoints)),
+        (Policy::InLoop, loop_rows),
+    ];
     std::fs::create_dir_all(ctx.out.join("figures"))?;
     line_chart(
         &LineChart {
             title: "mIoU against clicks".into(),
-            series: curves.iter().map(|(p, ks)| (p.name().to_string(), ks.iter().map(|&k| (clicks[k], miou[k])).collect())).collect(),
+            series: curves
+                .iter()
+                .map(|(p, ks)| (p.name().to_string(), ks.iter().map(|&k| (clicks[k], miou[k])).collect()))
+                .collect(),
             x_label: "clicks on the training sequences (log scale)".into(),
             y_label: "mIoU %".into(),
             log_x: true,
@@ -205,10 +233,14 @@ pub fn run(ctx: &Ctx) -> Result<()> {
     for (row, m) in exp.rows.iter().zip(&rows) {
         let spath = ctx.out.join("runs").join(&m.run).join("selection.json");
         if spath.is_file() {
-            let s: Selection = serde_json::from_str(&std::fs::read_to_string(&spath)?).with_context(|| format!("parsing {}", spath.display()))?;
+            let s: Selection = serde_json::from_str(&std::fs::read_to_string(&spath)?)
+                .with_context(|| format!("parsing {}", spath.display()))?;
             meta.insert(
                 format!("selection: {}", row.name),
-                format!("{} of {} clicks ({} kept from the round before), chosen by {}", s.clicks, s.budget, s.kept_clicks, s.chooser),
+                format!(
+                    "{} of {} clicks ({} kept from the round before), chosen by {}",
+                    s.clicks, s.budget, s.kept_clicks, s.chooser
+                ),
             );
         }
     }

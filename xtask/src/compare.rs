@@ -7,8 +7,8 @@ use anyhow::{bail, Result};
 use less_report::{bar_chart, BarChart, Column, Figure, Report, Table};
 use serde::Deserialize;
 
-use crate::learn::{self, RowMetrics};
 use crate::ctx::Ctx;
+use crate::learn::{self, RowMetrics};
 
 /// A published row of the paper's table.
 #[derive(Deserialize)]
@@ -29,7 +29,8 @@ pub fn run(ctx: &Ctx, target: &str) -> Result<()> {
     let per_seed = &seeded.per_seed;
     let rows = per_seed[0].clone();
     // Row k's statistic over the seeds, in percent.
-    let mean = |k: usize, f: &dyn Fn(&RowMetrics) -> f64| learn::over_seeds(per_seed, k, |m| 100.0 * f(m)).map(|m| m.mean);
+    let mean =
+        |k: usize, f: &dyn Fn(&RowMetrics) -> f64| learn::over_seeds(per_seed, k, |m| 100.0 * f(m)).map(|m| m.mean);
     let space = r.declared()?.space;
     let classes = space.class_names();
     let annotation: Vec<String> = exp.paper_list(&path, "annotation")?;
@@ -37,13 +38,21 @@ pub fn run(ctx: &Ctx, target: &str) -> Result<()> {
         bail!("{}: [paper].annotation needs one entry per row ({})", path.display(), exp.rows.len());
     }
     let per_class = target != "table3";
-    let lit: Vec<Literature> = exp.paper_list(&path, if target == "tableS1" { "literature_per_class" } else { "literature" })?;
+    let lit: Vec<Literature> =
+        exp.paper_list(&path, if target == "tableS1" { "literature_per_class" } else { "literature" })?;
     if per_class {
         if let Some(l) = lit.iter().find(|l| l.iou.len() != classes.len()) {
-            bail!("{}: literature row `{}` has {} per-class values for {} classes", path.display(), l.method, l.iou.len(), classes.len());
+            bail!(
+                "{}: literature row `{}` has {} per-class values for {} classes",
+                path.display(),
+                l.method,
+                l.iou.len(),
+                classes.len()
+            );
         }
     }
-    let ours: Vec<(usize, &RowMetrics)> = exp.rows.iter().zip(&rows).enumerate().filter(|(_, (s, _))| !s.auxiliary).map(|(k, (_, m))| (k, m)).collect();
+    let ours: Vec<(usize, &RowMetrics)> =
+        exp.rows.iter().zip(&rows).enumerate().filter(|(_, (s, _))| !s.auxiliary).map(|(k, (_, m))| (k, m)).collect();
 
     let mut method: Vec<String> = lit.iter().map(|l| l.method.clone()).collect();
     let mut annot: Vec<String> = lit.iter().map(|l| l.annotation.clone()).collect();
@@ -51,7 +60,8 @@ pub fn run(ctx: &Ctx, target: &str) -> Result<()> {
     let mut share: Vec<Option<f64>> = vec![None; lit.len()];
     let mut miou: Vec<Option<f64>> = lit.iter().map(|l| Some(l.miou)).collect();
     let mut half: Vec<Option<f64>> = vec![None; lit.len()];
-    let mut iou: Vec<Vec<Option<f64>>> = (0..classes.len()).map(|c| lit.iter().map(|l| l.iou.get(c).copied()).collect()).collect();
+    let mut iou: Vec<Vec<Option<f64>>> =
+        (0..classes.len()).map(|c| lit.iter().map(|l| l.iou.get(c).copied()).collect()).collect();
     for &(k, m) in &ours {
         method.push(exp.rows[k].name.clone());
         annot.push(annotation[k].clone());
@@ -97,7 +107,10 @@ pub fn run(ctx: &Ctx, target: &str) -> Result<()> {
         let name = format!("{target}.png");
         bar_chart(
             &BarChart {
-                title: format!("{}: mIoU (%) of our rows beside the paper's", exp.title.split(':').next().unwrap_or(target)),
+                title: format!(
+                    "{}: mIoU (%) of our rows beside the paper's",
+                    exp.title.split(':').next().unwrap_or(target)
+                ),
                 categories: ours.iter().map(|(k, _)| exp.rows[*k].name.clone()).collect(),
                 series: vec![
                     ("ours".into(), ours.iter().map(|(k, _)| mean(*k, &|m| m.scores.miou)).collect()),
@@ -105,7 +118,12 @@ pub fn run(ctx: &Ctx, target: &str) -> Result<()> {
                 ],
                 y_label: "mIoU %".into(),
                 log_y: false,
-                errors: vec![ours.iter().map(|(k, _)| learn::whisker(learn::over_seeds(per_seed, *k, |m| 100.0 * m.scores.miou))).collect(), vec![]],
+                errors: vec![
+                    ours.iter()
+                        .map(|(k, _)| learn::whisker(learn::over_seeds(per_seed, *k, |m| 100.0 * m.scores.miou)))
+                        .collect(),
+                    vec![],
+                ],
             },
             &ctx.out.join("figures").join(&name),
             &ctx.out.join(format!("figures/{target}.svg")),
@@ -123,7 +141,10 @@ pub fn run(ctx: &Ctx, target: &str) -> Result<()> {
     Report {
         target: target.to_string(),
         title: learn::report_title(target, &exp.title),
-        summary: format!("{}. Our fully supervised model and LESS at the paper's budgets, below the published methods.", exp.paper_ref),
+        summary: format!(
+            "{}. Our fully supervised model and LESS at the paper's budgets, below the published methods.",
+            exp.paper_ref
+        ),
         tables: vec![table],
         claims,
         figures: figure,

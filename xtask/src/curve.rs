@@ -7,8 +7,8 @@
 use anyhow::{bail, Context, Result};
 use less_report::{line_chart, Claim, Column, Figure, LineChart, Report, Table};
 
-use crate::learn::{self, RowMetrics};
 use crate::ctx::Ctx;
+use crate::learn::{self, RowMetrics};
 
 /// A learning-curve target: its experiment files (one per dataset) and its words.
 pub struct Spec {
@@ -148,7 +148,8 @@ fn points(per_seed: &[RowMetrics]) -> Vec<(usize, f64, Vec<f64>)> {
         .iter()
         .enumerate()
         .map(|(i, p)| {
-            let minutes = mean(&curves.iter().map(|c| p.step as f64 * c.fastest_seconds_per_step() / 60.0).collect::<Vec<_>>());
+            let minutes =
+                mean(&curves.iter().map(|c| p.step as f64 * c.fastest_seconds_per_step() / 60.0).collect::<Vec<_>>());
             let miou = curves.iter().filter_map(|c| c.points.get(i)).map(|q| 100.0 * q.scores.miou).collect();
             (p.step, minutes, miou)
         })
@@ -156,11 +157,17 @@ fn points(per_seed: &[RowMetrics]) -> Vec<(usize, f64, Vec<f64>)> {
 }
 
 pub fn run(ctx: &Ctx, spec: &Spec) -> Result<()> {
-    let (_, files, _) = learn::training_files(spec.target).with_context(|| format!("{} has no experiment files", spec.target))?;
+    let (_, files, _) =
+        learn::training_files(spec.target).with_context(|| format!("{} has no experiment files", spec.target))?;
     let found: Vec<Option<Measured>> = files.iter().map(|f| measure(ctx, spec, f)).collect::<Result<_>>()?;
     let measured: Vec<Measured> = found.into_iter().flatten().collect();
     if measured.is_empty() {
-        bail!("{}: no run of any row is stored yet in {} (run `cargo xtask reproduce {}` to train them)", spec.target, ctx.out.join("runs").display(), spec.target);
+        bail!(
+            "{}: no run of any row is stored yet in {} (run `cargo xtask reproduce {}` to train them)",
+            spec.target,
+            ctx.out.join("runs").display(),
+            spec.target
+        );
     }
     std::fs::create_dir_all(ctx.out.join("figures")).context("creating the figures folder")?;
     let mut tables = Vec::new();
@@ -190,7 +197,9 @@ pub fn run(ctx: &Ctx, spec: &Spec) -> Result<()> {
             }
             series.push((row.clone(), pts.iter().map(|(_, t, v)| (*t, mean(v))).collect()));
             // The 95% interval over seeds of each point's mean (none for one seed).
-            errors.push(pts.iter().map(|(_, _, v)| less_core::verdict::MeanInterval::of(v).and_then(|m| m.interval)).collect());
+            errors.push(
+                pts.iter().map(|(_, _, v)| less_core::verdict::MeanInterval::of(v).and_then(|m| m.interval)).collect(),
+            );
         }
         tables.push(Table::new(
             format!("points-{}", m.paper),
@@ -219,11 +228,20 @@ pub fn run(ctx: &Ctx, spec: &Spec) -> Result<()> {
         let mut cols = vec![Column::str("class", (1..=classes as u8).map(|c| m.space.class_name(c).to_string()))];
         let mut at_zero = Vec::new();
         for (row, per_seed) in m.rows.iter().zip(&m.runs) {
-            let per_class: Vec<f64> = (1..=classes).map(|c| mean(&per_seed.iter().map(|r| 100.0 * r.scores.iou[c]).collect::<Vec<_>>())).collect();
-            at_zero.push((row.clone(), per_seed.iter().map(|r| (1..=classes).filter(|&c| r.scores.iou[c] <= 0.0).count()).max().unwrap_or(0)));
+            let per_class: Vec<f64> = (1..=classes)
+                .map(|c| mean(&per_seed.iter().map(|r| 100.0 * r.scores.iou[c]).collect::<Vec<_>>()))
+                .collect();
+            at_zero.push((
+                row.clone(),
+                per_seed.iter().map(|r| (1..=classes).filter(|&c| r.scores.iou[c] <= 0.0).count()).max().unwrap_or(0),
+            ));
             cols.push(Column::f64(row.clone(), per_class.into_iter().map(Some), 1));
         }
-        tables.push(Table::new(format!("classes-{}", m.paper), format!("{}: IoU (%) per class at the last step, mean over seeds.", m.dataset), cols)?);
+        tables.push(Table::new(
+            format!("classes-{}", m.paper),
+            format!("{}: IoU (%) per class at the last step, mean over seeds.", m.dataset),
+            cols,
+        )?);
 
         let png = format!("figures/{}-{}.png", spec.target, m.paper);
         let svg = format!("figures/{}-{}.svg", spec.target, m.paper);
@@ -247,7 +265,9 @@ pub fn run(ctx: &Ctx, spec: &Spec) -> Result<()> {
             for (row, per_seed) in m.rows.iter().zip(&m.runs) {
                 let classes = m.space.num_classes();
                 for (k, (_, minutes, miou)) in points(per_seed).into_iter().enumerate() {
-                    let zeros = |c: &learn::Curve| c.points.get(k).map_or(0, |p| (1..=classes).filter(|&j| p.scores.iou[j] <= 0.0).count());
+                    let zeros = |c: &learn::Curve| {
+                        c.points.get(k).map_or(0, |p| (1..=classes).filter(|&j| p.scores.iou[j] <= 0.0).count())
+                    };
                     let zero_classes = per_seed.iter().filter_map(|r| r.curve.as_ref()).map(zeros).max().unwrap_or(0);
                     pts.push(less_core::verdict::GoalPoint { row: row.clone(), minutes, miou, zero_classes });
                 }
@@ -256,7 +276,8 @@ pub fn run(ctx: &Ctx, spec: &Spec) -> Result<()> {
             let evidence = match best {
                 Some(p) => {
                     let stat = less_core::verdict::MeanInterval::of(&p.miou).expect("a best point has values");
-                    let iv = stat.interval.map_or(String::new(), |[lo, hi]| format!(", 95% interval {lo:.1} to {hi:.1}"));
+                    let iv =
+                        stat.interval.map_or(String::new(), |[lo, hi]| format!(", 95% interval {lo:.1} to {hi:.1}"));
                     format!(
                         "best mean within {} min: {} at {:.1} min, {:.1}{iv} against {}, n = {}; {} class(es) at 0 IoU there in its worst seed",
                         goal.within_minutes, p.row, p.minutes, stat.mean, goal.miou, stat.n, p.zero_classes
@@ -264,16 +285,12 @@ pub fn run(ctx: &Ctx, spec: &Spec) -> Result<()> {
                 }
                 None => format!("no evaluated step within {} minutes", goal.within_minutes),
             };
-            claims.push(Claim {
-                text: goal.text.clone(),
-                held: verdict.held(),
-                evidence,
-                seeds: Some(seeds),
-            });
+            claims.push(Claim { text: goal.text.clone(), held: verdict.held(), evidence, seeds: Some(seeds) });
         }
         meta.extend(m.meta.iter().map(|(k, v)| (format!("{}: {k}", m.dataset), v.clone())));
     }
-    let missing: Vec<String> = measured.iter().flat_map(|m| m.missing.iter().map(move |x| format!("{} ({})", x, m.dataset))).collect();
+    let missing: Vec<String> =
+        measured.iter().flat_map(|m| m.missing.iter().map(move |x| format!("{} ({})", x, m.dataset))).collect();
     meta.insert("profile".into(), ctx.profile.name().to_string());
     meta.insert("commit".into(), crate::data::commit());
     let mut notes = learn::quick_note(ctx);

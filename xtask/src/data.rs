@@ -36,7 +36,10 @@ pub struct Resolved {
 enum Location {
     Disk(PathBuf),
     /// Generated into this cache folder on first use.
-    Cache { cache: PathBuf, root: OnceCell<PathBuf> },
+    Cache {
+        cache: PathBuf,
+        root: OnceCell<PathBuf>,
+    },
 }
 
 /// The split a dataset declares, known without reading (or generating) its scans.
@@ -90,7 +93,8 @@ impl Resolved {
             return Ok(cfg.train.iter().map(|s| s.scans).sum());
         }
         let ds = self.open()?;
-        let seqs = ds.labelled_sequences(&ds.info.train).with_context(|| format!("{}: the training sequences", self.name))?;
+        let seqs =
+            ds.labelled_sequences(&ds.info.train).with_context(|| format!("{}: the training sequences", self.name))?;
         Ok(seqs.iter().map(|s| s.len()).sum())
     }
 
@@ -129,7 +133,15 @@ pub fn resolve(exp: &Experiment, ctx: &Ctx) -> Result<Vec<Resolved>> {
             DataSource::Disk { root } => (Location::Disk(root.clone()), format!("disk:{}", root.display()), None),
         };
         let same_training = sim.as_ref().and_then(SimConfig::same_training).map(|e| format!("synthetic:{}", e.hash()));
-        out.push(Resolved { name: d.name.clone(), paper: d.paper.clone(), identity, campaign: d.campaign.clone(), sim, same_training, location });
+        out.push(Resolved {
+            name: d.name.clone(),
+            paper: d.paper.clone(),
+            identity,
+            campaign: d.campaign.clone(),
+            sim,
+            same_training,
+            location,
+        });
     }
     Ok(out)
 }
@@ -161,4 +173,3 @@ pub fn commit() -> String {
         .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
         .unwrap_or_else(|| "unknown".into())
 }
-

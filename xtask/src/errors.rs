@@ -23,9 +23,15 @@ fn read(dir: &Path) -> Result<Scored> {
         bail!("{}: no such file; is {} the folder of a finished training run?", cpath.display(), dir.display());
     }
     let text = std::fs::read_to_string(&cpath).with_context(|| format!("reading {}", cpath.display()))?;
-    let confusion: Confusion = serde_json::from_str(&text).with_context(|| format!("{}: not a confusion matrix", cpath.display()))?;
+    let confusion: Confusion =
+        serde_json::from_str(&text).with_context(|| format!("{}: not a confusion matrix", cpath.display()))?;
     if confusion.n < 2 || confusion.counts.len() != confusion.n * confusion.n {
-        bail!("{}: {} counts for n = {}, expected n x n with n at least 2", cpath.display(), confusion.counts.len(), confusion.n);
+        bail!(
+            "{}: {} counts for n = {}, expected n x n with n at least 2",
+            cpath.display(),
+            confusion.counts.len(),
+            confusion.n
+        );
     }
     let kpath = dir.join("config.json");
     let text = std::fs::read_to_string(&kpath).with_context(|| format!("reading {}", kpath.display()))?;
@@ -54,7 +60,13 @@ pub fn run(dir: &Path, against: Option<&Path>, top: usize) -> Result<()> {
     let b = against.map(read).transpose()?;
     if let Some(b) = &b {
         if a.confusion.n != b.confusion.n {
-            bail!("{} has {} classes and {} has {}: the runs are of different label spaces", a.dir.display(), a.confusion.n - 1, b.dir.display(), b.confusion.n - 1);
+            bail!(
+                "{} has {} classes and {} has {}: the runs are of different label spaces",
+                a.dir.display(),
+                a.confusion.n - 1,
+                b.dir.display(),
+                b.confusion.n - 1
+            );
         }
         if a.scans != b.scans {
             bail!(
@@ -68,7 +80,11 @@ pub fn run(dir: &Path, against: Option<&Path>, top: usize) -> Result<()> {
     }
     let n = a.confusion.n;
     let Some(space) = LabelSpace::with_classes(n - 1) else {
-        bail!("{}: {} classes match no label space (SemanticKITTI has 19, nuScenes 16)", a.dir.join("confusion.json").display(), n - 1);
+        bail!(
+            "{}: {} classes match no label space (SemanticKITTI has 19, nuScenes 16)",
+            a.dir.join("confusion.json").display(),
+            n - 1
+        );
     };
     let name = |c: usize| space.class_name(c as u8);
     // Written, not printed: a closed pipe (`| head`) ends the command with an error instead of a panic.
@@ -87,7 +103,16 @@ pub fn run(dir: &Path, against: Option<&Path>, top: usize) -> Result<()> {
         ),
         None => writeln!(out, "errors of {}, per class from the confusion of its scored validation scans", a.dir.display()),
     }?;
-    writeln!(out, "mIoU {:.1}{}", 100.0 * sa.miou, sb.as_ref().map_or(String::new(), |sb| format!(" / {:.1} ({:+.1})", 100.0 * sb.miou, 100.0 * (sa.miou - sb.miou))))?;
+    writeln!(
+        out,
+        "mIoU {:.1}{}",
+        100.0 * sa.miou,
+        sb.as_ref().map_or(String::new(), |sb| format!(
+            " / {:.1} ({:+.1})",
+            100.0 * sb.miou,
+            100.0 * (sa.miou - sb.miou)
+        ))
+    )?;
     // One side of a class's errors: the `top` other classes, with B's count for the same class beside A's.
     let side = |ea: &[(usize, u64)], eb: Option<&[(usize, u64)]>| -> String {
         let count = |e: &[(usize, u64)], c: usize| e.iter().find(|x| x.0 == c).map_or(0, |x| x.1);
@@ -95,7 +120,9 @@ pub fn run(dir: &Path, against: Option<&Path>, top: usize) -> Result<()> {
         if let Some(eb) = eb {
             others.extend(eb.iter().map(|x| x.0).filter(|c| !ea.iter().any(|x| x.0 == *c)));
             // By how much the runs differ on each, then by A's count, then class order.
-            others.sort_by_key(|&c| (std::cmp::Reverse(count(ea, c).abs_diff(count(eb, c))), std::cmp::Reverse(count(ea, c)), c));
+            others.sort_by_key(|&c| {
+                (std::cmp::Reverse(count(ea, c).abs_diff(count(eb, c))), std::cmp::Reverse(count(ea, c)), c)
+            });
         }
         let total_a: u64 = ea.iter().map(|x| x.1).sum();
         let head = match eb {
@@ -131,8 +158,16 @@ pub fn run(dir: &Path, against: Option<&Path>, top: usize) -> Result<()> {
             ),
             None => writeln!(out, "{}: IoU {:.1}, {} points", name(c), 100.0 * sa.iou[c], thousands(sa.support[c])),
         }?;
-        writeln!(out, "  predicted on other classes' points: {}", side(&ea.false_positives, eb.as_ref().map(|e| &e.false_positives[..])))?;
-        writeln!(out, "  its points predicted as: {}", side(&ea.false_negatives, eb.as_ref().map(|e| &e.false_negatives[..])))?;
+        writeln!(
+            out,
+            "  predicted on other classes' points: {}",
+            side(&ea.false_positives, eb.as_ref().map(|e| &e.false_positives[..]))
+        )?;
+        writeln!(
+            out,
+            "  its points predicted as: {}",
+            side(&ea.false_negatives, eb.as_ref().map(|e| &e.false_negatives[..]))
+        )?;
     }
     Ok(())
 }

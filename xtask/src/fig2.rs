@@ -2,21 +2,23 @@
 //! points and with 0.1% random scans, per-class IoU on the validation sequence, common classes beside rare
 //! ones. The arms are the rows of `experiments/fig2.toml`, trained by [`crate::learn`].
 
-
 use anyhow::{Context, Result};
 use less_core::experiment::LabelSource;
 use less_core::sim::Profile;
 use less_core::LabelSpace;
 use less_report::{bar_chart, BarChart, Column, Figure, Report, Table};
 
-use crate::learn::{self, RowMetrics};
 use crate::ctx::Ctx;
+use crate::learn::{self, RowMetrics};
 
 pub fn run(ctx: &Ctx) -> Result<()> {
     let (path, exp, r) = learn::load_target(ctx, "fig2")?;
     let r = &r;
     let arm = |src: LabelSource| {
-        exp.rows.iter().position(|row| row.labels == src).with_context(|| format!("{}: fig2 needs a row with labels {src:?}", path.display()))
+        exp.rows
+            .iter()
+            .position(|row| row.labels == src)
+            .with_context(|| format!("{}: fig2 needs a row with labels {src:?}", path.display()))
     };
     let order = [arm(LabelSource::Dense)?, arm(LabelSource::RandomPoints)?, arm(LabelSource::RandomScans)?];
     let seeds = learn::seeds_for(ctx, &exp);
@@ -41,7 +43,11 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         cols.push(Column::f64(format!("{a} ± 95%"), half, 1));
     }
     for (k, v) in paper_miou.iter().enumerate() {
-        cols.push(Column::f64(format!("{} (paper mIoU)", names[k]), (0..=classes.len()).map(|i| if i == classes.len() { Some(*v) } else { None }), 1));
+        cols.push(Column::f64(
+            format!("{} (paper mIoU)", names[k]),
+            (0..=classes.len()).map(|i| if i == classes.len() { Some(*v) } else { None }),
+            1,
+        ));
     }
     let table = Table::new(
         "fig2",
@@ -54,11 +60,22 @@ pub fn run(ctx: &Ctx) -> Result<()> {
     )?;
     let shown: Vec<String> = common.iter().chain(&rare).cloned().collect();
     let class_stat = |k: usize, n: &str| space.class_id(n).and_then(|c| stat(k, &|m| m.scores.iou[c as usize]));
-    let series = names.iter().zip(&order).map(|(a, &k)| (a.to_string(), shown.iter().map(|n| class_stat(k, n).map(|m| m.mean)).collect())).collect();
+    let series = names
+        .iter()
+        .zip(&order)
+        .map(|(a, &k)| (a.to_string(), shown.iter().map(|n| class_stat(k, n).map(|m| m.mean)).collect()))
+        .collect();
     let errors = order.iter().map(|&k| shown.iter().map(|n| learn::whisker(class_stat(k, n))).collect()).collect();
     std::fs::create_dir_all(ctx.out.join("figures"))?;
     bar_chart(
-        &BarChart { title: "Fig. 2: IoU of common and rare classes (%)".into(), categories: shown.clone(), series, y_label: "IoU %".into(), log_y: false, errors },
+        &BarChart {
+            title: "Fig. 2: IoU of common and rare classes (%)".into(),
+            categories: shown.clone(),
+            series,
+            y_label: "IoU %".into(),
+            log_y: false,
+            errors,
+        },
         &ctx.out.join("figures/fig2.png"),
         &ctx.out.join("figures/fig2.svg"),
     )?;

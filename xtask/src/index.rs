@@ -121,7 +121,8 @@ pub fn write_markdown(ctx: &Ctx, wall: &[(String, f64)]) -> Result<PathBuf> {
     let rs = reports(&ctx.out);
     // Tables S1 and S4 show Tables 3 and 7's rows and claims again: a claim is counted once, by its text.
     let mut seen = std::collections::BTreeSet::new();
-    let distinct: Vec<&less_report::Claim> = rs.iter().flat_map(|r| &r.claims).filter(|c| seen.insert(c.text.as_str())).collect();
+    let distinct: Vec<&less_report::Claim> =
+        rs.iter().flat_map(|r| &r.claims).filter(|c| seen.insert(c.text.as_str())).collect();
     let count = |v: &str| distinct.iter().filter(|c| c.verdict() == v).count();
     let unclear = match count("no clear effect") {
         0 => String::new(),
@@ -178,11 +179,15 @@ pub fn write_pdf(ctx: &Ctx, wall: &[(String, f64)]) -> Result<PathBuf> {
     let out = ctx.out.join("report.pdf");
     let cache = workspace_root().join(".cache");
     let typst = less_report::pdf::Typst::install(&cache).with_context(|| {
-        format!("report.pdf was not written (`--no-pdf` skips it); the markdown reports in {} are complete", ctx.out.display())
+        format!(
+            "report.pdf was not written (`--no-pdf` skips it); the markdown reports in {} are complete",
+            ctx.out.display()
+        )
     })?;
     let title = "less: reproduction of LESS (ECCV 2022)";
-    let r = less_report::pdf::render(&typst, &ctx.out, &out, title, &preamble(ctx, wall))
-        .with_context(|| format!("report.pdf was not written; the markdown reports in {} are complete", ctx.out.display()))?;
+    let r = less_report::pdf::render(&typst, &ctx.out, &out, title, &preamble(ctx, wall)).with_context(|| {
+        format!("report.pdf was not written; the markdown reports in {} are complete", ctx.out.display())
+    })?;
     eprintln!("report.pdf: {} sections, {} pages, {} bytes", r.sections, r.pages, r.bytes);
     Ok(out)
 }

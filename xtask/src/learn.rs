@@ -9,8 +9,8 @@ use less_core::experiment::Experiment;
 use less_core::rows::{self, RowData, RowEnv, Splits};
 pub use less_core::rows::{Curve, LabelCache, RowMetrics};
 
-use crate::data::Resolved;
 use crate::ctx::Ctx;
+use crate::data::Resolved;
 use crate::progress::progress;
 
 /// The note every report over trained rows carries on the quick profile.
@@ -29,7 +29,13 @@ fn note(line: &str) {
 
 /// Where this invocation's rows run: its profile, `OUT/runs`, `--stored`, its progress bars.
 fn env(ctx: &Ctx) -> RowEnv<'static> {
-    RowEnv { profile: ctx.profile, runs: ctx.out.join("runs"), stored_only: ctx.stored_only, progress: &progress, note: &note }
+    RowEnv {
+        profile: ctx.profile,
+        runs: ctx.out.join("runs"),
+        stored_only: ctx.stored_only,
+        progress: &progress,
+        note: &note,
+    }
 }
 
 /// The rows' view of a resolved dataset, opened with `open` when a run first reads a scan.
@@ -79,7 +85,13 @@ pub fn load_single_resolved(ctx: &Ctx, exp: &Experiment, path: &Path) -> Result<
 
 /// The meta block of a report over trained rows: profile, commit, dataset, and per row its label counts,
 /// steps, final loss, mIoU and run (auxiliary rows, absent from the tables, included).
-pub fn rows_meta(ctx: &Ctx, exp: &Experiment, path: &Path, rows: &[RowMetrics], r: &Resolved) -> Result<std::collections::BTreeMap<String, String>> {
+pub fn rows_meta(
+    ctx: &Ctx,
+    exp: &Experiment,
+    path: &Path,
+    rows: &[RowMetrics],
+    r: &Resolved,
+) -> Result<std::collections::BTreeMap<String, String>> {
     let mut meta = target_meta(ctx, exp, path, r)?;
     for (row, m) in exp.rows.iter().zip(rows) {
         meta.insert(
@@ -108,7 +120,12 @@ pub const PAPER_RECIPE: &str =
 /// The meta every training target's report opens with: profile, commit, dataset and `training recipe`, what
 /// every row of `exp` starts from on `ctx.profile` (a row's own `set` may change it, as the fine-tunes' lr
 /// 1e-4 does) beside supplement S.1's settings, so a reader sees each deviation from the paper in the report.
-pub fn target_meta(ctx: &Ctx, exp: &Experiment, path: &Path, r: &Resolved) -> Result<std::collections::BTreeMap<String, String>> {
+pub fn target_meta(
+    ctx: &Ctx,
+    exp: &Experiment,
+    path: &Path,
+    r: &Resolved,
+) -> Result<std::collections::BTreeMap<String, String>> {
     let mut meta = std::collections::BTreeMap::new();
     meta.insert("profile".into(), ctx.profile.name().to_string());
     meta.insert("commit".into(), crate::data::commit());
@@ -200,9 +217,17 @@ pub fn run_seeds(ctx: &Ctx, r: &Resolved, exp: &Experiment, path: &Path, seeds: 
     }
     if out.per_seed.is_empty() {
         // The claims about trained rows, as `compare_claims` would decide them.
-        let claims = exp.claims.iter().filter(|c| c.compare.is_some()).map(|c| (c.text.clone(), c.paper.clone())).collect();
+        let claims =
+            exp.claims.iter().filter(|c| c.compare.is_some()).map(|c| (c.text.clone(), c.paper.clone())).collect();
         let rows = exp.rows.iter().map(|r| r.name.clone()).collect();
-        return Err(NothingStored { title: exp.title.clone(), rows, claims, stored, meta: target_meta(ctx, exp, path, r)? }.into());
+        return Err(NothingStored {
+            title: exp.title.clone(),
+            rows,
+            claims,
+            stored,
+            meta: target_meta(ctx, exp, path, r)?,
+        }
+        .into());
     }
     Ok(out)
 }
@@ -230,7 +255,11 @@ impl NothingStored {
 impl std::fmt::Display for NothingStored {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         let (have, all) = self.counts();
-        write!(f, "{}: no seed has every run stored ({have} of {all} runs), so nothing to render over seeds", self.title)
+        write!(
+            f,
+            "{}: no seed has every run stored ({have} of {all} runs), so nothing to render over seeds",
+            self.title
+        )
     }
 }
 
@@ -253,9 +282,16 @@ pub fn write_pending(ctx: &Ctx, target: &str, p: &NothingStored) -> Result<()> {
     let (have, all) = p.counts();
     let mut cols = vec![less_report::Column::str("row", p.rows.iter().cloned())];
     for (s, stored) in p.stored.iter().enumerate() {
-        cols.push(less_report::Column::str(format!("seed +{s}"), stored.iter().map(|b| if *b { "stored" } else { "to train" })));
+        cols.push(less_report::Column::str(
+            format!("seed +{s}"),
+            stored.iter().map(|b| if *b { "stored" } else { "to train" }),
+        ));
     }
-    let table = less_report::Table::new("runs", "Each row's run of each seed: stored in the run folder, or not trained yet.", cols)?;
+    let table = less_report::Table::new(
+        "runs",
+        "Each row's run of each seed: stored in the run folder, or not trained yet.",
+        cols,
+    )?;
     let claims = p
         .claims
         .iter()
@@ -290,7 +326,11 @@ pub fn write_pending(ctx: &Ctx, target: &str, p: &NothingStored) -> Result<()> {
 /// each seed (`runs: <row>`, seed order).
 pub fn seed_runs_meta(meta: &mut std::collections::BTreeMap<String, String>, exp: &Experiment, seeded: &Seeded) {
     let per_seed = &seeded.per_seed;
-    let left: Vec<String> = seeded.left_out.iter().map(|(s, have)| format!("seed +{s} ({have} of {} runs stored)", exp.rows.len())).collect();
+    let left: Vec<String> = seeded
+        .left_out
+        .iter()
+        .map(|(s, have)| format!("seed +{s} ({have} of {} runs stored)", exp.rows.len()))
+        .collect();
     let seeds = match left.as_slice() {
         [] => per_seed.len().to_string(),
         _ => format!("{} of {}; not stored yet, so left out: {}", per_seed.len(), seeded.asked, left.join(", ")),
@@ -315,7 +355,11 @@ pub fn half_width(m: Option<less_core::verdict::MeanInterval>) -> Option<f64> {
 /// The claims `exp` declares about its rows (`compare`, [`less_core::verdict`]), decided over the seeds of
 /// `per_seed` (per seed offset, every row's metrics in file order) as report claims; claims with a `check`
 /// are the label targets' and are skipped here.
-pub fn compare_claims(exp: &Experiment, per_seed: &[Vec<RowMetrics>], space: less_core::LabelSpace) -> Vec<less_report::Claim> {
+pub fn compare_claims(
+    exp: &Experiment,
+    per_seed: &[Vec<RowMetrics>],
+    space: less_core::LabelSpace,
+) -> Vec<less_report::Claim> {
     rows::claims::decide(exp, per_seed, space)
         .into_iter()
         .map(|(c, check, out)| {
@@ -326,12 +370,7 @@ pub fn compare_claims(exp: &Experiment, per_seed: &[Vec<RowMetrics>], space: les
             if let Some(p) = &c.paper {
                 evidence.push_str(&format!("; paper: {p}"));
             }
-            less_report::Claim {
-                text: c.text.clone(),
-                held: out.verdict.held(),
-                evidence,
-                seeds: Some(out.seeds()),
-            }
+            less_report::Claim { text: c.text.clone(), held: out.verdict.held(), evidence, seeds: Some(out.seeds()) }
         })
         .collect()
 }
@@ -346,7 +385,13 @@ pub fn run_rows(ctx: &Ctx, r: &Resolved, exp: &Experiment, path: &Path) -> Resul
 
 /// [`run_rows`] with the labels (and a teacher's fused clouds) of `cache`, filled as rows need them: a sweep
 /// keeps one across the seeds of its tasks, whose labels do not change with the training seed.
-pub fn run_rows_cached(ctx: &Ctx, r: &Resolved, exp: &Experiment, path: &Path, cache: &mut LabelCache) -> Result<Vec<RowMetrics>> {
+pub fn run_rows_cached(
+    ctx: &Ctx,
+    r: &Resolved,
+    exp: &Experiment,
+    path: &Path,
+    cache: &mut LabelCache,
+) -> Result<Vec<RowMetrics>> {
     if exp.rows.is_empty() {
         bail!("{}: a training target needs [[rows]]", path.display());
     }
@@ -395,8 +440,17 @@ pub struct TargetPlan {
 /// The runs `target` trains or reuses under `ctx`, without training anything or reading any scan.
 pub fn plan(ctx: &Ctx, target: &str) -> Result<Option<TargetPlan>> {
     let Some((folder, files, seeding)) = training_files(target) else { return Ok(None) };
-    let mut p = TargetPlan { target: target.to_string(), rows: 0, seeds: 0, keys: Vec::new(), per_seed: Vec::new(), earlier: Vec::new() };
-    let open = || -> std::result::Result<less_core::dataset::Dataset, Box<dyn std::error::Error + Send + Sync>> { Err("planning reads no scan".into()) };
+    let mut p = TargetPlan {
+        target: target.to_string(),
+        rows: 0,
+        seeds: 0,
+        keys: Vec::new(),
+        per_seed: Vec::new(),
+        earlier: Vec::new(),
+    };
+    let open = || -> std::result::Result<less_core::dataset::Dataset, Box<dyn std::error::Error + Send + Sync>> {
+        Err("planning reads no scan".into())
+    };
     for file in files {
         let (path, exp, r) = load_single(ctx, folder, file)?;
         let seeds = seed_count(ctx, &exp, seeding);
@@ -425,7 +479,10 @@ pub fn print_plan(ctx: &Ctx, targets: &[String]) -> Result<()> {
     let mut all: Vec<String> = Vec::new();
     // Runs whose weights a stored run on the same training data already holds: scored, not trained.
     let mut scored: std::collections::BTreeSet<String> = Default::default();
-    println!("{:<9} {:>5} {:>6} {:>5} {:>7} {:>8} {:>9} {:>8}", "target", "rows", "seeds", "runs", "stored", "to score", "to train", "complete");
+    println!(
+        "{:<9} {:>5} {:>6} {:>5} {:>7} {:>8} {:>9} {:>8}",
+        "target", "rows", "seeds", "runs", "stored", "to score", "to train", "complete"
+    );
     for t in targets {
         match plan(ctx, t)? {
             None => println!("{t:<9} trains nothing"),
@@ -444,7 +501,17 @@ pub fn print_plan(ctx: &Ctx, targets: &[String]) -> Result<()> {
                     }
                 }
                 let to_train = p.keys.len() - stored - to_score;
-                println!("{:<9} {:>5} {:>6} {:>5} {:>7} {:>8} {:>9} {:>8}", p.target, p.rows, p.seeds, p.keys.len(), stored, to_score, to_train, complete);
+                println!(
+                    "{:<9} {:>5} {:>6} {:>5} {:>7} {:>8} {:>9} {:>8}",
+                    p.target,
+                    p.rows,
+                    p.seeds,
+                    p.keys.len(),
+                    stored,
+                    to_score,
+                    to_train,
+                    complete
+                );
                 all.extend(p.keys);
             }
         }
@@ -458,10 +525,19 @@ pub fn print_plan(ctx: &Ctx, targets: &[String]) -> Result<()> {
     secs.sort_by(f64::total_cmp);
     let to_score = all.iter().filter(|k| scored.contains(*k)).count();
     let todo = all.len() - stored.len() - to_score;
-    print!("distinct runs: {}, stored {}, to score from stored weights {to_score}, to train {todo}", all.len(), stored.len());
+    print!(
+        "distinct runs: {}, stored {}, to score from stored weights {to_score}, to train {todo}",
+        all.len(),
+        stored.len()
+    );
     match secs.get(secs.len() / 2) {
         // The median, since a run trained beside other work, or resumed, takes longer than its own cost.
-        Some(m) => println!("; a stored run took {:.1} min (median of {}), so about {:.1} h to go", m / 60.0, secs.len(), todo as f64 * m / 3600.0),
+        Some(m) => println!(
+            "; a stored run took {:.1} min (median of {}), so about {:.1} h to go",
+            m / 60.0,
+            secs.len(),
+            todo as f64 * m / 3600.0
+        ),
         None => println!(),
     }
     Ok(())

@@ -2,28 +2,28 @@
 //! less-core, the files in less-report.
 
 mod annotation;
-mod ctx;
-mod flags;
-mod tools;
 mod bench_annotate;
 mod bench_nn;
+mod benchmark;
 mod clicks;
 mod compare;
+mod ctx;
 mod curve;
 mod data;
 mod errors;
 mod fig2;
+mod flags;
 mod index;
 mod learn;
 mod policies;
 mod preseg;
 mod progress;
 mod sweep;
-mod benchmark;
 mod table1;
 mod table4;
 mod table7;
 mod targets;
+mod tools;
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -65,7 +65,20 @@ fn main() -> Result<()> {
     keep_freed_memory();
     let cli = Cli::parse();
     match cli.cmd {
-        Cmd::Sweep { file, set, seeds, vary_labels, shard, jobs, emit, array, aggregate, profile, out, data: DataArgs { kitti_root, nuscenes_root, cache } } => {
+        Cmd::Sweep {
+            file,
+            set,
+            seeds,
+            vary_labels,
+            shard,
+            jobs,
+            emit,
+            array,
+            aggregate,
+            profile,
+            out,
+            data: DataArgs { kitti_root, nuscenes_root, cache },
+        } => {
             let stem = file.file_stem().and_then(|s| s.to_str()).unwrap_or("sweep").to_string();
             let out = out.unwrap_or_else(|| PathBuf::from("reports").join("sweeps").join(stem));
             // The words that repeat this sweep elsewhere (Slurm tasks, parallel jobs): everything but the
@@ -74,11 +87,19 @@ fn main() -> Result<()> {
             let absolute = |p: &Path| std::path::absolute(p).with_context(|| format!("resolving {}", p.display()));
             let out = absolute(&out)?;
             let file = if file.is_file() { absolute(&file)? } else { file };
-            let mut command: Vec<String> = vec!["cargo".into(), "xtask".into(), "sweep".into(), file.display().to_string()];
+            let mut command: Vec<String> =
+                vec!["cargo".into(), "xtask".into(), "sweep".into(), file.display().to_string()];
             for s in &set {
                 command.extend(["--set".to_string(), s.clone()]);
             }
-            command.extend(["--seeds".into(), seeds.to_string(), "--profile".into(), format!("{profile:?}").to_lowercase(), "--out".into(), out.display().to_string()]);
+            command.extend([
+                "--seeds".into(),
+                seeds.to_string(),
+                "--profile".into(),
+                format!("{profile:?}").to_lowercase(),
+                "--out".into(),
+                out.display().to_string(),
+            ]);
             if vary_labels {
                 command.push("--vary-labels".into());
             }
@@ -94,11 +115,43 @@ fn main() -> Result<()> {
             if jobs == 0 {
                 bail!("--jobs needs at least 1");
             }
-            let ctx = Ctx { profile: profile.into(), seeds: None, out, cache: cache.unwrap_or_else(default_cache), kitti_root, nuscenes_root, files: Default::default(), stored_only: false, clicks_log: None };
-            let args = sweep::Args { file, set, seeds, shard, jobs, slurm: emit.is_some(), array, aggregate_only: aggregate, vary_labels, command };
+            let ctx = Ctx {
+                profile: profile.into(),
+                seeds: None,
+                out,
+                cache: cache.unwrap_or_else(default_cache),
+                kitti_root,
+                nuscenes_root,
+                files: Default::default(),
+                stored_only: false,
+                clicks_log: None,
+            };
+            let args = sweep::Args {
+                file,
+                set,
+                seeds,
+                shard,
+                jobs,
+                slurm: emit.is_some(),
+                array,
+                aggregate_only: aggregate,
+                vary_labels,
+                command,
+            };
             sweep::run(&ctx, &args)?;
         }
-        Cmd::Reproduce { targets, profile, seeds, out, data: DataArgs { kitti_root, nuscenes_root, cache }, pdf, no_pdf, stored, plan, clicks_log } => {
+        Cmd::Reproduce {
+            targets,
+            profile,
+            seeds,
+            out,
+            data: DataArgs { kitti_root, nuscenes_root, cache },
+            pdf,
+            no_pdf,
+            stored,
+            plan,
+            clicks_log,
+        } => {
             let front_page = targets.iter().any(|t| t == "all") || pdf;
             let cache = cache.unwrap_or_else(default_cache);
             let mut list = Vec::new();
@@ -112,7 +165,12 @@ fn main() -> Result<()> {
                     let exp = less_core::experiment::Experiment::load(&path)?;
                     if targets::find(&exp.target).is_none() {
                         let names: Vec<&str> = targets::TARGETS.iter().map(|t| t.name).collect();
-                        bail!("{}: target = \"{}\" is no reproduce target; targets are: {}", path.display(), exp.target, names.join(", "));
+                        bail!(
+                            "{}: target = \"{}\" is no reproduce target; targets are: {}",
+                            path.display(),
+                            exp.target,
+                            names.join(", ")
+                        );
                     }
                     if out.is_none() {
                         bail!("{}: give --out for your own experiment file (the default folder, reports/, holds the paper targets' reports)", path.display());
@@ -147,7 +205,17 @@ fn main() -> Result<()> {
                 list.retain(trains);
             }
             let out = out.unwrap_or_else(|| PathBuf::from("reports"));
-            let ctx = Ctx { profile: profile.into(), seeds, out, cache, kitti_root, nuscenes_root, files, stored_only: stored, clicks_log };
+            let ctx = Ctx {
+                profile: profile.into(),
+                seeds,
+                out,
+                cache,
+                kitti_root,
+                nuscenes_root,
+                files,
+                stored_only: stored,
+                clicks_log,
+            };
             if plan {
                 return learn::print_plan(&ctx, &list);
             }
@@ -191,7 +259,10 @@ fn main() -> Result<()> {
             // Two writers of one dataset folder would interleave their scans.
             let _lock = less_core::runs::FolderLock::try_take(&out)?;
             if out.join(less_core::dataset::INCOMPLETE_FILE).exists() {
-                bail!("{} holds a simulation that stopped half-way; delete the folder and simulate again", out.display());
+                bail!(
+                    "{} holds a simulation that stopped half-way; delete the folder and simulate again",
+                    out.display()
+                );
             }
             if out.join("sequences").exists() {
                 bail!("{} already holds a dataset (sequences/); choose an empty folder", out.display());
@@ -200,7 +271,8 @@ fn main() -> Result<()> {
             let start = Instant::now();
             match layout {
                 FlavourArg::Kitti => {
-                    sim::simulate(&cfg, &out, &pb).with_context(|| format!("writing the dataset to {}", out.display()))?;
+                    sim::simulate(&cfg, &out, &pb)
+                        .with_context(|| format!("writing the dataset to {}", out.display()))?;
                 }
                 FlavourArg::Nuscenes => {
                     if !matches!(flavour, FlavourArg::Nuscenes) {
@@ -214,15 +286,23 @@ fn main() -> Result<()> {
                     let name = out.file_name().map_or("dataset".into(), |n| n.to_string_lossy().into_owned());
                     let staging = out.with_file_name(format!(".{name}.kitti-layout"));
                     if staging.exists() {
-                        std::fs::remove_dir_all(&staging).with_context(|| format!("removing the leftover {}", staging.display()))?;
+                        std::fs::remove_dir_all(&staging)
+                            .with_context(|| format!("removing the leftover {}", staging.display()))?;
                     }
-                    sim::simulate(&cfg, &staging, &pb).with_context(|| format!("writing the dataset to {}", staging.display()))?;
+                    sim::simulate(&cfg, &staging, &pb)
+                        .with_context(|| format!("writing the dataset to {}", staging.display()))?;
                     pb.finish_and_clear();
                     let src = Dataset::open(&staging)?;
                     let pb = progress(0, "writing the devkit layout");
                     let w = less_core::dataset::nuscenes::write_devkit(&src, &out, &pb)?;
                     std::fs::remove_dir_all(&staging).with_context(|| format!("removing {}", staging.display()))?;
-                    eprintln!("{} scenes, {} key frames, {} sweeps in the nuScenes devkit layout ({})", w.scenes.len(), w.key_frames, w.sweeps, less_core::dataset::nuscenes::WRITTEN_VERSION);
+                    eprintln!(
+                        "{} scenes, {} key frames, {} sweeps in the nuScenes devkit layout ({})",
+                        w.scenes.len(),
+                        w.key_frames,
+                        w.sweeps,
+                        less_core::dataset::nuscenes::WRITTEN_VERSION
+                    );
                 }
             }
             pb.finish_and_clear();
@@ -249,7 +329,9 @@ fn main() -> Result<()> {
             predict(&run, &root, &split, &out, every, single_scan, other_points)?
         }
         Cmd::Errors { run, against, top } => errors::run(&run, against.as_deref(), top)?,
-        Cmd::Eval { dataset, predictions, split, json, every, by_raw } => eval(&dataset, &predictions, &split, json.as_deref(), every, by_raw)?,
+        Cmd::Eval { dataset, predictions, split, json, every, by_raw } => {
+            eval(&dataset, &predictions, &split, json.as_deref(), every, by_raw)?
+        }
         Cmd::Annotate { dataset, profile, sequence, out, port, host, fused, seed } => {
             let root = match dataset {
                 Some(d) => d,
@@ -261,7 +343,9 @@ fn main() -> Result<()> {
         Cmd::Calibrate { flavour, worlds, drive, every, render, blocks, edition } => {
             calibrate(flavour.into(), worlds, drive, every, render, blocks, edition.unwrap_or(sim::SIM_VERSION))?
         }
-        Cmd::Bench { what, sensor, scans, dataset, sequence, repeats, python, edition, file, profile } => match what.as_str() {
+        Cmd::Bench { what, sensor, scans, dataset, sequence, repeats, python, edition, file, profile } => match what
+            .as_str()
+        {
             "sim" => bench_sim(sensor, scans.unwrap_or(20), edition.unwrap_or(sim::SIM_VERSION))?,
             "conv" => bench_nn::conv(repeats.max(3))?,
             "select" => bench_nn::select(repeats.max(1))?,
@@ -300,7 +384,9 @@ fn main() -> Result<()> {
                 let root = dataset.context("bench open needs --dataset (a SemanticKITTI or nuScenes devkit root)")?;
                 bench_open(&root, repeats.max(1))?
             }
-            other => bail!("unknown benchmark `{other}`; available: sim, preseg, teacher, annotate, conv, train, select, open"),
+            other => bail!(
+                "unknown benchmark `{other}`; available: sim, preseg, teacher, annotate, conv, train, select, open"
+            ),
         },
     }
     Ok(())

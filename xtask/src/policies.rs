@@ -7,16 +7,22 @@ use less_core::labels::LabelQuality;
 use less_core::LabelSpace;
 use less_report::{bar_chart, BarChart, Claim, Column, Figure, Report, Table};
 
+use crate::ctx::Ctx;
 use crate::data::Resolved;
 use crate::learn::{self, RowMetrics};
-use crate::ctx::Ctx;
 
 /// Each row's mean mIoU (%) over the seeds of `per_seed`.
 fn mean_miou(per_seed: &[Vec<RowMetrics>], n: usize) -> Vec<Option<less_core::verdict::MeanInterval>> {
     (0..n).map(|k| learn::over_seeds(per_seed, k, |m| 100.0 * m.scores.miou)).collect()
 }
 
-fn chart(ctx: &Ctx, name: &str, title: &str, exp: &Experiment, miou: &[Option<less_core::verdict::MeanInterval>]) -> Result<Figure> {
+fn chart(
+    ctx: &Ctx,
+    name: &str,
+    title: &str,
+    exp: &Experiment,
+    miou: &[Option<less_core::verdict::MeanInterval>],
+) -> Result<Figure> {
     std::fs::create_dir_all(ctx.out.join("figures"))?;
     bar_chart(
         &BarChart {
@@ -68,11 +74,29 @@ pub fn table6(ctx: &Ctx) -> Result<()> {
             Column::f64("motorcycle sparse (paper)", p_sparse.iter().map(|&v| v.is_finite().then_some(v)), 0),
             Column::f64("motorcycle propagated (ours)", rows.iter().map(|m| count(&m.propagated_per_class)), 0),
             Column::f64("motorcycle propagated (paper)", p_prop.iter().map(|&v| v.is_finite().then_some(v)), 0),
-            Column::f64("motorcycle IoU % (ours)", (0..rows.len()).map(|k| learn::over_seeds(per_seed, k, |m| 100.0 * m.scores.iou[moto]).map(|m| m.mean)), 1),
+            Column::f64(
+                "motorcycle IoU % (ours)",
+                (0..rows.len()).map(|k| learn::over_seeds(per_seed, k, |m| 100.0 * m.scores.iou[moto]).map(|m| m.mean)),
+                1,
+            ),
             Column::f64("motorcycle IoU % (paper)", p_iou.iter().map(|&v| v.is_finite().then_some(v)), 1),
-            Column::f64("propagated correct % (ours)", rows.iter().map(|m| m.quality_percent(|q| LabelQuality::share(q.propagated_correct, q.propagated))), 1),
-            Column::f64("weak holding the truth % (ours)", rows.iter().map(|m| m.quality_percent(|q| LabelQuality::share(q.weak_holding_truth, q.weak))), 1),
-            Column::f64("classes per weak label (ours)", rows.iter().map(|m| m.quality.as_ref().and_then(|q| (q.weak > 0).then(|| q.weak_classes as f64 / q.weak as f64))), 2),
+            Column::f64(
+                "propagated correct % (ours)",
+                rows.iter().map(|m| m.quality_percent(|q| LabelQuality::share(q.propagated_correct, q.propagated))),
+                1,
+            ),
+            Column::f64(
+                "weak holding the truth % (ours)",
+                rows.iter().map(|m| m.quality_percent(|q| LabelQuality::share(q.weak_holding_truth, q.weak))),
+                1,
+            ),
+            Column::f64(
+                "classes per weak label (ours)",
+                rows.iter().map(|m| {
+                    m.quality.as_ref().and_then(|q| (q.weak > 0).then(|| q.weak_classes as f64 / q.weak as f64))
+                }),
+                2,
+            ),
         ],
     )?;
     let miou: Vec<f64> = stat.iter().map(|m| m.map_or(f64::NAN, |m| m.mean)).collect();
@@ -95,7 +119,17 @@ pub fn table6(ctx: &Ctx) -> Result<()> {
 
 /// The report of a target with one table and one mIoU chart.
 #[allow(clippy::too_many_arguments)]
-fn write(ctx: &Ctx, exp: &Experiment, path: &std::path::Path, r: &Resolved, seeded: &learn::Seeded, table: Table, claims: Vec<Claim>, summary: &str, chart_title: &str) -> Result<()> {
+fn write(
+    ctx: &Ctx,
+    exp: &Experiment,
+    path: &std::path::Path,
+    r: &Resolved,
+    seeded: &learn::Seeded,
+    table: Table,
+    claims: Vec<Claim>,
+    summary: &str,
+    chart_title: &str,
+) -> Result<()> {
     let per_seed = &seeded.per_seed;
     let rows = &per_seed[0];
     let figure = chart(ctx, &exp.target, chart_title, exp, &mean_miou(per_seed, rows.len()))?;

@@ -111,7 +111,8 @@ pub fn run(dataset: &Path, sequence: &str, fused: Option<usize>, out: &Path) -> 
     pb.finish_and_clear();
     let path = out.join(format!("presegment-{sequence}.json"));
     let json = serde_json::json!({ "dataset": dataset, "sequence": sequence, "fused_scans": t, "config": cfg, "subsequences": summary });
-    std::fs::write(&path, serde_json::to_string_pretty(&json)?).with_context(|| format!("writing {}", path.display()))?;
+    std::fs::write(&path, serde_json::to_string_pretty(&json)?)
+        .with_context(|| format!("writing {}", path.display()))?;
     let comps: usize = summary.iter().map(|s| s.components).sum();
     let pts: usize = summary.iter().map(|s| s.points).sum();
     let cov: usize = summary.iter().map(|s| s.covered_points).sum();
@@ -179,7 +180,12 @@ fn component_color(c: u32) -> [u8; 3] {
 }
 
 /// Fused sub-sequence holding `scan`, with its components.
-fn fused_around(dataset: &Path, sequence: &str, scan: usize, fused: Option<usize>) -> Result<(FusedCloud, Components, LabelSpace, LessRule)> {
+fn fused_around(
+    dataset: &Path,
+    sequence: &str,
+    scan: usize,
+    fused: Option<usize>,
+) -> Result<(FusedCloud, Components, LabelSpace, LessRule)> {
     let ds = Dataset::open(dataset).with_context(|| format!("opening {}", dataset.display()))?;
     let seq = ds.sequence(sequence)?;
     let space = ds.info.label_space;
@@ -214,7 +220,9 @@ pub fn render(v: &View<'_>, by_type: bool) -> Result<()> {
     let mut xy: Vec<[f32; 2]> = cloud.xyz.iter().map(|p| [p[0], p[1]]).collect();
     let span = format!("sequence {sequence}, scans {}..{}", cloud.scan_ids[0], cloud.scan_ids[cloud.n_scans() - 1] + 1);
     let (colors, title): (Vec<[u8; 3]>, String) = if by_type {
-        let Some(truth) = cloud.labels.as_deref() else { bail!("colouring by label type needs ground-truth labels to simulate the annotator") };
+        let Some(truth) = cloud.labels.as_deref() else {
+            bail!("colouring by label type needs ground-truth labels to simulate the annotator")
+        };
         let clicks = label_components(truth, &comp.id, comp.len(), space.num_classes(), &rule, 0);
         let labels = derive(&cloud, Some((&comp.id, comp.len())), &clicks);
         let mut col = Vec::with_capacity(cloud.len());
@@ -287,13 +295,21 @@ pub fn bench(dataset: &Path, sequence: &str, fused: usize, repeats: usize) -> Re
         }
     }
     let mps = |s: f64| n as f64 / s / 1e6;
-    println!("{fused} fused scans of sequence {sequence}: {n} points, {comps} components, {} threads, best of {repeats}", rayon::current_num_threads());
-    for (name, s) in ["read + fuse", "ground (RANSAC)", "connected components", "subdivide + filter", "total"].iter().zip(best) {
+    println!(
+        "{fused} fused scans of sequence {sequence}: {n} points, {comps} components, {} threads, best of {repeats}",
+        rayon::current_num_threads()
+    );
+    for (name, s) in
+        ["read + fuse", "ground (RANSAC)", "connected components", "subdivide + filter", "total"].iter().zip(best)
+    {
         println!("{name:<22} {:>8.1} ms {:>8.2} M points/s", s * 1e3, mps(s));
     }
     println!("pre-segmentation alone: {:.2} M points/s", mps(best[1] + best[2] + best[3]));
     if let (Some(a), Some(b)) = (before, peak_mib()) {
-        println!("peak resident memory {b:.0} MiB (before the first fusion {a:.0} MiB): {:.0} bytes per point", (b - a).max(0.0) * 1048576.0 / n.max(1) as f64);
+        println!(
+            "peak resident memory {b:.0} MiB (before the first fusion {a:.0} MiB): {:.0} bytes per point",
+            (b - a).max(0.0) * 1048576.0 / n.max(1) as f64
+        );
     }
     Ok(())
 }
@@ -305,8 +321,14 @@ pub fn bench_teacher(dataset: &Path, sequence: &str, centres: usize, repeats: us
     use less_core::distill::{multi_scan, neighbours, ScanRef};
     let file = crate::ctx::workspace_root().join("experiments/table7.toml");
     let exp = less_core::experiment::Experiment::load(&file)?;
-    let teachers = exp.rows.iter().map(|row| exp.row_learning(&file, row, less_core::sim::Profile::Default).map(|l| l.teacher));
-    let cfg = teachers.collect::<Result<Vec<_>, _>>()?.into_iter().flatten().next().with_context(|| format!("{}: no row has a teacher", file.display()))?;
+    let teachers =
+        exp.rows.iter().map(|row| exp.row_learning(&file, row, less_core::sim::Profile::Default).map(|l| l.teacher));
+    let cfg = teachers
+        .collect::<Result<Vec<_>, _>>()?
+        .into_iter()
+        .flatten()
+        .next()
+        .with_context(|| format!("{}: no row has a teacher", file.display()))?;
     let ds = Dataset::open(dataset).with_context(|| format!("opening {}", dataset.display()))?;
     let seq = ds.sequence(sequence)?;
     let centres = centres.min(seq.len()).max(1);

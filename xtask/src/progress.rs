@@ -30,9 +30,13 @@ pub fn progress(len: u64, what: &str) -> ProgressBar {
 
 /// A bar that writes plain lines to `out`: the first draw at once, then at most one per `every`.
 fn plain(len: u64, what: &str, out: Box<dyn Write + Send>, every: Duration) -> ProgressBar {
-    let log = PlainLog { out: Mutex::new(out), state: Mutex::new(LineState { line: String::new(), last: None }), every };
+    let log =
+        PlainLog { out: Mutex::new(out), state: Mutex::new(LineState { line: String::new(), last: None }), every };
     let pb = ProgressBar::with_draw_target(Some(len), ProgressDrawTarget::term_like_with_hz(Box::new(log), 1));
-    pb.set_style(ProgressStyle::with_template("{prefix}: {pos}/{len} {msg} (elapsed {elapsed}, eta {eta})").expect("valid template"));
+    pb.set_style(
+        ProgressStyle::with_template("{prefix}: {pos}/{len} {msg} (elapsed {elapsed}, eta {eta})")
+            .expect("valid template"),
+    );
     pb.set_prefix(what.to_string());
     pb
 }
@@ -134,7 +138,10 @@ mod tests {
         let lines: Vec<&str> = text.lines().collect();
         // The stage announces itself when it starts, then reports its position, message and ETA.
         assert!(!lines.is_empty() && lines[0].starts_with("training `x`: ") && lines[0].contains("/100"), "{text}");
-        assert!(lines[1..].iter().any(|l| l.contains("/100 loss 1.") && l.contains("points/s") && l.contains("eta")), "{text}");
+        assert!(
+            lines[1..].iter().any(|l| l.contains("/100 loss 1.") && l.contains("points/s") && l.contains("eta")),
+            "{text}"
+        );
         // About 1.5 s of work at one line per 0.4 s: the first and a few more, not one per step.
         assert!((2..=6).contains(&lines.len()), "{} lines: {text}", lines.len());
         assert!(lines.iter().all(|l| !l.contains('\u{1b}')), "no terminal escapes: {text}");

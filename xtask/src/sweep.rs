@@ -78,7 +78,14 @@ fn task_path(out: &Path, t: Task) -> PathBuf {
 
 /// The experiment of one task: the point's overrides on every row, then the task's seed offset
 /// ([`Experiment::with_seed`]).
-fn task_experiment(ctx: &Ctx, exp: &Experiment, path: &Path, point: &[(String, toml::Value)], seed: u64, vary_labels: bool) -> Result<Experiment> {
+fn task_experiment(
+    ctx: &Ctx,
+    exp: &Experiment,
+    path: &Path,
+    point: &[(String, toml::Value)],
+    seed: u64,
+    vary_labels: bool,
+) -> Result<Experiment> {
     Ok(exp.with_overrides(path, point)?.with_seed(path, ctx.profile, seed, vary_labels)?)
 }
 
@@ -88,7 +95,8 @@ pub fn run(ctx: &Ctx, a: &Args) -> Result<()> {
     if exp.rows.is_empty() {
         bail!("{}: a sweep needs a training experiment file (with [[rows]])", path.display());
     }
-    let axes: Vec<Axis> = a.set.iter().map(|s| sweep::parse_axis(s).map_err(anyhow::Error::msg)).collect::<Result<_>>()?;
+    let axes: Vec<Axis> =
+        a.set.iter().map(|s| sweep::parse_axis(s).map_err(anyhow::Error::msg)).collect::<Result<_>>()?;
     let points = sweep::points(&axes);
     // Every point is checked before anything runs: a typo in a key or a value fails now.
     for p in &points {
@@ -104,7 +112,12 @@ pub fn run(ctx: &Ctx, a: &Args) -> Result<()> {
         let script = ctx.out.join("sweep.slurm.sh");
         let logs = ctx.out.join("logs");
         std::fs::create_dir_all(&logs)?;
-        let text = sweep::slurm_script(&a.command, &crate::ctx::workspace_root().display().to_string(), n, &logs.display().to_string());
+        let text = sweep::slurm_script(
+            &a.command,
+            &crate::ctx::workspace_root().display().to_string(),
+            n,
+            &logs.display().to_string(),
+        );
         std::fs::write(&script, text).with_context(|| format!("writing {}", script.display()))?;
         eprintln!("sweep: {} tasks in {n} array tasks; submit with `sbatch {}`", all.len(), script.display());
         return Ok(());
@@ -137,7 +150,14 @@ pub fn run(ctx: &Ctx, a: &Args) -> Result<()> {
                         old.key
                     );
                 }
-                eprintln!("sweep: task {}/{} (point {}: {}, seed +{})", k + 1, mine.len(), t.point, show(&points[t.point]), t.seed);
+                eprintln!(
+                    "sweep: task {}/{} (point {}: {}, seed +{})",
+                    k + 1,
+                    mine.len(),
+                    t.point,
+                    show(&points[t.point]),
+                    t.seed
+                );
                 if a.vary_labels || cached_point != Some(t.point) {
                     cache = learn::LabelCache::default();
                     cached_point = Some(t.point);
@@ -165,7 +185,8 @@ pub fn run(ctx: &Ctx, a: &Args) -> Result<()> {
                         .collect(),
                 };
                 let tmp = less_core::runs::temp_path(&record);
-                std::fs::write(&tmp, serde_json::to_string_pretty(&rec)?).with_context(|| format!("writing {}", tmp.display()))?;
+                std::fs::write(&tmp, serde_json::to_string_pretty(&rec)?)
+                    .with_context(|| format!("writing {}", tmp.display()))?;
                 std::fs::rename(&tmp, &record).with_context(|| format!("writing {}", record.display()))?;
             }
         }
@@ -196,7 +217,10 @@ fn read_record(p: &Path) -> Result<Option<TaskRecord>> {
         return Ok(None);
     }
     let text = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-    Ok(Some(serde_json::from_str(&text).with_context(|| format!("{}: not a task record; delete it to recompute the task", p.display()))?))
+    Ok(Some(
+        serde_json::from_str(&text)
+            .with_context(|| format!("{}: not a task record; delete it to recompute the task", p.display()))?,
+    ))
 }
 
 /// `key=value key=value`, or `base` for the point without overrides.
@@ -218,7 +242,10 @@ fn run_jobs(ctx: &Ctx, a: &Args) -> Result<()> {
         let sub = a.shard.split(j, a.jobs);
         // `command` starts with `cargo xtask`; the child is this executable.
         let mut c = std::process::Command::new(&exe);
-        c.args(&a.command[2..]).arg("--shard").arg(format!("{}/{}", sub.index, sub.count)).env("RAYON_NUM_THREADS", threads.to_string());
+        c.args(&a.command[2..])
+            .arg("--shard")
+            .arg(format!("{}/{}", sub.index, sub.count))
+            .env("RAYON_NUM_THREADS", threads.to_string());
         let log = ctx.out.join(format!("job-{j}.log"));
         let f = std::fs::File::create(&log)?;
         c.stdout(f.try_clone()?).stderr(f);
@@ -237,7 +264,14 @@ fn run_jobs(ctx: &Ctx, a: &Args) -> Result<()> {
 }
 
 /// Merge every recorded task into the sweep report.
-fn aggregate_folder(ctx: &Ctx, exp: &Experiment, path: &Path, points: &[Vec<(String, toml::Value)>], all: &[Task], vary_labels: bool) -> Result<()> {
+fn aggregate_folder(
+    ctx: &Ctx,
+    exp: &Experiment,
+    path: &Path,
+    points: &[Vec<(String, toml::Value)>],
+    all: &[Task],
+    vary_labels: bool,
+) -> Result<()> {
     let resolved = learn::load_single_resolved(ctx, exp, path)?;
     // Shards in other processes may write records and merge at the same time: one merges at a time.
     let _lock = less_core::runs::FolderLock::wait(&ctx.out, "the sweep folder")?;
@@ -312,9 +346,19 @@ fn aggregate_folder(ctx: &Ctx, exp: &Experiment, path: &Path, points: &[Vec<(Str
             }
         }
     }
-    let long = Table::new("per-class-runs", "", vec![Column::str("point", cp), Column::str("row", cr), Column::str("class", cc), Column::f64("IoU %", cv, 1)])?;
+    let long = Table::new(
+        "per-class-runs",
+        "",
+        vec![Column::str("point", cp), Column::str("row", cr), Column::str("class", cc), Column::f64("IoU %", cv, 1)],
+    )?;
     let per_class = aggregate::summarize(&long.to_dataframe()?, &["point", "row", "class"], &["IoU %"], &sum_path)?;
-    let per_class = aggregate::to_table(&per_class, "per-class", "Per point, row and class over the finished seeds: IoU mean, sd and 95% interval.", 2, &sum_path)?;
+    let per_class = aggregate::to_table(
+        &per_class,
+        "per-class",
+        "Per point, row and class over the finished seeds: IoU mean, sd and 95% interval.",
+        2,
+        &sum_path,
+    )?;
     let done = recs.len();
     let mut meta = std::collections::BTreeMap::new();
     meta.insert("experiment".into(), path.display().to_string());

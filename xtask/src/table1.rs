@@ -12,8 +12,8 @@ use less_core::LabelSpace;
 use less_report::{bar_chart, BarChart, Claim, Column, Figure, Report, Table};
 use serde::Serialize;
 
-use crate::data::{commit, resolve, Resolved};
 use crate::ctx::Ctx;
+use crate::data::{commit, resolve, Resolved};
 use crate::progress::progress;
 
 #[derive(Serialize)]
@@ -32,18 +32,27 @@ const COUNTS: u32 = 2;
 /// SemanticKITTI's share of each class's points on moving objects: the `content` of its moving raw ids over
 /// the class's share, both from the development kit's `semantic-kitti.yaml` (`paper/`, read at build time).
 pub(crate) fn official_moving_share() -> Result<BTreeMap<String, f64>> {
-    let facts: toml::Table = include_str!("../../paper/semantickitti-facts.toml").parse().context("paper/semantickitti-facts.toml")?;
-    let table = |name: &str| facts.get(name).and_then(|v| v.as_table()).with_context(|| format!("paper/semantickitti-facts.toml: no [{name}]"));
+    let facts: toml::Table =
+        include_str!("../../paper/semantickitti-facts.toml").parse().context("paper/semantickitti-facts.toml")?;
+    let table = |name: &str| {
+        facts
+            .get(name)
+            .and_then(|v| v.as_table())
+            .with_context(|| format!("paper/semantickitti-facts.toml: no [{name}]"))
+    };
     let (moving, shares) = (table("moving_content")?, table("point_share")?);
     let space = LabelSpace::SemanticKitti;
     let mut out: BTreeMap<String, f64> = BTreeMap::new();
     for (raw, v) in moving {
-        let raw: u16 = raw.parse().with_context(|| format!("paper/semantickitti-facts.toml [moving_content]: `{raw}` is no raw id"))?;
+        let raw: u16 = raw
+            .parse()
+            .with_context(|| format!("paper/semantickitti-facts.toml [moving_content]: `{raw}` is no raw id"))?;
         let class = space.class_name(space.learning_map(raw)).to_string();
         *out.entry(class).or_insert(0.0) += v.as_float().context("[moving_content] holds numbers")?;
     }
     for (class, m) in out.iter_mut() {
-        let total = shares.get(class).and_then(|v| v.as_float()).with_context(|| format!("[point_share] lacks {class}"))?;
+        let total =
+            shares.get(class).and_then(|v| v.as_float()).with_context(|| format!("[point_share] lacks {class}"))?;
         *m /= total;
     }
     Ok(out)
@@ -207,9 +216,8 @@ pub fn run(ctx: &Ctx) -> Result<()> {
             ],
         )?);
         // Every class: points and instances per split, share of the training points beside the official one.
-        let names: Vec<String> = std::iter::once("ignore".to_string())
-            .chain(space.class_names().iter().map(|s| s.to_string()))
-            .collect();
+        let names: Vec<String> =
+            std::iter::once("ignore".to_string()).chain(space.class_names().iter().map(|s| s.to_string())).collect();
         let total = m.train.points.max(1) as f64;
         let share: Vec<Option<f64>> = m.train.per_class.iter().map(|c| Some(100.0 * *c as f64 / total)).collect();
         let thing = |id: usize| id > 0 && space.is_thing(id as u8);
@@ -243,14 +251,18 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         cols.push(Column::f64("largest train instance % of class", largest, 1));
         tables.push(Table::new(
             format!("shares-{}", r.paper),
-            format!("{}: points and distinct instances per class and split, and the share of the training points.", r.name),
+            format!(
+                "{}: points and distinct instances per class and split, and the share of the training points.",
+                r.name
+            ),
             cols,
         )?);
         // Moving objects: SemanticKITTI labels them apart (moving-car, ...) and its learning map folds them
         // into their class; a multi-scan teacher sees each smeared along its path.
         if space == LabelSpace::SemanticKitti {
             let official = official_moving_share()?;
-            let moving: Vec<u8> = (1..=space.num_classes() as u8).filter(|c| official.contains_key(space.class_name(*c))).collect();
+            let moving: Vec<u8> =
+                (1..=space.num_classes() as u8).filter(|c| official.contains_key(space.class_name(*c))).collect();
             let pct = |s: &ClassStats| -> Vec<Option<f64>> {
                 moving
                     .iter()
@@ -268,7 +280,11 @@ pub fn run(ctx: &Ctx) -> Result<()> {
             if let Some(mix) = style_mix(ctx, r)? {
                 cols.push(Column::f64(format!("moving % (style, {STYLE_DRIVES} drives)"), pct(&mix), 1));
             }
-            cols.push(Column::f64("moving % (official SemanticKITTI)", moving.iter().map(|&c| Some(100.0 * official[space.class_name(c)])), 1));
+            cols.push(Column::f64(
+                "moving % (official SemanticKITTI)",
+                moving.iter().map(|&c| Some(100.0 * official[space.class_name(c)])),
+                1,
+            ));
             tables.push(Table::new(
                 format!("moving-{}", r.paper),
                 format!("{}: the share of each class's points on moving objects, beside the real dataset's.", r.name),
@@ -359,7 +375,12 @@ fn check_claims(exp: &Experiment, resolved: &[Resolved], measured: &[Measured]) 
         .map(|c| {
             // A file without rows cannot declare a `compare` (its row names are checked when it is read).
             let Some(check) = &c.check else {
-                return Claim { text: c.text.clone(), held: None, evidence: "this target checks statistics only".into(), seeds: None };
+                return Claim {
+                    text: c.text.clone(),
+                    held: None,
+                    evidence: "this target checks statistics only".into(),
+                    seeds: None,
+                };
             };
             let mut held = true;
             let mut evidence = Vec::new();
@@ -405,7 +426,11 @@ fn check_claims(exp: &Experiment, resolved: &[Resolved], measured: &[Measured]) 
                         );
                         let share = if c > 0 { l as f64 / c as f64 } else { 1.0 };
                         held &= n >= *min_instances && share <= *max_share;
-                        evidence.push(format!("{}: {n} instances, the largest holds {:.0}% of the points", r.name, 100.0 * share));
+                        evidence.push(format!(
+                            "{}: {n} instances, the largest holds {:.0}% of the points",
+                            r.name,
+                            100.0 * share
+                        ));
                     }
                     Check::StatRange { stat, .. } => {
                         held = false;
@@ -428,7 +453,6 @@ fn translate(name: &str, space: LabelSpace) -> String {
     }
 }
 
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -438,8 +462,14 @@ mod tests {
         let m = official_moving_share().unwrap();
         let near = |c: &str, want: f64| (m[c] - want).abs() < 5e-4;
         // moving-car over car; moving-bus and moving-other-vehicle over other-vehicle; riders all but always move.
-        assert!(near("car", 0.04199) && near("truck", 0.04692) && near("other-vehicle", 0.08708) && near("person", 0.47573), "{m:?}");
+        assert!(
+            near("car", 0.04199) && near("truck", 0.04692) && near("other-vehicle", 0.08708) && near("person", 0.47573),
+            "{m:?}"
+        );
         assert!(m["bicyclist"] > 0.999 && m["motorcyclist"] > 0.999, "{m:?}");
-        assert_eq!(m.keys().map(String::as_str).collect::<Vec<_>>(), ["bicyclist", "car", "motorcyclist", "other-vehicle", "person", "truck"]);
+        assert_eq!(
+            m.keys().map(String::as_str).collect::<Vec<_>>(),
+            ["bicyclist", "car", "motorcyclist", "other-vehicle", "person", "truck"]
+        );
     }
 }

@@ -2,14 +2,13 @@
 //! experiment, trained at the same label budget by [`crate::learn`] and scored on the validation sequence,
 //! with the paper's mIoU beside each row and the claims its text makes.
 
-
 use anyhow::Result;
 use less_core::experiment::LabelSource;
 use less_core::sim::Profile;
 use less_report::{bar_chart, BarChart, Column, Figure, Report, Table};
 
-use crate::learn;
 use crate::ctx::Ctx;
+use crate::learn;
 
 fn mark(on: bool) -> &'static str {
     if on {
@@ -35,7 +34,8 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         shown.iter().map(|&k| learn::over_seeds(per_seed, k, |m| 100.0 * f(m))).collect()
     };
     let miou = stat(&|m| m.scores.miou);
-    let learnings: Vec<_> = specs.iter().map(|row| exp.row_learning(&path, row, ctx.profile)).collect::<Result<_, _>>()?;
+    let learnings: Vec<_> =
+        specs.iter().map(|row| exp.row_learning(&path, row, ctx.profile)).collect::<Result<_, _>>()?;
     let pct = |v: f64| Some(100.0 * v);
     let n = rows.len();
     let flag = |f: &dyn Fn(usize) -> bool| (0..n).map(|k| mark(f(k)).to_string()).collect::<Vec<_>>();
@@ -66,10 +66,15 @@ pub fn run(ctx: &Ctx) -> Result<()> {
     let classes: Vec<String> = space.class_names().iter().map(|s| s.to_string()).collect();
     let mut per_class = vec![Column::str("class", classes.iter().cloned())];
     for (row, &k) in specs.iter().zip(&shown) {
-        let iou = (1..=classes.len()).map(|c| learn::over_seeds(per_seed, k, |m| 100.0 * m.scores.iou[c]).map(|m| m.mean));
+        let iou =
+            (1..=classes.len()).map(|c| learn::over_seeds(per_seed, k, |m| 100.0 * m.scores.iou[c]).map(|m| m.mean));
         per_class.push(Column::f64(row.name.clone(), iou, 1));
     }
-    let per_class = Table::new("per-class", "Per-class IoU (%) of each row on the validation sequence, mean over the seeds.", per_class)?;
+    let per_class = Table::new(
+        "per-class",
+        "Per-class IoU (%) of each row on the validation sequence, mean over the seeds.",
+        per_class,
+    )?;
     std::fs::create_dir_all(ctx.out.join("figures"))?;
     bar_chart(
         &BarChart {

@@ -3,13 +3,12 @@
 //! distillation fine-tune) trained by [`crate::learn`]; Table 7 shows the mIoU and the bicycle IoU, Table S4
 //! every class, each beside the paper's.
 
-
 use anyhow::{bail, Result};
 use less_core::LabelSpace;
 use less_report::{bar_chart, BarChart, Column, Figure, Report, Table};
 
-use crate::learn::{self, RowMetrics};
 use crate::ctx::Ctx;
+use crate::learn::{self, RowMetrics};
 
 pub fn run(ctx: &Ctx, target: &str) -> Result<()> {
     let (path, exp, r) = learn::load_target(ctx, target)?;
@@ -29,7 +28,10 @@ pub fn run(ctx: &Ctx, target: &str) -> Result<()> {
     let names: Vec<String> = exp.rows.iter().map(|r| r.name.clone()).collect();
     let bicycle = space.class_id("bicycle").expect("a SemanticKITTI class") as usize;
     let paper_bicycle: Vec<f64> = exp.paper_list(&path, "bicycle")?;
-    let paper_iou: Vec<Vec<f64>> = ["iou_before", "iou_teacher", "iou_after"].iter().map(|k| exp.paper_list(&path, k)).collect::<Result<_, _>>()?;
+    let paper_iou: Vec<Vec<f64>> = ["iou_before", "iou_teacher", "iou_after"]
+        .iter()
+        .map(|k| exp.paper_list(&path, k))
+        .collect::<Result<_, _>>()?;
     let (table, figure) = if target == "table7" {
         let t = Table::new(
             "table7",
@@ -39,7 +41,11 @@ pub fn run(ctx: &Ctx, target: &str) -> Result<()> {
             vec![
                 Column::str("model", names.clone()),
                 Column::f64("mIoU (ours)", (0..rows.len()).map(|k| mean(k, &|m| m.scores.miou)), 1),
-                Column::f64("± 95% over seeds", (0..rows.len()).map(|k| learn::half_width(stat(k, &|m| m.scores.miou))), 1),
+                Column::f64(
+                    "± 95% over seeds",
+                    (0..rows.len()).map(|k| learn::half_width(stat(k, &|m| m.scores.miou))),
+                    1,
+                ),
                 Column::f64("seeds", (0..rows.len()).map(|k| stat(k, &|m| m.scores.miou).map(|m| m.n as f64)), 0),
                 Column::f64("mIoU (paper)", exp.rows.iter().map(|r| r.paper_miou), 1),
                 Column::f64("bicycle (ours)", (0..rows.len()).map(|k| mean(k, &|m| m.scores.iou[bicycle])), 1),
@@ -58,16 +64,36 @@ pub fn run(ctx: &Ctx, target: &str) -> Result<()> {
                 1,
             ));
         }
-        (Table::new("tableS4", "Per-class IoU (%) of the three models on the validation sequence, mean over the seeds.", cols)?, "tableS4")
+        (
+            Table::new(
+                "tableS4",
+                "Per-class IoU (%) of the three models on the validation sequence, mean over the seeds.",
+                cols,
+            )?,
+            "tableS4",
+        )
     };
     std::fs::create_dir_all(ctx.out.join("figures"))?;
     let shown: Vec<String> = if target == "table7" { vec!["mIoU".into(), "bicycle".into()] } else { classes.clone() };
-    let value = |k: usize, n: &str| if n == "mIoU" { stat(k, &|m| m.scores.miou) } else { space.class_id(n).and_then(|c| stat(k, &|m| m.scores.iou[c as usize])) };
+    let value = |k: usize, n: &str| {
+        if n == "mIoU" {
+            stat(k, &|m| m.scores.miou)
+        } else {
+            space.class_id(n).and_then(|c| stat(k, &|m| m.scores.iou[c as usize]))
+        }
+    };
     bar_chart(
         &BarChart {
-            title: format!("{}: single-scan before, teacher, after (%)", if target == "table7" { "Table 7" } else { "Table S4" }),
+            title: format!(
+                "{}: single-scan before, teacher, after (%)",
+                if target == "table7" { "Table 7" } else { "Table S4" }
+            ),
             categories: shown.clone(),
-            series: names.iter().enumerate().map(|(k, n)| (n.clone(), shown.iter().map(|c| value(k, c).map(|m| m.mean)).collect())).collect(),
+            series: names
+                .iter()
+                .enumerate()
+                .map(|(k, n)| (n.clone(), shown.iter().map(|c| value(k, c).map(|m| m.mean)).collect()))
+                .collect(),
             y_label: "IoU %".into(),
             log_y: false,
             errors: (0..names.len()).map(|k| shown.iter().map(|c| learn::whisker(value(k, c))).collect()).collect(),
@@ -82,8 +108,14 @@ pub fn run(ctx: &Ctx, target: &str) -> Result<()> {
     for (name, m) in names.iter().zip(&rows) {
         meta.insert(
             format!("row: {name}"),
-            format!("seed 0: {} training points, {} steps, final loss {:.3}; run {}, mIoU over present classes {:.1}", m.training_points, m.steps, m.final_loss,
-                m.run, 100.0 * m.scores.miou_present),
+            format!(
+                "seed 0: {} training points, {} steps, final loss {:.3}; run {}, mIoU over present classes {:.1}",
+                m.training_points,
+                m.steps,
+                m.final_loss,
+                m.run,
+                100.0 * m.scores.miou_present
+            ),
         );
     }
     let mut notes = vec![

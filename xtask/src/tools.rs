@@ -50,7 +50,8 @@ pub(crate) fn bench_sim(sensor: SensorArg, scans: usize, edition: u32) -> Result
     cfg.sensor = profile;
     let s = profile.sensor();
     let t0 = Instant::now();
-    let drive = sim::Drive { duration_s: scans as f64 + 2.0, showcase: false, edition: cfg.edition, min_instances: None };
+    let drive =
+        sim::Drive { duration_s: scans as f64 + 2.0, showcase: false, edition: cfg.edition, min_instances: None };
     let mut world = sim::World::generate(1, &cfg.style, &drive);
     let statics = sim::scene::Scene::new(std::mem::take(&mut world.statics));
     let build = t0.elapsed().as_secs_f64();
@@ -75,7 +76,12 @@ pub(crate) fn bench_sim(sensor: SensorArg, scans: usize, edition: u32) -> Result
         rayon::current_num_threads()
     );
     println!("world: {} static primitives, {} agents, built in {:.2} s", statics.len(), world.agents.len(), build);
-    println!("{scans} scans in {el:.2} s: {:.2} M rays/s, {:.2} M points/s, {:.0} points per scan", rays / el / 1e6, points as f64 / el / 1e6, points as f64 / scans as f64);
+    println!(
+        "{scans} scans in {el:.2} s: {:.2} M rays/s, {:.2} M points/s, {:.0} points per scan",
+        rays / el / 1e6,
+        points as f64 / el / 1e6,
+        points as f64 / scans as f64
+    );
     Ok(())
 }
 
@@ -90,7 +96,11 @@ pub(crate) fn bench_open(root: &Path, repeats: usize) -> Result<()> {
         let ids = ds.sequence_ids();
         let scans: usize = ids.iter().map(|id| ds.sequence(id).map(|s| s.len())).sum::<Result<usize, _>>()?;
         let cut = t1.elapsed().as_secs_f64();
-        println!("repeat {r}: opened in {open:.2} s ({}); {} sequences, {scans} scans, cut in {cut:.2} s", ds.info.source, ids.len());
+        println!(
+            "repeat {r}: opened in {open:.2} s ({}); {} sequences, {scans} scans, cut in {cut:.2} s",
+            ds.info.source,
+            ids.len()
+        );
     }
     Ok(())
 }
@@ -127,7 +137,14 @@ pub(crate) fn calibrate(
                 let scan = sim::calibrate::sample_scan(&cfg, &d, t);
                 let (xy, colors) = semantic_view(&scan, space);
                 let out = dir.join(format!("drive{w}-t{t:.0}.png"));
-                less_report::bev_image(&xy, &colors, 50.0, 900, &format!("drive {w}, t = {t} s: {} points", scan.len()), &out)?;
+                less_report::bev_image(
+                    &xy,
+                    &colors,
+                    50.0,
+                    900,
+                    &format!("drive {w}, t = {t} s: {} points", scan.len()),
+                    &out,
+                )?;
             }
         }
         eprintln!("wrote bird's-eye views to {}", dir.display());
@@ -143,21 +160,44 @@ pub(crate) fn calibrate(
     let stats = sim::calibrate::class_mix(&cfg, worlds, drive, every, &pb)?;
     pb.finish_and_clear();
     let total = stats.points as f64;
-    println!("{worlds} drives of {drive} s, a scan every {every} s: {} scans, {:.0} points/scan, {:.1} s", stats.scans, total / stats.scans as f64, t0.elapsed().as_secs_f64());
+    println!(
+        "{worlds} drives of {drive} s, a scan every {every} s: {} scans, {:.0} points/scan, {:.1} s",
+        stats.scans,
+        total / stats.scans as f64,
+        t0.elapsed().as_secs_f64()
+    );
     // The share of a class's points on moving objects, beside SemanticKITTI's (nuScenes has no moving classes).
     let moving_real = if flavour == Flavour::Kitti { Some(table1::official_moving_share()?) } else { None };
-    println!("{:<22} {:>9} {:>9} {:>8} {:>9} {:>9} {:>9}", "class", "ours %", "real %", "inst", "largest%", "moving%", "real mov%");
+    println!(
+        "{:<22} {:>9} {:>9} {:>8} {:>9} {:>9} {:>9}",
+        "class", "ours %", "real %", "inst", "largest%", "moving%", "real mov%"
+    );
     for (id, name) in std::iter::once("unlabeled").chain(space.class_names().iter().copied()).enumerate() {
         let c = stats.per_class[id];
         let real = official.as_ref().and_then(|o| o.get(name)).map_or("-".to_string(), |v| format!("{:.3}", 100.0 * v));
-        let largest = if stats.instances[id] > 0 { format!("{:.0}", 100.0 * stats.largest_instance[id] as f64 / c.max(1) as f64) } else { "-".into() };
+        let largest = if stats.instances[id] > 0 {
+            format!("{:.0}", 100.0 * stats.largest_instance[id] as f64 / c.max(1) as f64)
+        } else {
+            "-".into()
+        };
         let real_m = moving_real.as_ref().and_then(|m| m.get(name));
         let moving = match &moving_real {
-            Some(_) if c > 0 && (real_m.is_some() || stats.moving[id] > 0) => format!("{:.1}", 100.0 * stats.moving[id] as f64 / c as f64),
+            Some(_) if c > 0 && (real_m.is_some() || stats.moving[id] > 0) => {
+                format!("{:.1}", 100.0 * stats.moving[id] as f64 / c as f64)
+            }
             _ => "-".into(),
         };
         let moving_real = real_m.map_or("-".to_string(), |v| format!("{:.1}", 100.0 * v));
-        println!("{:<22} {:>9.3} {:>9} {:>8} {:>9} {:>9} {:>9}", name, 100.0 * c as f64 / total, real, stats.instances[id], largest, moving, moving_real);
+        println!(
+            "{:<22} {:>9.3} {:>9} {:>8} {:>9} {:>9} {:>9}",
+            name,
+            100.0 * c as f64 / total,
+            real,
+            stats.instances[id],
+            largest,
+            moving,
+            moving_real
+        );
     }
     let names: Vec<String> = exp.paper_list(&path, &format!("classes_{paper}"))?;
     let refs: Vec<f64> = exp.paper_list(&path, paper)?;
@@ -196,13 +236,17 @@ pub(crate) fn predict(
     let mut teacher = less_core::train::run_teacher(run)?;
     match (&mut teacher, other_points) {
         (Some(t), Some(n)) => t.other_points = n,
-        (None, Some(_)) => bail!("{}: --other-points is for a multi-scan teacher's run; this run is single-scan", run.display()),
+        (None, Some(_)) => {
+            bail!("{}: --other-points is for a multi-scan teacher's run; this run is single-scan", run.display())
+        }
         _ => {}
     }
     let input = match (&teacher, single_scan) {
         (Some(t), false) => less_core::train::Inference::MultiScan(t),
         (Some(_), true) => less_core::train::Inference::SingleScan,
-        (None, true) => bail!("{}: --single-scan is for a multi-scan teacher's run; this run is single-scan already", run.display()),
+        (None, true) => {
+            bail!("{}: --single-scan is for a multi-scan teacher's run; this run is single-scan already", run.display())
+        }
         (None, false) => less_core::train::Inference::SingleScan,
     };
     let (cfg, model) = less_core::train::load_run(run, ds.info.label_space.num_classes())?;
@@ -242,7 +286,8 @@ pub(crate) fn trained_on(run: &Path, root: &Path) -> Result<bool> {
     let path = run.join("config.json");
     let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
     let v: serde_json::Value = serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))?;
-    let Some(disk) = v.pointer("/config/identity").and_then(|i| i.as_str()).and_then(|i| i.strip_prefix("disk:")) else {
+    let Some(disk) = v.pointer("/config/identity").and_then(|i| i.as_str()).and_then(|i| i.strip_prefix("disk:"))
+    else {
         return Ok(false);
     };
     let same = |a: &Path, b: &Path| match (a.canonicalize(), b.canonicalize()) {
@@ -252,7 +297,14 @@ pub(crate) fn trained_on(run: &Path, root: &Path) -> Result<bool> {
     Ok(same(Path::new(disk), root))
 }
 
-pub(crate) fn eval(dataset: &Path, predictions: &Path, split: &str, json: Option<&Path>, every: std::num::NonZeroUsize, by_raw: bool) -> Result<()> {
+pub(crate) fn eval(
+    dataset: &Path,
+    predictions: &Path,
+    split: &str,
+    json: Option<&Path>,
+    every: std::num::NonZeroUsize,
+    by_raw: bool,
+) -> Result<()> {
     let ds = Dataset::open(dataset).with_context(|| format!("opening {}", dataset.display()))?;
     let seqs = match split {
         "valid" => ds.info.val.clone(),
@@ -275,10 +327,18 @@ pub(crate) fn eval(dataset: &Path, predictions: &Path, split: &str, json: Option
         s.miou_present
     );
     let which = if every.get() == 1 { String::new() } else { format!(", every {every}th scan of each sequence") };
-    println!("[low, high]: 95% percentile bootstrap over the {} scans{which} ({} resamples of scans, seed 0)", ci.scans, ci.resamples);
+    println!(
+        "[low, high]: 95% percentile bootstrap over the {} scans{which} ({} resamples of scans, seed 0)",
+        ci.scans, ci.resamples
+    );
     for c in 1..=space.num_classes() {
         let [lo, hi] = ci.iou[c];
-        println!("IoU class {c:>2} [{}] = {:.3} [{lo:.3}, {hi:.3}] ({} points)", space.class_name(c as u8), s.iou[c], s.support[c]);
+        println!(
+            "IoU class {c:>2} [{}] = {:.3} [{lo:.3}, {hi:.3}] ({} points)",
+            space.class_name(c as u8),
+            s.iou[c],
+            s.support[c]
+        );
     }
     // nuScenes ranks by the devkit's mean, which skips a class neither labelled nor predicted.
     let devkit = (space == less_core::LabelSpace::Nuscenes).then(|| conf.devkit_scores());
@@ -309,7 +369,11 @@ pub(crate) fn eval(dataset: &Path, predictions: &Path, split: &str, json: Option
         for r in &raw_rows {
             let name = r["name"].as_str().map_or(String::new(), |n| format!(" {n}"));
             let other = match r["commonest_other"].as_array() {
-                Some(o) => format!(", else mostly {} ({:.1}%)", o[0].as_str().unwrap_or("?"), 100.0 * o[1].as_f64().unwrap_or(0.0)),
+                Some(o) => format!(
+                    ", else mostly {} ({:.1}%)",
+                    o[0].as_str().unwrap_or("?"),
+                    100.0 * o[1].as_f64().unwrap_or(0.0)
+                ),
                 None => String::new(),
             };
             println!(
@@ -333,21 +397,39 @@ pub(crate) fn eval(dataset: &Path, predictions: &Path, split: &str, json: Option
 }
 
 /// `cargo xtask annotate`: the annotation tool on one sequence, with the paper's campaign for its label space.
-pub fn annotate(root: &Path, sequence: &str, out: &Path, host: std::net::IpAddr, port: u16, fused: Option<usize>, seed: u64) -> Result<()> {
+pub fn annotate(
+    root: &Path,
+    sequence: &str,
+    out: &Path,
+    host: std::net::IpAddr,
+    port: u16,
+    fused: Option<usize>,
+    seed: u64,
+) -> Result<()> {
     let dataset = Dataset::open(root).with_context(|| format!("opening {}", root.display()))?;
     let (fused_default, preseg, rule) = crate::preseg::defaults(dataset.info.label_space);
-    let campaign = less_core::campaign::CampaignConfig { fused_scans: fused.unwrap_or(fused_default), preseg, rule, noise: 0.0, seed };
+    let campaign = less_core::campaign::CampaignConfig {
+        fused_scans: fused.unwrap_or(fused_default),
+        preseg,
+        rule,
+        noise: 0.0,
+        seed,
+    };
     if campaign.fused_scans == 0 {
         bail!("--fused must be at least 1");
     }
-    let session = less_annotate::SessionConfig { dataset, sequence: sequence.to_string(), out: out.to_path_buf(), campaign };
+    let session =
+        less_annotate::SessionConfig { dataset, sequence: sequence.to_string(), out: out.to_path_buf(), campaign };
     let server = less_annotate::bind(less_annotate::Options { session, host, port })?;
     if let Some(w) = &server.warning {
         eprintln!("warning: {w}");
     }
     println!("annotating sequence {sequence} of {} into {}", root.display(), out.display());
     println!("open {}", server.url);
-    println!("(every click is saved to {} before the page shows it saved; stop with Ctrl-C, restart to resume)", out.join(less_core::dataset::clicks::LOG_FILE).display());
+    println!(
+        "(every click is saved to {} before the page shows it saved; stop with Ctrl-C, restart to resume)",
+        out.join(less_core::dataset::clicks::LOG_FILE).display()
+    );
     server.run()?;
     Ok(())
 }

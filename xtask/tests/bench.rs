@@ -41,12 +41,18 @@ fn bench_train_times_every_dense_row_of_a_file() {
     let dir = tempfile::tempdir().unwrap();
     let file = dir.path().join("widths.toml");
     std::fs::write(&file, FILE).unwrap();
-    let o = xtask().args(["bench", "train", "--file", file.to_str().unwrap(), "--profile", "quick", "--repeats", "1"]).output().unwrap();
+    let o = xtask()
+        .args(["bench", "train", "--file", file.to_str().unwrap(), "--profile", "quick", "--repeats", "1"])
+        .output()
+        .unwrap();
     let text = String::from_utf8_lossy(&o.stdout).to_string();
     assert!(o.status.success(), "{text}\n{}", String::from_utf8_lossy(&o.stderr));
     assert!(text.contains("random points: skipped"), "the sparse row is named as skipped: {text}");
     for name in ["width 8", "width 16 + Lovász"] {
-        let line = text.lines().find(|l| l.starts_with(name) && !l.contains("skipped")).unwrap_or_else(|| panic!("no line for {name}: {text}"));
+        let line = text
+            .lines()
+            .find(|l| l.starts_with(name) && !l.contains("skipped"))
+            .unwrap_or_else(|| panic!("no line for {name}: {text}"));
         let cols: Vec<&str> = line[name.len()..].split_whitespace().collect();
         let ms: f64 = cols[0].parse().unwrap();
         let (steps, minutes): (usize, f64) = (cols[2].parse().unwrap(), cols[3].parse().unwrap());
@@ -57,11 +63,15 @@ fn bench_train_times_every_dense_row_of_a_file() {
     }
 
     // --dataset would be ignored beside the file's own datasets: refused.
-    let o = xtask().args(["bench", "train", "--file", file.to_str().unwrap(), "--dataset", "/tmp", "--profile", "quick"]).output().unwrap();
+    let o = xtask()
+        .args(["bench", "train", "--file", file.to_str().unwrap(), "--dataset", "/tmp", "--profile", "quick"])
+        .output()
+        .unwrap();
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("--dataset does not apply"));
 
     // A file with nothing to time says so and names itself.
-    let sparse = FILE.split("[[rows]]").next().unwrap().to_string() + "[[rows]]\nname = \"random points\"\nlabels = \"random-points\"\n";
+    let sparse = FILE.split("[[rows]]").next().unwrap().to_string()
+        + "[[rows]]\nname = \"random points\"\nlabels = \"random-points\"\n";
     std::fs::write(&file, sparse).unwrap();
     let o = xtask().args(["bench", "train", "--file", file.to_str().unwrap(), "--profile", "quick"]).output().unwrap();
     let err = String::from_utf8_lossy(&o.stderr);
@@ -79,7 +89,18 @@ fn bench_train_file_runs_the_pytorch_twin_of_each_row_with_its_settings() {
     let fake = dir.path().join("fake-python");
     std::fs::write(&fake, format!("#!/bin/sh\necho \"$@\" >> {}\necho '{{\"torch\": \"9.9-fake\", \"threads\": 2, \"step_s\": 0.25, \"forward_s\": 0.05}}'\n", log.display())).unwrap();
     std::fs::set_permissions(&fake, std::fs::Permissions::from_mode(0o755)).unwrap();
-    let args = ["bench", "train", "--file", file.to_str().unwrap(), "--profile", "quick", "--repeats", "1", "--python", fake.to_str().unwrap()];
+    let args = [
+        "bench",
+        "train",
+        "--file",
+        file.to_str().unwrap(),
+        "--profile",
+        "quick",
+        "--repeats",
+        "1",
+        "--python",
+        fake.to_str().unwrap(),
+    ];
     let o = xtask().args(args).output().unwrap();
     let text = String::from_utf8_lossy(&o.stdout).to_string();
     assert!(o.status.success(), "{text}\n{}", String::from_utf8_lossy(&o.stderr));
@@ -96,14 +117,32 @@ fn bench_train_file_runs_the_pytorch_twin_of_each_row_with_its_settings() {
     let calls = std::fs::read_to_string(&log).unwrap();
     let calls: Vec<&str> = calls.lines().collect();
     assert_eq!(calls.len(), 2, "{calls:?}");
-    assert!(calls[0].contains("--width 8 ") && calls[0].contains("--terms ce") && !calls[0].contains("lovasz"), "{}", calls[0]);
+    assert!(
+        calls[0].contains("--width 8 ") && calls[0].contains("--terms ce") && !calls[0].contains("lovasz"),
+        "{}",
+        calls[0]
+    );
     assert!(calls[1].contains("--width 16 ") && calls[1].contains("--terms ce,lovasz"), "{}", calls[1]);
     for c in &calls {
-        assert!(c.contains("--samples 1 ") && c.contains("--range-bins 64 --azimuth-bins 256") && c.contains("--steps 1 "), "{c}");
+        assert!(
+            c.contains("--samples 1 ") && c.contains("--range-bins 64 --azimuth-bins 256") && c.contains("--steps 1 "),
+            "{c}"
+        );
     }
 
     // An interpreter that cannot run the twin leaves our timings and says why, per row.
-    let args = ["bench", "train", "--file", file.to_str().unwrap(), "--profile", "quick", "--repeats", "1", "--python", "/nonexistent/python"];
+    let args = [
+        "bench",
+        "train",
+        "--file",
+        file.to_str().unwrap(),
+        "--profile",
+        "quick",
+        "--repeats",
+        "1",
+        "--python",
+        "/nonexistent/python",
+    ];
     let o = xtask().args(args).output().unwrap();
     let text = String::from_utf8_lossy(&o.stdout).to_string();
     assert!(o.status.success(), "{text}");

@@ -34,7 +34,8 @@ fn tiny(root: &Path, train: usize) {
 }
 
 fn names(dir: &Path) -> Vec<String> {
-    let mut v: Vec<String> = std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().file_name().into_string().unwrap()).collect();
+    let mut v: Vec<String> =
+        std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().file_name().into_string().unwrap()).collect();
     v.sort();
     v
 }
@@ -91,7 +92,9 @@ fn presegment_refuses_to_write_over_the_ground_truth() {
 
 #[test]
 fn calibrate_rejects_out_of_range_flags_without_panicking() {
-    for (flag, value) in [("--every", "0"), ("--every", "-4"), ("--drive", "inf"), ("--drive", "NaN"), ("--drive", "-1")] {
+    for (flag, value) in
+        [("--every", "0"), ("--every", "-4"), ("--drive", "inf"), ("--drive", "NaN"), ("--drive", "-1")]
+    {
         // `--flag=value`, so that clap takes a negative number as the value, not as a flag.
         let arg = format!("{flag}={value}");
         let o = xtask(&["calibrate", "--worlds", "1", &arg]);
@@ -108,7 +111,10 @@ fn calibrate_prints_the_moving_share_beside_semantickittis() {
     assert!(o.status.success(), "{}", stderr(&o));
     let out = String::from_utf8_lossy(&o.stdout);
     let row = |class: &str| -> Vec<String> {
-        let line = out.lines().find(|l| l.split_whitespace().next() == Some(class)).unwrap_or_else(|| panic!("no {class} row: {out}"));
+        let line = out
+            .lines()
+            .find(|l| l.split_whitespace().next() == Some(class))
+            .unwrap_or_else(|| panic!("no {class} row: {out}"));
         line.split_whitespace().map(str::to_string).collect()
     };
     let header = out.lines().find(|l| l.starts_with("class")).expect("a header");
@@ -142,7 +148,17 @@ fn table1_refuses_missing_and_unlabelled_split_sequences() {
     tiny(&root, 2);
     let out = d.path().join("reports");
     let table1 = |root: &Path| {
-        xtask(&["reproduce", "table1", "--kitti-root", s(root), "--nuscenes-root", s(root), "--out", s(&out), "--no-pdf"])
+        xtask(&[
+            "reproduce",
+            "table1",
+            "--kitti-root",
+            s(root),
+            "--nuscenes-root",
+            s(root),
+            "--out",
+            s(&out),
+            "--no-pdf",
+        ])
     };
     // Validation sequence 08 without labels: an error naming it, not a table without it.
     let labels = root.join("sequences/08/labels");
@@ -194,7 +210,10 @@ fn simulate_into_a_half_written_folder_says_so() {
     let out = d.path().join("ds");
     std::fs::create_dir_all(out.join("sequences/00")).unwrap();
     std::fs::write(out.join(less_core::dataset::INCOMPLETE_FILE), b"").unwrap();
-    fails_with(&xtask(&["simulate", "--profile", "quick", "--out", s(&out)]), &["stopped half-way", "delete the folder"]);
+    fails_with(
+        &xtask(&["simulate", "--profile", "quick", "--out", s(&out)]),
+        &["stopped half-way", "delete the folder"],
+    );
 }
 
 #[test]
@@ -211,10 +230,25 @@ fn plan_lists_every_run_trains_nothing_and_counts_shared_rows_once() {
     let out_s = out.to_str().unwrap();
     let stdout = |o: &Output| String::from_utf8_lossy(&o.stdout).into_owned();
     let line = |text: &str, target: &str| -> Vec<String> {
-        let l = text.lines().find(|l| l.split_whitespace().next() == Some(target)).unwrap_or_else(|| panic!("no {target} in {text}"));
+        let l = text
+            .lines()
+            .find(|l| l.split_whitespace().next() == Some(target))
+            .unwrap_or_else(|| panic!("no {target} in {text}"));
         l.split_whitespace().map(String::from).collect()
     };
-    let o = xtask(&["reproduce", "table4", "table7", "table1", "--profile", "quick", "--seeds", "2", "--plan", "--out", out_s]);
+    let o = xtask(&[
+        "reproduce",
+        "table4",
+        "table7",
+        "table1",
+        "--profile",
+        "quick",
+        "--seeds",
+        "2",
+        "--plan",
+        "--out",
+        out_s,
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let text = stdout(&o);
     // table4: 8 rows x 2 seeds; table7's 3 rows are table4's "+ prototypes", teacher and distillation.
@@ -264,7 +298,11 @@ fn errors_rank_where_one_run_loses_to_another_from_their_stored_confusions() {
     assert!(barrier > car, "barrier gains in A, so it comes after car: {out}");
     // Alone, a run lists its own counts.
     let o = xtask(&["errors", "--run", s(&a)]);
-    assert!(String::from_utf8_lossy(&o.stdout).contains("car: IoU 60.0, 100 points"), "{}", String::from_utf8_lossy(&o.stdout));
+    assert!(
+        String::from_utf8_lossy(&o.stdout).contains("car: IoU 60.0, 100 points"),
+        "{}",
+        String::from_utf8_lossy(&o.stdout)
+    );
 
     // A reader that has gone (`| head`): an error or a clean finish, never a panic.
     let mut child = Command::new(env!("CARGO_BIN_EXE_xtask"))

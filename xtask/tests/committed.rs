@@ -22,7 +22,10 @@ fn committed_tables_match_their_runs() {
         // A report of a target none of whose runs is stored yet (`reproduce --stored`) rests on no run, and so
         // may decide nothing.
         let decides = report.claims.iter().any(|c| c.verdict() != "not checked");
-        assert!(!sources.is_empty() || !decides, "{t}: no run sources recorded; re-render it with `cargo xtask reproduce {t}`");
+        assert!(
+            !sources.is_empty() || !decides,
+            "{t}: no run sources recorded; re-render it with `cargo xtask reproduce {t}`"
+        );
         for (k, digest) in sources {
             let dir = reports.join(k.trim_start_matches("source: "));
             let now = less_core::runs::metrics_digest(&dir).unwrap_or_else(|e| panic!("{t}: {e}"));
@@ -37,8 +40,13 @@ fn committed_tables_match_their_runs() {
             let f = f.unwrap().path();
             if f.extension().and_then(|e| e.to_str()) == Some("csv") {
                 let name = f.file_name().unwrap();
-                let committed = std::fs::read(reports.join(name)).unwrap_or_else(|_| panic!("{t}: {name:?} is not committed"));
-                assert_eq!(committed, std::fs::read(&f).unwrap(), "{t}: {name:?} differs from what {t}.json renders to");
+                let committed =
+                    std::fs::read(reports.join(name)).unwrap_or_else(|_| panic!("{t}: {name:?} is not committed"));
+                assert_eq!(
+                    committed,
+                    std::fs::read(&f).unwrap(),
+                    "{t}: {name:?} differs from what {t}.json renders to"
+                );
             }
         }
         checked += 1;

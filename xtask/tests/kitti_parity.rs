@@ -30,13 +30,18 @@ fn s(p: &Path) -> &str {
 
 /// The kit's folder, or why the comparison is skipped.
 fn kit() -> Result<PathBuf, String> {
-    let dir = std::env::var_os("SEMANTIC_KITTI_API").map(PathBuf::from).ok_or("SEMANTIC_KITTI_API (a clone of PRBonn/semantic-kitti-api) is not set")?;
+    let dir = std::env::var_os("SEMANTIC_KITTI_API")
+        .map(PathBuf::from)
+        .ok_or("SEMANTIC_KITTI_API (a clone of PRBonn/semantic-kitti-api) is not set")?;
     if !dir.join("evaluate_semantics.py").is_file() {
         return Err(format!("{} holds no evaluate_semantics.py", dir.display()));
     }
     match Command::new("python3").args(["-c", "import numpy, yaml"]).output() {
         Err(e) => Err(format!("no python3 ({e})")),
-        Ok(o) if !o.status.success() => Err(format!("python3 lacks numpy or pyyaml: {}", String::from_utf8_lossy(&o.stderr).lines().last().unwrap_or(""))),
+        Ok(o) if !o.status.success() => Err(format!(
+            "python3 lacks numpy or pyyaml: {}",
+            String::from_utf8_lossy(&o.stderr).lines().last().unwrap_or("")
+        )),
         Ok(_) => Ok(dir),
     }
 }
@@ -61,20 +66,45 @@ fn the_semantickitti_kit_scores_our_predictions_as_eval_does() {
     // A tiny model trained on LESS labels of sequence 00.
     let seq = ds.sequence("00").unwrap();
     let mut scans = Vec::new();
-    run_less::<DatasetError>(&seq, LabelSpace::SemanticKitti, &CampaignConfig::default(), &ProgressBar::hidden(), |a| {
-        let comp = a.components.as_ref().unwrap();
-        for l in derive(&a.cloud, Some((&comp.id, comp.len())), &a.clicks) {
-            scans.push(TrainScan::new(seq.read_scan(l.scan)?.points, l));
-        }
-        Ok(())
-    })
+    run_less::<DatasetError>(
+        &seq,
+        LabelSpace::SemanticKitti,
+        &CampaignConfig::default(),
+        &ProgressBar::hidden(),
+        |a| {
+            let comp = a.components.as_ref().unwrap();
+            for l in derive(&a.cloud, Some((&comp.id, comp.len())), &a.clicks) {
+                scans.push(TrainScan::new(seq.read_scan(l.scan)?.points, l));
+            }
+            Ok(())
+        },
+    )
     .unwrap();
     #[derive(serde::Serialize)]
     struct Key {
         train: TrainConfig,
     }
-    let net = PolarNetConfig { range_bins: 32, azimuth_bins: 64, max_range_m: 40.0, width: 8, depth: 2, embedding: 16, projection: 8, ..Default::default() };
-    let key = Key { train: TrainConfig { steps: 4, batch: 1, max_points: 0, checkpoint_every: 10, lr: 3e-3, net, ..Default::default() } };
+    let net = PolarNetConfig {
+        range_bins: 32,
+        azimuth_bins: 64,
+        max_range_m: 40.0,
+        width: 8,
+        depth: 2,
+        embedding: 16,
+        projection: 8,
+        ..Default::default()
+    };
+    let key = Key {
+        train: TrainConfig {
+            steps: 4,
+            batch: 1,
+            max_points: 0,
+            checkpoint_every: 10,
+            lr: 3e-3,
+            net,
+            ..Default::default()
+        },
+    };
     let run = less_core::runs::RunStore::new(d.path().join("runs"))
         .get_or_run("train", &key, 0, |dir| -> Result<f64, Box<dyn std::error::Error>> {
             train(&scans, 19, &key.train, dir, &ProgressBar::hidden())?;
@@ -93,7 +123,8 @@ fn the_semantickitti_kit_scores_our_predictions_as_eval_does() {
     let val = ds.sequence("08").unwrap();
     for i in 0..val.len() {
         let path = preds.join(format!("sequences/08/predictions/{}.label", val.scan_name(i)));
-        let mut words: Vec<u32> = std::fs::read(&path).unwrap().chunks(4).map(|b| u32::from_le_bytes(b.try_into().unwrap())).collect();
+        let mut words: Vec<u32> =
+            std::fs::read(&path).unwrap().chunks(4).map(|b| u32::from_le_bytes(b.try_into().unwrap())).collect();
         for (k, l) in val.read_scan(i).unwrap().labels.unwrap().iter().enumerate() {
             let t = lut[(l & 0xFFFF) as usize];
             if k % 3 == 0 && t != 0 {
@@ -115,7 +146,11 @@ fn the_semantickitti_kit_scores_our_predictions_as_eval_does() {
     close(ours["scores"]["accuracy"].as_f64().unwrap(), theirs["accuracy_mean"].as_f64().unwrap(), "accuracy");
     for c in 1..=19u8 {
         let name = space.class_name(c);
-        close(ours["scores"]["iou"][c as usize].as_f64().unwrap(), theirs[format!("iou_{name}")].as_f64().unwrap(), name);
+        close(
+            ours["scores"]["iou"][c as usize].as_f64().unwrap(),
+            theirs[format!("iou_{name}")].as_f64().unwrap(),
+            name,
+        );
     }
     eprintln!("the kit's mIoU {} equals ours", theirs["iou_mean"]);
 }

@@ -36,7 +36,10 @@ fn a_second_reproduce_into_a_folder_in_use_is_refused_naming_the_holder() {
     let out = dir.path().join("reports");
     // This test process holds the folder, as a running `reproduce` would.
     let held = less_core::runs::FolderLock::try_take(&out).unwrap();
-    let o = xtask().args(["reproduce", "table1", "--profile", "quick", "--no-pdf", "--out", out.to_str().unwrap()]).output().unwrap();
+    let o = xtask()
+        .args(["reproduce", "table1", "--profile", "quick", "--no-pdf", "--out", out.to_str().unwrap()])
+        .output()
+        .unwrap();
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("in use by process") && err.contains(&std::process::id().to_string()), "{err}");
@@ -50,8 +53,13 @@ fn runs(out: &Path) -> Vec<(String, Vec<u8>, usize)> {
         .unwrap()
         .map(|e| e.unwrap().path())
         .map(|p| {
-            let t: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(p.join("timings.json")).unwrap()).unwrap();
-            (p.file_name().unwrap().to_string_lossy().into_owned(), std::fs::read(p.join("metrics.json")).unwrap(), t["segments"].as_array().unwrap().len())
+            let t: serde_json::Value =
+                serde_json::from_str(&std::fs::read_to_string(p.join("timings.json")).unwrap()).unwrap();
+            (
+                p.file_name().unwrap().to_string_lossy().into_owned(),
+                std::fs::read(p.join("metrics.json")).unwrap(),
+                t["segments"].as_array().unwrap().len(),
+            )
         })
         .collect();
     v.sort();
@@ -65,7 +73,9 @@ fn two_sweeps_into_one_folder_train_each_run_once_with_the_numbers_of_one_alone(
     std::fs::write(&file, EXPERIMENT).unwrap();
     let sweep = |out: &Path| {
         let mut c = xtask();
-        c.args(["sweep", file.to_str().unwrap(), "--profile", "quick", "--out", out.to_str().unwrap()]).stdout(Stdio::null()).stderr(Stdio::piped());
+        c.args(["sweep", file.to_str().unwrap(), "--profile", "quick", "--out", out.to_str().unwrap()])
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped());
         c
     };
     let alone = dir.path().join("alone");

@@ -43,7 +43,17 @@ fn table1_on_a_devkit_root_counts_what_the_fixture_wrote() {
     cfg.train = vec![SequenceSpec::new("00", 2)];
     cfg.val = vec![SequenceSpec::new("08", 2)];
     sim::simulate(&cfg, &kitti, &ProgressBar::hidden()).unwrap();
-    ok(&xtask(&["reproduce", "table1", "--kitti-root", s(&kitti), "--nuscenes-root", s(&nus), "--out", s(&out), "--no-pdf"]));
+    ok(&xtask(&[
+        "reproduce",
+        "table1",
+        "--kitti-root",
+        s(&kitti),
+        "--nuscenes-root",
+        s(&nus),
+        "--out",
+        s(&out),
+        "--no-pdf",
+    ]));
     let space = LabelSpace::Nuscenes;
     let mut want = vec![0u64; space.num_classes() + 1];
     for (name, n) in &w.class_points {
@@ -56,7 +66,8 @@ fn table1_on_a_devkit_root_counts_what_the_fixture_wrote() {
         if c["target"] != "table1" || c["config"]["identity"] != format!("disk:{}", nus.display()).as_str() {
             continue;
         }
-        let scenes: Vec<String> = c["config"]["sequences"].as_array().unwrap().iter().map(|v| v.as_str().unwrap().to_string()).collect();
+        let scenes: Vec<String> =
+            c["config"]["sequences"].as_array().unwrap().iter().map(|v| v.as_str().unwrap().to_string()).collect();
         let m = json(&dir.join("metrics.json"));
         let got: Vec<u64> = m["per_class"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap()).collect();
         // Every scene sees the same world from the same drive.
@@ -87,10 +98,27 @@ fn tiny_run(ds: &Dataset, runs: &Path) -> std::path::PathBuf {
         identity: String,
         train: TrainConfig,
     }
-    let net = PolarNetConfig { range_bins: 32, azimuth_bins: 64, max_range_m: 40.0, width: 8, depth: 2, embedding: 16, projection: 8, ..Default::default() };
+    let net = PolarNetConfig {
+        range_bins: 32,
+        azimuth_bins: 64,
+        max_range_m: 40.0,
+        width: 8,
+        depth: 2,
+        embedding: 16,
+        projection: 8,
+        ..Default::default()
+    };
     let key = Key {
         identity: format!("disk:{}", ds.root.display()),
-        train: TrainConfig { steps: 4, batch: 1, max_points: 0, checkpoint_every: 10, lr: 3e-3, net, ..Default::default() },
+        train: TrainConfig {
+            steps: 4,
+            batch: 1,
+            max_points: 0,
+            checkpoint_every: 10,
+            lr: 3e-3,
+            net,
+            ..Default::default()
+        },
     };
     let store = less_core::runs::RunStore::new(runs);
     let done = store
@@ -123,7 +151,10 @@ fn presegment_predict_and_eval_run_on_a_devkit_root() {
     let err = ok(&xtask(&["predict", "--run", s(&run), "--dataset", s(&nus), "--split", "valid", "--out", s(&sub)]));
     assert!(err.contains("submission.json"), "{err}");
     let meta = json(&sub.join("mini_val/submission.json"));
-    assert_eq!(meta, serde_json::json!({"meta": {"use_camera": false, "use_lidar": true, "use_radar": false, "use_map": false, "use_external": false}}));
+    assert_eq!(
+        meta,
+        serde_json::json!({"meta": {"use_camera": false, "use_lidar": true, "use_radar": false, "use_map": false, "use_external": false}})
+    );
     let lut = LabelSpace::Nuscenes.lut();
     let mut conf = less_core::eval::Confusion::new(16);
     for (scene, i, t) in (1..3).flat_map(|k| w.key_tokens[k].iter().enumerate().map(move |(i, t)| (k, i, t))) {
@@ -131,7 +162,8 @@ fn presegment_predict_and_eval_run_on_a_devkit_root() {
         let pred = std::fs::read(sub.join(format!("lidarseg/mini_val/{t}_lidarseg.bin"))).unwrap();
         assert_eq!(pred.len(), w.points_per_frame);
         assert!(pred.iter().all(|c| (1..=16).contains(c)));
-        let truth: Vec<u8> = seq.read_scan(i).unwrap().labels.unwrap().iter().map(|&l| lut[(l & 0xFFFF) as usize]).collect();
+        let truth: Vec<u8> =
+            seq.read_scan(i).unwrap().labels.unwrap().iter().map(|&l| lut[(l & 0xFFFF) as usize]).collect();
         conf.add(&pred, &truth);
     }
     assert_eq!(std::fs::read_dir(sub.join("lidarseg/mini_val")).unwrap().count(), 2 * fixture::KEY_FRAMES);
@@ -151,22 +183,42 @@ fn presegment_predict_and_eval_run_on_a_devkit_root() {
     std::fs::write(&bad, bytes).unwrap();
     let o = xtask(&["eval", "--dataset", s(&nus), "--predictions", s(&sub), "--split", "valid"]);
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success() && err.contains(s(&bad)) && err.contains("1..=16") && !err.contains("panicked"), "{err}");
+    assert!(
+        !o.status.success() && err.contains(s(&bad)) && err.contains("1..=16") && !err.contains("panicked"),
+        "{err}"
+    );
 }
 
 /// Python with the nuScenes devkit, or why the comparison with it is skipped.
 fn devkit_python() -> Result<&'static str, String> {
     match Command::new("python3").args(["-c", "import nuscenes.eval.lidarseg.evaluate"]).output() {
         Err(e) => Err(format!("no python3 ({e})")),
-        Ok(o) if !o.status.success() => Err(format!("python3 has no nuScenes devkit (pip install nuscenes-devkit): {}", String::from_utf8_lossy(&o.stderr).lines().last().unwrap_or(""))),
+        Ok(o) if !o.status.success() => Err(format!(
+            "python3 has no nuScenes devkit (pip install nuscenes-devkit): {}",
+            String::from_utf8_lossy(&o.stderr).lines().last().unwrap_or("")
+        )),
         Ok(_) => Ok("python3"),
     }
 }
 
 /// The devkit's coarse class names in its index order (LidarsegClassMapper.get_coarse2idx), 1..=16.
 const DEVKIT_CLASSES: [&str; 16] = [
-    "barrier", "bicycle", "bus", "car", "construction_vehicle", "motorcycle", "pedestrian", "traffic_cone", "trailer",
-    "truck", "driveable_surface", "other_flat", "sidewalk", "terrain", "manmade", "vegetation",
+    "barrier",
+    "bicycle",
+    "bus",
+    "car",
+    "construction_vehicle",
+    "motorcycle",
+    "pedestrian",
+    "traffic_cone",
+    "trailer",
+    "truck",
+    "driveable_surface",
+    "other_flat",
+    "sidewalk",
+    "terrain",
+    "manmade",
+    "vegetation",
 ];
 
 #[test]
@@ -241,13 +293,20 @@ fn simulate_writes_the_nuscenes_like_benchmark_in_the_devkit_layout() {
     assert_eq!(b.info.train[0], "scene-0001", "the first scene of the official train list");
     let pairs = a.info.train.iter().zip(&b.info.train).chain(a.info.val.iter().zip(&b.info.val));
     for (id, scene) in pairs {
-        for (x, y) in [(a.sequence(id).unwrap(), b.sequence(scene).unwrap()), (a.sweeps(id).unwrap().unwrap(), b.sweeps(scene).unwrap().unwrap())] {
+        for (x, y) in [
+            (a.sequence(id).unwrap(), b.sequence(scene).unwrap()),
+            (a.sweeps(id).unwrap().unwrap(), b.sweeps(scene).unwrap().unwrap()),
+        ] {
             assert_eq!(x.len(), y.len(), "{id} / {scene}");
             assert!(x.times.iter().zip(&y.times).all(|(p, q)| (p - q).abs() < 1e-6), "{id}: times");
             assert!(x.poses.iter().zip(&y.poses).all(|(p, q)| (p - q).abs().max() < 1e-9), "{id}: poses");
             for i in [0, x.len() / 2, x.len() - 1] {
                 let (p, q) = (x.read_scan(i).unwrap(), y.read_scan(i).unwrap());
-                assert_eq!(p.labels.map(|l| l.iter().map(|w| w & 0xFFFF).collect::<Vec<_>>()), q.labels, "{id} scan {i}: labels");
+                assert_eq!(
+                    p.labels.map(|l| l.iter().map(|w| w & 0xFFFF).collect::<Vec<_>>()),
+                    q.labels,
+                    "{id} scan {i}: labels"
+                );
                 assert_eq!(p.points.len(), q.points.len());
                 for (u, v) in p.points.iter().zip(&q.points) {
                     assert_eq!(u[..3], v[..3], "{id} scan {i}: coordinates");
@@ -258,9 +317,16 @@ fn simulate_writes_the_nuscenes_like_benchmark_in_the_devkit_layout() {
     }
     // Table 1's counts agree (instance ids aside: lidarseg files hold none).
     let pb = ProgressBar::hidden();
-    let (sa, sb) = (less_core::stats::class_stats(&a, &a.info.val, &pb).unwrap(), less_core::stats::class_stats(&b, &b.info.val, &pb).unwrap());
+    let (sa, sb) = (
+        less_core::stats::class_stats(&a, &a.info.val, &pb).unwrap(),
+        less_core::stats::class_stats(&b, &b.info.val, &pb).unwrap(),
+    );
     assert_eq!((sa.scans, sa.points, &sa.per_class), (sb.scans, sb.points, &sb.per_class));
     // A second write into the same folder is refused.
     let o = xtask(&[&args[..], &[s(&devkit), "--layout", "nuscenes"]].concat());
-    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("already holds"), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        !o.status.success() && String::from_utf8_lossy(&o.stderr).contains("already holds"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
 }

@@ -22,7 +22,11 @@ fn copy_bases(to: &std::path::Path) {
 /// `text` with its `[learning]` section training `quick` steps on the quick profile.
 fn quick_steps(text: &str, quick: usize) -> String {
     assert!(text.contains("\n[learning]\n") && !text.contains("\nsteps = "), "steps come from the recipe");
-    text.replacen("\n[learning]\n", &format!("\n[learning]\nsteps = {{ quick = {quick}, default = 600, full = 60000 }}\n"), 1)
+    text.replacen(
+        "\n[learning]\n",
+        &format!("\n[learning]\nsteps = {{ quick = {quick}, default = 600, full = 60000 }}\n"),
+        1,
+    )
 }
 
 #[test]
@@ -34,7 +38,10 @@ fn reproduce_runs_a_users_experiment_file() {
     let file = dir.path().join("mine.toml");
     std::fs::write(&file, &mine).unwrap();
     let out = dir.path().join("out");
-    let o = xtask().args(["reproduce", file.to_str().unwrap(), "--profile", "quick", "--out", out.to_str().unwrap()]).output().unwrap();
+    let o = xtask()
+        .args(["reproduce", file.to_str().unwrap(), "--profile", "quick", "--out", out.to_str().unwrap()])
+        .output()
+        .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let md = std::fs::read_to_string(out.join("table1.md")).unwrap();
     assert!(md.contains("My own Table 1"), "the report comes from the user's file: {md}");
@@ -47,7 +54,10 @@ fn reproduce_runs_a_users_experiment_file() {
     std::fs::write(&file, mine.replace("target = \"table1\"", "target = \"table9\"")).unwrap();
     let o = xtask().args(["reproduce", file.to_str().unwrap(), "--out", out.to_str().unwrap()]).output().unwrap();
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success() && err.contains("table9") && err.contains("table4") && err.contains("mine.toml"), "{err}");
+    assert!(
+        !o.status.success() && err.contains("table9") && err.contains("table4") && err.contains("mine.toml"),
+        "{err}"
+    );
     // And a broken file fails with its name before anything runs.
     std::fs::write(&file, mine.replace("paper_ref", "paper_rfe")).unwrap();
     let o = xtask().args(["reproduce", file.to_str().unwrap(), "--out", out.to_str().unwrap()]).output().unwrap();
@@ -70,7 +80,16 @@ fn stored_runs_are_reported_without_their_data() {
     // The shared settings it names, beside it as in experiments/.
     copy_bases(&dir.path().join("_base_"));
     let run = |cache: &std::path::Path| {
-        let args = ["reproduce", "table5", fig2.to_str().unwrap(), "--profile", "quick", "--no-pdf", "--out", out.to_str().unwrap()];
+        let args = [
+            "reproduce",
+            "table5",
+            fig2.to_str().unwrap(),
+            "--profile",
+            "quick",
+            "--no-pdf",
+            "--out",
+            out.to_str().unwrap(),
+        ];
         let o = xtask().args(args).arg("--cache").arg(cache).output().unwrap();
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
         ["table5.md", "fig2.md"].map(|f| std::fs::read_to_string(out.join(f)).unwrap())
@@ -79,7 +98,8 @@ fn stored_runs_are_reported_without_their_data() {
     let before = run(&first);
     assert!(std::fs::read_dir(&first).unwrap().count() >= 2, "the first run generated both flavours");
     let after = run(&second);
-    let generated: Vec<_> = std::fs::read_dir(&second).map(|d| d.flatten().map(|e| e.file_name()).collect()).unwrap_or_default();
+    let generated: Vec<_> =
+        std::fs::read_dir(&second).map(|d| d.flatten().map(|e| e.file_name()).collect()).unwrap_or_default();
     assert!(generated.is_empty(), "nothing is generated when every run is stored: {generated:?}");
     assert_eq!(before, after);
 }
@@ -119,15 +139,23 @@ set = { "train.lr" = 3e-3, "train.schedule" = { kind = "cosine", warmup = 0.5 },
     .unwrap();
     let out = dir.path().join("out");
     let args = |extra: &[&str]| {
-        let mut a = vec!["reproduce", file.to_str().unwrap(), "--profile", "quick", "--no-pdf", "--out", out.to_str().unwrap()];
+        let mut a =
+            vec!["reproduce", file.to_str().unwrap(), "--profile", "quick", "--no-pdf", "--out", out.to_str().unwrap()];
         a.extend_from_slice(extra);
         a.into_iter().map(String::from).collect::<Vec<_>>()
     };
     let cache = dir.path().join("cache");
     let o = xtask().args(args(&[])).arg("--cache").arg(&cache).output().unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("recipe.json")).unwrap()).unwrap();
-    let runs = report["meta"].as_object().unwrap().iter().find(|(k, _)| k.contains("runs: fast")).map(|(_, v)| v.as_str().unwrap().to_string()).unwrap();
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("recipe.json")).unwrap()).unwrap();
+    let runs = report["meta"]
+        .as_object()
+        .unwrap()
+        .iter()
+        .find(|(k, _)| k.contains("runs: fast"))
+        .map(|(_, v)| v.as_str().unwrap().to_string())
+        .unwrap();
     let keys: Vec<&str> = runs.split(' ').collect();
     assert_eq!(keys.len(), 2, "one run per seed: {runs}");
     std::fs::remove_dir_all(out.join("runs").join(keys[1])).unwrap();
@@ -148,7 +176,10 @@ set = { "train.lr" = 3e-3, "train.schedule" = { kind = "cosine", warmup = 0.5 },
     // A target that trains nothing reads the data, which --stored never does: refused, naming it.
     let o = xtask().args(["reproduce", "table1", "--stored", "--out", out.to_str().unwrap()]).output().unwrap();
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success() && err.contains("--stored") && err.contains("table1") && err.contains("trains nothing"), "{err}");
+    assert!(
+        !o.status.success() && err.contains("--stored") && err.contains("table1") && err.contains("trains nothing"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -157,20 +188,27 @@ fn a_teacher_and_its_distillation_train_on_dense_labels_too() {
     // labelled scans with their neighbours, the student is fine-tuned against it on the same scans.
     let dir = tempfile::tempdir().unwrap();
     let shipped = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../experiments/table7.toml")).unwrap();
-    let dense = quick_steps(&shipped, 2).replace("labels = \"less\"", "labels = \"dense\"").replace("\"steps.quick\" = 5", "\"steps.quick\" = 1");
+    let dense = quick_steps(&shipped, 2)
+        .replace("labels = \"less\"", "labels = \"dense\"")
+        .replace("\"steps.quick\" = 5", "\"steps.quick\" = 1");
     assert_eq!(dense.matches("labels = \"dense\"").count(), 3);
     let file = dir.path().join("table7.toml");
     std::fs::write(&file, dense).unwrap();
     copy_bases(&dir.path().join("_base_"));
     let out = dir.path().join("out");
-    let o = xtask().args(["reproduce", file.to_str().unwrap(), "--profile", "quick", "--out", out.to_str().unwrap()]).output().unwrap();
+    let o = xtask()
+        .args(["reproduce", file.to_str().unwrap(), "--profile", "quick", "--out", out.to_str().unwrap()])
+        .output()
+        .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert!(std::fs::read_to_string(out.join("table7.md")).unwrap().contains("multi-scan teacher"));
     // Three runs: the student and its fine-tune on the single scans, the teacher on the fused clouds.
     let mut points: Vec<u64> = std::fs::read_dir(out.join("runs"))
         .unwrap()
         .map(|e| {
-            let m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(e.unwrap().path().join("metrics.json")).unwrap()).unwrap();
+            let m: serde_json::Value =
+                serde_json::from_str(&std::fs::read_to_string(e.unwrap().path().join("metrics.json")).unwrap())
+                    .unwrap();
             m["training_points"].as_u64().unwrap()
         })
         .collect();
@@ -193,14 +231,31 @@ fn table4_over_two_seeds_shows_their_mean_decides_nothing_and_keeps_seed_0s_runs
     std::fs::write(&file, short).unwrap();
     let (out, cache) = (dir.path().join("out"), dir.path().join("cache"));
     let run = |seeds: &str| {
-        let args = ["reproduce", file.to_str().unwrap(), "--profile", "quick", "--seeds", seeds, "--out", out.to_str().unwrap(), "--cache", cache.to_str().unwrap()];
+        let args = [
+            "reproduce",
+            file.to_str().unwrap(),
+            "--profile",
+            "quick",
+            "--seeds",
+            seeds,
+            "--out",
+            out.to_str().unwrap(),
+            "--cache",
+            cache.to_str().unwrap(),
+        ];
         let o = xtask().args(args).output().unwrap();
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
         (Report::read_json(&out.join("table4.json")).unwrap(), String::from_utf8_lossy(&o.stderr).to_string())
     };
     let (two, _) = run("2");
     let table = &two.tables[0];
-    let col = |name: &str| match &table.columns.iter().find(|c| c.name == name).unwrap_or_else(|| panic!("no column {name}")).values {
+    let col = |name: &str| match &table
+        .columns
+        .iter()
+        .find(|c| c.name == name)
+        .unwrap_or_else(|| panic!("no column {name}"))
+        .values
+    {
         Values::F64(v) => v.clone(),
         Values::Str(_) => panic!("{name} is text"),
     };
@@ -214,12 +269,24 @@ fn table4_over_two_seeds_shows_their_mean_decides_nothing_and_keeps_seed_0s_runs
         assert!(c.evidence.contains("n = 2") && c.evidence.contains("paper:"), "{}", c.evidence);
     }
     // Each seed trained its own runs; one seed again reuses seed 0's and trains nothing.
-    let runs = |r: &Report| r.meta.iter().filter(|(k, _)| k.starts_with("runs: ")).map(|(_, v)| v.split(' ').map(String::from).collect::<Vec<_>>()).collect::<Vec<_>>();
+    let runs = |r: &Report| {
+        r.meta
+            .iter()
+            .filter(|(k, _)| k.starts_with("runs: "))
+            .map(|(_, v)| v.split(' ').map(String::from).collect::<Vec<_>>())
+            .collect::<Vec<_>>()
+    };
     let per_row = runs(&two);
     assert!(!per_row.is_empty() && per_row.iter().all(|v| v.len() == 2 && v[0] != v[1]), "{per_row:?}");
     let (one, err) = run("1");
-    assert!(!err.contains("training `") && err.matches("reusing run").count() == per_row.len(), "seed 0's runs are reused: {err}");
-    assert_eq!(runs(&one).iter().map(|v| v[0].clone()).collect::<Vec<_>>(), per_row.iter().map(|v| v[0].clone()).collect::<Vec<_>>());
+    assert!(
+        !err.contains("training `") && err.matches("reusing run").count() == per_row.len(),
+        "seed 0's runs are reused: {err}"
+    );
+    assert_eq!(
+        runs(&one).iter().map(|v| v[0].clone()).collect::<Vec<_>>(),
+        per_row.iter().map(|v| v[0].clone()).collect::<Vec<_>>()
+    );
     assert!(one.claims.iter().all(|c| c.seeds == Some(1) && c.verdict() == "no clear effect"));
 
     // --stored over three seeds, one run gone (seed 1's first row, which no other row starts from): seed 1
@@ -228,7 +295,19 @@ fn table4_over_two_seeds_shows_their_mean_decides_nothing_and_keeps_seed_0s_runs
     let random = two.meta["runs: random points"].split(' ').nth(1).unwrap().to_string();
     std::fs::remove_dir_all(out.join("runs").join(&random)).unwrap();
     let stored = |out: &std::path::Path| {
-        let args = ["reproduce", file.to_str().unwrap(), "--profile", "quick", "--seeds", "3", "--stored", "--out", out.to_str().unwrap(), "--cache", "/nonexistent/less-cache"];
+        let args = [
+            "reproduce",
+            file.to_str().unwrap(),
+            "--profile",
+            "quick",
+            "--seeds",
+            "3",
+            "--stored",
+            "--out",
+            out.to_str().unwrap(),
+            "--cache",
+            "/nonexistent/less-cache",
+        ];
         let o = xtask().args(args).output().unwrap();
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
         assert!(!String::from_utf8_lossy(&o.stderr).contains("training `"), "--stored trains nothing");
@@ -237,7 +316,12 @@ fn table4_over_two_seeds_shows_their_mean_decides_nothing_and_keeps_seed_0s_runs
     let partial = stored(&out);
     let seeds = &partial.meta["seeds"];
     let rows = per_row.len();
-    assert!(seeds.starts_with("1 of 3;") && seeds.contains(&format!("seed +1 ({} of {rows} runs stored)", rows - 1)) && seeds.contains("seed +2 (0 of"), "{seeds}");
+    assert!(
+        seeds.starts_with("1 of 3;")
+            && seeds.contains(&format!("seed +1 ({} of {rows} runs stored)", rows - 1))
+            && seeds.contains("seed +2 (0 of"),
+        "{seeds}"
+    );
     assert!(partial.claims.iter().all(|c| c.seeds == Some(1) && c.verdict() == "no clear effect"));
     assert!(!out.join("runs").join(&random).exists(), "the missing run was not trained");
 
@@ -252,7 +336,11 @@ fn table4_over_two_seeds_shows_their_mean_decides_nothing_and_keeps_seed_0s_runs
     assert_eq!(pending.claims.len(), declared);
     for c in &pending.claims {
         assert_eq!(c.verdict(), "not checked", "{c:?}");
-        assert!(c.evidence.contains(&format!("0 of {} runs stored", 3 * rows)) && c.evidence.contains("paper:"), "{}", c.evidence);
+        assert!(
+            c.evidence.contains(&format!("0 of {} runs stored", 3 * rows)) && c.evidence.contains("paper:"),
+            "{}",
+            c.evidence
+        );
     }
     assert_eq!(pending.tables.len(), 1);
     assert_eq!(pending.tables[0].columns.len(), 4, "a row column and one per seed");
@@ -270,24 +358,41 @@ fn a_new_validation_split_scores_the_stored_weights_of_the_same_training_as_trai
     // edition 7 from the student and teacher whose weights were copied.
     let dir = tempfile::tempdir().unwrap();
     let shipped = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../experiments/table7.toml")).unwrap();
-    let dense = quick_steps(&shipped, 2).replace("labels = \"less\"", "labels = \"dense\"").replace("\"steps.quick\" = 5", "\"steps.quick\" = 1");
+    let dense = quick_steps(&shipped, 2)
+        .replace("labels = \"less\"", "labels = \"dense\"")
+        .replace("\"steps.quick\" = 5", "\"steps.quick\" = 1");
     let file = dir.path().join("table7.toml");
     std::fs::write(&file, dense).unwrap();
     copy_bases(&dir.path().join("_base_"));
     let base = dir.path().join("_base_/semantickitti.toml");
     let shipped_base = std::fs::read_to_string(&base).unwrap();
     let on_edition = |edition: u32| {
-        let text = shipped_base.replacen(&format!("edition = {}", less_core::sim::SIM_VERSION), &format!("edition = {edition}"), 1);
+        let text = shipped_base.replacen(
+            &format!("edition = {}", less_core::sim::SIM_VERSION),
+            &format!("edition = {edition}"),
+            1,
+        );
         assert!(text.contains(&format!("edition = {edition}")), "the base names the current edition");
         std::fs::write(&base, text).unwrap();
     };
     let cache = dir.path().join("cache");
     let run = |out: &std::path::Path| -> (Vec<String>, String) {
-        let args = ["reproduce", file.to_str().unwrap(), "--profile", "quick", "--no-pdf", "--out", out.to_str().unwrap(), "--cache", cache.to_str().unwrap()];
+        let args = [
+            "reproduce",
+            file.to_str().unwrap(),
+            "--profile",
+            "quick",
+            "--no-pdf",
+            "--out",
+            out.to_str().unwrap(),
+            "--cache",
+            cache.to_str().unwrap(),
+        ];
         let o = xtask().args(args).output().unwrap();
         let err = String::from_utf8_lossy(&o.stderr).into_owned();
         assert!(o.status.success(), "{err}");
-        let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("table7.json")).unwrap()).unwrap();
+        let report: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("table7.json")).unwrap()).unwrap();
         let meta = report["meta"].as_object().unwrap();
         let mut keys: Vec<String> = Vec::new();
         for (k, v) in meta {
@@ -309,7 +414,11 @@ fn a_new_validation_split_scores_the_stored_weights_of_the_same_training_as_trai
     on_edition(less_core::sim::SIM_VERSION);
     let (new, err) = run(&reused);
     assert!(new.iter().all(|k| !old.contains(k)), "the runs on edition 7 have keys of their own");
-    assert_eq!(err.matches("scored the weights of run").count(), 2, "student and teacher scored, distillation trained: {err}");
+    assert_eq!(
+        err.matches("scored the weights of run").count(),
+        2,
+        "student and teacher scored, distillation trained: {err}"
+    );
     let runs = reused.join("runs");
     let from: Vec<String> = new
         .iter()
@@ -331,7 +440,12 @@ fn a_new_validation_split_scores_the_stored_weights_of_the_same_training_as_trai
     }
     // And the validation split did change what was measured.
     let student = &from[0];
-    let twin = new.iter().find(|k| std::fs::read_to_string(runs.join(k).join("weights.json")).is_ok_and(|t| t.contains(student.as_str()))).unwrap();
+    let twin = new
+        .iter()
+        .find(|k| {
+            std::fs::read_to_string(runs.join(k).join("weights.json")).is_ok_and(|t| t.contains(student.as_str()))
+        })
+        .unwrap();
     let conf = |p: std::path::PathBuf| std::fs::read_to_string(p).unwrap();
     assert_ne!(conf(runs.join(student).join("confusion.json")), conf(runs.join(twin).join("confusion.json")));
 }
@@ -368,7 +482,16 @@ set = {{ active = {{ steps = {{ quick = 2, default = 2, full = 2 }} }} }}
     };
     let cache = dir.path().join("cache");
     let sweep = |out: &std::path::Path| -> String {
-        let args = ["sweep", file.to_str().unwrap(), "--profile", "quick", "--out", out.to_str().unwrap(), "--cache", cache.to_str().unwrap()];
+        let args = [
+            "sweep",
+            file.to_str().unwrap(),
+            "--profile",
+            "quick",
+            "--out",
+            out.to_str().unwrap(),
+            "--cache",
+            cache.to_str().unwrap(),
+        ];
         let o = xtask().args(args).output().unwrap();
         let err = String::from_utf8_lossy(&o.stderr).into_owned();
         assert!(o.status.success(), "{err}");
@@ -381,9 +504,14 @@ set = {{ active = {{ steps = {{ quick = 2, default = 2, full = 2 }} }} }}
             .map(|e| e.unwrap().path())
             .filter(|p| p.join("metrics.json").is_file())
             .map(|p| {
-                let config: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(p.join("config.json")).unwrap()).unwrap();
+                let config: serde_json::Value =
+                    serde_json::from_str(&std::fs::read_to_string(p.join("config.json")).unwrap()).unwrap();
                 let name = p.file_name().unwrap().to_string_lossy().into_owned();
-                (config["target"].as_str().unwrap().to_string(), name, std::fs::read_to_string(p.join("metrics.json")).unwrap())
+                (
+                    config["target"].as_str().unwrap().to_string(),
+                    name,
+                    std::fs::read_to_string(p.join("metrics.json")).unwrap(),
+                )
             })
             .collect();
         v.sort();
@@ -403,7 +531,9 @@ set = {{ active = {{ steps = {{ quick = 2, default = 2, full = 2 }} }} }}
     let new: Vec<_> = runs(&reused).into_iter().filter(|r| !old.contains(r)).collect();
     assert_eq!(new.len(), 2, "{new:?}");
     for (target, key, metrics) in &new {
-        let from: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(reused.join("runs").join(key).join("weights.json")).unwrap()).unwrap();
+        let from: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(reused.join("runs").join(key).join("weights.json")).unwrap())
+                .unwrap();
         let earlier = old.iter().find(|r| r.1 == from["run"].as_str().unwrap()).unwrap();
         assert_eq!(&earlier.0, target);
         if target == "pretrain" {
@@ -442,11 +572,17 @@ fn rows_on_a_click_log_of_the_simulated_choices_score_as_the_simulated_rows() {
 
     // The log: the simulated annotator's clicks on the quick training data under the LESS rows' campaign.
     let cache = dir.path().join("cache");
-    let root = sim::ensure_dataset(&SimConfig::preset(Flavour::Kitti, Profile::Quick), &cache, &ProgressBar::hidden()).unwrap();
+    let root = sim::ensure_dataset(&SimConfig::preset(Flavour::Kitti, Profile::Quick), &cache, &ProgressBar::hidden())
+        .unwrap();
     let ds = Dataset::open(&root).unwrap();
     let exp = Experiment::load(&simulated).unwrap();
     let base = exp.datasets[0].campaign.clone().unwrap();
-    let campaigns: Vec<_> = exp.rows.iter().filter(|r| r.labels == LabelSource::Less).map(|r| exp.row_campaign(&simulated, r, &base).unwrap()).collect();
+    let campaigns: Vec<_> = exp
+        .rows
+        .iter()
+        .filter(|r| r.labels == LabelSource::Less)
+        .map(|r| exp.row_campaign(&simulated, r, &base).unwrap())
+        .collect();
     assert!(campaigns.windows(2).all(|w| w[0] == w[1]), "one campaign for every LESS row");
     let mut log = ClickLog::open(&dir.path().join("ablations/annotator")).unwrap().log;
     for id in &ds.info.train {
@@ -456,7 +592,17 @@ fn rows_on_a_click_log_of_the_simulated_choices_score_as_the_simulated_rows() {
             for (&p, &class) in a.clicks.point.iter().zip(&a.clicks.class) {
                 let p = p as usize;
                 let (scan, point) = (a.cloud.scan_ids[a.cloud.scan[p] as usize], a.cloud.index[p]);
-                log.append(&ClickRecord { sequence: id.clone(), subsequence: j, scan, point, class, time_ms: 0, component: None, undo: false }).unwrap();
+                log.append(&ClickRecord {
+                    sequence: id.clone(),
+                    subsequence: j,
+                    scan,
+                    point,
+                    class,
+                    time_ms: 0,
+                    component: None,
+                    undo: false,
+                })
+                .unwrap();
             }
             j += 1;
             Ok(())
@@ -466,7 +612,17 @@ fn rows_on_a_click_log_of_the_simulated_choices_score_as_the_simulated_rows() {
 
     let run = |file: &std::path::Path, out: &str| {
         let out = dir.path().join(out);
-        let args = ["reproduce", file.to_str().unwrap(), "--profile", "quick", "--no-pdf", "--out", out.to_str().unwrap(), "--cache", cache.to_str().unwrap()];
+        let args = [
+            "reproduce",
+            file.to_str().unwrap(),
+            "--profile",
+            "quick",
+            "--no-pdf",
+            "--out",
+            out.to_str().unwrap(),
+            "--cache",
+            cache.to_str().unwrap(),
+        ];
         let o = xtask().args(args).output().unwrap();
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
         (Report::read_json(&out.join("table4.json")).unwrap(), out, String::from_utf8_lossy(&o.stderr).into_owned())
@@ -474,7 +630,8 @@ fn rows_on_a_click_log_of_the_simulated_choices_score_as_the_simulated_rows() {
     let ((a, out_a, _), (b, out_b, err)) = (run(&simulated, "simulated"), run(&human, "human"));
     assert!(err.contains("labelling (a person's clicks)"), "the LESS rows read the log: {err}");
     let scores = |out: &std::path::Path, key: &str| -> serde_json::Value {
-        let m: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("runs").join(key).join("metrics.json")).unwrap()).unwrap();
+        let m: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(out.join("runs").join(key).join("metrics.json")).unwrap()).unwrap();
         m["scores"].clone()
     };
     let mut compared = 0;
@@ -517,7 +674,8 @@ labels = "random-points"
     std::fs::write(&file, quick_steps(&format!("{head}{rows}"), 1)).unwrap();
 
     let cache = dir.path().join("cache");
-    let root = sim::ensure_dataset(&SimConfig::preset(Flavour::Kitti, Profile::Quick), &cache, &ProgressBar::hidden()).unwrap();
+    let root = sim::ensure_dataset(&SimConfig::preset(Flavour::Kitti, Profile::Quick), &cache, &ProgressBar::hidden())
+        .unwrap();
     let ds = Dataset::open(&root).unwrap();
     let exp = Experiment::load(&file).unwrap();
     let less = exp.rows.iter().find(|r| r.labels == LabelSource::Less).unwrap();
@@ -536,7 +694,17 @@ labels = "random-points"
                 let (scan, point) = (a.cloud.scan_ids[a.cloud.scan[p] as usize], a.cloud.index[p]);
                 n += 1;
                 let component = Some(comps.id[p]).filter(|&c| c != less_core::presegment::IGNORED);
-                log.append(&ClickRecord { sequence: id.clone(), subsequence: j, scan, point, class, time_ms: 2000 * n, component, undo: false }).unwrap();
+                log.append(&ClickRecord {
+                    sequence: id.clone(),
+                    subsequence: j,
+                    scan,
+                    point,
+                    class,
+                    time_ms: 2000 * n,
+                    component,
+                    undo: false,
+                })
+                .unwrap();
             }
             j += 1;
             Ok(())
@@ -546,12 +714,30 @@ labels = "random-points"
     assert!(n >= 8, "enough clicks to cut in quarters: {n}");
 
     let out = dir.path().join("out");
-    let args = ["reproduce", file.to_str().unwrap(), "--profile", "quick", "--no-pdf", "--out", out.to_str().unwrap(), "--cache", cache.to_str().unwrap(), "--clicks-log", labels.to_str().unwrap()];
+    let args = [
+        "reproduce",
+        file.to_str().unwrap(),
+        "--profile",
+        "quick",
+        "--no-pdf",
+        "--out",
+        out.to_str().unwrap(),
+        "--cache",
+        cache.to_str().unwrap(),
+        "--clicks-log",
+        labels.to_str().unwrap(),
+    ];
     let o = xtask().args(args).output().unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let report = Report::read_json(&out.join("clicks.json")).unwrap();
     let table = &report.tables[0];
-    let col = |name: &str| match &table.columns.iter().find(|c| c.name == name).unwrap_or_else(|| panic!("no column {name}")).values {
+    let col = |name: &str| match &table
+        .columns
+        .iter()
+        .find(|c| c.name == name)
+        .unwrap_or_else(|| panic!("no column {name}"))
+        .values
+    {
         Values::F64(v) => v.clone(),
         Values::Str(_) => panic!("{name} is text"),
     };
@@ -571,5 +757,8 @@ labels = "random-points"
     assert_eq!(miou[5], miou[0], "and trains as the full LESS row");
     assert!(out.join("figures/clicks-minutes.png").is_file());
     let notes = report.notes.join("\n");
-    assert!(notes.contains(&format!("{n} records ({n} clicks standing")) && notes.contains("a median 2.0 s per click"), "{notes}");
+    assert!(
+        notes.contains(&format!("{n} records ({n} clicks standing")) && notes.contains("a median 2.0 s per click"),
+        "{notes}"
+    );
 }

@@ -40,7 +40,10 @@ fn workspace() -> PathBuf {
 /// `name` on the PATH or in the sbin folders (where Debian puts the daemons, often off a user's PATH).
 fn find_tool(name: &str) -> Option<PathBuf> {
     let path = std::env::var_os("PATH").unwrap_or_default();
-    std::env::split_paths(&path).chain(["/usr/sbin", "/sbin", "/usr/local/sbin"].map(PathBuf::from)).map(|d| d.join(name)).find(|p| p.is_file())
+    std::env::split_paths(&path)
+        .chain(["/usr/sbin", "/sbin", "/usr/local/sbin"].map(PathBuf::from))
+        .map(|d| d.join(name))
+        .find(|p| p.is_file())
 }
 
 /// The running daemons of the cluster under `dir`; dropping it stops them, on success and on a failed assert.
@@ -54,7 +57,12 @@ impl Cluster {
         let cluster = Cluster { dir: dir.to_path_buf() };
         let (ctld, slurmd) = free_ports();
         let o = cluster.script("start", &[&ctld.to_string(), &slurmd.to_string()]);
-        assert!(o.status.success(), "starting the cluster failed:\n{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+        assert!(
+            o.status.success(),
+            "starting the cluster failed:\n{}{}",
+            String::from_utf8_lossy(&o.stdout),
+            String::from_utf8_lossy(&o.stderr)
+        );
         cluster
     }
 
@@ -132,7 +140,15 @@ fn array_states(cluster: &Cluster, job: &str) -> Option<Vec<(String, String, Str
 /// dependency tree, and the next plain `cargo` rebuilds it back: the build here and the jobs' `cargo xtask`
 /// must see the environment a shell has.
 fn plain_env(c: &mut Command) -> &mut Command {
-    const SET: [&str; 7] = ["CARGO_MANIFEST_DIR", "CARGO_MANIFEST_PATH", "CARGO_CRATE_NAME", "CARGO_BIN_NAME", "CARGO_PRIMARY_PACKAGE", "CARGO_TARGET_TMPDIR", "OUT_DIR"];
+    const SET: [&str; 7] = [
+        "CARGO_MANIFEST_DIR",
+        "CARGO_MANIFEST_PATH",
+        "CARGO_CRATE_NAME",
+        "CARGO_BIN_NAME",
+        "CARGO_PRIMARY_PACKAGE",
+        "CARGO_TARGET_TMPDIR",
+        "OUT_DIR",
+    ];
     for (k, _) in std::env::vars_os() {
         let k = k.to_string_lossy().into_owned();
         if SET.contains(&k.as_str()) || k.starts_with("CARGO_PKG_") || k.starts_with("CARGO_BIN_EXE_") {
@@ -161,7 +177,11 @@ fn a_slurm_job_array_runs_every_task_of_a_sweep() {
 
     // Each array task runs `cargo xtask`, which builds the runner first: build it once here, with the same
     // cargo the jobs find on the PATH, so the tasks start at once instead of queueing on cargo's build lock.
-    let st = plain_env(&mut Command::new("cargo")).args(["build", "--quiet", "-p", "xtask"]).current_dir(workspace()).status().unwrap();
+    let st = plain_env(&mut Command::new("cargo"))
+        .args(["build", "--quiet", "-p", "xtask"])
+        .current_dir(workspace())
+        .status()
+        .unwrap();
     assert!(st.success(), "cargo build -p xtask failed");
 
     let o = xtask(&[&sweep[..], &["--emit", "slurm", "--array", "2"]].concat());
@@ -174,13 +194,28 @@ fn a_slurm_job_array_runs_every_task_of_a_sweep() {
     // Submitted from a folder that is neither the workspace nor the sweep's: the script must not depend on
     // where sbatch runs.
     // sbatch hands its environment to the jobs.
-    let o = plain_env(&mut cluster.client("sbatch")).arg("--parsable").arg(&script).current_dir(tmp.path()).output().unwrap();
+    let o = plain_env(&mut cluster.client("sbatch"))
+        .arg("--parsable")
+        .arg(&script)
+        .current_dir(tmp.path())
+        .output()
+        .unwrap();
     assert!(o.status.success(), "sbatch: {}\n{}", String::from_utf8_lossy(&o.stderr), cluster.logs());
     let job = String::from_utf8_lossy(&o.stdout).trim().split(';').next().unwrap().to_string();
 
     // Without accounting, slurmctld's own job table says how each array task ended (it keeps finished jobs
     // for MinJobAge, 300 s by default, far longer than this poll takes to notice).
-    let done = ["COMPLETED", "FAILED", "CANCELLED", "TIMEOUT", "NODE_FAIL", "OUT_OF_MEMORY", "BOOT_FAIL", "DEADLINE", "PREEMPTED"];
+    let done = [
+        "COMPLETED",
+        "FAILED",
+        "CANCELLED",
+        "TIMEOUT",
+        "NODE_FAIL",
+        "OUT_OF_MEMORY",
+        "BOOT_FAIL",
+        "DEADLINE",
+        "PREEMPTED",
+    ];
     let deadline = Instant::now() + Duration::from_secs(1200);
     let tasks = loop {
         if let Some(t) = array_states(&cluster, &job) {
@@ -188,7 +223,12 @@ fn a_slurm_job_array_runs_every_task_of_a_sweep() {
                 break t;
             }
         }
-        assert!(Instant::now() < deadline, "job {job} not done after 20 min\n{}{}", tails(&out.join("logs")), cluster.logs());
+        assert!(
+            Instant::now() < deadline,
+            "job {job} not done after 20 min\n{}{}",
+            tails(&out.join("logs")),
+            cluster.logs()
+        );
         std::thread::sleep(Duration::from_millis(500));
     };
     eprintln!("slurm: job array finished after {:.1} s: {tasks:?}", start.elapsed().as_secs_f64());
@@ -199,16 +239,27 @@ fn a_slurm_job_array_runs_every_task_of_a_sweep() {
         cluster.logs()
     );
     // One log per array task, where the script says.
-    let logs: Vec<_> = std::fs::read_dir(out.join("logs")).unwrap().map(|e| e.unwrap().path()).filter(|p| p.extension().is_some_and(|e| e == "out")).collect();
+    let logs: Vec<_> = std::fs::read_dir(out.join("logs"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "out"))
+        .collect();
     assert_eq!(logs.len(), 2, "{logs:?}");
 
     // 2 points x 2 seeds, each recorded once by one of the two shards.
-    let records: Vec<_> = std::fs::read_dir(out.join("tasks")).unwrap().map(|e| e.unwrap().path()).filter(|p| p.extension().is_some_and(|e| e == "json")).collect();
+    let records: Vec<_> = std::fs::read_dir(out.join("tasks"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "json"))
+        .collect();
     assert_eq!(records.len(), 4, "{records:?}\n{}", tails(&out.join("logs")));
     let o = xtask(&[&sweep[..], &["--aggregate"]].concat());
     assert!(o.status.success(), "--aggregate: {}", String::from_utf8_lossy(&o.stderr));
     let md = std::fs::read_to_string(out.join("sweep.md")).unwrap();
-    assert!(md.contains("4 of 4 tasks finished") && md.contains("train.lr=0.001") && md.contains("train.lr=0.0003"), "{md}");
+    assert!(
+        md.contains("4 of 4 tasks finished") && md.contains("train.lr=0.001") && md.contains("train.lr=0.0003"),
+        "{md}"
+    );
     let csv = std::fs::read_to_string(out.join("sweep.csv")).unwrap();
     assert!(csv.contains("0.1% random points"), "{csv}");
     drop(cluster);

@@ -26,14 +26,29 @@ labels = "random-points"
 
 fn sweep(file: &Path, out: &Path) -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_xtask"));
-    c.args(["sweep", file.to_str().unwrap(), "--set", "train.lr=1e-3,2e-3", "--profile", "quick", "--out", out.to_str().unwrap()]);
+    c.args([
+        "sweep",
+        file.to_str().unwrap(),
+        "--set",
+        "train.lr=1e-3,2e-3",
+        "--profile",
+        "quick",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
     c
 }
 
 /// Run folders and whether each has finished.
 fn runs(out: &Path) -> Vec<(std::path::PathBuf, bool)> {
     let Ok(rd) = std::fs::read_dir(out.join("runs")) else { return vec![] };
-    let mut v: Vec<_> = rd.map(|e| e.unwrap().path()).map(|p| { let done = p.join("metrics.json").is_file(); (p, done) }).collect();
+    let mut v: Vec<_> = rd
+        .map(|e| e.unwrap().path())
+        .map(|p| {
+            let done = p.join("metrics.json").is_file();
+            (p, done)
+        })
+        .collect();
     v.sort();
     v
 }
@@ -45,7 +60,12 @@ fn logged_steps(run: &Path) -> Option<Vec<usize>> {
 
 /// `(run folder name, metrics.json bytes)` of every run, sorted.
 fn metrics(out: &Path) -> Vec<(String, Vec<u8>)> {
-    runs(out).iter().map(|(p, _)| (p.file_name().unwrap().to_string_lossy().into_owned(), std::fs::read(p.join("metrics.json")).unwrap())).collect()
+    runs(out)
+        .iter()
+        .map(|(p, _)| {
+            (p.file_name().unwrap().to_string_lossy().into_owned(), std::fs::read(p.join("metrics.json")).unwrap())
+        })
+        .collect()
 }
 
 #[test]
@@ -96,17 +116,22 @@ fn a_killed_sweep_resumes_exactly_and_runs_everything_once() {
     assert_eq!(logged_steps(&killed_at).unwrap(), (0..24).collect::<Vec<usize>>());
     assert_eq!(metrics(&out), metrics(&reference), "killed after {at}+ steps and resumed");
     // The resumed run's timings hold both segments.
-    let t: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(killed_at.join("timings.json")).unwrap()).unwrap();
+    let t: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(killed_at.join("timings.json")).unwrap()).unwrap();
     assert_eq!(t["resumes"], 1, "{t}");
     assert_eq!(t["segments"].as_array().unwrap().len(), 2, "{t}");
-    let untouched: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(finished[0].join("timings.json")).unwrap()).unwrap();
+    let untouched: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(finished[0].join("timings.json")).unwrap()).unwrap();
     assert_eq!(untouched["resumes"], 0);
     // Both tasks are recorded and merged.
     for t in ["p0000-s000", "p0001-s000"] {
         assert!(out.join(format!("tasks/{t}.json")).is_file(), "{t}");
     }
     let md = std::fs::read_to_string(out.join("sweep.md")).unwrap();
-    assert!(md.contains("2 of 2 tasks finished") && md.contains("train.lr=0.001") && md.contains("train.lr=0.002"), "{md}");
+    assert!(
+        md.contains("2 of 2 tasks finished") && md.contains("train.lr=0.001") && md.contains("train.lr=0.002"),
+        "{md}"
+    );
 }
 
 /// Editing the file and sweeping into the same folder recomputes the tasks: a record is matched by the
@@ -123,7 +148,9 @@ fn a_record_of_another_version_of_the_file_is_recomputed() {
         c.args(["sweep", file.to_str().unwrap(), "--profile", "quick", "--out", out.to_str().unwrap()]).args(extra);
         c.output().unwrap()
     };
-    let record = || -> serde_json::Value { serde_json::from_str(&std::fs::read_to_string(out.join("tasks/p0000-s000.json")).unwrap()).unwrap() };
+    let record = || -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(out.join("tasks/p0000-s000.json")).unwrap()).unwrap()
+    };
     assert!(run(&[]).status.success());
     let first = record();
     // The learning rate of the base changes; the grid point (the base) does not.
@@ -131,20 +158,28 @@ fn a_record_of_another_version_of_the_file_is_recomputed() {
     let o = run(&["--aggregate"]);
     assert!(o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(err.contains("another version") && err.contains("p0000-s000.json"), "merging only leaves the stale record out: {err}");
+    assert!(
+        err.contains("another version") && err.contains("p0000-s000.json"),
+        "merging only leaves the stale record out: {err}"
+    );
     let o = run(&[]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let second = record();
     assert_ne!(first["key"], second["key"]);
     assert_ne!(first["rows"][0]["run"], second["rows"][0]["run"], "a new run for the new file");
     let config: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(out.join("runs").join(second["rows"][0]["run"].as_str().unwrap()).join("config.json")).unwrap(),
+        &std::fs::read_to_string(out.join("runs").join(second["rows"][0]["run"].as_str().unwrap()).join("config.json"))
+            .unwrap(),
     )
     .unwrap();
     assert_eq!(config["config"]["train"]["lr"], 3e-3);
     // Unchanged again: the record is reused.
     let o = run(&[]);
-    assert!(o.status.success() && !String::from_utf8_lossy(&o.stderr).contains("task 1/1"), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        o.status.success() && !String::from_utf8_lossy(&o.stderr).contains("task 1/1"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
     assert_eq!(record()["key"], second["key"]);
 }
 
@@ -154,7 +189,10 @@ fn zero_seeds_is_an_error() {
     let dir = tempfile::tempdir().unwrap();
     let file = dir.path().join("exp.toml");
     std::fs::write(&file, EXPERIMENT).unwrap();
-    let o = Command::new(env!("CARGO_BIN_EXE_xtask")).args(["sweep", file.to_str().unwrap(), "--seeds", "0"]).output().unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_xtask"))
+        .args(["sweep", file.to_str().unwrap(), "--seeds", "0"])
+        .output()
+        .unwrap();
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("--seeds"), "{}", String::from_utf8_lossy(&o.stderr));
 }
@@ -167,7 +205,8 @@ fn vary_labels_moves_the_campaign_seed_and_a_folder_holds_one_sweep() {
     let out = dir.path().join("sweep");
     let run = |extra: &[&str]| {
         let mut c = Command::new(env!("CARGO_BIN_EXE_xtask"));
-        c.args(["sweep", file.to_str().unwrap(), "--seeds", "2", "--profile", "quick", "--out", out.to_str().unwrap()]).args(extra);
+        c.args(["sweep", file.to_str().unwrap(), "--seeds", "2", "--profile", "quick", "--out", out.to_str().unwrap()])
+            .args(extra);
         c.output().unwrap()
     };
     let o = run(&["--vary-labels"]);
@@ -176,7 +215,8 @@ fn vary_labels_moves_the_campaign_seed_and_a_folder_holds_one_sweep() {
     let mut seeds: Vec<(i64, i64)> = runs(&out)
         .iter()
         .map(|(p, _)| {
-            let c: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(p.join("config.json")).unwrap()).unwrap();
+            let c: serde_json::Value =
+                serde_json::from_str(&std::fs::read_to_string(p.join("config.json")).unwrap()).unwrap();
             (c["config"]["train"]["seed"].as_i64().unwrap(), c["config"]["campaign"]["seed"].as_i64().unwrap())
         })
         .collect();
@@ -210,9 +250,18 @@ fn seeds_that_share_their_labels_in_one_process_train_as_in_separate_ones() {
     sweep(&apart, &["--seeds", "1"]);
     // Seed +1 of the shared sweep is training seed 1: the same run as a one-seed sweep of a file saying so.
     let seed1 = dir.path().join("seed1.toml");
-    std::fs::write(&seed1, EXPERIMENT.replace("quick = 24", "quick = 2").replace("checkpoint_every = 2,", "checkpoint_every = 2, seed = 1,")).unwrap();
+    std::fs::write(
+        &seed1,
+        EXPERIMENT
+            .replace("quick = 24", "quick = 2")
+            .replace("checkpoint_every = 2,", "checkpoint_every = 2, seed = 1,"),
+    )
+    .unwrap();
     let mut c = Command::new(env!("CARGO_BIN_EXE_xtask"));
-    let o = c.args(["sweep", seed1.to_str().unwrap(), "--profile", "quick", "--out", apart.join("one").to_str().unwrap()]).output().unwrap();
+    let o = c
+        .args(["sweep", seed1.to_str().unwrap(), "--profile", "quick", "--out", apart.join("one").to_str().unwrap()])
+        .output()
+        .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let mut both = metrics(&apart);
     both.extend(metrics(&apart.join("one")));

@@ -20,7 +20,8 @@ fn workspace_sources() -> Vec<PathBuf> {
     let mut out = Vec::new();
     // Every workspace member, read from the workspace manifest, so a new crate is covered without a change here.
     let manifest: toml::Value = toml::from_str(&std::fs::read_to_string(root.join("Cargo.toml")).unwrap()).unwrap();
-    let members: Vec<&str> = manifest["workspace"]["members"].as_array().unwrap().iter().map(|m| m.as_str().unwrap()).collect();
+    let members: Vec<&str> =
+        manifest["workspace"]["members"].as_array().unwrap().iter().map(|m| m.as_str().unwrap()).collect();
     assert!(members.contains(&"less-core") && members.len() >= 4, "{members:?}");
     for krate in members {
         for sub in ["src", "tests", "benches"] {
@@ -80,7 +81,12 @@ fn every_source_opens_with_its_module_doc_and_no_comment_names_an_issue_or_sessi
         }
         for (n, line) in text.lines().enumerate() {
             if comment(line).is_some_and(names_work_item) {
-                problems.push(format!("{}:{}: a comment names an issue or a session: {}", f.display(), n + 1, line.trim()));
+                problems.push(format!(
+                    "{}:{}: a comment names an issue or a session: {}",
+                    f.display(),
+                    n + 1,
+                    line.trim()
+                ));
             }
         }
     }
@@ -105,7 +111,8 @@ fn every_experiment_file_names_its_target() {
     let problems: Vec<String> = files
         .iter()
         .filter_map(|f| {
-            let table: toml::Table = std::fs::read_to_string(f).unwrap().parse().unwrap_or_else(|e| panic!("{}: {e}", f.display()));
+            let table: toml::Table =
+                std::fs::read_to_string(f).unwrap().parse().unwrap_or_else(|e| panic!("{}: {e}", f.display()));
             match table.get("target") {
                 Some(toml::Value::String(t)) if !t.is_empty() => None,
                 _ => Some(format!("{}: no `target = \"...\"`", f.display())),
@@ -124,4 +131,22 @@ fn the_checks_find_what_they_look_for() {
     assert!(names_work_item("// Issue 3: ..."));
     assert!(!names_work_item("// the issue is the ground plane"));
     assert!(!names_work_item("// a session lasts hours"));
+}
+
+/// The workspace is in its one formatting (`rustfmt.toml`): `cargo fmt --all --check` finds nothing to change.
+/// Where the toolchain has no rustfmt the test says so and passes; CI's toolchain has it.
+#[test]
+fn the_workspace_is_formatted_as_rustfmt_toml_says() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
+    let o =
+        std::process::Command::new(cargo).args(["fmt", "--all", "--", "--check"]).current_dir(&root).output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    if !o.status.success() && err.contains("not installed") {
+        eprintln!("SKIPPED: no rustfmt in this toolchain ({err})");
+        return;
+    }
+    let files: Vec<&str> =
+        std::str::from_utf8(&o.stdout).unwrap().lines().filter(|l| l.starts_with("Diff in")).collect();
+    assert!(o.status.success(), "not formatted (run `cargo fmt --all`):\n{}\n{err}", files.join("\n"));
 }

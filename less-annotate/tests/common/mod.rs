@@ -30,5 +30,9 @@ pub fn session(ds: &Dataset, out: &Path, seed: u64) -> SessionConfig {
 
 /// The u32 words of a label file.
 pub fn words(path: &Path) -> Vec<u32> {
-    std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display())).chunks_exact(4).map(|c| u32::from_le_bytes(c.try_into().unwrap())).collect()
+    std::fs::read(path)
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+        .chunks_exact(4)
+        .map(|c| u32::from_le_bytes(c.try_into().unwrap()))
+        .collect()
 }

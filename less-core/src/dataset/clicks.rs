@@ -37,7 +37,9 @@ pub fn read_campaign(dir: &Path) -> Result<Option<crate::campaign::CampaignConfi
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
         Err(e) => return Err(DatasetError::Io { path, source: e }),
     };
-    serde_json::from_str(&text).map(Some).map_err(|e| DatasetError::parse(&path, e.line(), format!("not a campaign (fused_scans, preseg, rule, noise, seed): {e}")))
+    serde_json::from_str(&text).map(Some).map_err(|e| {
+        DatasetError::parse(&path, e.line(), format!("not a campaign (fused_scans, preseg, rule, noise, seed): {e}"))
+    })
 }
 
 /// Writes the campaign of a labels folder, or checks it against the one already there: clicks made on one
@@ -47,7 +49,12 @@ pub fn write_campaign(dir: &Path, cfg: &crate::campaign::CampaignConfig) -> Resu
     let path = dir.join(CAMPAIGN_FILE);
     if let Some(old) = read_campaign(dir)? {
         if let Some(what) = components_differ(&old, cfg) {
-            return Err(DatasetError::mismatch(&path, format!("these labels were made on other components ({what}); use another folder, or the settings it names")));
+            return Err(DatasetError::mismatch(
+                &path,
+                format!(
+                    "these labels were made on other components ({what}); use another folder, or the settings it names"
+                ),
+            ));
         }
         return Ok(());
     }
@@ -65,7 +72,11 @@ pub fn components_differ(a: &crate::campaign::CampaignConfig, b: &crate::campaig
         return Some(format!("campaign seed {}, not {}", a.seed, b.seed));
     }
     if a.preseg != b.preseg {
-        return Some(format!("pre-segmentation {}, not {}", serde_json::to_string(&a.preseg).unwrap_or_default(), serde_json::to_string(&b.preseg).unwrap_or_default()));
+        return Some(format!(
+            "pre-segmentation {}, not {}",
+            serde_json::to_string(&a.preseg).unwrap_or_default(),
+            serde_json::to_string(&b.preseg).unwrap_or_default()
+        ));
     }
     None
 }
@@ -203,16 +214,27 @@ pub fn read_log(path: &Path) -> Result<(Vec<ClickRecord>, Option<String>, u64), 
             }
             // The last line, cut before its newline or unparsable: a write the kill interrupted.
             (_, None) => {
-                let warning = format!("{}: line {line_no} is incomplete ({} bytes, no newline); it is ignored and will be overwritten", path.display(), line.len());
+                let warning = format!(
+                    "{}: line {line_no} is incomplete ({} bytes, no newline); it is ignored and will be overwritten",
+                    path.display(),
+                    line.len()
+                );
                 return Ok((records, Some(warning), good_end));
             }
             (None, Some(e)) if e + 1 == text.len() => {
-                let warning = format!("{}: line {line_no}, the last, does not parse as a click; it is ignored and will be overwritten", path.display());
+                let warning = format!(
+                    "{}: line {line_no}, the last, does not parse as a click; it is ignored and will be overwritten",
+                    path.display()
+                );
                 return Ok((records, Some(warning), good_end));
             }
             (None, Some(_)) => {
                 let shown: String = String::from_utf8_lossy(line).chars().take(120).collect();
-                return Err(DatasetError::parse(path, line_no, format!("not a click record (sequence, subsequence, scan, point, class, time_ms): {shown}")));
+                return Err(DatasetError::parse(
+                    path,
+                    line_no,
+                    format!("not a click record (sequence, subsequence, scan, point, class, time_ms): {shown}"),
+                ));
             }
         }
     }
@@ -240,7 +262,12 @@ impl ClickLog {
 
     /// Appends one record for the sub-sequence whose fused cloud is `cloud`, after checking it as
     /// [`clicks_for`] will read it (class, scan, point): a bad click is refused and nothing is written.
-    pub fn append_checked(&mut self, record: &ClickRecord, cloud: &FusedCloud, classes: usize) -> Result<(), DatasetError> {
+    pub fn append_checked(
+        &mut self,
+        record: &ClickRecord,
+        cloud: &FusedCloud,
+        classes: usize,
+    ) -> Result<(), DatasetError> {
         fused_point(record, cloud, classes, &self.path, 0)?;
         self.append(record)
     }
@@ -286,7 +313,12 @@ pub fn clicks_for(
 /// (0: a record not yet in the log).
 fn fused_point(r: &ClickRecord, cloud: &FusedCloud, classes: usize, log: &Path, n: usize) -> Result<u32, DatasetError> {
     let which = if n == 0 { "the click".to_string() } else { format!("record {n}") };
-    let bad = |what: String| DatasetError::mismatch(log, format!("{which} (sequence {}, sub-sequence {}): {what}", r.sequence, r.subsequence));
+    let bad = |what: String| {
+        DatasetError::mismatch(
+            log,
+            format!("{which} (sequence {}, sub-sequence {}): {what}", r.sequence, r.subsequence),
+        )
+    };
     if r.class == 0 || r.class as usize > classes {
         return Err(bad(format!("class {} is not a class of this label space (1..={classes})", r.class)));
     }
@@ -308,7 +340,16 @@ mod tests {
     use super::*;
 
     fn rec(point: u32, class: u8, t: u64) -> ClickRecord {
-        ClickRecord { sequence: "00".into(), subsequence: 0, scan: 3, point, class, time_ms: t, component: Some(7), undo: false }
+        ClickRecord {
+            sequence: "00".into(),
+            subsequence: 0,
+            scan: 3,
+            point,
+            class,
+            time_ms: t,
+            component: Some(7),
+            undo: false,
+        }
     }
 
     #[test]
@@ -349,7 +390,8 @@ mod tests {
             ..Default::default()
         };
         let log = Path::new("LABELS/clicks.jsonl");
-        let records = vec![rec(1, 5, 0), rec(2, 6, 1), ClickRecord { undo: true, ..rec(1, 5, 2) }, rec(2, 7, 3), rec(0, 1, 4)];
+        let records =
+            vec![rec(1, 5, 0), rec(2, 6, 1), ClickRecord { undo: true, ..rec(1, 5, 2) }, rec(2, 7, 3), rec(0, 1, 4)];
         let c = clicks_for(&records, "00", 0, &cloud, 19, log).unwrap();
         // Scan 3 starts at fused point 5: point 0 -> 5, point 2 -> 7 (class replaced by 7); point 1 undone.
         assert_eq!(c, Clicks { point: vec![5, 7], class: vec![1, 7] });
@@ -357,7 +399,12 @@ mod tests {
         assert!(clicks_for(&records, "00", 1, &cloud, 19, log).unwrap().is_empty());
         let d = tempfile::tempdir().unwrap();
         let mut open = ClickLog::open(d.path()).unwrap().log;
-        for (bad, says) in [(rec(4, 2, 0), "past the end"), (rec(1, 0, 0), "not a class"), (rec(1, 20, 0), "not a class"), (ClickRecord { scan: 9, ..rec(1, 2, 0) }, "not in this sub-sequence")] {
+        for (bad, says) in [
+            (rec(4, 2, 0), "past the end"),
+            (rec(1, 0, 0), "not a class"),
+            (rec(1, 20, 0), "not a class"),
+            (ClickRecord { scan: 9, ..rec(1, 2, 0) }, "not in this sub-sequence"),
+        ] {
             let e = clicks_for(std::slice::from_ref(&bad), "00", 0, &cloud, 19, log).unwrap_err().to_string();
             assert!(e.contains(says) && e.contains("LABELS/clicks.jsonl") && e.contains("record 1"), "{e}");
             // The tool checks a click before it writes it: refused, the log untouched.
@@ -383,7 +430,16 @@ mod tests {
         for (other, says) in [
             (CampaignConfig { seed: 5, ..cfg.clone() }, "campaign seed 4, not 5"),
             (CampaignConfig { fused_scans: 5, ..cfg.clone() }, "3 scans per sub-sequence, not 5"),
-            (CampaignConfig { preseg: crate::presegment::PresegConfig { min_points: cfg.preseg.min_points + 1, ..cfg.preseg.clone() }, ..cfg.clone() }, "pre-segmentation"),
+            (
+                CampaignConfig {
+                    preseg: crate::presegment::PresegConfig {
+                        min_points: cfg.preseg.min_points + 1,
+                        ..cfg.preseg.clone()
+                    },
+                    ..cfg.clone()
+                },
+                "pre-segmentation",
+            ),
         ] {
             let e = write_campaign(d.path(), &other).unwrap_err().to_string();
             assert!(e.contains(says) && e.contains(CAMPAIGN_FILE), "{e}");
@@ -396,9 +452,19 @@ mod tests {
     #[test]
     fn the_cost_divides_the_time_among_clicks_and_components_and_a_prefix_is_cut_by_time() {
         assert_eq!(annotation_cost(&[]), None);
-        let at = |point: u32, t: u64, component: Option<u32>, undo: bool| ClickRecord { component, undo, ..rec(point, 2, t) };
+        let at = |point: u32, t: u64, component: Option<u32>, undo: bool| ClickRecord {
+            component,
+            undo,
+            ..rec(point, 2, t)
+        };
         // Component 7: 4 s, then 2 s; component 8: 3 s, an undo in it after 5 s; a click without a component.
-        let records = vec![at(1, 4000, Some(7), false), at(2, 6000, Some(7), false), at(3, 9000, Some(8), false), at(3, 14000, Some(8), true), at(4, 15000, None, false)];
+        let records = vec![
+            at(1, 4000, Some(7), false),
+            at(2, 6000, Some(7), false),
+            at(3, 9000, Some(8), false),
+            at(3, 14000, Some(8), true),
+            at(4, 15000, None, false),
+        ];
         let c = annotation_cost(&records).unwrap();
         assert_eq!(c.seconds, 15.0);
         assert_eq!((c.records, c.effective_clicks, c.components), (5, 3, 2));

@@ -38,7 +38,10 @@ pub fn regular_file_len(path: &Path) -> Result<u64> {
         Err(e) => {
             // A dangling link or a link loop: metadata fails although the name exists.
             if fs::symlink_metadata(path).is_ok_and(|m| m.file_type().is_symlink()) {
-                Err(DatasetError::mismatch(path, format!("is a symbolic link that cannot be followed (a loop or a missing target): {e}")))
+                Err(DatasetError::mismatch(
+                    path,
+                    format!("is a symbolic link that cannot be followed (a loop or a missing target): {e}"),
+                ))
             } else {
                 Err(DatasetError::Io { path: path.to_path_buf(), source: e })
             }
@@ -78,7 +81,10 @@ pub(crate) fn read_len(path: &Path, len: u64) -> Result<Vec<u8>> {
     let mut bytes = Vec::with_capacity(len as usize);
     file.take(len).read_to_end(&mut bytes).map_err(DatasetError::io(path))?;
     if bytes.len() as u64 != len {
-        return Err(DatasetError::mismatch(path, format!("shrank while being read: {len} bytes, then {}", bytes.len())));
+        return Err(DatasetError::mismatch(
+            path,
+            format!("shrank while being read: {len} bytes, then {}", bytes.len()),
+        ));
     }
     Ok(bytes)
 }
@@ -90,7 +96,12 @@ fn bin_points(path: &Path, bytes: u64) -> Result<usize> {
     }
     let max = MAX_POINTS_PER_SCAN * BIN_POINT_BYTES;
     if bytes > max {
-        return Err(DatasetError::TooLarge { path: path.to_path_buf(), bytes, max, why: "a scan holds at most 4 Mi points of 16 bytes" });
+        return Err(DatasetError::TooLarge {
+            path: path.to_path_buf(),
+            bytes,
+            max,
+            why: "a scan holds at most 4 Mi points of 16 bytes",
+        });
     }
     Ok((bytes / BIN_POINT_BYTES) as usize)
 }
@@ -378,7 +389,8 @@ fn parse_fixed<const N: usize>(path: &Path, line: usize, s: &str) -> Result<[f64
     let mut out = [0.0; N];
     let mut count = 0;
     for word in s.split_whitespace() {
-        let v: f64 = word.parse().map_err(|_| DatasetError::parse(path, line, format!("not a number: {}", short(word))))?;
+        let v: f64 =
+            word.parse().map_err(|_| DatasetError::parse(path, line, format!("not a number: {}", short(word))))?;
         if !v.is_finite() {
             return Err(DatasetError::parse(path, line, format!("non-finite number {}", short(word))));
         }

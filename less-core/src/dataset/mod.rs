@@ -13,8 +13,8 @@
 //! `inv(Tr) * P_i * Tr` with `Tr` (velodyne -> camera) from `calib.txt`. It maps points of scan i (its own sensor
 //! frame) into the frame of scan 0's sensor; its translation is scan i's sensor origin.
 
-mod error;
 pub mod clicks;
+mod error;
 pub mod kitti;
 pub mod nuscenes;
 
@@ -325,7 +325,17 @@ impl Dataset {
         let tr_inv = affine_inverse(&calib.tr)
             .ok_or_else(|| DatasetError::mismatch(&dir.join("calib.txt"), "Tr is not invertible"))?;
         let poses = camera_poses.iter().map(|p| tr_inv * p * calib.tr).collect();
-        Ok(Sequence { id: id.into(), dir, calib, poses, times, scan_files, label_files, format: ScanFormat::Kitti, tokens: Vec::new() })
+        Ok(Sequence {
+            id: id.into(),
+            dir,
+            calib,
+            poses,
+            times,
+            scan_files,
+            label_files,
+            format: ScanFormat::Kitti,
+            tokens: Vec::new(),
+        })
     }
 
     /// Every LiDAR frame of sequence `id`, unlabelled, in the frame of its first labelled scan: the 20 Hz
@@ -348,9 +358,11 @@ impl Dataset {
 
     /// A nuScenes scene as a sequence; its files are checked to be there (each scan's and label's size).
     fn scene(&self, index: &nuscenes::Index, id: &str, sweeps: bool) -> Result<Sequence, DatasetError> {
-        let cut = index
-            .frames(id, sweeps)
-            .ok_or_else(|| DatasetError::MissingSequence { root: self.root.clone(), id: id.into(), available: index.scene_names() })?;
+        let cut = index.frames(id, sweeps).ok_or_else(|| DatasetError::MissingSequence {
+            root: self.root.clone(),
+            id: id.into(),
+            available: index.scene_names(),
+        })?;
         for f in cut.files.iter().chain(cut.labels.iter().flatten()) {
             kitti::regular_file_len(f)?;
         }

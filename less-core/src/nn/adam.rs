@@ -86,12 +86,20 @@ impl Adam {
     }
 
     /// Restore [`Adam::state`]: every moment must be there with its variable's shape.
-    pub fn load_state(&mut self, get: impl Fn(&str) -> Option<Tensor>, step_t: usize) -> std::result::Result<(), String> {
+    pub fn load_state(
+        &mut self,
+        get: impl Fn(&str) -> Option<Tensor>,
+        step_t: usize,
+    ) -> std::result::Result<(), String> {
         for (k, s) in self.slots.iter().enumerate() {
             for (name, var) in [(format!("adam.m.{k}"), &s.m), (format!("adam.v.{k}"), &s.v)] {
                 let t = get(&name).ok_or_else(|| format!("no optimiser tensor `{name}`"))?;
                 if t.shape() != var.shape() {
-                    return Err(format!("optimiser tensor `{name}` has shape {:?}, the network's {:?}", t.shape(), var.shape()));
+                    return Err(format!(
+                        "optimiser tensor `{name}` has shape {:?}, the network's {:?}",
+                        t.shape(),
+                        var.shape()
+                    ));
                 }
                 var.set(&t).map_err(|e| format!("optimiser tensor `{name}`: {e}"))?;
             }

@@ -9,9 +9,9 @@
 //! The width axis can wrap around (`wrap_w`): a polar grid's azimuth is a circle, so the cells at 359 deg
 //! neighbour those at 0 deg; zero padding there would cut every object that straddles the seam.
 
+use super::Params;
 use candle_core::backend::BackendStorage;
 use candle_core::{bail, CpuStorage, CustomOp1, CustomOp2, Layout, Module, Result, Shape, Storage, Tensor, WithDType};
-use super::Params;
 use rayon::prelude::*;
 
 /// Geometry of one convolution: `k x k` kernel, stride, zero padding, over an `h x w` input of `c` channels.
@@ -131,7 +131,8 @@ pub struct Im2Col {
 impl Im2Col {
     fn geometry(&self, dims: &[usize]) -> Result<Geometry> {
         let &[b, h, w, c] = dims else { bail!("im2col expects [B, H, W, C], got {dims:?}") };
-        if h + 2 * self.pad < self.k || w + 2 * self.pad < self.k || self.stride == 0 || (self.wrap_w && self.pad >= w) {
+        if h + 2 * self.pad < self.k || w + 2 * self.pad < self.k || self.stride == 0 || (self.wrap_w && self.pad >= w)
+        {
             bail!("im2col: kernel {} stride {} pad {} does not fit {h} x {w}", self.k, self.stride, self.pad);
         }
         Ok(Geometry { b, h, w, c, k: self.k, stride: self.stride, pad: self.pad, wrap_w: self.wrap_w })
@@ -222,7 +223,8 @@ impl CustomOp2 for MatMulBlocks {
     fn bwd(&self, cols: &Tensor, w: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>)> {
         let dcols = grad.matmul(&w.t()?)?;
         let k = cols.dim(0)?;
-        let blocks: Vec<(usize, usize)> = (0..k).step_by(GRAD_BLOCK_ROWS).map(|s| (s, GRAD_BLOCK_ROWS.min(k - s))).collect();
+        let blocks: Vec<(usize, usize)> =
+            (0..k).step_by(GRAD_BLOCK_ROWS).map(|s| (s, GRAD_BLOCK_ROWS.min(k - s))).collect();
         let parts: Vec<Tensor> = blocks
             .into_par_iter()
             .map(|(s, n)| cols.narrow(0, s, n)?.t()?.matmul(&grad.narrow(0, s, n)?))
@@ -252,7 +254,16 @@ pub struct Conv {
 
 impl Conv {
     /// He-uniform initialised weights named `NAME.weight` (and `NAME.bias`); `wrap_w` pads W circularly.
-    pub fn new(p: &mut Params, name: &str, cin: usize, cout: usize, k: usize, stride: usize, bias: bool, wrap_w: bool) -> Result<Conv> {
+    pub fn new(
+        p: &mut Params,
+        name: &str,
+        cin: usize,
+        cout: usize,
+        k: usize,
+        stride: usize,
+        bias: bool,
+        wrap_w: bool,
+    ) -> Result<Conv> {
         let bound = (6.0 / (k * k * cin) as f64).sqrt();
         let weight = p.uniform(&format!("{name}.weight"), (k * k * cin, cout), bound)?;
         let bias = if bias { Some(p.constant(&format!("{name}.bias"), cout, 0.0)?) } else { None };
@@ -335,7 +346,9 @@ mod tests {
     #[test]
     fn matches_candle_conv2d() -> Result<()> {
         let dev = Device::Cpu;
-        for (k, stride, wrap_w) in [(3, 1, false), (3, 2, false), (1, 1, false), (5, 1, false), (3, 1, true), (5, 2, true)] {
+        for (k, stride, wrap_w) in
+            [(3, 1, false), (3, 2, false), (1, 1, false), (5, 1, false), (3, 1, true), (5, 2, true)]
+        {
             let (b, h, w, c, o) = (2, 7, 6, 3, 4);
             let x = Tensor::from_vec(rand(&[b, h, w, c], 1), (b, h, w, c), &dev)?;
             let wt = Tensor::from_vec(rand(&[k * k * c, o], 2), (k * k * c, o), &dev)?;
@@ -381,7 +394,12 @@ mod tests {
                         (conv(other.as_tensor(), &tp)?, conv(other.as_tensor(), &tm)?)
                     };
                     let num = (lp.to_scalar::<f64>()? - lm.to_scalar::<f64>()?) / (2.0 * eps);
-                    assert!((num - g[i]).abs() < 1e-6, "k {k} s {stride} {} [{i}]: {num} vs {}", if is_x { "x" } else { "w" }, g[i]);
+                    assert!(
+                        (num - g[i]).abs() < 1e-6,
+                        "k {k} s {stride} {} [{i}]: {num} vs {}",
+                        if is_x { "x" } else { "w" },
+                        g[i]
+                    );
                 }
             }
         }

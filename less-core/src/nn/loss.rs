@@ -303,7 +303,9 @@ mod tests {
                 a[i] += 1e-6;
                 let mut b = base.clone();
                 b[i] -= 1e-6;
-                let num = (lossfn(k, &Tensor::from_vec(a, (3, 3), &dev)?) - lossfn(k, &Tensor::from_vec(b, (3, 3), &dev)?)) / 2e-6;
+                let num = (lossfn(k, &Tensor::from_vec(a, (3, 3), &dev)?)
+                    - lossfn(k, &Tensor::from_vec(b, (3, 3), &dev)?))
+                    / 2e-6;
                 assert!((num - g[i]).abs() < 1e-5, "term {k} logit[{i}]: {num} vs {}", g[i]);
             }
         }
@@ -326,13 +328,20 @@ mod tests {
     /// function): |wrong| / |foreground ∪ wrong|.
     fn jaccard_of_set(y: &[u32], k: u32, wrong: &[usize]) -> f64 {
         let union = (0..y.len()).filter(|i| y[*i] == k || wrong.contains(i)).count();
-        if union == 0 { 0.0 } else { wrong.len() as f64 / union as f64 }
+        if union == 0 {
+            0.0
+        } else {
+            wrong.len() as f64 / union as f64
+        }
     }
 
     #[test]
     fn lovasz_softmax_equals_the_lovasz_extension_from_its_definition() -> Result<()> {
         // Five points, three classes (class 2 absent, so it is not averaged over).
-        let lp = candle_nn::ops::log_softmax(&t2(&[&[2.0, 0.1, -1.0], &[0.5, 0.4, 0.0], &[-0.3, 1.2, 0.2], &[0.0, 0.0, 0.0], &[1.5, -0.5, 0.3]]), D::Minus1)?;
+        let lp = candle_nn::ops::log_softmax(
+            &t2(&[&[2.0, 0.1, -1.0], &[0.5, 0.4, 0.0], &[-0.3, 1.2, 0.2], &[0.0, 0.0, 0.0], &[1.5, -0.5, 0.3]]),
+            D::Minus1,
+        )?;
         let y = [0u32, 1, 1, 0, 1];
         let got = lovasz_softmax(&lp, &u32s(&[0, 1, 2, 3, 4]), &u32s(&y))?.to_scalar::<f64>()?;
         // The Lovász extension of a set function F at errors e: sum_i e_(i) (F({1..i}) - F({1..i-1})) over
@@ -351,7 +360,8 @@ mod tests {
         }
         assert!((got - want).abs() < 1e-12, "{got} vs {want}");
         // On hard 0/1 errors the extension is the Jaccard loss itself: every point right but one of class 1.
-        let hard = t2(&[&[0.0, -1e3, -1e3], &[-1e3, 0.0, -1e3], &[0.0, -1e3, -1e3], &[0.0, -1e3, -1e3], &[-1e3, 0.0, -1e3]]);
+        let hard =
+            t2(&[&[0.0, -1e3, -1e3], &[-1e3, 0.0, -1e3], &[0.0, -1e3, -1e3], &[0.0, -1e3, -1e3], &[-1e3, 0.0, -1e3]]);
         let l = lovasz_softmax(&hard, &u32s(&[0, 1, 2, 3, 4]), &u32s(&y))?.to_scalar::<f64>()?;
         // Class 0: {0, 3} plus the wrong point 2 -> 1/3; class 1: {1, 2, 4} with 2 missed -> 1/3.
         assert!((l - 1.0 / 3.0).abs() < 1e-9, "{l}");
@@ -379,7 +389,12 @@ mod tests {
         let rows: &[&[f64]] = &[&[0.3, -0.2, 0.5], &[1.0, 0.0, -1.0], &[0.2, 0.25, 0.1], &[-0.4, 0.9, 0.3]];
         let logits = Var::from_tensor(&t2(rows))?;
         let (idx, y) = (u32s(&[0, 1, 2, 3]), u32s(&[2, 0, 1, 1]));
-        let f = |lg: &Tensor| lovasz_softmax(&candle_nn::ops::log_softmax(lg, D::Minus1).unwrap(), &idx, &y).unwrap().to_scalar::<f64>().unwrap();
+        let f = |lg: &Tensor| {
+            lovasz_softmax(&candle_nn::ops::log_softmax(lg, D::Minus1).unwrap(), &idx, &y)
+                .unwrap()
+                .to_scalar::<f64>()
+                .unwrap()
+        };
         let g = f(logits.as_tensor());
         assert!(g > 0.0);
         let loss = lovasz_softmax(&candle_nn::ops::log_softmax(logits.as_tensor(), D::Minus1)?, &idx, &y)?;

@@ -94,7 +94,18 @@ pub enum ConvImpl {
 impl Default for PolarNetConfig {
     /// Sized to train in minutes on 2 CPU cores.
     fn default() -> Self {
-        PolarNetConfig { grid: Grid::Polar, range_bins: 64, azimuth_bins: 256, max_range_m: 60.0, width: 16, depth: 3, embedding: 32, projection: 32, conv: ConvImpl::Im2col, circular_azimuth: true }
+        PolarNetConfig {
+            grid: Grid::Polar,
+            range_bins: 64,
+            azimuth_bins: 256,
+            max_range_m: 60.0,
+            width: 16,
+            depth: 3,
+            embedding: 32,
+            projection: 32,
+            conv: ConvImpl::Im2col,
+            circular_azimuth: true,
+        }
     }
 }
 
@@ -111,7 +122,12 @@ impl crate::settings::Checked for PolarNetConfig {
             r.within("grid", |r| {
                 r.real("fov_up_deg", fov_up_deg as f64, (-90.0, false), (90.0, false), "degrees of elevation");
                 r.real("fov_down_deg", fov_down_deg as f64, (-90.0, false), (90.0, false), "degrees of elevation");
-                r.require("fov_down_deg", fov_down_deg < fov_up_deg, fov_down_deg, &format!("must lie below fov_up_deg = {fov_up_deg}"));
+                r.require(
+                    "fov_down_deg",
+                    fov_down_deg < fov_up_deg,
+                    fov_down_deg,
+                    &format!("must lie below fov_up_deg = {fov_up_deg}"),
+                );
             });
         }
         r.int("width", self.width, 1, 1024, "channels");
@@ -129,7 +145,18 @@ impl PolarNetConfig {
 
     /// Closer to the paper's Cylinder3D scale (for a GPU).
     pub fn full() -> Self {
-        PolarNetConfig { grid: Grid::Polar, range_bins: 480, azimuth_bins: 360, max_range_m: 50.0, width: 32, depth: 4, embedding: 64, projection: 64, conv: ConvImpl::Im2col, circular_azimuth: true }
+        PolarNetConfig {
+            grid: Grid::Polar,
+            range_bins: 480,
+            azimuth_bins: 360,
+            max_range_m: 50.0,
+            width: 32,
+            depth: 4,
+            embedding: 64,
+            projection: 64,
+            conv: ConvImpl::Im2col,
+            circular_azimuth: true,
+        }
     }
 
     pub fn cells(&self) -> usize {
@@ -200,7 +227,10 @@ pub struct Linear {
 impl Linear {
     pub fn new(p: &mut Params, name: &str, i: usize, o: usize) -> Result<Linear> {
         let bound = (6.0 / i as f64).sqrt();
-        Ok(Linear { w: p.uniform(&format!("{name}.weight"), (i, o), bound)?, b: p.constant(&format!("{name}.bias"), o, 0.0)? })
+        Ok(Linear {
+            w: p.uniform(&format!("{name}.weight"), (i, o), bound)?,
+            b: p.constant(&format!("{name}.bias"), o, 0.0)?,
+        })
     }
 
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
@@ -219,7 +249,11 @@ struct ConvBlock {
 impl ConvBlock {
     fn new(p: &mut Params, name: &str, i: usize, o: usize, cfg: &PolarNetConfig) -> Result<ConvBlock> {
         let imp = cfg.conv;
-        Ok(ConvBlock { conv: Conv::new(p, &format!("{name}.conv"), i, o, 3, 1, false, cfg.circular_azimuth)?, norm: RowNorm::new(p, &format!("{name}.norm"), o)?, imp })
+        Ok(ConvBlock {
+            conv: Conv::new(p, &format!("{name}.conv"), i, o, 3, 1, false, cfg.circular_azimuth)?,
+            norm: RowNorm::new(p, &format!("{name}.norm"), o)?,
+            imp,
+        })
     }
 
     fn forward(&self, x: &Tensor, train: bool) -> Result<Tensor> {
@@ -259,14 +293,20 @@ impl PolarNet {
         let mut c = w;
         for d in 0..cfg.depth {
             let o = w << d;
-            down.push((ConvBlock::new(p, &format!("down{d}.a"), c, o, &cfg)?, ConvBlock::new(p, &format!("down{d}.b"), o, o, &cfg)?));
+            down.push((
+                ConvBlock::new(p, &format!("down{d}.a"), c, o, &cfg)?,
+                ConvBlock::new(p, &format!("down{d}.b"), o, o, &cfg)?,
+            ));
             c = o;
         }
         let mut up = Vec::new();
         for d in (0..cfg.depth - 1).rev() {
             let o = w << d;
             // Input: the upsampled deeper stage concatenated with the skip of this stage.
-            up.push((ConvBlock::new(p, &format!("up{d}.a"), c + o, o, &cfg)?, ConvBlock::new(p, &format!("up{d}.b"), o, o, &cfg)?));
+            up.push((
+                ConvBlock::new(p, &format!("up{d}.a"), c + o, o, &cfg)?,
+                ConvBlock::new(p, &format!("up{d}.b"), o, o, &cfg)?,
+            ));
             c = o;
         }
         let fuse = Linear::new(p, "fuse", w + c, cfg.embedding)?;
@@ -390,7 +430,10 @@ mod tests {
         let idx = Tensor::arange(0u32, pts.len() as u32, &dev)?;
         let yt = Tensor::new(y.as_slice(), &dev)?;
         let w = Tensor::new(&[1f32, 1.0, 1.0], &dev)?;
-        let mut opt = candle_nn::AdamW::new(p.trainable(), candle_nn::ParamsAdamW { lr: 1e-2, weight_decay: 0.0, ..Default::default() })?;
+        let mut opt = candle_nn::AdamW::new(
+            p.trainable(),
+            candle_nn::ParamsAdamW { lr: 1e-2, weight_decay: 0.0, ..Default::default() },
+        )?;
         let mut first = None;
         let mut last = 0.0;
         for _ in 0..60 {
@@ -407,7 +450,16 @@ mod tests {
 
     #[test]
     fn a_tiny_model_overfits_a_tiny_scan() -> Result<()> {
-        let cfg = PolarNetConfig { range_bins: 16, azimuth_bins: 32, max_range_m: 20.0, width: 8, depth: 2, embedding: 16, projection: 8, ..Default::default() };
+        let cfg = PolarNetConfig {
+            range_bins: 16,
+            azimuth_bins: 32,
+            max_range_m: 20.0,
+            width: 8,
+            depth: 2,
+            embedding: 16,
+            projection: 8,
+            ..Default::default()
+        };
         let (first, last, acc) = overfit_toy_scan(cfg)?;
         assert!(last < 0.2 * first, "loss fell only from {first} to {last}");
         assert!(acc > 0.95, "training accuracy {acc}");
@@ -429,7 +481,12 @@ mod tests {
 
     /// A 64 x 512 range image over +2 to -24.9 deg: 0.42 deg per row, 0.70 deg per column.
     fn range_cfg() -> PolarNetConfig {
-        PolarNetConfig { grid: Grid::Range { fov_up_deg: 2.0, fov_down_deg: -24.9 }, range_bins: 64, azimuth_bins: 512, ..Default::default() }
+        PolarNetConfig {
+            grid: Grid::Range { fov_up_deg: 2.0, fov_down_deg: -24.9 },
+            range_bins: 64,
+            azimuth_bins: 512,
+            ..Default::default()
+        }
     }
 
     /// The point at `range` metres (xy plane), `az` and `el` degrees.
@@ -468,13 +525,18 @@ mod tests {
         let cfg = range_cfg();
         let p = |q: [f32; 3]| [q[0], q[1], q[2], 0.5, 0.0];
         // Two returns in one pixel (a pole in front of a wall), one alone, one above the field of view.
-        let cloud = [p(at(5.0, 10.0, -3.0)), p(at(20.0, 10.05, -3.02)), p(at(8.0, -45.0, -12.0)), p(at(8.0, -45.0, 40.0))];
+        let cloud =
+            [p(at(5.0, 10.0, -3.0)), p(at(20.0, 10.05, -3.02)), p(at(8.0, -45.0, -12.0)), p(at(8.0, -45.0, 40.0))];
         let b = cfg.batch(&[&cloud, &cloud[..1]], &Device::Cpu)?;
         let cell = b.cell.to_vec1::<u32>()?;
         assert_eq!(cell[0], cell[1], "the two returns share a pixel");
         assert_ne!(cell[0], cell[2]);
         assert_eq!(cell[3] as usize / cfg.azimuth_bins, 0, "clipped to row 0");
-        assert_eq!(cell[4] as usize, cfg.cells() + cell[0] as usize, "the second sample's pixels come after the first's");
+        assert_eq!(
+            cell[4] as usize,
+            cfg.cells() + cell[0] as usize,
+            "the second sample's pixels come after the first's"
+        );
         let count = b.cell_count.flatten_all()?.to_vec1::<f32>()?;
         assert_eq!(count[cell[0] as usize], 2.0);
         assert_eq!(count[cell[2] as usize], 1.0);
@@ -486,7 +548,16 @@ mod tests {
 
     #[test]
     fn a_tiny_range_view_model_overfits_a_tiny_scan() -> Result<()> {
-        let cfg = PolarNetConfig { grid: Grid::Range { fov_up_deg: 30.0, fov_down_deg: -30.0 }, range_bins: 16, azimuth_bins: 64, width: 8, depth: 2, embedding: 16, projection: 8, ..Default::default() };
+        let cfg = PolarNetConfig {
+            grid: Grid::Range { fov_up_deg: 30.0, fov_down_deg: -30.0 },
+            range_bins: 16,
+            azimuth_bins: 64,
+            width: 8,
+            depth: 2,
+            embedding: 16,
+            projection: 8,
+            ..Default::default()
+        };
         let (_, _, acc) = overfit_toy_scan(cfg)?;
         assert!(acc > 0.95, "training accuracy {acc}");
         Ok(())
@@ -496,7 +567,9 @@ mod tests {
     fn grids_serialise_so_that_polar_configs_keep_their_keys() {
         let polar = serde_json::to_string(&PolarNetConfig::default()).unwrap();
         assert!(!polar.contains("grid"), "{polar}");
-        let range: PolarNetConfig = toml::from_str("grid = { kind = \"range\", fov_up_deg = 2.0, fov_down_deg = -24.9 }\nrange_bins = 64").unwrap();
+        let range: PolarNetConfig =
+            toml::from_str("grid = { kind = \"range\", fov_up_deg = 2.0, fov_down_deg = -24.9 }\nrange_bins = 64")
+                .unwrap();
         assert_eq!(range.grid, Grid::Range { fov_up_deg: 2.0, fov_down_deg: -24.9 });
         let back: PolarNetConfig = serde_json::from_str(&serde_json::to_string(&range).unwrap()).unwrap();
         assert_eq!(back, range);

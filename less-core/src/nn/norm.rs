@@ -55,7 +55,10 @@ pub fn batch_stats(x: &Tensor) -> Result<(Vec<f64>, Vec<f64>)> {
     let Storage::Cpu(cs) = &*storage else { bail!("row norm runs on the CPU") };
     fn stats<T: WithDType>(v: &[T], n: usize, c: usize) -> (Vec<f64>, Vec<f64>) {
         let mean: Vec<f64> = column_sums(v, c, |_, _, x| x).into_iter().map(|s| s / n.max(1) as f64).collect();
-        let var = column_sums(v, c, |_, j, x| (x - mean[j]) * (x - mean[j])).into_iter().map(|s| s / n.max(1) as f64).collect();
+        let var = column_sums(v, c, |_, j, x| (x - mean[j]) * (x - mean[j]))
+            .into_iter()
+            .map(|s| s / n.max(1) as f64)
+            .collect();
         (mean, var)
     }
     Ok(match cs {
@@ -113,7 +116,15 @@ impl CustomOp3 for BatchNormOp {
         "row-batch-norm"
     }
 
-    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout, s3: &CpuStorage, l3: &Layout) -> Result<(CpuStorage, Shape)> {
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
         let c = self.mean.len();
         if l1.dims().len() != 2 || l1.dims()[1] != c || l2.dims() != [c] || l3.dims() != [c] {
             bail!("row norm: x {:?}, gamma {:?}, beta {:?} for {c} channels", l1.dims(), l2.dims(), l3.dims());
@@ -126,7 +137,14 @@ impl CustomOp3 for BatchNormOp {
         Ok((out, l1.shape().clone()))
     }
 
-    fn bwd(&self, x: &Tensor, gamma: &Tensor, _beta: &Tensor, _res: &Tensor, dy: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+    fn bwd(
+        &self,
+        x: &Tensor,
+        gamma: &Tensor,
+        _beta: &Tensor,
+        _res: &Tensor,
+        dy: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let (dx, dg, db) = match x.dtype() {
             candle_core::DType::F32 => self.grads::<f32>(x, gamma, dy)?,
             candle_core::DType::F64 => self.grads::<f64>(x, gamma, dy)?,
@@ -139,8 +157,11 @@ impl CustomOp3 for BatchNormOp {
 impl BatchNormOp {
     fn grads<T: WithDType>(&self, x: &Tensor, gamma: &Tensor, dy: &Tensor) -> Result<(Tensor, Tensor, Tensor)> {
         let (x, gamma, dy) = (x.contiguous()?, gamma.contiguous()?, dy.contiguous()?);
-        let ((sx, lx), (sg, lg), (sd, ld)) = (x.storage_and_layout(), gamma.storage_and_layout(), dy.storage_and_layout());
-        let (Storage::Cpu(cx), Storage::Cpu(cg), Storage::Cpu(cd)) = (&*sx, &*sg, &*sd) else { bail!("row norm runs on the CPU") };
+        let ((sx, lx), (sg, lg), (sd, ld)) =
+            (x.storage_and_layout(), gamma.storage_and_layout(), dy.storage_and_layout());
+        let (Storage::Cpu(cx), Storage::Cpu(cg), Storage::Cpu(cd)) = (&*sx, &*sg, &*sd) else {
+            bail!("row norm runs on the CPU")
+        };
         let (dx, dg, db) = self.backward(slice::<T>(cx, lx)?, slice::<T>(cg, lg)?, slice::<T>(cd, ld)?);
         let (dev, c) = (x.device(), self.mean.len());
         Ok((Tensor::from_vec(dx, x.shape(), dev)?, Tensor::from_vec(dg, c, dev)?, Tensor::from_vec(db, c, dev)?))
@@ -163,7 +184,10 @@ impl RowNorm {
         Ok(RowNorm {
             gamma: p.constant(&format!("{name}.gamma"), c, 1.0)?,
             beta: p.constant(&format!("{name}.beta"), c, 0.0)?,
-            running: (p.state(&format!("{name}.running_mean"), c, 0.0)?, p.state(&format!("{name}.running_var"), c, 1.0)?),
+            running: (
+                p.state(&format!("{name}.running_mean"), c, 0.0)?,
+                p.state(&format!("{name}.running_var"), c, 1.0)?,
+            ),
         })
     }
 
@@ -186,7 +210,10 @@ impl RowNorm {
             x.apply_op3(&self.gamma, &self.beta, BatchNormOp { mean, inv_std })
         } else {
             let inv = (rv.as_tensor().detach() + EPS)?.sqrt()?.recip()?;
-            x.broadcast_sub(&rm.as_tensor().detach())?.broadcast_mul(&inv)?.broadcast_mul(&self.gamma)?.broadcast_add(&self.beta)
+            x.broadcast_sub(&rm.as_tensor().detach())?
+                .broadcast_mul(&inv)?
+                .broadcast_mul(&self.gamma)?
+                .broadcast_add(&self.beta)
         }
     }
 }

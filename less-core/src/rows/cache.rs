@@ -43,7 +43,13 @@ pub enum Chooser<'a> {
     /// Seeded uniform worths: LESS at a smaller budget.
     Random,
     /// A trained model's uncertainty and predicted rarity, keeping `kept` (an earlier round's components).
-    Model { run: &'a str, model: &'a Segmenter<PolarNet>, net: &'a PolarNetConfig, score: &'a ScoreConfig, kept: Option<Vec<Vec<bool>>> },
+    Model {
+        run: &'a str,
+        model: &'a Segmenter<PolarNet>,
+        net: &'a PolarNetConfig,
+        score: &'a ScoreConfig,
+        kept: Option<Vec<Vec<bool>>>,
+    },
 }
 
 /// Training scans per label source, labelled once per invocation.
@@ -151,7 +157,13 @@ impl<'a> Splits<'a> {
 /// The training scans of one annotated sub-sequence, labels derived from its clicks (and, for LESS and the
 /// partition policies, from its components: weak and propagated labels; point and scan policies have none).
 /// Returns how many scans it added.
-fn push_labelled(out: &mut Vec<TrainScan>, shared: &mut SharedPoints, sp: &Splits, seq: &Sequence, a: &crate::campaign::Annotated) -> Result<usize> {
+fn push_labelled(
+    out: &mut Vec<TrainScan>,
+    shared: &mut SharedPoints,
+    sp: &Splits,
+    seq: &Sequence,
+    a: &crate::campaign::Annotated,
+) -> Result<usize> {
     let comp = a.components.as_ref().map(|c| (c.id.as_slice(), c.len()));
     let labels = derive(&a.cloud, comp, &a.clicks);
     let n = labels.len();
@@ -195,7 +207,8 @@ impl LabelCache {
             let by_budget = !matches!(source, LabelSource::Less | LabelSource::Active);
             reads(source, by_budget.then_some(budget.as_str()), campaign, None)
         });
-        self.multi.retain(|(source, budget, teacher, campaign), _| reads(source, Some(budget), campaign, Some(teacher)));
+        self.multi
+            .retain(|(source, budget, teacher, campaign), _| reads(source, Some(budget), campaign, Some(teacher)));
         self.parts.retain(|campaign, _| reads(&LabelSource::Less, None, campaign, None));
     }
 }
@@ -240,7 +253,15 @@ impl LabelCache {
     /// acknowledged that click); a record of a sequence outside the training split or of a sub-sequence the
     /// campaign does not make is an error, since it would otherwise be dropped unseen.
     /// With `seconds`, only the records made within that annotation time count ([`crate::dataset::clicks::within`]).
-    fn human(&mut self, env: &RowEnv, sp: &Splits, dir: &std::path::Path, seconds: Option<u64>, cfg: &CampaignConfig, key: (LabelSource, String, String)) -> Result<std::rc::Rc<Vec<TrainScan>>> {
+    fn human(
+        &mut self,
+        env: &RowEnv,
+        sp: &Splits,
+        dir: &std::path::Path,
+        seconds: Option<u64>,
+        cfg: &CampaignConfig,
+        key: (LabelSource, String, String),
+    ) -> Result<std::rc::Rc<Vec<TrainScan>>> {
         if let Some(s) = self.scans.get(&key) {
             return Ok(s.clone());
         }
@@ -253,7 +274,10 @@ impl LabelCache {
             Some(file) => {
                 let row = CampaignConfig { seed: file.seed, ..cfg.clone() };
                 if let Some(what) = crate::dataset::clicks::components_differ(&file, &row) {
-                    bail!("{}: the clicks were made on other components than this row's campaign cuts ({what})", dir.join(crate::dataset::clicks::CAMPAIGN_FILE).display());
+                    bail!(
+                        "{}: the clicks were made on other components than this row's campaign cuts ({what})",
+                        dir.join(crate::dataset::clicks::CAMPAIGN_FILE).display()
+                    );
                 }
                 from_file = row;
                 &from_file
@@ -267,18 +291,32 @@ impl LabelCache {
         if let Some(s) = seconds {
             let n = crate::dataset::clicks::within(&records, s).len();
             if n == 0 {
-                bail!("{}: no click was made within the first {s} s of annotation (the first at {:.1} s)", path.display(), records[0].time_ms as f64 / 1000.0);
+                bail!(
+                    "{}: no click was made within the first {s} s of annotation (the first at {:.1} s)",
+                    path.display(),
+                    records[0].time_ms as f64 / 1000.0
+                );
             }
             records.truncate(n);
         }
         let train = sp.train()?;
         for r in &records {
             let Some(seq) = train.iter().find(|s| s.id == r.sequence) else {
-                bail!("{}: a click on sequence {}, which is not in the training split ({})", path.display(), r.sequence, train.iter().map(|s| s.id.as_str()).collect::<Vec<_>>().join(", "));
+                bail!(
+                    "{}: a click on sequence {}, which is not in the training split ({})",
+                    path.display(),
+                    r.sequence,
+                    train.iter().map(|s| s.id.as_str()).collect::<Vec<_>>().join(", ")
+                );
             };
             let parts = crate::fuse::subsequences(seq.len(), cfg.fused_scans.max(1)).len();
             if r.subsequence >= parts {
-                bail!("{}: a click on sub-sequence {} of sequence {}, which the campaign cuts into {parts}", path.display(), r.subsequence, r.sequence);
+                bail!(
+                    "{}: a click on sub-sequence {} of sequence {}, which the campaign cuts into {parts}",
+                    path.display(),
+                    r.subsequence,
+                    r.sequence
+                );
             }
         }
         let pb = (env.progress)(0, "labelling (a person's clicks)");
@@ -294,7 +332,13 @@ impl LabelCache {
     }
 
     /// The clicks a budgeted policy may spend per training sequence and sub-sequence.
-    fn budgets(&mut self, env: &RowEnv, sp: &Splits, budget: LabelBudget, cfg: &CampaignConfig) -> Result<Vec<Vec<usize>>> {
+    fn budgets(
+        &mut self,
+        env: &RowEnv,
+        sp: &Splits,
+        budget: LabelBudget,
+        cfg: &CampaignConfig,
+    ) -> Result<Vec<Vec<usize>>> {
         Ok(match budget {
             LabelBudget::Share(share) => sp
                 .train()?
@@ -323,14 +367,26 @@ impl LabelCache {
     }
 
     /// LESS's pre-segmented training sub-sequences under `cfg` and their LESS-labelled scans (same order).
-    pub fn parts(&mut self, env: &RowEnv, sp: &Splits, cfg: &CampaignConfig) -> Result<(std::rc::Rc<Vec<Part>>, std::rc::Rc<Vec<TrainScan>>)> {
+    pub fn parts(
+        &mut self,
+        env: &RowEnv,
+        sp: &Splits,
+        cfg: &CampaignConfig,
+    ) -> Result<(std::rc::Rc<Vec<Part>>, std::rc::Rc<Vec<TrainScan>>)> {
         let less = self.less(env, sp, cfg)?;
         Ok((self.parts[&serde_json::to_string(cfg)?].clone(), less))
     }
 
     /// LESS labels on the whole components `chooser` picks under `share` of LESS's clicks over the training
     /// set ([`inloop::choose`]), and what was picked. Not cached: each row chooses once, inside its run.
-    pub fn components(&mut self, env: &RowEnv, sp: &Splits, cfg: &CampaignConfig, share: f64, chooser: Chooser<'_>) -> Result<(Vec<TrainScan>, Selection)> {
+    pub fn components(
+        &mut self,
+        env: &RowEnv,
+        sp: &Splits,
+        cfg: &CampaignConfig,
+        share: f64,
+        chooser: Chooser<'_>,
+    ) -> Result<(Vec<TrainScan>, Selection)> {
         let (parts, less) = self.parts(env, sp, cfg)?;
         let costs: Vec<Vec<u32>> = parts.iter().map(|p| p.costs()).collect();
         let total: usize = parts.iter().map(|p| p.clicks.len()).sum();
@@ -346,7 +402,11 @@ impl LabelCache {
             bail!("{} LESS scans for {at} scans in the sub-sequences", less.len());
         }
         let (worths, kept, chooser_name) = match chooser {
-            Chooser::Random => (inloop::random_worths(&parts, crate::campaign::subsequence_seed(cfg.seed, "random-components", 0)), None, "random".to_string()),
+            Chooser::Random => (
+                inloop::random_worths(&parts, crate::campaign::subsequence_seed(cfg.seed, "random-components", 0)),
+                None,
+                "random".to_string(),
+            ),
             Chooser::Model { run, model, net, score, kept } => {
                 let classes = sp.space.num_classes();
                 let pb = (env.progress)(parts.len() as u64, "model in the loop: predicting the training scans");
@@ -377,7 +437,10 @@ impl LabelCache {
                 out.push(TrainScan::new(less[first[j] + k].points.clone(), l));
             }
         }
-        Ok((out, Selection { budget, clicks, kept_clicks, chooser: chooser_name, components: inloop::to_lists(&chosen) }))
+        Ok((
+            out,
+            Selection { budget, clicks, kept_clicks, chooser: chooser_name, components: inloop::to_lists(&chosen) },
+        ))
     }
 
     /// The training scans labelled by active selection: on every sub-sequence, the points that
@@ -391,7 +454,11 @@ impl LabelCache {
         (pretrain, model, net): (&str, &Segmenter<PolarNet>, &PolarNetConfig),
         selection: &SelectionConfig,
     ) -> Result<std::rc::Rc<Vec<TrainScan>>> {
-        let key = (LabelSource::Active, format!("{budget:?} {pretrain} {}", serde_json::to_string(selection)?), serde_json::to_string(cfg)?);
+        let key = (
+            LabelSource::Active,
+            format!("{budget:?} {pretrain} {}", serde_json::to_string(selection)?),
+            serde_json::to_string(cfg)?,
+        );
         if let Some(s) = self.scans.get(&key) {
             return Ok(s.clone());
         }
@@ -424,7 +491,14 @@ impl LabelCache {
     }
 
     /// The training scans with the labels of `source` under `budget`.
-    pub fn get(&mut self, env: &RowEnv, sp: &Splits, source: &LabelSource, budget: LabelBudget, cfg: &CampaignConfig) -> Result<std::rc::Rc<Vec<TrainScan>>> {
+    pub fn get(
+        &mut self,
+        env: &RowEnv,
+        sp: &Splits,
+        source: &LabelSource,
+        budget: LabelBudget,
+        cfg: &CampaignConfig,
+    ) -> Result<std::rc::Rc<Vec<TrainScan>>> {
         let key = (source.clone(), format!("{budget:?}"), serde_json::to_string(cfg)?);
         if *source == LabelSource::Less {
             if let LabelBudget::LessShare(_) = budget.normalized() {
@@ -437,7 +511,9 @@ impl LabelCache {
         }
         match source {
             LabelSource::Clicks(dir) => return self.human(env, sp, dir, None, cfg, key),
-            LabelSource::ClicksWithin { clicks, seconds } => return self.human(env, sp, clicks, Some(*seconds), cfg, key),
+            LabelSource::ClicksWithin { clicks, seconds } => {
+                return self.human(env, sp, clicks, Some(*seconds), cfg, key)
+            }
             _ => {}
         }
         if let Some(s) = self.scans.get(&key) {
@@ -455,7 +531,10 @@ impl LabelCache {
                         let (points, t) = truth_of(seq, i, &lut)?;
                         let n = t.len();
                         let points = self.shared.share(sp.data.identity, seq, i, points);
-                        out.push(TrainScan::new(points, TrainingLabels { scan: i, sparse: t, weak: vec![0; n], propagated: vec![0; n] }));
+                        out.push(TrainScan::new(
+                            points,
+                            TrainingLabels { scan: i, sparse: t, weak: vec![0; n], propagated: vec![0; n] },
+                        ));
                         pb.inc(1);
                     }
                 }
@@ -483,8 +562,19 @@ impl LabelCache {
     /// The teacher's training clouds: every labelled training scan (LESS or dense labels) fused with its
     /// neighbours in time, labels travelling with their points, in the order of [`LabelCache::get`]'s scans
     /// (each cloud keeps only the other scans' points beside the shared single scans: [`FusedScans`]).
-    pub fn multi_scan(&mut self, env: &RowEnv, sp: &Splits, source: &LabelSource, budget: LabelBudget, tcfg: &TeacherConfig, cfg: &CampaignConfig) -> Result<std::rc::Rc<FusedScans>> {
-        if !matches!(source, LabelSource::Less | LabelSource::Dense | LabelSource::Clicks(_) | LabelSource::ClicksWithin { .. }) {
+    pub fn multi_scan(
+        &mut self,
+        env: &RowEnv,
+        sp: &Splits,
+        source: &LabelSource,
+        budget: LabelBudget,
+        tcfg: &TeacherConfig,
+        cfg: &CampaignConfig,
+    ) -> Result<std::rc::Rc<FusedScans>> {
+        if !matches!(
+            source,
+            LabelSource::Less | LabelSource::Dense | LabelSource::Clicks(_) | LabelSource::ClicksWithin { .. }
+        ) {
             bail!("multi-scan (teacher) rows need labels = \"less\", \"dense\" or a click log (every training scan labelled), not {source:?}");
         }
         let key = (source.clone(), format!("{budget:?}"), serde_json::to_string(tcfg)?, serde_json::to_string(cfg)?);
@@ -497,14 +587,22 @@ impl LabelCache {
         let mut start = 0;
         for seq in sp.train()? {
             // The scans of a sequence are contiguous and in scan order.
-            let own = singles.get(start..start + seq.len()).with_context(|| format!("sequence {}: fewer labelled scans than the sequence holds", seq.id))?;
+            let own = singles
+                .get(start..start + seq.len())
+                .with_context(|| format!("sequence {}: fewer labelled scans than the sequence holds", seq.id))?;
             if own.iter().enumerate().any(|(i, s)| s.labels.scan != i) {
                 bail!("sequence {}: {source:?} labels are not in scan order", seq.id);
             }
             let fused: Vec<TrainScan> = (0..seq.len())
                 .into_par_iter()
                 .map(|t| {
-                    let m = multi_scan(&seq.poses, &seq.times, t, |k| ScanRef { points: &own[k].points, labels: Some(&own[k].labels) }, tcfg);
+                    let m = multi_scan(
+                        &seq.poses,
+                        &seq.times,
+                        t,
+                        |k| ScanRef { points: &own[k].points, labels: Some(&own[k].labels) },
+                        tcfg,
+                    );
                     pb.inc(1);
                     TrainScan::others_of(m, t)
                 })
@@ -548,7 +646,11 @@ pub(super) fn for_validation_multi(
 
 /// Every `every`-th validation scan of each sequence with its ground truth (training ids), one at a time
 /// into `f`: a full validation split (4,071 scans of about 120k points on SemanticKITTI) is never in memory.
-pub(super) fn for_validation(sp: &Splits, every: usize, mut f: impl FnMut(&[[f32; 4]], &[u8]) -> Result<()>) -> Result<()> {
+pub(super) fn for_validation(
+    sp: &Splits,
+    every: usize,
+    mut f: impl FnMut(&[[f32; 4]], &[u8]) -> Result<()>,
+) -> Result<()> {
     let lut = sp.space.lut();
     for seq in sp.val()? {
         for i in (0..seq.len()).step_by(every) {
@@ -574,7 +676,13 @@ pub(super) fn label_quality(sp: &Splits, scans: &dyn ScanSet) -> Result<LabelQua
         let seq = sp.train()?.get(s).with_context(|| "label quality: more label sequences than training sequences")?;
         let (_, truth) = truth_of(seq, t.labels.scan, &lut)?;
         if truth.len() != t.labels.sparse.len() {
-            bail!("sequence {} scan {}: {} labels for {} ground-truth points", seq.id, t.labels.scan, t.labels.sparse.len(), truth.len());
+            bail!(
+                "sequence {} scan {}: {} labels for {} ground-truth points",
+                seq.id,
+                t.labels.scan,
+                t.labels.sparse.len(),
+                truth.len()
+            );
         }
         q.add(&t.labels, &truth);
     }
@@ -596,7 +704,12 @@ mod tests {
     fn label_sets_share_one_copy_of_a_scans_points_while_one_holds_it() {
         use crate::dataset::{Calib, Dataset, SequenceWriter};
         let dir = tempfile::tempdir().unwrap();
-        let mut w = SequenceWriter::create(dir.path(), "00", Calib { tr: nalgebra::Matrix4::identity(), projections: Vec::new() }).unwrap();
+        let mut w = SequenceWriter::create(
+            dir.path(),
+            "00",
+            Calib { tr: nalgebra::Matrix4::identity(), projections: Vec::new() },
+        )
+        .unwrap();
         for k in 0..2 {
             let points: Vec<[f32; 4]> = (0..5 + k).map(|i| [i as f32, k as f32, 0.0, 0.5]).collect();
             w.write_scan(k, &crate::Scan { labels: Some(vec![40; points.len()]), points }).unwrap();
@@ -631,14 +744,22 @@ mod tests {
         c.scans.insert((LabelSource::RandomPoints, "LessShare(0.25)".into(), a.clone()), empty());
         c.scans.insert((LabelSource::Less, String::new(), a.clone()), empty());
         c.scans.insert((LabelSource::Less, String::new(), b.clone()), empty());
-        c.multi.insert((LabelSource::Less, "LessClicks".into(), teacher.clone(), a.clone()), std::rc::Rc::new(FusedScans::new(empty(), vec![]).unwrap()));
+        c.multi.insert(
+            (LabelSource::Less, "LessClicks".into(), teacher.clone(), a.clone()),
+            std::rc::Rc::new(FusedScans::new(empty(), vec![]).unwrap()),
+        );
         c.less_clicks.insert(a.clone(), vec![vec![3, 4]]);
         c.parts.insert(a.clone(), std::rc::Rc::new(vec![]));
         c.parts.insert(b.clone(), std::rc::Rc::new(vec![]));
         assert_eq!(c.held(), 5);
         // The rows still to run read LESS's labels under campaign a (whatever the budget), its teacher's
         // clouds, and random points at a quarter of LESS's clicks (not at all of them).
-        let need = |source, budget: &str, teacher: Option<&String>| Need { source, budget: budget.into(), campaign: a.clone(), teacher: teacher.cloned() };
+        let need = |source, budget: &str, teacher: Option<&String>| Need {
+            source,
+            budget: budget.into(),
+            campaign: a.clone(),
+            teacher: teacher.cloned(),
+        };
         let needs = vec![
             need(LabelSource::Less, "LessShare(0.5)", None),
             need(LabelSource::Less, "LessClicks", Some(&teacher)),

@@ -9,7 +9,13 @@ use crate::LabelSpace;
 /// Row `name`'s `metric` in percent on every seed of `per_seed` (per seed offset, every row's metrics in
 /// file order), keyed by the offset; a seed whose row lacks the metric (a class the label space does not
 /// have, a row not stored) is left out. Empty for a row the file does not declare.
-pub fn seed_values(exp: &Experiment, per_seed: &[Vec<RowMetrics>], space: LabelSpace, name: &str, metric: &Metric) -> SeedValues {
+pub fn seed_values(
+    exp: &Experiment,
+    per_seed: &[Vec<RowMetrics>],
+    space: LabelSpace,
+    name: &str,
+    metric: &Metric,
+) -> SeedValues {
     let Some(k) = exp.rows.iter().position(|r| r.name == name) else { return SeedValues::new() };
     per_seed
         .iter()
@@ -32,11 +38,17 @@ pub fn seed_values(exp: &Experiment, per_seed: &[Vec<RowMetrics>], space: LabelS
 
 /// Every claim of `exp` with a `compare`, in file order, with its check and its outcome over the seeds of
 /// `per_seed`; claims with a `check` (data and label statistics) are not about trained rows and are skipped.
-pub fn decide<'a>(exp: &'a Experiment, per_seed: &[Vec<RowMetrics>], space: LabelSpace) -> Vec<(&'a ClaimSpec, &'a RowCheck, Outcome)> {
+pub fn decide<'a>(
+    exp: &'a Experiment,
+    per_seed: &[Vec<RowMetrics>],
+    space: LabelSpace,
+) -> Vec<(&'a ClaimSpec, &'a RowCheck, Outcome)> {
     exp.claims
         .iter()
         .filter_map(|c| c.compare.as_ref().map(|check| (c, check)))
-        .map(|(c, check)| (c, check, evaluate(check, &|name: &str, metric: &Metric| seed_values(exp, per_seed, space, name, metric))))
+        .map(|(c, check)| {
+            (c, check, evaluate(check, &|name: &str, metric: &Metric| seed_values(exp, per_seed, space, name, metric)))
+        })
         .collect()
 }
 
@@ -108,7 +120,8 @@ check = { kind = "ratio-range", numerator = "road", denominator = "bicycle", min
             vec![row(0.39, 0.20, 0.20), row(0.43, 0.10, 0.20)],
         ];
         let space = LabelSpace::SemanticKitti;
-        let v = seed_values(&exp, &per_seed, space, "+ weak", &Metric::Classes(vec!["bicycle".into(), "person".into()]));
+        let v =
+            seed_values(&exp, &per_seed, space, "+ weak", &Metric::Classes(vec!["bicycle".into(), "person".into()]));
         let want: SeedValues = [(0, 15.0), (1, 20.0), (2, 15.0)].into_iter().collect();
         assert_eq!(v.len(), 3);
         for (s, x) in &want {

@@ -85,13 +85,15 @@ impl Curve {
             return Ok(Curve::default());
         }
         let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
-        serde_json::from_str(&text).with_context(|| format!("parsing {} (delete it to evaluate the run's curve again)", path.display()))
+        serde_json::from_str(&text)
+            .with_context(|| format!("parsing {} (delete it to evaluate the run's curve again)", path.display()))
     }
 
     pub(super) fn save(&self, dir: &Path) -> Result<()> {
         let path = dir.join(CURVE_FILE);
         let tmp = dir.join(format!("{CURVE_FILE}.tmp"));
-        std::fs::write(&tmp, serde_json::to_string_pretty(self)?).with_context(|| format!("writing {}", tmp.display()))?;
+        std::fs::write(&tmp, serde_json::to_string_pretty(self)?)
+            .with_context(|| format!("writing {}", tmp.display()))?;
         std::fs::rename(&tmp, &path).with_context(|| format!("writing {}", path.display()))
     }
 

@@ -192,7 +192,12 @@ fn plan(profile: Profile, data: &RowData, exp: &Experiment, path: &Path, row: &R
 }
 
 /// The run key of an active row's contrastive pre-training, trained with `ptrain` ([`pretrain_config`]).
-fn pretrain_key<'a>(data: &'a RowData, a: &'a ActiveConfig, ptrain: &'a TrainConfig, classes: usize) -> PretrainKey<'a> {
+fn pretrain_key<'a>(
+    data: &'a RowData,
+    a: &'a ActiveConfig,
+    ptrain: &'a TrainConfig,
+    classes: usize,
+) -> PretrainKey<'a> {
     PretrainKey { dataset: data.name, identity: data.identity, classes, train: ptrain, contrastive: &a.contrastive }
 }
 
@@ -206,7 +211,9 @@ fn pretrain_config(profile: Profile, a: &ActiveConfig, tcfg: &TrainConfig) -> Tr
 fn key_labels(labels: &LabelSource) -> Result<LabelSource> {
     Ok(match labels {
         LabelSource::Clicks(dir) => LabelSource::Clicks(log_digest(dir)?),
-        LabelSource::ClicksWithin { clicks, seconds } => LabelSource::ClicksWithin { clicks: log_digest(clicks)?, seconds: *seconds },
+        LabelSource::ClicksWithin { clicks, seconds } => {
+            LabelSource::ClicksWithin { clicks: log_digest(clicks)?, seconds: *seconds }
+        }
         other => other.clone(),
     })
 }
@@ -241,8 +248,13 @@ fn row_key<'a>(
             Some(m) => Some(InLoopKey { model: above(&m.model)?, keep: m.keep, score: &m.score }),
             None => None,
         },
-        partition_trim: matches!(&row.labels, LabelSource::UniformGrid | LabelSource::Geometric).then_some("whole-components"),
-        active: learning.active.as_ref().zip(pretrain).map(|(a, k)| ActiveKey { pretrain: k, selection: &a.selection, fine_tune: a.fine_tune }),
+        partition_trim: matches!(&row.labels, LabelSource::UniformGrid | LabelSource::Geometric)
+            .then_some("whole-components"),
+        active: learning.active.as_ref().zip(pretrain).map(|(a, k)| ActiveKey {
+            pretrain: k,
+            selection: &a.selection,
+            fine_tune: a.fine_tune,
+        }),
         dataset: data.name,
         identity: data.identity,
         labels: key_labels(&row.labels)?,
@@ -251,7 +263,11 @@ fn row_key<'a>(
         train: &plan.tcfg,
         teacher: learning.teacher.as_ref(),
         distill: match &row.distill {
-            Some(d) => Some(DistillKey { student: above(&d.student)?, teacher: above(&d.teacher)?, temperature: d.temperature }),
+            Some(d) => Some(DistillKey {
+                student: above(&d.student)?,
+                teacher: above(&d.teacher)?,
+                temperature: d.temperature,
+            }),
             None => None,
         },
         eval_every: learning.eval_every,
@@ -266,7 +282,12 @@ pub fn needs(profile: Profile, data: &RowData, exp: &Experiment, path: &Path, ro
         let p = plan(profile, data, exp, path, row)?;
         let campaign = serde_json::to_string(&p.campaign)?;
         let budget = format!("{:?}", p.learning.budget);
-        let need = |source, budget: &str, teacher: Option<String>| Need { source, budget: budget.to_string(), campaign: campaign.clone(), teacher };
+        let need = |source, budget: &str, teacher: Option<String>| Need {
+            source,
+            budget: budget.to_string(),
+            campaign: campaign.clone(),
+            teacher,
+        };
         out.push(need(row.labels.clone(), &budget, None));
         if let Some(t) = &p.learning.teacher {
             out.push(need(row.labels.clone(), &budget, Some(serde_json::to_string(t)?)));
@@ -275,7 +296,11 @@ pub fn needs(profile: Profile, data: &RowData, exp: &Experiment, path: &Path, ro
             let teacher_row = exp.rows.iter().find(|r| r.name == d.teacher).expect("checked at parse");
             let tl = exp.row_learning(path, teacher_row, profile)?;
             if let Some(t) = &tl.teacher {
-                out.push(need(teacher_row.labels.clone(), &format!("{:?}", tl.budget.normalized()), Some(serde_json::to_string(t)?)));
+                out.push(need(
+                    teacher_row.labels.clone(),
+                    &format!("{:?}", tl.budget.normalized()),
+                    Some(serde_json::to_string(t)?),
+                ));
             }
         }
     }
@@ -289,7 +314,9 @@ pub fn run_keys(profile: Profile, data: &RowData, exp: &Experiment, path: &Path)
     let mut out = Vec::with_capacity(exp.rows.len());
     for row in &exp.rows {
         let p = plan(profile, data, exp, path, row)?;
-        let above = |name: &str| keys.get(name).cloned().with_context(|| format!("row `{}` needs row `{name}` above it", row.name));
+        let above = |name: &str| {
+            keys.get(name).cloned().with_context(|| format!("row `{}` needs row `{name}` above it", row.name))
+        };
         let pretrain = match &p.learning.active {
             Some(a) => {
                 let ptrain = pretrain_config(profile, a, &p.tcfg);
@@ -308,7 +335,12 @@ pub fn run_keys(profile: Profile, data: &RowData, exp: &Experiment, path: &Path)
 /// Per row, in file order, its run key on the dataset of the same training data ([`RowData::same_training`]):
 /// the run whose weights it may score instead of training. `None` for every row when there is no such
 /// dataset, and for a learning-curve row, whose points were scored at steps whose checkpoints are gone.
-pub fn same_training_keys(profile: Profile, data: &RowData, exp: &Experiment, path: &Path) -> Result<Vec<Option<String>>> {
+pub fn same_training_keys(
+    profile: Profile,
+    data: &RowData,
+    exp: &Experiment,
+    path: &Path,
+) -> Result<Vec<Option<String>>> {
     let Some(identity) = data.same_training else { return Ok(vec![None; exp.rows.len()]) };
     let earlier = RowData { identity, same_training: None, campaign: data.campaign.clone(), ..*data };
     let keys = run_keys(profile, &earlier, exp, path)?;
@@ -358,7 +390,8 @@ pub fn run_row(
         Some(m) => Some((m, above(&m.model)?)),
         None => None,
     };
-    let key = row_key(data, row, &plan, &|name| Ok(above(name)?.key.clone()), pretrained.as_ref().map(|(k, _)| k.clone()))?;
+    let key =
+        row_key(data, row, &plan, &|name| Ok(above(name)?.key.clone()), pretrained.as_ref().map(|(k, _)| k.clone()))?;
     let store = RunStore::new(env.runs.clone());
     refuse_unstored(env, &store, RUN_TARGET, &key, tcfg.seed, &row.name)?;
     // Each scored validation scan's confusion, then their sum, and the intervals over the scans.
@@ -565,7 +598,10 @@ fn score_weights_of(
     let (conf, intervals) = score(&model)?;
     let cpath = dir.join("confusion.json");
     std::fs::write(&cpath, serde_json::to_string(&conf)?).with_context(|| format!("writing {}", cpath.display()))?;
-    Ok((RowMetrics { scores: conf.scores(), intervals: Some(intervals), curve: None, run: String::new(), ..earlier }, run))
+    Ok((
+        RowMetrics { scores: conf.scores(), intervals: Some(intervals), curve: None, run: String::new(), ..earlier },
+        run,
+    ))
 }
 
 /// The metrics of the finished run folder `from`.
@@ -597,7 +633,13 @@ fn take_weights(from: &Path, dir: &Path) -> Result<String> {
 /// Every row of a training experiment, in file order, with the labels (and a teacher's fused clouds) of
 /// `cache`, filled as rows need them: a sweep keeps one across the seeds of its tasks, whose labels do not
 /// change with the training seed.
-pub fn run_rows(env: &RowEnv, sp: &Splits, exp: &Experiment, path: &Path, cache: &mut LabelCache) -> Result<Vec<RowMetrics>> {
+pub fn run_rows(
+    env: &RowEnv,
+    sp: &Splits,
+    exp: &Experiment,
+    path: &Path,
+    cache: &mut LabelCache,
+) -> Result<Vec<RowMetrics>> {
     if exp.rows.is_empty() {
         bail!("{}: a training target needs [[rows]]", path.display());
     }
@@ -615,13 +657,20 @@ pub fn run_rows(env: &RowEnv, sp: &Splits, exp: &Experiment, path: &Path, cache:
 
 /// [`run_rows`] that leaves out (as `None`) the rows whose runs are not stored, for `env.stored_only`; every
 /// other error stops it.
-pub fn stored_rows(env: &RowEnv, sp: &Splits, exp: &Experiment, path: &Path, cache: &mut LabelCache) -> Result<Vec<Option<RowMetrics>>> {
+pub fn stored_rows(
+    env: &RowEnv,
+    sp: &Splits,
+    exp: &Experiment,
+    path: &Path,
+    cache: &mut LabelCache,
+) -> Result<Vec<Option<RowMetrics>>> {
     let mut done: HashMap<String, RowOutcome> = HashMap::new();
     let mut out = Vec::new();
     for (i, row) in exp.rows.iter().enumerate() {
         cache.retain(&needs(env.profile, &sp.data, exp, path, &exp.rows[i..])?);
         // A row that starts from, or is chosen by, a row left out is not stored either.
-        let needs = row.distill.iter().flat_map(|d| [&d.student, &d.teacher]).chain(row.inloop.iter().map(|m| &m.model));
+        let needs =
+            row.distill.iter().flat_map(|d| [&d.student, &d.teacher]).chain(row.inloop.iter().map(|m| &m.model));
         if needs.into_iter().any(|n| !done.contains_key(n)) {
             out.push(None);
             continue;
@@ -640,7 +689,14 @@ pub fn stored_rows(env: &RowEnv, sp: &Splits, exp: &Experiment, path: &Path, cac
 
 /// Under `env.stored_only`, [`NotStored`] for the run (`target`, `key`, `seed`) unless it has finished. Checked
 /// before the store is asked: it would wait on the lock of a run another process trains.
-fn refuse_unstored(env: &RowEnv, store: &RunStore, target: &str, key: &impl serde::Serialize, seed: u64, row: &str) -> Result<()> {
+fn refuse_unstored(
+    env: &RowEnv,
+    store: &RunStore,
+    target: &str,
+    key: &impl serde::Serialize,
+    seed: u64,
+    row: &str,
+) -> Result<()> {
     if env.stored_only {
         let run = crate::runs::run_key(target, key, seed);
         if !store.is_finished(&run) {
@@ -667,19 +723,35 @@ fn choose_components(
     let (mcfg, model) = load_run(&o.dir, classes)?;
     let kept = if m.keep {
         let spath = o.dir.join("selection.json");
-        let text = std::fs::read_to_string(&spath).with_context(|| format!("reading {} (the components row `{}` labeled)", spath.display(), m.model))?;
+        let text = std::fs::read_to_string(&spath)
+            .with_context(|| format!("reading {} (the components row `{}` labeled)", spath.display(), m.model))?;
         let sel: Selection = serde_json::from_str(&text).with_context(|| format!("parsing {}", spath.display()))?;
         let (parts, _) = cache.parts(env, sp, campaign)?;
-        Some(inloop::from_lists(&sel.components, &parts).map_err(|e| RowError::Invalid(format!("{}: {e}", spath.display())))?)
+        Some(
+            inloop::from_lists(&sel.components, &parts)
+                .map_err(|e| RowError::Invalid(format!("{}: {e}", spath.display())))?,
+        )
     } else {
         None
     };
-    cache.components(env, sp, campaign, share, Chooser::Model { run: &o.key, model: &model, net: &mcfg.net, score: &m.score, kept })
+    cache.components(
+        env,
+        sp,
+        campaign,
+        share,
+        Chooser::Model { run: &o.key, model: &model, net: &mcfg.net, score: &m.score, kept },
+    )
 }
 
 /// The contrastive pre-training of an active-labeling row (run once per network, dataset and settings; the
 /// supervised run starts from its weights): its run key and folder.
-fn pretrain_run(env: &RowEnv, sp: &Splits, a: &ActiveConfig, tcfg: &TrainConfig, classes: usize) -> Result<(String, PathBuf)> {
+fn pretrain_run(
+    env: &RowEnv,
+    sp: &Splits,
+    a: &ActiveConfig,
+    tcfg: &TrainConfig,
+    classes: usize,
+) -> Result<(String, PathBuf)> {
     let ptrain = pretrain_config(env.profile, a, tcfg);
     let steps = ptrain.steps;
     let key = pretrain_key(&sp.data, a, &ptrain, classes);
@@ -701,12 +773,16 @@ fn pretrain_run(env: &RowEnv, sp: &Splits, a: &ActiveConfig, tcfg: &TrainConfig,
             return Ok(m);
         }
         let train = sp.train()?;
-        let read = |s: usize, i: usize| -> std::result::Result<Vec<[f32; 4]>, TrainError> { Ok(train[s].read_scan(i)?.points) };
+        let read = |s: usize, i: usize| -> std::result::Result<Vec<[f32; 4]>, TrainError> {
+            Ok(train[s].read_scan(i)?.points)
+        };
         let src = PairSource { poses: train.iter().map(|s| s.poses.as_slice()).collect(), read: &read };
         let pb = (env.progress)(0, "contrastive pre-training");
         let p = crate::active::pretrain(&src, classes, &ptrain, &a.contrastive, steps, dir, &pb)?;
         pb.finish_and_clear();
-        let mean = |l: &[crate::train::StepLog], f: fn(&crate::train::StepLog) -> f64| l.iter().map(f).sum::<f64>() / l.len().max(1) as f64;
+        let mean = |l: &[crate::train::StepLog], f: fn(&crate::train::StepLog) -> f64| {
+            l.iter().map(f).sum::<f64>() / l.len().max(1) as f64
+        };
         let n = p.log.len();
         Ok(PretrainMetrics {
             steps,
@@ -744,7 +820,14 @@ mod tests {
         let DataSource::Synthetic { flavour, edition } = d.data else { panic!("{rel}: synthetic data") };
         let sim = SimConfig::preset_edition(flavour, profile, edition.unwrap_or(crate::sim::SIM_VERSION)).unwrap();
         let identity = format!("synthetic:{}", sim.hash());
-        let data = RowData { name: &d.name, identity: &identity, space: sim.label_space(), campaign: d.campaign.clone().unwrap_or_default(), open: &no_data, same_training: None };
+        let data = RowData {
+            name: &d.name,
+            identity: &identity,
+            space: sim.label_space(),
+            campaign: d.campaign.clone().unwrap_or_default(),
+            open: &no_data,
+            same_training: None,
+        };
         let k = run_keys(profile, &data, &exp, &path).unwrap();
         exp.rows.iter().map(|r| r.name.clone()).zip(k).collect()
     }
@@ -812,17 +895,41 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let notes = std::cell::RefCell::new(Vec::<String>::new());
         let note = |l: &str| notes.borrow_mut().push(l.to_string());
-        let env = RowEnv { profile: Profile::Quick, runs: dir.path().join("runs"), stored_only: true, progress: &|_, _| indicatif::ProgressBar::hidden(), note: &note };
-        let sim = SimConfig::preset_edition(crate::sim::Flavour::Kitti, Profile::Quick, crate::sim::SIM_VERSION).unwrap();
-        let data = RowData { name: "SemanticKITTI-like", identity: "synthetic:test", space: sim.label_space(), campaign: CampaignConfig::default(), open: &no_data, same_training: None };
+        let env = RowEnv {
+            profile: Profile::Quick,
+            runs: dir.path().join("runs"),
+            stored_only: true,
+            progress: &|_, _| indicatif::ProgressBar::hidden(),
+            note: &note,
+        };
+        let sim =
+            SimConfig::preset_edition(crate::sim::Flavour::Kitti, Profile::Quick, crate::sim::SIM_VERSION).unwrap();
+        let data = RowData {
+            name: "SemanticKITTI-like",
+            identity: "synthetic:test",
+            space: sim.label_space(),
+            campaign: CampaignConfig::default(),
+            open: &no_data,
+            same_training: None,
+        };
         let rows = stored_rows(&env, &Splits::new(data), &exp, &path, &mut LabelCache::default()).unwrap();
         assert_eq!(rows.len(), exp.rows.len());
         assert!(rows.iter().all(Option::is_none), "{file}");
         assert!(notes.borrow().is_empty(), "{file}: {:?}", notes.borrow());
-        assert!(!dir.path().join("runs").exists() || std::fs::read_dir(dir.path().join("runs")).unwrap().next().is_none(), "{file}: a run was begun");
+        assert!(
+            !dir.path().join("runs").exists() || std::fs::read_dir(dir.path().join("runs")).unwrap().next().is_none(),
+            "{file}: a run was begun"
+        );
         // Without stored_only the same rows need the data, and say which.
         let env = RowEnv { stored_only: false, ..env };
-        let data = RowData { name: "SemanticKITTI-like", identity: "synthetic:test", space: sim.label_space(), campaign: CampaignConfig::default(), open: &no_data, same_training: None };
+        let data = RowData {
+            name: "SemanticKITTI-like",
+            identity: "synthetic:test",
+            space: sim.label_space(),
+            campaign: CampaignConfig::default(),
+            open: &no_data,
+            same_training: None,
+        };
         let err = run_rows(&env, &Splits::new(data), &exp, &path, &mut LabelCache::default()).unwrap_err();
         assert!(format!("{err}").contains("must not read the data"), "{err}");
     }
@@ -831,17 +938,32 @@ mod tests {
     fn label_sets_are_kept_only_while_a_later_row_reads_them() {
         let path = repo("ablations/table4.toml");
         let exp = Experiment::load(&path).unwrap();
-        let sim = SimConfig::preset_edition(crate::sim::Flavour::Kitti, Profile::Default, crate::sim::SIM_VERSION).unwrap();
-        let data = RowData { name: "SemanticKITTI-like", identity: "synthetic:test", space: sim.label_space(), campaign: exp.datasets[0].campaign.clone().unwrap(), open: &no_data, same_training: None };
+        let sim =
+            SimConfig::preset_edition(crate::sim::Flavour::Kitti, Profile::Default, crate::sim::SIM_VERSION).unwrap();
+        let data = RowData {
+            name: "SemanticKITTI-like",
+            identity: "synthetic:test",
+            space: sim.label_space(),
+            campaign: exp.datasets[0].campaign.clone().unwrap(),
+            open: &no_data,
+            same_training: None,
+        };
         let sources = |from: usize| -> Vec<(LabelSource, bool)> {
-            let mut v: Vec<_> = needs(Profile::Default, &data, &exp, &path, &exp.rows[from..]).unwrap().into_iter().map(|n| (n.source, n.teacher.is_some())).collect();
+            let mut v: Vec<_> = needs(Profile::Default, &data, &exp, &path, &exp.rows[from..])
+                .unwrap()
+                .into_iter()
+                .map(|n| (n.source, n.teacher.is_some()))
+                .collect();
             v.dedup();
             v.sort_by_key(|(s, t)| (format!("{s:?}"), *t));
             v.dedup();
             v
         };
         // Before the first row: random points, LESS's labels and the teacher's fused clouds of them.
-        assert_eq!(sources(0), vec![(LabelSource::Less, false), (LabelSource::Less, true), (LabelSource::RandomPoints, false)]);
+        assert_eq!(
+            sources(0),
+            vec![(LabelSource::Less, false), (LabelSource::Less, true), (LabelSource::RandomPoints, false)]
+        );
         // After it, random points are read by no later row; the distillation row (last) still reads the
         // teacher's clouds, though it is not a teacher itself.
         assert_eq!(sources(1), vec![(LabelSource::Less, false), (LabelSource::Less, true)]);

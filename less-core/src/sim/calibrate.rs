@@ -87,7 +87,8 @@ pub fn class_mix(
     let lut = space.lut();
     let n = space.num_classes() + 1;
     progress.set_length((worlds as u64).saturating_mul(per_world as u64));
-    let mut stats = ClassStats { label_space: Some(space), per_class: vec![0; n], moving: vec![0; n], ..Default::default() };
+    let mut stats =
+        ClassStats { label_space: Some(space), per_class: vec![0; n], moving: vec![0; n], ..Default::default() };
     let mut inst_points: HashMap<(u8, usize, u16), u64> = HashMap::new();
     for w in 0..worlds {
         let d = drive(cfg, w, drive_s)?;

@@ -7,10 +7,10 @@
 
 pub mod calibrate;
 pub mod objects;
-pub mod shapes;
 pub mod route;
 pub mod scene;
 pub mod sensor;
+pub mod shapes;
 pub mod world;
 
 use std::path::{Path, PathBuf};
@@ -169,8 +169,17 @@ fn is_legacy(e: &u32) -> bool {
 
 /// KITTI odometry scan counts of the labelled sequences (00-10).
 const KITTI_SCANS: [(&str, usize); 11] = [
-    ("00", 4541), ("01", 1101), ("02", 4661), ("03", 801), ("04", 271), ("05", 2761), ("06", 1101),
-    ("07", 1101), ("08", 4071), ("09", 1591), ("10", 1201),
+    ("00", 4541),
+    ("01", 1101),
+    ("02", 4661),
+    ("03", 801),
+    ("04", 271),
+    ("05", 2761),
+    ("06", 1101),
+    ("07", 1101),
+    ("08", 4071),
+    ("09", 1591),
+    ("10", 1201),
 ];
 
 impl SequenceSpec {
@@ -405,7 +414,15 @@ fn is_thing(sem: Sem) -> bool {
     use Sem::*;
     matches!(
         sem,
-        Car | Truck | Bus | OtherVehicle | Trailer | ConstructionVehicle | Bicycle | Motorcycle | Person | Bicyclist
+        Car | Truck
+            | Bus
+            | OtherVehicle
+            | Trailer
+            | ConstructionVehicle
+            | Bicycle
+            | Motorcycle
+            | Person
+            | Bicyclist
             | Motorcyclist
     )
 }
@@ -428,8 +445,18 @@ pub fn thing_sems(flavour: Flavour) -> Vec<Sem> {
             vec![Car, Truck, OtherVehicle, Bus, Bicycle, Motorcycle, Person, Bicyclist, Motorcyclist, TrafficSign]
         }
         Flavour::Nuscenes => vec![
-            Car, Truck, Bus, Trailer, ConstructionVehicle, Bicycle, Motorcycle, Bicyclist, Motorcyclist, Person,
-            Barrier, TrafficCone,
+            Car,
+            Truck,
+            Bus,
+            Trailer,
+            ConstructionVehicle,
+            Bicycle,
+            Motorcycle,
+            Bicyclist,
+            Motorcyclist,
+            Person,
+            Barrier,
+            TrafficCone,
         ],
     }
 }
@@ -542,7 +569,11 @@ pub fn cast_scan(
                 }
                 let remission = (refl + rng.sample(remission_noise)).clamp(0.0, 1.0);
                 let p = ds * r;
-                let inst = if has_instance(flavour, world.edition, surf.sem) { surf.instance.min(u16::MAX as u32) as u16 } else { 0 };
+                let inst = if has_instance(flavour, world.edition, surf.sem) {
+                    surf.instance.min(u16::MAX as u32) as u16
+                } else {
+                    0
+                };
                 let word = label_word(raw_id(flavour, surf.sem, surf.moving), inst);
                 out.push(([p.x, p.y, p.z, remission], word));
             }
@@ -656,12 +687,22 @@ pub fn simulate(cfg: &SimConfig, root: &Path, progress: &indicatif::ProgressBar)
         val: cfg.val.iter().map(|s| s.id.clone()).collect(),
         capture_hz: sensor.rate_hz,
         label_hz: 1.0 / period,
-        source: format!("less synthetic benchmark v{}, {:?} / {:?}, config {}", cfg.edition, cfg.flavour, cfg.sensor, &cfg.hash()[..16]),
+        source: format!(
+            "less synthetic benchmark v{}, {:?} / {:?}, config {}",
+            cfg.edition,
+            cfg.flavour,
+            cfg.sensor,
+            &cfg.hash()[..16]
+        ),
     };
     if with_sweeps {
         let sweeps = DatasetInfo {
             label_hz: 0.0,
-            source: format!("less synthetic benchmark v{}, unlabelled sweeps, config {}", cfg.edition, &cfg.hash()[..16]),
+            source: format!(
+                "less synthetic benchmark v{}, unlabelled sweeps, config {}",
+                cfg.edition,
+                &cfg.hash()[..16]
+            ),
             ..info.clone()
         };
         crate::dataset::Dataset::write_info(&root.join("sweeps"), &sweeps)?;
@@ -676,7 +717,11 @@ pub fn simulate(cfg: &SimConfig, root: &Path, progress: &indicatif::ProgressBar)
 
 /// The dataset for `cfg` under `cache_root`, generated on first use. Generation writes into a temporary folder
 /// that is renamed when complete, so an interrupted run never leaves a half dataset under the final name.
-pub fn ensure_dataset(cfg: &SimConfig, cache_root: &Path, progress: &indicatif::ProgressBar) -> Result<PathBuf, SimError> {
+pub fn ensure_dataset(
+    cfg: &SimConfig,
+    cache_root: &Path,
+    progress: &indicatif::ProgressBar,
+) -> Result<PathBuf, SimError> {
     let flavour = match cfg.flavour {
         Flavour::Kitti => "kitti",
         Flavour::Nuscenes => "nuscenes",
@@ -689,7 +734,10 @@ pub fn ensure_dataset(cfg: &SimConfig, cache_root: &Path, progress: &indicatif::
     // One process generates a cache entry; another asking for it waits and then takes the finished copy.
     let _lock = {
         std::fs::create_dir_all(cache_root).map_err(io_err(cache_root))?;
-        crate::runs::FolderLock::wait_file(&cache_root.join(format!("{flavour}-{}.lock", &cfg.hash()[..16])), "the dataset cache entry")?
+        crate::runs::FolderLock::wait_file(
+            &cache_root.join(format!("{flavour}-{}.lock", &cfg.hash()[..16])),
+            "the dataset cache entry",
+        )?
     };
     if dir.join("less-dataset.toml").is_file() {
         progress.finish_and_clear();

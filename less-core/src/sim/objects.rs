@@ -154,10 +154,7 @@ pub fn person_parts(surf: u32, h: f32, base: [f32; 3]) -> Vec<Part> {
     let [bx0, by0, bz0] = base;
     let mut v = Vec::new();
     for sy in [-0.1f32, 0.1] {
-        v.push(part(
-            Shape::Cyl { c: [bx0, by0 + sy * k], r: 0.075 * k, z0: bz0, z1: bz0 + 0.85 * k },
-            surf,
-        ));
+        v.push(part(Shape::Cyl { c: [bx0, by0 + sy * k], r: 0.075 * k, z0: bz0, z1: bz0 + 0.85 * k }, surf));
     }
     v.push(part(bx([bx0, by0, bz0 + 1.15 * k], [0.25 * k, 0.42 * k, 0.62 * k]), surf));
     for sy in [-0.26f32, 0.26] {

@@ -31,7 +31,13 @@ pub trait Grid {
 }
 
 /// Random walk from `start` until the path is at least `length_m` long.
-pub fn random_walk<R: Rng, G: Grid>(rng: &mut R, grid: &G, start: [i32; 2], dir0: usize, length_m: f64) -> Vec<([i32; 2], usize)> {
+pub fn random_walk<R: Rng, G: Grid>(
+    rng: &mut R,
+    grid: &G,
+    start: [i32; 2],
+    dir0: usize,
+    length_m: f64,
+) -> Vec<([i32; 2], usize)> {
     let mut nodes = vec![(start, dir0)];
     let mut cur = start;
     let mut dir = dir0;

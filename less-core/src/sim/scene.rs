@@ -57,13 +57,30 @@ pub struct Surface {
 /// A primitive in world coordinates (metres).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Shape {
-    Tri { v0: Vec3, e1: Vec3, e2: Vec3 },
+    Tri {
+        v0: Vec3,
+        e1: Vec3,
+        e2: Vec3,
+    },
     /// A box of half extents `h` centred at `c`, rotated by `yaw` (given as cos, sin) about z.
-    Box { c: Vec3, h: Vec3, cos: f32, sin: f32 },
+    Box {
+        c: Vec3,
+        h: Vec3,
+        cos: f32,
+        sin: f32,
+    },
     /// A vertical cylinder.
-    Cyl { c: [f32; 2], r: f32, z0: f32, z1: f32 },
+    Cyl {
+        c: [f32; 2],
+        r: f32,
+        z0: f32,
+        z1: f32,
+    },
     /// An axis-aligned ellipsoid with radii `r`.
-    Ellipsoid { c: Vec3, r: Vec3 },
+    Ellipsoid {
+        c: Vec3,
+        r: Vec3,
+    },
 }
 
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -324,13 +341,23 @@ mod tests {
         let surfaces = vec![solid(Sem::Building), solid(Sem::Pole), solid(Sem::Vegetation), solid(Sem::Road)];
         let prims = vec![
             // A wall 10 m ahead, rotated 90 degrees (so its long side faces the ray).
-            Prim { shape: Shape::Box { c: Vec3::new(10.0, 0.0, 0.0), h: Vec3::new(5.0, 0.5, 3.0), cos: 0.0, sin: 1.0 }, surf: 0 },
+            Prim {
+                shape: Shape::Box { c: Vec3::new(10.0, 0.0, 0.0), h: Vec3::new(5.0, 0.5, 3.0), cos: 0.0, sin: 1.0 },
+                surf: 0,
+            },
             // A pole 5 m ahead.
             Prim { shape: Shape::Cyl { c: [5.0, 0.0], r: 0.2, z0: -1.0, z1: 4.0 }, surf: 1 },
             // A bush behind the wall.
             Prim { shape: Shape::Ellipsoid { c: Vec3::new(20.0, 0.0, 0.0), r: Vec3::splat(1.0) }, surf: 2 },
             // Ground triangle under everything.
-            Prim { shape: Shape::Tri { v0: Vec3::new(-50.0, -50.0, -1.7), e1: Vec3::new(200.0, 0.0, 0.0), e2: Vec3::new(0.0, 200.0, 0.0) }, surf: 3 },
+            Prim {
+                shape: Shape::Tri {
+                    v0: Vec3::new(-50.0, -50.0, -1.7),
+                    e1: Vec3::new(200.0, 0.0, 0.0),
+                    e2: Vec3::new(0.0, 200.0, 0.0),
+                },
+                surf: 3,
+            },
         ];
         let scene = Scene::new(prims);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);

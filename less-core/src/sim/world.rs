@@ -9,9 +9,9 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::objects::{self as ob, Part, Place, Surfaces};
-use super::shapes;
 use super::route::{self, Route};
 use super::scene::{Prim, Sem, Shape};
+use super::shapes;
 
 type Thing = fn(&mut ChaCha8Rng, &mut Surfaces, Sem, u32) -> Vec<Part>;
 
@@ -378,9 +378,24 @@ impl StreetGrid {
         let py = (0..GRID_LINES).map(|_| profile(&mut rng)).collect();
         let a = style.hill_amplitude_m;
         let hills = [
-            (a * rng.random_range(0.5..1.0), rng.random_range(90.0..200.0), rng.random_range(0.0..std::f64::consts::TAU), 0.0),
-            (a * rng.random_range(0.5..1.0), rng.random_range(90.0..200.0), rng.random_range(0.0..std::f64::consts::TAU), 1.0),
-            (a * rng.random_range(0.3..0.6), rng.random_range(150.0..300.0), rng.random_range(0.0..std::f64::consts::TAU), 2.0),
+            (
+                a * rng.random_range(0.5..1.0),
+                rng.random_range(90.0..200.0),
+                rng.random_range(0.0..std::f64::consts::TAU),
+                0.0,
+            ),
+            (
+                a * rng.random_range(0.5..1.0),
+                rng.random_range(90.0..200.0),
+                rng.random_range(0.0..std::f64::consts::TAU),
+                1.0,
+            ),
+            (
+                a * rng.random_range(0.3..0.6),
+                rng.random_range(150.0..300.0),
+                rng.random_range(0.0..std::f64::consts::TAU),
+                2.0,
+            ),
         ];
         StreetGrid { xs, ys, px, py, curb: rng.random_range(0.1..0.18), seed, forced: Default::default(), hills }
     }
@@ -410,7 +425,13 @@ impl StreetGrid {
         let mut u = rng.random_range(0.0..total);
         for (k, wk) in w.iter().enumerate() {
             if u < *wk {
-                return [BlockKind::Urban, BlockKind::Residential, BlockKind::Green, BlockKind::ParkingLot, BlockKind::Plaza][k];
+                return [
+                    BlockKind::Urban,
+                    BlockKind::Residential,
+                    BlockKind::Green,
+                    BlockKind::ParkingLot,
+                    BlockKind::Plaza,
+                ][k];
             }
             u -= wk;
         }
@@ -418,7 +439,9 @@ impl StreetGrid {
     }
 
     fn cell_rng(&self, ci: usize, cj: usize, salt: u64) -> ChaCha8Rng {
-        ChaCha8Rng::seed_from_u64(self.seed ^ ((ci as u64) << 40) ^ ((cj as u64) << 20) ^ salt.wrapping_mul(0x9E37_79B9))
+        ChaCha8Rng::seed_from_u64(
+            self.seed ^ ((ci as u64) << 40) ^ ((cj as u64) << 20) ^ salt.wrapping_mul(0x9E37_79B9),
+        )
     }
 
     /// Ground class and height offset above `h0` at a point inside world cell (ci, cj).
@@ -619,10 +642,38 @@ impl World {
         let (x0, x1, y0, y1) = (g.xs[ci], g.xs[ci + 1], g.ys[cj], g.ys[cj + 1]);
         let (pl, pr, pb, pt) = (g.px[ci], g.px[ci + 1], g.py[cj], g.py[cj + 1]);
         let sides = [
-            Side { origin: [x0, y0], along: [0.0, 1.0], inward: [1.0, 0.0], a0: pb.edge, a1: (y1 - y0) - pt.edge, p: pl },
-            Side { origin: [x1, y1], along: [0.0, -1.0], inward: [-1.0, 0.0], a0: pt.edge, a1: (y1 - y0) - pb.edge, p: pr },
-            Side { origin: [x1, y0], along: [-1.0, 0.0], inward: [0.0, 1.0], a0: pr.edge, a1: (x1 - x0) - pl.edge, p: pb },
-            Side { origin: [x0, y1], along: [1.0, 0.0], inward: [0.0, -1.0], a0: pl.edge, a1: (x1 - x0) - pr.edge, p: pt },
+            Side {
+                origin: [x0, y0],
+                along: [0.0, 1.0],
+                inward: [1.0, 0.0],
+                a0: pb.edge,
+                a1: (y1 - y0) - pt.edge,
+                p: pl,
+            },
+            Side {
+                origin: [x1, y1],
+                along: [0.0, -1.0],
+                inward: [-1.0, 0.0],
+                a0: pt.edge,
+                a1: (y1 - y0) - pb.edge,
+                p: pr,
+            },
+            Side {
+                origin: [x1, y0],
+                along: [-1.0, 0.0],
+                inward: [0.0, 1.0],
+                a0: pr.edge,
+                a1: (x1 - x0) - pl.edge,
+                p: pb,
+            },
+            Side {
+                origin: [x0, y1],
+                along: [1.0, 0.0],
+                inward: [0.0, -1.0],
+                a0: pl.edge,
+                a1: (x1 - x0) - pr.edge,
+                p: pt,
+            },
         ];
         for (k, side) in sides.iter().enumerate() {
             let mut rng = self.grid.cell_rng(ci, cj, 100 + k as u64);
@@ -692,7 +743,8 @@ impl World {
                     self.surfaces.add(sem, 0, refl, 0.0)
                 });
                 let v = |x: f64, y: f64| Vec3::new(x as f32, y as f32, (g.h0(x, y) + off + bump(sem, x, y)) as f32);
-                let (a, b, c, d) = (v(xb[ix], yb[iy]), v(xb[ix + 1], yb[iy]), v(xb[ix + 1], yb[iy + 1]), v(xb[ix], yb[iy + 1]));
+                let (a, b, c, d) =
+                    (v(xb[ix], yb[iy]), v(xb[ix + 1], yb[iy]), v(xb[ix + 1], yb[iy + 1]), v(xb[ix], yb[iy + 1]));
                 tris.push(Prim { shape: Shape::Tri { v0: a, e1: b - a, e2: c - a }, surf });
                 tris.push(Prim { shape: Shape::Tri { v0: a, e1: c - a, e2: d - a }, surf });
                 if off <= 0.0 {
@@ -710,7 +762,8 @@ impl World {
                     if !lower {
                         continue;
                     }
-                    let top = |x: f64, y: f64| Vec3::new(x as f32, y as f32, (g.h0(x, y) + off + bump(sem, x, y)) as f32);
+                    let top =
+                        |x: f64, y: f64| Vec3::new(x as f32, y as f32, (g.h0(x, y) + off + bump(sem, x, y)) as f32);
                     let bot = |x: f64, y: f64| Vec3::new(x as f32, y as f32, (g.h0(x, y) - 0.05) as f32);
                     let (p0, p1, q0, q1) = (bot(p.0, p.1), top(p.0, p.1), bot(q.0, q.1), top(q.0, q.1));
                     tris.push(Prim { shape: Shape::Tri { v0: p0, e1: q0 - p0, e2: q1 - p0 }, surf });
@@ -919,19 +972,32 @@ impl World {
                         // A paved driveway (other-ground) from the sidewalk to the house, through the gap the
                         // fence leaves: a 10 cm slab whose top lies 2 cm above the yard's mean level.
                         let paving = self.surfaces.add(Sem::OtherGround, 0, rng.random_range(0.22..0.35), 0.0);
-                        let slab = [Part { shape: ob::bx([0.0, 0.0, -0.03], [drive as f32 - 0.4, setback as f32, 0.1]), surf: paving }];
+                        let slab = [Part {
+                            shape: ob::bx([0.0, 0.0, -0.03], [drive as f32 - 0.4, setback as f32, 0.1]),
+                            surf: paving,
+                        }];
                         self.place(&slab, side.at(a + lot - drive / 2.0, e + setback / 2.0), c, fwd);
                     }
                     // Bushes against the house, a tree in the yard, sometimes a car in the drive.
                     for _ in 0..rng.random_range(2..8) {
                         let parts = (self.models.bush)(rng, &mut self.surfaces);
-                        self.place(&parts, side.at(a + lot / 2.0 + rng.random_range(-w / 2.0..w / 2.0), e + setback - 0.5), c, fwd);
+                        self.place(
+                            &parts,
+                            side.at(a + lot / 2.0 + rng.random_range(-w / 2.0..w / 2.0), e + setback - 0.5),
+                            c,
+                            fwd,
+                        );
                     }
                     // Front-yard trees stand between the fence and the house and hide much of it.
                     for _ in 0..rng.random_range(2..6) {
                         let big = rng.random_bool(0.6);
                         let parts = (self.models.tree)(rng, &mut self.surfaces, big);
-                        self.place(&parts, side.at(a + rng.random_range(1.0..lot), e + rng.random_range(1.5..setback)), c, 0.0);
+                        self.place(
+                            &parts,
+                            side.at(a + rng.random_range(1.0..lot), e + rng.random_range(1.5..setback)),
+                            c,
+                            0.0,
+                        );
                     }
                     if rng.random_bool(0.15) {
                         let inst = self.instance();
@@ -999,7 +1065,7 @@ impl World {
                 let l = a1 - a0;
                 for _ in 0..((l / 12.0) as usize) {
                     let big = rng.random_bool(0.5);
-                        let parts = (self.models.tree)(rng, &mut self.surfaces, big);
+                    let parts = (self.models.tree)(rng, &mut self.surfaces, big);
                     self.place(&parts, side.at(rng.random_range(a0..a1), e + rng.random_range(2.0..20.0)), c, 0.0);
                 }
                 for _ in 0..((l / 15.0) as usize) {
@@ -1009,7 +1075,12 @@ impl World {
                 for _ in 0..poisson(rng, l / 25.0) {
                     let inst = self.instance();
                     let parts = (self.models.person)(rng, &mut self.surfaces, Sem::Person, inst);
-                    self.place(&parts, side.at(rng.random_range(a0..a1), e + rng.random_range(1.0..15.0)), c, rng.random_range(0.0..std::f32::consts::TAU));
+                    self.place(
+                        &parts,
+                        side.at(rng.random_range(a0..a1), e + rng.random_range(1.0..15.0)),
+                        c,
+                        rng.random_range(0.0..std::f32::consts::TAU),
+                    );
                 }
                 // A bicycle rack: a row of bicycles, each its own instance.
                 if rng.random_bool(0.25) {
@@ -1058,7 +1129,11 @@ impl World {
             let right = [sn, -c];
             for k in 0..6 {
                 let q = [p[0] + c * k as f64 * 2.2 + right[0] * side_d, p[1] + sn * k as f64 * 2.2 + right[1] * side_d];
-                let parts = if k % 2 == 0 { (self.models.barrier)(rng, &mut self.surfaces, 2.0) } else { (self.models.cone)(rng, &mut self.surfaces) };
+                let parts = if k % 2 == 0 {
+                    (self.models.barrier)(rng, &mut self.surfaces, 2.0)
+                } else {
+                    (self.models.cone)(rng, &mut self.surfaces)
+                };
                 self.object_instance(&parts);
                 self.place(&parts, q, 0.0, yaw as f32);
             }
@@ -1116,7 +1191,8 @@ impl World {
             let other = [ij[0] + d[0] as i32, ij[1] + d[1] as i32];
             (ij.min(other), dir % 2)
         };
-        let driven: std::collections::BTreeSet<([i32; 2], usize)> = nodes.iter().map(|&(ij, dir)| segment(ij, dir)).collect();
+        let driven: std::collections::BTreeSet<([i32; 2], usize)> =
+            nodes.iter().map(|&(ij, dir)| segment(ij, dir)).collect();
         let mut out = Vec::new();
         let mut from = 0usize;
         for &(ij, _) in nodes {
@@ -1142,7 +1218,9 @@ impl World {
     /// that the route does not take: seen through the crossing for a few seconds and from a distance, as
     /// the real drives see most trucks and buses, rather than passed at the curb for a whole block.
     fn park_off_route(&mut self, rng: &mut ChaCha8Rng, sem: Sem, s: f64, crossings: &mut [Crossing]) -> bool {
-        let Some(x) = crossings.iter_mut().min_by(|a, b| (a.s - s).abs().total_cmp(&(b.s - s).abs())) else { return false };
+        let Some(x) = crossings.iter_mut().min_by(|a, b| (a.s - s).abs().total_cmp(&(b.s - s).abs())) else {
+            return false;
+        };
         // Slots fill arm by arm, side by side, then further down: no two vehicles share one.
         let q = x.used as usize;
         x.used += 1;
@@ -1151,7 +1229,8 @@ impl World {
         let depth = (q / (2 * x.arms.len())) as f64;
         let (i, j) = (x.ij[0] as usize, x.ij[1] as usize);
         // The arm runs along x on street line y = ys[j] (cross-section py[j]), the street it leaves along y.
-        let (arm_p, across) = if arm % 2 == 0 { (self.grid.py[j], self.grid.px[i]) } else { (self.grid.px[i], self.grid.py[j]) };
+        let (arm_p, across) =
+            if arm % 2 == 0 { (self.grid.py[j], self.grid.px[i]) } else { (self.grid.px[i], self.grid.py[j]) };
         let d = route::DIRS[arm];
         let right = [d[1], -d[0]];
         let centre = route::Grid::node(&self.grid, x.ij);
@@ -1216,7 +1295,9 @@ impl World {
             Sem::Person => self.spawn_agent(rng, 1, s),
             Sem::Bicyclist => self.spawn_agent(rng, 2, s),
             Sem::Motorcyclist => self.spawn_agent(rng, 3, s),
-            Sem::Car | Sem::Truck | Sem::Bus | Sem::OtherVehicle if self.edition >= PARKED_FLOOR_EDITION && !rng.random_bool(moving_share(sem)) => {
+            Sem::Car | Sem::Truck | Sem::Bus | Sem::OtherVehicle
+                if self.edition >= PARKED_FLOOR_EDITION && !rng.random_bool(moving_share(sem)) =>
+            {
                 // Parked at the curb: in the parking strip where the street has one, else up on the sidewalk
                 // (as German residential streets allow), on either side.
                 let inst = self.instance();
@@ -1227,7 +1308,8 @@ impl World {
                     _ => models.van,
                 };
                 let parts = model(rng, &mut self.surfaces, sem, inst);
-                let (d, z) = if profile.park > 0.0 { (profile.hw + profile.park / 2.0, 0.0) } else { (profile.hw + 1.25, curb) };
+                let (d, z) =
+                    if profile.park > 0.0 { (profile.hw + profile.park / 2.0, 0.0) } else { (profile.hw + 1.25, curb) };
                 self.place(&parts, at(0.0, side * d), z, face);
             }
             Sem::Truck => self.spawn_agent(rng, 4, s),
@@ -1395,10 +1477,34 @@ impl World {
                 let parts = (self.models.rider)(rng, &mut self.surfaces, Sem::Motorcyclist, inst, true);
                 (-3.5, -1.0, rng.random_range(8.0..14.0), parts, 0.0)
             }
-            4 => (-3.5, -1.0, rng.random_range(6.0..10.0), (self.models.truck)(rng, &mut self.surfaces, Sem::Truck, inst), 0.0),
-            6 => (-3.5, -1.0, rng.random_range(7.0..12.0), (self.models.van)(rng, &mut self.surfaces, Sem::OtherVehicle, inst), 0.0),
-            7 => (-3.5, -1.0, rng.random_range(8.0..14.0), (self.models.car)(rng, &mut self.surfaces, Sem::Car, inst), 0.0),
-            _ => (-3.5, -1.0, rng.random_range(6.0..10.0), (self.models.bus)(rng, &mut self.surfaces, Sem::Bus, inst), 0.0),
+            4 => (
+                -3.5,
+                -1.0,
+                rng.random_range(6.0..10.0),
+                (self.models.truck)(rng, &mut self.surfaces, Sem::Truck, inst),
+                0.0,
+            ),
+            6 => (
+                -3.5,
+                -1.0,
+                rng.random_range(7.0..12.0),
+                (self.models.van)(rng, &mut self.surfaces, Sem::OtherVehicle, inst),
+                0.0,
+            ),
+            7 => (
+                -3.5,
+                -1.0,
+                rng.random_range(8.0..14.0),
+                (self.models.car)(rng, &mut self.surfaces, Sem::Car, inst),
+                0.0,
+            ),
+            _ => (
+                -3.5,
+                -1.0,
+                rng.random_range(6.0..10.0),
+                (self.models.bus)(rng, &mut self.surfaces, Sem::Bus, inst),
+                0.0,
+            ),
         };
         self.surfaces.set_moving(&parts);
         let p0 = [p[0] + right[0] * lat, p[1] + right[1] * lat];

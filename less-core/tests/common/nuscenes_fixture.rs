@@ -25,18 +25,37 @@ pub const SWEEPS_BETWEEN: usize = 9;
 
 /// (category name, coarse class in less's spelling, or None for ignore), in the canonical index order.
 pub const CATEGORIES: [(&str, Option<&str>); 32] = [
-    ("noise", None), ("animal", None), ("human.pedestrian.adult", Some("pedestrian")),
-    ("human.pedestrian.child", Some("pedestrian")), ("human.pedestrian.construction_worker", Some("pedestrian")),
-    ("human.pedestrian.personal_mobility", None), ("human.pedestrian.police_officer", Some("pedestrian")),
-    ("human.pedestrian.stroller", None), ("human.pedestrian.wheelchair", None), ("movable_object.barrier", Some("barrier")),
-    ("movable_object.debris", None), ("movable_object.pushable_pullable", None),
-    ("movable_object.trafficcone", Some("traffic-cone")), ("static_object.bicycle_rack", None),
-    ("vehicle.bicycle", Some("bicycle")), ("vehicle.bus.bendy", Some("bus")), ("vehicle.bus.rigid", Some("bus")),
-    ("vehicle.car", Some("car")), ("vehicle.construction", Some("construction-vehicle")),
-    ("vehicle.emergency.ambulance", None), ("vehicle.emergency.police", None), ("vehicle.motorcycle", Some("motorcycle")),
-    ("vehicle.trailer", Some("trailer")), ("vehicle.truck", Some("truck")), ("flat.driveable_surface", Some("drivable-surface")),
-    ("flat.other", Some("other-flat")), ("flat.sidewalk", Some("sidewalk")), ("flat.terrain", Some("terrain")),
-    ("static.manmade", Some("manmade")), ("static.other", None), ("static.vegetation", Some("vegetation")),
+    ("noise", None),
+    ("animal", None),
+    ("human.pedestrian.adult", Some("pedestrian")),
+    ("human.pedestrian.child", Some("pedestrian")),
+    ("human.pedestrian.construction_worker", Some("pedestrian")),
+    ("human.pedestrian.personal_mobility", None),
+    ("human.pedestrian.police_officer", Some("pedestrian")),
+    ("human.pedestrian.stroller", None),
+    ("human.pedestrian.wheelchair", None),
+    ("movable_object.barrier", Some("barrier")),
+    ("movable_object.debris", None),
+    ("movable_object.pushable_pullable", None),
+    ("movable_object.trafficcone", Some("traffic-cone")),
+    ("static_object.bicycle_rack", None),
+    ("vehicle.bicycle", Some("bicycle")),
+    ("vehicle.bus.bendy", Some("bus")),
+    ("vehicle.bus.rigid", Some("bus")),
+    ("vehicle.car", Some("car")),
+    ("vehicle.construction", Some("construction-vehicle")),
+    ("vehicle.emergency.ambulance", None),
+    ("vehicle.emergency.police", None),
+    ("vehicle.motorcycle", Some("motorcycle")),
+    ("vehicle.trailer", Some("trailer")),
+    ("vehicle.truck", Some("truck")),
+    ("flat.driveable_surface", Some("drivable-surface")),
+    ("flat.other", Some("other-flat")),
+    ("flat.sidewalk", Some("sidewalk")),
+    ("flat.terrain", Some("terrain")),
+    ("static.manmade", Some("manmade")),
+    ("static.other", None),
+    ("static.vegetation", Some("vegetation")),
     ("vehicle.ego", None),
 ];
 
@@ -166,13 +185,19 @@ pub fn world(scene: usize) -> Vec<([f64; 3], usize)> {
     for h in 0..17 {
         for a in 0..4 {
             let ang = a as f64 * std::f64::consts::FRAC_PI_2;
-            pts.push((at(18.0 + 0.2 * ang.cos(), -4.0 + 0.2 * ang.sin(), 0.05 + h as f64 * 0.1), category("human.pedestrian.adult")));
+            pts.push((
+                at(18.0 + 0.2 * ang.cos(), -4.0 + 0.2 * ang.sin(), 0.05 + h as f64 * 0.1),
+                category("human.pedestrian.adult"),
+            ));
         }
     }
     // A tree crown and a traffic cone.
     for a in 0..40 {
         let ang = a as f64 * 0.157;
-        pts.push((at(24.0 + 1.5 * ang.cos(), 8.0 + 1.5 * ang.sin(), 3.0 + 0.3 * (a % 5) as f64), category("static.vegetation")));
+        pts.push((
+            at(24.0 + 1.5 * ang.cos(), 8.0 + 1.5 * ang.sin(), 3.0 + 0.3 * (a % 5) as f64),
+            category("static.vegetation"),
+        ));
     }
     for h in 0..6 {
         pts.push((at(10.0, -3.0, 0.1 * h as f64), category("movable_object.trafficcone")));
@@ -243,7 +268,9 @@ pub fn write(root: &Path) -> Written {
             let k = f / (SWEEPS_BETWEEN + 1);
             let sd = token(T_DATA, s, f);
             let (t, q) = ego_pose(s, f);
-            ego.push(json!({"token": token(T_EGO, s, f), "timestamp": frame_time(s, f), "rotation": q, "translation": t}));
+            ego.push(
+                json!({"token": token(T_EGO, s, f), "timestamp": frame_time(s, f), "rotation": q, "translation": t}),
+            );
             let pose = sensor_to_world(s, f);
             let mut bytes = Vec::with_capacity(world.len() * 20);
             for (i, (p, _)) in world.iter().enumerate() {
@@ -254,7 +281,8 @@ pub fn write(root: &Path) -> Written {
                 }
             }
             let stem = format!("n015-2018-07-24-11-22-45+0800__LIDAR_TOP__{}.pcd.bin", frame_time(s, f));
-            let filename = if is_key { format!("samples/LIDAR_TOP/{stem}") } else { format!("sweeps/LIDAR_TOP/{stem}") };
+            let filename =
+                if is_key { format!("samples/LIDAR_TOP/{stem}") } else { format!("sweeps/LIDAR_TOP/{stem}") };
             fs::write(root.join(&filename), bytes).unwrap();
             // A sweep belongs to the sample after it (the devkit's convention for the frames between two).
             let owner = if is_key { k } else { (k + 1).min(KEY_FRAMES - 1) };
@@ -305,20 +333,36 @@ pub fn write(root: &Path) -> Written {
     write_json(&tables, "sample_data", Value::Array(sample_data));
     write_json(&tables, "ego_pose", Value::Array(ego));
     write_json(&tables, "lidarseg", Value::Array(lidarseg));
-    write_json(&tables, "sensor", json!([
-        {"token": token(13, 0, 0), "channel": "LIDAR_TOP", "modality": "lidar"},
-        {"token": token(13, 0, 1), "channel": "CAM_FRONT", "modality": "camera"},
-    ]));
-    write_json(&tables, "calibrated_sensor", json!([
-        {"token": cs_token, "sensor_token": token(13, 0, 0), "translation": LIDAR_TRANSLATION, "rotation": LIDAR_ROTATION, "camera_intrinsic": []},
-        {"token": cam_cs, "sensor_token": token(13, 0, 1), "translation": [1.7, 0.0, 1.5], "rotation": [0.5, -0.5, 0.5, -0.5], "camera_intrinsic": [[1266.4, 0.0, 816.3], [0.0, 1266.4, 491.5], [0.0, 0.0, 1.0]]},
-    ]));
+    write_json(
+        &tables,
+        "sensor",
+        json!([
+            {"token": token(13, 0, 0), "channel": "LIDAR_TOP", "modality": "lidar"},
+            {"token": token(13, 0, 1), "channel": "CAM_FRONT", "modality": "camera"},
+        ]),
+    );
+    write_json(
+        &tables,
+        "calibrated_sensor",
+        json!([
+            {"token": cs_token, "sensor_token": token(13, 0, 0), "translation": LIDAR_TRANSLATION, "rotation": LIDAR_ROTATION, "camera_intrinsic": []},
+            {"token": cam_cs, "sensor_token": token(13, 0, 1), "translation": [1.7, 0.0, 1.5], "rotation": [0.5, -0.5, 0.5, -0.5], "camera_intrinsic": [[1266.4, 0.0, 816.3], [0.0, 1266.4, 491.5], [0.0, 0.0, 1.0]]},
+        ]),
+    );
     // The tables the devkit loads besides (empty where the fixture has nothing), and one map.
     for t in ["attribute", "visibility", "instance", "sample_annotation"] {
         write_json(&tables, t, json!([]));
     }
-    write_json(&tables, "log", json!([{"token": log_token, "logfile": "fixture", "vehicle": "n015", "date_captured": "2018-07-24", "location": "singapore-onenorth"}]));
-    write_json(&tables, "map", json!([{"token": token(14, 0, 0), "log_tokens": [log_token], "category": "semantic_prior", "filename": "maps/fixture.png"}]));
+    write_json(
+        &tables,
+        "log",
+        json!([{"token": log_token, "logfile": "fixture", "vehicle": "n015", "date_captured": "2018-07-24", "location": "singapore-onenorth"}]),
+    );
+    write_json(
+        &tables,
+        "map",
+        json!([{"token": token(14, 0, 0), "log_tokens": [log_token], "category": "semantic_prior", "filename": "maps/fixture.png"}]),
+    );
     fs::write(root.join("maps/fixture.png"), PNG_1X1).unwrap();
     Written { key_tokens, all_tokens, points_per_frame, class_points }
 }

@@ -22,8 +22,8 @@ pub fn escape(text: &str) -> String {
     let mut out = String::with_capacity(text.len() + text.len() / 8);
     for c in text.chars() {
         match c {
-            '\\' | '#' | '$' | '*' | '_' | '[' | ']' | '<' | '>' | '@' | '~' | '`' | '\'' | '"'
-            | '=' | '-' | '+' | '/' | '.' | ':' => {
+            '\\' | '#' | '$' | '*' | '_' | '[' | ']' | '<' | '>' | '@' | '~' | '`' | '\'' | '"' | '=' | '-' | '+'
+            | '/' | '.' | ':' => {
                 out.push('\\');
                 out.push(c);
             }
@@ -116,33 +116,20 @@ pub(crate) fn locate_figure(root: &Path, target: &str, fig: &Figure) -> FigureFi
             return FigureFile::Found(svg.to_string());
         }
         if usable(&fig.png) {
-            eprintln!(
-                "warning: {target}: figure SVG {} is missing, using the PNG",
-                root.join(svg).display()
-            );
+            eprintln!("warning: {target}: figure SVG {} is missing, using the PNG", root.join(svg).display());
             return FigureFile::Found(fig.png.clone());
         }
     } else if usable(&fig.png) {
         return FigureFile::Found(fig.png.clone());
     }
-    let named = fig
-        .svg
-        .as_deref()
-        .filter(|s| !s.is_empty())
-        .unwrap_or(&fig.png)
-        .to_string();
-    eprintln!(
-        "warning: {target}: figure missing: {}",
-        root.join(&named).display()
-    );
+    let named = fig.svg.as_deref().filter(|s| !s.is_empty()).unwrap_or(&fig.png).to_string();
+    eprintln!("warning: {target}: figure missing: {}", root.join(&named).display());
     FigureFile::Missing(named)
 }
 
 /// A plain relative path that stays inside the report folder.
 fn is_inside(path: &str) -> bool {
-    Path::new(path)
-        .components()
-        .all(|c| matches!(c, Component::Normal(_) | Component::CurDir))
+    Path::new(path).components().all(|c| matches!(c, Component::Normal(_) | Component::CurDir))
 }
 
 /// Where in the markup one figure's image call sits, so a compile error there can be traced back.
@@ -252,14 +239,7 @@ pub(crate) fn document(
     out.push_str("#v(0.8cm)\n#outline(title: [Contents], depth: 1)\n\n");
 
     for (i, report) in reports.iter().enumerate() {
-        section(
-            &mut out,
-            &mut figures,
-            i,
-            report,
-            figure_files.get(i).map_or(&[][..], |v| v.as_slice()),
-            broken,
-        );
+        section(&mut out, &mut figures, i, report, figure_files.get(i).map_or(&[][..], |v| v.as_slice()), broken);
     }
     Markup { text: out, figures }
 }
@@ -272,16 +252,8 @@ fn section(
     files: &[FigureFile],
     broken: &HashMap<(usize, usize), String>,
 ) {
-    let heading = if report.title.trim().is_empty() {
-        &report.target
-    } else {
-        &report.title
-    };
-    let _ = writeln!(
-        out,
-        "#pagebreak(weak: true)\n= {}\n",
-        escape(heading.trim())
-    );
+    let heading = if report.title.trim().is_empty() { &report.target } else { &report.title };
+    let _ = writeln!(out, "#pagebreak(weak: true)\n= {}\n", escape(heading.trim()));
     let summary = paragraphs(&report.summary);
     if !summary.is_empty() {
         let _ = writeln!(out, "{summary}\n");
@@ -300,19 +272,16 @@ fn section(
         out.push_str("== Figures\n\n");
         for (j, fig) in report.figures.iter().enumerate() {
             let caption = escape(fig.caption.trim());
-            let file = files.get(j).cloned().unwrap_or_else(|| {
-                FigureFile::Missing(fig.svg.clone().unwrap_or_else(|| fig.png.clone()))
-            });
+            let file = files
+                .get(j)
+                .cloned()
+                .unwrap_or_else(|| FigureFile::Missing(fig.svg.clone().unwrap_or_else(|| fig.png.clone())));
             match (file, broken.get(&(index, j))) {
                 (FigureFile::Found(path), None) => {
                     out.push_str("#figure(chart(");
                     let start = out.len();
                     let _ = write!(out, "image({})", string_literal(&path));
-                    spans.push(FigureSpan {
-                        range: start..out.len(),
-                        key: (index, j),
-                        path,
-                    });
+                    spans.push(FigureSpan { range: start..out.len(), key: (index, j), path });
                     let _ = writeln!(out, "), caption: [{caption}])\n");
                 }
                 (FigureFile::Found(path), Some(message)) => {
@@ -324,11 +293,8 @@ fn section(
                     );
                 }
                 (FigureFile::Missing(path), _) => {
-                    let _ = writeln!(
-                        out,
-                        "#figure(missing[figure missing: {}], caption: [{caption}])\n",
-                        escape(&path)
-                    );
+                    let _ =
+                        writeln!(out, "#figure(missing[figure missing: {}], caption: [{caption}])\n", escape(&path));
                 }
             }
         }
@@ -342,9 +308,7 @@ fn section(
     }
     if !report.meta.is_empty() {
         out.push_str("== Meta\n\n");
-        out.push_str(
-            "#text(size: 8pt, table(columns: (auto, 1fr), table.header([key], [value]),\n",
-        );
+        out.push_str("#text(size: 8pt, table(columns: (auto, 1fr), table.header([key], [value]),\n");
         for (k, v) in &report.meta {
             let _ = writeln!(out, "  [{}], [{}],", escape(k), escape(v));
         }
@@ -359,35 +323,20 @@ fn write_claim(out: &mut String, claim: &Claim) {
         None => "luma(100)",
     };
     let verdict = claim.verdict();
-    let _ = write!(
-        out,
-        "+ #text(fill: {colour}, strong[{verdict}]): {}",
-        escape(claim.text.trim())
-    );
+    let _ = write!(out, "+ #text(fill: {colour}, strong[{verdict}]): {}", escape(claim.text.trim()));
     if claim.evidence.trim().is_empty() {
         out.push('\n');
     } else {
-        let _ = writeln!(
-            out,
-            " \\ #text(size: 0.9em)[Evidence: {}]",
-            escape(claim.evidence.trim())
-        );
+        let _ = writeln!(out, " \\ #text(size: 0.9em)[Evidence: {}]", escape(claim.evidence.trim()));
     }
 }
 
 fn write_table(out: &mut String, target: &str, table: &Table) {
     let name = escape(table.name.trim());
     let caption = escape(table.caption.trim());
-    let caption = if caption.is_empty() {
-        format!("#strong[{name}]")
-    } else {
-        format!("#strong[{name}.] {caption}")
-    };
+    let caption = if caption.is_empty() { format!("#strong[{name}]") } else { format!("#strong[{name}.] {caption}") };
     if let Err(e) = table.validate() {
-        eprintln!(
-            "warning: {target}: table `{}` is not shown: {e}",
-            table.name
-        );
+        eprintln!("warning: {target}: table `{}` is not shown: {e}", table.name);
         let _ = writeln!(
             out,
             "#figure(kind: table, caption: [{caption}], missing[table not shown: {}])\n",
@@ -396,10 +345,7 @@ fn write_table(out: &mut String, target: &str, table: &Table) {
         return;
     }
     if table.columns.is_empty() {
-        let _ = writeln!(
-            out,
-            "#figure(kind: table, caption: [{caption}], missing[table has no columns])\n"
-        );
+        let _ = writeln!(out, "#figure(kind: table, caption: [{caption}], missing[table has no columns])\n");
         return;
     }
     let n = table.columns.len();
@@ -416,17 +362,12 @@ fn write_table(out: &mut String, target: &str, table: &Table) {
     let mut nats: Vec<Vec<String>> = Vec::with_capacity(n);
     for col in &table.columns {
         let header = col.name.trim();
-        let mut min: Vec<String> = header
-            .split_whitespace()
-            .map(|w| format!("strong[{}]", escape(w)))
-            .collect();
+        let mut min: Vec<String> = header.split_whitespace().map(|w| format!("strong[{}]", escape(w))).collect();
         let mut nat = vec![format!("strong[{}]", escape(header))];
         for row in 0..table.n_rows() {
             let cell = cell_text(&col.values, row, col.decimals);
             match col.values {
-                Values::Str(_) => {
-                    min.extend(cell.split_whitespace().map(|w| format!("[{}]", escape(w))))
-                }
+                Values::Str(_) => min.extend(cell.split_whitespace().map(|w| format!("[{}]", escape(w)))),
                 Values::F64(_) => min.push(format!("[{}]", escape(&cell))),
             }
             nat.push(format!("[{}]", escape(&cell)));
@@ -439,26 +380,10 @@ fn write_table(out: &mut String, target: &str, table: &Table) {
         nats.push(nat);
     }
     let array = |items: &[String]| format!("({},)", items.join(", "));
-    let _ = writeln!(
-        out,
-        "#figure(kind: table, caption: [{caption}], text(size: {}, fit-table(",
-        table_font_size(n)
-    );
-    let _ = writeln!(
-        out,
-        "  ({},),",
-        mins.iter().map(|c| array(c)).collect::<Vec<_>>().join(", ")
-    );
-    let _ = writeln!(
-        out,
-        "  ({},),",
-        nats.iter().map(|c| array(c)).collect::<Vec<_>>().join(", ")
-    );
-    let _ = writeln!(
-        out,
-        "  cols => table(\n  columns: cols,\n  align: ({},),",
-        align.join(", ")
-    );
+    let _ = writeln!(out, "#figure(kind: table, caption: [{caption}], text(size: {}, fit-table(", table_font_size(n));
+    let _ = writeln!(out, "  ({},),", mins.iter().map(|c| array(c)).collect::<Vec<_>>().join(", "));
+    let _ = writeln!(out, "  ({},),", nats.iter().map(|c| array(c)).collect::<Vec<_>>().join(", "));
+    let _ = writeln!(out, "  cols => table(\n  columns: cols,\n  align: ({},),", align.join(", "));
     out.push_str("  table.header(");
     for (k, col) in table.columns.iter().enumerate() {
         if k > 0 {
@@ -470,11 +395,7 @@ fn write_table(out: &mut String, target: &str, table: &Table) {
     for row in 0..table.n_rows() {
         out.push_str("  ");
         for col in &table.columns {
-            let _ = write!(
-                out,
-                "[{}], ",
-                escape(&cell_text(&col.values, row, col.decimals))
-            );
+            let _ = write!(out, "[{}], ", escape(&cell_text(&col.values, row, col.decimals)));
         }
         out.push('\n');
     }
@@ -500,17 +421,11 @@ mod tests {
         assert_eq!(escape("plain text, 42%"), "plain text, 42%");
         assert_eq!(escape("a*b_c"), "a\\*b\\_c");
         assert_eq!(escape("#let x = $y$"), "\\#let x \\= \\$y\\$");
-        assert_eq!(
-            escape("[a] <b> @c ~d `e`"),
-            "\\[a\\] \\<b\\> \\@c \\~d \\`e\\`"
-        );
+        assert_eq!(escape("[a] <b> @c ~d `e`"), "\\[a\\] \\<b\\> \\@c \\~d \\`e\\`");
         assert_eq!(escape("back\\slash"), "back\\\\slash");
         assert_eq!(escape("0.5 -> 1"), "0\\.5 \\-\\> 1");
         assert_eq!(escape("two\nlines\r\nhere"), "two lines  here");
-        assert_eq!(
-            escape("mIoU — 24.2 ±0.3 ünïcode"),
-            "mIoU — 24\\.2 ±0\\.3 ünïcode"
-        );
+        assert_eq!(escape("mIoU — 24.2 ±0.3 ünïcode"), "mIoU — 24\\.2 ±0\\.3 ünïcode");
         assert_eq!(escape(""), "");
     }
 
@@ -544,21 +459,11 @@ mod tests {
             kinds(&tree, &mut found);
             for kind in found {
                 assert!(
-                    matches!(
-                        kind,
-                        SyntaxKind::Markup
-                            | SyntaxKind::Text
-                            | SyntaxKind::Escape
-                            | SyntaxKind::Space
-                    ),
+                    matches!(kind, SyntaxKind::Markup | SyntaxKind::Text | SyntaxKind::Escape | SyntaxKind::Space),
                     "{s:?} escaped to {escaped:?} parses with a {kind:?} node"
                 );
             }
-            assert!(
-                tree.errors_and_warnings().0.is_empty(),
-                "{s:?}: {:?}",
-                tree.errors_and_warnings()
-            );
+            assert!(tree.errors_and_warnings().0.is_empty(), "{s:?}: {:?}", tree.errors_and_warnings());
         }
     }
 
@@ -567,25 +472,14 @@ mod tests {
         let lit = string_literal("figures/a \"b\"\\c\n.svg");
         assert_eq!(lit, "\"figures/a \\\"b\\\"\\\\c\\n.svg\"");
         let tree = typst_syntax::parse_code(&lit);
-        assert!(
-            tree.errors_and_warnings().0.is_empty(),
-            "{:?}",
-            tree.errors_and_warnings()
-        );
+        assert!(tree.errors_and_warnings().0.is_empty(), "{:?}", tree.errors_and_warnings());
     }
 
     #[test]
     fn numbers_are_formatted_like_markdown() {
-        let table = Table::new(
-            "t",
-            "",
-            vec![Column::f64(
-                "x",
-                [Some(1.23456), None, Some(-0.0001), Some(-2.5), Some(7.0)],
-                2,
-            )],
-        )
-        .unwrap();
+        let table =
+            Table::new("t", "", vec![Column::f64("x", [Some(1.23456), None, Some(-0.0001), Some(-2.5), Some(7.0)], 2)])
+                .unwrap();
         // As less-report's markdown writes them.
         let want = ["1.23", "—", "0.00", "-2.50", "7.00"];
         for (row, w) in want.iter().enumerate() {

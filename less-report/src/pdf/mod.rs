@@ -16,7 +16,7 @@ pub use typst::{Typst, TYPST_VERSION};
 use markup::{FigureFile, FigureSpan};
 use typst::Compiled;
 
-use crate::{ReportError, Report, ORDER};
+use crate::{Report, ReportError, ORDER};
 
 /// What [`render`] produced.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -30,7 +30,13 @@ pub struct Rendered {
 
 /// Renders every report in `reports_dir` into the PDF `out` (written atomically). `title` heads the first
 /// page, followed by the `preamble` paragraphs (profile, seeds, commit, wall time) and the contents.
-pub fn render(typst: &Typst, reports_dir: &Path, out: &Path, title: &str, preamble: &[String]) -> Result<Rendered, ReportError> {
+pub fn render(
+    typst: &Typst,
+    reports_dir: &Path,
+    out: &Path,
+    title: &str,
+    preamble: &[String],
+) -> Result<Rendered, ReportError> {
     let reports: Vec<Report> = load_reports(reports_dir)?.into_iter().map(|(_, r)| r).collect();
     let scratch = crate::fsutil::tmp_path(out);
     if let Some(parent) = out.parent().filter(|p| !p.as_os_str().is_empty()) {
@@ -105,12 +111,22 @@ fn compile(
             Compiled::Pdf { pages } => return Ok(pages),
             Compiled::Failed(d) => d,
         };
-        let new: Vec<_> = failed_figures(&doc.text, &doc.figures, &diagnostic).into_iter().filter(|(k, _, _)| !broken.contains_key(k)).collect();
+        let new: Vec<_> = failed_figures(&doc.text, &doc.figures, &diagnostic)
+            .into_iter()
+            .filter(|(k, _, _)| !broken.contains_key(k))
+            .collect();
         if new.is_empty() {
-            return Err(ReportError::Typst { path: root.to_path_buf(), diagnostic: quote_markup(&doc.text, &diagnostic) });
+            return Err(ReportError::Typst {
+                path: root.to_path_buf(),
+                diagnostic: quote_markup(&doc.text, &diagnostic),
+            });
         }
         for (key, path, message) in new {
-            eprintln!("warning: {}: figure {} could not be rendered: {message}", reports[key.0].target, root.join(&path).display());
+            eprintln!(
+                "warning: {}: figure {} could not be rendered: {message}",
+                reports[key.0].target,
+                root.join(&path).display()
+            );
             broken.insert(key, message);
         }
     }
@@ -215,8 +231,18 @@ mod tests {
         assert_eq!(
             got,
             vec![
-                Located { message: "failed to parse SVG (unexpected end of stream)".into(), file: "figures/bad.svg".into(), line: 1, column: 0 },
-                Located { message: "file not found (searched at /r/figures/nope.svg)".into(), file: "__typst_py_bytes__.typ".into(), line: 4, column: 7 },
+                Located {
+                    message: "failed to parse SVG (unexpected end of stream)".into(),
+                    file: "figures/bad.svg".into(),
+                    line: 1,
+                    column: 0
+                },
+                Located {
+                    message: "file not found (searched at /r/figures/nope.svg)".into(),
+                    file: "__typst_py_bytes__.typ".into(),
+                    line: 4,
+                    column: 7
+                },
             ]
         );
     }

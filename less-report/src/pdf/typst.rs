@@ -88,7 +88,8 @@ impl Typst {
         let lock = less_core::runs::FolderLock::wait(&dir, "the typst environment")
             .map_err(|e| ReportError::typst_setup(&dir, e.to_string()))?;
         let venv = dir.join("venv");
-        let python = if cfg!(windows) { venv.join("Scripts").join("python.exe") } else { venv.join("bin").join("python") };
+        let python =
+            if cfg!(windows) { venv.join("Scripts").join("python.exe") } else { venv.join("bin").join("python") };
         let fonts = dir.join("fonts");
         if !(dir.join(READY).is_file() && python.is_file()) {
             setup(&dir, &venv, &python, &fonts)?;
@@ -126,14 +127,20 @@ impl Typst {
         }
         if !out.status.success() {
             let _ = std::fs::remove_file(scratch);
-            return Err(ReportError::typst_setup(&self.python, format!("the typst script failed ({}): {}", out.status, stderr.trim())));
+            return Err(ReportError::typst_setup(
+                &self.python,
+                format!("the typst script failed ({}): {}", out.status, stderr.trim()),
+            ));
         }
         let stdout = String::from_utf8_lossy(&out.stdout);
         match stdout.trim().parse::<usize>() {
             Ok(pages) => Ok(Compiled::Pdf { pages }),
             Err(_) => {
                 let _ = std::fs::remove_file(scratch);
-                Err(ReportError::typst_setup(&self.python, format!("the typst script printed no page count: {stdout:?}")))
+                Err(ReportError::typst_setup(
+                    &self.python,
+                    format!("the typst script printed no page count: {stdout:?}"),
+                ))
             }
         }
     }
@@ -152,7 +159,17 @@ fn setup(dir: &Path, venv: &Path, python: &Path, fonts: &Path) -> Result<(), Rep
     std::fs::write(&req, REQUIREMENTS).map_err(|e| ReportError::io(&req, e))?;
     run(
         Command::new(python)
-            .args(["-m", "pip", "install", "--quiet", "--no-input", "--disable-pip-version-check", "--only-binary=:all:", "--require-hashes", "-r"])
+            .args([
+                "-m",
+                "pip",
+                "install",
+                "--quiet",
+                "--no-input",
+                "--disable-pip-version-check",
+                "--only-binary=:all:",
+                "--require-hashes",
+                "-r",
+            ])
             .arg(&req),
         dir,
         "pip install of the typst wheel",

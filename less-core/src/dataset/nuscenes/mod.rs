@@ -32,8 +32,8 @@ use crate::classes::LabelSpace;
 
 mod write;
 pub use write::{
-    read_submission_scan, submission_scan_path, write_devkit, write_submission_meta, write_submission_scan, SubmissionMeta, Written,
-    SUBMISSION_CLASSES, WRITTEN_VERSION,
+    read_submission_scan, submission_scan_path, write_devkit, write_submission_meta, write_submission_scan,
+    SubmissionMeta, Written, SUBMISSION_CLASSES, WRITTEN_VERSION,
 };
 
 type Result<T> = std::result::Result<T, DatasetError>;
@@ -209,7 +209,9 @@ fn by_token<'a, T>(path: &Path, recs: &'a [T], token: impl Fn(&T) -> &str) -> Re
 }
 
 fn lookup<'a, T>(map: &HashMap<&str, &'a T>, path: &Path, token: &str, what: impl FnOnce() -> String) -> Result<&'a T> {
-    map.get(token).copied().ok_or_else(|| DatasetError::mismatch(path, format!("no record has token {token:?} ({})", what())))
+    map.get(token)
+        .copied()
+        .ok_or_else(|| DatasetError::mismatch(path, format!("no record has token {token:?} ({})", what())))
 }
 
 /// Sensor (or ego) -> world from a translation and a w, x, y, z quaternion.
@@ -242,9 +244,17 @@ fn fine_map(dir: &Path, labelled: bool) -> Result<FineMap> {
             continue;
         };
         let Some(id) = LabelSpace::Nuscenes.raw_id(&c.name) else {
-            return Err(DatasetError::mismatch(&path, format!("category {:?} is not a nuScenes-lidarseg category this build knows", c.name)));
+            return Err(DatasetError::mismatch(
+                &path,
+                format!("category {:?} is not a nuScenes-lidarseg category this build knows", c.name),
+            ));
         };
-        let slot = raw.get_mut(index as usize).ok_or_else(|| DatasetError::mismatch(&path, format!("category {:?} has index {index}, more than a u8 label holds", c.name)))?;
+        let slot = raw.get_mut(index as usize).ok_or_else(|| {
+            DatasetError::mismatch(
+                &path,
+                format!("category {:?} has index {index}, more than a u8 label holds", c.name),
+            )
+        })?;
         if slot.is_some() {
             return Err(DatasetError::mismatch(&path, format!("index {index} is given to two categories")));
         }
@@ -276,18 +286,25 @@ fn read_version(root: &Path, version: &str) -> Result<(BTreeMap<String, SceneFra
     let mut label_by: HashMap<&str, &LidarsegRec> = HashMap::with_capacity(labels.len());
     for l in &labels {
         if label_by.insert(&l.sample_data_token, l).is_some() {
-            return Err(DatasetError::mismatch(&lidarseg_path, format!("sample_data {} has two lidarseg records", l.sample_data_token)));
+            return Err(DatasetError::mismatch(
+                &lidarseg_path,
+                format!("sample_data {} has two lidarseg records", l.sample_data_token),
+            ));
         }
     }
     // Only the LiDAR's records: sample_data also holds every camera and radar frame.
     let lidar_calib = |c: &CalibratedSensorRec| -> Result<bool> {
-        let s = lookup(&sensor_by, &p("sensor"), &c.sensor_token, || format!("the sensor of calibrated_sensor {}", c.token))?;
+        let s = lookup(&sensor_by, &p("sensor"), &c.sensor_token, || {
+            format!("the sensor of calibrated_sensor {}", c.token)
+        })?;
         Ok(s.channel == CHANNEL)
     };
     let mut lidar: HashMap<&str, &SampleDataRec> = HashMap::new();
     let mut key_of_sample: HashMap<&str, &SampleDataRec> = HashMap::new();
     for d in &data {
-        let c = lookup(&calib_by, &calib_p, &d.calibrated_sensor_token, || format!("the calibrated_sensor of sample_data {}", d.token))?;
+        let c = lookup(&calib_by, &calib_p, &d.calibrated_sensor_token, || {
+            format!("the calibrated_sensor of sample_data {}", d.token)
+        })?;
         if !lidar_calib(c)? {
             continue;
         }
@@ -295,16 +312,25 @@ fn read_version(root: &Path, version: &str) -> Result<(BTreeMap<String, SceneFra
             return Err(DatasetError::mismatch(&data_p, format!("token {} is held by two records", d.token)));
         }
         if d.is_key_frame && key_of_sample.insert(&d.sample_token, d).is_some() {
-            return Err(DatasetError::mismatch(&data_p, format!("sample {} has two {CHANNEL} key frames", d.sample_token)));
+            return Err(DatasetError::mismatch(
+                &data_p,
+                format!("sample {} has two {CHANNEL} key frames", d.sample_token),
+            ));
         }
     }
     let frame = |d: &SampleDataRec, want_label: bool| -> Result<Frame> {
         let e = lookup(&pose_by, &pose_p, &d.ego_pose_token, || format!("the ego_pose of sample_data {}", d.token))?;
-        let c = lookup(&calib_by, &calib_p, &d.calibrated_sensor_token, || format!("the calibrated_sensor of sample_data {}", d.token))?;
-        let pose = rigid(&pose_p, &e.token, e.translation, e.rotation)? * rigid(&calib_p, &c.token, c.translation, c.rotation)?;
+        let c = lookup(&calib_by, &calib_p, &d.calibrated_sensor_token, || {
+            format!("the calibrated_sensor of sample_data {}", d.token)
+        })?;
+        let pose = rigid(&pose_p, &e.token, e.translation, e.rotation)?
+            * rigid(&calib_p, &c.token, c.translation, c.rotation)?;
         let label = if want_label {
             let l = label_by.get(d.token.as_str()).ok_or_else(|| {
-                DatasetError::mismatch(&lidarseg_path, format!("no lidarseg record for the {CHANNEL} key frame {} ({})", d.token, d.filename))
+                DatasetError::mismatch(
+                    &lidarseg_path,
+                    format!("no lidarseg record for the {CHANNEL} key frame {} ({})", d.token, d.filename),
+                )
             })?;
             Some(root.join(&l.filename))
         } else {
@@ -322,10 +348,16 @@ fn read_version(root: &Path, version: &str) -> Result<(BTreeMap<String, SceneFra
         while !token.is_empty() {
             let sample = lookup(&sample_by, &sample_p, token, || format!("a sample of scene {}", s.name))?;
             if sample.scene_token != s.token || key.len() > samples.len() {
-                return Err(DatasetError::mismatch(&sample_p, format!("the sample chain of scene {} leaves the scene or loops at {token}", s.name)));
+                return Err(DatasetError::mismatch(
+                    &sample_p,
+                    format!("the sample chain of scene {} leaves the scene or loops at {token}", s.name),
+                ));
             }
             let d = key_of_sample.get(token).ok_or_else(|| {
-                DatasetError::mismatch(&data_p, format!("sample {token} of scene {} has no {CHANNEL} key frame", s.name))
+                DatasetError::mismatch(
+                    &data_p,
+                    format!("sample {token} of scene {} has no {CHANNEL} key frame", s.name),
+                )
             })?;
             key.push(frame(d, labelled)?);
             token = &sample.next;
@@ -334,12 +366,15 @@ fn read_version(root: &Path, version: &str) -> Result<(BTreeMap<String, SceneFra
             return Err(DatasetError::mismatch(&scene_p, format!("scene {} has no samples", s.name)));
         }
         // Every frame: the LiDAR's prev/next chain through the first key frame, within the scene.
-        let in_scene = |d: &SampleDataRec| sample_by.get(d.sample_token.as_str()).is_some_and(|x| x.scene_token == s.token);
+        let in_scene =
+            |d: &SampleDataRec| sample_by.get(d.sample_token.as_str()).is_some_and(|x| x.scene_token == s.token);
         let first = key_of_sample[s.first_sample_token.as_str()];
         let mut before = Vec::new();
         let mut cur = first;
         while !cur.prev.is_empty() {
-            let prev = lookup(&lidar, &data_p, &cur.prev, || format!("the `prev` of {CHANNEL} sample_data {}: a missing sweep", cur.token))?;
+            let prev = lookup(&lidar, &data_p, &cur.prev, || {
+                format!("the `prev` of {CHANNEL} sample_data {}: a missing sweep", cur.token)
+            })?;
             if !in_scene(prev) || before.len() > lidar.len() {
                 break;
             }
@@ -350,7 +385,9 @@ fn read_version(root: &Path, version: &str) -> Result<(BTreeMap<String, SceneFra
         chain.push(first);
         let mut cur = first;
         while !cur.next.is_empty() {
-            let next = lookup(&lidar, &data_p, &cur.next, || format!("the `next` of {CHANNEL} sample_data {}: a missing sweep", cur.token))?;
+            let next = lookup(&lidar, &data_p, &cur.next, || {
+                format!("the `next` of {CHANNEL} sample_data {}: a missing sweep", cur.token)
+            })?;
             if !in_scene(next) || chain.len() > lidar.len() {
                 break;
             }
@@ -360,7 +397,10 @@ fn read_version(root: &Path, version: &str) -> Result<(BTreeMap<String, SceneFra
         let all = chain.into_iter().map(|d| frame(d, false)).collect::<Result<Vec<_>>>()?;
         for w in key.windows(2).chain(all.windows(2)) {
             if w[1].timestamp <= w[0].timestamp {
-                return Err(DatasetError::mismatch(&data_p, format!("scene {}: {CHANNEL} frame {} is not later than {}", s.name, w[1].token, w[0].token)));
+                return Err(DatasetError::mismatch(
+                    &data_p,
+                    format!("scene {}: {CHANNEL} frame {} is not later than {}", s.name, w[1].token, w[0].token),
+                ));
             }
         }
         if out.insert(s.name.clone(), SceneFrames { key, all, fine: fine.clone() }).is_some() {
@@ -379,7 +419,10 @@ impl Index {
         let test = root.join("v1.0-test").is_dir().then_some("v1.0-test");
         let versions: Vec<&str> = labelled_version.into_iter().chain(test).collect();
         if versions.is_empty() {
-            return Err(DatasetError::mismatch(root, format!("holds none of the devkit's version folders ({})", VERSIONS.join(", "))));
+            return Err(DatasetError::mismatch(
+                root,
+                format!("holds none of the devkit's version folders ({})", VERSIONS.join(", ")),
+            ));
         }
         let official = splits();
         let (mut train, mut val) = (Vec::new(), Vec::new());
@@ -388,7 +431,10 @@ impl Index {
             let (found, labelled) = read_version(root, v)?;
             if *v == "v1.0-test" && labelled {
                 // The devkit's test version ships no labels; a lidarseg.json there is not the test split.
-                return Err(DatasetError::mismatch(&root.join(v).join("lidarseg.json"), "v1.0-test has labels: not the official test split"));
+                return Err(DatasetError::mismatch(
+                    &root.join(v).join("lidarseg.json"),
+                    "v1.0-test has labels: not the official test split",
+                ));
             }
             let (tr, va): (&[String], &[String]) = match *v {
                 "v1.0-trainval" => (&official.train, &official.val),
@@ -410,7 +456,10 @@ impl Index {
             }
             for (name, s) in found {
                 if scenes.insert(name.clone(), s).is_some() {
-                    return Err(DatasetError::mismatch(&root.join(v).join("scene.json"), format!("scene {name} is also in another version")));
+                    return Err(DatasetError::mismatch(
+                        &root.join(v).join("scene.json"),
+                        format!("scene {name} is also in another version"),
+                    ));
                 }
             }
         }
@@ -471,11 +520,19 @@ pub(super) struct SceneCut {
 /// Points of a `.pcd.bin` of `bytes` bytes.
 fn pcd_points(path: &Path, bytes: u64) -> Result<usize> {
     if !bytes.is_multiple_of(PCD_POINT_BYTES) {
-        return Err(DatasetError::mismatch(path, format!("is {bytes} bytes, not a multiple of 20 (x, y, z, intensity, ring as f32)")));
+        return Err(DatasetError::mismatch(
+            path,
+            format!("is {bytes} bytes, not a multiple of 20 (x, y, z, intensity, ring as f32)"),
+        ));
     }
     let max = kitti::MAX_POINTS_PER_SCAN * PCD_POINT_BYTES;
     if bytes > max {
-        return Err(DatasetError::TooLarge { path: path.to_path_buf(), bytes, max, why: "a scan holds at most 4 Mi points of 20 bytes" });
+        return Err(DatasetError::TooLarge {
+            path: path.to_path_buf(),
+            bytes,
+            max,
+            why: "a scan holds at most 4 Mi points of 20 bytes",
+        });
     }
     Ok((bytes / PCD_POINT_BYTES) as usize)
 }
@@ -513,7 +570,10 @@ pub fn read_lidarseg(path: &Path, expected_points: usize, fine: &FineMap) -> Res
         .enumerate()
         .map(|(i, &b)| {
             fine.raw(b).map(u32::from).ok_or_else(|| {
-                DatasetError::mismatch(path, format!("point {i} has category index {b}, which {} does not list", fine.path.display()))
+                DatasetError::mismatch(
+                    path,
+                    format!("point {i} has category index {b}, which {} does not list", fine.path.display()),
+                )
             })
         })
         .collect()
@@ -526,7 +586,10 @@ mod tests {
     #[test]
     fn the_official_split_parses_with_its_sizes() {
         let s = splits();
-        assert_eq!((s.train.len(), s.val.len(), s.test.len(), s.mini_train.len(), s.mini_val.len()), (700, 150, 150, 8, 2));
+        assert_eq!(
+            (s.train.len(), s.val.len(), s.test.len(), s.mini_train.len(), s.mini_val.len()),
+            (700, 150, 150, 8, 2)
+        );
         assert_eq!(s.mini_val, ["scene-0103", "scene-0916"]);
         // The lists are disjoint, and the mini scenes are trainval scenes.
         let mut all: Vec<&String> = s.train.iter().chain(&s.val).chain(&s.test).collect();

@@ -27,7 +27,10 @@ pub const SUBMISSION_CLASSES: u8 = 16;
 /// class above 16 is refused here, where the bug is, instead of failing the devkit's check later.
 pub fn write_submission_scan(path: &Path, classes: &[u8]) -> Result<()> {
     if let Some(i) = classes.iter().position(|&c| c == 0 || c > SUBMISSION_CLASSES) {
-        return Err(DatasetError::invalid(path, format!("point {i} has class {}: a submission holds 1..=16 only", classes[i])));
+        return Err(DatasetError::invalid(
+            path,
+            format!("point {i} has class {}: a submission holds 1..=16 only", classes[i]),
+        ));
     }
     if let Some(dir) = path.parent() {
         fs::create_dir_all(dir).map_err(DatasetError::io(dir))?;
@@ -118,20 +121,35 @@ pub struct Written {
 /// [`Dataset::open`] refuses.
 pub fn write_devkit(src: &Dataset, out: &Path, progress: &indicatif::ProgressBar) -> Result<Written> {
     if src.info.label_space != LabelSpace::Nuscenes || !matches!(src.layout, Layout::Kitti) {
-        return Err(DatasetError::invalid(out, format!("{} is not a nuScenes-labelled dataset in the SemanticKITTI layout", src.root.display())));
+        return Err(DatasetError::invalid(
+            out,
+            format!("{} is not a nuScenes-labelled dataset in the SemanticKITTI layout", src.root.display()),
+        ));
     }
     let official = splits();
     if src.info.train.len() > official.train.len() || src.info.val.len() > official.val.len() {
         return Err(DatasetError::invalid(out, "more sequences than the official split has scenes"));
     }
-    let scenes: Vec<(String, String)> = src.info.train.iter().cloned().zip(official.train.iter().cloned())
+    let scenes: Vec<(String, String)> = src
+        .info
+        .train
+        .iter()
+        .cloned()
+        .zip(official.train.iter().cloned())
         .chain(src.info.val.iter().cloned().zip(official.val.iter().cloned()))
         .collect();
-    if let Some(taken) = [WRITTEN_VERSION, "samples", "sweeps", "lidarseg", "maps"].iter().find(|d| fs::symlink_metadata(out.join(d)).is_ok()) {
-        return Err(DatasetError::invalid(out, format!("already holds {taken}/; the devkit layout is written into a folder without it")));
+    if let Some(taken) = [WRITTEN_VERSION, "samples", "sweeps", "lidarseg", "maps"]
+        .iter()
+        .find(|d| fs::symlink_metadata(out.join(d)).is_ok())
+    {
+        return Err(DatasetError::invalid(
+            out,
+            format!("already holds {taken}/; the devkit layout is written into a folder without it"),
+        ));
     }
     let tables = out.join(WRITTEN_VERSION);
-    for d in ["samples/LIDAR_TOP", "sweeps/LIDAR_TOP", &format!("lidarseg/{WRITTEN_VERSION}"), "maps", WRITTEN_VERSION] {
+    for d in ["samples/LIDAR_TOP", "sweeps/LIDAR_TOP", &format!("lidarseg/{WRITTEN_VERSION}"), "maps", WRITTEN_VERSION]
+    {
         let dir = out.join(d);
         fs::create_dir_all(&dir).map_err(DatasetError::io(&dir))?;
     }
@@ -162,7 +180,10 @@ pub fn write_devkit(src: &Dataset, out: &Path, progress: &indicatif::ProgressBar
                     }
                 }
                 if key != seq.len() {
-                    return Err(DatasetError::mismatch(&sw.dir, format!("the sweeps of sequence {id} pass {key} of its {} scans' times", seq.len())));
+                    return Err(DatasetError::mismatch(
+                        &sw.dir,
+                        format!("the sweeps of sequence {id} pass {key} of its {} scans' times", seq.len()),
+                    ));
                 }
                 v
             }
@@ -212,9 +233,13 @@ pub fn write_devkit(src: &Dataset, out: &Path, progress: &indicatif::ProgressBar
                 let label_path = format!("lidarseg/{WRITTEN_VERSION}/{}_lidarseg.bin", data_tok(f));
                 let bytes: Vec<u8> = labels
                     .iter()
-                    .map(|&w| u8::try_from(semantic(w)).ok().filter(|&r| LabelSpace::Nuscenes.in_learning_map(r as u16)))
+                    .map(|&w| {
+                        u8::try_from(semantic(w)).ok().filter(|&r| LabelSpace::Nuscenes.in_learning_map(r as u16))
+                    })
                     .collect::<Option<_>>()
-                    .ok_or_else(|| DatasetError::mismatch(&seq.scan_files[k], "holds a label that is no nuScenes raw id (0..=31)"))?;
+                    .ok_or_else(|| {
+                        DatasetError::mismatch(&seq.scan_files[k], "holds a label that is no nuScenes raw id (0..=31)")
+                    })?;
                 kitti::write_atomic(&out.join(&label_path), &bytes)?;
                 seg_t.push(json!({"token": data_tok(f), "sample_data_token": data_tok(f), "filename": label_path}));
                 sample_t.push(json!({
@@ -244,9 +269,18 @@ pub fn write_devkit(src: &Dataset, out: &Path, progress: &indicatif::ProgressBar
     fs::write(out.join("maps/less.png"), PNG_1X1).map_err(DatasetError::io(&out.join("maps/less.png")))?;
     table("category", Value::Array(categories))?;
     table("sensor", json!([{"token": sensor, "channel": CHANNEL, "modality": "lidar"}]))?;
-    table("calibrated_sensor", json!([{"token": cs, "sensor_token": sensor, "translation": [0.0, 0.0, 0.0], "rotation": [1.0, 0.0, 0.0, 0.0], "camera_intrinsic": []}]))?;
-    table("log", json!([{"token": log, "logfile": "less", "vehicle": "less", "date_captured": "2018-08-01", "location": "synthetic"}]))?;
-    table("map", json!([{"token": token("map", "", 0), "log_tokens": [log], "category": "semantic_prior", "filename": "maps/less.png"}]))?;
+    table(
+        "calibrated_sensor",
+        json!([{"token": cs, "sensor_token": sensor, "translation": [0.0, 0.0, 0.0], "rotation": [1.0, 0.0, 0.0, 0.0], "camera_intrinsic": []}]),
+    )?;
+    table(
+        "log",
+        json!([{"token": log, "logfile": "less", "vehicle": "less", "date_captured": "2018-08-01", "location": "synthetic"}]),
+    )?;
+    table(
+        "map",
+        json!([{"token": token("map", "", 0), "log_tokens": [log], "category": "semantic_prior", "filename": "maps/less.png"}]),
+    )?;
     for t in ["attribute", "visibility", "instance", "sample_annotation"] {
         table(t, json!([]))?;
     }
