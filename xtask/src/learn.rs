@@ -405,22 +405,9 @@ pub fn stored_rows(ctx: &Ctx, r: &Resolved, exp: &Experiment, path: &Path) -> Re
 }
 
 /// The experiment files a reproduce target trains from (folder, file stems) and how it moves them over seeds;
-/// `None` for a target that trains nothing.
+/// `None` for a target that trains nothing (the registry, [`crate::targets`], says).
 pub fn training_files(target: &str) -> Option<(&'static str, &'static [&'static str], Seeding)> {
-    use Seeding::{Labels, Training};
-    Some(match target {
-        "fig2" => ("experiments", &["fig2"], Labels),
-        "table2" => ("experiments", &["table2"], Labels),
-        "table3" | "tableS1" => ("experiments", &["table3"], Labels),
-        "table4" => ("ablations", &["table4"], Labels),
-        "table6" => ("experiments", &["table6"], Labels),
-        "table7" | "tableS4" => ("experiments", &["table7"], Labels),
-        "noise" => ("experiments", &["noise"], Labels),
-        "clicks" => ("experiments", &["clicks"], Labels),
-        "curve" => ("experiments", &["curve", "curve-nuscenes"], Training),
-        "recipe" => ("experiments", &["recipe"], Training),
-        _ => return None,
-    })
+    crate::targets::find(target)?.files.map(|f| (f.folder, f.stems, f.seeding))
 }
 
 /// One target's runs, as `reproduce --plan` lists them: every (row, seed) run key, in order.

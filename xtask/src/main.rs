@@ -191,7 +191,7 @@ fn main() -> Result<()> {
                 }
             }
             if let Some(n) = seeds {
-                if let Some(t) = list.iter().find(|t| targets::find(t).is_some_and(|t| t.file_seeded)) {
+                if let Some(t) = list.iter().find(|t| targets::find(t).is_some_and(|t| t.file_seeded())) {
                     bail!("--seeds {n}: `{t}` takes its seeds from its experiment file (`seeds = N`, or `cargo xtask sweep <file> --seeds {n}`)");
                 }
             }
