@@ -270,7 +270,7 @@ impl std::fmt::Display for Violation {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         let section = match self.section {
             Section::Learning => "[learning]".to_string(),
-            Section::LearningOn(p) => format!("[learning] on the {} profile", format!("{p:?}").to_lowercase()),
+            Section::LearningOn(p) => format!("[learning] on the {} profile", p.name()),
             Section::Campaign => "campaign".into(),
             Section::Row => "the row".into(),
         };
@@ -788,7 +788,7 @@ impl Experiment {
             self.learning.clone().ok_or_else(|| invalid(format!("{who} needs a [learning] section to override")))?;
         let on_profile = std::mem::take(&mut base.profile);
         let mut table = toml::Table::try_from(&base).map_err(|e| invalid(format!("[learning]: {e}")))?;
-        let name = format!("{profile:?}").to_lowercase();
+        let name = profile.name();
         for (key, value) in on_profile.get(profile) {
             if !(key.starts_with("train.") || key == "eval_every") {
                 return Err(invalid(format!("[learning.profile.{name}]: `{key}`: a profile overrides keys of `train` (`train.lr`, ...) and `eval_every` only")));

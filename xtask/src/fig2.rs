@@ -4,7 +4,6 @@
 
 use anyhow::{Context, Result};
 use less_core::experiment::LabelSource;
-use less_core::sim::Profile;
 use less_core::LabelSpace;
 use less_report::{bar_chart, BarChart, Column, Figure, Report, Table};
 
@@ -124,13 +123,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
         figures: vec![Figure { caption: "IoU of common and rare classes per arm, mean over the seeds; whiskers span its 95% interval (none for one seed).".into(), png: "figures/fig2.png".into(), svg: Some("figures/fig2.svg".into()) }],
         notes: {
             let mut notes = vec![scans_note];
-            if ctx.profile == Profile::Quick {
-                notes.push(
-                    "The quick profile trains a few steps on seconds of data: a smoke test of the pipeline whose numbers \
-                     say nothing about the method. Use the default profile for results."
-                        .into(),
-                );
-            }
+            notes.extend(learn::quick_note(ctx));
             notes
         },
         meta,

@@ -16,7 +16,9 @@ use crate::progress::progress;
 /// The note every report over trained rows carries on the quick profile.
 pub fn quick_note(ctx: &Ctx) -> Vec<String> {
     if ctx.profile == less_core::sim::Profile::Quick {
-        vec!["The quick profile is a smoke test: its numbers say nothing about the method.".into()]
+        vec!["The quick profile trains a few steps on seconds of data: a smoke test of the pipeline whose numbers say \
+              nothing about the method. Use the default profile for results."
+            .into()]
     } else {
         vec![]
     }

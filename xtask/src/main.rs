@@ -96,7 +96,7 @@ fn main() -> Result<()> {
                 "--seeds".into(),
                 seeds.to_string(),
                 "--profile".into(),
-                format!("{profile:?}").to_lowercase(),
+                less_core::sim::Profile::from(profile).name().to_string(),
                 "--out".into(),
                 out.display().to_string(),
             ]);

@@ -4,7 +4,6 @@
 
 use anyhow::Result;
 use less_core::experiment::LabelSource;
-use less_core::sim::Profile;
 use less_report::{bar_chart, BarChart, Column, Figure, Report, Table};
 
 use crate::ctx::Ctx;
@@ -116,13 +115,7 @@ pub fn run(ctx: &Ctx) -> Result<()> {
          trained to convergence on a GPU; compare the order of the rows and the size of the gaps, not the digits."
             .to_string(),
     ];
-    if ctx.profile == Profile::Quick {
-        notes.push(
-            "The quick profile trains a few steps on seconds of data: a smoke test of the pipeline whose numbers say \
-             nothing about the method. Use the default profile for results."
-                .into(),
-        );
-    }
+    notes.extend(learn::quick_note(ctx));
     Report {
         target: "table4".into(),
         title: exp.title.clone(),
