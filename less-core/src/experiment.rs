@@ -253,7 +253,7 @@ fn locate(e: ExperimentError, text: &str) -> ExperimentError {
 pub enum Section {
     Learning,
     /// `[learning]` on one dataset profile only, after its `[learning.profile.*]` overrides.
-    LearningOn(crate::sim::Profile),
+    LearningOn(crate::sim::RunProfile),
     Campaign,
     Row,
 }
@@ -471,8 +471,8 @@ impl Experiment {
         for row in &self.rows {
             let at = |section: Section| move |v| Violation { row: Some(row.name.clone()), section, v };
             // Each profile's settings: a profile's overrides may move a value out of its range there only.
-            let everywhere = self.row_learning(path, row, crate::sim::Profile::Default)?.violations();
-            for profile in crate::sim::Profile::ALL.into_iter().filter(|&p| p != crate::sim::Profile::Default) {
+            let everywhere = self.row_learning(path, row, crate::sim::RunProfile::Default)?.violations();
+            for profile in crate::sim::RunProfile::ALL.into_iter().filter(|&p| p != crate::sim::RunProfile::Default) {
                 let own =
                     self.row_learning(path, row, profile)?.violations().into_iter().filter(|v| !everywhere.contains(v));
                 out.extend(own.map(at(Section::LearningOn(profile))));
@@ -523,7 +523,7 @@ impl Experiment {
     pub fn with_seed(
         &self,
         path: &Path,
-        profile: crate::sim::Profile,
+        profile: crate::sim::RunProfile,
         seed: u64,
         vary_labels: bool,
     ) -> Result<Experiment, ExperimentError> {
@@ -573,10 +573,10 @@ impl Experiment {
         for (k, row) in exp.rows.iter().enumerate() {
             // A profile overrides `train` only, so what is checked here is the same on every profile; each
             // profile's resolved section must still parse.
-            for profile in crate::sim::Profile::ALL {
+            for profile in crate::sim::RunProfile::ALL {
                 exp.row_learning(path, row, profile)?;
             }
-            let learning = exp.row_learning(path, row, crate::sim::Profile::Default)?;
+            let learning = exp.row_learning(path, row, crate::sim::RunProfile::Default)?;
             exp.row_campaign(path, row, &base_campaign)?;
             if (row.labels == LabelSource::Active) != learning.active.is_some() {
                 return Err(ExperimentError::Invalid {
@@ -619,7 +619,7 @@ impl Experiment {
                     invalid(format!("row `{}`: inloop.model `{}` is not a row above it", row.name, m.model))
                 })?;
                 let model = &exp.rows[j];
-                let ml = exp.row_learning(path, model, crate::sim::Profile::Default)?;
+                let ml = exp.row_learning(path, model, crate::sim::RunProfile::Default)?;
                 if ml.teacher.is_some() {
                     return Err(invalid(format!(
                         "row `{}`: inloop.model `{}` is a multi-scan row; it predicts single scans",
@@ -650,7 +650,7 @@ impl Experiment {
                         )));
                     }
                     let is_teacher =
-                        exp.row_learning(path, &exp.rows[j], crate::sim::Profile::Default)?.teacher.is_some();
+                        exp.row_learning(path, &exp.rows[j], crate::sim::RunProfile::Default)?.teacher.is_some();
                     if is_teacher != (role == "teacher") {
                         return Err(invalid(format!(
                             "row `{}`: distill.{role} `{name}` {} a multi-scan row",
@@ -757,7 +757,7 @@ impl Experiment {
         &self,
         path: &Path,
         row: &RowSpec,
-        profile: crate::sim::Profile,
+        profile: crate::sim::RunProfile,
     ) -> Result<crate::learning::Learning, ExperimentError> {
         self.resolve_learning(path, profile, &row.set, &format!("row `{}`", row.name))
     }
@@ -767,7 +767,7 @@ impl Experiment {
     pub fn base_learning(
         &self,
         path: &Path,
-        profile: crate::sim::Profile,
+        profile: crate::sim::RunProfile,
     ) -> Result<Option<crate::learning::Learning>, ExperimentError> {
         if self.learning.is_none() {
             return Ok(None);
@@ -779,7 +779,7 @@ impl Experiment {
     fn resolve_learning(
         &self,
         path: &Path,
-        profile: crate::sim::Profile,
+        profile: crate::sim::RunProfile,
         set: &BTreeMap<String, toml::Value>,
         who: &str,
     ) -> Result<crate::learning::Learning, ExperimentError> {
@@ -916,7 +916,7 @@ pub(crate) mod tests {
 
     #[test]
     fn a_profile_overrides_train_on_that_profile_only_and_a_rows_set_still_wins() {
-        use crate::sim::Profile;
+        use crate::sim::RunProfile;
         use crate::train::Schedule;
         let dir = tempfile::tempdir().unwrap();
         std::fs::create_dir(dir.path().join("_base_")).unwrap();
@@ -935,7 +935,7 @@ pub(crate) mod tests {
         .unwrap();
         let e = Experiment::load(&file).unwrap();
         let sparse = &e.rows[0];
-        for p in [Profile::Quick, Profile::Default] {
+        for p in [RunProfile::Quick, RunProfile::Default] {
             let t = e.row_learning(&file, sparse, p).unwrap().train;
             assert_eq!(
                 (t.lr, t.schedule, t.batch),
@@ -948,9 +948,12 @@ pub(crate) mod tests {
         std::fs::write(&base, thin).unwrap();
         let e = Experiment::load(&file).unwrap();
         let every = |p| e.row_learning(&file, &e.rows[0], p).unwrap().eval_every.map(|k| k.get());
-        assert_eq!((every(Profile::Quick), every(Profile::Default), every(Profile::Full)), (None, Some(20), None));
+        assert_eq!(
+            (every(RunProfile::Quick), every(RunProfile::Default), every(RunProfile::Full)),
+            (None, Some(20), None)
+        );
         let (sparse, weak) = (&e.rows[0], &e.rows[1]);
-        let full = e.row_learning(&file, sparse, Profile::Full).unwrap();
+        let full = e.row_learning(&file, sparse, RunProfile::Full).unwrap();
         assert_eq!(
             (full.train.lr, full.train.schedule, full.train.batch),
             (1e-3, Schedule::Step, 4),
@@ -958,26 +961,31 @@ pub(crate) mod tests {
         );
         assert!(full.profile.is_empty(), "a resolved row carries no profile overrides");
         // The `+ weak` row sets its own lr: it wins on every profile; the profile's other keys still apply.
-        let t = e.row_learning(&file, weak, Profile::Full).unwrap().train;
+        let t = e.row_learning(&file, weak, RunProfile::Full).unwrap().train;
         assert_eq!((t.lr, t.schedule, t.terms.weak), (0.01, Schedule::Step, true));
         // The recipe a report states: the base on each profile, before any row's own keys.
         let b = |p| e.base_learning(&file, p).unwrap().unwrap().train;
         assert_eq!(
-            (b(Profile::Default).lr, b(Profile::Default).schedule, b(Profile::Full).lr, b(Profile::Full).batch),
+            (
+                b(RunProfile::Default).lr,
+                b(RunProfile::Default).schedule,
+                b(RunProfile::Full).lr,
+                b(RunProfile::Full).batch
+            ),
             (1e-2, Schedule::Cosine { warmup: 0.05 }, 1e-3, 4)
         );
-        assert!(!b(Profile::Full).terms.weak, "the `+ weak` row's own key is not the base's");
+        assert!(!b(RunProfile::Full).terms.weak, "the `+ weak` row's own key is not the base's");
         let stats = ROWS.split("[learning]").next().unwrap().replace("table4", "table1");
         assert_eq!(
             Experiment::parse(Path::new("x.toml"), &stats)
                 .unwrap()
-                .base_learning(Path::new("x.toml"), Profile::Full)
+                .base_learning(Path::new("x.toml"), RunProfile::Full)
                 .unwrap(),
             None
         );
         // Without overrides the resolved section serialises as before (run keys of files without profiles stand).
         let plain = Experiment::parse(Path::new("x.toml"), ROWS).unwrap();
-        let l = plain.row_learning(Path::new("x.toml"), &plain.rows[0], Profile::Full).unwrap();
+        let l = plain.row_learning(Path::new("x.toml"), &plain.rows[0], RunProfile::Full).unwrap();
         assert!(!toml::to_string(&l).unwrap().contains("profile"));
 
         // A key outside `train`, and a value out of its range on one profile, are errors naming the section.
@@ -1004,20 +1012,20 @@ pub(crate) mod tests {
         let (rp, recipe) = committed("recipe.toml");
         let (cp, curve) = committed("curve.toml");
         let rows: Vec<crate::learning::Learning> =
-            recipe.rows.iter().map(|r| recipe.row_learning(&rp, r, crate::sim::Profile::Default).unwrap()).collect();
+            recipe.rows.iter().map(|r| recipe.row_learning(&rp, r, crate::sim::RunProfile::Default).unwrap()).collect();
         let at =
             |name: &str| recipe.rows.iter().position(|r| r.name == name).unwrap_or_else(|| panic!("no row `{name}`"));
         // The shared recipe is the study's pick: the curve's default-backbone row, trained with the shared
         // base, is that row of the study, so both targets share its runs.
         let pick = &rows[at("cosine, peak 1e-2 + Lovász-softmax")];
-        assert_eq!(pick, &curve.row_learning(&cp, &curve.rows[0], crate::sim::Profile::Default).unwrap());
+        assert_eq!(pick, &curve.row_learning(&cp, &curve.rows[0], crate::sim::RunProfile::Default).unwrap());
         // The paper row keeps supplement S.1's settings, and so does the shared base on the full profile.
         let paper = &rows[0].train;
         assert_eq!(
             (paper.schedule, paper.lr, paper.lr_final, paper.decay_at, paper.terms.lovasz),
             (Schedule::Step, 1e-3, 1e-4, 0.7, false)
         );
-        let full = curve.row_learning(&cp, &curve.rows[0], crate::sim::Profile::Full).unwrap().train;
+        let full = curve.row_learning(&cp, &curve.rows[0], crate::sim::RunProfile::Full).unwrap().train;
         assert_eq!(
             (full.schedule, full.lr, full.lr_final, full.decay_at, full.terms.lovasz),
             (Schedule::Step, 1e-3, 1e-4, 0.7, false)
@@ -1110,10 +1118,10 @@ paper_miou = 61.6
     fn rows_override_the_base_learning_section() {
         let p = Path::new("ablations/t.toml");
         let e = Experiment::parse(p, ROWS).unwrap();
-        let base = e.row_learning(p, &e.rows[0], crate::sim::Profile::Default).unwrap();
+        let base = e.row_learning(p, &e.rows[0], crate::sim::RunProfile::Default).unwrap();
         assert!(!base.train.terms.weak && base.train.terms.sparse);
         assert_eq!(base.train.batch, 1);
-        let weak = e.row_learning(p, &e.rows[1], crate::sim::Profile::Default).unwrap();
+        let weak = e.row_learning(p, &e.rows[1], crate::sim::RunProfile::Default).unwrap();
         assert!(weak.train.terms.weak && weak.train.terms.sparse && !weak.train.terms.proto);
         assert_eq!(weak.train.lr, 0.01);
         // Everything not overridden stays the base's.
@@ -1188,7 +1196,7 @@ paper_miou = 61.6
                 .iter()
                 .map(|r| {
                     (
-                        e.row_learning(p, r, crate::sim::Profile::Default).unwrap().train.seed,
+                        e.row_learning(p, r, crate::sim::RunProfile::Default).unwrap().train.seed,
                         e.row_campaign(p, r, &base_campaign).unwrap().seed,
                     )
                 })
@@ -1197,14 +1205,14 @@ paper_miou = 61.6
         let (s0, c0) = seeds(&e)[0];
         assert_eq!(seeds(&e)[1], (40, 7));
         assert_eq!(
-            e.with_seed(p, crate::sim::Profile::Default, 0, true).unwrap(),
+            e.with_seed(p, crate::sim::RunProfile::Default, 0, true).unwrap(),
             e,
             "offset 0 is the file as written"
         );
-        let moved = e.with_seed(p, crate::sim::Profile::Default, 2, true).unwrap();
+        let moved = e.with_seed(p, crate::sim::RunProfile::Default, 2, true).unwrap();
         assert_eq!(seeds(&moved), vec![(s0 + 2, c0 + 2), (42, 9)]);
         // Without vary_labels the labels stay those of the file.
-        let same_labels = e.with_seed(p, crate::sim::Profile::Default, 2, false).unwrap();
+        let same_labels = e.with_seed(p, crate::sim::RunProfile::Default, 2, false).unwrap();
         assert_eq!(seeds(&same_labels), vec![(s0 + 2, c0), (42, 7)]);
     }
 
@@ -1244,7 +1252,7 @@ paper_miou = 61.6
         let good = format!("{ROWS}{teacher}{}", distill("sparse only", "teacher"));
         let e = Experiment::parse(p, &good).unwrap();
         assert_eq!(e.rows[3].distill.as_ref().unwrap().temperature, 4.0);
-        assert!(e.row_learning(p, &e.rows[2], crate::sim::Profile::Default).unwrap().teacher.is_some());
+        assert!(e.row_learning(p, &e.rows[2], crate::sim::RunProfile::Default).unwrap().teacher.is_some());
         let missing = format!("{ROWS}{teacher}{}", distill("sparse onyl", "teacher"));
         let err = Experiment::parse(p, &missing).unwrap_err().to_string();
         assert!(err.contains("sparse onyl") && err.contains("not a row above"), "{err}");
@@ -1258,7 +1266,7 @@ paper_miou = 61.6
         let p = Path::new("t.toml");
         let active = "\n[[rows]]\nname = \"active\"\nlabels = \"active\"\nset = { active = { steps = { quick = 1, default = 2, full = 3 }, selection = { iterations = 4 } } }\n";
         let e = Experiment::parse(p, &format!("{ROWS}{active}")).unwrap();
-        let a = e.row_learning(p, &e.rows[2], crate::sim::Profile::Default).unwrap().active.unwrap();
+        let a = e.row_learning(p, &e.rows[2], crate::sim::RunProfile::Default).unwrap().active.unwrap();
         assert_eq!((a.steps.default, a.selection.iterations, a.fine_tune), (2, 4, true));
         assert_eq!(a.contrastive, crate::active::ContrastiveConfig::default());
         let bare = "\n[[rows]]\nname = \"active\"\nlabels = \"active\"\n";
@@ -1445,7 +1453,7 @@ paper_miou = 61.6
         assert!(m.keep);
         assert_eq!(m.score, crate::inloop::ScoreConfig { entropy: 1.0, rarity: 1.0 });
         assert_eq!(
-            e.row_learning(p, &e.rows[3], crate::sim::Profile::Default).unwrap().budget,
+            e.row_learning(p, &e.rows[3], crate::sim::RunProfile::Default).unwrap().budget,
             crate::learning::LabelBudget::LessShare(0.25)
         );
         // The model must be a row above.

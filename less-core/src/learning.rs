@@ -151,29 +151,29 @@ impl ProfileSets {
     }
 
     /// The overrides of one profile.
-    pub fn get(&self, profile: crate::sim::Profile) -> &BTreeMap<String, toml::Value> {
+    pub fn get(&self, profile: crate::sim::RunProfile) -> &BTreeMap<String, toml::Value> {
         match profile {
-            crate::sim::Profile::Quick => &self.quick,
-            crate::sim::Profile::Default => &self.default,
-            crate::sim::Profile::Full => &self.full,
+            crate::sim::RunProfile::Quick => &self.quick,
+            crate::sim::RunProfile::Default => &self.default,
+            crate::sim::RunProfile::Full => &self.full,
         }
     }
 }
 
 impl ProfileSteps {
     /// The steps of a dataset profile.
-    pub fn get(&self, profile: crate::sim::Profile) -> usize {
+    pub fn get(&self, profile: crate::sim::RunProfile) -> usize {
         match profile {
-            crate::sim::Profile::Quick => self.quick,
-            crate::sim::Profile::Default => self.default,
-            crate::sim::Profile::Full => self.full,
+            crate::sim::RunProfile::Quick => self.quick,
+            crate::sim::RunProfile::Default => self.default,
+            crate::sim::RunProfile::Full => self.full,
         }
     }
 }
 
 impl Learning {
     /// Training steps for a dataset profile.
-    pub fn steps_for(&self, profile: crate::sim::Profile) -> usize {
+    pub fn steps_for(&self, profile: crate::sim::RunProfile) -> usize {
         self.steps.get(profile)
     }
 }

@@ -4,7 +4,7 @@ use std::path::Path;
 
 use indicatif::ProgressBar;
 use less_core::dataset::Dataset;
-use less_core::sim::{self, Flavour, Profile, SequenceSpec, SimConfig};
+use less_core::sim::{self, Flavour, RunProfile, SequenceSpec, SimConfig};
 use less_core::stats::class_stats;
 
 mod common;
@@ -14,7 +14,7 @@ fn tiny(flavour: Flavour) -> SimConfig {
 }
 
 fn tiny_edition(flavour: Flavour, edition: u32) -> SimConfig {
-    let mut cfg = SimConfig::preset_edition(flavour, Profile::Quick, edition).unwrap();
+    let mut cfg = SimConfig::preset_edition(flavour, RunProfile::Quick, edition).unwrap();
     cfg.train = vec![SequenceSpec::new("00", 3)];
     cfg.val = vec![SequenceSpec::new("08", 2)];
     cfg
@@ -81,7 +81,7 @@ fn written_data_reads_back_through_the_dataset_reader() {
 
 #[test]
 fn a_kitti64_scan_has_about_120k_points_in_the_sensor_frame() {
-    let cfg = SimConfig::preset(Flavour::Kitti, Profile::Default);
+    let cfg = SimConfig::preset(Flavour::Kitti, RunProfile::Default);
     let sensor = cfg.sensor.sensor();
     let drive = sim::Drive { duration_s: 2.0, showcase: true, edition: cfg.edition, min_instances: None };
     let mut world = sim::World::generate(3, &cfg.style, &drive);
@@ -102,7 +102,7 @@ fn a_kitti64_scan_has_about_120k_points_in_the_sensor_frame() {
 fn every_class_occurs_in_the_quick_profile() {
     let cache = tempfile::tempdir().unwrap();
     for flavour in [Flavour::Kitti, Flavour::Nuscenes] {
-        let cfg = SimConfig::preset(flavour, Profile::Quick);
+        let cfg = SimConfig::preset(flavour, RunProfile::Quick);
         let root = sim::ensure_dataset(&cfg, cache.path(), &ProgressBar::hidden()).unwrap();
         // A second call finds the finished dataset instead of generating it again.
         assert_eq!(sim::ensure_dataset(&cfg, cache.path(), &ProgressBar::hidden()).unwrap(), root);
@@ -246,7 +246,12 @@ fn digest(root: &Path) -> String {
 /// A frozen edition writes the bytes it always wrote and keeps its presets' cache keys: `digests` per flavour
 /// of a tiny config (its validation drive floored at `floor` objects per class where given), `keys` the first
 /// 16 hex digits of each preset's hash.
-fn assert_frozen(edition: u32, floor: Option<u32>, digests: [(Flavour, &str); 2], keys: [(Flavour, Profile, &str); 4]) {
+fn assert_frozen(
+    edition: u32,
+    floor: Option<u32>,
+    digests: [(Flavour, &str); 2],
+    keys: [(Flavour, RunProfile, &str); 4],
+) {
     for (flavour, want) in digests {
         let mut cfg = tiny_edition(flavour, edition);
         cfg.val[0].min_instances = floor;
@@ -273,10 +278,10 @@ fn the_legacy_edition_writes_the_bytes_it_always_wrote() {
             (Flavour::Nuscenes, "fcb729696b405b0ea5aa965cec5aef696bb9c75da3f772a2bd65bdfa5934aa94"),
         ],
         [
-            (Flavour::Kitti, Profile::Quick, "ef1fa608f45d251b"),
-            (Flavour::Kitti, Profile::Default, "f8d5804461300251"),
-            (Flavour::Nuscenes, Profile::Quick, "ab7c9b7e74f723f4"),
-            (Flavour::Nuscenes, Profile::Default, "f303104775b767c8"),
+            (Flavour::Kitti, RunProfile::Quick, "ef1fa608f45d251b"),
+            (Flavour::Kitti, RunProfile::Default, "f8d5804461300251"),
+            (Flavour::Nuscenes, RunProfile::Quick, "ab7c9b7e74f723f4"),
+            (Flavour::Nuscenes, RunProfile::Default, "f303104775b767c8"),
         ],
     );
     // An edition this build does not know is refused, not generated as another.
@@ -300,10 +305,10 @@ fn the_shaped_edition_writes_the_bytes_it_always_wrote() {
             (Flavour::Nuscenes, "f4ce1d5157353ddc1bc83c1d05a1fe7340b0021233f59523c6be314b1bdeba22"),
         ],
         [
-            (Flavour::Kitti, Profile::Quick, "ae881bf7dc89f43b"),
-            (Flavour::Kitti, Profile::Default, "860265e99a7a0990"),
-            (Flavour::Nuscenes, Profile::Quick, "c4aeb3ae926b6f03"),
-            (Flavour::Nuscenes, Profile::Default, "4310249a4e25dc41"),
+            (Flavour::Kitti, RunProfile::Quick, "ae881bf7dc89f43b"),
+            (Flavour::Kitti, RunProfile::Default, "860265e99a7a0990"),
+            (Flavour::Nuscenes, RunProfile::Quick, "c4aeb3ae926b6f03"),
+            (Flavour::Nuscenes, RunProfile::Default, "4310249a4e25dc41"),
         ],
     );
 }
@@ -321,10 +326,10 @@ fn the_moving_edition_writes_the_bytes_it_always_wrote() {
             (Flavour::Nuscenes, "bbed03a0fc00e348a8a726500c7267072fb0692f59a17e1da5a1bef625ec71f6"),
         ],
         [
-            (Flavour::Kitti, Profile::Quick, "acd56172fd1a94a6"),
-            (Flavour::Kitti, Profile::Default, "cae91ad221757f63"),
-            (Flavour::Nuscenes, Profile::Quick, "1625232d3218bfc3"),
-            (Flavour::Nuscenes, Profile::Default, "9e66bd11d4d7004b"),
+            (Flavour::Kitti, RunProfile::Quick, "acd56172fd1a94a6"),
+            (Flavour::Kitti, RunProfile::Default, "cae91ad221757f63"),
+            (Flavour::Nuscenes, RunProfile::Quick, "1625232d3218bfc3"),
+            (Flavour::Nuscenes, RunProfile::Default, "9e66bd11d4d7004b"),
         ],
     );
 }
@@ -335,9 +340,9 @@ fn the_moving_edition_writes_the_bytes_it_always_wrote() {
 #[test]
 fn edition_7_keeps_edition_6s_training_drives_and_changes_only_validation() {
     for flavour in [Flavour::Kitti, Flavour::Nuscenes] {
-        let now = SimConfig::preset(flavour, Profile::Quick);
+        let now = SimConfig::preset(flavour, RunProfile::Quick);
         let earlier = now.same_training().expect("edition 7 trains on edition 6's drives");
-        assert_eq!(earlier, SimConfig::preset_edition(flavour, Profile::Quick, sim::MOVING_EDITION).unwrap());
+        assert_eq!(earlier, SimConfig::preset_edition(flavour, RunProfile::Quick, sim::MOVING_EDITION).unwrap());
         let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
         sim::simulate(&now, a.path(), &ProgressBar::hidden()).unwrap();
         sim::simulate(&earlier, b.path(), &ProgressBar::hidden()).unwrap();
@@ -359,7 +364,7 @@ fn edition_7_keeps_edition_6s_training_drives_and_changes_only_validation() {
 fn the_validation_floor_parks_most_vehicles_from_edition_6() {
     let cache = tempfile::tempdir().unwrap();
     let moving_share = |edition: u32| {
-        let cfg = SimConfig::preset_edition(Flavour::Kitti, Profile::Quick, edition).unwrap();
+        let cfg = SimConfig::preset_edition(Flavour::Kitti, RunProfile::Quick, edition).unwrap();
         let root = sim::ensure_dataset(&cfg, cache.path(), &ProgressBar::hidden()).unwrap();
         let ds = Dataset::open(&root).unwrap();
         let stats = class_stats(&ds, &ds.info.val, &ProgressBar::hidden()).unwrap();
@@ -383,7 +388,7 @@ fn the_validation_floor_parks_most_vehicles_from_edition_6() {
 fn the_quick_validation_drive_measures_every_class() {
     let cache = tempfile::tempdir().unwrap();
     for flavour in [Flavour::Kitti, Flavour::Nuscenes] {
-        let cfg = SimConfig::preset(flavour, Profile::Quick);
+        let cfg = SimConfig::preset(flavour, RunProfile::Quick);
         let floor = cfg.val[0].min_instances.expect("the validation drive has a floor") as usize;
         assert!(floor >= 2);
         let root = sim::ensure_dataset(&cfg, cache.path(), &ProgressBar::hidden()).unwrap();

@@ -5,7 +5,7 @@ use std::collections::HashMap;
 
 use anyhow::{Context, Result};
 use less_core::classes::{instance, semantic};
-use less_core::sim::SensorProfile;
+use less_core::sim::SensorModel;
 use less_core::{LabelSpace, Scan};
 use less_report::Figure;
 
@@ -29,8 +29,8 @@ fn sensor_of(r: &Resolved, space: LabelSpace) -> less_core::sim::Sensor {
     match &r.sim {
         Some(cfg) => cfg.sensor.sensor(),
         None => match space {
-            LabelSpace::SemanticKitti => SensorProfile::Kitti64.sensor(),
-            LabelSpace::Nuscenes => SensorProfile::Nusc32.sensor(),
+            LabelSpace::SemanticKitti => SensorModel::Kitti64.sensor(),
+            LabelSpace::Nuscenes => SensorModel::Nusc32.sensor(),
         },
     }
 }

@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
-use less_core::sim::{self, Flavour, Profile, SimConfig};
+use less_core::sim::{self, Flavour, RunProfile, SimConfig};
 
 use crate::progress::progress;
 
@@ -18,7 +18,7 @@ pub fn default_cache() -> PathBuf {
 }
 
 /// The synthetic dataset for a flavour and profile, generated into the cache on first use.
-pub fn synthetic(flavour: Flavour, profile: Profile, cache: &Path) -> Result<PathBuf> {
+pub fn synthetic(flavour: Flavour, profile: RunProfile, cache: &Path) -> Result<PathBuf> {
     generate(&SimConfig::preset(flavour, profile), cache)
 }
 
@@ -31,7 +31,7 @@ pub fn generate(cfg: &SimConfig, cache: &Path) -> Result<PathBuf> {
 
 /// Everything a reproduce target needs to know.
 pub struct Ctx {
-    pub profile: Profile,
+    pub profile: RunProfile,
     /// `reproduce --seeds`: seeds per training row, or `None` for the experiment file's ([`learn::seeds_for`]).
     pub seeds: Option<u32>,
     pub out: PathBuf,

@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 
 use clap::{Parser, Subcommand, ValueEnum};
-use less_core::sim::{Flavour, Profile};
+use less_core::sim::{Flavour, RunProfile};
 
 #[derive(Parser)]
 #[command(name = "cargo xtask", about = "less: reproduce the LESS paper (ECCV 2022) on synthetic or real LiDAR data")]
@@ -20,12 +20,12 @@ pub(crate) enum ProfileArg {
     Full,
 }
 
-impl From<ProfileArg> for Profile {
-    fn from(p: ProfileArg) -> Profile {
+impl From<ProfileArg> for RunProfile {
+    fn from(p: ProfileArg) -> RunProfile {
         match p {
-            ProfileArg::Quick => Profile::Quick,
-            ProfileArg::Default => Profile::Default,
-            ProfileArg::Full => Profile::Full,
+            ProfileArg::Quick => RunProfile::Quick,
+            ProfileArg::Default => RunProfile::Default,
+            ProfileArg::Full => RunProfile::Full,
         }
     }
 }

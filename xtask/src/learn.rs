@@ -15,7 +15,7 @@ use crate::progress::progress;
 
 /// The note every report over trained rows carries on the quick profile.
 pub fn quick_note(ctx: &Ctx) -> Vec<String> {
-    if ctx.profile == less_core::sim::Profile::Quick {
+    if ctx.profile == less_core::sim::RunProfile::Quick {
         vec!["The quick profile trains a few steps on seconds of data: a smoke test of the pipeline whose numbers say \
               nothing about the method. Use the default profile for results."
             .into()]
@@ -143,7 +143,7 @@ pub fn target_meta(
 pub fn seeds_for(ctx: &Ctx, exp: &Experiment) -> u32 {
     match ctx.seeds {
         Some(n) => n,
-        None if ctx.profile == less_core::sim::Profile::Quick => 1,
+        None if ctx.profile == less_core::sim::RunProfile::Quick => 1,
         None => exp.seeds.map_or(1, |s| s.get()),
     }
 }

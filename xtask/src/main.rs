@@ -31,7 +31,7 @@ use std::time::Instant;
 use anyhow::{bail, Context, Result};
 use clap::Parser;
 use less_core::dataset::Dataset;
-use less_core::sim::{self, Flavour, Profile, SimConfig};
+use less_core::sim::{self, Flavour, RunProfile, SimConfig};
 
 use crate::ctx::{default_cache, synthetic, Ctx};
 use crate::flags::{Cli, Cmd, ColorArg, DataArgs, FlavourArg};
@@ -96,7 +96,7 @@ fn main() -> Result<()> {
                 "--seeds".into(),
                 seeds.to_string(),
                 "--profile".into(),
-                less_core::sim::Profile::from(profile).name().to_string(),
+                less_core::sim::RunProfile::from(profile).name().to_string(),
                 "--out".into(),
                 out.display().to_string(),
             ]);
@@ -311,7 +311,7 @@ fn main() -> Result<()> {
         Cmd::Render { dataset, sequence, scan, extent, size, out, cache, color, fused } => {
             let root = match dataset {
                 Some(d) => d,
-                None => synthetic(Flavour::Kitti, Profile::Quick, &cache.unwrap_or_else(default_cache))?,
+                None => synthetic(Flavour::Kitti, RunProfile::Quick, &cache.unwrap_or_else(default_cache))?,
             };
             let view = preseg::View { dataset: &root, sequence: &sequence, scan, fused, extent, size, out: &out };
             match color {
@@ -371,7 +371,7 @@ fn main() -> Result<()> {
             "preseg" | "teacher" | "train" | "annotate" => {
                 let root = match dataset {
                     Some(d) => d,
-                    None => synthetic(Flavour::Kitti, Profile::Default, &default_cache())?,
+                    None => synthetic(Flavour::Kitti, RunProfile::Default, &default_cache())?,
                 };
                 match what.as_str() {
                     "preseg" => preseg::bench(&root, &sequence, scans.unwrap_or(5), repeats)?,

@@ -322,7 +322,7 @@ pub fn bench_teacher(dataset: &Path, sequence: &str, centres: usize, repeats: us
     let file = crate::ctx::workspace_root().join("experiments/table7.toml");
     let exp = less_core::experiment::Experiment::load(&file)?;
     let teachers =
-        exp.rows.iter().map(|row| exp.row_learning(&file, row, less_core::sim::Profile::Default).map(|l| l.teacher));
+        exp.rows.iter().map(|row| exp.row_learning(&file, row, less_core::sim::RunProfile::Default).map(|l| l.teacher));
     let cfg = teachers
         .collect::<Result<Vec<_>, _>>()?
         .into_iter()

@@ -138,10 +138,10 @@ fn real_split(paper: &str, split: &str) -> (&'static str, &'static str) {
 /// What the validation split must hold on a profile for every class to be measured: distinct objects per
 /// thing class and points per class. The default and full profiles ask 25 objects and 50,000 points; the
 /// quick profile, a few scans long, asks its own floor of objects and 100 points.
-fn measurability_bar(r: &Resolved, profile: less_core::sim::Profile) -> (usize, u64) {
+fn measurability_bar(r: &Resolved, profile: less_core::sim::RunProfile) -> (usize, u64) {
     let floor = r.sim.as_ref().and_then(|c| c.val.iter().filter_map(|s| s.min_instances).min());
     match profile {
-        less_core::sim::Profile::Quick => (floor.unwrap_or(1) as usize, less_core::sim::QUICK_VAL_MIN_POINTS),
+        less_core::sim::RunProfile::Quick => (floor.unwrap_or(1) as usize, less_core::sim::QUICK_VAL_MIN_POINTS),
         _ => (less_core::sim::VAL_MIN_INSTANCES as usize, less_core::sim::VAL_MIN_POINTS),
     }
 }

@@ -6,7 +6,7 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 use less_core::dataset::Dataset;
-use less_core::sim::{self, Flavour, Profile, SimConfig};
+use less_core::sim::{self, Flavour, RunProfile, SimConfig};
 
 use crate::ctx::workspace_root;
 use crate::flags::SensorArg;
@@ -40,11 +40,11 @@ pub(crate) fn render(root: &Path, sequence: &str, index: usize, extent: f32, siz
 
 pub(crate) fn bench_sim(sensor: SensorArg, scans: usize, edition: u32) -> Result<()> {
     let profile = match sensor {
-        SensorArg::Kitti64 => sim::SensorProfile::Kitti64,
-        SensorArg::Nusc32 => sim::SensorProfile::Nusc32,
-        SensorArg::Lite32 => sim::SensorProfile::Lite32,
+        SensorArg::Kitti64 => sim::SensorModel::Kitti64,
+        SensorArg::Nusc32 => sim::SensorModel::Nusc32,
+        SensorArg::Lite32 => sim::SensorModel::Lite32,
     };
-    let Some(mut cfg) = SimConfig::preset_edition(Flavour::Kitti, Profile::Default, edition) else {
+    let Some(mut cfg) = SimConfig::preset_edition(Flavour::Kitti, RunProfile::Default, edition) else {
         bail!("--edition {edition}: this build generates editions {:?}", sim::EDITIONS);
     };
     cfg.sensor = profile;
@@ -119,7 +119,7 @@ pub(crate) fn calibrate(
     if worlds == 0 {
         bail!("--worlds must be at least 1");
     }
-    let Some(mut cfg) = SimConfig::preset_edition(flavour, Profile::Default, edition) else {
+    let Some(mut cfg) = SimConfig::preset_edition(flavour, RunProfile::Default, edition) else {
         bail!("--edition {edition}: this build generates editions {:?}", sim::EDITIONS);
     };
     if let Some(b) = blocks {

@@ -5,7 +5,7 @@ use std::path::Path;
 use std::process::{Command, Output};
 
 use indicatif::ProgressBar;
-use less_core::sim::{self, Flavour, Profile, SequenceSpec, SimConfig};
+use less_core::sim::{self, Flavour, RunProfile, SequenceSpec, SimConfig};
 
 fn xtask(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_xtask")).args(args).output().expect("xtask runs")
@@ -27,7 +27,7 @@ fn fails_with(o: &Output, words: &[&str]) {
 
 /// The quick SemanticKITTI-like benchmark with training sequence 00 (`train` scans) and validation 08 (2).
 fn tiny(root: &Path, train: usize) {
-    let mut cfg = SimConfig::preset(Flavour::Kitti, Profile::Quick);
+    let mut cfg = SimConfig::preset(Flavour::Kitti, RunProfile::Quick);
     cfg.train = vec![SequenceSpec::new("00", train)];
     cfg.val = vec![SequenceSpec::new("08", 2)];
     sim::simulate(&cfg, root, &ProgressBar::hidden()).unwrap();

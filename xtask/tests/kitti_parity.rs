@@ -12,7 +12,7 @@ use less_core::campaign::{run_less, CampaignConfig};
 use less_core::dataset::{Dataset, DatasetError};
 use less_core::labels::derive;
 use less_core::nn::model::PolarNetConfig;
-use less_core::sim::{self, Flavour, Profile, SequenceSpec, SimConfig};
+use less_core::sim::{self, Flavour, RunProfile, SequenceSpec, SimConfig};
 use less_core::train::{train, TrainConfig, TrainScan};
 use less_core::LabelSpace;
 
@@ -57,7 +57,7 @@ fn the_semantickitti_kit_scores_our_predictions_as_eval_does() {
     };
     let d = tempfile::tempdir().unwrap();
     let root = d.path().join("data");
-    let mut cfg = SimConfig::preset(Flavour::Kitti, Profile::Quick);
+    let mut cfg = SimConfig::preset(Flavour::Kitti, RunProfile::Quick);
     cfg.train = vec![SequenceSpec::new("00", 3)];
     cfg.val = vec![SequenceSpec::new("08", 3)];
     sim::simulate(&cfg, &root, &ProgressBar::hidden()).unwrap();

@@ -12,7 +12,7 @@ use less_core::campaign::{run_less, CampaignConfig};
 use less_core::dataset::{Dataset, DatasetError};
 use less_core::labels::derive;
 use less_core::nn::model::PolarNetConfig;
-use less_core::sim::{self, Flavour, Profile, SequenceSpec, SimConfig};
+use less_core::sim::{self, Flavour, RunProfile, SequenceSpec, SimConfig};
 use less_core::train::{train, TrainConfig, TrainScan};
 use less_core::LabelSpace;
 
@@ -39,7 +39,7 @@ fn table1_on_a_devkit_root_counts_what_the_fixture_wrote() {
     let d = tempfile::tempdir().unwrap();
     let (nus, kitti, out) = (d.path().join("nuscenes"), d.path().join("kitti"), d.path().join("reports"));
     let w = fixture::write(&nus);
-    let mut cfg = SimConfig::preset(Flavour::Kitti, Profile::Quick);
+    let mut cfg = SimConfig::preset(Flavour::Kitti, RunProfile::Quick);
     cfg.train = vec![SequenceSpec::new("00", 2)];
     cfg.val = vec![SequenceSpec::new("08", 2)];
     sim::simulate(&cfg, &kitti, &ProgressBar::hidden()).unwrap();

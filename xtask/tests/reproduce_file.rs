@@ -557,7 +557,7 @@ fn rows_on_a_click_log_of_the_simulated_choices_score_as_the_simulated_rows() {
     use less_core::dataset::clicks::{ClickLog, ClickRecord};
     use less_core::dataset::{Dataset, DatasetError};
     use less_core::experiment::{Experiment, LabelSource};
-    use less_core::sim::{self, Flavour, Profile, SimConfig};
+    use less_core::sim::{self, Flavour, RunProfile, SimConfig};
     let dir = tempfile::tempdir().unwrap();
     let shipped = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../ablations/table4.toml")).unwrap();
     let short = quick_steps(&shipped, 1).replace("\"steps.quick\" = 5", "\"steps.quick\" = 1");
@@ -572,8 +572,9 @@ fn rows_on_a_click_log_of_the_simulated_choices_score_as_the_simulated_rows() {
 
     // The log: the simulated annotator's clicks on the quick training data under the LESS rows' campaign.
     let cache = dir.path().join("cache");
-    let root = sim::ensure_dataset(&SimConfig::preset(Flavour::Kitti, Profile::Quick), &cache, &ProgressBar::hidden())
-        .unwrap();
+    let root =
+        sim::ensure_dataset(&SimConfig::preset(Flavour::Kitti, RunProfile::Quick), &cache, &ProgressBar::hidden())
+            .unwrap();
     let ds = Dataset::open(&root).unwrap();
     let exp = Experiment::load(&simulated).unwrap();
     let base = exp.datasets[0].campaign.clone().unwrap();
@@ -655,7 +656,7 @@ fn the_clicks_curve_trains_a_persons_log_by_annotation_time() {
     use less_core::dataset::clicks::{write_campaign, ClickLog, ClickRecord};
     use less_core::dataset::{Dataset, DatasetError};
     use less_core::experiment::{Experiment, LabelSource};
-    use less_core::sim::{self, Flavour, Profile, SimConfig};
+    use less_core::sim::{self, Flavour, RunProfile, SimConfig};
     let dir = tempfile::tempdir().unwrap();
     copy_bases(&dir.path().join("_base_"));
     let shipped = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../experiments/clicks.toml")).unwrap();
@@ -674,8 +675,9 @@ labels = "random-points"
     std::fs::write(&file, quick_steps(&format!("{head}{rows}"), 1)).unwrap();
 
     let cache = dir.path().join("cache");
-    let root = sim::ensure_dataset(&SimConfig::preset(Flavour::Kitti, Profile::Quick), &cache, &ProgressBar::hidden())
-        .unwrap();
+    let root =
+        sim::ensure_dataset(&SimConfig::preset(Flavour::Kitti, RunProfile::Quick), &cache, &ProgressBar::hidden())
+            .unwrap();
     let ds = Dataset::open(&root).unwrap();
     let exp = Experiment::load(&file).unwrap();
     let less = exp.rows.iter().find(|r| r.labels == LabelSource::Less).unwrap();

@@ -6,12 +6,12 @@ use indicatif::ProgressBar;
 use less_annotate::SessionConfig;
 use less_core::campaign::CampaignConfig;
 use less_core::dataset::Dataset;
-use less_core::sim::{self, Flavour, Profile, SequenceSpec, SimConfig};
+use less_core::sim::{self, Flavour, RunProfile, SequenceSpec, SimConfig};
 
 /// The quick benchmark with one training drive of 6 scans (two sub-sequences of 3) and a validation one.
 pub fn dataset() -> (tempfile::TempDir, Dataset) {
     let dir = tempfile::tempdir().unwrap();
-    let mut cfg = SimConfig::preset(Flavour::Kitti, Profile::Quick);
+    let mut cfg = SimConfig::preset(Flavour::Kitti, RunProfile::Quick);
     cfg.train = vec![SequenceSpec::new("00", 6)];
     cfg.val = vec![SequenceSpec::new("08", 2)];
     sim::simulate(&cfg, dir.path(), &ProgressBar::hidden()).unwrap();

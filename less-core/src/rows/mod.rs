@@ -19,7 +19,7 @@ use crate::labels::TrainingLabels;
 use crate::learning::{LabelBudget, Learning};
 use crate::nn::model::{PolarNet, Segmenter};
 use crate::runs::{RunError, RunStore};
-use crate::sim::Profile;
+use crate::sim::RunProfile;
 use crate::train::{load_run, predict_points, train_with, ScanSet, Start, Teacher, TrainConfig, TrainError, TrainScan};
 use crate::LabelSpace;
 
@@ -116,7 +116,7 @@ pub struct NotStored {
 
 /// Where rows run and how they speak: the dataset profile, the run store, and the caller's progress bars.
 pub struct RowEnv<'a> {
-    pub profile: Profile,
+    pub profile: RunProfile,
     /// The run store's folder: every row's run folder is `runs/<key>`.
     pub runs: PathBuf,
     /// Use finished runs only: a row whose run is not stored fails with [`NotStored`] instead of training.
@@ -182,7 +182,7 @@ struct Plan {
     campaign: CampaignConfig,
 }
 
-fn plan(profile: Profile, data: &RowData, exp: &Experiment, path: &Path, row: &RowSpec) -> Result<Plan> {
+fn plan(profile: RunProfile, data: &RowData, exp: &Experiment, path: &Path, row: &RowSpec) -> Result<Plan> {
     let mut learning: Learning = exp.row_learning(path, row, profile)?;
     learning.budget = learning.budget.normalized();
     let mut tcfg = learning.train.clone();
@@ -202,7 +202,7 @@ fn pretrain_key<'a>(
 }
 
 /// The settings an active row's pre-training trains with: the row's, for the pre-training's steps.
-fn pretrain_config(profile: Profile, a: &ActiveConfig, tcfg: &TrainConfig) -> TrainConfig {
+fn pretrain_config(profile: RunProfile, a: &ActiveConfig, tcfg: &TrainConfig) -> TrainConfig {
     TrainConfig { steps: a.steps.get(profile), ..tcfg.clone() }
 }
 
@@ -276,7 +276,13 @@ fn row_key<'a>(
 
 /// The label sets `rows` read (see [`LabelCache::retain`]): each row's own source under its campaign, with
 /// its teacher settings for a teacher row; a distillation row also reads its teacher row's fused clouds.
-pub fn needs(profile: Profile, data: &RowData, exp: &Experiment, path: &Path, rows: &[RowSpec]) -> Result<Vec<Need>> {
+pub fn needs(
+    profile: RunProfile,
+    data: &RowData,
+    exp: &Experiment,
+    path: &Path,
+    rows: &[RowSpec],
+) -> Result<Vec<Need>> {
     let mut out = Vec::new();
     for row in rows {
         let p = plan(profile, data, exp, path, row)?;
@@ -309,7 +315,7 @@ pub fn needs(profile: Profile, data: &RowData, exp: &Experiment, path: &Path, ro
 
 /// Every row's run key on `profile`, in file order, without training or reading any data: what
 /// [`run_rows`] trains into or reuses. A row's key holds the keys of the rows it starts from.
-pub fn run_keys(profile: Profile, data: &RowData, exp: &Experiment, path: &Path) -> Result<Vec<String>> {
+pub fn run_keys(profile: RunProfile, data: &RowData, exp: &Experiment, path: &Path) -> Result<Vec<String>> {
     let mut keys: HashMap<String, String> = HashMap::new();
     let mut out = Vec::with_capacity(exp.rows.len());
     for row in &exp.rows {
@@ -336,7 +342,7 @@ pub fn run_keys(profile: Profile, data: &RowData, exp: &Experiment, path: &Path)
 /// the run whose weights it may score instead of training. `None` for every row when there is no such
 /// dataset, and for a learning-curve row, whose points were scored at steps whose checkpoints are gone.
 pub fn same_training_keys(
-    profile: Profile,
+    profile: RunProfile,
     data: &RowData,
     exp: &Experiment,
     path: &Path,
@@ -813,7 +819,7 @@ mod tests {
 
     /// The run keys of a shipped experiment file's rows on `profile`, its synthetic dataset identified as
     /// `reproduce` identifies it (the simulator config's hash), at seed offset `seed`.
-    pub(super) fn keys(rel: &str, profile: Profile, seed: u64) -> Vec<(String, String)> {
+    pub(super) fn keys(rel: &str, profile: RunProfile, seed: u64) -> Vec<(String, String)> {
         let path = repo(rel);
         let exp = Experiment::load(&path).unwrap().with_seed(&path, profile, seed, true).unwrap();
         let d = &exp.datasets[0];
@@ -838,7 +844,7 @@ mod tests {
 
     #[test]
     fn a_row_two_files_declare_alike_is_one_run() {
-        for profile in [Profile::Quick, Profile::Default] {
+        for profile in [RunProfile::Quick, RunProfile::Default] {
             let t4 = keys("ablations/table4.toml", profile, 0);
             let t7 = keys("experiments/table7.toml", profile, 0);
             let t2 = keys("experiments/table2.toml", profile, 0);
@@ -860,22 +866,22 @@ mod tests {
     fn every_seed_offset_is_its_own_run_and_offset_zero_is_the_file() {
         let path = repo("ablations/table4.toml");
         let exp = Experiment::load(&path).unwrap();
-        let s0 = keys("ablations/table4.toml", Profile::Default, 0);
-        let s1 = keys("ablations/table4.toml", Profile::Default, 1);
-        let s2 = keys("ablations/table4.toml", Profile::Default, 2);
+        let s0 = keys("ablations/table4.toml", RunProfile::Default, 0);
+        let s1 = keys("ablations/table4.toml", RunProfile::Default, 1);
+        let s2 = keys("ablations/table4.toml", RunProfile::Default, 2);
         assert_eq!(s0.len(), exp.rows.len());
         let mut all: Vec<&String> = s0.iter().chain(&s1).chain(&s2).map(|(_, k)| k).collect();
         all.sort();
         all.dedup();
         assert_eq!(all.len(), 3 * exp.rows.len(), "24 distinct runs");
         // The same file and seed give the same keys.
-        assert_eq!(s1, keys("ablations/table4.toml", Profile::Default, 1));
+        assert_eq!(s1, keys("ablations/table4.toml", RunProfile::Default, 1));
     }
 
     #[test]
     fn the_committed_learning_curve_runs_are_found_by_their_keys() {
         // reports/runs holds the curve's finished runs: a change to how keys are made would orphan them.
-        for (name, key) in keys("experiments/curve.toml", Profile::Default, 0) {
+        for (name, key) in keys("experiments/curve.toml", RunProfile::Default, 0) {
             let metrics = repo("reports/runs").join(&key).join("metrics.json");
             assert!(metrics.is_file(), "row `{name}`: {} missing", metrics.display());
         }
@@ -896,14 +902,14 @@ mod tests {
         let notes = std::cell::RefCell::new(Vec::<String>::new());
         let note = |l: &str| notes.borrow_mut().push(l.to_string());
         let env = RowEnv {
-            profile: Profile::Quick,
+            profile: RunProfile::Quick,
             runs: dir.path().join("runs"),
             stored_only: true,
             progress: &|_, _| indicatif::ProgressBar::hidden(),
             note: &note,
         };
         let sim =
-            SimConfig::preset_edition(crate::sim::Flavour::Kitti, Profile::Quick, crate::sim::SIM_VERSION).unwrap();
+            SimConfig::preset_edition(crate::sim::Flavour::Kitti, RunProfile::Quick, crate::sim::SIM_VERSION).unwrap();
         let data = RowData {
             name: "SemanticKITTI-like",
             identity: "synthetic:test",
@@ -938,8 +944,8 @@ mod tests {
     fn label_sets_are_kept_only_while_a_later_row_reads_them() {
         let path = repo("ablations/table4.toml");
         let exp = Experiment::load(&path).unwrap();
-        let sim =
-            SimConfig::preset_edition(crate::sim::Flavour::Kitti, Profile::Default, crate::sim::SIM_VERSION).unwrap();
+        let sim = SimConfig::preset_edition(crate::sim::Flavour::Kitti, RunProfile::Default, crate::sim::SIM_VERSION)
+            .unwrap();
         let data = RowData {
             name: "SemanticKITTI-like",
             identity: "synthetic:test",
@@ -949,7 +955,7 @@ mod tests {
             same_training: None,
         };
         let sources = |from: usize| -> Vec<(LabelSource, bool)> {
-            let mut v: Vec<_> = needs(Profile::Default, &data, &exp, &path, &exp.rows[from..])
+            let mut v: Vec<_> = needs(RunProfile::Default, &data, &exp, &path, &exp.rows[from..])
                 .unwrap()
                 .into_iter()
                 .map(|n| (n.source, n.teacher.is_some()))
@@ -968,7 +974,7 @@ mod tests {
         // teacher's clouds, though it is not a teacher itself.
         assert_eq!(sources(1), vec![(LabelSource::Less, false), (LabelSource::Less, true)]);
         assert_eq!(sources(exp.rows.len() - 1), vec![(LabelSource::Less, false), (LabelSource::Less, true)]);
-        assert!(needs(Profile::Default, &data, &exp, &path, &[]).unwrap().is_empty());
+        assert!(needs(RunProfile::Default, &data, &exp, &path, &[]).unwrap().is_empty());
     }
 
     #[test]

@@ -114,11 +114,11 @@ pub fn class_mix(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sim::{Flavour, Profile};
+    use crate::sim::{Flavour, RunProfile};
 
     #[test]
     fn out_of_range_sampling_is_an_error_naming_the_flag() {
-        let cfg = SimConfig::preset(Flavour::Kitti, Profile::Quick);
+        let cfg = SimConfig::preset(Flavour::Kitti, RunProfile::Quick);
         let pb = indicatif::ProgressBar::hidden();
         for (drive_s, every, flag) in [
             (60.0, 0.0, "--every"),

@@ -27,7 +27,7 @@ use crate::classes::{label_word, LabelSpace};
 use crate::dataset::{Calib, DatasetError, DatasetInfo, SequenceWriter, INCOMPLETE_FILE, INFO_FILE};
 use crate::scan::Scan;
 use scene::{Scene, Sem};
-pub use sensor::{Sensor, SensorProfile};
+pub use sensor::{Sensor, SensorModel};
 pub use world::{Drive, Style, World};
 
 /// The current edition of the benchmark: bump when the simulator's output changes, so cached datasets are
@@ -99,21 +99,21 @@ impl Flavour {
 /// Dataset size: `quick` for tests and CI, `default` for this 2-core machine, `full` for paper scale.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
-pub enum Profile {
+pub enum RunProfile {
     Quick,
     Default,
     Full,
 }
 
-impl Profile {
-    pub const ALL: [Profile; 3] = [Profile::Quick, Profile::Default, Profile::Full];
+impl RunProfile {
+    pub const ALL: [RunProfile; 3] = [RunProfile::Quick, RunProfile::Default, RunProfile::Full];
 
     /// The name the command line, the experiment files and the reports use.
     pub fn name(self) -> &'static str {
         match self {
-            Profile::Quick => "quick",
-            Profile::Default => "default",
-            Profile::Full => "full",
+            RunProfile::Quick => "quick",
+            RunProfile::Default => "default",
+            RunProfile::Full => "full",
         }
     }
 }
@@ -137,7 +137,7 @@ pub struct SequenceSpec {
 #[serde(deny_unknown_fields)]
 pub struct SimConfig {
     pub flavour: Flavour,
-    pub sensor: SensorProfile,
+    pub sensor: SensorModel,
     pub seed: u64,
     pub train: Vec<SequenceSpec>,
     pub val: Vec<SequenceSpec>,
@@ -205,12 +205,12 @@ pub const QUICK_VAL_MIN_POINTS: u64 = 100;
 
 impl SimConfig {
     /// The benchmark's presets in the current edition. Validation is always sequence 08, as in SemanticKITTI.
-    pub fn preset(flavour: Flavour, profile: Profile) -> SimConfig {
+    pub fn preset(flavour: Flavour, profile: RunProfile) -> SimConfig {
         Self::preset_edition(flavour, profile, SIM_VERSION).expect("the current edition has presets")
     }
 
     /// The presets of one edition ([`EDITIONS`]); `None` for an edition this build does not know.
-    pub fn preset_edition(flavour: Flavour, profile: Profile, edition: u32) -> Option<SimConfig> {
+    pub fn preset_edition(flavour: Flavour, profile: RunProfile, edition: u32) -> Option<SimConfig> {
         let seqs = |ids: &[&str], n: usize| ids.iter().map(|id| SequenceSpec::new(id, n)).collect();
         // KITTI's labelled sequences at their real lengths: (train, val).
         let kitti_full = || -> (Vec<SequenceSpec>, Vec<SequenceSpec>) {
@@ -218,23 +218,23 @@ impl SimConfig {
             let (val, train) = all.into_iter().partition(|s| s.id == "08");
             (train, val)
         };
-        let (sensor, train, val): (SensorProfile, Vec<SequenceSpec>, Vec<SequenceSpec>) = match edition {
+        let (sensor, train, val): (SensorModel, Vec<SequenceSpec>, Vec<SequenceSpec>) = match edition {
             LEGACY_EDITION => match (flavour, profile) {
-                (Flavour::Kitti, Profile::Quick) => (SensorProfile::Lite32, seqs(&["00"], 40), seqs(&["08"], 20)),
+                (Flavour::Kitti, RunProfile::Quick) => (SensorModel::Lite32, seqs(&["00"], 40), seqs(&["08"], 20)),
                 // Six drives of 12 s and a 20 s validation drive.
-                (Flavour::Kitti, Profile::Default) => {
-                    (SensorProfile::Kitti64, seqs(&["00", "01", "02", "03", "04", "05"], 120), seqs(&["08"], 200))
+                (Flavour::Kitti, RunProfile::Default) => {
+                    (SensorModel::Kitti64, seqs(&["00", "01", "02", "03", "04", "05"], 120), seqs(&["08"], 200))
                 }
-                (Flavour::Kitti, Profile::Full) => {
+                (Flavour::Kitti, RunProfile::Full) => {
                     let (train, val) = kitti_full();
-                    (SensorProfile::Kitti64, train, val)
+                    (SensorModel::Kitti64, train, val)
                 }
-                (Flavour::Nuscenes, Profile::Quick) => (SensorProfile::Nusc32, seqs(&["00"], 40), seqs(&["08"], 20)),
-                (Flavour::Nuscenes, Profile::Default) => {
-                    (SensorProfile::Nusc32, seqs(&["00", "01", "02", "03", "04"], 160), seqs(&["08"], 160))
+                (Flavour::Nuscenes, RunProfile::Quick) => (SensorModel::Nusc32, seqs(&["00"], 40), seqs(&["08"], 20)),
+                (Flavour::Nuscenes, RunProfile::Default) => {
+                    (SensorModel::Nusc32, seqs(&["00", "01", "02", "03", "04"], 160), seqs(&["08"], 160))
                 }
-                (Flavour::Nuscenes, Profile::Full) => {
-                    (SensorProfile::Nusc32, seqs(&KITTI_TRAIN_IDS, 2800), seqs(&["08"], 6000))
+                (Flavour::Nuscenes, RunProfile::Full) => {
+                    (SensorModel::Nusc32, seqs(&KITTI_TRAIN_IDS, 2800), seqs(&["08"], 6000))
                 }
             },
             SHAPED_EDITION | MOVING_EDITION | SIM_VERSION => {
@@ -244,8 +244,8 @@ impl SimConfig {
                 };
                 match (flavour, profile) {
                     // One short drive each: the quick profile exercises every code path, the floor included.
-                    (Flavour::Kitti, Profile::Quick) => {
-                        (SensorProfile::Lite32, seqs(&["00"], 40), floor(seqs(&["08"], 30), 3))
+                    (Flavour::Kitti, RunProfile::Quick) => {
+                        (SensorModel::Lite32, seqs(&["00"], 40), floor(seqs(&["08"], 30), 3))
                     }
                     // Ten independent drives of 25 s (each its own world and route) and a 200 s validation
                     // drive (half of SemanticKITTI's 08): long enough for traffic signs, small and mostly
@@ -253,29 +253,29 @@ impl SimConfig {
                     // budget of the default datasets allows (under 15 GB for both flavours): a rare class's
                     // share in the split rests on a few dozen objects, and the longer the drives the more
                     // of them it meets.
-                    (Flavour::Kitti, Profile::Default) => (
-                        SensorProfile::Kitti64,
+                    (Flavour::Kitti, RunProfile::Default) => (
+                        SensorModel::Kitti64,
                         seqs(&KITTI_TRAIN_IDS, 250),
                         floor(seqs(&["08"], 2000), VAL_MIN_INSTANCES),
                     ),
-                    (Flavour::Kitti, Profile::Full) => {
+                    (Flavour::Kitti, RunProfile::Full) => {
                         let (train, val) = kitti_full();
-                        (SensorProfile::Kitti64, train, floor(val, VAL_MIN_INSTANCES))
+                        (SensorModel::Kitti64, train, floor(val, VAL_MIN_INSTANCES))
                     }
                     // nuScenes scenes are 20 s (40 key frames at 2 Hz); a sequence here holds several.
-                    (Flavour::Nuscenes, Profile::Quick) => {
-                        (SensorProfile::Nusc32, seqs(&["00"], 40), floor(seqs(&["08"], 30), 3))
+                    (Flavour::Nuscenes, RunProfile::Quick) => {
+                        (SensorModel::Nusc32, seqs(&["00"], 40), floor(seqs(&["08"], 30), 3))
                     }
                     // Ten training drives of 125 s (250 key frames), for the same reason as above.
-                    (Flavour::Nuscenes, Profile::Default) => (
-                        SensorProfile::Nusc32,
+                    (Flavour::Nuscenes, RunProfile::Default) => (
+                        SensorModel::Nusc32,
                         seqs(&KITTI_TRAIN_IDS, 250),
                         // 500 s: at 2 Hz and 32 beams a small object returns a few hundred points in all, so the
                         // drive must be long for bicycles, motorcycles and cones to reach their points.
                         floor(seqs(&["08"], 1000), VAL_MIN_INSTANCES),
                     ),
-                    (Flavour::Nuscenes, Profile::Full) => (
-                        SensorProfile::Nusc32,
+                    (Flavour::Nuscenes, RunProfile::Full) => (
+                        SensorModel::Nusc32,
                         seqs(&KITTI_TRAIN_IDS, 2800),
                         floor(seqs(&["08"], 6000), VAL_MIN_INSTANCES),
                     ),
@@ -298,7 +298,7 @@ impl SimConfig {
             train,
             val,
             style,
-            showcase: profile == Profile::Quick,
+            showcase: profile == RunProfile::Quick,
             sweeps: false,
             edition,
         })

@@ -5,7 +5,7 @@ use serde::{Deserialize, Serialize};
 /// A named sensor model. Beam layouts follow the public HDL-64E / HDL-32E figures.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
-pub enum SensorProfile {
+pub enum SensorModel {
     /// Velodyne HDL-64E as in KITTI: 64 beams, +2.0 to -24.9 deg, ~2083 columns per turn, 10 Hz.
     Kitti64,
     /// Velodyne HDL-32E as in nuScenes: 32 beams, +10.67 to -30.67 deg, ~1090 columns per turn, 20 Hz.
@@ -35,10 +35,10 @@ pub struct Sensor {
     pub dropout: f32,
 }
 
-impl SensorProfile {
+impl SensorModel {
     pub fn sensor(self) -> Sensor {
         match self {
-            SensorProfile::Kitti64 => Sensor {
+            SensorModel::Kitti64 => Sensor {
                 elevations: hdl64_elevations(),
                 columns: 2083, // 0.1728 deg: ~2000 returns per beam and turn at 10 Hz
                 rate_hz: 10.0,
@@ -48,7 +48,7 @@ impl SensorProfile {
                 range_sigma_m: 0.02,
                 dropout: 0.02,
             },
-            SensorProfile::Nusc32 => Sensor {
+            SensorModel::Nusc32 => Sensor {
                 elevations: (0..32).map(|i| (10.67 - i as f32 * (41.34 / 31.0)).to_radians()).collect(),
                 columns: 1090, // 0.33 deg
                 rate_hz: 20.0,
@@ -58,7 +58,7 @@ impl SensorProfile {
                 range_sigma_m: 0.02,
                 dropout: 0.02,
             },
-            SensorProfile::Lite32 => Sensor {
+            SensorModel::Lite32 => Sensor {
                 elevations: hdl64_elevations().into_iter().step_by(2).collect(),
                 columns: 1024,
                 rate_hz: 10.0,
@@ -91,14 +91,14 @@ mod tests {
 
     #[test]
     fn beam_layouts_match_datasheets() {
-        let k = SensorProfile::Kitti64.sensor();
+        let k = SensorModel::Kitti64.sensor();
         assert_eq!(k.elevations.len(), 64);
         assert!((k.elevations[0].to_degrees() - 2.0).abs() < 1e-4);
         assert!((k.elevations[63].to_degrees() + 24.9).abs() < 1e-3);
         assert!(k.rays_per_turn() > 130_000);
-        let n = SensorProfile::Nusc32.sensor();
+        let n = SensorModel::Nusc32.sensor();
         assert_eq!(n.elevations.len(), 32);
         assert!((n.elevations[31].to_degrees() + 30.67).abs() < 1e-3);
-        assert_eq!(SensorProfile::Lite32.sensor().elevations.len(), 32);
+        assert_eq!(SensorModel::Lite32.sensor().elevations.len(), 32);
     }
 }

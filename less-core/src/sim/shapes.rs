@@ -1579,7 +1579,7 @@ pub fn cone<R: Rng>(rng: &mut R, sf: &mut Surfaces) -> Vec<Part> {
 mod tests {
     use super::super::objects::Place;
     use super::super::scene::{Prim, Scene, Surface};
-    use super::super::sensor::SensorProfile;
+    use super::super::sensor::SensorModel;
     use super::*;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
@@ -1831,7 +1831,7 @@ mod tests {
         let bbox = Scene::new(vec![Prim { shape: bx(((lo + hi) * 0.5).into(), (hi - lo).into()), surf: 0 }]);
         let solid = [Surface { sem: Sem::Car, moving: false, instance: 0, reflectance: 0.5, extinction: 0.0 }];
         let scene = Scene::new(prims);
-        let sensor = SensorProfile::Kitti64.sensor();
+        let sensor = SensorModel::Kitti64.sensor();
         let o = Vec3::new(0.0, 0.0, 1.73);
         let corners = [[lo.x, lo.y], [lo.x, hi.y], [hi.x, lo.y], [hi.x, hi.y]];
         let az: Vec<f32> = corners.iter().map(|c| c[1].atan2(c[0])).collect();

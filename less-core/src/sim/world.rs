@@ -295,7 +295,7 @@ pub enum BlockKind {
 
 /// Cross-section of one street line (metres from its centre line).
 #[derive(Clone, Copy, Debug)]
-pub struct Profile {
+pub struct CrossSection {
     /// Half width of the carriageway.
     pub hw: f64,
     /// Half width of the central median (0 if none); its ground class.
@@ -337,8 +337,8 @@ pub struct World {
 pub struct StreetGrid {
     pub xs: Vec<f64>,
     pub ys: Vec<f64>,
-    pub px: Vec<Profile>,
-    pub py: Vec<Profile>,
+    pub px: Vec<CrossSection>,
+    pub py: Vec<CrossSection>,
     pub curb: f64,
     pub seed: u64,
     /// Block kinds fixed by the showcase at the start of a drive.
@@ -372,7 +372,7 @@ impl StreetGrid {
             let median_sem = if rng.random_bool(0.3) { Sem::OtherGround } else { Sem::Terrain };
             let park = if rng.random_bool(style.parking_strip_share) { 2.2 } else { 0.0 };
             let sidewalk = rng.random_range(2.0..4.5);
-            Profile { hw: hw + median, median, median_sem, park, edge: hw + median + park + sidewalk }
+            CrossSection { hw: hw + median, median, median_sem, park, edge: hw + median + park + sidewalk }
         };
         let px = (0..GRID_LINES).map(|_| profile(&mut rng)).collect();
         let py = (0..GRID_LINES).map(|_| profile(&mut rng)).collect();
@@ -480,7 +480,7 @@ impl StreetGrid {
     /// The first street of a drive shows every class: a parking strip, an other-ground median, and urban and
     /// residential blocks around the start node, so even a few-scan sequence contains each class.
     fn showcase_start(&mut self, start: [i32; 2], dir0: usize) {
-        let p = Profile { hw: 4.0, median: 0.8, median_sem: Sem::OtherGround, park: 2.2, edge: 9.2 };
+        let p = CrossSection { hw: 4.0, median: 0.8, median_sem: Sem::OtherGround, park: 2.2, edge: 9.2 };
         if dir0.is_multiple_of(2) {
             self.py[start[1] as usize] = p;
         } else {
@@ -552,7 +552,7 @@ struct Side {
     inward: [f64; 2],
     a0: f64,
     a1: f64,
-    p: Profile,
+    p: CrossSection,
 }
 
 impl Side {
@@ -686,7 +686,7 @@ impl World {
     /// tile has one class; raised tiles get vertical faces (curbs) towards lower neighbours.
     fn build_ground(&mut self, ci: usize, cj: usize, kind: BlockKind) {
         let g = &self.grid;
-        let breaks = |lo: f64, hi: f64, a: &Profile, b: &Profile| {
+        let breaks = |lo: f64, hi: f64, a: &CrossSection, b: &CrossSection| {
             let mut v = vec![lo, hi];
             for (base, sign, p) in [(lo, 1.0, a), (hi, -1.0, b)] {
                 for d in [p.median, p.hw, p.hw + p.park, p.edge] {
@@ -1369,7 +1369,7 @@ impl World {
 
     /// Route point at arc length `s`, its heading, the cross-section of the street the ego is on, and how far
     /// right of that street's centre line the ego drives.
-    fn route_street(&self, s: f64) -> ([f64; 2], f64, Profile, f64) {
+    fn route_street(&self, s: f64) -> ([f64; 2], f64, CrossSection, f64) {
         let k = self.route.s.partition_point(|&v| v < s).min(self.route.xy.len() - 2);
         let (a, b) = (self.route.xy[k], self.route.xy[k + 1]);
         let yaw = (b[1] - a[1]).atan2(b[0] - a[0]);
