@@ -1,12 +1,10 @@
 //! The less runner: `cargo xtask <command>`. IO and errors with context live here; the pipeline is in
 //! less-core, the files in less-report.
 
-mod annotation;
 mod bench_annotate;
 mod bench_nn;
 mod benchmark;
 mod clicks;
-mod compare;
 mod ctx;
 mod curve;
 mod data;
@@ -15,12 +13,14 @@ mod fig2;
 mod flags;
 mod index;
 mod learn;
-mod policies;
 mod preseg;
 mod progress;
 mod sweep;
 mod table1;
+mod table2;
 mod table4;
+mod table5;
+mod table6;
 mod table7;
 mod targets;
 mod tools;

@@ -6,7 +6,7 @@ use anyhow::Result;
 
 use crate::ctx::Ctx;
 use crate::learn::Seeding;
-use crate::{annotation, clicks, compare, curve, fig2, policies, table1, table4, table7};
+use crate::{clicks, curve, fig2, table1, table2, table4, table5, table6, table7};
 
 /// One reproduce target.
 pub struct Target {
@@ -56,17 +56,17 @@ const fn trained(
 pub const TARGETS: &[Target] = &[
     table("table1", table1::run),
     trained("fig2", fig2::run, "experiments", &["fig2"]),
-    trained("table2", |c| compare::run(c, "table2"), "experiments", &["table2"]),
-    trained("table3", |c| compare::run(c, "table3"), "experiments", &["table3"]),
+    trained("table2", |c| table2::run(c, "table2"), "experiments", &["table2"]),
+    trained("table3", |c| table2::run(c, "table3"), "experiments", &["table3"]),
     trained("table4", table4::run, "ablations", &["table4"]),
-    table("table5", annotation::table5),
-    trained("table6", policies::table6, "experiments", &["table6"]),
+    table("table5", table5::table5),
+    trained("table6", table6::table6, "experiments", &["table6"]),
     trained("table7", |c| table7::run(c, "table7"), "experiments", &["table7"]),
-    trained("tableS1", |c| compare::run(c, "tableS1"), "experiments", &["table3"]),
-    table("tableS2", |c| annotation::per_class(c, "tableS2")),
-    table("tableS3", |c| annotation::per_class(c, "tableS3")),
+    trained("tableS1", |c| table2::run(c, "tableS1"), "experiments", &["table3"]),
+    table("tableS2", |c| table5::per_class(c, "tableS2")),
+    table("tableS3", |c| table5::per_class(c, "tableS3")),
     trained("tableS4", |c| table7::run(c, "tableS4"), "experiments", &["table7"]),
-    trained("noise", policies::noise, "experiments", &["noise"]),
+    trained("noise", table6::noise, "experiments", &["noise"]),
     trained("clicks", clicks::run, "experiments", &["clicks"]),
     Target {
         name: "curve",
