@@ -774,14 +774,22 @@ impl World {
         self.statics.extend(tris);
     }
 
-    /// Lane markings, parked vehicles, and the sidewalk's furniture along one side of a cell.
+    /// Lane markings, parked vehicles, and the sidewalk's furniture along one side of a cell, in that order
+    /// (each draws from `rng` after the one before).
     fn street_side(&mut self, rng: &mut ChaCha8Rng, side: &Side) {
-        let p = side.p;
-        let style = self.style.clone();
-        let (a0, a1) = (side.a0, side.a1);
-        if a1 - a0 < 10.0 {
+        if side.a1 - side.a0 < 10.0 {
             return;
         }
+        self.centre_line(rng, side);
+        self.parked_vehicles(rng, side);
+        self.curb_furniture(rng, side);
+        self.sidewalk_life(rng, side);
+    }
+
+    /// The dashed centre line of a side that owns it.
+    fn centre_line(&mut self, rng: &mut ChaCha8Rng, side: &Side) {
+        let p = side.p;
+        let (a0, a1) = (side.a0, side.a1);
         // Dashed centre line (3 m paint, 6 m gap), painted 1 cm above the asphalt.
         let paint = self.surfaces.add(Sem::LaneMarking, 0, rng.random_range(0.55..0.8), 0.0);
         let line_d = if p.median > 0.0 { p.median + 3.5 } else { 0.0 };
@@ -800,6 +808,13 @@ impl World {
             self.statics.push(Prim { shape: Shape::Tri { v0: c0, e1: c2 - c0, e2: c3 - c0 }, surf: paint });
             a += 9.0;
         }
+    }
+
+    /// Parked vehicles in the parking strip, sometimes a person beside them.
+    fn parked_vehicles(&mut self, rng: &mut ChaCha8Rng, side: &Side) {
+        let p = side.p;
+        let style = self.style.clone();
+        let (a0, a1) = (side.a0, side.a1);
         // Parked vehicles in the strip, sometimes with a person beside them.
         if p.park > 0.0 {
             let mut a = a0 + 2.0;
@@ -832,6 +847,13 @@ impl World {
                 a += len;
             }
         }
+    }
+
+    /// Lamps and signs along the curb (some holding a parked bicycle), and street trees in pits.
+    fn curb_furniture(&mut self, rng: &mut ChaCha8Rng, side: &Side) {
+        let p = side.p;
+        let style = self.style.clone();
+        let (a0, a1) = (side.a0, side.a1);
         let curb_d = p.hw + p.park;
         let wide_walk = p.edge - curb_d >= 2.2;
         // Lamps along the curb; some hold a parked bicycle.
@@ -872,6 +894,15 @@ impl World {
                 a += rng.random_range(lo..hi);
             }
         }
+    }
+
+    /// Parked two-wheelers, standing people, clutter and shelters on the sidewalk.
+    fn sidewalk_life(&mut self, rng: &mut ChaCha8Rng, side: &Side) {
+        let p = side.p;
+        let style = self.style.clone();
+        let (a0, a1) = (side.a0, side.a1);
+        let curb_d = p.hw + p.park;
+        let wide_walk = p.edge - curb_d >= 2.2;
         // Parked two-wheelers, people, clutter and shelters on the sidewalk.
         let len = a1 - a0;
         for _ in 0..poisson(rng, style.parked_bicycles_per_100m * len / 100.0) {
@@ -912,190 +943,222 @@ impl World {
 
     /// What stands behind the sidewalk, by block kind, within ~30 m of the street.
     fn frontage(&mut self, rng: &mut ChaCha8Rng, side: &Side, kind: BlockKind) {
-        let (a0, a1, e) = (side.a0, side.a1, side.p.edge);
+        match kind {
+            BlockKind::Urban => self.urban_frontage(rng, side),
+            BlockKind::Residential => self.residential_frontage(rng, side),
+            BlockKind::Green => self.green_frontage(rng, side),
+            BlockKind::ParkingLot => self.parking_lot_frontage(rng, side),
+            BlockKind::Plaza => self.plaza_frontage(rng, side),
+        }
+    }
+
+    /// Urban: a row of buildings at the sidewalk, bushes and fenced gaps between them.
+    fn urban_frontage(&mut self, rng: &mut ChaCha8Rng, side: &Side) {
+        let a0 = side.a0;
+        let a1 = side.a1;
+        let e = side.p.edge;
         let c = self.grid.curb;
         let fwd = side.yaw();
-        match kind {
-            BlockKind::Urban => {
-                let mut a = a0 + rng.random_range(0.0..2.0);
-                while a < a1 - 6.0 {
-                    let w = rng.random_range(10.0..28.0f64).min(a1 - a);
-                    let d = rng.random_range(10.0..18.0);
-                    let h = rng.random_range(8.0..22.0);
-                    let setback = if rng.random_bool(0.7) { 0.2 } else { rng.random_range(0.5..3.0) };
-                    let parts = (self.models.building)(rng, &mut self.surfaces, w as f32, d, h);
-                    self.place(&parts, side.at(a + w / 2.0, e + setback), c, side.yaw_into_block());
-                    if rng.random_bool(0.2) {
-                        let parts = (self.models.bush)(rng, &mut self.surfaces);
-                        self.place(&parts, side.at(a + rng.random_range(1.0..w), e + setback - 0.3), c, fwd);
-                    }
-                    a += w;
-                    let gap = if rng.random_bool(0.5) { rng.random_range(2.0..6.0) } else { 0.0 };
-                    if gap > 0.0 {
-                        let parts = (self.models.fence)(rng, &mut self.surfaces, gap as f32);
-                        self.place(&parts, side.at(a + gap / 2.0, e + setback + 1.0), c, fwd);
-                    }
-                    a += gap;
+        let mut a = a0 + rng.random_range(0.0..2.0);
+        while a < a1 - 6.0 {
+            let w = rng.random_range(10.0..28.0f64).min(a1 - a);
+            let d = rng.random_range(10.0..18.0);
+            let h = rng.random_range(8.0..22.0);
+            let setback = if rng.random_bool(0.7) { 0.2 } else { rng.random_range(0.5..3.0) };
+            let parts = (self.models.building)(rng, &mut self.surfaces, w as f32, d, h);
+            self.place(&parts, side.at(a + w / 2.0, e + setback), c, side.yaw_into_block());
+            if rng.random_bool(0.2) {
+                let parts = (self.models.bush)(rng, &mut self.surfaces);
+                self.place(&parts, side.at(a + rng.random_range(1.0..w), e + setback - 0.3), c, fwd);
+            }
+            a += w;
+            let gap = if rng.random_bool(0.5) { rng.random_range(2.0..6.0) } else { 0.0 };
+            if gap > 0.0 {
+                let parts = (self.models.fence)(rng, &mut self.surfaces, gap as f32);
+                self.place(&parts, side.at(a + gap / 2.0, e + setback + 1.0), c, fwd);
+            }
+            a += gap;
+        }
+    }
+
+    /// Residential: fenced or hedged lots, each a house set back behind its yard, driveway, bushes and trees.
+    fn residential_frontage(&mut self, rng: &mut ChaCha8Rng, side: &Side) {
+        let a0 = side.a0;
+        let a1 = side.a1;
+        let e = side.p.edge;
+        let c = self.grid.curb;
+        let fwd = side.yaw();
+        let fenced = rng.random_bool(0.85);
+        let mut a = a0 + 0.5;
+        while a < a1 - 8.0 {
+            let lot = rng.random_range(12.0..22.0f64).min(a1 - a);
+            let drive = 3.0;
+            if fenced {
+                let l = lot - drive;
+                let parts = if rng.random_bool(0.45) {
+                    (self.models.fence)(rng, &mut self.surfaces, l as f32)
+                } else {
+                    (self.models.hedge)(rng, &mut self.surfaces, l as f32)
+                };
+                self.place(&parts, side.at(a + l / 2.0, e + 0.3), c, fwd);
+                // Vegetation against the fence, bicycles leaning on it.
+                if rng.random_bool(0.8) {
+                    let hl = (l * rng.random_range(0.3..0.9)) as f32;
+                    let parts = (self.models.hedge)(rng, &mut self.surfaces, hl);
+                    self.place(&parts, side.at(a + l / 2.0, e + 1.1), c, fwd);
+                }
+                if rng.random_bool(0.015) {
+                    let at = a + rng.random_range(1.0..l);
+                    self.parked_two_wheeler(rng, side, at, e - 0.3, false);
                 }
             }
-            BlockKind::Residential => {
-                let fenced = rng.random_bool(0.85);
-                let mut a = a0 + 0.5;
-                while a < a1 - 8.0 {
-                    let lot = rng.random_range(12.0..22.0f64).min(a1 - a);
-                    let drive = 3.0;
-                    if fenced {
-                        let l = lot - drive;
-                        let parts = if rng.random_bool(0.45) {
-                            (self.models.fence)(rng, &mut self.surfaces, l as f32)
-                        } else {
-                            (self.models.hedge)(rng, &mut self.surfaces, l as f32)
-                        };
-                        self.place(&parts, side.at(a + l / 2.0, e + 0.3), c, fwd);
-                        // Vegetation against the fence, bicycles leaning on it.
-                        if rng.random_bool(0.8) {
-                            let hl = (l * rng.random_range(0.3..0.9)) as f32;
-                            let parts = (self.models.hedge)(rng, &mut self.surfaces, hl);
-                            self.place(&parts, side.at(a + l / 2.0, e + 1.1), c, fwd);
-                        }
-                        if rng.random_bool(0.015) {
-                            let at = a + rng.random_range(1.0..l);
-                            self.parked_two_wheeler(rng, side, at, e - 0.3, false);
-                        }
-                    }
-                    let (w, d) = (rng.random_range(8.0..(lot - 3.0).max(8.5)), rng.random_range(8.0..12.0));
-                    let setback = rng.random_range(5.0..11.0);
-                    let h = rng.random_range(5.0..9.0);
-                    let parts = (self.models.building)(rng, &mut self.surfaces, w as f32, d, h);
-                    self.place(&parts, side.at(a + lot / 2.0, e + setback), c, side.yaw_into_block());
-                    if self.edition != super::LEGACY_EDITION {
-                        // A paved driveway (other-ground) from the sidewalk to the house, through the gap the
-                        // fence leaves: a 10 cm slab whose top lies 2 cm above the yard's mean level.
-                        let paving = self.surfaces.add(Sem::OtherGround, 0, rng.random_range(0.22..0.35), 0.0);
-                        let slab = [Part {
-                            shape: ob::bx([0.0, 0.0, -0.03], [drive as f32 - 0.4, setback as f32, 0.1]),
-                            surf: paving,
-                        }];
-                        self.place(&slab, side.at(a + lot - drive / 2.0, e + setback / 2.0), c, fwd);
-                    }
-                    // Bushes against the house, a tree in the yard, sometimes a car in the drive.
-                    for _ in 0..rng.random_range(2..8) {
-                        let parts = (self.models.bush)(rng, &mut self.surfaces);
-                        self.place(
-                            &parts,
-                            side.at(a + lot / 2.0 + rng.random_range(-w / 2.0..w / 2.0), e + setback - 0.5),
-                            c,
-                            fwd,
-                        );
-                    }
-                    // Front-yard trees stand between the fence and the house and hide much of it.
-                    for _ in 0..rng.random_range(2..6) {
-                        let big = rng.random_bool(0.6);
-                        let parts = (self.models.tree)(rng, &mut self.surfaces, big);
-                        self.place(
-                            &parts,
-                            side.at(a + rng.random_range(1.0..lot), e + rng.random_range(1.5..setback)),
-                            c,
-                            0.0,
-                        );
-                    }
-                    if rng.random_bool(0.15) {
-                        let inst = self.instance();
-                        let parts = (self.models.car)(rng, &mut self.surfaces, Sem::Car, inst);
-                        self.place(&parts, side.at(a + lot - drive / 2.0, e + 3.5), c, side.yaw_to_street());
-                    }
-                    a += lot;
-                }
+            let (w, d) = (rng.random_range(8.0..(lot - 3.0).max(8.5)), rng.random_range(8.0..12.0));
+            let setback = rng.random_range(5.0..11.0);
+            let h = rng.random_range(5.0..9.0);
+            let parts = (self.models.building)(rng, &mut self.surfaces, w as f32, d, h);
+            self.place(&parts, side.at(a + lot / 2.0, e + setback), c, side.yaw_into_block());
+            if self.edition != super::LEGACY_EDITION {
+                // A paved driveway (other-ground) from the sidewalk to the house, through the gap the
+                // fence leaves: a 10 cm slab whose top lies 2 cm above the yard's mean level.
+                let paving = self.surfaces.add(Sem::OtherGround, 0, rng.random_range(0.22..0.35), 0.0);
+                let slab = [Part {
+                    shape: ob::bx([0.0, 0.0, -0.03], [drive as f32 - 0.4, setback as f32, 0.1]),
+                    surf: paving,
+                }];
+                self.place(&slab, side.at(a + lot - drive / 2.0, e + setback / 2.0), c, fwd);
             }
-            BlockKind::Green => {
-                // A forest edge: a continuous row of shrubs along the sidewalk, sometimes fenced.
-                if rng.random_bool(0.9) {
-                    let l = a1 - a0;
-                    let parts = (self.models.hedge)(rng, &mut self.surfaces, l as f32);
-                    self.place(&parts, side.at(a0 + l / 2.0, e + 1.2), c, fwd);
-                }
-                if rng.random_bool(0.45) {
-                    let l = a1 - a0;
-                    let parts = (self.models.fence)(rng, &mut self.surfaces, l as f32);
-                    self.place(&parts, side.at(a0 + l / 2.0, e + 0.4), c, fwd);
-                }
-                // A tree line right behind the shrubs, then the wood.
-                let mut a = a0 + rng.random_range(1.0..6.0);
-                while a < a1 - 1.0 {
-                    let big = rng.random_bool(0.6);
-                    let parts = (self.models.tree)(rng, &mut self.surfaces, big);
-                    self.place(&parts, side.at(a, e + rng.random_range(2.5..5.0)), c, 0.0);
-                    a += rng.random_range(4.0..9.0);
-                }
-                let n = ((a1 - a0) * 30.0 / 40.0) as usize;
-                for _ in 0..n {
-                    let (a, d) = (rng.random_range(a0..a1), e + rng.random_range(5.0..30.0));
-                    let parts = if rng.random_bool(0.5) {
-                        (self.models.tree)(rng, &mut self.surfaces, true)
-                    } else {
-                        (self.models.bush)(rng, &mut self.surfaces)
-                    };
-                    self.place(&parts, side.at(a, d), c, 0.0);
-                }
+            // Bushes against the house, a tree in the yard, sometimes a car in the drive.
+            for _ in 0..rng.random_range(2..8) {
+                let parts = (self.models.bush)(rng, &mut self.surfaces);
+                self.place(
+                    &parts,
+                    side.at(a + lot / 2.0 + rng.random_range(-w / 2.0..w / 2.0), e + setback - 0.5),
+                    c,
+                    fwd,
+                );
             }
-            BlockKind::ParkingLot => {
-                let l = a1 - a0;
-                let parts = (self.models.hedge)(rng, &mut self.surfaces, (l * 0.4) as f32);
-                self.place(&parts, side.at(a0 + l * 0.2, e + 0.6), c, fwd);
-                let to_street = side.yaw_to_street();
-                for row in 0..3 {
-                    let d = e + 4.0 + row as f64 * 7.5;
-                    let mut a = a0 + 3.0;
-                    while a < a1 - 3.0 {
-                        if rng.random_bool(0.7) {
-                            let inst = self.instance();
-                            let parts = (self.models.car)(rng, &mut self.surfaces, Sem::Car, inst);
-                            let flip = if rng.random_bool(0.5) { std::f32::consts::PI } else { 0.0 };
-                            self.place(&parts, side.at(a, d), c, to_street + flip);
-                        }
-                        a += 2.6;
-                    }
-                }
-                for k in 0..((l / 30.0) as usize) {
-                    let parts = (self.models.lamp)(rng, &mut self.surfaces);
-                    self.place(&parts, side.at(a0 + 15.0 + 30.0 * k as f64, e + 7.7), c, fwd);
-                }
+            // Front-yard trees stand between the fence and the house and hide much of it.
+            for _ in 0..rng.random_range(2..6) {
+                let big = rng.random_bool(0.6);
+                let parts = (self.models.tree)(rng, &mut self.surfaces, big);
+                self.place(&parts, side.at(a + rng.random_range(1.0..lot), e + rng.random_range(1.5..setback)), c, 0.0);
             }
-            BlockKind::Plaza => {
-                let l = a1 - a0;
-                for _ in 0..((l / 12.0) as usize) {
-                    let big = rng.random_bool(0.5);
-                    let parts = (self.models.tree)(rng, &mut self.surfaces, big);
-                    self.place(&parts, side.at(rng.random_range(a0..a1), e + rng.random_range(2.0..20.0)), c, 0.0);
-                }
-                for _ in 0..((l / 15.0) as usize) {
-                    let parts = (self.models.clutter)(rng, &mut self.surfaces);
-                    self.place(&parts, side.at(rng.random_range(a0..a1), e + rng.random_range(1.0..15.0)), c, fwd);
-                }
-                for _ in 0..poisson(rng, l / 25.0) {
+            if rng.random_bool(0.15) {
+                let inst = self.instance();
+                let parts = (self.models.car)(rng, &mut self.surfaces, Sem::Car, inst);
+                self.place(&parts, side.at(a + lot - drive / 2.0, e + 3.5), c, side.yaw_to_street());
+            }
+            a += lot;
+        }
+    }
+
+    /// Green: a forest edge of shrubs (sometimes fenced), a tree line, then the wood.
+    fn green_frontage(&mut self, rng: &mut ChaCha8Rng, side: &Side) {
+        let a0 = side.a0;
+        let a1 = side.a1;
+        let e = side.p.edge;
+        let c = self.grid.curb;
+        let fwd = side.yaw();
+        // A forest edge: a continuous row of shrubs along the sidewalk, sometimes fenced.
+        if rng.random_bool(0.9) {
+            let l = a1 - a0;
+            let parts = (self.models.hedge)(rng, &mut self.surfaces, l as f32);
+            self.place(&parts, side.at(a0 + l / 2.0, e + 1.2), c, fwd);
+        }
+        if rng.random_bool(0.45) {
+            let l = a1 - a0;
+            let parts = (self.models.fence)(rng, &mut self.surfaces, l as f32);
+            self.place(&parts, side.at(a0 + l / 2.0, e + 0.4), c, fwd);
+        }
+        // A tree line right behind the shrubs, then the wood.
+        let mut a = a0 + rng.random_range(1.0..6.0);
+        while a < a1 - 1.0 {
+            let big = rng.random_bool(0.6);
+            let parts = (self.models.tree)(rng, &mut self.surfaces, big);
+            self.place(&parts, side.at(a, e + rng.random_range(2.5..5.0)), c, 0.0);
+            a += rng.random_range(4.0..9.0);
+        }
+        let n = ((a1 - a0) * 30.0 / 40.0) as usize;
+        for _ in 0..n {
+            let (a, d) = (rng.random_range(a0..a1), e + rng.random_range(5.0..30.0));
+            let parts = if rng.random_bool(0.5) {
+                (self.models.tree)(rng, &mut self.surfaces, true)
+            } else {
+                (self.models.bush)(rng, &mut self.surfaces)
+            };
+            self.place(&parts, side.at(a, d), c, 0.0);
+        }
+    }
+
+    /// A parking lot: a hedge, three rows of parked cars, lamps.
+    fn parking_lot_frontage(&mut self, rng: &mut ChaCha8Rng, side: &Side) {
+        let a0 = side.a0;
+        let a1 = side.a1;
+        let e = side.p.edge;
+        let c = self.grid.curb;
+        let fwd = side.yaw();
+        let l = a1 - a0;
+        let parts = (self.models.hedge)(rng, &mut self.surfaces, (l * 0.4) as f32);
+        self.place(&parts, side.at(a0 + l * 0.2, e + 0.6), c, fwd);
+        let to_street = side.yaw_to_street();
+        for row in 0..3 {
+            let d = e + 4.0 + row as f64 * 7.5;
+            let mut a = a0 + 3.0;
+            while a < a1 - 3.0 {
+                if rng.random_bool(0.7) {
                     let inst = self.instance();
-                    let parts = (self.models.person)(rng, &mut self.surfaces, Sem::Person, inst);
-                    self.place(
-                        &parts,
-                        side.at(rng.random_range(a0..a1), e + rng.random_range(1.0..15.0)),
-                        c,
-                        rng.random_range(0.0..std::f32::consts::TAU),
-                    );
+                    let parts = (self.models.car)(rng, &mut self.surfaces, Sem::Car, inst);
+                    let flip = if rng.random_bool(0.5) { std::f32::consts::PI } else { 0.0 };
+                    self.place(&parts, side.at(a, d), c, to_street + flip);
                 }
-                // A bicycle rack: a row of bicycles, each its own instance.
-                if rng.random_bool(0.25) {
-                    let a = rng.random_range(a0..(a1 - 8.0).max(a0 + 0.1));
-                    for k in 0..rng.random_range(2..7) {
-                        let inst = self.instance();
-                        let parts = (self.models.bicycle)(rng, &mut self.surfaces, Sem::Bicycle, inst);
-                        self.place(&parts, side.at(a + k as f64 * 0.8, e + 1.5), c, side.yaw_to_street());
-                    }
-                }
-                if rng.random_bool(0.3) {
-                    let parts = (self.models.shelter)(rng, &mut self.surfaces);
-                    self.place(&parts, side.at(rng.random_range(a0..a1), e + 5.0), c, side.yaw_into_block());
-                }
+                a += 2.6;
             }
+        }
+        for k in 0..((l / 30.0) as usize) {
+            let parts = (self.models.lamp)(rng, &mut self.surfaces);
+            self.place(&parts, side.at(a0 + 15.0 + 30.0 * k as f64, e + 7.7), c, fwd);
+        }
+    }
+
+    /// A plaza: trees, clutter, people, sometimes a bicycle rack and a shelter.
+    fn plaza_frontage(&mut self, rng: &mut ChaCha8Rng, side: &Side) {
+        let a0 = side.a0;
+        let a1 = side.a1;
+        let e = side.p.edge;
+        let c = self.grid.curb;
+        let fwd = side.yaw();
+        let l = a1 - a0;
+        for _ in 0..((l / 12.0) as usize) {
+            let big = rng.random_bool(0.5);
+            let parts = (self.models.tree)(rng, &mut self.surfaces, big);
+            self.place(&parts, side.at(rng.random_range(a0..a1), e + rng.random_range(2.0..20.0)), c, 0.0);
+        }
+        for _ in 0..((l / 15.0) as usize) {
+            let parts = (self.models.clutter)(rng, &mut self.surfaces);
+            self.place(&parts, side.at(rng.random_range(a0..a1), e + rng.random_range(1.0..15.0)), c, fwd);
+        }
+        for _ in 0..poisson(rng, l / 25.0) {
+            let inst = self.instance();
+            let parts = (self.models.person)(rng, &mut self.surfaces, Sem::Person, inst);
+            self.place(
+                &parts,
+                side.at(rng.random_range(a0..a1), e + rng.random_range(1.0..15.0)),
+                c,
+                rng.random_range(0.0..std::f32::consts::TAU),
+            );
+        }
+        // A bicycle rack: a row of bicycles, each its own instance.
+        if rng.random_bool(0.25) {
+            let a = rng.random_range(a0..(a1 - 8.0).max(a0 + 0.1));
+            for k in 0..rng.random_range(2..7) {
+                let inst = self.instance();
+                let parts = (self.models.bicycle)(rng, &mut self.surfaces, Sem::Bicycle, inst);
+                self.place(&parts, side.at(a + k as f64 * 0.8, e + 1.5), c, side.yaw_to_street());
+            }
+        }
+        if rng.random_bool(0.3) {
+            let parts = (self.models.shelter)(rng, &mut self.surfaces);
+            self.place(&parts, side.at(rng.random_range(a0..a1), e + 5.0), c, side.yaw_into_block());
         }
     }
 
