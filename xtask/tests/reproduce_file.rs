@@ -763,4 +763,29 @@ labels = "random-points"
         notes.contains(&format!("{n} records ({n} clicks standing")) && notes.contains("a median 2.0 s per click"),
         "{notes}"
     );
+
+    // The same log said to be made on other components (another fused-scan count): refused, naming the file.
+    let other = dir.path().join("other");
+    std::fs::create_dir_all(&other).unwrap();
+    std::fs::copy(labels.join("clicks.jsonl"), other.join("clicks.jsonl")).unwrap();
+    let moved = less_core::campaign::CampaignConfig { fused_scans: campaign.fused_scans + 1, ..campaign.clone() };
+    write_campaign(&other, &moved).unwrap();
+    let out2 = dir.path().join("out2");
+    let args = [
+        "reproduce",
+        file.to_str().unwrap(),
+        "--profile",
+        "quick",
+        "--no-pdf",
+        "--out",
+        out2.to_str().unwrap(),
+        "--cache",
+        cache.to_str().unwrap(),
+        "--clicks-log",
+        other.to_str().unwrap(),
+    ];
+    let o = xtask().args(args).output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{err}");
+    assert!(err.contains("campaign.json") && err.contains("other components"), "{err}");
 }
