@@ -539,7 +539,10 @@ impl Experiment {
             let moved = int(base)
                 .ok_or_else(|| invalid(format!("row `{}`: train.seed {base} + {seed} is out of range", orig.name)))?;
             row.set.insert("train.seed".into(), moved);
-            if vary_labels {
+            // A person's clicks stay what they are: they were made on the components of one campaign seed, so
+            // only the training moves for their rows.
+            let fixed_clicks = matches!(orig.labels, LabelSource::Clicks(_) | LabelSource::ClicksWithin { .. });
+            if vary_labels && !fixed_clicks {
                 let c = self.row_campaign(path, orig, &base_campaign)?.seed;
                 let moved = int(c).ok_or_else(|| {
                     invalid(format!("row `{}`: campaign seed {c} + {seed} is out of range", orig.name))
@@ -1403,6 +1406,15 @@ paper_miou = 61.6
         let e = Experiment::parse(p, &text).unwrap();
         assert_eq!(e.rows[0].labels, LabelSource::Clicks(PathBuf::from("experiments/mine/annotator")));
         assert_eq!(e.rows[1].labels, LabelSource::ClicksWithin { clicks: PathBuf::from("/data/labels"), seconds: 600 });
+        // Seeds move the training of a row on a person's clicks, never the campaign its clicks were made on.
+        let moved = e.with_seed(p, crate::sim::RunProfile::Default, 2, true).unwrap();
+        for (k, row) in moved.rows.iter().enumerate() {
+            assert!(row.set.contains_key("train.seed"), "row {k}: its training seed moves");
+            assert!(!row.campaign.contains_key("seed"), "row {k}: its campaign stays");
+        }
+        let simulated =
+            Experiment::parse(p, ROWS).unwrap().with_seed(p, crate::sim::RunProfile::Default, 2, true).unwrap();
+        assert!(simulated.rows.iter().all(|r| r.campaign.contains_key("seed")), "the simulated annotator draws anew");
         let bad =
             ROWS.replacen("labels = \"less\"", "labels = { clicks-within = { clicks = \"a\", minutes = 10 } }", 1);
         let err = Experiment::parse(p, &bad).unwrap_err().to_string();
