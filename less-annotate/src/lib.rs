@@ -10,6 +10,7 @@
 //! [`bind`] takes the port before it opens anything, so a port in use is an error with nothing written; a
 //! server bound beyond loopback requires a random token on every request.
 
+pub mod browser;
 pub mod server;
 pub mod session;
 

@@ -5,9 +5,7 @@
 //! The screenshot goes to `target/artefacts/annotate.png` (CI keeps it), or to the path in
 //! `LESS_SCREENSHOT` when set.
 
-use std::net::TcpListener;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use fantoccini::{ClientBuilder, Locator};
@@ -16,33 +14,6 @@ use serde_json::{json, Value};
 
 mod common;
 use common::{dataset, session, words};
-
-fn which(names: &[&str]) -> Option<PathBuf> {
-    let path = std::env::var_os("PATH")?;
-    names.iter().find_map(|n| std::env::split_paths(&path).map(|d| d.join(n)).find(|p| p.is_file()))
-}
-
-/// chromedriver on a free port, killed when dropped.
-struct Driver(Child, u16);
-
-impl Drop for Driver {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn start_driver(bin: &Path) -> Driver {
-    let port = TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
-    let child =
-        Command::new(bin).arg(format!("--port={port}")).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
-    let t = Instant::now();
-    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
-        assert!(t.elapsed() < Duration::from_secs(20), "chromedriver did not listen on {port}");
-        std::thread::sleep(Duration::from_millis(100));
-    }
-    Driver(child, port)
-}
 
 async fn state(c: &fantoccini::Client) -> Value {
     c.execute("return window.lessState ? window.lessState() : null;", vec![]).await.unwrap()
@@ -75,9 +46,7 @@ async fn ready(c: &fantoccini::Client) -> Value {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_page_labels_a_component_by_key_and_by_click_and_keeps_it_across_a_reload() {
-    let (Some(chromium), Some(chromedriver)) =
-        (which(&["chromium", "chromium-browser", "google-chrome"]), which(&["chromedriver"]))
-    else {
+    let Some((chromium, chromedriver)) = less_annotate::browser::find() else {
         // CI installs both and sets LESS_REQUIRE_BROWSER, so there a missing browser fails rather than skips.
         assert!(
             std::env::var_os("LESS_REQUIRE_BROWSER").is_none(),
@@ -97,26 +66,16 @@ async fn the_page_labels_a_component_by_key_and_by_click_and_keeps_it_across_a_r
     .unwrap();
     let url = server.url.clone();
     let running = server.spawn();
-    let driver = start_driver(&chromedriver);
+    let driver = less_annotate::browser::Driver::start(&chromedriver).expect("chromedriver");
 
     let mut caps = serde_json::Map::new();
-    let args = [
-        "--headless=new",
-        "--no-sandbox",
-        "--disable-gpu",
-        "--use-angle=swiftshader",
-        "--enable-unsafe-swiftshader",
-        "--disable-dev-shm-usage",
-        "--disable-background-networking",
-        "--disable-component-update",
-        "--disable-sync",
-        "--no-first-run",
-        "--window-size=1400,900",
-    ];
-    caps.insert("goog:chromeOptions".into(), json!({ "binary": chromium.display().to_string(), "args": args }));
+    caps.insert(
+        "goog:chromeOptions".into(),
+        json!({ "binary": chromium.display().to_string(), "args": less_annotate::browser::CHROMIUM_ARGS }),
+    );
     let c = ClientBuilder::new(hyper_util::client::legacy::connect::HttpConnector::new())
         .capabilities(caps)
-        .connect(&format!("http://127.0.0.1:{}", driver.1))
+        .connect(&driver.url())
         .await
         .expect("a WebDriver session with headless chromium");
 

@@ -4,48 +4,13 @@
 //! (`gl.finish`), so it includes the server's fusion and pre-segmentation of a sub-sequence not yet prepared,
 //! the transfer of its binary buffer, and the upload to the GPU.
 
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::path::Path;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
 use fantoccini::{ClientBuilder, Locator};
 use less_core::dataset::Dataset;
 use serde_json::{json, Value};
-
-fn which(names: &[&str]) -> Option<PathBuf> {
-    let path = std::env::var_os("PATH")?;
-    names.iter().find_map(|n| std::env::split_paths(&path).map(|d| d.join(n)).find(|p| p.is_file()))
-}
-
-/// chromedriver on a free port, killed when dropped.
-struct Driver(Child, u16);
-
-impl Drop for Driver {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn start_driver(bin: &Path) -> Result<Driver> {
-    let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
-    let child = Command::new(bin)
-        .arg(format!("--port={port}"))
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .with_context(|| format!("starting {}", bin.display()))?;
-    let driver = Driver(child, port);
-    let t = Instant::now();
-    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
-        if t.elapsed() > Duration::from_secs(20) {
-            bail!("{} did not listen on port {port} within 20 s", bin.display());
-        }
-        std::thread::sleep(Duration::from_millis(100));
-    }
-    Ok(driver)
-}
 
 /// The page's state once it has drawn the sub-sequence it is loading (60 s at most).
 async fn ready(c: &fantoccini::Client) -> Result<Value> {
@@ -78,9 +43,7 @@ fn line(what: &str, s: &Value) -> String {
 /// Opens the page on sub-sequence 0 of `sequence` (fused `scans` at a time), then moves `repeats` times to the
 /// next sub-sequence after a pause an annotator would spend on it (the server prepares the next one meanwhile).
 pub fn run(root: &Path, sequence: &str, scans: usize, repeats: usize) -> Result<()> {
-    let (Some(chromium), Some(chromedriver)) =
-        (which(&["chromium", "chromium-browser", "google-chrome"]), which(&["chromedriver"]))
-    else {
+    let Some((chromium, chromedriver)) = less_annotate::browser::find() else {
         bail!(
             "bench annotate needs chromium and chromedriver on PATH (Debian: apt-get install chromium chromium-driver)"
         );
@@ -98,13 +61,13 @@ pub fn run(root: &Path, sequence: &str, scans: usize, repeats: usize) -> Result<
     let server = less_annotate::bind(less_annotate::Options { session, host: [127, 0, 0, 1].into(), port: 0 })?;
     let url = server.url.clone();
     let running = server.spawn();
-    let driver = start_driver(&chromedriver)?;
+    let driver = less_annotate::browser::Driver::start(&chromedriver)
+        .with_context(|| format!("starting {}", chromedriver.display()))?;
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
     let lines = rt.block_on(async {
         let mut caps = serde_json::Map::new();
-        let args = ["--headless=new", "--no-sandbox", "--disable-gpu", "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--disable-dev-shm-usage", "--disable-background-networking", "--disable-component-update", "--disable-sync", "--no-first-run", "--window-size=1400,900"];
-        caps.insert("goog:chromeOptions".into(), json!({ "binary": chromium.display().to_string(), "args": args }));
-        let c = ClientBuilder::new(hyper_util::client::legacy::connect::HttpConnector::new()).capabilities(caps).connect(&format!("http://127.0.0.1:{}", driver.1)).await.context("a WebDriver session with headless chromium")?;
+        caps.insert("goog:chromeOptions".into(), json!({ "binary": chromium.display().to_string(), "args": less_annotate::browser::CHROMIUM_ARGS }));
+        let c = ClientBuilder::new(hyper_util::client::legacy::connect::HttpConnector::new()).capabilities(caps).connect(&driver.url()).await.context("a WebDriver session with headless chromium")?;
         let mut lines = Vec::new();
         let t = Instant::now();
         c.goto(&url).await?;

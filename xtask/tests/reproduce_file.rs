@@ -715,21 +715,29 @@ labels = "random-points"
     }
     assert!(n >= 8, "enough clicks to cut in quarters: {n}");
 
+    // `reproduce` of the file on the quick profile into `out`, with `log` as the person's labels.
+    let reproduce = |out: &std::path::Path, log: &std::path::Path| {
+        let (file, out, cache, log) =
+            (file.to_str().unwrap(), out.to_str().unwrap(), cache.to_str().unwrap(), log.to_str().unwrap());
+        xtask()
+            .args([
+                "reproduce",
+                file,
+                "--profile",
+                "quick",
+                "--no-pdf",
+                "--out",
+                out,
+                "--cache",
+                cache,
+                "--clicks-log",
+                log,
+            ])
+            .output()
+            .unwrap()
+    };
     let out = dir.path().join("out");
-    let args = [
-        "reproduce",
-        file.to_str().unwrap(),
-        "--profile",
-        "quick",
-        "--no-pdf",
-        "--out",
-        out.to_str().unwrap(),
-        "--cache",
-        cache.to_str().unwrap(),
-        "--clicks-log",
-        labels.to_str().unwrap(),
-    ];
-    let o = xtask().args(args).output().unwrap();
+    let o = reproduce(&out, &labels);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let report = Report::read_json(&out.join("clicks.json")).unwrap();
     let table = &report.tables[0];
@@ -770,21 +778,7 @@ labels = "random-points"
     std::fs::copy(labels.join("clicks.jsonl"), other.join("clicks.jsonl")).unwrap();
     let moved = less_core::campaign::CampaignConfig { fused_scans: campaign.fused_scans + 1, ..campaign.clone() };
     write_campaign(&other, &moved).unwrap();
-    let out2 = dir.path().join("out2");
-    let args = [
-        "reproduce",
-        file.to_str().unwrap(),
-        "--profile",
-        "quick",
-        "--no-pdf",
-        "--out",
-        out2.to_str().unwrap(),
-        "--cache",
-        cache.to_str().unwrap(),
-        "--clicks-log",
-        other.to_str().unwrap(),
-    ];
-    let o = xtask().args(args).output().unwrap();
+    let o = reproduce(&dir.path().join("out2"), &other);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success(), "{err}");
     assert!(err.contains("campaign.json") && err.contains("other components"), "{err}");
