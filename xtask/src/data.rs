@@ -31,6 +31,9 @@ pub struct Resolved {
     /// (`SimConfig::same_training`): rows stored with their weights on it are scored, not trained again.
     pub same_training: Option<String>,
     location: Location,
+    /// The dataset once opened: a devkit root's JSON tables take seconds to parse, and every row of a target
+    /// opens its data, so they are parsed once per process ([`Dataset`] clones share them).
+    opened: OnceCell<Dataset>,
 }
 
 enum Location {
@@ -66,8 +69,12 @@ impl Resolved {
 
     /// Opens the dataset (generating it first where it is the synthetic benchmark and not yet in the cache).
     pub fn open(&self) -> Result<Dataset> {
+        if let Some(ds) = self.opened.get() {
+            return Ok(ds.clone());
+        }
         let root = self.root()?;
-        Dataset::open(root).with_context(|| format!("opening dataset {} ({})", self.name, root.display()))
+        let ds = Dataset::open(root).with_context(|| format!("opening dataset {} ({})", self.name, root.display()))?;
+        Ok(self.opened.get_or_init(|| ds).clone())
     }
 
     /// Label space and split of the dataset: from the simulator config for the synthetic benchmark (the same
@@ -113,6 +120,7 @@ impl Resolved {
 pub fn resolve(exp: &Experiment, ctx: &Ctx) -> Result<Vec<Resolved>> {
     let mut out = Vec::new();
     for d in &exp.datasets {
+        let mut name = d.name.clone();
         let (location, identity, sim) = match &d.data {
             DataSource::Synthetic { flavour, edition } => {
                 let real = match flavour {
@@ -120,7 +128,12 @@ pub fn resolve(exp: &Experiment, ctx: &Ctx) -> Result<Vec<Resolved>> {
                     Flavour::Nuscenes => ctx.nuscenes_root.clone(),
                 };
                 match real {
-                    Some(r) => (Location::Disk(r.clone()), format!("disk:{}", r.display()), None),
+                    Some(r) => {
+                        // A real root stands in for the synthetic flavour: reports, and the run key, name the
+                        // real dataset, so no table over real scans reads "-like".
+                        name = real_name(*flavour).to_string();
+                        (Location::Disk(r.clone()), format!("disk:{}", r.display()), None)
+                    }
                     None => {
                         let edition = edition.unwrap_or(less_core::sim::SIM_VERSION);
                         let cfg = SimConfig::preset_edition(*flavour, ctx.profile, edition)
@@ -134,16 +147,25 @@ pub fn resolve(exp: &Experiment, ctx: &Ctx) -> Result<Vec<Resolved>> {
         };
         let same_training = sim.as_ref().and_then(SimConfig::same_training).map(|e| format!("synthetic:{}", e.hash()));
         out.push(Resolved {
-            name: d.name.clone(),
+            name,
             paper: d.paper.clone(),
             identity,
             campaign: d.campaign.clone(),
             sim,
             same_training,
             location,
+            opened: OnceCell::new(),
         });
     }
     Ok(out)
+}
+
+/// The name of the real dataset that `--kitti-root` / `--nuscenes-root` puts in place of a synthetic flavour.
+pub fn real_name(flavour: Flavour) -> &'static str {
+    match flavour {
+        Flavour::Kitti => "SemanticKITTI",
+        Flavour::Nuscenes => "nuScenes-lidarseg",
+    }
 }
 
 /// A dataset as a report names it: its name, identity and, for the synthetic benchmark, its edition (marked

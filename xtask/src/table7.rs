@@ -128,7 +128,12 @@ pub fn run(ctx: &Ctx, target: &str) -> Result<()> {
     Report {
         target: target.into(),
         title: learn::report_title(target, &exp.title),
-        summary: format!("{}. Our polar-grid backbone on the synthetic SemanticKITTI-like data; the paper's numbers are Cylinder3D on SemanticKITTI.", exp.paper_ref),
+        summary: format!(
+            "{}. Our polar-grid backbone on {}{} data; the paper's numbers are Cylinder3D on SemanticKITTI.",
+            exp.paper_ref,
+            if r.sim.is_some() { "the synthetic " } else { "" },
+            r.name
+        ),
         tables: vec![table],
         claims,
         figures: vec![Figure { caption: "Before, teacher, after: means over the seeds, whiskers spanning their 95% intervals (none for one seed).".into(), png: format!("figures/{figure}.png"), svg: Some(format!("figures/{figure}.svg")) }],

@@ -78,6 +78,10 @@ fn table1_on_a_devkit_root_counts_what_the_fixture_wrote() {
     }
     seen.sort();
     assert_eq!(seen, fixture::SCENES, "one run for the training split, one for validation");
+    // Real roots are named as the real datasets, never as the synthetic flavours they stand in for.
+    let md = std::fs::read_to_string(out.join("table1.md")).unwrap();
+    assert!(md.contains("nuScenes-lidarseg (ours)") && md.contains("SemanticKITTI (ours)"), "{md}");
+    assert!(!md.contains("-like"), "{md}");
 }
 
 /// A tiny model trained on LESS labels of the fixture's training scene, stored as a run folder.
