@@ -175,27 +175,8 @@ fn png_size(path: &Path) -> (u32, u32) {
     (be(&bytes[16..20]), be(&bytes[20..24]))
 }
 
-const KITTI: [&str; 19] = [
-    "car",
-    "bicycle",
-    "motorcycle",
-    "truck",
-    "other-vehicle",
-    "person",
-    "bicyclist",
-    "motorcyclist",
-    "road",
-    "parking",
-    "sidewalk",
-    "other-ground",
-    "building",
-    "fence",
-    "vegetation",
-    "trunk",
-    "terrain",
-    "pole",
-    "traffic-sign",
-];
+/// The SemanticKITTI class names, as less-core lists them.
+const KITTI: [&str; 19] = less_core::classes::KITTI_CLASSES;
 
 #[test]
 fn bar_chart_writes_png_and_svg() {
