@@ -84,106 +84,13 @@ pub(crate) enum Cmd {
     /// Run paper targets (table1, fig2, table2..table7, tableS1..tableS4, noise, clicks, all) and write their
     /// reports. A target may also be given as an experiment file (`my/table4.toml`): the target its `target`
     /// key names then runs from that file (with an explicit --out).
-    Reproduce {
-        #[arg(required = true)]
-        targets: Vec<String>,
-        #[arg(long, value_enum, default_value = "default")]
-        profile: ProfileArg,
-        /// Seeds per training row (default: the experiment file's `seeds` on the default and full profiles,
-        /// one on quick). Each seed draws the clicks and the training anew; tables show the mean and 95%
-        /// interval, and claims are decided over the seeds. Targets that train nothing ignore it; the learning
-        /// curves (curve, recipe) take their seeds from their files.
-        #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
-        seeds: Option<u32>,
-        /// Where tables, figures and run folders go (default: reports). One process at a time: a second one
-        /// into the same folder stops at once, naming the first.
-        #[arg(long)]
-        out: Option<PathBuf>,
-        #[command(flatten)]
-        data: DataArgs,
-        /// Also write OUT/README.md and OUT/report.pdf over every report in OUT (on by default for `all`).
-        #[arg(long)]
-        pdf: bool,
-        /// With `all`: skip report.pdf (README.md is still written).
-        #[arg(long)]
-        no_pdf: bool,
-        /// Never train: render the training targets from the runs already finished in OUT/runs. A paper
-        /// target keeps the seeds whose every row is stored and names the others; one with no such seed gets a
-        /// report of what is stored, its claims not checked; the learning curves leave out each missing row
-        /// and seed. With `all`, the targets that train nothing keep their reports.
-        #[arg(long)]
-        stored: bool,
-        /// Train nothing: list each target's runs (rows x seeds) and how many OUT/runs holds finished, and the
-        /// distinct runs over all the targets, which a later `reproduce` trains or reuses.
-        #[arg(long)]
-        plan: bool,
-        /// A person's labels folder (`cargo xtask annotate --out`): the clicks curve also trains the full LESS
-        /// model on the part of its log made within each quarter of the annotation time, and plots mIoU against
-        /// annotator minutes. The log must be of the target's training sequences.
-        #[arg(long)]
-        clicks_log: Option<PathBuf>,
-    },
+    Reproduce(ReproduceArgs),
     /// Train every row of a training experiment file over a grid of `[learning]` overrides and seeds, in
     /// shards, parallel jobs or a Slurm job array; finished runs are reused, interrupted ones resume, and
     /// OUT/sweep.{md,csv,parquet} merge every finished task (mean, sd, 95% interval over seeds).
-    Sweep {
-        /// An experiment file with [[rows]] (e.g. ablations/table4.toml).
-        file: PathBuf,
-        /// One grid axis: a dotted key of [learning] and comma-separated TOML values, e.g.
-        /// `--set train.lr=1e-3,1e-4`; repeat for more axes (their cartesian product).
-        #[arg(long = "set")]
-        set: Vec<String>,
-        /// Seeds per point (offsets 0..N added to every row's training seed).
-        #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
-        seeds: u64,
-        /// Add the seed offset to every row's campaign seed too: each seed draws its labels anew (the
-        /// annotator's clicks, the random policies), not only the training's randomness.
-        #[arg(long)]
-        vary_labels: bool,
-        /// Run only shard i of N (1-based), e.g. `--shard 2/8`.
-        #[arg(long)]
-        shard: Option<String>,
-        /// Parallel jobs on this machine (child processes sharing the cores).
-        #[arg(long, default_value_t = 1)]
-        jobs: usize,
-        /// Instead of running, write a job script: `slurm` writes OUT/sweep.slurm.sh (a job array of shards).
-        #[arg(long, value_enum)]
-        emit: Option<EmitArg>,
-        /// Slurm array size (default: one array task per sweep task).
-        #[arg(long)]
-        array: Option<usize>,
-        /// Only merge the tasks finished so far into the sweep report.
-        #[arg(long)]
-        aggregate: bool,
-        #[arg(long, value_enum, default_value = "default")]
-        profile: ProfileArg,
-        /// The sweep folder (default: reports/sweeps/<file stem>).
-        #[arg(long)]
-        out: Option<PathBuf>,
-        #[command(flatten)]
-        data: DataArgs,
-    },
+    Sweep(SweepArgs),
     /// Write a synthetic dataset in the SemanticKITTI layout to a folder of your choosing.
-    Simulate {
-        #[arg(long, value_enum, default_value = "default")]
-        profile: ProfileArg,
-        #[arg(long, value_enum, default_value = "kitti")]
-        flavour: FlavourArg,
-        #[arg(long)]
-        out: PathBuf,
-        #[arg(long)]
-        seed: Option<u64>,
-        /// nuScenes-like: also write the unlabelled 20 Hz sweeps between key frames under OUT/sweeps/.
-        #[arg(long)]
-        sweeps: bool,
-        /// The benchmark edition to write (default: the current one), to compare editions byte for byte.
-        #[arg(long)]
-        edition: Option<u32>,
-        /// The folder layout: SemanticKITTI's, or (nuScenes-like only) the nuScenes devkit's, which the reader
-        /// of real nuScenes opens (`--nuscenes-root`).
-        #[arg(long, value_enum, default_value = "kitti")]
-        layout: FlavourArg,
-    },
+    Simulate(SimulateArgs),
     /// Draw a bird's-eye view of one scan in the dataset's palette (PNG).
     Render {
         /// A SemanticKITTI-layout root; default: the quick SemanticKITTI-like dataset.
@@ -373,4 +280,109 @@ pub(crate) enum Cmd {
         #[arg(long, value_enum, default_value = "default")]
         profile: ProfileArg,
     },
+}
+
+/// The arguments of `reproduce`.
+#[derive(clap::Args)]
+pub(crate) struct ReproduceArgs {
+    #[arg(required = true)]
+    pub(crate) targets: Vec<String>,
+    #[arg(long, value_enum, default_value = "default")]
+    pub(crate) profile: ProfileArg,
+    /// Seeds per training row (default: the experiment file's `seeds` on the default and full profiles,
+    /// one on quick). Each seed draws the clicks and the training anew; tables show the mean and 95%
+    /// interval, and claims are decided over the seeds. Targets that train nothing ignore it; the learning
+    /// curves (curve, recipe) take their seeds from their files.
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
+    pub(crate) seeds: Option<u32>,
+    /// Where tables, figures and run folders go (default: reports). One process at a time: a second one
+    /// into the same folder stops at once, naming the first.
+    #[arg(long)]
+    pub(crate) out: Option<PathBuf>,
+    #[command(flatten)]
+    pub(crate) data: DataArgs,
+    /// Also write OUT/README.md and OUT/report.pdf over every report in OUT (on by default for `all`).
+    #[arg(long)]
+    pub(crate) pdf: bool,
+    /// With `all`: skip report.pdf (README.md is still written).
+    #[arg(long)]
+    pub(crate) no_pdf: bool,
+    /// Never train: render the training targets from the runs already finished in OUT/runs. A paper
+    /// target keeps the seeds whose every row is stored and names the others; one with no such seed gets a
+    /// report of what is stored, its claims not checked; the learning curves leave out each missing row
+    /// and seed. With `all`, the targets that train nothing keep their reports.
+    #[arg(long)]
+    pub(crate) stored: bool,
+    /// Train nothing: list each target's runs (rows x seeds) and how many OUT/runs holds finished, and the
+    /// distinct runs over all the targets, which a later `reproduce` trains or reuses.
+    #[arg(long)]
+    pub(crate) plan: bool,
+    /// A person's labels folder (`cargo xtask annotate --out`): the clicks curve also trains the full LESS
+    /// model on the part of its log made within each quarter of the annotation time, and plots mIoU against
+    /// annotator minutes. The log must be of the target's training sequences.
+    #[arg(long)]
+    pub(crate) clicks_log: Option<PathBuf>,
+}
+
+/// The arguments of `sweep`.
+#[derive(clap::Args)]
+pub(crate) struct SweepArgs {
+    /// An experiment file with [[rows]] (e.g. ablations/table4.toml).
+    pub(crate) file: PathBuf,
+    /// One grid axis: a dotted key of [learning] and comma-separated TOML values, e.g.
+    /// `--set train.lr=1e-3,1e-4`; repeat for more axes (their cartesian product).
+    #[arg(long = "set")]
+    pub(crate) set: Vec<String>,
+    /// Seeds per point (offsets 0..N added to every row's training seed).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
+    pub(crate) seeds: u64,
+    /// Add the seed offset to every row's campaign seed too: each seed draws its labels anew (the
+    /// annotator's clicks, the random policies), not only the training's randomness.
+    #[arg(long)]
+    pub(crate) vary_labels: bool,
+    /// Run only shard i of N (1-based), e.g. `--shard 2/8`.
+    #[arg(long)]
+    pub(crate) shard: Option<String>,
+    /// Parallel jobs on this machine (child processes sharing the cores).
+    #[arg(long, default_value_t = 1)]
+    pub(crate) jobs: usize,
+    /// Instead of running, write a job script: `slurm` writes OUT/sweep.slurm.sh (a job array of shards).
+    #[arg(long, value_enum)]
+    pub(crate) emit: Option<EmitArg>,
+    /// Slurm array size (default: one array task per sweep task).
+    #[arg(long)]
+    pub(crate) array: Option<usize>,
+    /// Only merge the tasks finished so far into the sweep report.
+    #[arg(long)]
+    pub(crate) aggregate: bool,
+    #[arg(long, value_enum, default_value = "default")]
+    pub(crate) profile: ProfileArg,
+    /// The sweep folder (default: reports/sweeps/<file stem>).
+    #[arg(long)]
+    pub(crate) out: Option<PathBuf>,
+    #[command(flatten)]
+    pub(crate) data: DataArgs,
+}
+
+/// The arguments of `simulate`.
+#[derive(clap::Args)]
+pub(crate) struct SimulateArgs {
+    #[arg(long, value_enum, default_value = "default")]
+    pub(crate) profile: ProfileArg,
+    #[arg(long, value_enum, default_value = "kitti")]
+    pub(crate) flavour: FlavourArg,
+    #[arg(long)]
+    pub(crate) out: PathBuf,
+    #[arg(long)]
+    pub(crate) seed: Option<u64>,
+    /// nuScenes-like: also write the unlabelled 20 Hz sweeps between key frames under OUT/sweeps/.
+    #[arg(long)]
+    pub(crate) sweeps: bool,
+    /// The benchmark edition to write (default: the current one), to compare editions byte for byte.
+    #[arg(long)]
+    pub(crate) edition: Option<u32>,
+    /// The folder layout: SemanticKITTI's, or (nuScenes-like only) the nuScenes devkit's, which the reader
+    /// of real nuScenes opens (`--nuscenes-root`).
+    #[arg(long, value_enum, default_value = "kitti")]
+    pub(crate) layout: FlavourArg,
 }

@@ -15,6 +15,7 @@ mod index;
 mod learn;
 mod preseg;
 mod progress;
+mod reproduce;
 mod sweep;
 mod table1;
 mod table2;
@@ -25,17 +26,14 @@ mod table7;
 mod targets;
 mod tools;
 
-use std::path::{Path, PathBuf};
-use std::time::Instant;
+use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
 use clap::Parser;
-use less_core::dataset::Dataset;
-use less_core::sim::{self, Flavour, RunProfile, SimConfig};
+use less_core::sim::{self, Flavour, RunProfile};
 
 use crate::ctx::{default_cache, synthetic, Ctx};
-use crate::flags::{Cli, Cmd, ColorArg, DataArgs, FlavourArg};
-use crate::progress::progress;
+use crate::flags::{Cli, Cmd, ColorArg};
 use crate::tools::{bench_open, bench_sim, calibrate, eval, predict, render};
 
 // Training allocates and frees tensors of tens of megabytes every step; glibc returns such blocks to the
@@ -65,249 +63,9 @@ fn main() -> Result<()> {
     keep_freed_memory();
     let cli = Cli::parse();
     match cli.cmd {
-        Cmd::Sweep {
-            file,
-            set,
-            seeds,
-            vary_labels,
-            shard,
-            jobs,
-            emit,
-            array,
-            aggregate,
-            profile,
-            out,
-            data: DataArgs { kitti_root, nuscenes_root, cache },
-        } => {
-            let stem = file.file_stem().and_then(|s| s.to_str()).unwrap_or("sweep").to_string();
-            let out = out.unwrap_or_else(|| PathBuf::from("reports").join("sweeps").join(stem));
-            // The words that repeat this sweep elsewhere (Slurm tasks, parallel jobs): everything but the
-            // shard and job split. Paths are made absolute, since a Slurm task runs in the workspace root,
-            // not where the sweep was asked for.
-            let absolute = |p: &Path| std::path::absolute(p).with_context(|| format!("resolving {}", p.display()));
-            let out = absolute(&out)?;
-            let file = if file.is_file() { absolute(&file)? } else { file };
-            let mut command: Vec<String> =
-                vec!["cargo".into(), "xtask".into(), "sweep".into(), file.display().to_string()];
-            for s in &set {
-                command.extend(["--set".to_string(), s.clone()]);
-            }
-            command.extend([
-                "--seeds".into(),
-                seeds.to_string(),
-                "--profile".into(),
-                less_core::sim::RunProfile::from(profile).name().to_string(),
-                "--out".into(),
-                out.display().to_string(),
-            ]);
-            if vary_labels {
-                command.push("--vary-labels".into());
-            }
-            for (flag, v) in [("--kitti-root", &kitti_root), ("--nuscenes-root", &nuscenes_root), ("--cache", &cache)] {
-                if let Some(v) = v {
-                    command.extend([flag.to_string(), absolute(v)?.display().to_string()]);
-                }
-            }
-            let shard = match shard {
-                Some(s) => less_core::sweep::Shard::parse(&s).map_err(anyhow::Error::msg)?,
-                None => less_core::sweep::Shard::ALL,
-            };
-            if jobs == 0 {
-                bail!("--jobs needs at least 1");
-            }
-            let ctx = Ctx {
-                profile: profile.into(),
-                seeds: None,
-                out,
-                cache: cache.unwrap_or_else(default_cache),
-                kitti_root,
-                nuscenes_root,
-                files: Default::default(),
-                stored_only: false,
-                clicks_log: None,
-            };
-            let args = sweep::Args {
-                file,
-                set,
-                seeds,
-                shard,
-                jobs,
-                slurm: emit.is_some(),
-                array,
-                aggregate_only: aggregate,
-                vary_labels,
-                command,
-            };
-            sweep::run(&ctx, &args)?;
-        }
-        Cmd::Reproduce {
-            targets,
-            profile,
-            seeds,
-            out,
-            data: DataArgs { kitti_root, nuscenes_root, cache },
-            pdf,
-            no_pdf,
-            stored,
-            plan,
-            clicks_log,
-        } => {
-            let front_page = targets.iter().any(|t| t == "all") || pdf;
-            let cache = cache.unwrap_or_else(default_cache);
-            let mut list = Vec::new();
-            let mut files = std::collections::BTreeMap::new();
-            // The targets named one by one (a user's file by the target it declares), not through `all`.
-            let mut named: Vec<String> = Vec::new();
-            for t in &targets {
-                if t.ends_with(".toml") || Path::new(t).is_file() {
-                    // A user's experiment file: it runs the target it declares, from this file.
-                    let path = PathBuf::from(t);
-                    let exp = less_core::experiment::Experiment::load(&path)?;
-                    if targets::find(&exp.target).is_none() {
-                        let names: Vec<&str> = targets::TARGETS.iter().map(|t| t.name).collect();
-                        bail!(
-                            "{}: target = \"{}\" is no reproduce target; targets are: {}",
-                            path.display(),
-                            exp.target,
-                            names.join(", ")
-                        );
-                    }
-                    if out.is_none() {
-                        bail!("{}: give --out for your own experiment file (the default folder, reports/, holds the paper targets' reports)", path.display());
-                    }
-                    list.push(exp.target.clone());
-                    named.push(exp.target.clone());
-                    files.insert(exp.target.clone(), path);
-                    continue;
-                }
-                if t != "all" && targets::find(t).is_none() {
-                    bail!("unknown target `{t}`; targets are: {}", targets::names());
-                }
-                if t == "all" {
-                    list.extend(targets::TARGETS.iter().filter(|t| t.in_all).map(|t| t.name.to_string()));
-                } else {
-                    list.push(t.clone());
-                    named.push(t.clone());
-                }
-            }
-            if let Some(n) = seeds {
-                if let Some(t) = list.iter().find(|t| targets::find(t).is_some_and(|t| t.file_seeded())) {
-                    bail!("--seeds {n}: `{t}` takes its seeds from its experiment file (`seeds = N`, or `cargo xtask sweep <file> --seeds {n}`)");
-                }
-            }
-            if stored {
-                // `--stored` reads finished runs only; a target that trains nothing reads the data instead, so
-                // `all` leaves those reports as they are and a named one is refused.
-                let trains = |t: &String| learn::training_files(t).is_some();
-                if let Some(t) = named.iter().find(|t| !trains(t)) {
-                    bail!("--stored renders training targets from their finished runs; `{t}` trains nothing and reads the data, so run it without --stored");
-                }
-                list.retain(trains);
-            }
-            let out = out.unwrap_or_else(|| PathBuf::from("reports"));
-            let ctx = Ctx {
-                profile: profile.into(),
-                seeds,
-                out,
-                cache,
-                kitti_root,
-                nuscenes_root,
-                files,
-                stored_only: stored,
-                clicks_log,
-            };
-            if plan {
-                return learn::print_plan(&ctx, &list);
-            }
-            // Two processes writing one report folder would overwrite each other's reports.
-            let _lock = less_core::runs::FolderLock::try_take(&ctx.out)?;
-            let mut wall: Vec<(String, f64)> = Vec::new();
-            for t in list {
-                let start = Instant::now();
-                less_core::runs::take_used();
-                let target = targets::find(&t).expect("every listed target is in the registry");
-                let rendered = (target.run)(&ctx);
-                if let Err(e) = rendered {
-                    match e.downcast_ref::<learn::NothingStored>() {
-                        Some(pending) if ctx.stored_only => {
-                            eprintln!("{t}: {pending}; its report says what is stored");
-                            learn::write_pending(&ctx, &t, pending)?;
-                        }
-                        _ => return Err(e),
-                    }
-                }
-                index::stamp_sources(&ctx.out, &t, &less_core::runs::take_used())?;
-                eprintln!("{t}: done in {:.1} s, written to {}", start.elapsed().as_secs_f64(), ctx.out.display());
-                wall.push((t.clone(), start.elapsed().as_secs_f64()));
-            }
-            if front_page {
-                eprintln!("index: {}", index::write_markdown(&ctx, &wall)?.display());
-                if pdf || !no_pdf {
-                    eprintln!("report: {}", index::write_pdf(&ctx, &wall)?.display());
-                }
-            }
-        }
-        Cmd::Simulate { profile, flavour, out, seed, sweeps, edition, layout } => {
-            let edition = edition.unwrap_or(sim::SIM_VERSION);
-            let Some(mut cfg) = SimConfig::preset_edition(flavour.into(), profile.into(), edition) else {
-                bail!("--edition {edition}: this build generates editions {:?}", sim::EDITIONS);
-            };
-            cfg.sweeps = sweeps;
-            if let Some(s) = seed {
-                cfg.seed = s;
-            }
-            // Two writers of one dataset folder would interleave their scans.
-            let _lock = less_core::runs::FolderLock::try_take(&out)?;
-            if out.join(less_core::dataset::INCOMPLETE_FILE).exists() {
-                bail!(
-                    "{} holds a simulation that stopped half-way; delete the folder and simulate again",
-                    out.display()
-                );
-            }
-            if out.join("sequences").exists() {
-                bail!("{} already holds a dataset (sequences/); choose an empty folder", out.display());
-            }
-            let pb = progress(0, "simulating");
-            let start = Instant::now();
-            match layout {
-                FlavourArg::Kitti => {
-                    sim::simulate(&cfg, &out, &pb)
-                        .with_context(|| format!("writing the dataset to {}", out.display()))?;
-                }
-                FlavourArg::Nuscenes => {
-                    if !matches!(flavour, FlavourArg::Nuscenes) {
-                        bail!("--layout nuscenes writes the nuScenes-like flavour only (add --flavour nuscenes)");
-                    }
-                    let version = less_core::dataset::nuscenes::WRITTEN_VERSION;
-                    if out.join(version).exists() {
-                        bail!("{} already holds {version}/; choose an empty folder", out.display());
-                    }
-                    // Simulated in the SemanticKITTI layout beside OUT, then written in the devkit's.
-                    let name = out.file_name().map_or("dataset".into(), |n| n.to_string_lossy().into_owned());
-                    let staging = out.with_file_name(format!(".{name}.kitti-layout"));
-                    if staging.exists() {
-                        std::fs::remove_dir_all(&staging)
-                            .with_context(|| format!("removing the leftover {}", staging.display()))?;
-                    }
-                    sim::simulate(&cfg, &staging, &pb)
-                        .with_context(|| format!("writing the dataset to {}", staging.display()))?;
-                    pb.finish_and_clear();
-                    let src = Dataset::open(&staging)?;
-                    let pb = progress(0, "writing the devkit layout");
-                    let w = less_core::dataset::nuscenes::write_devkit(&src, &out, &pb)?;
-                    std::fs::remove_dir_all(&staging).with_context(|| format!("removing {}", staging.display()))?;
-                    eprintln!(
-                        "{} scenes, {} key frames, {} sweeps in the nuScenes devkit layout ({})",
-                        w.scenes.len(),
-                        w.key_frames,
-                        w.sweeps,
-                        less_core::dataset::nuscenes::WRITTEN_VERSION
-                    );
-                }
-            }
-            pb.finish_and_clear();
-            eprintln!("wrote {} in {:.1} s", out.display(), start.elapsed().as_secs_f64());
-        }
+        Cmd::Sweep(args) => sweep::from_flags(args)?,
+        Cmd::Reproduce(args) => reproduce::run(args)?,
+        Cmd::Simulate(args) => tools::simulate(args)?,
         Cmd::Render { dataset, sequence, scan, extent, size, out, cache, color, fused } => {
             let root = match dataset {
                 Some(d) => d,

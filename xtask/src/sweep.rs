@@ -15,7 +15,8 @@ use less_report::aggregate;
 use less_report::{Column, Report, Table};
 use serde::{Deserialize, Serialize};
 
-use crate::ctx::Ctx;
+use crate::ctx::{default_cache, Ctx};
+use crate::flags::{DataArgs, SweepArgs};
 use crate::learn;
 
 /// What the sweep command was asked.
@@ -87,6 +88,85 @@ fn task_experiment(
     vary_labels: bool,
 ) -> Result<Experiment> {
     Ok(exp.with_overrides(path, point)?.with_seed(path, ctx.profile, seed, vary_labels)?)
+}
+
+/// The sweep the command line asks for: its flags turned into [`Args`] (with the words that repeat it in a
+/// Slurm task or a parallel job) and a context, then [`run`].
+pub fn from_flags(flags: SweepArgs) -> Result<()> {
+    let SweepArgs {
+        file,
+        set,
+        seeds,
+        vary_labels,
+        shard,
+        jobs,
+        emit,
+        array,
+        aggregate,
+        profile,
+        out,
+        data: DataArgs { kitti_root, nuscenes_root, cache },
+    } = flags;
+    let stem = file.file_stem().and_then(|s| s.to_str()).unwrap_or("sweep").to_string();
+    let out = out.unwrap_or_else(|| PathBuf::from("reports").join("sweeps").join(stem));
+    // The words that repeat this sweep elsewhere (Slurm tasks, parallel jobs): everything but the
+    // shard and job split. Paths are made absolute, since a Slurm task runs in the workspace root,
+    // not where the sweep was asked for.
+    let absolute = |p: &Path| std::path::absolute(p).with_context(|| format!("resolving {}", p.display()));
+    let out = absolute(&out)?;
+    let file = if file.is_file() { absolute(&file)? } else { file };
+    let mut command: Vec<String> = vec!["cargo".into(), "xtask".into(), "sweep".into(), file.display().to_string()];
+    for s in &set {
+        command.extend(["--set".to_string(), s.clone()]);
+    }
+    command.extend([
+        "--seeds".into(),
+        seeds.to_string(),
+        "--profile".into(),
+        less_core::sim::RunProfile::from(profile).name().to_string(),
+        "--out".into(),
+        out.display().to_string(),
+    ]);
+    if vary_labels {
+        command.push("--vary-labels".into());
+    }
+    for (flag, v) in [("--kitti-root", &kitti_root), ("--nuscenes-root", &nuscenes_root), ("--cache", &cache)] {
+        if let Some(v) = v {
+            command.extend([flag.to_string(), absolute(v)?.display().to_string()]);
+        }
+    }
+    let shard = match shard {
+        Some(s) => less_core::sweep::Shard::parse(&s).map_err(anyhow::Error::msg)?,
+        None => less_core::sweep::Shard::ALL,
+    };
+    if jobs == 0 {
+        bail!("--jobs needs at least 1");
+    }
+    let ctx = Ctx {
+        profile: profile.into(),
+        seeds: None,
+        out,
+        cache: cache.unwrap_or_else(default_cache),
+        kitti_root,
+        nuscenes_root,
+        files: Default::default(),
+        stored_only: false,
+        clicks_log: None,
+    };
+    let args = Args {
+        file,
+        set,
+        seeds,
+        shard,
+        jobs,
+        slurm: emit.is_some(),
+        array,
+        aggregate_only: aggregate,
+        vary_labels,
+        command,
+    };
+    run(&ctx, &args)?;
+    Ok(())
 }
 
 pub fn run(ctx: &Ctx, a: &Args) -> Result<()> {

@@ -1,4 +1,4 @@
-//! The tools beside the reproduce targets: `render`, `bench sim` and `bench open`, `calibrate`, `predict`,
+//! The tools beside the reproduce targets: `simulate`, `render`, `bench sim` and `bench open`, `calibrate`, `predict`,
 //! `eval`, and `annotate` (which only opens the campaign and hands it to `less-annotate`'s server).
 
 use std::path::{Path, PathBuf};
@@ -9,7 +9,7 @@ use less_core::dataset::Dataset;
 use less_core::sim::{self, Flavour, RunProfile, SimConfig};
 
 use crate::ctx::workspace_root;
-use crate::flags::SensorArg;
+use crate::flags::{FlavourArg, SensorArg, SimulateArgs};
 use crate::progress::progress;
 use crate::table1;
 
@@ -431,5 +431,67 @@ pub fn annotate(
         out.join(less_core::dataset::clicks::LOG_FILE).display()
     );
     server.run()?;
+    Ok(())
+}
+
+/// `simulate`: one synthetic dataset written to a folder of the user's, in the SemanticKITTI layout or (the
+/// nuScenes-like flavour) the devkit's.
+pub fn simulate(args: SimulateArgs) -> Result<()> {
+    let SimulateArgs { profile, flavour, out, seed, sweeps, edition, layout } = args;
+    let edition = edition.unwrap_or(sim::SIM_VERSION);
+    let Some(mut cfg) = SimConfig::preset_edition(flavour.into(), profile.into(), edition) else {
+        bail!("--edition {edition}: this build generates editions {:?}", sim::EDITIONS);
+    };
+    cfg.sweeps = sweeps;
+    if let Some(s) = seed {
+        cfg.seed = s;
+    }
+    // Two writers of one dataset folder would interleave their scans.
+    let _lock = less_core::runs::FolderLock::try_take(&out)?;
+    if out.join(less_core::dataset::INCOMPLETE_FILE).exists() {
+        bail!("{} holds a simulation that stopped half-way; delete the folder and simulate again", out.display());
+    }
+    if out.join("sequences").exists() {
+        bail!("{} already holds a dataset (sequences/); choose an empty folder", out.display());
+    }
+    let pb = progress(0, "simulating");
+    let start = Instant::now();
+    match layout {
+        FlavourArg::Kitti => {
+            sim::simulate(&cfg, &out, &pb).with_context(|| format!("writing the dataset to {}", out.display()))?;
+        }
+        FlavourArg::Nuscenes => {
+            if !matches!(flavour, FlavourArg::Nuscenes) {
+                bail!("--layout nuscenes writes the nuScenes-like flavour only (add --flavour nuscenes)");
+            }
+            let version = less_core::dataset::nuscenes::WRITTEN_VERSION;
+            if out.join(version).exists() {
+                bail!("{} already holds {version}/; choose an empty folder", out.display());
+            }
+            // Simulated in the SemanticKITTI layout beside OUT, then written in the devkit's.
+            let name = out.file_name().map_or("dataset".into(), |n| n.to_string_lossy().into_owned());
+            let staging = out.with_file_name(format!(".{name}.kitti-layout"));
+            if staging.exists() {
+                std::fs::remove_dir_all(&staging)
+                    .with_context(|| format!("removing the leftover {}", staging.display()))?;
+            }
+            sim::simulate(&cfg, &staging, &pb)
+                .with_context(|| format!("writing the dataset to {}", staging.display()))?;
+            pb.finish_and_clear();
+            let src = Dataset::open(&staging)?;
+            let pb = progress(0, "writing the devkit layout");
+            let w = less_core::dataset::nuscenes::write_devkit(&src, &out, &pb)?;
+            std::fs::remove_dir_all(&staging).with_context(|| format!("removing {}", staging.display()))?;
+            eprintln!(
+                "{} scenes, {} key frames, {} sweeps in the nuScenes devkit layout ({})",
+                w.scenes.len(),
+                w.key_frames,
+                w.sweeps,
+                less_core::dataset::nuscenes::WRITTEN_VERSION
+            );
+        }
+    }
+    pb.finish_and_clear();
+    eprintln!("wrote {} in {:.1} s", out.display(), start.elapsed().as_secs_f64());
     Ok(())
 }
