@@ -50,6 +50,22 @@ pub struct Ctx {
 }
 
 impl Ctx {
+    /// A context that trains what is missing, with the experiment files' seeds and shipped files, on synthetic
+    /// data unless a root is set afterwards.
+    pub fn new(profile: RunProfile, out: PathBuf, cache: PathBuf) -> Self {
+        Ctx {
+            profile,
+            seeds: None,
+            out,
+            cache,
+            kitti_root: None,
+            nuscenes_root: None,
+            files: Default::default(),
+            stored_only: false,
+            clicks_log: None,
+        }
+    }
+
     /// The experiment file of `stem` (a target's file name, e.g. `table7` for Tables 7 and S4): the one given
     /// on the command line, else the shipped `FOLDER/STEM.toml`.
     pub fn experiment_file(&self, folder: &str, stem: &str) -> PathBuf {

@@ -161,7 +161,7 @@ pub fn resolve(exp: &Experiment, ctx: &Ctx) -> Result<Vec<Resolved>> {
 }
 
 /// The name of the real dataset that `--kitti-root` / `--nuscenes-root` puts in place of a synthetic flavour.
-pub fn real_name(flavour: Flavour) -> &'static str {
+fn real_name(flavour: Flavour) -> &'static str {
     match flavour {
         Flavour::Kitti => "SemanticKITTI",
         Flavour::Nuscenes => "nuScenes-lidarseg",

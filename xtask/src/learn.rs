@@ -377,6 +377,37 @@ pub fn compare_claims(
         .collect()
 }
 
+/// The claims `exp` declares about its data or labels (a `check`, which no seed moves), each decided on every
+/// dataset of `resolved` by `check(claim's check, dataset index)`: held where it holds on all of them, the
+/// datasets' evidence joined. `check` answers `None` for a kind of check its target does not compute, and
+/// such a claim (or one without a check) is reported as not checked.
+pub fn data_claims(
+    exp: &Experiment,
+    resolved: &[Resolved],
+    mut check: impl FnMut(&less_core::experiment::Check, usize) -> Option<(bool, String)>,
+) -> Vec<less_report::Claim> {
+    exp.claims
+        .iter()
+        .map(|c| {
+            let not_checked = || less_report::Claim {
+                text: c.text.clone(),
+                held: None,
+                evidence: "this target checks statistics only".into(),
+                seeds: None,
+            };
+            let Some(kind) = &c.check else { return not_checked() };
+            let mut held = true;
+            let mut evidence = Vec::new();
+            for (i, r) in resolved.iter().enumerate() {
+                let Some((ok, ev)) = check(kind, i) else { return not_checked() };
+                held &= ok;
+                evidence.push(format!("{}: {ev}", r.name));
+            }
+            less_report::Claim { text: c.text.clone(), held: Some(held), evidence: evidence.join("; "), seeds: None }
+        })
+        .collect()
+}
+
 /// Row `k`'s statistic `f` over the seeds of `per_seed` (mean, sd and 95% interval).
 pub use less_core::rows::claims::over_seeds;
 

@@ -112,17 +112,7 @@ fn main() -> Result<()> {
                 if dataset.is_some() {
                     bail!("bench train --file times the rows on the file's own first dataset; --dataset does not apply (put the folder in the file's [[datasets]])");
                 }
-                let ctx = Ctx {
-                    profile: profile.into(),
-                    seeds: None,
-                    out: PathBuf::new(),
-                    cache: default_cache(),
-                    kitti_root: None,
-                    nuscenes_root: None,
-                    files: Default::default(),
-                    stored_only: false,
-                    clicks_log: None,
-                };
+                let ctx = Ctx::new(profile.into(), PathBuf::new(), default_cache());
                 bench_nn::train_rows(&file, &ctx, &sequence, repeats.max(1), python.as_deref())?
             }
             // The benchmarks of one sequence: of `--dataset`, else of the default synthetic data.

@@ -78,15 +78,13 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
     }
     let out = out.unwrap_or_else(|| PathBuf::from("reports"));
     let ctx = Ctx {
-        profile: profile.into(),
         seeds,
-        out,
-        cache,
         kitti_root,
         nuscenes_root,
         files,
         stored_only: stored,
         clicks_log,
+        ..Ctx::new(profile.into(), out, cache)
     };
     if plan {
         return learn::print_plan(&ctx, &list);

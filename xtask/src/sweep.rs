@@ -142,17 +142,7 @@ pub fn from_flags(flags: SweepArgs) -> Result<()> {
     if jobs == 0 {
         bail!("--jobs needs at least 1");
     }
-    let ctx = Ctx {
-        profile: profile.into(),
-        seeds: None,
-        out,
-        cache: cache.unwrap_or_else(default_cache),
-        kitti_root,
-        nuscenes_root,
-        files: Default::default(),
-        stored_only: false,
-        clicks_log: None,
-    };
+    let ctx = Ctx { kitti_root, nuscenes_root, ..Ctx::new(profile.into(), out, cache.unwrap_or_else(default_cache)) };
     let args = Args {
         file,
         set,

@@ -370,77 +370,42 @@ pub fn run(ctx: &Ctx) -> Result<()> {
 
 /// Table 1's claims, checked on each dataset's training split (the calibrated mix).
 fn check_claims(exp: &Experiment, resolved: &[Resolved], measured: &[Measured]) -> Vec<Claim> {
-    exp.claims
-        .iter()
-        .map(|c| {
-            // A file without rows cannot declare a `compare` (its row names are checked when it is read).
-            let Some(check) = &c.check else {
-                return Claim {
-                    text: c.text.clone(),
-                    held: None,
-                    evidence: "this target checks statistics only".into(),
-                    seeds: None,
-                };
-            };
-            let mut held = true;
-            let mut evidence = Vec::new();
-            for (r, m) in resolved.iter().zip(measured) {
-                let (stats, space) = (&m.train, &m.space);
-                match check {
-                    Check::RatioRange { numerator, denominator, min, max } => {
-                        // Class names may differ per label space: "road" is "drivable-surface" in nuScenes.
-                        let (n, d) = (translate(numerator, *space), translate(denominator, *space));
-                        match ratio(stats, *space, &n, &d) {
-                            Some(v) => {
-                                held &= v >= *min && v <= *max;
-                                evidence.push(format!("{}: {n}/{d} = {v:.1}", r.name));
-                            }
-                            None => {
-                                held = false;
-                                evidence.push(format!("{}: no {d} points", r.name));
-                            }
-                        }
-                    }
-                    Check::AllClassesPresent { min_points } => {
-                        let missing: Vec<&str> = (1..=space.num_classes() as u8)
-                            .filter(|id| stats.per_class[*id as usize] < *min_points)
-                            .map(|id| space.class_name(id))
-                            .collect();
-                        held &= missing.is_empty();
-                        evidence.push(if missing.is_empty() {
-                            format!("{}: all {} classes have at least {min_points} points", r.name, space.num_classes())
-                        } else {
-                            format!("{}: too few points for {}", r.name, missing.join(", "))
-                        });
-                    }
-                    Check::ManySmallInstances { class, min_instances, max_share } => {
-                        let Some(id) = space.class_id(&translate(class, *space)) else {
-                            held = false;
-                            evidence.push(format!("{}: no class {class}", r.name));
-                            continue;
-                        };
-                        let (n, c, l) = (
-                            stats.instances[id as usize],
-                            stats.per_class[id as usize],
-                            stats.largest_instance[id as usize],
-                        );
-                        let share = if c > 0 { l as f64 / c as f64 } else { 1.0 };
-                        held &= n >= *min_instances && share <= *max_share;
-                        evidence.push(format!(
-                            "{}: {n} instances, the largest holds {:.0}% of the points",
-                            r.name,
-                            100.0 * share
-                        ));
-                    }
-                    Check::StatRange { stat, .. } => {
-                        held = false;
-                        evidence.push(format!("table1 has no statistic `{stat}`"));
-                    }
+    crate::learn::data_claims(exp, resolved, |check, i| {
+        let (stats, space) = (&measured[i].train, measured[i].space);
+        Some(match check {
+            Check::RatioRange { numerator, denominator, min, max } => {
+                // Class names may differ per label space: "road" is "drivable-surface" in nuScenes.
+                let (n, d) = (translate(numerator, space), translate(denominator, space));
+                match ratio(stats, space, &n, &d) {
+                    Some(v) => (v >= *min && v <= *max, format!("{n}/{d} = {v:.1}")),
+                    None => (false, format!("no {d} points")),
                 }
             }
-            Claim { text: c.text.clone(), held: Some(held), evidence: evidence.join("; "), seeds: None }
+            Check::AllClassesPresent { min_points } => {
+                let missing: Vec<&str> = (1..=space.num_classes() as u8)
+                    .filter(|id| stats.per_class[*id as usize] < *min_points)
+                    .map(|id| space.class_name(id))
+                    .collect();
+                match missing.is_empty() {
+                    true => (true, format!("all {} classes have at least {min_points} points", space.num_classes())),
+                    false => (false, format!("too few points for {}", missing.join(", "))),
+                }
+            }
+            Check::ManySmallInstances { class, min_instances, max_share } => {
+                let Some(id) = space.class_id(&translate(class, space)) else {
+                    return Some((false, format!("no class {class}")));
+                };
+                let (n, c, l) =
+                    (stats.instances[id as usize], stats.per_class[id as usize], stats.largest_instance[id as usize]);
+                let share = if c > 0 { l as f64 / c as f64 } else { 1.0 };
+                (
+                    n >= *min_instances && share <= *max_share,
+                    format!("{n} instances, the largest holds {:.0}% of the points", 100.0 * share),
+                )
+            }
+            Check::StatRange { stat, .. } => (false, format!("table1 has no statistic `{stat}`")),
         })
-        .collect()
+    })
 }
 
 /// SemanticKITTI class names as the nuScenes label space spells them.

@@ -193,35 +193,15 @@ fn meta(ctx: &Ctx, resolved: &[Resolved], metrics: &[CampaignMetrics]) -> BTreeM
     meta
 }
 
+/// Table 5's claims: statistic bounds, checked on each dataset's campaign.
 fn stat_claims(exp: &Experiment, resolved: &[Resolved], stats: &[Vec<(String, f64)>]) -> Vec<Claim> {
-    exp.claims
-        .iter()
-        .map(|c| {
-            let Some(Check::StatRange { stat, min, max }) = &c.check else {
-                return Claim {
-                    text: c.text.clone(),
-                    held: None,
-                    evidence: "this target checks statistics only".into(),
-                    seeds: None,
-                };
-            };
-            let mut held = true;
-            let mut ev = Vec::new();
-            for (r, s) in resolved.iter().zip(stats) {
-                match s.iter().find(|(n, _)| n == stat) {
-                    Some((_, v)) => {
-                        held &= v.is_finite() && v >= min && v <= max;
-                        ev.push(format!("{}: {stat} = {v:.2}", r.name));
-                    }
-                    None => {
-                        held = false;
-                        ev.push(format!("{}: no statistic `{stat}`", r.name));
-                    }
-                }
-            }
-            Claim { text: c.text.clone(), held: Some(held), evidence: ev.join("; "), seeds: None }
+    crate::learn::data_claims(exp, resolved, |check, i| {
+        let Check::StatRange { stat, min, max } = check else { return None };
+        Some(match stats[i].iter().find(|(n, _)| n == stat) {
+            Some((_, v)) => (v.is_finite() && v >= min && v <= max, format!("{stat} = {v:.2}")),
+            None => (false, format!("no statistic `{stat}`")),
         })
-        .collect()
+    })
 }
 
 pub fn table5(ctx: &Ctx) -> Result<()> {
@@ -406,7 +386,7 @@ pub fn per_class(ctx: &Ctx, target: &str) -> Result<()> {
     };
     stats.push(("sparse rare / common".into(), ratio(&rare, &common, &sparse)));
     stats.push(("propagated large objects / ground".into(), ratio(&big, &common, &prop)));
-    let claims = stat_claims(&exp, &resolved, &[stats]);
+    let claims = stat_claims(&exp, std::slice::from_ref(r), &[stats]);
     let report = Report {
         target: target.into(),
         title: exp.title.clone(),
