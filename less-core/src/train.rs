@@ -156,6 +156,20 @@ impl Default for TrainConfig {
 }
 
 impl TrainConfig {
+    /// [`PolarNetConfig::tiny`] trained `steps` steps of one whole scan at lr 3e-3 (what a handful of steps
+    /// needs to move the loss), checkpointed every 10 steps; the paper's other settings.
+    pub fn tiny(steps: usize) -> Self {
+        TrainConfig {
+            steps,
+            batch: 1,
+            max_points: 0,
+            checkpoint_every: 10,
+            lr: 3e-3,
+            net: PolarNetConfig::tiny(),
+            ..Default::default()
+        }
+    }
+
     /// The optimiser, schedule, loss and sampling in words, for a report's notes (what a reader compares with
     /// supplement S.1's settings); the network is described by its own config.
     pub fn recipe_summary(&self) -> String {

@@ -7,31 +7,13 @@ use less_core::campaign::{run_less, CampaignConfig};
 use less_core::dataset::DatasetError;
 use less_core::distill::{multi_scan, ScanRef, TeacherConfig};
 use less_core::labels::derive;
-use less_core::nn::model::PolarNetConfig;
 use less_core::train::{train, train_with, Start, Teacher, TrainConfig, TrainScan};
 use less_core::LabelSpace;
 
 mod common;
 
 fn cfg(steps: usize) -> TrainConfig {
-    TrainConfig {
-        steps,
-        batch: 1,
-        max_points: 0,
-        checkpoint_every: 5,
-        lr: 3e-3,
-        net: PolarNetConfig {
-            range_bins: 32,
-            azimuth_bins: 64,
-            max_range_m: 40.0,
-            width: 8,
-            depth: 2,
-            embedding: 16,
-            projection: 8,
-            ..Default::default()
-        },
-        ..Default::default()
-    }
+    TrainConfig { checkpoint_every: 5, ..TrainConfig::tiny(steps) }
 }
 
 #[test]

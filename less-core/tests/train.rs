@@ -5,7 +5,6 @@ use indicatif::ProgressBar;
 use less_core::campaign::{run_less, CampaignConfig};
 use less_core::dataset::DatasetError;
 use less_core::labels::derive;
-use less_core::nn::model::PolarNetConfig;
 use less_core::train::{evaluate, train, train_until, TrainConfig, TrainScan};
 use less_core::LabelSpace;
 
@@ -46,25 +45,7 @@ fn data_and_dataset() -> (tempfile::TempDir, less_core::dataset::Dataset, Vec<Tr
 }
 
 fn cfg(steps: usize) -> TrainConfig {
-    TrainConfig {
-        steps,
-        batch: 1,
-        max_points: 0,
-        checkpoint_every: 10,
-        lr: 3e-3,
-        decay_at: 0.8,
-        net: PolarNetConfig {
-            range_bins: 32,
-            azimuth_bins: 64,
-            max_range_m: 40.0,
-            width: 8,
-            depth: 2,
-            embedding: 16,
-            projection: 8,
-            ..Default::default()
-        },
-        ..Default::default()
-    }
+    TrainConfig { decay_at: 0.8, ..TrainConfig::tiny(steps) }
 }
 
 #[test]

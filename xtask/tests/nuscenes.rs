@@ -11,7 +11,6 @@ use indicatif::ProgressBar;
 use less_core::campaign::{run_less, CampaignConfig};
 use less_core::dataset::{Dataset, DatasetError};
 use less_core::labels::derive;
-use less_core::nn::model::PolarNetConfig;
 use less_core::sim::{self, Flavour, RunProfile, SequenceSpec, SimConfig};
 use less_core::train::{train, TrainConfig, TrainScan};
 use less_core::LabelSpace;
@@ -102,28 +101,7 @@ fn tiny_run(ds: &Dataset, runs: &Path) -> std::path::PathBuf {
         identity: String,
         train: TrainConfig,
     }
-    let net = PolarNetConfig {
-        range_bins: 32,
-        azimuth_bins: 64,
-        max_range_m: 40.0,
-        width: 8,
-        depth: 2,
-        embedding: 16,
-        projection: 8,
-        ..Default::default()
-    };
-    let key = Key {
-        identity: format!("disk:{}", ds.root.display()),
-        train: TrainConfig {
-            steps: 4,
-            batch: 1,
-            max_points: 0,
-            checkpoint_every: 10,
-            lr: 3e-3,
-            net,
-            ..Default::default()
-        },
-    };
+    let key = Key { identity: format!("disk:{}", ds.root.display()), train: TrainConfig::tiny(4) };
     let store = less_core::runs::RunStore::new(runs);
     let done = store
         .get_or_run("train", &key, 0, |dir| -> Result<f64, Box<dyn std::error::Error>> {

@@ -109,6 +109,23 @@ impl Default for PolarNetConfig {
     }
 }
 
+impl PolarNetConfig {
+    /// A net small enough for tests to train end to end in seconds: a 32 x 64 grid over 40 m, width 8, two
+    /// stages.
+    pub fn tiny() -> Self {
+        PolarNetConfig {
+            range_bins: 32,
+            azimuth_bins: 64,
+            max_range_m: 40.0,
+            width: 8,
+            depth: 2,
+            embedding: 16,
+            projection: 8,
+            ..Default::default()
+        }
+    }
+}
+
 impl crate::settings::Checked for PolarNetConfig {
     fn check_ranges(&self, r: &mut crate::settings::Ranges) {
         r.int("depth", self.depth, 1, 8, "grid stages");
