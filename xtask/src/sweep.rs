@@ -333,6 +333,44 @@ fn run_jobs(ctx: &Ctx, a: &Args) -> Result<()> {
     Ok(())
 }
 
+/// The claims the file declares, decided at every grid point over the seeds whose runs are all stored (a
+/// claim on fewer than three is never held, [`less_core::verdict`]); with more than one point each claim is
+/// named after its point.
+fn point_claims(
+    ctx: &Ctx,
+    exp: &Experiment,
+    path: &Path,
+    points: &[Vec<(String, toml::Value)>],
+    recs: &[TaskRecord],
+    vary_labels: bool,
+    resolved: &crate::data::Resolved,
+) -> Result<Vec<less_report::Claim>> {
+    if exp.claims.is_empty() {
+        return Ok(Vec::new());
+    }
+    let space = resolved.declared()?.space;
+    let mut out = Vec::new();
+    for (p, point) in points.iter().enumerate() {
+        let mut seeds: Vec<u64> = recs.iter().filter(|r| r.point == p).map(|r| r.seed).collect();
+        seeds.sort_unstable();
+        let mut per_seed = Vec::new();
+        for s in seeds {
+            let e = task_experiment(ctx, exp, path, point, s, vary_labels)?;
+            if let Some(rows) = learn::stored_rows(ctx, resolved, &e, path)?.into_iter().collect::<Option<Vec<_>>>() {
+                per_seed.push(rows);
+            }
+        }
+        let at_point = exp.with_overrides(path, point)?;
+        for mut c in learn::compare_claims(&at_point, &per_seed, space) {
+            if points.len() > 1 {
+                c.text = format!("{}: {}", show(point), c.text);
+            }
+            out.push(c);
+        }
+    }
+    Ok(out)
+}
+
 /// Merge every recorded task into the sweep report.
 fn aggregate_folder(
     ctx: &Ctx,
@@ -429,6 +467,7 @@ fn aggregate_folder(
         2,
         &sum_path,
     )?;
+    let claims = point_claims(ctx, exp, path, points, &recs, vary_labels, &resolved)?;
     let done = recs.len();
     let mut meta = std::collections::BTreeMap::new();
     meta.insert("experiment".into(), path.display().to_string());
@@ -440,7 +479,7 @@ fn aggregate_folder(
         title: format!("Sweep over {}", exp.target),
         summary: format!("{} points x {} seeds of `{}`; {done} of {} tasks finished.", points.len(), all.len() / points.len().max(1), path.display(), all.len()),
         tables: vec![table, per_class, runs],
-        claims: vec![],
+        claims,
         figures: vec![],
         notes: vec![if vary_labels {
             "Seeds move every row's training seed (weight initialisation, batches, augmentation) and its campaign seed (which points the annotator clicks, the random policies' draws, RANSAC): each seed labels the data anew.".into()

@@ -269,3 +269,31 @@ fn seeds_that_share_their_labels_in_one_process_train_as_in_separate_ones() {
     assert_eq!(both.len(), 2);
     assert_eq!(metrics(&shared), both);
 }
+
+/// A file's claims are decided in the sweep report at every grid point, over that point's seeds and named
+/// after it, with the seed count the verdict rests on (two seeds: never held).
+#[test]
+fn a_sweep_decides_the_files_claims_per_point() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("exp.toml");
+    let claim = r#"
+[[rows]]
+name = "random scans"
+labels = "random-scans"
+[[claims]]
+text = "random points beat random scans"
+compare = { kind = "beats", better = "random points", worse = ["random scans"] }
+"#;
+    std::fs::write(&file, EXPERIMENT.replace("quick = 24", "quick = 2") + claim).unwrap();
+    let out = dir.path().join("sweep");
+    let o = sweep(&file, &out).args(["--seeds", "2"]).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let md = std::fs::read_to_string(out.join("sweep.md")).unwrap();
+    let claims: Vec<&str> = md.lines().filter(|l| l.contains("random points beat random scans")).collect();
+    assert_eq!(claims.len(), 2, "{md}");
+    for (line, lr) in claims.iter().zip(["train.lr=0.001", "train.lr=0.002"]) {
+        assert!(line.contains(lr) && line.contains("no clear effect"), "{line}");
+    }
+    let evidence: Vec<&str> = md.lines().filter(|l| l.contains("Evidence:")).collect();
+    assert!(evidence.len() == 2 && evidence.iter().all(|l| l.contains("n = 2")), "{md}");
+}
