@@ -423,8 +423,10 @@ pub fn nearest_distinct(x: &[f32], d: usize, candidates: &[u32], centres: &[f32]
     let m = candidates.len();
     // Per centre, its TOP best candidates (descending dot, ties to the lower candidate), over blocks of
     // candidate rows whose dot products come from one matmul each. Centres are split into groups scanned in
-    // parallel; each compares a row's values against its centres' current worst kept entry, which rarely
-    // changes, so the scan is a stream of comparisons.
+    // parallel; each compares a row's values against its centres' current worst kept value, which rarely
+    // changes. Rows come in candidate order, so every kept entry is from an earlier row and a value equal to
+    // it loses the tie: the test is a plain `>` (dots of unit rows are finite), and a row none of whose values
+    // passes is skipped after one branch-free sweep over the group.
     let better = |a: (f32, usize), b: (f32, usize)| a.0 > b.0 || (a.0 == b.0 && a.1 < b.1);
     const GROUP: usize = 32;
     let mut tops: Vec<Vec<(f32, usize)>> = vec![Vec::with_capacity(TOP + 1); k];
@@ -434,20 +436,21 @@ pub fn nearest_distinct(x: &[f32], d: usize, candidates: &[u32], centres: &[f32]
         let dp = dots(&sub, d, centres)?;
         tops.par_chunks_mut(GROUP).enumerate().for_each(|(g, group)| {
             let c0 = g * GROUP;
-            let mut worst: Vec<(f32, usize)> = group
-                .iter()
-                .map(|t| if t.len() < TOP { (f32::NEG_INFINITY, usize::MAX) } else { t[TOP - 1] })
-                .collect();
+            let floor = |t: &Vec<(f32, usize)>| if t.len() < TOP { f32::NEG_INFINITY } else { t[TOP - 1].0 };
+            let mut worst: Vec<f32> = group.iter().map(floor).collect();
             for r in 0..rows.len() {
                 let vals = &dp[r * k + c0..r * k + c0 + group.len()];
+                if !vals.iter().zip(&worst).fold(false, |hit, (v, w)| hit | (v > w)) {
+                    continue;
+                }
                 for (j, &v) in vals.iter().enumerate() {
-                    let v = (v, b * DOT_BLOCK + r);
-                    if better(v, worst[j]) {
+                    if v > worst[j] {
+                        let v = (v, b * DOT_BLOCK + r);
                         let best = &mut group[j];
                         let at = best.iter().position(|&q| better(v, q)).unwrap_or(best.len());
                         best.insert(at, v);
                         best.truncate(TOP);
-                        worst[j] = if best.len() < TOP { (f32::NEG_INFINITY, usize::MAX) } else { best[TOP - 1] };
+                        worst[j] = floor(best);
                     }
                 }
             }
@@ -649,6 +652,58 @@ mod tests {
             })
             .collect();
         assert_eq!(got, want);
+        Ok(())
+    }
+
+    #[test]
+    fn equal_dots_go_to_the_lower_candidate() -> candle_core::Result<()> {
+        // Every row three times, the copies a block apart, so each centre's best value is tied across blocks
+        // and within its top list; the first copy in candidate order must win, then the next, as a brute
+        // force that breaks ties by candidate position picks them.
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let (m, d, k) = (700, 5, 24);
+        let unit = |rng: &mut ChaCha8Rng| -> Vec<f32> {
+            let v: Vec<f32> = (0..d).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let s = v.iter().map(|a| a * a).sum::<f32>().sqrt();
+            v.iter().map(|a| a / s).collect()
+        };
+        let base: Vec<Vec<f32>> = (0..m).map(|_| unit(&mut rng)).collect();
+        let n = DOT_BLOCK * 2 + m;
+        let mut x = vec![0f32; n * d];
+        let slot = |copy: usize, i: usize| copy * DOT_BLOCK + i;
+        for (i, row) in base.iter().enumerate() {
+            for copy in 0..3 {
+                x[slot(copy, i) * d..(slot(copy, i) + 1) * d].copy_from_slice(row);
+            }
+        }
+        let candidates: Vec<u32> = (0..3).flat_map(|c| (0..m).map(move |i| slot(c, i) as u32)).collect();
+        // A few centres on the same row, so they compete for its copies.
+        let mut centres: Vec<f32> = (0..k - 3).flat_map(|_| unit(&mut rng)).collect();
+        for _ in 0..3 {
+            centres.extend_from_slice(&base[5]);
+        }
+        let got = nearest_distinct(&x, d, &candidates, &centres)?;
+        let mut taken = vec![false; candidates.len()];
+        let want: Vec<u32> = (0..k)
+            .map(|c| {
+                let dot = |r: usize| -> f64 {
+                    let i = candidates[r] as usize;
+                    (0..d).map(|j| x[i * d + j] as f64 * centres[c * d + j] as f64).sum()
+                };
+                let mut best: Option<(f64, usize)> = None;
+                for r in (0..candidates.len()).filter(|&r| !taken[r]) {
+                    if best.is_none_or(|(v, _)| dot(r) > v) {
+                        best = Some((dot(r), r));
+                    }
+                }
+                let r = best.unwrap().1;
+                taken[r] = true;
+                candidates[r]
+            })
+            .collect();
+        assert_eq!(got, want);
+        // The three centres on row 5 took its three copies, first copy first.
+        assert_eq!(&got[k - 3..], &[slot(0, 5) as u32, slot(1, 5) as u32, slot(2, 5) as u32]);
         Ok(())
     }
 
