@@ -153,7 +153,8 @@ pub struct RunOutcome<M> {
     pub reused: bool,
 }
 
-fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), RunError> {
+/// Write `bytes` to `path` through a temporary file and a rename, so a reader never sees half a file.
+pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), RunError> {
     let tmp = temp_path(path);
     let io = |source| RunError::Io { path: path.to_path_buf(), source };
     std::fs::write(&tmp, bytes).map_err(io)?;

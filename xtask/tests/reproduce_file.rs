@@ -546,6 +546,104 @@ set = {{ active = {{ steps = {{ quick = 2, default = 2, full = 2 }} }} }}
     assert_eq!(runs(&fresh), new);
 }
 
+/// The active selection is kept on disk per sequence: the from-scratch row in a second process takes the
+/// first process's selection instead of selecting again, and trains exactly as it does on a selection made
+/// in its own process; a selection file that does not fit its sequence is an error naming the file.
+#[test]
+fn an_active_selection_is_kept_on_disk_and_taken_by_another_process() {
+    let dir = tempfile::tempdir().unwrap();
+    copy_bases(&dir.path().join("_base_"));
+    let row = |name: &str, fine_tune: bool| -> std::path::PathBuf {
+        let file = dir.path().join(format!("{}.toml", name.replace([' ', ','], "-")));
+        let text = format!(
+            r#"base = ["_base_/recipe.toml"]
+target = "active-test"
+title = "t"
+paper_ref = "none"
+[[datasets]]
+name = "SemanticKITTI-like"
+paper = "semantickitti"
+data = {{ source = "synthetic", flavour = "kitti" }}
+[learning]
+budget = "less-clicks"
+steps = {{ quick = 2, default = 2, full = 2 }}
+train = {{ terms = {{ sparse = true, propagated = false, weak = false, proto = false }} }}
+[[rows]]
+name = "{name}"
+labels = "active"
+set = {{ active = {{ steps = {{ quick = 2, default = 2, full = 2 }}, fine_tune = {fine_tune} }} }}
+"#
+        );
+        std::fs::write(&file, text).unwrap();
+        file
+    };
+    let (active, scratch) = (row("active labeling", true), row("active labeling, from scratch", false));
+    let cache = dir.path().join("cache");
+    let sweep = |file: &std::path::Path, out: &std::path::Path| {
+        let args = ["sweep", file.to_str().unwrap(), "--profile", "quick", "--out", out.to_str().unwrap()];
+        xtask().args(args).args(["--cache", cache.to_str().unwrap()]).output().unwrap()
+    };
+    // The selection folder: the run folder holding selection files, and its files with their contents.
+    let selection = |out: &std::path::Path| -> (std::path::PathBuf, Vec<(String, Vec<u8>)>) {
+        let dirs: Vec<std::path::PathBuf> = std::fs::read_dir(out.join("runs"))
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| {
+                std::fs::read_dir(p)
+                    .unwrap()
+                    .any(|f| f.unwrap().file_name().to_string_lossy().starts_with("selection-"))
+            })
+            .collect();
+        assert_eq!(dirs.len(), 1, "{dirs:?}");
+        let mut files: Vec<(String, Vec<u8>)> = std::fs::read_dir(&dirs[0])
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| p.file_name().unwrap().to_string_lossy().starts_with("selection-"))
+            .map(|p| (p.file_name().unwrap().to_string_lossy().into_owned(), std::fs::read(&p).unwrap()))
+            .collect();
+        files.sort();
+        (dirs[0].clone(), files)
+    };
+    let scratch_metrics = |out: &std::path::Path| -> String {
+        let d = std::fs::read_dir(out.join("runs"))
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .find(|p| std::fs::read_to_string(p.join("config.json")).is_ok_and(|c| c.contains("\"fine_tune\": false")))
+            .unwrap();
+        std::fs::read_to_string(d.join("metrics.json")).unwrap()
+    };
+    let ok = |o: std::process::Output| assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (shared, alone) = (dir.path().join("shared"), dir.path().join("alone"));
+    ok(sweep(&active, &shared));
+    let (sel_dir, made) = selection(&shared);
+    assert!(!made.is_empty());
+    let stamps: Vec<_> =
+        made.iter().map(|(f, _)| std::fs::metadata(sel_dir.join(f)).unwrap().modified().unwrap()).collect();
+    ok(sweep(&scratch, &shared));
+    // The second process read the files and wrote none.
+    let again: Vec<_> =
+        made.iter().map(|(f, _)| std::fs::metadata(sel_dir.join(f)).unwrap().modified().unwrap()).collect();
+    assert_eq!(stamps, again);
+    // Alone, the from-scratch row selects for itself: the same selection, the same numbers.
+    ok(sweep(&scratch, &alone));
+    let (alone_dir, alone_made) = selection(&alone);
+    assert_eq!(alone_made, made);
+    assert_eq!(scratch_metrics(&alone), scratch_metrics(&shared));
+    // A selection file of another length is refused, by name.
+    let (name, _) = &made[0];
+    std::fs::write(alone_dir.join(name), "[]").unwrap();
+    for e in std::fs::read_dir(alone.join("runs")).unwrap() {
+        let p = e.unwrap().path();
+        if p != alone_dir {
+            std::fs::remove_dir_all(p).unwrap();
+        }
+    }
+    std::fs::remove_dir_all(alone.join("tasks")).unwrap();
+    let o = sweep(&scratch, &alone);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains(name.as_str()) && err.contains("sub-sequences selected"), "{err}");
+}
+
 /// Rows trained from a person's click log (`labels = { clicks = "FOLDER" }`) go through the simulated
 /// campaign's path: with a log that records the simulated annotator's choices, every LESS row of Table 4
 /// (teacher and distillation included) scores exactly as the row trained on the simulated clicks, under its

@@ -23,6 +23,10 @@ use crate::nn::model::{PolarNet, PolarNetConfig, Segmenter};
 use crate::train::{FusedScans, ScanSet, TrainScan};
 use crate::LabelSpace;
 
+/// The run-store name of an active selection's folder (`runs/<key>/selection-SEQ.json`, the clicks of each
+/// sub-sequence before label noise); a cache of the selection, not a run: it holds no metrics.
+const SELECTION_TARGET: &str = "active-selection";
+
 /// Which components a LESS row under a `less-share` budget labels, as recorded in its run folder
 /// (`selection.json`; a later model-in-the-loop round keeps them).
 #[derive(Serialize, Deserialize)]
@@ -464,11 +468,54 @@ impl LabelCache {
         }
         let budgets = self.budgets(env, sp, budget, cfg)?;
         let space = sp.space;
+        // The selection runs the pre-trained network over every training scan and clusters each
+        // sub-sequence, minutes per sequence on 2 cores: its clicks are kept on disk, one file per sequence,
+        // so a row killed during it, or another row on the same selection in another process (the
+        // from-scratch row), takes what is done instead of selecting again.
+        let dir = env.runs.join(crate::runs::run_key(SELECTION_TARGET, &(&key.1, &key.2, sp.data.identity), 0));
+        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+        let _lock = crate::runs::FolderLock::wait(&dir, "the active selection folder")?;
         let pb = (env.progress)(0, "active selection (features, k-means)");
         let d = net.projection;
         let mut out = Vec::new();
         for (seq, budgets) in sp.train()?.iter().zip(&budgets) {
-            let select = |cloud: &crate::fuse::FusedCloud, truth: &[u8], budget: usize, key: u64| -> Result<Clicks> {
+            let path = dir.join(format!("selection-{}.json", seq.id));
+            let stored: Option<Vec<Clicks>> = match std::fs::read(&path) {
+                Ok(bytes) => {
+                    Some(serde_json::from_slice(&bytes).with_context(|| format!("reading {}", path.display()))?)
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
+                Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
+            };
+            if let Some(s) = &stored {
+                if s.len() != budgets.len() {
+                    return Err(RowError::Invalid(format!(
+                        "{}: {} sub-sequences selected, the sequence has {}; delete the file to select again",
+                        path.display(),
+                        s.len(),
+                        budgets.len()
+                    )));
+                }
+            }
+            let mut made: Vec<Clicks> = Vec::new();
+            let mut select = |cloud: &crate::fuse::FusedCloud,
+                              truth: &[u8],
+                              budget: usize,
+                              key: u64|
+             -> Result<Clicks> {
+                if let Some(s) = &stored {
+                    let c = &s[made.len()];
+                    if c.len() > budget || c.point.iter().any(|&p| p as usize >= cloud.len()) {
+                        return Err(RowError::Invalid(format!(
+                            "{}: sub-sequence {} holds clicks beyond its budget ({budget}) or its {} points; delete the file to select again",
+                            path.display(),
+                            made.len(),
+                            cloud.len()
+                        )));
+                    }
+                    made.push(c.clone());
+                    return Ok(c.clone());
+                }
                 let mut x = vec![0f32; cloud.len() * d];
                 for k in 0..cloud.n_scans() {
                     let f = crate::active::features(model, net, &seq.read_scan(cloud.scan_ids[k])?.points)?;
@@ -479,12 +526,17 @@ impl LabelCache {
                 }
                 let eligible: Vec<u32> = (0..cloud.len() as u32).filter(|&i| truth[i as usize] != 0).collect();
                 let picked = crate::active::select(&x, d, &eligible, budget, selection, key)?;
-                Ok(Clicks::sorted(picked.iter().map(|&i| (i, truth[i as usize])).collect()))
+                let c = Clicks::sorted(picked.iter().map(|&i| (i, truth[i as usize])).collect());
+                made.push(c.clone());
+                Ok(c)
             };
-            run_selected::<RowError>(seq, space, cfg, budgets, &pb, select, |a| {
+            run_selected::<RowError>(seq, space, cfg, budgets, &pb, &mut select, |a| {
                 push_labelled(&mut out, &mut self.shared, sp, seq, &a)?;
                 Ok(())
             })?;
+            if stored.is_none() {
+                crate::runs::write_atomic(&path, &serde_json::to_vec(&made)?)?;
+            }
         }
         pb.finish_and_clear();
         Ok(self.keep(key, out))
