@@ -450,6 +450,32 @@ fn a_new_validation_split_scores_the_stored_weights_of_the_same_training_as_trai
     assert_ne!(conf(runs.join(student).join("confusion.json")), conf(runs.join(twin).join("confusion.json")));
 }
 
+/// An experiment file of one active-labeling row named `name` on the quick data of benchmark `edition` (the
+/// current one if `None`), two steps of pre-training and training; `fine_tune = false` trains from scratch
+/// on the selected clicks.
+fn active_experiment(edition: Option<u32>, name: &str, fine_tune: bool) -> String {
+    let edition = edition.map_or(String::new(), |e| format!(", edition = {e}"));
+    format!(
+        r#"base = ["_base_/recipe.toml"]
+target = "active-test"
+title = "t"
+paper_ref = "none"
+[[datasets]]
+name = "SemanticKITTI-like"
+paper = "semantickitti"
+data = {{ source = "synthetic", flavour = "kitti"{edition} }}
+[learning]
+budget = "less-clicks"
+steps = {{ quick = 2, default = 2, full = 2 }}
+train = {{ terms = {{ sparse = true, propagated = false, weak = false, proto = false }} }}
+[[rows]]
+name = "{name}"
+labels = "active"
+set = {{ active = {{ steps = {{ quick = 2, default = 2, full = 2 }}, fine_tune = {fine_tune} }} }}
+"#
+    )
+}
+
 #[test]
 fn an_active_row_on_a_new_validation_split_takes_the_stored_pre_training_and_weights() {
     // Table 6's active-labeling row on the quick data, swept once on edition 6 and then on edition 7 into the
@@ -458,28 +484,8 @@ fn an_active_row_on_a_new_validation_split_takes_the_stored_pre_training_and_wei
     let dir = tempfile::tempdir().unwrap();
     copy_bases(&dir.path().join("_base_"));
     let file = dir.path().join("active.toml");
-    let write = |edition: u32| {
-        let text = format!(
-            r#"base = ["_base_/recipe.toml"]
-target = "active-test"
-title = "t"
-paper_ref = "none"
-[[datasets]]
-name = "SemanticKITTI-like"
-paper = "semantickitti"
-data = {{ source = "synthetic", flavour = "kitti", edition = {edition} }}
-[learning]
-budget = "less-clicks"
-steps = {{ quick = 2, default = 2, full = 2 }}
-train = {{ terms = {{ sparse = true, propagated = false, weak = false, proto = false }} }}
-[[rows]]
-name = "active labeling"
-labels = "active"
-set = {{ active = {{ steps = {{ quick = 2, default = 2, full = 2 }} }} }}
-"#
-        );
-        std::fs::write(&file, text).unwrap();
-    };
+    let write =
+        |edition: u32| std::fs::write(&file, active_experiment(Some(edition), "active labeling", true)).unwrap();
     let cache = dir.path().join("cache");
     let sweep = |out: &std::path::Path| -> String {
         let args = [
@@ -555,26 +561,7 @@ fn an_active_selection_is_kept_on_disk_and_taken_by_another_process() {
     copy_bases(&dir.path().join("_base_"));
     let row = |name: &str, fine_tune: bool| -> std::path::PathBuf {
         let file = dir.path().join(format!("{}.toml", name.replace([' ', ','], "-")));
-        let text = format!(
-            r#"base = ["_base_/recipe.toml"]
-target = "active-test"
-title = "t"
-paper_ref = "none"
-[[datasets]]
-name = "SemanticKITTI-like"
-paper = "semantickitti"
-data = {{ source = "synthetic", flavour = "kitti" }}
-[learning]
-budget = "less-clicks"
-steps = {{ quick = 2, default = 2, full = 2 }}
-train = {{ terms = {{ sparse = true, propagated = false, weak = false, proto = false }} }}
-[[rows]]
-name = "{name}"
-labels = "active"
-set = {{ active = {{ steps = {{ quick = 2, default = 2, full = 2 }}, fine_tune = {fine_tune} }} }}
-"#
-        );
-        std::fs::write(&file, text).unwrap();
+        std::fs::write(&file, active_experiment(None, name, fine_tune)).unwrap();
         file
     };
     let (active, scratch) = (row("active labeling", true), row("active labeling, from scratch", false));
