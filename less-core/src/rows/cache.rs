@@ -497,23 +497,25 @@ impl LabelCache {
                     )));
                 }
             }
-            let mut made: Vec<Clicks> = Vec::new();
+            // The clicks this process selects (written once the sequence is done), and the next sub-sequence.
+            let (mut made, mut next): (Vec<Clicks>, usize) = (Vec::new(), 0);
             let mut select = |cloud: &crate::fuse::FusedCloud,
                               truth: &[u8],
                               budget: usize,
                               key: u64|
              -> Result<Clicks> {
+                let j = next;
+                next += 1;
                 if let Some(s) = &stored {
-                    let c = &s[made.len()];
+                    let c = &s[j];
                     if c.len() > budget || c.point.iter().any(|&p| p as usize >= cloud.len()) {
                         return Err(RowError::Invalid(format!(
                             "{}: sub-sequence {} holds clicks beyond its budget ({budget}) or its {} points; delete the file to select again",
                             path.display(),
-                            made.len(),
+                            j,
                             cloud.len()
                         )));
                     }
-                    made.push(c.clone());
                     return Ok(c.clone());
                 }
                 let mut x = vec![0f32; cloud.len() * d];
